@@ -24,13 +24,13 @@ $(STAMP): pyproject.toml scripts/setup.sh
 setup: $(STAMP)
 
 rtl: $(STAMP)
-	$(RUN) python -m gen.emit --preset $(PRESET) --out build/rtl
+	$(RUN) python -m hdl.emit --preset $(PRESET) --out build/rtl
 
 report: $(STAMP)
 	$(RUN) python -m gen.report --preset $(PRESET) --out build/reports
 
 area: $(STAMP)
-	$(RUN) python -m gen.area --preset $(PRESET) --out build/reports
+	$(RUN) python -m boards.area_core --preset $(PRESET) --out build/reports
 	$(RUN) python -m boards.area
 
 table4: $(STAMP)

@@ -1,11 +1,11 @@
 """Board-level area: the whole DE0-Nano design beside the EP4CE22's totals.
 
 ``python -m boards.area [--preset experiment] [--channels 1] [--no-ice40]`` emits
-:class:`boards.top.BoardTop` (core, ADC interface, PWM, UART link, dispatcher, logger,
-watchdog), counts it with :func:`gen.area_flow.estimate_intel` and writes
+:class:`hdl.board.BoardTop` (core, ADC interface, PWM, UART link, dispatcher, logger,
+watchdog), counts it with :func:`boards.area_flow.estimate_intel` and writes
 ``build/de0_nano/resources.json`` and ``resources.md``.
 
-What the estimate over- and under-counts, besides the caveats of :mod:`gen.area_flow`:
+What the estimate over- and under-counts, besides the caveats of :mod:`boards.area_flow`:
 
 * the Intel I/O buffers of the platform top are not in :class:`BoardTop` (they are in the I/O
   elements, not LEs, on the real device), so nothing is missed there; the reset synchroniser
@@ -27,14 +27,14 @@ import time
 
 from amaranth.back import verilog
 
-from gen.area_flow import EP4CE22, estimate_intel, ice40_fmax
+from boards.area_flow import EP4CE22, estimate_intel, ice40_fmax
 from gen.config import PRESETS, preset
+from hdl.board import BoardTop
 
 __all__ = ["main", "board_resources"]
 
 
 def _emit(cfg, path, **kwargs):
-    from boards.top import BoardTop
     board = BoardTop(cfg, **kwargs)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(verilog.convert(board, name="adrc_board", emit_src=False))

@@ -16,6 +16,8 @@ import json
 import pathlib
 import sys
 
+from boards.de0_nano import DE0NanoPlatform
+from boards.top import De0NanoTop
 from gen.config import PRESETS, preset
 
 __all__ = ["NAME", "make_plan", "main"]
@@ -26,8 +28,6 @@ DEFAULT_OUT = "build/de0_nano"
 
 def make_plan(cfg, **board_kwargs):
     """The platform build plan of the board design (nothing is run); returns (plan, top)."""
-    from boards.de0_nano import DE0NanoPlatform
-    from boards.top import De0NanoTop
     top = De0NanoTop(cfg, **board_kwargs)
     plan = DE0NanoPlatform().build(top, name=NAME, do_build=False)
     return plan, top
@@ -45,7 +45,6 @@ def _parser():
 
 def main(argv=None):
     args = _parser().parse_args(argv)
-    from boards.de0_nano import DE0NanoPlatform
     cfg = preset(args.preset, channels=args.channels)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

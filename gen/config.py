@@ -3,7 +3,7 @@
 Everything a user tunes lives in :class:`AdrcConfig`. It is validated on construction: a bad value
 raises ``ValueError`` (or ``TypeError``) naming the parameter, its value and the allowed range.
 Checks that need derived quantities (observer stability, fixed-point ranges, the tf table) are
-done by :func:`gen.formats.derive`, which every consumer calls, so an invalid configuration cannot
+done by :func:`gen.design.derive`, which every consumer calls, so an invalid configuration cannot
 reach the generator.
 
 Units: time in seconds (``_s``), frequency in hertz (``_hz``), bandwidths in rad/s, positions in

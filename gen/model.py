@@ -1,7 +1,7 @@
 """Reference models of the core, tick by tick.
 
 :class:`IntModel` is the bit-exact contract for the RTL: every line is one fixed-point operation
-of :mod:`gen.fixed` on the formats of :mod:`gen.formats`, in the order the hardware does them.
+of :mod:`gen.fixed` on the formats of :mod:`gen.design`, in the order the hardware does them.
 :class:`FloatModel` evaluates the same equations in double precision (exact gains, exact cycloid,
 exact fal(), no rounding); only the saturation of u to the supply and the clamp of the fal()
 input at x_max are kept, because they are part of the controller, not of its quantisation.
@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from .fixed import rescale, saturate, requant
-from .formats import derive
+from .design import derive
 from . import tables as _tables
 
 __all__ = ["IntModel", "FloatModel", "TickOutputs"]

@@ -16,13 +16,14 @@ Writes ``build/reports/accuracy.md``, ``accuracy.json`` and PNG plots:
 import argparse
 import json
 import pathlib
-import sys
+
 
 import numpy as np
 
 from .config import preset, PRESETS
-from .formats import derive
+from .design import derive
 from .model import IntModel, FloatModel
+from .stimulus import make_stimulus
 from . import tables
 
 __all__ = ["profile_errors", "fal_errors", "u_errors", "main"]
@@ -72,8 +73,6 @@ def fal_errors(cfg, alpha, delta, x_max, points=4000):
 
 def u_errors(cfg, ticks=20000):
     """Largest |u_int - u_float| over the equality stimuli (model level)."""
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "tests" / "tb"))
-    from stimulus import make_stimulus
     out = {}
     d = derive(cfg)
     scale = 2.0 ** -cfg.u_frac_bits

@@ -19,7 +19,7 @@ One tick, in a fixed number of cycles (the latency does not depend on the data):
    lookups and the n-PD, the control law u = (u0 - z3)/b with saturation.
 5. ``present``: all outputs update in the same cycle, with a one-cycle ``valid`` strobe.
 
-Every operation is one of :mod:`hdl.fixedpoint`'s on the formats of :mod:`gen.formats`, in the
+Every operation is one of :mod:`hdl.fixedpoint`'s on the formats of :mod:`gen.design`, in the
 same order as :class:`gen.model.IntModel`, which is the bit-exact contract for this RTL.
 
 The shared multiplier has an unsigned coefficient port (``coef_bits``) and a signed data port
@@ -36,7 +36,7 @@ from amaranth.lib.wiring import In, Out
 from amaranth.lib.memory import Memory
 
 from gen.config import AdrcConfig, ConfigError
-from gen.formats import derive
+from gen.design import derive
 from .fixedpoint import shape_of, rescale, saturate, requant, clamp
 
 __all__ = ["AdrcCore", "core_signature", "GAIN_NAMES"]

@@ -29,13 +29,13 @@ import time
 import numpy as np
 
 from gen.config import preset
-from gen.formats import derive
-from gen.model import FloatModel
-from sim.bridge import spawn_plant_server
-from sim.cosim import prepare_rtl
-from sim.harness import VerilatorCore, build_harness
+from gen.design import derive
+from gen.model import FloatModel, IntModel
+from sim.plant.bridge import spawn_plant_server
+from sim.rtl.harness import VerilatorCore, build_harness
 from sim.loop import OutputScale, fig9_maneuvers, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+from sim.runs import prepare_rtl
 
 
 def _median_us(fn, ticks, repeats):
@@ -110,7 +110,6 @@ def main(argv=None):
                                                         args.repeats)
 
     # The profile-optimised build is the one timed: check it against the IntModel once.
-    from gen.model import IntModel
     with VerilatorCore(lib, manifest) as core:
         checked = run_loop(core, Plant(plant_cfg), maneuvers, min(n, 1500), scale,
                            shadow=IntModel(cfg), raise_mismatch=False)

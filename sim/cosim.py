@@ -15,7 +15,7 @@ on the same plant and noise seed, and writes to ``--out``:
 
 How the simulators run (time mapping in :mod:`sim.loop`):
 
-- ``verilator``: the native harness of :mod:`sim.harness` (clock in C++, Python once per tick),
+- ``verilator``: the native harness of :mod:`sim.rtl.harness` (clock in C++, Python once per tick),
   the plant in process or behind the socket bridge (``--transport socket``).
 - ``icarus``: cocotb with the HDL clock (:mod:`tests.tb.cosim_tb`). Icarus runs this core at
   only ~2-5k cycles/s here (measured: ~42 ms per 100-cycle tick under load), so at the true
@@ -43,144 +43,17 @@ import time
 import numpy as np
 
 from gen.config import preset
-from gen.formats import derive
-from gen.model import FloatModel, IntModel
 from hdl.core import AdrcCore
-from sim import metrics
-from sim.hdlsim import REPO, emit_core
-from sim.loop import LockstepLoop, OutputScale, fig9_maneuvers, run_loop
-from sim.plant import Plant, PlantConfig
+from sim.experiments import metrics
+from sim.loop import fig9_maneuvers
+from sim.plant import CENTRE_COUNTS, PlantConfig
+from sim.runs import make_plant, run_cocotb_loop, run_float, run_harness
 
 #: Icarus's default HDL tick: the core's latency + 4 cycles (AdrcCore needs >= + 2; the
 #: start pulse and sensor set-up take the other two after each valid).
 _ICARUS_DEFAULT_DIVIDER = AdrcCore.latency_for(preset("simulation")) + 4
 
-__all__ = ["rtl_dir", "prepare_rtl", "make_plant", "run_harness", "run_float", "run_cocotb_loop",
-           "score", "write_trace_csv", "plot_fig9", "main"]
-
-# Sources the emitted Verilog depends on: the RTL cache key covers them, so an edit of the core
-# or its tables is never hidden by a stale build.
-_RTL_SOURCES = sorted((REPO / "hdl").glob("*.py")) + sorted((REPO / "gen").glob("*.py"))
-
-
-def rtl_dir(cfg, tick_divider, root) -> pathlib.Path:
-    h = hashlib.sha256(json.dumps({"cfg": cfg.to_dict(), "div": tick_divider},
-                                  sort_keys=True).encode())
-    for path in _RTL_SOURCES:
-        h.update(path.read_bytes())
-    return pathlib.Path(root) / f"rtl_{h.hexdigest()[:12]}"
-
-
-def prepare_rtl(cfg, tick_divider, root):
-    """Emit the core for ``cfg`` (cached by content under ``root``); returns (verilog, manifest)."""
-    from sim.harness import build_lock
-    out = rtl_dir(cfg, tick_divider, root)
-    with build_lock(out):
-        return emit_core(cfg, tick_divider, out)
-
-
-@dataclasses.dataclass
-class _Transport:
-    plant: object
-    close: object
-
-
-def make_plant(plant_cfg: PlantConfig, transport: str, *, timeout_s: float = 3.0):
-    """The plant in process (``"inproc"``) or in a server process (``"socket"``).
-
-    Returns ``(plant, close)``; call ``close()`` when done.
-    """
-    if transport == "inproc":
-        return Plant(plant_cfg), (lambda: None)
-    if transport == "socket":
-        from sim.bridge import spawn_plant_server
-        ctx = spawn_plant_server(plant_cfg, timeout_s=timeout_s)
-        plant = ctx.__enter__()
-        return plant, (lambda: ctx.__exit__(None, None, None))
-    raise ValueError(f"transport = {transport!r} must be 'inproc' or 'socket'")
-
-
-class _TracedCore:
-    """Forwards to a VerilatorCore and dumps FST over ticks [first, last)."""
-
-    def __init__(self, core, path, first, last):
-        self.core, self.path, self.first, self.last, self.k = core, path, first, last, 0
-
-    def request_start(self, targets):
-        self.core.request_start(targets)
-
-    def idle_async(self):
-        self.core.idle_async()
-
-    def tick(self, sensors):
-        if self.path is not None and self.k == self.first:
-            self.core.trace(self.path)
-        out = self.core.tick(sensors)
-        self.k += 1
-        if self.path is not None and self.k == self.last:
-            self.core.trace(None)
-        return out
-
-
-def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_path=None,
-                fst_ticks=(0, 0), overlap=False, progress=None, tick_divider=None, pgo=False,
-                log=print):
-    """The RTL through the native Verilator harness in the loop; returns the loop results.
-
-    With ``fst_path`` the traced build runs and dumps ticks ``[fst_ticks[0], fst_ticks[1])``;
-    ``pgo`` selects the profile-optimised untraced build.
-    """
-    from sim.harness import VerilatorCore, build_harness
-    verilog, manifest = prepare_rtl(cfg, tick_divider, build_root)
-    lib = build_harness(verilog, manifest, build_root, trace=fst_path is not None,
-                        pgo=pgo and fst_path is None, log=log)
-    design = derive(cfg)
-    with VerilatorCore(lib, manifest) as core:
-        ctl = _TracedCore(core, fst_path, *fst_ticks)
-        res = run_loop(ctl, plant, maneuvers, n_ticks, OutputScale.of_int(design),
-                       shadow=IntModel(cfg, design) if check else None, progress=progress,
-                       overlap=overlap, raise_mismatch=False)
-        res["cycles"] = core.cycles
-        res["tick_divider"] = core.tick_divider
-    return res
-
-
-def run_float(cfg, plant, maneuvers, n_ticks, *, progress=None):
-    """The float ADRC in the same loop (plain Python, no simulator)."""
-    return run_loop(FloatModel(cfg), plant, maneuvers, n_ticks, OutputScale(), progress=progress)
-
-
-def run_cocotb_loop(sim, cfg, plant_cfg, transport, maneuvers, n_ticks, build_dir, *,
-                    tick_divider, check=True, plant_timeout_s=3.0, kill_plant_at_tick=None):
-    """The RTL under cocotb (Icarus or Verilator, HDL clock) in the loop.
-
-    Returns the cocotb module's results (facts as JSON, the record in ``record.npz`` in
-    ``build_dir``).
-    """
-    from sim.hdlsim import run_cocotb
-    from sim.wrapper import write_clock_wrapper
-    build_dir = pathlib.Path(build_dir)
-    verilog, manifest = prepare_rtl(cfg, tick_divider, build_dir.parent)
-    top = build_dir / "adrc_core_tb.v"
-    build_dir.mkdir(parents=True, exist_ok=True)
-    # Rewrite the wrapper only when it changes: a fresh timestamp would force a rebuild.
-    tmp = build_dir / "adrc_core_tb.v.new"
-    write_clock_wrapper(manifest["ports"], "adrc_core", tmp)
-    if top.exists() and top.read_text() == tmp.read_text():
-        tmp.unlink()
-    else:
-        tmp.replace(top)
-    args = {"cfg": cfg.to_dict(), "plant": dataclasses.asdict(plant_cfg), "transport": transport,
-            "maneuvers": [[m.start_tick, list(m.targets_counts)] for m in maneuvers],
-            "ticks": n_ticks, "check": check, "plant_timeout_s": plant_timeout_s,
-            "kill_plant_at_tick": kill_plant_at_tick}
-    # The HDL clock (an `always #10`) needs Verilator's timing support, which needs C++20.
-    build_args = ("--timing", "-CFLAGS", "-std=c++20") if sim == "verilator" else ()
-    # When the cocotb test fails (e.g. the plant died) the module has written why to
-    # results.json first; hand that back to the caller.
-    return run_cocotb(sim, [verilog, top], "adrc_core_tb", "cosim_tb", build_dir, args,
-                      build_args=build_args, return_on_failure=True)
-
+__all__ = ["score", "write_trace_csv", "plot_fig9", "main"]
 
 # --- scoring -------------------------------------------------------------------------------
 
@@ -259,7 +132,7 @@ def plot_fig9(res, cfg, out_dir, float_res=None):
     T = cfg.period_s
     counts_per_mm = cfg.sensor_gain_counts_per_um * 1000.0
     t_ms = np.arange(res["ticks"]) * T * 1e3
-    from sim.plant import CENTRE_COUNTS
+
     panels = {
         "position": ("slider position (mm)",
                      lambda r, i: (r["true"][:, i] - CENTRE_COUNTS) / counts_per_mm,
@@ -433,7 +306,7 @@ def main(argv=None):
     sim_s = n_ticks * T
     summary = {
         "simulator": args.sim,
-        "harness": "native Verilator C++ harness (sim/harness.py)" if args.sim == "verilator"
+        "harness": "native Verilator C++ harness (sim/rtl/harness.py)" if args.sim == "verilator"
         else "cocotb, HDL clock",
         "transport": args.transport,
         "preset": cfg.name,

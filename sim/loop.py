@@ -96,7 +96,7 @@ class LockstepLoop:
 
     Parameters
     ----------
-    plant : sim.plant.Plant or sim.bridge.RemotePlant
+    plant : sim.plant.Plant or sim.plant.bridge.RemotePlant
     maneuvers : list of Maneuver
     n_ticks : int
         Control ticks to run.

@@ -15,7 +15,7 @@ from amaranth.back import verilog
 from amaranth.lib import memory, wiring
 from amaranth.lib.wiring import In, Out
 
-from gen.area_flow import EP4CE22, ToolError, estimate_intel, ice40_fmax, write_area_report
+from boards.area_flow import EP4CE22, ToolError, estimate_intel, ice40_fmax, write_area_report
 
 ROM_DEPTH = 1024
 SAMPLE_BITS = 18

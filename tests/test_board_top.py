@@ -24,15 +24,16 @@ from amaranth.back import verilog
 from amaranth.sim import Simulator
 
 from boards.de0_nano import EXT_ADC_PINS, HBRIDGE_PINS, UART_PINS
-from boards.top import BoardTop, pwm_code
+from gen.board import pwm_code
+from hdl.board import BoardTop
 from gen.config import preset
-from gen.formats import derive
+from gen.design import derive
 from hdl.io import link_format as fmt
 from hdl.io.dispatch import Dispatcher
 from hdl.io.link import COUNTERS, FrameParser, ResponseFramer
 from hdl.io.logger import log_layout
-from sim.hdlsim import REPO, config_key, run_cocotb
-from sim.host import protocol
+from sim.rtl.hdlsim import REPO, config_key, run_cocotb
+from boards.host import protocol
 
 CFG = preset("experiment", channels=1)
 

@@ -10,8 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from sim import bridge
-from sim.bridge import PlantBridgeError, PlantServer, RemotePlant, spawn_plant_server
+from sim.plant import bridge
+from sim.plant.bridge import PlantBridgeError, PlantServer, RemotePlant, spawn_plant_server
 from sim.plant import Plant, PlantConfig
 
 

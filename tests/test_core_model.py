@@ -12,7 +12,7 @@ from amaranth.sim import Simulator
 
 from gen.config import AdrcConfig, ConfigError, preset
 from gen.fixed import Q, rescale, saturate, requant
-from gen.formats import derive
+from gen.design import derive
 from gen.gains import observer_poles, observer_system, printed_form_wo_t_limit
 from gen.model import IntModel, FloatModel
 from gen import tables
@@ -22,7 +22,7 @@ from hdl import fixedpoint as hfx
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 sys.path.insert(0, str(pathlib.Path(__file__).parent / "tb"))
 from amaranth_harness import run_core_amaranth   # noqa: E402
-from stimulus import make_stimulus               # noqa: E402
+from gen.stimulus import make_stimulus
 
 
 # --- bad configurations are rejected with the parameter named -------------------------------

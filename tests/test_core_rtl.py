@@ -14,9 +14,9 @@ import pytest
 
 from gen.config import preset
 from hdl.core import AdrcCore
-from sim.hdlsim import REPO, config_key, dir_lock, emit_core, run_cocotb, setup_toolchain, WAIVERS
+from sim.rtl.hdlsim import REPO, config_key, dir_lock, emit_core, run_cocotb, setup_toolchain, WAIVERS
 
-from sim.wrapper import write_clock_wrapper
+from sim.rtl.wrapper import write_clock_wrapper
 
 REPORT_DIR = REPO / "build" / "reports" / "equality"
 

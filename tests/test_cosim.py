@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 
 from gen.config import preset
-from gen.formats import derive
+from gen.design import derive
 from hdl.core import AdrcCore
 from gen.model import FloatModel, IntModel
-from sim.bridge import PlantBridgeError, spawn_plant_server
+from sim.plant.bridge import PlantBridgeError, spawn_plant_server
 from sim.cosim import rtl_dir, run_cocotb_loop, run_float, run_harness
-from sim.hdlsim import REPO
+from sim.rtl.hdlsim import REPO
 from sim.loop import Maneuver, OutputScale, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 
@@ -76,7 +76,7 @@ def test_harness_closed_loop_true_tick(overlap, reference):
 
 def test_harness_runs_exactly_one_divider_per_tick():
     from sim.cosim import prepare_rtl
-    from sim.harness import VerilatorCore, build_harness
+    from sim.rtl.harness import VerilatorCore, build_harness
     verilog, manifest = prepare_rtl(CFG, None, BUILD)
     lib = build_harness(verilog, manifest, BUILD, log=lambda *a: None)
     with VerilatorCore(lib, manifest) as core:

@@ -1,4 +1,4 @@
-"""Tests of the Table IV / Table V experiment pipeline (sim.experiments, sim.exp_runner).
+"""Tests of the Table IV / Table V experiment pipeline (sim.experiments, sim.experiments.runner).
 
 Reduced versions of both experiments: the statistics pipeline on synthetic responses whose
 settling times and steady-state errors are fixed by construction, then tiny real closed-loop
@@ -14,12 +14,14 @@ import numpy as np
 import pytest
 
 from gen.config import preset
-from gen.formats import derive
+from gen.design import derive
 from gen.model import IntModel
-from sim import exp_runner
-from sim.experiments import (analyse, draw_targets, main, mean_settling_ratio, score_records,
-                             table4_specs, table5_specs, table_summary, tf_of_maneuvers)
-from sim.exp_runner import ExperimentSpec, chunk_specs, run_experiment
+from sim.experiments import runner as exp_runner
+from sim.experiments.analysis import (analyse, mean_settling_ratio, score_records,
+                                      table_summary, tf_of_maneuvers)
+from sim.experiments.cli import main
+from sim.experiments.specs import draw_targets, table4_specs, table5_specs
+from sim.experiments.runner import ExperimentSpec, chunk_specs, run_experiment
 from sim.plant import CENTRE_COUNTS, PlantConfig
 
 GAIN = 5.46          # counts per um (the presets' sensor gain)
@@ -47,7 +49,7 @@ def _never_steady(target, length):
 
 
 def _synthetic_chunks(rng, n_maneuvers, channels, seg, chunk_size, lead=50, unsettled=()):
-    """Chunk records (the format of sim.exp_runner) plus the answers put into them."""
+    """Chunk records (the format of sim.experiments.runner) plus the answers put into them."""
     answers = []
     records = []
     for c, first in enumerate(range(0, n_maneuvers, chunk_size)):

@@ -12,7 +12,7 @@ from amaranth.sim import Simulator
 from hdl.io import link_format as fmt
 from hdl.io.link import COUNTERS, FrameParser, ResponseFramer
 from hdl.io.uart import UARTRx
-from sim.host import protocol
+from boards.host import protocol
 
 TIMEOUT = 200  # cycles; bytes arrive every BYTE_GAP cycles, far inside it
 BYTE_GAP = 3

@@ -10,7 +10,7 @@ from amaranth.sim import Simulator
 
 from gen.config import preset
 from gen.fixed import Q
-from gen.formats import derive
+from gen.design import derive
 from hdl.io.link_format import Fault
 from hdl.io.logger import M9K_BITS, Logger, LogLayout, log_layout, m9k_blocks
 from hdl.io.watchdog import Watchdog

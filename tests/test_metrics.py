@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from sim.metrics import (
+from sim.experiments.metrics import (
     evaluate_maneuvers,
     moving_variance,
     settling_index,

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim.plant import (
+from sim.plant.plant import (
     CENTRE_COUNTS, COUNTS_MAX, MODELS_DIR, STROKE_HALF_M, Plant, PlantConfig,
     convergence_study, workspace_report,
 )

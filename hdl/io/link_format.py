@@ -1,5 +1,5 @@
 """The host link's frame format: one definition for the gateware (:mod:`hdl.io.link`) and the
-host (:mod:`sim.host.protocol`).
+host (:mod:`boards.host.protocol`).
 
 Frame (all multi-byte fields big-endian)::
 

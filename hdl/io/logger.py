@@ -155,11 +155,11 @@ class LogLayout:
 
 
 def log_layout(design, *, variables=("y", "z2", "z3", "u"), bits=18, channel=0, depth=2047):
-    """The :class:`LogLayout` for a core design (:func:`gen.formats.derive`).
+    """The :class:`LogLayout` for a core design (:func:`gen.design.derive`).
 
     Parameters
     ----------
-    design : gen.formats.Design
+    design : gen.design.Design
     variables : sequence of str
         Names from :data:`LOG_VARIABLES`, distinct; default the paper's y, z2, z3, u.
     bits : int

@@ -1,6 +1,6 @@
 """cocotb test: the whole board design in closed loop with the MuJoCo plant, through its pins.
 
-Around the emitted :class:`boards.top.BoardTop` the Verilog wrapper (``tests/test_board_top.py``
+Around the emitted :class:`hdl.board.BoardTop` the Verilog wrapper (``tests/test_board_top.py``
 writes it) has a free-running clock (on Icarus; on Verilator cocotb's Clock drives it), a 16-bit SPI ADC model whose DOUT shifts ``adc_value`` out
 (MSB first, a new bit after every SCLK falling edge that follows a rising one) and, per channel,
 free-running counters of the clock cycles with gate ``a`` and gate ``b`` on.
@@ -12,7 +12,7 @@ This module supplies the rest of the rig:
   held on the single-actuator :class:`sim.plant.Plant` for one tick, and its new sensor reading
   becomes ``adc_value`` for this conversion (dead-band intervals count as 0 V);
 * a UART model (8N1, bit timing from the board's divider) on ``uart_rx`` / ``uart_tx``;
-* the host: :mod:`sim.host.tool` (``Board``, ``run_experiment``) runs in a bridge thread over a
+* the host: :mod:`boards.host.tool` (``Board``, ``run_experiment``) runs in a bridge thread over a
   link that drives the UART model, exactly as it would drive a serial port.
 
 Everything measured is written to ``results.json``; the pytest side makes the checks.
@@ -28,11 +28,11 @@ from cocotb.task import bridge, resume
 from cocotb.triggers import FallingEdge, RisingEdge, SimTimeoutError, Timer, with_timeout
 
 from gen.config import AdrcConfig
-from gen.formats import derive
+from gen.design import derive
 from hdl.io.logger import log_layout
-from sim.hdlsim import tb_args
-from sim.host import protocol
-from sim.host.tool import Board, Link, run_experiment
+from sim.rtl.hdlsim import tb_args
+from boards.host import protocol
+from boards.host.tool import Board, Link, run_experiment
 from sim.plant import Plant, PlantConfig
 
 CLOCK_NS = 20

@@ -10,8 +10,8 @@ from cocotb.triggers import RisingEdge, FallingEdge, ReadOnly, ClockCycles
 
 from gen.config import AdrcConfig
 from gen.model import IntModel, FloatModel
-from sim.hdlsim import tb_args
-from stimulus import make_stimulus
+from sim.rtl.hdlsim import tb_args
+from gen.stimulus import make_stimulus
 
 KEYS = ("u", "ref", "z1", "z2", "z3")
 

@@ -17,7 +17,7 @@ logged after each new target, as the paper's DE0-Nano experiment; 200 trials wit
 moving mass (24.55 g), then the same trials (same targets, same noise) with 52.45 g, without
 retuning. ``--impulse`` adds impulse noise to the sensor (see ``IMPULSE``).
 
-Both score with :mod:`sim.metrics` exactly as the paper (settling time in a +-30 um band around
+Both score with :mod:`sim.experiments.metrics` exactly as the paper (settling time in a +-30 um band around
 the steady-state value found by the moving variance of 200 samples under 200 counts^2,
 ``entry_rule="first"``; absolute steady-state error), on the measured sensor signal (what the
 paper scores) and on the true slider position (the sensor lags the slider by 300 us). The float
@@ -32,7 +32,7 @@ added to u0). Results of every run go to ``<out>/results/<table>_<variant>[_n<N>
 exist (the main tables from the largest baseline run).
 
 Runs are split into chunks of ``--chunk-size`` maneuvers, one process per core, resumable: see
-:mod:`sim.exp_runner` (and why a parallel run equals a serial one).
+:mod:`sim.experiments.runner` (and why a parallel run equals a serial one).
 """
 
 from __future__ import annotations
@@ -46,227 +46,17 @@ import subprocess
 import sys
 import time
 
-import numpy as np
+from sim.experiments.analysis import analyse, mean_settling_ratio
+from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
+from sim.experiments.report import write_report
+from sim.experiments.runner import run_experiment
+from sim.experiments.specs import IMPULSE, VARIANTS, table4_specs, table5_specs
+from sim.rtl.hdlsim import REPO
 
-from gen.config import preset
-from gen.formats import derive
-from sim import metrics
-from sim.exp_runner import ExperimentSpec, run_experiment
-from sim.hdlsim import REPO
-from sim.plant import CENTRE_COUNTS, PlantConfig
-
-__all__ = ["VARIANTS", "IMPULSE", "PAPER_TABLE4", "PAPER_TABLE5", "draw_targets",
-           "table4_specs", "table5_specs", "score_records", "table_summary", "tf_of_maneuvers",
-           "mean_settling_ratio", "analyse",
-           "main"]
-
-#: Controller variants: changes to the paper preset (``baseline`` is the preset itself).
-VARIANTS = {
-    "baseline": {},
-    "printed": {"observer_form": "printed"},
-    "feedforward": {"feedforward": True},
-}
-
-#: Impulse noise of ``table5 --impulse``. The paper shows impulses in Fig. 10(a)/11(a) but gives
-#: no rate or size; these are our choice (one sample in 500 per channel, +-150 counts ~ 27 um).
-IMPULSE = {"impulse_noise_prob": 0.002, "impulse_noise_counts": 150.0}
-
-#: The paper's Table IV (co-simulation), for the side-by-side tables.
-PAPER_TABLE4 = {
-    "settling_ms": {"mean": 24.72, "max": 33.70, "min": 16.22, "std": 4.69},
-    "ess_um": [{"mean": 2.7876, "max": 39.5874, "min": 0.0091, "std": 4.5693},
-               {"mean": 3.1355, "max": 64.8370, "min": 0.0430, "std": 6.6044},
-               {"mean": 2.8405, "max": 66.3772, "min": 0.0013, "std": 5.7871}],
-}
-#: The paper's Table V (hardware, one actuator).
-PAPER_TABLE5 = {
-    "nominal": {"settling_ms": {"mean": 16.8950, "max": 27.1680, "min": 11.3760, "std": 3.4936},
-                "ess_um": {"mean": 3.0574, "max": 14.0397, "min": 0.0187, "std": 2.8496}},
-    "perturbed": {"settling_ms": {"mean": 18.1493, "max": 42.8640, "min": 11.7120,
-                                  "std": 4.7572},
-                  "ess_um": {"mean": 5.2391, "max": 20.8269, "min": 0.0109, "std": 4.2609}},
-}
-#: Moving masses of the Table V rig (paper section VI).
-NOMINAL_MASS_KG = 24.55e-3
-PERTURBED_MASS_KG = 52.45e-3
-#: Ticks logged after each new target on the rig (paper: 2047 ticks, 98.26 ms).
-TABLE5_LOG_TICKS = 2047
+__all__ = ["main", "DEFAULT_OUT", "RTL_BUILD_ROOT", "provenance"]
 
 DEFAULT_OUT = REPO / "build" / "experiments"
 RTL_BUILD_ROOT = DEFAULT_OUT / "rtl"
-
-
-# --- experiment definitions --------------------------------------------------------------------
-
-
-def draw_targets(n, channels, seed, target_half_mm, gain_counts_per_um):
-    """``n`` targets per channel, uniform integers within +-``target_half_mm`` of the centre.
-
-    Always draws at least 200 rows and keeps the first ``n``: a quick ``--n 20`` run is then
-    the prefix of the full run (and reuses its chunks).
-    """
-    half = int(round(target_half_mm * 1000.0 * gain_counts_per_um))
-    rng = np.random.default_rng(seed)
-    rows = rng.integers(CENTRE_COUNTS - half, CENTRE_COUNTS + half, size=(max(n, 200), channels),
-                        endpoint=True)
-    return tuple(tuple(int(x) for x in r) for r in rows[:n])
-
-
-def table4_specs(n=200, *, variant="baseline", seed=4, segment_ms=70.0, target_half_mm=5.5,
-                 chunk_size=10, controllers=("rtl", "float"), check=False):
-    """The Table IV runs: one :class:`ExperimentSpec` per controller."""
-    cfg = preset("simulation", **VARIANTS[variant])
-    plant = PlantConfig(model="manipulator", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
-                        sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
-                        noise_counts=8.0)
-    targets = draw_targets(n, 3, seed, target_half_mm, cfg.sensor_gain_counts_per_um)
-    seg = int(round(segment_ms * 1e-3 / cfg.period_s))
-    return {c: ExperimentSpec(name=f"table4_{variant}_{c}", cfg=cfg, plant=plant,
-                              targets_counts=targets, segment_ticks=seg, chunk_size=chunk_size,
-                              seed=seed, controller=c, check=check and c == "rtl")
-            for c in controllers}
-
-
-def table5_specs(n=200, *, variant="baseline", seed=5, impulse=False, target_half_mm=5.5,
-                 chunk_size=10, controllers=("rtl", "float"), check=False):
-    """The Table V runs: ``{(plant, controller): spec}`` for the nominal and perturbed rig."""
-    cfg = preset("experiment", channels=1, **VARIANTS[variant])
-    targets = draw_targets(n, 1, seed, target_half_mm, cfg.sensor_gain_counts_per_um)
-    out = {}
-    for which, mass in (("nominal", NOMINAL_MASS_KG), ("perturbed", PERTURBED_MASS_KG)):
-        plant = PlantConfig(model="single", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
-                            sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
-                            noise_counts=8.0, moving_mass_kg=mass,
-                            **(IMPULSE if impulse else {}))
-        tag = f"{variant}{'_impulse' if impulse else ''}"
-        for c in controllers:
-            # The same seed for both plants: the same targets and the same noise sequence, so
-            # the two masses are compared on identical trials.
-            out[(which, c)] = ExperimentSpec(
-                name=f"table5_{tag}_{which}_{c}", cfg=cfg, plant=plant, targets_counts=targets,
-                segment_ticks=TABLE5_LOG_TICKS, chunk_size=chunk_size, seed=seed, controller=c,
-                check=check and c == "rtl")
-    return out
-
-
-# --- scoring -----------------------------------------------------------------------------------
-
-
-def score_records(records, cfg, which="meas", entry_rule="first"):
-    """Section-VI metrics of every maneuver of a chunked run, in global maneuver order.
-
-    ``records`` are chunk records (``meas``/``true``, ``start_ticks``, ``targets_counts`` and
-    ``info["first"]``, the chunk's first maneuver index). Returns the list of
-    :func:`sim.metrics.evaluate_maneuvers` dicts with ``index`` made global and ``chunk`` added.
-    """
-    out = []
-    for rec in sorted(records, key=lambda r: r["info"]["first"]):
-        ms = metrics.evaluate_maneuvers(
-            rec[which], [int(s) for s in rec["start_ticks"]], rec["targets_counts"],
-            tick_us=cfg.period_s * 1e6,
-            sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um, entry_rule=entry_rule)
-        for m in ms:
-            m["index"] += rec["info"]["first"]
-            m["chunk"] = rec["info"]["index"]
-        out += ms
-    return out
-
-
-def table_summary(maneuvers):
-    """The Table IV/V statistics of scored maneuvers (keys of ``table4.json``)."""
-    s = metrics.summarize(maneuvers)
-    return {"n": s["n_maneuvers"], "n_settled": s["n_settled"],
-            "settled_fraction": s["settled_fraction"], "settling_ms": s["settling_ms"],
-            "ess_um": s["ess_um"]}
-
-
-def mean_settling_ratio(nominal, perturbed):
-    """Mean settling time of the perturbed plant over the nominal's (the robustness claim);
-    ``None`` if either has no settled trial."""
-    nm, pm = nominal["settling_ms"]["mean"], perturbed["settling_ms"]["mean"]
-    return None if nm is None or pm is None else pm / nm
-
-
-def tf_of_maneuvers(cfg, targets, initial_counts):
-    """tf (ms) the core's tf table gives each maneuver: by the largest displacement from the
-    previous target (the reference ends exactly there), as :class:`gen.model.IntModel` picks it."""
-    design = derive(cfg)
-    shift = cfg.sensor_bits - int(np.log2(cfg.tf_segments))
-    prev = list(initial_counts)
-    out = []
-    for t in targets:
-        dmax = max(abs(int(a) - int(round(b))) for a, b in zip(t, prev))
-        seg = min(dmax >> shift, cfg.tf_segments - 1)
-        out.append(design.tf_segments[seg]["tf_s"] * 1e3)
-        prev = list(t)
-    return out
-
-
-def _rtl_vs_float(rtl_recs, flt_recs, rtl_m, flt_m, gain):
-    d_true = max(float(np.abs(a["true"] - b["true"]).max()) for a, b in zip(rtl_recs, flt_recs))
-    d_u = max(float(np.abs(a["u"].astype(float) - b["u"].astype(float)).max())
-              for a, b in zip(rtl_recs, flt_recs))
-    both = [(a["settling_ms"], b["settling_ms"]) for a, b in zip(rtl_m, flt_m)
-            if a["settled"] and b["settled"]]
-    diff = np.array([a - b for a, b in both]) if both else np.zeros(0)
-    return {
-        "max_true_position_diff_um": d_true / gain,
-        "max_voltage_diff_volts": d_u,
-        "n_both_settled": len(both),
-        "n_settled_status_differs": sum(a["settled"] != b["settled"]
-                                        for a, b in zip(rtl_m, flt_m)),
-        "settling_diff_ms": None if not len(diff) else {
-            "mean": float(diff.mean()), "mean_abs": float(np.abs(diff).mean()),
-            "max_abs": float(np.abs(diff).max())},
-    }
-
-
-def _compact(m, tf_ms=None):
-    out = {"index": m["index"], "chunk": m["chunk"], "start_tick": m["start_tick"],
-           "targets_counts": [int(x) for x in m["targets_counts"]], "settled": m["settled"],
-           "settling_ms": m["settling_ms"], "channel_settling_ms": m["channel_settling_ms"],
-           "ess_um": m["ess_um"], "steady_entry_tick": m["steady_entry_tick"]}
-    if tf_ms is not None:
-        out["tf_ms"] = tf_ms
-    return out
-
-
-def analyse(spec, run, float_run=None):
-    """Everything the JSON and the report need from one run (and its float twin)."""
-    cfg = spec.cfg
-    recs = run["chunks"]
-    meas = score_records(recs, cfg, "meas")
-    true = score_records(recs, cfg, "true")
-    last = score_records(recs, cfg, "meas", entry_rule="last")
-    initial = [float(CENTRE_COUNTS)] * cfg.channels
-    tf_ms = tf_of_maneuvers(cfg, spec.targets_counts, initial)
-    infos = [r["info"] for r in recs]
-    out = {
-        **table_summary(meas),
-        "true_position": table_summary(true),
-        "entry_rule_last": table_summary(last),
-        "tf_ms": {"mean": float(np.mean(tf_ms)), "values_ms": sorted(set(tf_ms))},
-        "controller": spec.controller,
-        # Chunks run with --check (the key ignores the check, so a resumed run may mix).
-        "intmodel_checked_chunks": [i["index"] for i in infos if i["mismatches"] is not None],
-        "rtl_vs_intmodel_mismatches": sum(i["mismatches"] for i in infos
-                                          if i["mismatches"] is not None),
-        "loop_violation_um": max(i["loop_violation_m"] for i in infos) * 1e6,
-        "loop_wall_s_sum": sum(i["wall_s"] for i in infos),
-        "ticks": sum(i["ticks"] for i in infos),
-        "trace_sha256": [i["trace_sha256"] for i in infos],
-        "maneuvers": [_compact(m, tf) for m, tf in zip(meas, tf_ms)],
-        "true_maneuvers": [_compact(m) for m in true],
-    }
-    if float_run is not None:
-        fm = score_records(float_run["chunks"], cfg, "meas")
-        ft = score_records(float_run["chunks"], cfg, "true")
-        out["float"] = {**table_summary(fm), "true_position": table_summary(ft),
-                        "loop_wall_s_sum": sum(r["info"]["wall_s"] for r in float_run["chunks"]),
-                        "maneuvers": [_compact(m) for m in fm]}
-        out["rtl_vs_float"] = _rtl_vs_float(recs, float_run["chunks"], meas, fm,
-                                            cfg.sensor_gain_counts_per_um)
-    return out
 
 
 # --- provenance ---------------------------------------------------------------------------------
@@ -279,9 +69,7 @@ def provenance(argv):
                                   check=True).stdout.strip()
         except (OSError, subprocess.CalledProcessError):
             return None
-    paths = ["gen", "hdl", "sim/plant.py", "sim/loop.py", "sim/harness.py", "sim/metrics.py",
-             "sim/models", "sim/experiments.py", "sim/exp_runner.py", "sim/exp_report.py",
-             "sim/cosim.py", "sim/hdlsim.py"]
+    paths = ["gen", "hdl", "sim"]
     exported = os.environ.get("ADRC_SOURCE_COMMIT")
     if exported and not (REPO / ".git").exists():
         # Run from `git archive <commit>` (a clean tree, no .git): other engineers' edits in
@@ -313,7 +101,7 @@ def _run_specs(specs, out, jobs, log):
     runs = {}
     for key, spec in specs.items():
         # The RTL build cache stays under the repository's build/ whatever --out is: the
-        # Verilator waivers (sim/verilator.vlt) match only files under build/.
+        # Verilator waivers (sim/rtl/verilator.vlt) match only files under build/.
         runs[key] = run_experiment(spec, out / "chunks" / spec.name, jobs=jobs,
                                    build_root=RTL_BUILD_ROOT, log=log)
         log(f"[{spec.name}] ran {len(runs[key]['ran'])} chunks, reused "
@@ -457,7 +245,6 @@ def main(argv=None):
         args.seed = 5 if args.seed is None else args.seed
         cmd_table5(args, argv)
     if args.command == "report" or not args.no_report:
-        from sim.exp_report import write_report
         path = write_report(pathlib.Path(args.out), argv=argv)
         print(f"wrote {path}")
     return 0

@@ -1,7 +1,7 @@
 """``make area``: open-tool area estimate of the core (and Fmax on an iCE40).
 
-Emits the core for a preset, runs :func:`gen.area_flow.estimate_intel` (EP4CE22 counts from
-Yosys's max10/cycloneive runs) and :func:`gen.area_flow.ice40_fmax` (place and route on an
+Emits the core for a preset, runs :func:`boards.area_flow.estimate_intel` (EP4CE22 counts from
+Yosys's max10/cycloneive runs) and :func:`boards.area_flow.ice40_fmax` (place and route on an
 iCE40 HX8K), and writes ``build/reports/area.md`` and ``area.json``.
 
 No iCE40 package has pads for the core's ~400 port bits, so place and route uses
@@ -15,9 +15,10 @@ import argparse
 import pathlib
 import time
 
-from .config import preset, PRESETS
-from .emit import emit
-from .area_flow import estimate_intel, ice40_fmax, write_area_report
+from boards.area_flow import estimate_intel, ice40_fmax, write_area_report
+from gen.config import PRESETS, preset
+from hdl.core import AdrcCore
+from hdl.emit import emit
 
 from amaranth.hdl import Module, Signal, Cat, Shape
 from amaranth.lib import wiring
@@ -34,7 +35,6 @@ class PadWrapper(wiring.Component):
     sout: Out(1)
 
     def __init__(self, cfg):
-        from hdl.core import AdrcCore
         self._core = AdrcCore(cfg)
         super().__init__()
 

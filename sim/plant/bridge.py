@@ -25,7 +25,7 @@ bad configuration, a malformed message. The client raises :class:`PlantBridgeErr
 reply, a closed connection, or no reply within ``timeout_s``, so a dead or hung server fails the
 caller within seconds instead of hanging it.
 
-Start a server with ``python -m sim.bridge --serve --port 0``: it prints ``PORT <n>`` on stdout
+Start a server with ``python -m sim.plant.bridge --serve --port 0``: it prints ``PORT <n>`` on stdout
 once it listens, serves one client, and exits when that client closes, disconnects or stays
 silent longer than ``--idle-timeout``. :func:`spawn_plant_server` does all this from Python.
 """
@@ -47,7 +47,7 @@ import time
 
 import numpy as np
 
-from sim.plant import Plant, PlantConfig
+from sim.plant.plant import Plant, PlantConfig
 
 __all__ = [
     "PROTOCOL_VERSION",
@@ -67,7 +67,7 @@ HELLO, HELLO_OK, RESET, STEP, SAMPLE, CLOSE, CLOSE_OK, ERROR = 1, 2, 3, 4, 5, 6,
 _NAMES = {HELLO: "HELLO", HELLO_OK: "HELLO_OK", RESET: "RESET", STEP: "STEP", SAMPLE: "SAMPLE",
           CLOSE: "CLOSE", CLOSE_OK: "CLOSE_OK", ERROR: "ERROR"}
 
-_PROJECT_ROOT = pathlib.Path(__file__).resolve().parent.parent
+_PROJECT_ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
 class PlantBridgeError(RuntimeError):
@@ -327,7 +327,7 @@ class RemotePlant:
 @contextlib.contextmanager
 def spawn_plant_server(config: PlantConfig | None = None, *, timeout_s: float = 3.0,
                        startup_timeout_s: float = 20.0, idle_timeout_s: float = 60.0):
-    """Start ``python -m sim.bridge --serve`` in a subprocess and yield a connected RemotePlant.
+    """Start ``python -m sim.plant.bridge --serve`` in a subprocess and yield a connected RemotePlant.
 
     The server process is ``remote.server_process``; on exit the client closes and the process is
     waited for (killed if it does not finish within a few seconds).
@@ -336,7 +336,7 @@ def spawn_plant_server(config: PlantConfig | None = None, *, timeout_s: float = 
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(_PROJECT_ROOT),
                                                       env.get("PYTHONPATH")]))
     process = subprocess.Popen(
-        [sys.executable, "-m", "sim.bridge", "--serve", "--port", "0",
+        [sys.executable, "-m", "sim.plant.bridge", "--serve", "--port", "0",
          "--idle-timeout", str(idle_timeout_s)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=_PROJECT_ROOT)
     remote = None

@@ -1,6 +1,6 @@
 """Host tool: run the paper's single-actuator experiment on the board and save the log.
 
-``python -m sim.host.tool --port /dev/ttyUSB0 --target 38228`` sets the target (sensor counts),
+``python -m boards.host.tool --port /dev/ttyUSB0 --target 38228`` sets the target (sensor counts),
 starts the maneuver, waits for the logger's record (2,047 ticks), reads it over the link and
 writes ``log.csv`` and ``log.png`` (y and the reference, z2, z3, u against time) into ``--out``.
 ``--status`` only prints the status; ``--clear`` clears latched watchdog faults first.
@@ -20,11 +20,11 @@ import pathlib
 import time
 
 from gen.config import PRESETS, preset
-from gen.formats import derive
+from gen.design import derive
 from hdl.io.link_format import (MAX_RESPONSE_PAYLOAD, RESPONSE_FLAG, TARGET_CHANNELS, Command,
                                 Fault, Flag, Result)
 from hdl.io.logger import log_layout
-from sim.host import protocol
+from boards.host import protocol
 
 __all__ = ["Link", "SerialLink", "Board", "LinkError", "run_experiment", "write_csv",
            "plot_log", "main"]

@@ -15,7 +15,7 @@ variant) and the chunk records under ``<out>/chunks`` (for the response figures)
 - the variants (observer form, feed-forward), and why our numbers differ from the paper's.
 
 Every number in the report comes from those files; nothing is typed in except the paper's own
-tables (``PAPER_TABLE4``/``PAPER_TABLE5`` in :mod:`sim.experiments`).
+tables (``PAPER_TABLE4``/``PAPER_TABLE5`` in :mod:`sim.experiments.paper`).
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ import pathlib
 import numpy as np
 
 from gen.config import preset
-from gen.formats import derive
+from gen.design import derive
+from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5
 from sim.plant import CENTRE_COUNTS
 
 __all__ = ["write_report", "closest_to_mean", "load_results"]
@@ -259,7 +260,6 @@ def _largest(res, prefix):
 
 def write_report(out, argv=()):
     """Write ``<out>/report.md`` (and its figures) from the stored results; returns its path."""
-    from sim.experiments import PAPER_TABLE4, PAPER_TABLE5
     out = pathlib.Path(out)
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
@@ -510,7 +510,6 @@ def _section_why(res):
 def _why_data(res):
     """Measured facts behind the differences: tf per maneuver against settling time, the
     steady-state errors, and the Table V plant gain against the controller's b."""
-    from sim.experiments import PAPER_TABLE4
     md = []
     r4 = _largest(res, "table4_baseline")
     if r4 is not None and r4["n_settled"]:

@@ -1,6 +1,6 @@
 """Emit the core as Verilog plus a JSON manifest (``make rtl``).
 
-``python -m gen.emit --preset simulation --out build/rtl`` writes ``adrc_core.v`` (top module
+``python -m hdl.emit --preset simulation --out build/rtl`` writes ``adrc_core.v`` (top module
 ``adrc_core``, no source paths in it) and ``adrc_core.json``: the configuration, the gains as
 real numbers, every signal's fixed-point format, table sizes, the port list and the
 tick-to-output latency.
@@ -9,21 +9,20 @@ tick-to-output latency.
 import argparse
 import json
 import pathlib
-
 import re
 
 from amaranth.back import verilog
 from amaranth.hdl import Shape
 from amaranth.lib.wiring import Flow
 
-from .config import preset, PRESETS
+from gen.config import PRESETS, preset
+from hdl.core import GAIN_NAMES, AdrcCore
 
 __all__ = ["emit", "main"]
 
 
 def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False):
     """Write ``<name>.v`` and ``<name>.json`` under ``out_dir``; return (verilog, manifest) paths."""
-    from hdl.core import AdrcCore, GAIN_NAMES   # gen feeds hdl; only emission looks back
     core = AdrcCore(cfg, tick_divider=tick_divider, runtime_gains=runtime_gains)
     text = verilog.convert(core, name=name, emit_src=False)
     # Yosys's banner names the directory its own binary was built in; keep the file free of

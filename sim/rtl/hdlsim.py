@@ -15,12 +15,14 @@ import os
 import pathlib
 import shutil
 
+from hdl.emit import emit
+
 __all__ = ["SIMULATORS", "REPO", "setup_toolchain", "emit_core", "run_cocotb", "tb_args",
            "dir_lock"]
 
-REPO = pathlib.Path(__file__).resolve().parent.parent
+REPO = pathlib.Path(__file__).resolve().parents[2]
 SIMULATORS = ("icarus", "verilator")
-WAIVERS = REPO / "sim" / "verilator.vlt"
+WAIVERS = pathlib.Path(__file__).resolve().parent / "verilator.vlt"
 
 
 def setup_toolchain():
@@ -58,7 +60,6 @@ def config_key(cfg, tick_divider, extra=""):
 
 def emit_core(cfg, tick_divider, out_dir):
     """Emit ``adrc_core.v`` + manifest into out_dir (cached by content)."""
-    from gen.emit import emit
     out_dir = pathlib.Path(out_dir)
     v = out_dir / "adrc_core.v"
     j = out_dir / "adrc_core.json"

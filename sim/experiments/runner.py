@@ -34,8 +34,13 @@ import zipfile
 
 import numpy as np
 
-from sim.hdlsim import REPO
-from sim.plant import CENTRE_COUNTS, PlantConfig
+from gen.design import derive
+from gen.model import FloatModel, IntModel
+from sim.loop import Maneuver, OutputScale, run_loop
+from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+from sim.rtl.harness import VerilatorCore, build_harness
+from sim.rtl.hdlsim import REPO
+from sim.runs import prepare_rtl
 
 __all__ = ["ChunkSpec", "ExperimentSpec", "source_hash", "chunk_specs", "run_chunk",
            "load_chunk", "run_experiment", "CONTROLLERS"]
@@ -45,10 +50,11 @@ CONTROLLERS = ("rtl", "int", "float")
 
 # Everything a chunk's result depends on besides its parameters: the core's sources (the RTL,
 # the IntModel and the FloatModel come from them), the plant, its models and the loop. How the
-# Verilator harness is compiled (sim/harness.py, its flags) is left out on purpose: the harness
+# Verilator harness is compiled (sim/rtl/harness.py, its flags) is left out on purpose: the harness
 # is checked bit-exact against the IntModel (``--check`` here, tests/test_cosim.py), so its
 # build does not change a record, and a faster build must not throw finished chunks away.
-_SOURCE_GLOBS = ("hdl/*.py", "gen/*.py", "sim/plant.py", "sim/loop.py", "sim/models/*/*.xml")
+_SOURCE_GLOBS = ("hdl/*.py", "gen/*.py", "sim/plant/*.py", "sim/loop.py",
+                 "sim/plant/models/*/*.xml")
 #: Version of what :func:`run_chunk` records and how it sets a chunk up; part of every chunk's
 #: key. Bump it with any change of :func:`run_chunk` or :func:`chunk_specs` that changes a
 #: record (this file is not in the source hash, so that edits of the orchestration, progress
@@ -209,16 +215,12 @@ def _init_worker(counter):
 
 
 def _make_controller(spec, rtl):
-    from gen.formats import derive
-    from gen.model import FloatModel, IntModel
-    from sim.loop import OutputScale
     design = derive(spec.cfg)
     if spec.controller == "float":
         return FloatModel(spec.cfg, design), OutputScale(), None, None
     scale = OutputScale.of_int(design)
     if spec.controller == "int":
         return IntModel(spec.cfg, design), scale, None, None
-    from sim.harness import VerilatorCore
     lib, manifest = rtl
     core = VerilatorCore(lib, manifest)
     shadow = IntModel(spec.cfg, design) if spec.check else None
@@ -227,8 +229,6 @@ def _make_controller(spec, rtl):
 
 def run_chunk(spec: ExperimentSpec, chunk: ChunkSpec, out_dir, rtl=None) -> pathlib.Path:
     """Run one chunk and store its record (atomically); returns the file's path."""
-    from sim.loop import Maneuver, run_loop
-    from sim.plant import Plant
     plant = Plant(dataclasses.replace(spec.plant, seed=chunk.seed,
                                       initial_counts=chunk.initial_counts))
     maneuvers = [Maneuver(spec.lead_ticks + j * spec.segment_ticks, t)
@@ -288,8 +288,6 @@ def prepare_controller(spec: ExperimentSpec, build_root, log=print):
     """Emit and build the RTL harness once (in the parent) for ``"rtl"`` specs."""
     if spec.controller != "rtl":
         return None
-    from sim.cosim import prepare_rtl
-    from sim.harness import build_harness
     verilog, manifest = prepare_rtl(spec.cfg, None, build_root)
     lib = build_harness(verilog, manifest, build_root, log=log)
     return str(lib), manifest

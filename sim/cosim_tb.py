@@ -1,6 +1,6 @@
 """cocotb test: the emitted core in lockstep with the MuJoCo plant (sim.loop.LockstepLoop).
 
-The DUT is ``adrc_core_tb`` (HDL clock, sim/wrapper.py). Per control tick: the sensors of plant
+The DUT is ``adrc_core_tb`` (HDL clock, sim/rtl/wrapper.py). Per control tick: the sensors of plant
 time k*T are on the inputs before the tick edge (set at a falling edge after the previous valid),
 a start pulse (if a maneuver begins at tick k) lasts one cycle, the outputs are read when
 ``valid`` rises, and the plant steps over [kT, (k+1)T) with them while the simulator waits
@@ -20,11 +20,12 @@ from cocotb.triggers import ClockCycles, FallingEdge, ReadOnly, RisingEdge
 from cocotb.utils import get_sim_time
 
 from gen.config import AdrcConfig
-from gen.formats import derive
+from gen.design import derive
 from gen.model import IntModel
-from sim.hdlsim import tb_args
+from sim.rtl.hdlsim import tb_args
 from sim.loop import KEYS, LockstepLoop, Maneuver, OutputScale
-from sim.plant import PlantConfig
+from sim.plant import Plant, PlantConfig
+from sim.plant.bridge import spawn_plant_server
 
 
 def _read(dut, n):
@@ -35,9 +36,7 @@ def _read(dut, n):
 
 def _open_plant(a, plant_cfg):
     if a["transport"] == "inproc":
-        from sim.plant import Plant
         return Plant(plant_cfg), (lambda: None)
-    from sim.bridge import spawn_plant_server
     ctx = spawn_plant_server(plant_cfg, timeout_s=a["plant_timeout_s"])
     return ctx.__enter__(), (lambda: ctx.__exit__(None, None, None))
 

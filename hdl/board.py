@@ -1,0 +1,352 @@
+"""The board design: ADRC core + sensor ADC + H-bridge PWM + UART host link + logger + watchdog.
+
+:class:`BoardTop` is the whole design with plain pins as ports (what a simulator drives);
+:class:`boards.top.De0NanoTop` puts it on the DE0-Nano's resources (:mod:`boards.de0_nano`)
+for ``platform.build``. The simulation test runs :class:`BoardTop` itself: the platform's top adds
+Intel I/O buffers that no open simulator models.
+
+Timing of a control period (``T`` clock cycles, 2,400 at 50 MHz and 48 us)::
+
+    phase 0        sensor conversion starts; watchdog stale check of the previous period
+    phase ~S       sample(s) registered (S = conversion time, see ``conversion_cycles``)
+    phase S+2      the core latches the sensors (its ``tick``) and computes for ``latency`` cycles
+    +latency       ``valid``: u, observer states out; logger writes one entry; PWM codes latched
+    +4             a new PWM period starts with the new code (the PWM period is ``T`` by default)
+
+So a sample is at most ``S + 2`` cycles old when the core uses it, and u acts on the coil
+``latency + 4`` cycles after the sample, for exactly one period. The core is held in reset until
+the first in-range sample is registered, so that it initialises its observer and reference on a
+real position (it starts from the sensor reading of its first tick), and released at the phase
+that puts its tick right after the conversion. The PWM is held in reset until 4 cycles after the
+core's first ``valid``, which aligns its periods with the core's updates.
+
+PWM code: u (volts * 2**u_frac_bits, saturated at ``u_limit_raw`` = supply) is scaled to the PWM
+full scale (code ``2**15 - 1`` = supply volts) with one constant multiply and round-half-up.
+"""
+
+import math
+
+from amaranth import Cat, Module, Mux, Signal
+from amaranth.hdl import ResetInserter
+from amaranth.lib import wiring
+from amaranth.lib.wiring import In, Out
+
+from gen.config import AdrcConfig
+from gen.design import derive
+from gen.board import PWM_CODE_WIDTH, SCALE_SHIFT, pwm_code, pwm_scale
+from hdl.core import AdrcCore, GAIN_NAMES
+from hdl.fixedpoint import rescale
+from hdl.io import link_format as fmt
+from hdl.io._validate import check_int, check_real, validating
+from hdl.io.dispatch import Dispatcher
+from hdl.io.link import COUNTERS, FrameParser, ResponseFramer
+from hdl.io.logger import Logger, log_layout
+from hdl.io.pwm import HBridgePwm
+from hdl.io.spi_adc import Adc128s022, SpiAdc16Reader
+from hdl.io.uart import UARTRx, UARTTx, baud_divider
+from hdl.io.watchdog import Watchdog
+
+__all__ = ["BoardTop", "SENSORS", "PWM_CODE_WIDTH", "LED_BITS", "pwm_code", "pwm_scale"]
+
+SENSORS = ("ext_adc", "onboard")
+#: Meaning of the eight LEDs, LED0 first.
+LED_BITS = ("heartbeat", "moving", "logging", "log_full", "fault_stale", "fault_range",
+            "link_activity", "link_error")
+
+
+def conversion_cycles(sensor, sclk_div, frames):
+    """Upper bound of the cycles from a conversion start to the last sample's strobe.
+
+    A :class:`~hdl.io.spi_adc.SpiFrame` takes ``34 * sclk_div + 2`` cycles (CS setup, 16 SCLK
+    periods, CS hold, the start and done cycles); consecutive frames of a scan add one cycle.
+    """
+    return frames * (34 * sclk_div + 3) + 2
+
+
+class BoardTop(wiring.Component):
+    """The complete board design with plain pins.
+
+    Parameters
+    ----------
+    cfg : AdrcConfig
+        The core's configuration; ``cfg.channels`` bridges (1 to 3, the DE0-Nano has three
+        H-bridge resources). The paper's experiment rig is one channel.
+    sensor : str
+        ``"ext_adc"`` (a 16-bit SPI ADC on the GPIO header; one channel only) or ``"onboard"``
+        (the DE0-Nano's ADC128S022, 12 bit scaled to 16, channels ``adc_channels``).
+    adc_channels : sequence of int or None
+        ADC128S022 inputs of the core channels; default ``0 .. channels - 1``.
+    sclk_div : int
+        SPI SCLK half period in cycles (8: 3.125 MHz at 50 MHz, inside the ADC128S022's 3.2 MHz).
+    baud : float
+        UART bit rate (default 115200).
+    pwm_freq_hz : float or None
+        PWM frequency; default one period per control tick (20.83 kHz at 48 us), which keeps
+        the PWM aligned with the core's updates. Must be at least 20 kHz.
+    dead_cycles : int
+        Bridge dead band in clock cycles (10 = 200 ns at 50 MHz).
+    tick_divider : int or None
+        Clock cycles per control tick; default ``cfg.tick_cycles``. Only simulations shorten it
+        (the per-tick arithmetic does not depend on it; the PWM resolution does).
+    log_variables, log_bits, log_channel, log_depth
+        The logger's :func:`~hdl.io.logger.log_layout` (default y, z2, z3, u; 18 bits; channel
+        0; 2047 entries).
+    valid_min_counts, valid_max_counts, max_missed_ticks
+        The watchdog's limits (:class:`~hdl.io.watchdog.Watchdog`).
+    link_timeout_bits : int
+        Inter-byte timeout of the frame parser in bit times (16 to 1000; default 30 = 3 bytes).
+    runtime_gains : bool
+        Load gains at run time through LOAD_GAINS (index into ``hdl.core.GAIN_NAMES``, raw value
+        in that coefficient's format, see the manifest); off by default: the paper's gains are
+        fixed.
+
+    Members
+    -------
+    uart_rx : In(1); uart_tx : Out(1)
+    adc_sclk, adc_cs, adc_copi : Out(1); adc_cipo : In(1)
+        SPI pins; ``adc_cs`` is active high (the platform inverts it to CS_N).
+    pwm_a, pwm_b, pwm_en : Out(channels)
+        H-bridge gates (see :class:`~hdl.io.pwm.HBridgePwm`).
+    leds : Out(8)
+        :data:`LED_BITS`.
+    """
+
+    def __init__(self, cfg, *, sensor="ext_adc", adc_channels=None, sclk_div=8, baud=115200,
+                 pwm_freq_hz=None, dead_cycles=10, tick_divider=None,
+                 log_variables=("y", "z2", "z3", "u"), log_bits=18, log_channel=0,
+                 log_depth=2047, valid_min_counts=1, valid_max_counts=65534,
+                 max_missed_ticks=2, link_timeout_bits=30, runtime_gains=False):
+        with validating(self):
+            if not isinstance(cfg, AdrcConfig):
+                raise TypeError(f"cfg must be an AdrcConfig, not {cfg!r}")
+            check_int("channels", cfg.channels, 1, fmt.TARGET_CHANNELS)
+            if cfg.sensor_bits != 16:
+                raise ValueError(f"cfg.sensor_bits must be 16 (the ADC interfaces deliver 16-bit "
+                                 f"counts), not {cfg.sensor_bits}")
+            if sensor not in SENSORS:
+                raise ValueError(f"sensor must be one of {', '.join(map(repr, SENSORS))}, "
+                                 f"not {sensor!r}")
+            if sensor == "ext_adc" and cfg.channels != 1:
+                raise ValueError(f"sensor 'ext_adc' reads one channel; cfg.channels is "
+                                 f"{cfg.channels} (use sensor='onboard')")
+            if adc_channels is None:
+                adc_channels = tuple(range(cfg.channels))
+            adc_channels = tuple(adc_channels)
+            if sensor == "onboard" and len(adc_channels) != cfg.channels:
+                raise ValueError(f"adc_channels must have {cfg.channels} entries (one per "
+                                 f"channel), not {len(adc_channels)}")
+            check_int("sclk_div", sclk_div, 1, 255)
+            if not isinstance(runtime_gains, bool):
+                raise TypeError(f"runtime_gains must be a bool, not {runtime_gains!r}")
+            design = derive(cfg)
+            tick = cfg.tick_cycles if tick_divider is None else tick_divider
+            latency = AdrcCore.latency_for(cfg)
+            frames = 1 if sensor == "ext_adc" else len(adc_channels) + 1
+            conv = conversion_cycles(sensor, sclk_div, frames)
+            if conv + latency + 10 > tick:
+                raise ValueError(f"tick_divider = {tick} is too short: a conversion takes up to "
+                                 f"{conv} cycles and the core {latency}; allowed "
+                                 f"tick_divider >= {conv + latency + 10}")
+            if pwm_freq_hz is None:
+                pwm_freq_hz = cfg.clock_hz / tick
+            check_real("pwm_freq_hz", pwm_freq_hz, 20e3)
+            baud_divider(cfg.clock_hz, baud)
+            check_int("link_timeout_bits", link_timeout_bits, 16, 1000)
+            layout = log_layout(design, variables=log_variables, bits=log_bits,
+                                channel=log_channel, depth=log_depth)
+            # Sub-components last: each one built before a later one rejects its parameters
+            # is silenced, so a rejected BoardTop leaves no "never elaborated" warnings.
+            built = []
+            try:
+                built.append(AdrcCore(cfg, tick_divider=tick, design=design,
+                                      runtime_gains=runtime_gains))
+                built.append(Watchdog(channels=cfg.channels, sample_bits=16,
+                                      min_counts=valid_min_counts, max_counts=valid_max_counts,
+                                      max_missed_ticks=max_missed_ticks))
+                built.append(HBridgePwm(channels=cfg.channels, code_width=PWM_CODE_WIDTH,
+                                        clk_freq_hz=cfg.clock_hz, pwm_freq_hz=pwm_freq_hz,
+                                        dead_cycles=dead_cycles))
+            except (TypeError, ValueError):
+                for component in built:
+                    component._MustUse__silence = True
+                raise
+            core, watchdog, pwm = built
+        self._cfg = cfg
+        self._design = design
+        self._sensor = sensor
+        self._adc_channels = adc_channels
+        self._sclk_div = sclk_div
+        self._baud = baud
+        self._tick = tick
+        self._conversion_cycles = conv
+        self._layout = layout
+        self._link_timeout_bits = link_timeout_bits
+        self._core = core
+        self._watchdog = watchdog
+        self._pwm = pwm
+        n = cfg.channels
+        super().__init__({
+            "uart_rx": In(1, init=1), "uart_tx": Out(1),
+            "adc_sclk": Out(1), "adc_cs": Out(1), "adc_copi": Out(1), "adc_cipo": In(1),
+            "pwm_a": Out(n), "pwm_b": Out(n), "pwm_en": Out(n),
+            "leds": Out(8),
+        })
+
+    cfg = property(lambda self: self._cfg)
+    design = property(lambda self: self._design)
+    layout = property(lambda self: self._layout)
+    sensor = property(lambda self: self._sensor)
+    tick_divider = property(lambda self: self._tick)
+    conversion_cycles = property(lambda self: self._conversion_cycles)
+    pwm = property(lambda self: self._pwm)
+    latency_cycles = property(lambda self: self._core.latency_cycles)
+
+    @property
+    def uart_divider(self):
+        return baud_divider(self._cfg.clock_hz, self._baud)
+
+    def describe(self):
+        """Parameters a host or a test needs (JSON-able)."""
+        return {"channels": self._cfg.channels, "sensor": self._sensor,
+                "tick_divider": self._tick, "conversion_cycles": self._conversion_cycles,
+                "core_latency_cycles": self._core.latency_cycles,
+                "pwm_period_cycles": self._pwm.period, "pwm_full_scale": self._pwm.full_scale,
+                "dead_cycles": self._pwm.dead_cycles, "uart_divider": self.uart_divider,
+                "supply_volts": self._cfg.supply_volts, "log": self._layout.describe(),
+                "u_limit_raw": self._design.u_limit_raw, "u_frac_bits": self._cfg.u_frac_bits}
+
+    def elaborate(self, platform):
+        m = Module()
+        cfg, d, n = self._cfg, self._design, self._cfg.channels
+        T = self._tick
+        core = self._core
+
+        # --- control-period phase, sensor conversion ------------------------------------------
+        phase = Signal(range(T))
+        period_start = Signal()
+        m.d.comb += period_start.eq(phase == 0)
+        m.d.sync += phase.eq(Mux(phase == T - 1, 0, phase + 1))
+
+        sensors = [Signal(16, name=f"sensor_{i}") for i in range(n)]
+        sample_valid = Signal(n)
+        if self._sensor == "ext_adc":
+            m.submodules.adc = adc = SpiAdc16Reader(sclk_div=self._sclk_div)
+            m.d.comb += [adc.start.eq(period_start), self.adc_sclk.eq(adc.sclk),
+                         self.adc_cs.eq(adc.cs), self.adc_copi.eq(0), adc.cipo.eq(self.adc_cipo),
+                         sample_valid[0].eq(adc.sample.valid)]
+            with m.If(adc.sample.valid):
+                m.d.sync += sensors[0].eq(adc.sample.payload)
+        else:
+            m.submodules.adc = adc = Adc128s022(channels=self._adc_channels,
+                                                sclk_div=self._sclk_div)
+            m.d.comb += [adc.start.eq(period_start), self.adc_sclk.eq(adc.sclk),
+                         self.adc_cs.eq(adc.cs), self.adc_copi.eq(adc.copi),
+                         adc.cipo.eq(self.adc_cipo)]
+            for i, ch in enumerate(self._adc_channels):
+                hit = adc.samples.valid & (adc.samples.payload.channel == ch)
+                m.d.comb += sample_valid[i].eq(hit)
+                with m.If(hit):
+                    m.d.sync += sensors[i].eq(adc.samples.payload.counts)
+
+        # --- watchdog --------------------------------------------------------------------------
+        m.submodules.watchdog = wd = self._watchdog
+        raw = adc.sample.payload if self._sensor == "ext_adc" else adc.samples.payload.counts
+        for i in range(n):
+            m.d.comb += wd.samples[i].eq(raw)   # looked at only with its sample_valid bit
+        m.d.comb += [wd.sample_valid.eq(sample_valid), wd.tick.eq(period_start)]
+
+        # --- core, held until the first good sample --------------------------------------------
+        hold = Signal(init=1)
+        have_sample = Signal()
+        with m.If(sample_valid.all() & ~wd.safe):
+            m.d.sync += have_sample.eq(1)
+        # Released at phase conv + 3: its first tick is T - 1 cycles later, at phase conv + 2.
+        release_phase = self._conversion_cycles + 3
+        with m.If(hold & have_sample & (phase == release_phase - 1)):
+            m.d.sync += hold.eq(0)
+        m.submodules.core = ResetInserter(hold)(core)
+        for i in range(n):
+            m.d.comb += getattr(core, f"sensor_{i}").eq(sensors[i])
+
+        # --- link: UART, parser, dispatcher, framer --------------------------------------------
+        div = self.uart_divider
+        m.submodules.uart_rx = urx = UARTRx(clk_freq_hz=cfg.clock_hz, baud=self._baud)
+        m.submodules.uart_tx = utx = UARTTx(clk_freq_hz=cfg.clock_hz, baud=self._baud)
+        m.submodules.parser = parser = FrameParser(
+            timeout_cycles=min(2 ** 24, self._link_timeout_bits * div))
+        m.submodules.framer = framer = ResponseFramer()
+        gains = core.runtime_gains
+        m.submodules.dispatch = disp = Dispatcher(
+            channels=n, layout=self._layout, gain_count=len(GAIN_NAMES) if gains else 0,
+            gain_bits=self._cfg.coef_bits)
+        if gains:
+            m.d.comb += [core.gain_write.eq(disp.gain_write),
+                         core.gain_index.eq(disp.gain_index),
+                         core.gain_value.eq(disp.gain_value)]
+        m.d.comb += [urx.rx.eq(self.uart_rx), self.uart_tx.eq(utx.tx)]
+        wiring.connect(m, urx.data, parser.rx)
+        wiring.connect(m, parser.request, disp.request)
+        wiring.connect(m, disp.header, framer.header)
+        wiring.connect(m, disp.payload, framer.payload)
+        wiring.connect(m, framer.tx, utx.data)
+
+        m.d.comb += core.start.eq(disp.start)
+        for i in range(n):
+            m.d.comb += getattr(core, f"target_{i}").eq(disp.targets[i])
+
+        # --- logger ------------------------------------------------------------------------------
+        lay = self._layout
+        ch = lay.channel
+        y_latched = Signal(16)
+        with m.If(core.tick):
+            m.d.sync += y_latched.eq(sensors[ch])
+        m.submodules.logger = logger = Logger(lay)
+        for f in lay.fields:
+            src = y_latched if f.name == "y" else getattr(core, f"{f.name}_{ch}")
+            m.d.comb += logger.values[f.name].eq(src)
+        m.d.comb += [logger.strobe.eq(core.valid), logger.arm.eq(disp.start),
+                     logger.read_addr.eq(disp.log_addr), disp.log_data.eq(logger.read_data)]
+
+        # --- status ------------------------------------------------------------------------------
+        m.d.comb += [
+            disp.safe.eq(wd.safe), wd.clear.eq(disp.clear_faults),
+            disp.faults.eq(wd.faults),
+            disp.flags.eq(Cat(core.moving, logger.recording, logger.full)),
+            disp.log_count.eq(logger.count),
+            disp.sensor_0.eq(sensors[0]),
+        ]
+        for name in COUNTERS:
+            m.d.comb += getattr(disp, name).eq(getattr(parser, name))
+
+        # --- PWM -----------------------------------------------------------------------------
+        pwm = self._pwm
+        pwm_hold = Signal(init=1)
+        align = Signal(range(5))
+        with m.If(pwm_hold & (core.valid | (align != 0))):
+            m.d.sync += align.eq(align + 1)
+            with m.If(align == 3):
+                m.d.sync += pwm_hold.eq(0)
+        m.submodules.pwm = ResetInserter(pwm_hold)(pwm)
+        scale = pwm_scale(d.u_limit_raw)
+        for i in range(n):
+            u = getattr(core, f"u_{i}")
+            code = rescale(u * scale, SCALE_SHIFT, 0)
+            m.d.comb += pwm.code[i].eq(Mux(wd.safe, 0, code))
+        m.d.comb += [pwm.strobe.eq(core.valid | wd.safe), pwm.enable.eq(1),
+                     self.pwm_a.eq(pwm.a), self.pwm_b.eq(pwm.b), self.pwm_en.eq(pwm.en)]
+
+        # --- LEDs ------------------------------------------------------------------------------
+        ticks = Signal(14)
+        with m.If(core.tick):
+            m.d.sync += ticks.eq(ticks + 1)
+        activity = Signal()
+        with m.If(parser.request.valid & parser.request.ready):
+            m.d.sync += activity.eq(~activity)
+        errors = Signal()
+        m.d.comb += errors.eq(Cat(*(getattr(parser, c) != 0 for c in COUNTERS
+                                   if c != "frames_ok")).any())
+        m.d.comb += self.leds.eq(Cat(
+            ticks[-1], core.moving, logger.recording, logger.full,
+            (wd.faults & fmt.Fault.SENSOR_STALE) != 0, (wd.faults & fmt.Fault.SENSOR_RANGE) != 0,
+            activity, errors))
+        return m
