@@ -12,6 +12,7 @@ import statistics
 
 import numpy as np
 import pytest
+from dask.distributed import LocalCluster
 
 from gen.config import preset
 from gen.design import derive
@@ -259,3 +260,44 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
     assert "Table IV" in report and "IntModel (not the RTL)" in report
     assert (out / "figures" / "table4_hist.png").stat().st_size > 0
     assert "ETA" in capsys.readouterr().out
+
+
+def test_dask_cluster_computes_the_same_chunks_as_the_process_pool(tmp_path):
+    # Three chunks of one maneuver each, on two spawned processes and on a Dask LocalCluster
+    # of two single-threaded worker processes, reached by address as a remote cluster would be.
+    spec = _tiny_spec(chunk_size=1)
+    logs = []
+    pool = run_experiment(spec, tmp_path / "pool", jobs=2, executor="process", log=logs.append)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        dask = run_experiment(spec, tmp_path / "dask", executor="dask",
+                              scheduler=cluster.scheduler_address, log=logs.append)
+        assert "Dask at tcp://" in dask["executor"] and dask["ran"] == [0, 1, 2]
+        # Resumable on Dask as on the pool: stored chunks are not sent to the workers again.
+        (tmp_path / "dask" / "chunk_0001.npz").unlink()
+        again = run_experiment(spec, tmp_path / "dask", executor="dask",
+                               scheduler=cluster.scheduler_address, log=logs.append)
+    assert pool["ran"] == [0, 1, 2] and "process pool" in pool["executor"]
+    assert again["ran"] == [1] and again["reused"] == [0, 2]
+    assert _shas(dask) == _shas(pool) == _shas(again)
+    assert len(set(_shas(pool))) == 3
+    for a, b in zip(dask["chunks"], pool["chunks"]):
+        np.testing.assert_array_equal(a["meas"], b["meas"])
+        np.testing.assert_array_equal(a["u"], b["u"])
+
+
+def test_executor_errors_name_the_parameter(tmp_path):
+    spec = _tiny_spec()
+    with pytest.raises(ValueError, match="executor = 'ray' must be one of"):
+        run_experiment(spec, tmp_path, executor="ray")
+    with pytest.raises(ValueError, match="jobs = 0 must be an integer >= 1"):
+        run_experiment(spec, tmp_path, jobs=0)
+    with pytest.raises(ValueError, match="scheduler = 'tcp://x:1' needs executor 'dask'"):
+        with exp_runner.open_executor("process", scheduler="tcp://x:1"):
+            pass
+    # A worker on other sources than the client's refuses to run the RTL.
+    other = exp_runner.RtlBuild("/nonexistent/harness.so", {}, "0" * 16)
+    with pytest.raises(RuntimeError, match="differ from the client's"):
+        exp_runner._worker_rtl(spec, other)
+    with pytest.raises(SystemExit):
+        main(["table4", "--scheduler", "tcp://x:1", "--out", str(tmp_path)])

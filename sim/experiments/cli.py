@@ -38,6 +38,7 @@ Runs are split into chunks of ``--chunk-size`` maneuvers, one process per core, 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -49,14 +50,13 @@ import time
 from sim.experiments.analysis import analyse, mean_settling_ratio
 from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
 from sim.experiments.report import write_report
-from sim.experiments.runner import run_experiment
+from sim.experiments.runner import EXECUTORS, RTL_BUILD_ROOT, open_executor, run_experiment
 from sim.experiments.specs import IMPULSE, VARIANTS, table4_specs, table5_specs
 from sim.rtl.hdlsim import REPO
 
 __all__ = ["main", "DEFAULT_OUT", "RTL_BUILD_ROOT", "provenance"]
 
 DEFAULT_OUT = REPO / "build" / "experiments"
-RTL_BUILD_ROOT = DEFAULT_OUT / "rtl"
 
 
 # --- provenance ---------------------------------------------------------------------------------
@@ -97,15 +97,22 @@ def _stats_line(s):
 # --- commands -----------------------------------------------------------------------------------
 
 
-def _run_specs(specs, out, jobs, log):
+def _run_specs(specs, out, args, log):
     runs = {}
-    for key, spec in specs.items():
-        # The RTL build cache stays under the repository's build/ whatever --out is: the
-        # Verilator waivers (sim/rtl/verilator.vlt) match only files under build/.
-        runs[key] = run_experiment(spec, out / "chunks" / spec.name, jobs=jobs,
-                                   build_root=RTL_BUILD_ROOT, log=log)
-        log(f"[{spec.name}] ran {len(runs[key]['ran'])} chunks, reused "
-            f"{len(runs[key]['reused'])}, {runs[key]['wall_s']:.1f} s")
+    with contextlib.ExitStack() as stack:
+        executor = args.executor
+        if executor == "dask":
+            # One cluster (or one connection to it) for all the specs of the command.
+            executor = stack.enter_context(open_executor("dask", jobs=args.jobs,
+                                                         scheduler=args.scheduler))
+        for key, spec in specs.items():
+            # The RTL build cache stays under the repository's build/ whatever --out is: the
+            # Verilator waivers (sim/rtl/verilator.vlt) match only files under build/.
+            runs[key] = run_experiment(spec, out / "chunks" / spec.name, jobs=args.jobs,
+                                       build_root=RTL_BUILD_ROOT, log=log, executor=executor)
+            log(f"[{spec.name}] ran {len(runs[key]['ran'])} chunks, reused "
+                f"{len(runs[key]['reused'])}, {runs[key]['wall_s']:.1f} s on "
+                f"{runs[key]['executor']}")
     return runs
 
 
@@ -121,7 +128,7 @@ def cmd_table4(args, argv, log=print):
                              chunk_size=args.chunk_size, controllers=controllers,
                              check=args.check)
         tv = time.monotonic()
-        runs = _run_specs(specs, out, args.jobs, log)
+        runs = _run_specs(specs, out, args, log)
         main_c = controllers[0]
         res = analyse(specs[main_c], runs[main_c], runs.get("float") if main_c != "float"
                       else None)
@@ -157,7 +164,7 @@ def cmd_table5(args, argv, log=print):
                              target_half_mm=args.target_mm, chunk_size=args.chunk_size,
                              controllers=controllers, check=args.check)
         tv = time.monotonic()
-        runs = _run_specs(specs, out, args.jobs, log)
+        runs = _run_specs(specs, out, args, log)
         main_c = controllers[0]
         res = {"table": "table5", "variant": variant, "impulse": args.impulse,
                "impulse_noise": IMPULSE if args.impulse else None}
@@ -216,8 +223,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("command", choices=("table4", "table5", "report"))
     ap.add_argument("--n", type=int, default=200, help="maneuvers (trials per plant)")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                    help="worker processes (default: one per core)")
+    ap.add_argument("--jobs", type=int, default=None,
+                    help="workers (default: one per core; with --executor dask and no "
+                         "--scheduler, a LocalCluster Dask sizes to the machine)")
+    ap.add_argument("--executor", choices=EXECUTORS, default="process",
+                    help="what runs the chunks: a local process pool or dask.distributed")
+    ap.add_argument("--scheduler", default=None,
+                    help="with --executor dask: address of an existing scheduler "
+                         "(tcp://host:8786)")
     ap.add_argument("--variant", nargs="+", choices=tuple(VARIANTS), default=["baseline"])
     ap.add_argument("--controller", choices=("rtl", "int", "float"), default=None,
                     help="run only this controller (default: the RTL and the float twin)")
@@ -236,8 +249,10 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.n < 1:
         ap.error(f"--n must be >= 1, got {args.n}")
-    if args.jobs < 1:
+    if args.jobs is not None and args.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.scheduler is not None and args.executor != "dask":
+        ap.error(f"--scheduler {args.scheduler} needs --executor dask")
     if args.command == "table4":
         args.seed = 4 if args.seed is None else args.seed
         cmd_table4(args, argv)

@@ -18,12 +18,36 @@ controller configuration, the plant configuration, the chunk's maneuvers and see
 the sources of the core, the models, the plant and the loop, and ``RECORD_VERSION``). A rerun loads the chunks whose key
 matches and runs only the others, so an interrupted run resumes without redoing finished
 chunks, and a change of code or parameters is never hidden by a stale result.
+
+Executors
+---------
+Chunks are the unit of work whatever runs them: :func:`run_experiment` submits one task per
+chunk to a ``concurrent.futures`` executor (:func:`open_executor`), either a local pool of
+spawned processes (the default) or :mod:`dask.distributed` (``executor="dask"``:
+``Client()`` starts a LocalCluster sized to the machine, ``scheduler="tcp://host:8786"``
+joins an existing cluster; ``client.get_executor()`` is the executor). A task returns the
+chunk's record as bytes and the client writes it, so workers need no access to ``out_dir``,
+and a record depends only on the chunk's spec: the same chunks give the same
+``trace_sha256`` on any executor (tests/test_experiments.py runs one chunk set on both).
+
+How a worker gets the RTL harness (``"rtl"`` specs): the client builds it once and sends its
+path (:class:`RtlBuild`). A worker that sees the file there (this machine, or a cluster on a
+shared filesystem mounted at the same path) loads it. A worker that does not builds it itself
+from its own checkout, under ``build/experiments/rtl`` of that checkout, after checking that
+its :func:`source_hash` equals the client's: a worker on other sources refuses to run, so a
+chunk's key always describes the code that computed it. Workers on other machines therefore
+need a checkout of the client's commit (``git archive``) with the environment of
+``scripts/setup.sh``; the build cache is keyed by content and locked, so the workers of one
+machine build once.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 import dataclasses
 import hashlib
+import io
 import json
 import multiprocessing
 import os
@@ -33,6 +57,7 @@ import time
 import zipfile
 
 import numpy as np
+from dask.distributed import Client
 
 from gen.design import derive
 from gen.model import FloatModel, IntModel
@@ -42,11 +67,18 @@ from sim.rtl.harness import VerilatorCore, build_harness
 from sim.rtl.hdlsim import REPO
 from sim.runs import prepare_rtl
 
-__all__ = ["ChunkSpec", "ExperimentSpec", "source_hash", "chunk_specs", "run_chunk",
-           "load_chunk", "run_experiment", "CONTROLLERS"]
+__all__ = ["ChunkSpec", "ExperimentSpec", "RtlBuild", "source_hash", "chunk_specs",
+           "compute_chunk", "store_chunk", "run_chunk", "load_chunk", "Pool", "open_executor",
+           "run_experiment", "CONTROLLERS", "EXECUTORS", "RTL_BUILD_ROOT"]
 
 #: Controllers a chunk can close the loop with.
 CONTROLLERS = ("rtl", "int", "float")
+#: What can run the chunks (:func:`open_executor`).
+EXECUTORS = ("process", "dask")
+#: The RTL build cache of the experiments; a worker without the client's harness builds here.
+#: Under the repository's build/ because the Verilator waivers (sim/rtl/verilator.vlt) match
+#: only files there.
+RTL_BUILD_ROOT = REPO / "build" / "experiments" / "rtl"
 
 # Everything a chunk's result depends on besides its parameters: the core's sources (the RTL,
 # the IntModel and the FloatModel come from them), the plant, its models and the loop. How the
@@ -206,7 +238,7 @@ def load_chunk(out_dir, chunk: ChunkSpec):
 
 # --- the worker ----------------------------------------------------------------------------
 
-_PROGRESS = None     # multiprocessing.Value: ticks done by all workers (set per process)
+_PROGRESS = None     # multiprocessing.Value: ticks done by the pool's workers (set per process)
 
 
 def _init_worker(counter):
@@ -214,21 +246,44 @@ def _init_worker(counter):
     _PROGRESS = counter
 
 
-def _make_controller(spec, rtl):
+@dataclasses.dataclass(frozen=True)
+class RtlBuild:
+    """Where a worker finds the RTL harness of an ``"rtl"`` spec (see the module docstring).
+
+    Members
+    -------
+    lib_path : str
+        The built shared library, on the client's filesystem.
+    manifest : dict
+        The emitted core's manifest (ports, widths, latency).
+    src_hash : str
+        :func:`source_hash` of the client's tree: a worker whose sources differ refuses to run.
+    """
+
+    lib_path: str
+    manifest: dict
+    src_hash: str
+
+
+def _make_controller(spec, lib_manifest):
     design = derive(spec.cfg)
     if spec.controller == "float":
         return FloatModel(spec.cfg, design), OutputScale(), None, None
     scale = OutputScale.of_int(design)
     if spec.controller == "int":
         return IntModel(spec.cfg, design), scale, None, None
-    lib, manifest = rtl
+    lib, manifest = lib_manifest
     core = VerilatorCore(lib, manifest)
     shadow = IntModel(spec.cfg, design) if spec.check else None
     return core, scale, shadow, core
 
 
-def run_chunk(spec: ExperimentSpec, chunk: ChunkSpec, out_dir, rtl=None) -> pathlib.Path:
-    """Run one chunk and store its record (atomically); returns the file's path."""
+def compute_chunk(spec: ExperimentSpec, chunk: ChunkSpec, rtl=None) -> bytes:
+    """Run one chunk; returns its record as the bytes of an ``.npz`` file.
+
+    ``rtl`` is ``(lib_path, manifest)`` for ``"rtl"`` specs. The record is returned rather than
+    written so that a worker on another machine needs no access to the client's ``out_dir``.
+    """
     plant = Plant(dataclasses.replace(spec.plant, seed=chunk.seed,
                                       initial_counts=chunk.initial_counts))
     maneuvers = [Maneuver(spec.lead_ticks + j * spec.segment_ticks, t)
@@ -249,34 +304,75 @@ def run_chunk(spec: ExperimentSpec, chunk: ChunkSpec, out_dir, rtl=None) -> path
     finally:
         if closer is not None:
             closer.close()
+    return _record_bytes(spec, chunk, res, plant.loop_violation_m,
+                         shadow is not None)
+
+
+def _record_bytes(spec, chunk, res, loop_violation_m, checked) -> bytes:
     info = {"index": chunk.index, "first": chunk.first, "seed": chunk.seed,
             "controller": spec.controller, "check": spec.check,
-            "mismatches": int(res["mismatches"]) if shadow is not None else None,
-            "first_mismatches": res["first_mismatches"] if shadow is not None else [],
+            "mismatches": int(res["mismatches"]) if checked else None,
+            "first_mismatches": res["first_mismatches"] if checked else [],
             "trace_sha256": res["trace_sha256"], "wall_s": float(res["wall_s"]),
             "wall_plant_s": float(res["wall_plant_s"]), "ticks": int(res["ticks"]),
-            "loop_violation_m": float(plant.loop_violation_m)}
+            "loop_violation_m": float(loop_violation_m)}
+    buf = io.BytesIO()
+    np.savez_compressed(
+        buf, key=np.array(chunk.key), info_json=np.array(json.dumps(info, default=str)),
+        meas=res["meas"].astype(np.int32), true=res["true"].astype(np.float64),
+        ref=res["ref"].astype(np.float32), z1=res["z1"].astype(np.float32),
+        z2=res["z2"].astype(np.float32), z3=res["z3"].astype(np.float32),
+        u=res["u"].astype(np.float32),
+        start_ticks=np.array(res["start_ticks"], dtype=np.int64),
+        targets_counts=np.array(res["targets_counts"], dtype=np.int64))
+    return buf.getvalue()
+
+
+def store_chunk(out_dir, chunk: ChunkSpec, payload: bytes) -> pathlib.Path:
+    """Write a chunk's record atomically (temporary file, then ``os.replace``)."""
     path = chunk_path(out_dir, chunk)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        np.savez_compressed(
-            fh, key=np.array(chunk.key), info_json=np.array(json.dumps(info, default=str)),
-            meas=res["meas"].astype(np.int32), true=res["true"].astype(np.float64),
-            ref=res["ref"].astype(np.float32), z1=res["z1"].astype(np.float32),
-            z2=res["z2"].astype(np.float32), z3=res["z3"].astype(np.float32),
-            u=res["u"].astype(np.float32),
-            start_ticks=np.array(res["start_ticks"], dtype=np.int64),
-            targets_counts=np.array(res["targets_counts"], dtype=np.int64))
+    tmp.write_bytes(payload)
     os.replace(tmp, path)
     return path
 
 
-def _worker(args):
-    spec, chunk, out_dir, rtl = args
+def run_chunk(spec: ExperimentSpec, chunk: ChunkSpec, out_dir, rtl=None) -> pathlib.Path:
+    """Run one chunk and store its record (atomically); returns the file's path."""
+    return store_chunk(out_dir, chunk, compute_chunk(spec, chunk, rtl))
+
+
+# Per worker process: the source hash and the harness it found or built, so that a worker
+# hashes its tree and builds (or finds) the harness once, not once per chunk.
+_WORKER_CACHE = {}
+
+
+def _worker_rtl(spec, build: RtlBuild | None):
+    """The ``(lib_path, manifest)`` this worker runs ``spec``'s RTL with (module docstring)."""
+    if build is None:
+        return None
+    src = _WORKER_CACHE.get("src")
+    if src is None:
+        src = _WORKER_CACHE["src"] = source_hash()
+    if src != build.src_hash:
+        raise RuntimeError(f"this worker's sources (hash {src}, {REPO}) differ from the "
+                           f"client's ({build.src_hash}): check out the client's commit")
+    if pathlib.Path(build.lib_path).exists():
+        return build.lib_path, build.manifest
+    key = ("lib", json.dumps(spec.cfg.to_dict(), sort_keys=True, default=str))
+    if key not in _WORKER_CACHE:
+        # No shared filesystem: build from this worker's own (identical) sources; the build
+        # cache is keyed by content, so concurrent workers of one machine build it once.
+        _WORKER_CACHE[key] = prepare_controller(spec, RTL_BUILD_ROOT, log=lambda _: None)
+    return _WORKER_CACHE[key]
+
+
+def _work(spec, chunk, build):
+    """One unit of work on any executor: returns ``(index, record bytes, wall seconds)``."""
     t0 = time.monotonic()
-    run_chunk(spec, chunk, out_dir, rtl)
-    return chunk.index, time.monotonic() - t0
+    payload = compute_chunk(spec, chunk, _worker_rtl(spec, build))
+    return chunk.index, payload, time.monotonic() - t0
 
 
 def _fmt_s(s):
@@ -285,7 +381,7 @@ def _fmt_s(s):
 
 
 def prepare_controller(spec: ExperimentSpec, build_root, log=print):
-    """Emit and build the RTL harness once (in the parent) for ``"rtl"`` specs."""
+    """Emit and build the RTL harness for ``"rtl"`` specs; ``(lib_path, manifest)`` or None."""
     if spec.controller != "rtl":
         return None
     verilog, manifest = prepare_rtl(spec.cfg, None, build_root)
@@ -293,8 +389,80 @@ def prepare_controller(spec: ExperimentSpec, build_root, log=print):
     return str(lib), manifest
 
 
+# --- executors -----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Pool:
+    """An open executor (:func:`open_executor`).
+
+    Members
+    -------
+    executor : concurrent.futures.Executor
+    workers : int
+        Worker processes (process pool) or worker threads of the Dask cluster.
+    label : str
+        What it is, for logs and results.
+    counter : multiprocessing.Value or None
+        Ticks done by the pool's workers (process pool only: Dask reports whole chunks).
+    """
+
+    executor: concurrent.futures.Executor
+    workers: int
+    label: str
+    counter: object = None
+
+
+def _check_jobs(jobs):
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
+
+
+@contextlib.contextmanager
+def open_executor(kind="process", *, jobs=None, scheduler=None):
+    """Open what runs the chunks; yields a :class:`Pool`.
+
+    Parameters
+    ----------
+    kind : str
+        ``"process"``: a local pool of ``jobs`` spawned processes (default: one per core).
+        ``"dask"``: :mod:`dask.distributed`; with ``scheduler`` (``"tcp://host:8786"``) an
+        existing cluster, else a LocalCluster of ``jobs`` single-threaded worker processes, or
+        one sized to the machine by Dask (``Client()``) when ``jobs`` is None.
+    jobs : int, optional
+    scheduler : str, optional
+        Dask scheduler address (``kind="dask"`` only).
+    """
+    if kind not in EXECUTORS:
+        raise ValueError(f"executor = {kind!r} must be one of {EXECUTORS}")
+    _check_jobs(jobs)
+    if scheduler is not None and kind != "dask":
+        raise ValueError(f"scheduler = {scheduler!r} needs executor 'dask', not {kind!r}")
+    if kind == "process":
+        jobs = (os.cpu_count() or 1) if jobs is None else jobs
+        ctx = multiprocessing.get_context("spawn")
+        counter = ctx.Value("q", 0)
+        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx,
+                                                    initializer=_init_worker,
+                                                    initargs=(counter,)) as ex:
+            yield Pool(ex, jobs, f"local process pool ({jobs} processes)", counter)
+        return
+    if scheduler is not None:
+        client = Client(scheduler)
+    elif jobs is not None:
+        client = Client(n_workers=jobs, threads_per_worker=1, dashboard_address=None)
+    else:
+        client = Client(dashboard_address=None)
+    try:
+        workers = sum(w["nthreads"] for w in client.scheduler_info()["workers"].values())
+        yield Pool(client.get_executor(), workers,
+                   f"Dask at {client.scheduler.address} ({workers} worker threads)")
+    finally:
+        client.close()
+
+
 def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None, log=print,
-                   progress_every_s=10.0):
+                   progress_every_s=10.0, executor="process", scheduler=None):
     """Run every chunk of ``spec`` not already stored under ``out_dir``; load all of them.
 
     Parameters
@@ -303,25 +471,32 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
     out_dir : path
         Chunk files go here (see the module docstring for the resume rule).
     jobs : int, optional
-        Worker processes (default: one per core). ``1`` runs in this process.
+        Workers (default: one per core; with Dask and no ``jobs``, Dask sizes the cluster).
+        ``1`` with the process executor runs in this process.
     build_root : path, optional
         Cache of the emitted RTL and the Verilator build (``"rtl"`` only).
     log : callable
         Receives progress lines (chunks done, ticks done, elapsed, ETA).
+    executor : str or Pool
+        ``"process"`` (local process pool) or ``"dask"``, opened for this call (see
+        :func:`open_executor`), or a :class:`Pool` already open (one cluster for many specs).
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``executor="dask"``).
 
     Returns
     -------
     dict
         ``chunks`` (list of records in chunk order, each with ``info``), ``ran`` (indices
         run now), ``reused`` (indices loaded), ``wall_s`` (running the chunks, build excluded),
-        ``jobs``.
+        ``jobs``, ``executor`` (what ran them).
     """
+    if not isinstance(executor, Pool) and executor not in EXECUTORS:
+        raise ValueError(f"executor = {executor!r} must be one of {EXECUTORS} or a Pool")
+    _check_jobs(jobs)
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
-    if jobs < 1:
-        raise ValueError(f"jobs must be >= 1, got {jobs}")
-    chunks = chunk_specs(spec)
+    src = source_hash()
+    chunks = chunk_specs(spec, src)
     done = {c.index for c in chunks if load_chunk(out_dir, c) is not None}
     todo = [c for c in chunks if c.index not in done]
     (out_dir / "spec.json").write_text(json.dumps({
@@ -331,15 +506,17 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
         "cfg": spec.cfg.to_dict(), "plant": dataclasses.asdict(spec.plant)},
         indent=1, default=str))
     total_ticks = sum(chunk_ticks(spec, c) for c in todo)
+    serial = executor == "process" and (jobs == 1 or len(todo) <= 1)
     log(f"[{spec.name}] {len(chunks)} chunks of <= {spec.chunk_size} maneuvers: "
-        f"{len(done)} stored, {len(todo)} to run ({total_ticks} ticks) on "
-        f"{min(jobs, max(len(todo), 1))} process(es)")
+        f"{len(done)} stored, {len(todo)} to run ({total_ticks} ticks)"
+        + (" in this process" if serial and todo else ""))
     t_run = time.monotonic()
+    label = "this process"
     if todo:
         rtl = prepare_controller(spec, build_root or out_dir / "build", log=log)
+        build = None if rtl is None else RtlBuild(rtl[0], rtl[1], src)
         t_run = time.monotonic()
-        if jobs == 1 or len(todo) == 1:
-            counter = None
+        if serial:
             finished_ticks = 0
             for k, c in enumerate(todo):
                 run_chunk(spec, c, out_dir, rtl)
@@ -349,28 +526,8 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
                 log(f"[{spec.name}] chunk {k + 1}/{len(todo)} done, {el:.0f} s elapsed, "
                     f"ETA {_fmt_s(eta)}")
         else:
-            ctx = multiprocessing.get_context("spawn")
-            counter = ctx.Value("q", 0)
-            with ctx.Pool(min(jobs, len(todo)), initializer=_init_worker,
-                          initargs=(counter,)) as pool:
-                pending = [pool.apply_async(_worker, ((spec, c, out_dir, rtl),)) for c in todo]
-                last_print = 0.0
-                while True:
-                    ready = sum(p.ready() for p in pending)
-                    now = time.monotonic()
-                    if ready == len(pending) or now - last_print >= progress_every_s:
-                        ticks = counter.value
-                        el = now - t_run
-                        eta = (el / ticks * (total_ticks - ticks)) if ticks else float("nan")
-                        log(f"[{spec.name}] {ready}/{len(todo)} chunks, "
-                            f"{100 * ticks / total_ticks:5.1f} % of ticks, {el:.0f} s elapsed, "
-                            f"ETA {_fmt_s(eta) if ticks else '?'}")
-                        last_print = now
-                    if ready == len(pending):
-                        break
-                    time.sleep(0.5)
-                for p in pending:
-                    p.get()   # re-raise a worker's exception here
+            label = _run_on_executor(spec, todo, build, out_dir, executor, jobs, scheduler,
+                                     total_ticks, t_run, progress_every_s, log)
     wall = time.monotonic() - t_run
     records = []
     for c in chunks:
@@ -379,7 +536,46 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
             raise RuntimeError(f"chunk {c.index} of {spec.name} has no valid result in {out_dir}")
         records.append(rec)
     return {"chunks": records, "ran": [c.index for c in todo], "reused": sorted(done),
-            "wall_s": wall, "jobs": jobs}
+            "wall_s": wall, "jobs": jobs, "executor": label}
+
+
+def _run_on_executor(spec, todo, build, out_dir, executor, jobs, scheduler, total_ticks,
+                     t_run, progress_every_s, log):
+    """Submit every chunk of ``todo``; store each record as it arrives (so a run killed half
+    way keeps what finished). Returns the executor's label."""
+    by_index = {c.index: c for c in todo}
+    if isinstance(executor, Pool):
+        opened = contextlib.nullcontext(executor)
+    else:
+        if executor == "process" and jobs is None:
+            jobs = min(os.cpu_count() or 1, len(todo))
+        opened = open_executor(executor, jobs=jobs, scheduler=scheduler)
+    with opened as pool:
+        label, counter = pool.label, pool.counter
+        log(f"[{spec.name}] running on {label}")
+        # The pool's counter is shared by every spec the pool runs: count from here.
+        ticks0 = counter.value if counter is not None else 0
+        pending = {pool.executor.submit(_work, spec, c, build) for c in todo}
+        finished_ticks, last_print = 0, 0.0
+        while pending:
+            done, pending = concurrent.futures.wait(
+                pending, timeout=progress_every_s, return_when=concurrent.futures.FIRST_COMPLETED)
+            for fut in done:
+                index, payload, _ = fut.result()   # re-raises a worker's exception here
+                store_chunk(out_dir, by_index[index], payload)
+                finished_ticks += chunk_ticks(spec, by_index[index])
+            now = time.monotonic()
+            if pending and now - last_print < progress_every_s:
+                continue
+            last_print = now
+            # The pool's counter sees ticks of unfinished chunks too; Dask reports whole chunks.
+            ticks = max(finished_ticks, counter.value - ticks0 if counter is not None else 0)
+            el = now - t_run
+            eta = (el / ticks * (total_ticks - ticks)) if ticks else float("nan")
+            log(f"[{spec.name}] {len(todo) - len(pending)}/{len(todo)} chunks, "
+                f"{100 * ticks / total_ticks:5.1f} % of ticks, {el:.0f} s elapsed, "
+                f"ETA {_fmt_s(eta) if ticks else '?'}")
+    return label
 
 
 if __name__ == "__main__":   # pragma: no cover
