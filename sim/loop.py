@@ -21,6 +21,13 @@ are these ticks, the maneuver's initiation for the section-VI metrics.
 :class:`LockstepLoop` is a stepper (``begin`` / ``advance``) so that a cocotb coroutine can
 drive it between awaits; :func:`run_loop` drives it with any controller that has the
 ``request_start`` / ``tick`` API of :mod:`gen.model`.
+
+:func:`run_batch_loop` closes N such loops at once, one controller instance per trial, around
+a :class:`sim.plant.batch.BatchPlant`: per tick it ticks every controller, then steps all the
+plants in one call. Each trial's record is made by its own :class:`LockstepLoop` (the same
+code as the single loop's), and the batch plant is bit-identical to one plant per trial, so
+trial ``i`` equals :func:`run_loop` on ``Plant(plant.configs[i])``: the same
+``trace_sha256`` (tests/test_loop_batch.py). The single loop stays the reference.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ import numpy as np
 from sim.plant import CENTRE_COUNTS
 
 __all__ = ["Maneuver", "fig9_maneuvers", "OutputScale", "LockstepLoop", "run_loop",
-           "LoopMismatch"]
+           "run_batch_loop", "LoopMismatch"]
 
 KEYS = ("u", "ref", "z1", "z2", "z3")
 
@@ -138,10 +145,15 @@ class LockstepLoop:
         self.wall_plant_s = 0.0
         self.t_begin = None
 
-    def begin(self):
-        """Reset the plant; returns ``(sensors, start_targets_or_None)`` for tick 0."""
+    def begin(self, sensors=None):
+        """Reset the plant; returns ``(sensors, start_targets_or_None)`` for tick 0.
+
+        ``sensors``: the readings at time 0 when the caller reset the plant itself (a trial of
+        a :class:`sim.plant.batch.BatchPlant`, see :func:`run_batch_loop`).
+        """
         self.t_begin = time.monotonic()
-        self._sensors = [int(c) for c in self.plant.reset()]
+        readings = self.plant.reset() if sensors is None else sensors
+        self._sensors = [int(c) for c in readings]
         self.k = 0
         return self._inputs()
 
@@ -157,21 +169,32 @@ class LockstepLoop:
         ``step_hook`` is called right before the plant step (the harness starts its idle
         cycles there). Returns the inputs of tick ``k + 1``, or ``None`` after the last tick.
         """
-        k, rec, sc = self.k, self._rows, self.scale
+        volts = self.record(outputs, self.plant.true_counts)
+        if step_hook is not None:
+            step_hook()
+        t0 = time.perf_counter()
+        sensors = self.plant.step(volts)
+        self.wall_plant_s += time.perf_counter() - t0
+        return self.receive(sensors)
+
+    def record(self, outputs, true_counts):
+        """First half of :meth:`advance`: check and record tick ``k``'s outputs (with the
+        plant's ``true_counts`` at ``kT``); returns the voltages to hold over the tick."""
+        k, sc = self.k, self.scale
         if self.shadow is not None:
             expected = self.shadow.tick(self._sensors)
             self._compare(k, outputs, expected)
         row = [outputs[key] for key in KEYS] + [outputs["moving"]]
         row.append(self._sensors)
-        row.append(self.plant.true_counts)
-        rec.append(row)
-        volts = [u / sc.u for u in outputs["u"]]
-        if step_hook is not None:
-            step_hook()
-        t0 = time.perf_counter()
-        self._sensors = [int(c) for c in self.plant.step(volts)]
-        self.wall_plant_s += time.perf_counter() - t0
-        self.k = k + 1
+        row.append(true_counts)
+        self._rows.append(row)
+        return [u / sc.u for u in outputs["u"]]
+
+    def receive(self, sensors):
+        """Second half of :meth:`advance`: take the readings at ``(k+1)T``; returns the inputs
+        of tick ``k + 1``, or ``None`` after the last tick."""
+        self._sensors = [int(c) for c in sensors]
+        self.k += 1
         if self.progress is not None and (self.k % self.progress_every == 0
                                           or self.k == self.n_ticks):
             self.progress(self.k, self.n_ticks, self)
@@ -233,3 +256,77 @@ def run_loop(controller, plant, maneuvers, n_ticks, scale=OutputScale(), *, shad
             controller.request_start(start)
         inputs = loop.advance(controller.tick(sensors), step_hook=hook)
     return loop.results()
+
+
+@dataclasses.dataclass(frozen=True)
+class _Trial:
+    """What a trial's :class:`LockstepLoop` needs of its plant when a batch steps it."""
+
+    n_channels: int
+
+
+def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), *,
+                   shadows=None, progress=None, progress_every=500,
+                   raise_mismatch=True) -> list[dict]:
+    """Close ``plant.n_trials`` loops at once; one results dict per trial, as :func:`run_loop`.
+
+    Parameters
+    ----------
+    controllers : sequence
+        One controller per trial (``request_start`` / ``tick`` API), all of one kind.
+    plant : sim.plant.batch.BatchPlant
+    maneuvers : sequence of list of Maneuver
+        Per trial.
+    n_ticks : int
+        Ticks of every trial.
+    scale : OutputScale
+    shadows : sequence, optional
+        Per trial, a bit-exact model to check the controller against (as ``run_loop``'s
+        ``shadow``).
+    progress : callable(k, n_ticks), optional
+        Called every ``progress_every`` ticks.
+
+    Returns
+    -------
+    list of dict
+        Per trial, :meth:`LockstepLoop.results`; ``wall_s`` and ``wall_plant_s`` are the
+        batch's shared equally among its trials, ``batch_trials`` is ``plant.n_trials``, and
+        ``wall_controller_s`` the time spent in this trial's controller.
+    """
+    n = plant.n_trials
+    shadows = [None] * n if shadows is None else list(shadows)
+    controllers, maneuvers = list(controllers), list(maneuvers)
+    for name, seq in (("controllers", controllers), ("maneuvers", maneuvers),
+                      ("shadows", shadows)):
+        if len(seq) != n:
+            raise ValueError(f"{name} has {len(seq)} entries, must have one per trial ({n})")
+    view = _Trial(plant.n_channels)
+    loops = [LockstepLoop(view, m, n_ticks, scale, shadow=sh, raise_mismatch=raise_mismatch)
+             for m, sh in zip(maneuvers, shadows)]
+    t_begin = time.monotonic()
+    wall_plant0 = plant.wall_mujoco_s + plant.wall_sensor_s
+    wall_ctl = [0.0] * n
+    inputs = [loop.begin(r) for loop, r in zip(loops, plant.reset().tolist())]
+    clock = time.perf_counter
+    for k in range(1, int(n_ticks) + 1):
+        true = plant.true_counts
+        volts = []
+        for i, (ctl, loop, (sensors, start)) in enumerate(zip(controllers, loops, inputs)):
+            t0 = clock()
+            if start is not None:
+                ctl.request_start(start)
+            out = ctl.tick(sensors)
+            wall_ctl[i] += clock() - t0
+            volts.append(loop.record(out, true[i]))
+        inputs = [loop.receive(r) for loop, r in zip(loops, plant.step(volts).tolist())]
+        if progress is not None and (k % progress_every == 0 or k == n_ticks):
+            progress(k, n_ticks)
+    wall = time.monotonic() - t_begin
+    wall_plant = plant.wall_mujoco_s + plant.wall_sensor_s - wall_plant0
+    out = []
+    for loop, w in zip(loops, wall_ctl):
+        res = loop.results()
+        res.update(wall_s=wall / n, wall_plant_s=wall_plant / n, wall_controller_s=w,
+                   batch_trials=n)
+        out.append(res)
+    return out

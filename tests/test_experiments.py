@@ -262,6 +262,17 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
     assert "ETA" in capsys.readouterr().out
 
 
+def test_batches_group_chunks_of_equal_length():
+    spec = _tiny_spec()        # chunks of 2 and 1 maneuvers
+    groups = exp_runner.batches(spec, chunk_specs(spec), 4)
+    assert [[c.index for c in g] for g in groups] == [[0], [1]]
+    spec = _tiny_spec(chunk_size=1)
+    groups = exp_runner.batches(spec, chunk_specs(spec), 2)
+    assert [[c.index for c in g] for g in groups] == [[0, 1], [2]]
+    with pytest.raises(ValueError, match="must have equal lengths"):
+        exp_runner.compute_chunks(_tiny_spec(), chunk_specs(_tiny_spec()))
+
+
 def test_dask_cluster_computes_the_same_chunks_as_the_process_pool(tmp_path):
     # Three chunks of one maneuver each, on two spawned processes and on a Dask LocalCluster
     # of two single-threaded worker processes, reached by address as a remote cluster would be.
@@ -277,9 +288,14 @@ def test_dask_cluster_computes_the_same_chunks_as_the_process_pool(tmp_path):
         (tmp_path / "dask" / "chunk_0001.npz").unlink()
         again = run_experiment(spec, tmp_path / "dask", executor="dask",
                                scheduler=cluster.scheduler_address, log=logs.append)
+        # Batches of chunks in the batched loop, on the cluster and in this process.
+        dask_batched = run_experiment(spec, tmp_path / "dask_batched", executor="dask",
+                                      scheduler=cluster.scheduler_address, batch=2,
+                                      log=logs.append)
+    batched = run_experiment(spec, tmp_path / "batched", jobs=1, batch=3, log=logs.append)
     assert pool["ran"] == [0, 1, 2] and "process pool" in pool["executor"]
     assert again["ran"] == [1] and again["reused"] == [0, 2]
-    assert _shas(dask) == _shas(pool) == _shas(again)
+    assert _shas(dask) == _shas(pool) == _shas(again) == _shas(batched) == _shas(dask_batched)
     assert len(set(_shas(pool))) == 3
     for a, b in zip(dask["chunks"], pool["chunks"]):
         np.testing.assert_array_equal(a["meas"], b["meas"])
@@ -292,6 +308,8 @@ def test_executor_errors_name_the_parameter(tmp_path):
         run_experiment(spec, tmp_path, executor="ray")
     with pytest.raises(ValueError, match="jobs = 0 must be an integer >= 1"):
         run_experiment(spec, tmp_path, jobs=0)
+    with pytest.raises(ValueError, match="batch = 0 must be an integer >= 1"):
+        run_experiment(spec, tmp_path, batch=0)
     with pytest.raises(ValueError, match="scheduler = 'tcp://x:1' needs executor 'dask'"):
         with exp_runner.open_executor("process", scheduler="tcp://x:1"):
             pass

@@ -61,14 +61,15 @@ from dask.distributed import Client
 
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import Maneuver, OutputScale, run_loop
+from sim.loop import Maneuver, OutputScale, run_batch_loop, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+from sim.plant.batch import BatchPlant
 from sim.rtl.harness import VerilatorCore, build_harness
 from sim.rtl.hdlsim import REPO
 from sim.runs import prepare_rtl
 
 __all__ = ["ChunkSpec", "ExperimentSpec", "RtlBuild", "source_hash", "chunk_specs",
-           "compute_chunk", "store_chunk", "run_chunk", "load_chunk", "Pool", "open_executor",
+           "compute_chunk", "compute_chunks", "batches", "store_chunk", "run_chunk", "load_chunk", "Pool", "open_executor",
            "run_experiment", "CONTROLLERS", "EXECUTORS", "RTL_BUILD_ROOT"]
 
 #: Controllers a chunk can close the loop with.
@@ -308,6 +309,48 @@ def compute_chunk(spec: ExperimentSpec, chunk: ChunkSpec, rtl=None) -> bytes:
                          shadow is not None)
 
 
+def compute_chunks(spec: ExperimentSpec, chunks, rtl=None, *, plant_threads=1) -> list[bytes]:
+    """Run ``chunks`` (of equal length) at once in the batched loop; their records, in order.
+
+    Each record equals :func:`compute_chunk`'s for the same chunk (same ``trace_sha256``): the
+    batched loop and plant are bit-identical to the per-trial ones (:mod:`sim.loop`).
+    ``plant_threads`` are MuJoCo's batch threads (results do not depend on them).
+    """
+    chunks = list(chunks)
+    n_ticks = {chunk_ticks(spec, c) for c in chunks}
+    if len(n_ticks) != 1:
+        raise ValueError(f"chunks {[c.index for c in chunks]} must have equal lengths to run "
+                         f"as one batch, not {sorted(n_ticks)} ticks")
+    if len(chunks) == 1:
+        return [compute_chunk(spec, chunks[0], rtl)]
+    plant = BatchPlant([dataclasses.replace(spec.plant, seed=c.seed,
+                                            initial_counts=c.initial_counts) for c in chunks],
+                       nthread=plant_threads)
+    maneuvers = [[Maneuver(spec.lead_ticks + j * spec.segment_ticks, t)
+                  for j, t in enumerate(c.targets_counts)] for c in chunks]
+    made = [_make_controller(spec, rtl) for _ in chunks]
+    scale = made[0][1]
+    last = [0]
+
+    def progress(k, n):
+        if _PROGRESS is not None:
+            with _PROGRESS.get_lock():
+                _PROGRESS.value += (k - last[0]) * len(chunks)
+        last[0] = k
+
+    try:
+        results = run_batch_loop([m[0] for m in made], plant, maneuvers, n_ticks.pop(), scale,
+                                 shadows=[m[2] for m in made], progress=progress,
+                                 raise_mismatch=False)
+    finally:
+        for m in made:
+            if m[3] is not None:
+                m[3].close()
+    violation = plant.loop_violation_m
+    return [_record_bytes(spec, c, res, violation[i], made[i][2] is not None)
+            for i, (c, res) in enumerate(zip(chunks, results))]
+
+
 def _record_bytes(spec, chunk, res, loop_violation_m, checked) -> bytes:
     info = {"index": chunk.index, "first": chunk.first, "seed": chunk.seed,
             "controller": spec.controller, "check": spec.check,
@@ -368,11 +411,21 @@ def _worker_rtl(spec, build: RtlBuild | None):
     return _WORKER_CACHE[key]
 
 
-def _work(spec, chunk, build):
-    """One unit of work on any executor: returns ``(index, record bytes, wall seconds)``."""
-    t0 = time.monotonic()
-    payload = compute_chunk(spec, chunk, _worker_rtl(spec, build))
-    return chunk.index, payload, time.monotonic() - t0
+def _work(spec, chunks, build, plant_threads):
+    """One unit of work on any executor: a batch of chunks (often one); returns
+    ``[(index, record bytes), ...]``."""
+    payloads = compute_chunks(spec, chunks, _worker_rtl(spec, build),
+                              plant_threads=plant_threads)
+    return [(c.index, p) for c, p in zip(chunks, payloads)]
+
+
+def batches(spec: ExperimentSpec, chunks, size: int) -> list[list[ChunkSpec]]:
+    """``chunks`` in groups of at most ``size`` of equal length (a batch runs one length)."""
+    by_length = {}
+    for c in chunks:
+        by_length.setdefault(chunk_ticks(spec, c), []).append(c)
+    return [group[i:i + size] for group in by_length.values()
+            for i in range(0, len(group), size)]
 
 
 def _fmt_s(s):
@@ -462,7 +515,8 @@ def open_executor(kind="process", *, jobs=None, scheduler=None):
 
 
 def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None, log=print,
-                   progress_every_s=10.0, executor="process", scheduler=None):
+                   progress_every_s=10.0, executor="process", scheduler=None, batch=1,
+                   plant_threads=1):
     """Run every chunk of ``spec`` not already stored under ``out_dir``; load all of them.
 
     Parameters
@@ -482,6 +536,11 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
         :func:`open_executor`), or a :class:`Pool` already open (one cluster for many specs).
     scheduler : str, optional
         Address of an existing Dask scheduler (``executor="dask"``).
+    batch : int
+        Chunks per task, run at once by the batched loop (:func:`compute_chunks`); 1 runs
+        each chunk in the per-trial loop. Records do not depend on it.
+    plant_threads : int
+        Threads of each batch's MuJoCo stepper (``batch`` > 1).
 
     Returns
     -------
@@ -493,6 +552,9 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
     if not isinstance(executor, Pool) and executor not in EXECUTORS:
         raise ValueError(f"executor = {executor!r} must be one of {EXECUTORS} or a Pool")
     _check_jobs(jobs)
+    for name, v in (("batch", batch), ("plant_threads", plant_threads)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} = {v!r} must be an integer >= 1")
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     src = source_hash()
@@ -516,18 +578,23 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
         rtl = prepare_controller(spec, build_root or out_dir / "build", log=log)
         build = None if rtl is None else RtlBuild(rtl[0], rtl[1], src)
         t_run = time.monotonic()
+        work = batches(spec, todo, batch)
+        serial = serial or (executor == "process" and len(work) == 1)
         if serial:
-            finished_ticks = 0
-            for k, c in enumerate(todo):
-                run_chunk(spec, c, out_dir, rtl)
-                finished_ticks += chunk_ticks(spec, c)
+            finished_ticks, finished = 0, 0
+            for group in work:
+                for c, payload in zip(group, compute_chunks(spec, group, rtl,
+                                                            plant_threads=plant_threads)):
+                    store_chunk(out_dir, c, payload)
+                    finished_ticks += chunk_ticks(spec, c)
+                finished += len(group)
                 el = time.monotonic() - t_run
                 eta = el / finished_ticks * (total_ticks - finished_ticks)
-                log(f"[{spec.name}] chunk {k + 1}/{len(todo)} done, {el:.0f} s elapsed, "
+                log(f"[{spec.name}] chunk {finished}/{len(todo)} done, {el:.0f} s elapsed, "
                     f"ETA {_fmt_s(eta)}")
         else:
-            label = _run_on_executor(spec, todo, build, out_dir, executor, jobs, scheduler,
-                                     total_ticks, t_run, progress_every_s, log)
+            label = _run_on_executor(spec, work, build, out_dir, executor, jobs, scheduler,
+                                     total_ticks, t_run, progress_every_s, log, plant_threads)
     wall = time.monotonic() - t_run
     records = []
     for c in chunks:
@@ -539,31 +606,33 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
             "wall_s": wall, "jobs": jobs, "executor": label}
 
 
-def _run_on_executor(spec, todo, build, out_dir, executor, jobs, scheduler, total_ticks,
-                     t_run, progress_every_s, log):
-    """Submit every chunk of ``todo``; store each record as it arrives (so a run killed half
+def _run_on_executor(spec, work, build, out_dir, executor, jobs, scheduler, total_ticks,
+                     t_run, progress_every_s, log, plant_threads):
+    """Submit every batch of ``work``; store each record as it arrives (so a run killed half
     way keeps what finished). Returns the executor's label."""
-    by_index = {c.index: c for c in todo}
+    by_index = {c.index: c for group in work for c in group}
     if isinstance(executor, Pool):
         opened = contextlib.nullcontext(executor)
     else:
         if executor == "process" and jobs is None:
-            jobs = min(os.cpu_count() or 1, len(todo))
+            jobs = min(os.cpu_count() or 1, len(work))
         opened = open_executor(executor, jobs=jobs, scheduler=scheduler)
     with opened as pool:
         label, counter = pool.label, pool.counter
         log(f"[{spec.name}] running on {label}")
         # The pool's counter is shared by every spec the pool runs: count from here.
         ticks0 = counter.value if counter is not None else 0
-        pending = {pool.executor.submit(_work, spec, c, build) for c in todo}
-        finished_ticks, last_print = 0, 0.0
+        pending = {pool.executor.submit(_work, spec, group, build, plant_threads)
+                   for group in work}
+        finished_ticks, last_print, n_done = 0, 0.0, 0
         while pending:
             done, pending = concurrent.futures.wait(
                 pending, timeout=progress_every_s, return_when=concurrent.futures.FIRST_COMPLETED)
             for fut in done:
-                index, payload, _ = fut.result()   # re-raises a worker's exception here
-                store_chunk(out_dir, by_index[index], payload)
-                finished_ticks += chunk_ticks(spec, by_index[index])
+                for index, payload in fut.result():   # re-raises a worker's exception here
+                    store_chunk(out_dir, by_index[index], payload)
+                    finished_ticks += chunk_ticks(spec, by_index[index])
+                    n_done += 1
             now = time.monotonic()
             if pending and now - last_print < progress_every_s:
                 continue
@@ -572,7 +641,7 @@ def _run_on_executor(spec, todo, build, out_dir, executor, jobs, scheduler, tota
             ticks = max(finished_ticks, counter.value - ticks0 if counter is not None else 0)
             el = now - t_run
             eta = (el / ticks * (total_ticks - ticks)) if ticks else float("nan")
-            log(f"[{spec.name}] {len(todo) - len(pending)}/{len(todo)} chunks, "
+            log(f"[{spec.name}] {n_done}/{len(by_index)} chunks, "
                 f"{100 * ticks / total_ticks:5.1f} % of ticks, {el:.0f} s elapsed, "
                 f"ETA {_fmt_s(eta) if ticks else '?'}")
     return label

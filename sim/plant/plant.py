@@ -40,6 +40,12 @@ __all__ = [
     "PlantConfig",
     "Plant",
     "ManipulatorGeometry",
+    "NOISE_BLOCK_TICKS",
+    "load_model",
+    "slider_joints",
+    "sensor_lag_coefficients",
+    "noise_block",
+    "initial_qpos",
 ]
 
 MODELS_DIR = pathlib.Path(__file__).resolve().parent / "models"
@@ -56,8 +62,8 @@ COUNTS_MAX = 65535
 STROKE_HALF_M = 6e-3
 
 _LEGS = ("a", "b", "c")
-# Noise is drawn in blocks of this many ticks: one Generator call per block instead of per tick.
-_NOISE_BLOCK_TICKS = 4096
+#: Noise is drawn in blocks of this many ticks: one Generator call per block instead of per tick.
+NOISE_BLOCK_TICKS = 4096
 
 
 def _check_range(name, value, lo, hi, *, lo_open=False, hi_open=False):
@@ -265,7 +271,8 @@ def _rotation_from_vector(omega: np.ndarray) -> np.ndarray:
     return mat.reshape(3, 3)
 
 
-def _load_model(config: PlantConfig) -> mujoco.MjModel:
+def load_model(config: PlantConfig) -> mujoco.MjModel:
+    """The compiled MJCF model of ``config`` (mass, timestep, gravity and supply applied)."""
     spec = mujoco.MjSpec.from_file(str(MODEL_PATHS[config.model]))
     if config.moving_mass_kg is not None:
         # Through the spec, so the compiler redoes every derived quantity (subtree masses,
@@ -279,6 +286,13 @@ def _load_model(config: PlantConfig) -> mujoco.MjModel:
     model.actuator_ctrlrange[:] = (-config.supply_volts, config.supply_volts)
     model.actuator_ctrllimited[:] = 1
     return model
+
+
+def slider_joints(model: mujoco.MjModel, config: PlantConfig) -> tuple[list[int], list[int]]:
+    """qpos and dof indices of the slider joints, in channel order."""
+    names = [f"slider_{leg}" for leg in _LEGS] if config.model == "manipulator" else ["slider"]
+    joints = [model.joint(name) for name in names]
+    return [int(j.qposadr[0]) for j in joints], [int(j.dofadr[0]) for j in joints]
 
 
 class Plant:
@@ -299,13 +313,10 @@ class Plant:
 
     def __init__(self, config: PlantConfig | None = None):
         self.config = config = PlantConfig() if config is None else config
-        self.model = _load_model(config)
+        self.model = load_model(config)
         self.data = mujoco.MjData(self.model)
         self.geometry = ManipulatorGeometry(self.model) if config.model == "manipulator" else None
-        names = [f"slider_{leg}" for leg in _LEGS] if self.geometry else ["slider"]
-        joints = [self.model.joint(name) for name in names]
-        qpos_idx = [int(j.qposadr[0]) for j in joints]
-        dof_idx = [int(j.dofadr[0]) for j in joints]
+        qpos_idx, dof_idx = slider_joints(self.model, config)
         # mjData's qpos/qvel/act/site_xpos are fixed buffers, so views into them stay valid and
         # cost nothing per tick (the efc_* arrays live in the arena and may move: not cached).
         self._qpos = _view(self.data.qpos, qpos_idx)
@@ -321,18 +332,7 @@ class Plant:
         else:
             self._tip_rows = self._platform_rows = self._loop_offsets = []
         self._site_xyz = self.data.site_xpos.reshape(-1)
-        # Exact discretisation of y' = (x - y) / tau over one tick with x linear between the two
-        # tick samples (first-order hold): y1 = a y0 + c0 x0 + c1 x1. The true position is only
-        # sampled once per tick, and first-order hold is exact to O(T^2) for a smooth x.
-        # Carried as r = a y + c0 x (all known after a tick), so that per tick
-        #   y1 = r0 + c1 x1  and  r1 = a r0 + (a c1 + c0) x1,  with x = K q (counts from centre).
-        tick, tau = config.tick_s, config.sensor_lag_s
-        if tau > 0.0:
-            a = math.exp(-tick / tau)
-            c1 = 1.0 - tau * (1.0 - a) / tick
-            c0 = (1.0 - a) - c1
-        else:
-            a, c0, c1 = 0.0, 0.0, 1.0
+        a, c0, c1 = sensor_lag_coefficients(config)
         self._counts_per_m = config.counts_per_m
         self._lag_a = a
         self._lag_c1 = c1
@@ -406,18 +406,11 @@ class Plant:
         """
         config = self.config
         mujoco.mj_resetData(self.model, self.data)
-        initial_m = (np.array(config.initial_counts) - CENTRE_COUNTS) / self._counts_per_m
-        if self.geometry is not None:
-            rotation = self.geometry.forward_kinematics(initial_m)
-            for name, value in self.geometry.joint_positions(rotation).items():
-                joint = self.model.joint(name)
-                self.data.qpos[joint.qposadr[0]:joint.qposadr[0] + len(value)] = value
-        else:
-            self._qpos[:] = initial_m
+        initial_qpos(config, self.model, self.geometry, self.data.qpos)
         mujoco.mj_forward(self.model, self.data)
         self._worst_violation_sq = self._violation_sq()
         self._rng = np.random.default_rng(config.seed)
-        self._noise_row = _NOISE_BLOCK_TICKS
+        self._noise_row = NOISE_BLOCK_TICKS
         # The sensor has been looking at the resting slider for ever: its lag is settled.
         x = [self._counts_per_m * q for q in self._qpos.tolist()]
         self._lagged = x
@@ -455,7 +448,7 @@ class Plant:
 
     def _sense(self) -> np.ndarray:
         """Advance the sensor lag to the new slider positions and read it (noise, round, clamp)."""
-        if self._noise_row == _NOISE_BLOCK_TICKS:
+        if self._noise_row == NOISE_BLOCK_TICKS:
             self._draw_noise_block()
         noise = self._noise[self._noise_row]
         self._noise_row += 1
@@ -472,7 +465,7 @@ class Plant:
 
     def _read_sensor(self) -> np.ndarray:
         """Read the sensor without advancing its lag (at reset)."""
-        if self._noise_row == _NOISE_BLOCK_TICKS:
+        if self._noise_row == NOISE_BLOCK_TICKS:
             self._draw_noise_block()
         noise = self._noise[self._noise_row]
         self._noise_row += 1
@@ -483,16 +476,52 @@ class Plant:
         return np.array(counts, dtype=np.int64)
 
     def _draw_noise_block(self):
-        config, n = self.config, self.n_channels
-        shape = (_NOISE_BLOCK_TICKS, n)
-        noise = self._rng.uniform(-config.noise_counts, config.noise_counts, size=shape)
-        if config.impulse_noise_prob > 0.0:
-            hit = self._rng.random(shape) < config.impulse_noise_prob
-            sign = np.where(self._rng.random(shape) < 0.5, -1.0, 1.0)
-            noise += hit * sign * config.impulse_noise_counts
-        # The centre offset rides with the noise: one addition per tick instead of two.
-        self._noise = (noise + CENTRE_COUNTS).tolist()
+        self._noise = noise_block(self._rng, self.config).tolist()
         self._noise_row = 0
+
+
+def sensor_lag_coefficients(config: PlantConfig) -> tuple[float, float, float]:
+    """``(a, c0, c1)`` of the sensor lag over one tick: ``y1 = a y0 + c0 x0 + c1 x1``.
+
+    Exact discretisation of y' = (x - y) / tau over one tick with x linear between the two
+    tick samples (first-order hold). The true position is only sampled once per tick, and
+    first-order hold is exact to O(T^2) for a smooth x. The plants carry it as
+    r = a y + c0 x (all known after a tick), so that per tick
+    y1 = r0 + c1 x1 and r1 = a r0 + (a c1 + c0) x1, with x = K q (counts from the centre).
+    """
+    tick, tau = config.tick_s, config.sensor_lag_s
+    if tau > 0.0:
+        a = math.exp(-tick / tau)
+        c1 = 1.0 - tau * (1.0 - a) / tick
+        c0 = (1.0 - a) - c1
+        return a, c0, c1
+    return 0.0, 0.0, 1.0
+
+
+def noise_block(rng: np.random.Generator, config: PlantConfig) -> np.ndarray:
+    """The next ``NOISE_BLOCK_TICKS`` x channels sensor noise samples, plus the centre offset.
+
+    The centre offset rides with the noise: one addition per tick instead of two.
+    """
+    shape = (NOISE_BLOCK_TICKS, config.n_channels)
+    noise = rng.uniform(-config.noise_counts, config.noise_counts, size=shape)
+    if config.impulse_noise_prob > 0.0:
+        hit = rng.random(shape) < config.impulse_noise_prob
+        sign = np.where(rng.random(shape) < 0.5, -1.0, 1.0)
+        noise += hit * sign * config.impulse_noise_counts
+    return noise + CENTRE_COUNTS
+
+
+def initial_qpos(config: PlantConfig, model: mujoco.MjModel, geometry, qpos: np.ndarray):
+    """Write the resting pose of ``config.initial_counts`` into ``qpos`` (one simulation's)."""
+    initial_m = (np.array(config.initial_counts) - CENTRE_COUNTS) / config.counts_per_m
+    if geometry is not None:
+        rotation = geometry.forward_kinematics(initial_m)
+        for name, value in geometry.joint_positions(rotation).items():
+            joint = model.joint(name)
+            qpos[joint.qposadr[0]:joint.qposadr[0] + len(value)] = value
+    else:
+        qpos[int(model.joint("slider").qposadr[0])] = initial_m[0]
 
 
 def _view(array: np.ndarray, indices: list[int]) -> np.ndarray:
@@ -509,7 +538,7 @@ def _view(array: np.ndarray, indices: list[int]) -> np.ndarray:
 
 def workspace_report(points_per_axis: int = 9) -> dict:
     """Jacobian condition number and platform tilt over the whole stroke box."""
-    model = _load_model(PlantConfig())
+    model = load_model(PlantConfig())
     geometry = ManipulatorGeometry(model)
     grid = np.linspace(-STROKE_HALF_M, STROKE_HALF_M, points_per_axis)
     conds, tilts_deg, yaws_deg = [], [], []

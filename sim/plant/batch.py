@@ -1,0 +1,185 @@
+"""Many trials of one plant at once: MuJoCo's batch stepper plus the sensor model on arrays.
+
+:class:`BatchPlant` runs ``N`` simulations of one :class:`~sim.plant.PlantConfig` that differ
+only in their noise ``seed`` and ``initial_counts`` (the chunks of one experiment). The
+mechanics step in :class:`mujoco.batch.Batch`, which runs the simulations on a thread pool and
+is bit-identical to one ``MjData`` per simulation at any thread count; the sensor model (lag,
+noise, rounding, clamping) works on ``(N, channels)`` arrays with the same floating-point
+operations in the same order as :class:`~sim.plant.Plant`'s per-trial Python floats, and each
+trial draws its noise from its own generator seeded as the per-trial plant's. Trial ``i`` of a
+batch therefore gives exactly the readings of ``Plant(configs[i])``
+(tests/test_plant_batch.py compares them, and the closed loops' trace hashes).
+
+The per-trial :class:`~sim.plant.Plant` stays the reference; this is a faster way to compute
+the same thing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+from mujoco.batch import Batch
+
+from sim.plant.plant import (CENTRE_COUNTS, COUNTS_MAX, NOISE_BLOCK_TICKS, ManipulatorGeometry,
+                             PlantConfig, initial_qpos, load_model, noise_block,
+                             sensor_lag_coefficients, slider_joints)
+
+__all__ = ["BatchPlant"]
+
+_LEGS = ("a", "b", "c")
+
+
+def _shared(config: PlantConfig) -> PlantConfig:
+    """``config`` without the fields a batch lets differ per trial."""
+    return dataclasses.replace(config, seed=0, initial_counts=float(CENTRE_COUNTS))
+
+
+class BatchPlant:
+    """``len(configs)`` plants stepped together, one per trial.
+
+    Parameters
+    ----------
+    configs : sequence of PlantConfig
+        One per trial; equal except for ``seed`` and ``initial_counts``.
+    nthread : int
+        Threads of MuJoCo's batch stepper (0: one per CPU).
+
+    Members
+    -------
+    configs : tuple of PlantConfig
+    n_trials, n_channels : int
+    wall_mujoco_s, wall_sensor_s : float
+        Wall time spent in the MuJoCo steps and in the sensor model since construction.
+    """
+
+    def __init__(self, configs: Sequence[PlantConfig], *, nthread: int = 0):
+        self.configs = tuple(configs)
+        if not self.configs:
+            raise ValueError("configs must hold at least one PlantConfig, got none")
+        base = _shared(self.configs[0])
+        for i, c in enumerate(self.configs):
+            if _shared(c) != base:
+                raise ValueError(f"configs[{i}] = {c!r} differs from configs[0] in more than "
+                                 f"seed and initial_counts: a batch runs one plant")
+        if isinstance(nthread, bool) or not isinstance(nthread, int) or nthread < 0:
+            raise ValueError(f"nthread = {nthread!r} must be an integer >= 0")
+        config = self.configs[0]
+        self.model = load_model(config)
+        self.geometry = (ManipulatorGeometry(self.model) if config.model == "manipulator"
+                         else None)
+        self.n_trials = len(self.configs)
+        self.n_channels = config.n_channels
+        self.batch = Batch(self.model, nsim=self.n_trials, nthread=nthread)
+        self._qpos = self.batch.bind("qpos")
+        self._ctrl = self.batch.bind("ctrl")
+        self._slider_qpos, _ = slider_joints(self.model, config)
+        if self.geometry is not None:
+            self._site_xpos = self.batch.bind("site_xpos")
+            self._tips = [self.model.site(f"link_{leg}_tip").id for leg in _LEGS]
+            self._platforms = [self.model.site(f"platform_{leg}").id for leg in _LEGS]
+        a, c0, c1 = sensor_lag_coefficients(config)
+        self._counts_per_m = config.counts_per_m
+        self._lag_a, self._lag_c1 = a, c1
+        self._lag_y_per_m = c1 * self._counts_per_m
+        self._lag_r_per_m = (a * c1 + c0) * self._counts_per_m
+        self.wall_mujoco_s = 0.0
+        self.wall_sensor_s = 0.0
+        self.reset()
+
+    # --- state ---------------------------------------------------------------------------------
+
+    @property
+    def true_counts(self) -> np.ndarray:
+        """True slider positions in counts, ``(n_trials, n_channels)`` (a new array)."""
+        return CENTRE_COUNTS + self._counts_per_m * self._slider()
+
+    @property
+    def loop_violation_m(self) -> np.ndarray:
+        """Per trial, the largest loop-closure error seen so far (m); see
+        :attr:`sim.plant.Plant.loop_violation_m`."""
+        return np.sqrt(self._worst_violation_sq)
+
+    def _slider(self) -> np.ndarray:
+        return self._qpos[:, self._slider_qpos]
+
+    def _violation_sq(self) -> np.ndarray:
+        if self.geometry is None:
+            return np.zeros(self.n_trials)
+        d = self._site_xpos[:, self._tips, :] - self._site_xpos[:, self._platforms, :]
+        # Summed in the per-trial plant's order: (dx^2 + dy^2) + dz^2.
+        sq = d * d
+        return (sq[..., 0] + sq[..., 1] + sq[..., 2]).max(axis=1)
+
+    # --- stepping ------------------------------------------------------------------------------
+
+    def reset(self) -> np.ndarray:
+        """Restart every trial at rest at its ``initial_counts``, its noise from its ``seed``.
+
+        Returns the sensor readings at time 0, ``(n_trials, n_channels)`` int64.
+        """
+        self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+        qpos = np.array(self._qpos)
+        for i, config in enumerate(self.configs):
+            initial_qpos(config, self.model, self.geometry, qpos[i])
+        self._qpos[:] = qpos
+        self._ctrl[:] = 0.0
+        self.batch.forward()
+        self._worst_violation_sq = self._violation_sq()
+        self._rngs = [np.random.default_rng(c.seed) for c in self.configs]
+        self._noise_row = NOISE_BLOCK_TICKS
+        # The sensors have been looking at the resting sliders for ever: their lag is settled.
+        x = self._counts_per_m * self._slider()
+        self._lagged = x
+        self._lag_r = (1.0 - self._lag_c1) * x
+        return self._quantise(self._lagged + self._next_noise())
+
+    def step(self, volts) -> np.ndarray:
+        """Hold ``volts`` ``(n_trials, n_channels)`` (clamped to the supply) for one tick.
+
+        Returns the integer sensor readings at the end of the tick, ``(n_trials, n_channels)``.
+        """
+        volts = np.asarray(volts, dtype=float)
+        if volts.shape != (self.n_trials, self.n_channels):
+            raise ValueError(f"volts has shape {volts.shape}, must be "
+                             f"({self.n_trials}, {self.n_channels})")
+        if not np.all(np.abs(volts).sum(axis=1) < 1e10):
+            bad = np.flatnonzero(~(np.abs(volts).sum(axis=1) < 1e10))
+            raise ValueError(f"volts of trials {bad.tolist()} = {volts[bad].tolist()} must be "
+                             f"finite (magnitudes below 1e10)")
+        t0 = time.perf_counter()
+        self._ctrl[:] = volts
+        self.batch.step(nstep=self.configs[0].substeps)
+        t1 = time.perf_counter()
+        if self.geometry is not None:
+            np.maximum(self._worst_violation_sq, self._violation_sq(),
+                       out=self._worst_violation_sq)
+        counts = self._sense()
+        self.wall_mujoco_s += t1 - t0
+        self.wall_sensor_s += time.perf_counter() - t1
+        return counts
+
+    def _next_noise(self) -> np.ndarray:
+        if self._noise_row == NOISE_BLOCK_TICKS:
+            self._noise = np.stack([noise_block(rng, c) for rng, c in
+                                    zip(self._rngs, self.configs)], axis=1)
+            self._noise_row = 0
+        noise = self._noise[self._noise_row]
+        self._noise_row += 1
+        return noise
+
+    def _sense(self) -> np.ndarray:
+        q = self._slider()
+        # The per-trial plant's float operations, in its order (see sim.plant.Plant._sense).
+        y = self._lag_r + self._lag_y_per_m * q
+        self._lag_r = self._lag_a * self._lag_r + self._lag_r_per_m * q
+        self._lagged = y
+        return self._quantise(y + self._next_noise())
+
+    @staticmethod
+    def _quantise(x: np.ndarray) -> np.ndarray:
+        # np.rint rounds half to even, as Python's round() in the per-trial plant.
+        return np.clip(np.rint(x), 0, COUNTS_MAX).astype(np.int64)
