@@ -8,7 +8,18 @@ runs of ``--ticks`` ticks of the Fig. 9 scenario's first maneuver:
 - the plant alone (``Plant.step``), in process and over the socket bridge;
 - the float ADRC closing the loop (no simulator);
 - the RTL closing the loop: harness + in-process plant, sequential and with the idle cycles
-  clocked in a C++ thread while the plant steps (``overlap``), and harness + socket plant.
+  clocked in a C++ thread while the plant steps (``overlap``), and harness + socket plant;
+- the plant's own cost (MuJoCo's substeps alone, no sensor model, no Python around it) and the
+  batched plant (:class:`sim.plant.batch.BatchPlant`, ``--batch`` trials, 1 and 2 threads);
+- the batched loop (:func:`sim.loop.run_batch_loop`): ``--batch`` RTL instances + the batched
+  plant, per trial-tick.
+
+The per-tick split (RTL, plant, sensor model, Python overhead) of the single loop comes from
+the components timed alone (RTL = the core alone; plant = MuJoCo alone; sensor model =
+``Plant.step`` minus MuJoCo alone; overhead = the rest of the loop's time); that of the
+batched loop from timers inside it (time in the controllers, in ``Batch.step``, in the
+vectorised sensor model; overhead = the rest). Both are divided by the plant's own cost per
+tick: the loop's distance from the physical limit.
 
 Wall and CPU time are both reported: the machines are shared, and under load the wall figure
 mostly measures the other jobs.
@@ -20,21 +31,24 @@ No IntModel check and no FST in these runs (``make cosim`` does both).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import pathlib
 import statistics
 import time
 
+import mujoco
 import numpy as np
 
 from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
+from sim.loop import OutputScale, fig9_maneuvers, run_batch_loop, run_loop
+from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+from sim.plant.batch import BatchPlant
 from sim.plant.bridge import spawn_plant_server
 from sim.rtl.harness import VerilatorCore, build_harness
-from sim.loop import OutputScale, fig9_maneuvers, run_loop
-from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.runs import prepare_rtl
 
 
@@ -49,12 +63,37 @@ def _median_us(fn, ticks, repeats):
     return statistics.median(wall), wall, statistics.median(cpu)
 
 
+MUJOCO_ROW = "MuJoCo substeps alone (the plant's own cost)"
+SINGLE_ROW = "RTL (harness, 2400 cycles/tick) + in-process plant"
+CORE_ROW = "verilated core alone (harness, no plant)"
+PLANT_ROW = "Plant.step alone (in process)"
+
+
+def _split(rows, splits, trial_ticks):
+    """Per-tick split of the single and the batched loop (see the module docstring)."""
+    plant_us = rows[MUJOCO_ROW][0]
+    single = {"rtl": rows[CORE_ROW][0], "plant": plant_us,
+              "sensor model": rows[PLANT_ROW][0] - plant_us, "total": rows[SINGLE_ROW][0]}
+    single["python overhead"] = (single["total"] - single["rtl"] - single["plant"]
+                                 - single["sensor model"])
+    median = sorted(splits, key=lambda s: s["total"])[len(splits) // 2]
+    batched = {k: v / trial_ticks * 1e6 for k, v in median.items()}
+    batched["python overhead"] = (batched["total"] - batched["rtl"] - batched["plant"]
+                                  - batched["sensor model"])
+    for d in (single, batched):
+        d["ratio_to_plant"] = d["total"] / plant_us
+    return {"single": single, "batched": batched, "plant_own_us": plant_us}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="build/reports")
     ap.add_argument("--ticks", type=int, default=3000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--batch", type=int, default=8, help="trials of the batched rows")
     args = ap.parse_args(argv)
+    if args.batch < 2:
+        ap.error(f"--batch must be >= 2, got {args.batch}")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = preset("simulation")
@@ -86,6 +125,23 @@ def main(argv=None):
         with spawn_plant_server(plant_cfg) as p:
             for _ in range(n):
                 p.step([0.5, -0.5, 0.2])
+    def mujoco_only():
+        p = Plant(plant_cfg)
+        p.data.ctrl[:] = [0.5, -0.5, 0.2]
+        for _ in range(n):
+            mujoco.mj_step(p.model, p.data, plant_cfg.substeps)
+    rows[MUJOCO_ROW] = _median_us(mujoco_only, n, args.repeats)
+    nb = args.batch
+    batch_cfgs = [dataclasses.replace(plant_cfg, seed=i) for i in range(nb)]
+    for threads in (1, 2):
+        def batch_plant_only():
+            bp = BatchPlant(batch_cfgs, nthread=threads)
+            volts = np.tile([0.5, -0.5, 0.2], (nb, 1))
+            for _ in range(n):
+                bp.step(volts)
+        rows[f"BatchPlant.step alone, per trial-tick ({nb} trials, {threads} thread(s))"] = \
+            _median_us(batch_plant_only, n * nb, args.repeats)
+
     rows["RemotePlant.step alone (socket)"] = _median_us(plant_socket, n, args.repeats)
 
     def float_loop():
@@ -109,6 +165,22 @@ def main(argv=None):
     rows["RTL + socket plant, overlapped"] = _median_us(rtl_loop(True, "socket"), n,
                                                         args.repeats)
 
+    splits = []
+
+    def rtl_batch_loop():
+        cores = [VerilatorCore(lib, manifest) for _ in range(nb)]
+        try:
+            bp = BatchPlant(batch_cfgs, nthread=1)
+            res = run_batch_loop(cores, bp, [maneuvers] * nb, n, scale)
+        finally:
+            for c in cores:
+                c.close()
+        splits.append({"rtl": sum(r["wall_controller_s"] for r in res),
+                       "plant": bp.wall_mujoco_s, "sensor model": bp.wall_sensor_s,
+                       "total": sum(r["wall_s"] for r in res)})
+    batch_row = f"batched loop: {nb} RTL instances + BatchPlant (1 thread), per trial-tick"
+    rows[batch_row] = _median_us(rtl_batch_loop, n * nb, args.repeats)
+
     # The profile-optimised build is the one timed: check it against the IntModel once.
     with VerilatorCore(lib, manifest) as core:
         checked = run_loop(core, Plant(plant_cfg), maneuvers, min(n, 1500), scale,
@@ -128,6 +200,7 @@ def main(argv=None):
                      "rtf_cpu": T * 1e6 / v[2] if v[2] > 0 else None}
                  for k, v in rows.items()},
     }
+    result["split_us_per_tick"] = split = _split(rows, splits, n * nb)
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     lines = ["# Closed-loop speed", "",
              f"Median of {args.repeats} runs of {n} ticks each; one tick = {T * 1e6:.0f} us of "
@@ -145,7 +218,18 @@ def main(argv=None):
     lines += ["", f"Harness build: profile-guided, untraced; checked against the IntModel over "
               f"{checked['ticks']} closed-loop ticks: {checked['mismatches']} mismatches.",
               "", f"The verilated core alone runs {result['verilated_cycles_per_s'] / 1e6:.2f}M "
-              f"cycles/s.", ""]
+              f"cycles/s.", "",
+              "## Per tick: where the loop's time goes", "",
+              "Single loop: components timed alone (RTL = the core alone, plant = MuJoCo's "
+              "substeps alone, sensor model = Plant.step minus MuJoCo alone, Python overhead = "
+              "the rest of the loop). Batched loop: timers inside it, per trial-tick (median "
+              "run). Ratio = the loop's time over the plant's own cost (MuJoCo alone).", "",
+              "| us per tick | single loop | batched loop (per trial-tick) |",
+              "|---|---:|---:|"]
+    for part in ("rtl", "plant", "sensor model", "python overhead", "total"):
+        lines.append(f"| {part} | {split['single'][part]:.1f} | {split['batched'][part]:.1f} |")
+    lines += [f"| ratio to the plant's own cost | {split['single']['ratio_to_plant']:.2f} | "
+              f"{split['batched']['ratio_to_plant']:.2f} |", ""]
     (out / "bench.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
