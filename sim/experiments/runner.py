@@ -70,7 +70,7 @@ from sim.runs import prepare_rtl
 
 __all__ = ["ChunkSpec", "ExperimentSpec", "RtlBuild", "source_hash", "chunk_specs",
            "compute_chunk", "compute_chunks", "batches", "store_chunk", "run_chunk", "load_chunk", "Pool", "open_executor",
-           "run_experiment", "CONTROLLERS", "EXECUTORS", "RTL_BUILD_ROOT"]
+           "run_experiment", "run_experiments", "CONTROLLERS", "EXECUTORS", "RTL_BUILD_ROOT"]
 
 #: Controllers a chunk can close the loop with.
 CONTROLLERS = ("rtl", "int", "float")
@@ -514,26 +514,36 @@ def open_executor(kind="process", *, jobs=None, scheduler=None):
         client.close()
 
 
-def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None, log=print,
-                   progress_every_s=10.0, executor="process", scheduler=None, batch=1,
-                   plant_threads=1):
+def run_experiment(spec: ExperimentSpec, out_dir, **options):
     """Run every chunk of ``spec`` not already stored under ``out_dir``; load all of them.
+
+    :func:`run_experiments` for one spec (the same ``options``); returns its run dict.
+    """
+    return run_experiments({spec.name: spec}, {spec.name: out_dir}, **options)[spec.name]
+
+
+def run_experiments(specs, out_dirs, *, jobs=None, build_root=None, log=print,
+                    progress_every_s=10.0, executor="process", scheduler=None, batch=1,
+                    plant_threads=1):
+    """Run the chunks of many specs on one executor at once (a sweep); load all of them.
 
     Parameters
     ----------
-    spec : ExperimentSpec
-    out_dir : path
-        Chunk files go here (see the module docstring for the resume rule).
+    specs : dict
+        ``{key: ExperimentSpec}``.
+    out_dirs : dict
+        ``{key: path}``: each spec's chunk files (see the module docstring for the resume rule).
     jobs : int, optional
         Workers (default: one per core; with Dask and no ``jobs``, Dask sizes the cluster).
         ``1`` with the process executor runs in this process.
     build_root : path, optional
-        Cache of the emitted RTL and the Verilator build (``"rtl"`` only).
+        Cache of the emitted RTL and the Verilator builds (``"rtl"`` only; default
+        :data:`RTL_BUILD_ROOT`).
     log : callable
         Receives progress lines (chunks done, ticks done, elapsed, ETA).
     executor : str or Pool
         ``"process"`` (local process pool) or ``"dask"``, opened for this call (see
-        :func:`open_executor`), or a :class:`Pool` already open (one cluster for many specs).
+        :func:`open_executor`), or a :class:`Pool` already open (one cluster for many calls).
     scheduler : str, optional
         Address of an existing Dask scheduler (``executor="dask"``).
     batch : int
@@ -545,9 +555,9 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
     Returns
     -------
     dict
-        ``chunks`` (list of records in chunk order, each with ``info``), ``ran`` (indices
-        run now), ``reused`` (indices loaded), ``wall_s`` (running the chunks, build excluded),
-        ``jobs``, ``executor`` (what ran them).
+        Per key: ``chunks`` (records in chunk order, each with ``info``), ``ran`` (indices run
+        now), ``reused`` (indices loaded), ``wall_s`` (from the start of the runs, builds
+        excluded, to this spec's last chunk), ``jobs``, ``executor`` (what ran them).
     """
     if not isinstance(executor, Pool) and executor not in EXECUTORS:
         raise ValueError(f"executor = {executor!r} must be one of {EXECUTORS} or a Pool")
@@ -555,9 +565,58 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
     for name, v in (("batch", batch), ("plant_threads", plant_threads)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{name} = {v!r} must be an integer >= 1")
-    out_dir = pathlib.Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     src = source_hash()
+    plans = {key: _plan(spec, pathlib.Path(out_dirs[key]), src, log)
+             for key, spec in specs.items()}
+    work = [(key, group) for key, plan in plans.items()
+            for group in batches(specs[key], plan["todo"], batch)]
+    total_ticks = sum(chunk_ticks(specs[k], c) for k, g in work for c in g)
+    builds = {}
+    for key, plan in plans.items():
+        if plan["todo"]:
+            rtl = prepare_controller(specs[key], build_root or RTL_BUILD_ROOT, log=log)
+            builds[key] = None if rtl is None else RtlBuild(rtl[0], rtl[1], src)
+    t_run = time.monotonic()
+    finish = {key: t_run for key in specs}
+    serial = executor == "process" and (jobs == 1 or len(work) <= 1)
+    label = "this process"
+    if work and serial:
+        finished_ticks, finished = 0, 0
+        for key, group in work:
+            spec, build = specs[key], builds[key]
+            rtl = None if build is None else (build.lib_path, build.manifest)
+            for c, payload in zip(group, compute_chunks(spec, group, rtl,
+                                                        plant_threads=plant_threads)):
+                store_chunk(plans[key]["out_dir"], c, payload)
+                finished_ticks += chunk_ticks(spec, c)
+            finished += len(group)
+            finish[key] = el = time.monotonic()
+            el -= t_run
+            eta = el / finished_ticks * (total_ticks - finished_ticks)
+            log(f"[{spec.name}] chunk {finished}/{sum(len(g) for _, g in work)} done, "
+                f"{el:.0f} s elapsed, ETA {_fmt_s(eta)}")
+    elif work:
+        label = _run_on_executor(specs, plans, work, builds, executor, jobs, scheduler,
+                                 total_ticks, t_run, progress_every_s, log, plant_threads,
+                                 finish)
+    out = {}
+    for key, plan in plans.items():
+        records = []
+        for c in plan["chunks"]:
+            rec = load_chunk(plan["out_dir"], c)
+            if rec is None:
+                raise RuntimeError(f"chunk {c.index} of {specs[key].name} has no valid result "
+                                   f"in {plan['out_dir']}")
+            records.append(rec)
+        out[key] = {"chunks": records, "ran": [c.index for c in plan["todo"]],
+                    "reused": sorted(plan["done"]), "wall_s": finish[key] - t_run,
+                    "jobs": jobs, "executor": label}
+    return out
+
+
+def _plan(spec, out_dir, src, log):
+    """The chunks of ``spec``, those stored under ``out_dir`` and those to run."""
+    out_dir.mkdir(parents=True, exist_ok=True)
     chunks = chunk_specs(spec, src)
     done = {c.index for c in chunks if load_chunk(out_dir, c) is not None}
     todo = [c for c in chunks if c.index not in done]
@@ -567,72 +626,43 @@ def run_experiment(spec: ExperimentSpec, out_dir, *, jobs=None, build_root=None,
         "controller": spec.controller, "check": spec.check, "seed": spec.seed,
         "cfg": spec.cfg.to_dict(), "plant": dataclasses.asdict(spec.plant)},
         indent=1, default=str))
-    total_ticks = sum(chunk_ticks(spec, c) for c in todo)
-    serial = executor == "process" and (jobs == 1 or len(todo) <= 1)
     log(f"[{spec.name}] {len(chunks)} chunks of <= {spec.chunk_size} maneuvers: "
-        f"{len(done)} stored, {len(todo)} to run ({total_ticks} ticks)"
-        + (" in this process" if serial and todo else ""))
-    t_run = time.monotonic()
-    label = "this process"
-    if todo:
-        rtl = prepare_controller(spec, build_root or out_dir / "build", log=log)
-        build = None if rtl is None else RtlBuild(rtl[0], rtl[1], src)
-        t_run = time.monotonic()
-        work = batches(spec, todo, batch)
-        serial = serial or (executor == "process" and len(work) == 1)
-        if serial:
-            finished_ticks, finished = 0, 0
-            for group in work:
-                for c, payload in zip(group, compute_chunks(spec, group, rtl,
-                                                            plant_threads=plant_threads)):
-                    store_chunk(out_dir, c, payload)
-                    finished_ticks += chunk_ticks(spec, c)
-                finished += len(group)
-                el = time.monotonic() - t_run
-                eta = el / finished_ticks * (total_ticks - finished_ticks)
-                log(f"[{spec.name}] chunk {finished}/{len(todo)} done, {el:.0f} s elapsed, "
-                    f"ETA {_fmt_s(eta)}")
-        else:
-            label = _run_on_executor(spec, work, build, out_dir, executor, jobs, scheduler,
-                                     total_ticks, t_run, progress_every_s, log, plant_threads)
-    wall = time.monotonic() - t_run
-    records = []
-    for c in chunks:
-        rec = load_chunk(out_dir, c)
-        if rec is None:
-            raise RuntimeError(f"chunk {c.index} of {spec.name} has no valid result in {out_dir}")
-        records.append(rec)
-    return {"chunks": records, "ran": [c.index for c in todo], "reused": sorted(done),
-            "wall_s": wall, "jobs": jobs, "executor": label}
+        f"{len(done)} stored, {len(todo)} to run "
+        f"({sum(chunk_ticks(spec, c) for c in todo)} ticks)")
+    return {"out_dir": out_dir, "chunks": chunks, "done": done, "todo": todo}
 
 
-def _run_on_executor(spec, work, build, out_dir, executor, jobs, scheduler, total_ticks,
-                     t_run, progress_every_s, log, plant_threads):
+def _run_on_executor(specs, plans, work, builds, executor, jobs, scheduler, total_ticks,
+                     t_run, progress_every_s, log, plant_threads, finish):
     """Submit every batch of ``work``; store each record as it arrives (so a run killed half
     way keeps what finished). Returns the executor's label."""
-    by_index = {c.index: c for group in work for c in group}
     if isinstance(executor, Pool):
         opened = contextlib.nullcontext(executor)
     else:
         if executor == "process" and jobs is None:
             jobs = min(os.cpu_count() or 1, len(work))
         opened = open_executor(executor, jobs=jobs, scheduler=scheduler)
+    n_chunks = sum(len(g) for _, g in work)
+    name = next(iter(specs.values())).name if len(specs) == 1 else f"{len(specs)} specs"
     with opened as pool:
         label, counter = pool.label, pool.counter
-        log(f"[{spec.name}] running on {label}")
-        # The pool's counter is shared by every spec the pool runs: count from here.
+        log(f"[{name}] running on {label}")
+        # The pool's counter is shared by every call the pool serves: count from here.
         ticks0 = counter.value if counter is not None else 0
-        pending = {pool.executor.submit(_work, spec, group, build, plant_threads)
-                   for group in work}
+        pending = {pool.executor.submit(_work, specs[key], group, builds[key],
+                                        plant_threads): (key, group) for key, group in work}
         finished_ticks, last_print, n_done = 0, 0.0, 0
         while pending:
-            done, pending = concurrent.futures.wait(
+            done, _ = concurrent.futures.wait(
                 pending, timeout=progress_every_s, return_when=concurrent.futures.FIRST_COMPLETED)
             for fut in done:
+                key, group = pending.pop(fut)
+                by_index = {c.index: c for c in group}
                 for index, payload in fut.result():   # re-raises a worker's exception here
-                    store_chunk(out_dir, by_index[index], payload)
-                    finished_ticks += chunk_ticks(spec, by_index[index])
+                    store_chunk(plans[key]["out_dir"], by_index[index], payload)
+                    finished_ticks += chunk_ticks(specs[key], by_index[index])
                     n_done += 1
+                finish[key] = time.monotonic()
             now = time.monotonic()
             if pending and now - last_print < progress_every_s:
                 continue
@@ -641,7 +671,7 @@ def _run_on_executor(spec, work, build, out_dir, executor, jobs, scheduler, tota
             ticks = max(finished_ticks, counter.value - ticks0 if counter is not None else 0)
             el = now - t_run
             eta = (el / ticks * (total_ticks - ticks)) if ticks else float("nan")
-            log(f"[{spec.name}] {n_done}/{len(by_index)} chunks, "
+            log(f"[{name}] {n_done}/{n_chunks} chunks, "
                 f"{100 * ticks / total_ticks:5.1f} % of ticks, {el:.0f} s elapsed, "
                 f"ETA {_fmt_s(eta) if ticks else '?'}")
     return label

@@ -58,6 +58,9 @@ MODEL_PATHS = {
 CENTRE_COUNTS = 32768
 #: Largest sensor reading (16-bit ADC word).
 COUNTS_MAX = 65535
+#: Table II: the platform's 58.46 g include a 50 g payload.
+PAYLOAD_TABLE2_KG = 50e-3
+PLATFORM_BARE_KG = 58.46e-3 - PAYLOAD_TABLE2_KG
 #: Half stroke of each actuator: the end stops are at +-6 mm (12 mm stroke).
 STROKE_HALF_M = 6e-3
 
@@ -129,6 +132,17 @@ class PlantConfig:
         orientation these slider positions define (forward kinematics), the sensor lag settled.
     gravity_m_s2 : float
         Gravity along -z, the actuator axes' direction (0 = horizontal rig / weightless).
+    coulomb_friction_n : float or None
+        Coulomb friction of each slider (MuJoCo ``frictionloss``). ``None`` keeps the model's
+        value: eq. (1)'s 0.5 N.
+    viscous_friction_n_s_per_m : float or None
+        Viscous friction of each slider (MuJoCo joint ``damping``). ``None`` keeps the model's
+        value: eq. (1)'s 0.16 N s/m.
+    payload_mass_kg : float or None
+        Manipulator only: the payload on the platform. ``None`` keeps Table II's platform
+        (58.46 g with a 50 g payload). The payload is taken as distributed like Table II's
+        platform: its mass and principal moments scale together (a point mass at the central
+        joint, which the joint carries, would change nothing).
     """
 
     model: str = "manipulator"
@@ -144,6 +158,9 @@ class PlantConfig:
     moving_mass_kg: float | None = None
     initial_counts: float | tuple[float, ...] = float(CENTRE_COUNTS)
     gravity_m_s2: float = 9.81
+    coulomb_friction_n: float | None = None
+    viscous_friction_n_s_per_m: float | None = None
+    payload_mass_kg: float | None = None
 
     def __post_init__(self):
         if self.model not in MODEL_PATHS:
@@ -161,6 +178,16 @@ class PlantConfig:
         if self.moving_mass_kg is not None:
             _check_range("moving_mass_kg", self.moving_mass_kg, 0.0, 10.0, lo_open=True)
         _check_range("gravity_m_s2", self.gravity_m_s2, 0.0, 100.0)
+        if self.coulomb_friction_n is not None:
+            _check_range("coulomb_friction_n", self.coulomb_friction_n, 0.0, 100.0)
+        if self.viscous_friction_n_s_per_m is not None:
+            _check_range("viscous_friction_n_s_per_m", self.viscous_friction_n_s_per_m, 0.0,
+                         1000.0)
+        if self.payload_mass_kg is not None:
+            if self.model != "manipulator":
+                raise ValueError(f"payload_mass_kg = {self.payload_mass_kg!r} applies to model "
+                                 f"'manipulator' only, not {self.model!r}")
+            _check_range("payload_mass_kg", self.payload_mass_kg, 0.0, 10.0)
         n = self.n_channels
         initial = self.initial_counts
         if isinstance(initial, (int, float, np.integer, np.floating)) and not isinstance(initial, bool):
@@ -274,12 +301,22 @@ def _rotation_from_vector(omega: np.ndarray) -> np.ndarray:
 def load_model(config: PlantConfig) -> mujoco.MjModel:
     """The compiled MJCF model of ``config`` (mass, timestep, gravity and supply applied)."""
     spec = mujoco.MjSpec.from_file(str(MODEL_PATHS[config.model]))
-    if config.moving_mass_kg is not None:
-        # Through the spec, so the compiler redoes every derived quantity (subtree masses,
-        # constraint weights) that a runtime edit of body_mass would leave stale.
-        for body in spec.bodies:
-            if body.name.startswith("slider"):
-                body.mass = config.moving_mass_kg
+    # Through the spec, so the compiler redoes every derived quantity (subtree masses,
+    # constraint weights) that a runtime edit of body_mass would leave stale.
+    for body in spec.bodies:
+        if body.name.startswith("slider") and config.moving_mass_kg is not None:
+            body.mass = config.moving_mass_kg
+        if body.name == "platform" and config.payload_mass_kg is not None:
+            scale = (PLATFORM_BARE_KG + config.payload_mass_kg) / body.mass
+            body.mass = body.mass * scale
+            body.inertia = [x * scale for x in body.inertia]
+    for joint in spec.joints:
+        if joint.name.startswith("slider"):
+            if config.coulomb_friction_n is not None:
+                joint.frictionloss = config.coulomb_friction_n
+            if config.viscous_friction_n_s_per_m is not None:
+                # MuJoCo 4's damping is a polynomial in the velocity: keep only its linear term.
+                joint.damping = [config.viscous_friction_n_s_per_m, 0.0, 0.0]
     model = spec.compile()
     model.opt.timestep = config.tick_s / config.substeps
     model.opt.gravity[:] = (0.0, 0.0, -config.gravity_m_s2)
