@@ -8,6 +8,8 @@
 #   make bench   speed benchmarks (build/reports/bench.md)
 #   make bitstream  DE0-Nano build: .sof with Quartus on PATH, else the Quartus project (PROGRAM=1)
 #   make table4 / make table5  the paper's experiments (N=... for a quick look)
+#   make robustness  the Table V claim over friction x mass, the tuning search, the manipulator
+#                    (N=... trials per cell, default 200; EXECUTOR=dask, SCHEDULER=tcp://...)
 SHELL := /bin/bash
 VENV ?= .venv
 RUN := scripts/run
@@ -16,7 +18,7 @@ PRESET ?= simulation
 SIM ?= verilator
 JOBS ?= 2
 
-.PHONY: setup rtl cosim test soak report area bench bitstream table4 table5 clean
+.PHONY: setup rtl cosim test soak report area bench bitstream table4 table5 robustness clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -38,6 +40,10 @@ table4: $(STAMP)
 
 table5: $(STAMP)
 	$(RUN) python -m sim.experiments table5 $(if $(N),--n $(N)) $(if $(VARIANT),--variant $(VARIANT))
+
+robustness: $(STAMP)
+	$(RUN) python -m sim.experiments robustness $(if $(N),--n $(N)) \
+		$(if $(EXECUTOR),--executor $(EXECUTOR)) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 
 bitstream: $(STAMP)
 	$(RUN) python -m boards.build $(if $(PROGRAM),--program)

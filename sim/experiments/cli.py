@@ -50,7 +50,9 @@ import time
 from sim.experiments.analysis import analyse, mean_settling_ratio
 from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
 from sim.experiments.report import write_report
-from sim.experiments.runner import EXECUTORS, RTL_BUILD_ROOT, open_executor, run_experiment
+from sim.experiments.robustness import (FRICTIONS_N, MASSES_KG, PAYLOADS_KG, SEARCH,
+                                        run_robustness)
+from sim.experiments.runner import EXECUTORS, RTL_BUILD_ROOT, open_executor, run_experiments
 from sim.experiments.specs import IMPULSE, VARIANTS, table4_specs, table5_specs
 from sim.rtl.hdlsim import REPO
 
@@ -80,7 +82,9 @@ def provenance(argv):
     return {"commit": commit,
             "source_tree": "git archive export" if exported and not (REPO / ".git").exists()
             else "working tree",
-            "dirty_paths": [ln[3:] for ln in dirty.splitlines()] if dirty else [],
+            # `XY path` lines; git() strips the first line's leading blank, so split instead.
+            "dirty_paths": [ln.split(maxsplit=1)[1] for ln in dirty.splitlines()] if dirty
+            else [],
             "command": "python -m sim.experiments " + " ".join(argv),
             "cpu_count": os.cpu_count(),
             "load_average": list(os.getloadavg()),
@@ -98,21 +102,21 @@ def _stats_line(s):
 
 
 def _run_specs(specs, out, args, log):
-    runs = {}
     with contextlib.ExitStack() as stack:
         executor = args.executor
         if executor == "dask":
             # One cluster (or one connection to it) for all the specs of the command.
             executor = stack.enter_context(open_executor("dask", jobs=args.jobs,
                                                          scheduler=args.scheduler))
-        for key, spec in specs.items():
-            # The RTL build cache stays under the repository's build/ whatever --out is: the
-            # Verilator waivers (sim/rtl/verilator.vlt) match only files under build/.
-            runs[key] = run_experiment(spec, out / "chunks" / spec.name, jobs=args.jobs,
-                                       build_root=RTL_BUILD_ROOT, log=log, executor=executor)
-            log(f"[{spec.name}] ran {len(runs[key]['ran'])} chunks, reused "
-                f"{len(runs[key]['reused'])}, {runs[key]['wall_s']:.1f} s on "
-                f"{runs[key]['executor']}")
+        # The RTL build cache stays under the repository's build/ whatever --out is: the
+        # Verilator waivers (sim/rtl/verilator.vlt) match only files under build/.
+        runs = run_experiments(specs, {k: out / "chunks" / s.name for k, s in specs.items()},
+                               jobs=args.jobs, build_root=RTL_BUILD_ROOT, log=log,
+                               executor=executor, batch=args.batch)
+    for key, spec in specs.items():
+        log(f"[{spec.name}] ran {len(runs[key]['ran'])} chunks, reused "
+            f"{len(runs[key]['reused'])}, {runs[key]['wall_s']:.1f} s on "
+            f"{runs[key]['executor']}")
     return runs
 
 
@@ -206,6 +210,35 @@ def cmd_table5(args, argv, log=print):
     log(f"table5 done in {time.monotonic() - t0:.1f} s")
 
 
+def _kg(grams):
+    """Grams to kg through the decimal digits, so that 52.45 g is exactly ``52.45e-3``."""
+    return float(f"{grams!r}e-3")
+
+
+def cmd_robustness(args, argv, log=print):
+    out = pathlib.Path(args.out)
+    search = {} if args.no_search else {
+        "wo": tuple(args.search_wo), "delta_p": tuple(args.search_delta_p),
+        "feedforward": tuple(v == "on" for v in args.search_ff)}
+    res = run_robustness(
+        args.n, out, controller=args.controller or "rtl", frictions_n=tuple(args.frictions),
+        masses_kg=tuple(_kg(m) for m in args.masses_g), search=search,
+        payloads_kg=() if args.no_manipulator else tuple(_kg(p) for p in args.payloads_g),
+        chunk_size=args.chunk_size, log=log, jobs=args.jobs, executor=args.executor,
+        scheduler=args.scheduler, batch=args.batch)
+    res.update({"table": "robustness", **provenance(argv)})
+    _write(out / "results" / f"robustness{_n_tag(args.n)}.json", res)
+    for fc, c in res["claim"].items():
+        log(f"robustness Fc = {fc} N: perturbed/nominal ratio {c['perturbed_ratio']}, claim "
+            f"holds for 52.45 g: {c['holds_perturbed']}, for every mass: "
+            f"{c['holds_every_mass']}")
+    if res["search"]:
+        best = res["search"][0]
+        log(f"search best: {best['tuning']} holds {best['holds']} ratio {best['ratio']}")
+    log(f"robustness done in {res['wall_s']:.1f} s ({res['chunks_ran']} chunks ran, "
+        f"{res['trial_ticks']} trial-ticks, {res['executor']})")
+
+
 def _n_tag(n):
     """Results of a run with other than the paper's 200 maneuvers are kept apart."""
     return "" if n == 200 else f"_n{n}"
@@ -221,7 +254,7 @@ def _write(path, obj):
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("command", choices=("table4", "table5", "report"))
+    ap.add_argument("command", choices=("table4", "table5", "robustness", "report"))
     ap.add_argument("--n", type=int, default=200, help="maneuvers (trials per plant)")
     ap.add_argument("--jobs", type=int, default=None,
                     help="workers (default: one per core; with --executor dask and no "
@@ -244,6 +277,24 @@ def main(argv=None):
                     help="targets lie within +- this of the stroke centre (stroke +-6 mm)")
     ap.add_argument("--chunk-size", type=int, default=10, help="maneuvers per chunk")
     ap.add_argument("--impulse", action="store_true", help="table5: impulse noise on the sensor")
+    ap.add_argument("--batch", type=int, default=1,
+                    help="chunks per task in the batched loop (results do not depend on it)")
+    rob = ap.add_argument_group("robustness")
+    rob.add_argument("--frictions", type=float, nargs="+", default=list(FRICTIONS_N),
+                     help="Coulomb friction values (N)")
+    rob.add_argument("--masses-g", type=float, nargs="+",
+                     default=[round(m * 1e3, 6) for m in MASSES_KG],
+                     help="moving masses (g; the nominal 24.55 g is added)")
+    rob.add_argument("--payloads-g", type=float, nargs="+",
+                     default=[p * 1e3 for p in PAYLOADS_KG],
+                     help="manipulator payloads (g; Table II's 50 g is added)")
+    rob.add_argument("--search-wo", type=float, nargs="+", default=list(SEARCH["wo"]))
+    rob.add_argument("--search-delta-p", type=float, nargs="+",
+                     default=list(SEARCH["delta_p"]))
+    rob.add_argument("--search-ff", choices=("off", "on"), nargs="+", default=["off", "on"])
+    rob.add_argument("--no-search", action="store_true", help="leave the tuning search out")
+    rob.add_argument("--no-manipulator", action="store_true",
+                     help="leave the manipulator grid out")
     ap.add_argument("--out", default=str(DEFAULT_OUT))
     ap.add_argument("--no-report", action="store_true", help="do not rewrite report.md")
     args = ap.parse_args(argv)
@@ -251,6 +302,8 @@ def main(argv=None):
         ap.error(f"--n must be >= 1, got {args.n}")
     if args.jobs is not None and args.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.batch < 1:
+        ap.error(f"--batch must be >= 1, got {args.batch}")
     if args.scheduler is not None and args.executor != "dask":
         ap.error(f"--scheduler {args.scheduler} needs --executor dask")
     if args.command == "table4":
@@ -259,6 +312,10 @@ def main(argv=None):
     elif args.command == "table5":
         args.seed = 5 if args.seed is None else args.seed
         cmd_table5(args, argv)
+    elif args.command == "robustness":
+        if args.seed is not None:
+            ap.error("robustness uses the Table IV / V seeds (4 and 5); --seed is not taken")
+        cmd_robustness(args, argv)
     if args.command == "report" or not args.no_report:
         path = write_report(pathlib.Path(args.out), argv=argv)
         print(f"wrote {path}")

@@ -280,6 +280,7 @@ def write_report(out, argv=()):
     else:
         md += ["## Table V", "", "Not run yet: `python -m sim.experiments table5`.", ""]
     md += _section_variants(res)
+    md += _section_robustness(res, figs)
     md += _section_why(res)
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
@@ -471,6 +472,124 @@ def _section_variants(res):
         md.append("")
     if not rows4 and not rows5:
         md += ["No variant runs yet.", ""]
+    return md
+
+
+def _heatmap(path, cells, key, title, mass_label, mass_scale, fmt, vmin=None, vmax=None):
+    """Friction (rows) x mass (columns) heatmap of ``key`` with the values written in."""
+    plt = _plt()
+    fcs = sorted({c["friction_n"] for c in cells})
+    masses = sorted({c["mass_kg"] for c in cells})
+    grid = np.full((len(fcs), len(masses)), np.nan)
+    for c in cells:
+        v = c[key]
+        grid[fcs.index(c["friction_n"]), masses.index(c["mass_kg"])] = np.nan if v is None else v
+    fig, ax = plt.subplots(figsize=(1.2 * len(masses) + 2.5, 0.6 * len(fcs) + 1.8))
+    im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", vmin=vmin, vmax=vmax)
+    lo, hi = im.get_clim()
+    for i in range(len(fcs)):
+        for j in range(len(masses)):
+            v = grid[i, j]
+            text = "-" if np.isnan(v) else fmt.format(v)
+            # Dark text on the bright end of viridis, white on the dark end.
+            bright = not np.isnan(v) and hi > lo and (v - lo) / (hi - lo) > 0.6
+            ax.text(j, i, text, ha="center", va="center", color="k" if bright else "w",
+                    fontsize=8)
+    ax.set_xticks(range(len(masses)), [f"{m * mass_scale:.2f}" for m in masses])
+    ax.set_yticks(range(len(fcs)), [f"{f:g}" for f in fcs])
+    ax.set_xlabel(mass_label)
+    ax.set_ylabel("Coulomb friction (N)")
+    ax.set_title(title, fontsize=9)
+    fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _cells_table(cells, mass_label, mass_scale):
+    lines = [f"| Fc (N) | {mass_label} | settled | t_s mean (ms) | t_s max (ms) | "
+             "mean e_ss (um) | ratio to nominal |", "|---:|---:|---:|---:|---:|---:|---:|"]
+    for c in sorted(cells, key=lambda c: (c["friction_n"], c["mass_kg"])):
+        lines.append(f"| {c['friction_n']:g} | {c['mass_kg'] * mass_scale:.2f} | "
+                     f"{_pct(c['settled_fraction'])} | {_f(c['settling_ms']['mean'])} | "
+                     f"{_f(c['settling_ms']['max'])} | {_f(c['mean_ess_um'])} | "
+                     f"{_f(c['ratio'], 3)} |")
+    return lines
+
+
+def _section_robustness(res, figs):
+    runs = [v for k, v in res.items() if k == "robustness" or k.startswith("robustness_n")]
+    md = ["## Robustness map: the Table V claim over friction and mass", ""]
+    if not runs:
+        return md + ["Not run yet: `make robustness` (`N=` for a quick look).", ""]
+    r = max(runs, key=lambda v: v["n"])
+    ctl = {"rtl": "the RTL (native Verilator harness)",
+           "int": "the bit-exact IntModel (not the RTL)"}.get(r["controller"], r["controller"])
+    md += [f"N = {r['n']} trials per cell (the same targets and noise in every cell), "
+           f"{ctl} in the loop, {r['chunks_ran']} chunks run now and {r['chunks_reused']} "
+           f"reused; wall {r['wall_s']:.0f} s on {r['executor']} for "
+           f"{r['trial_ticks']} trial-ticks. {_prov(r)}.", "",
+           "Single-actuator rig, Table III experiment tuning, Table V's 2047-tick log. Ratio: "
+           "the cell's mean settling time over that of the nominal 24.55 g cell of the same "
+           f"friction. The paper's claim holds when the 52.45 g rig and the nominal one settle "
+           f"every trial and the ratio is <= {r['claim_ratio']}.", ""]
+    for key, title, fname, fmt, lim in (
+            ("ratio", "mean settling ratio to the nominal mass", "robustness_ratio.png",
+             "{:.2f}", (None, None)),
+            ("settled_fraction", "settled fraction", "robustness_settled.png", "{:.2f}",
+             (0.0, 1.0))):
+        _heatmap(figs / fname, r["map"], key, f"single rig: {title} (N = {r['n']})",
+                 "moving mass (g)", 1e3, fmt, *lim)
+        md += [f"![{title}](figures/{fname})", ""]
+    holds = [float(fc) for fc, c in r["claim"].items() if c["holds_perturbed"]]
+    every = [float(fc) for fc, c in r["claim"].items() if c["holds_every_mass"]]
+    md += [f"**Largest friction for which the claim holds with the paper's tuning (52.45 g): "
+           f"{f'{max(holds):g} N' if holds else 'none of the grid'}**; for every mass of the "
+           f"grid up to {max(r['masses_kg']) * 1e3:.2f} g: "
+           f"{f'{max(every):g} N' if every else 'none of the grid'}. "
+           "Per friction (52.45 g ratio, claim): "
+           + "; ".join(f"{fc} N: {_f(c['perturbed_ratio'], 3)}, "
+                       f"{'holds' if c['holds_perturbed'] else 'fails'}"
+                       for fc, c in r["claim"].items()) + ".", ""]
+    md += _cells_table(r["map"], "mass (g)", 1e3) + [""]
+    if r["search"]:
+        best = r["search"][0]
+        md += [f"### Tuning search at Fc = {r['search_friction_n']:g} N", "",
+               "wo x feed-forward x delta_p, each on the nominal and the 52.45 g rig, best "
+               "first (ranked by: the claim holds, then the worst settled fraction, then the "
+               "ratio's distance from 1, then the nominal mean settling time).", "",
+               f"**Best cell: {best['tuning']}: ratio {_f(best['ratio'], 3)}, settled "
+               f"{_pct(best['settled_fraction_nominal'])} / "
+               f"{_pct(best['settled_fraction_perturbed'])}; the claim "
+               f"{'holds' if best['holds'] else 'does not hold'}.** "
+               f"{sum(x['holds'] for x in r['search'])} of {len(r['search'])} tunings hold it.",
+               "", "| wo | feed-forward | delta_p | ratio | settled nominal / perturbed | "
+               "t_s mean nominal / perturbed (ms) | mean e_ss nominal / perturbed (um) | "
+               "claim |", "|---:|---|---:|---:|---:|---:|---:|---|"]
+        for x in r["search"]:
+            t = x["tuning"]
+            md.append(f"| {t.get('wo', '-'):g} | {'on' if t.get('feedforward') else 'off'} | "
+                      f"{t.get('delta_p', '-'):g} | {_f(x['ratio'], 3)} | "
+                      f"{_pct(x['settled_fraction_nominal'])} / "
+                      f"{_pct(x['settled_fraction_perturbed'])} | "
+                      f"{_f(x['settling_mean_ms_nominal'])} / "
+                      f"{_f(x['settling_mean_ms_perturbed'])} | "
+                      f"{_f(x['mean_ess_um_nominal'])} / {_f(x['mean_ess_um_perturbed'])} | "
+                      f"{'holds' if x['holds'] else 'fails'} |")
+        md.append("")
+    if r["manipulator"]:
+        md += ["### The manipulator: payload x friction", "",
+               "Table IV's runs (simulation tuning, 70 ms per maneuver); ratio to Table II's "
+               "50 g payload of the same friction; mean e_ss over the three actuators.", ""]
+        for key, title, fname in (("ratio", "mean settling ratio to the 50 g payload",
+                                   "robustness_manipulator_ratio.png"),
+                                  ("settled_fraction", "settled fraction",
+                                   "robustness_manipulator_settled.png")):
+            _heatmap(figs / fname, r["manipulator"], key, f"manipulator: {title} "
+                     f"(N = {r['n']})", "payload (g)", 1e3, "{:.2f}",
+                     *((0.0, 1.0) if key == "settled_fraction" else (None, None)))
+            md += [f"![manipulator {title}](figures/{fname})", ""]
+        md += _cells_table(r["manipulator"], "payload (g)", 1e3) + [""]
     return md
 
 
