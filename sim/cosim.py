@@ -45,8 +45,9 @@ import numpy as np
 from gen.config import preset
 from hdl.core import AdrcCore
 from sim.experiments import metrics
-from sim.loop import fig9_maneuvers
+from sim.loop import fig9_maneuvers, read_maneuvers
 from sim.plant import CENTRE_COUNTS, PlantConfig
+from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
 from sim.runs import make_plant, run_cocotb_loop, run_float, run_harness
 
 #: Icarus's default HDL tick: the core's latency + 4 cycles (AdrcCore needs >= + 2; the
@@ -226,6 +227,10 @@ def main(argv=None):
     ap.add_argument("--overlap", action="store_true",
                     help="verilator: clock the idle cycles while the plant steps (a thread)")
     ap.add_argument("--no-check", action="store_true", help="skip the RTL vs IntModel check")
+    ap.add_argument("--maneuvers", default=None, metavar="FILE",
+                    help="maneuvers from a JSON file (sim.loop.read_maneuvers) instead of "
+                         "Fig. 9's; entries without start_ms follow --maneuver-ms apart")
+    add_plant_arguments(ap)
     args = ap.parse_args(argv)
 
     out = pathlib.Path(args.out)
@@ -234,11 +239,20 @@ def main(argv=None):
     T = cfg.period_s
     per = int(round(args.maneuver_ms * 1e-3 / T))
     lead = int(round(args.lead_ms * 1e-3 / T))
-    maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=per, lead_ticks=lead)
-    n_ticks = lead + len(maneuvers) * per
-    plant_cfg = PlantConfig(model="manipulator", tick_s=T, supply_volts=cfg.supply_volts,
-                            sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
-                            seed=args.seed)
+    try:
+        if args.maneuvers:
+            maneuvers = read_maneuvers(args.maneuvers, channels=cfg.channels,
+                                       sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
+                                       tick_s=T, lead_ticks=lead, spacing_ticks=per)
+        else:
+            maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=per, lead_ticks=lead)
+        plant_cfg = apply_plant_options(
+            PlantConfig(model="manipulator", tick_s=T, supply_volts=cfg.supply_volts,
+                        sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
+                        seed=args.seed), plant_options(args))
+    except ValueError as exc:
+        ap.error(str(exc))
+    n_ticks = maneuvers[-1].start_tick + per
     if args.sim == "verilator" and args.tick_divider not in (None, cfg.tick_cycles):
         ap.error("--tick-divider is for icarus; the Verilator harness runs the true tick")
     print(f"cosim: {args.sim}, {len(maneuvers)} maneuvers, {n_ticks} ticks "
@@ -249,7 +263,7 @@ def main(argv=None):
     t0 = time.monotonic()
     fst_path = None
     if args.sim == "verilator":
-        fst_first = max(0, lead - 20)
+        fst_first = max(0, maneuvers[0].start_tick - 20)
         fst_span = (fst_first, min(n_ticks, fst_first + args.fst_ticks))
         fst_path = out / "rtl_window.fst" if args.fst_ticks > 0 else None
         plant, close = make_plant(plant_cfg, args.transport)

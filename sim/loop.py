@@ -34,14 +34,17 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
+import math
+import pathlib
 import time
 
 import numpy as np
 
-from sim.plant import CENTRE_COUNTS
+from sim.plant import CENTRE_COUNTS, STROKE_HALF_M
 
-__all__ = ["Maneuver", "fig9_maneuvers", "OutputScale", "LockstepLoop", "run_loop",
-           "run_batch_loop", "LoopMismatch"]
+__all__ = ["Maneuver", "fig9_maneuvers", "read_maneuvers", "OutputScale", "LockstepLoop",
+           "run_loop", "run_batch_loop", "LoopMismatch"]
 
 KEYS = ("u", "ref", "z1", "z2", "z3")
 
@@ -70,6 +73,78 @@ def fig9_maneuvers(cfg, *, ticks_per_maneuver: int, lead_ticks: int,
         targets = tuple(int(round(CENTRE_COUNTS + p * gain)) for p in pos)
         result.append(Maneuver(lead_ticks + k * ticks_per_maneuver, targets))
     return result
+
+
+def read_maneuvers(path, *, channels, sensor_gain_counts_per_um, tick_s, lead_ticks,
+                   spacing_ticks, timed=True):
+    """Maneuvers from a JSON file, validated.
+
+    The file holds a list (or ``{"maneuvers": [...]}``) of objects, each with the targets of
+    every channel, either ``"targets_mm"`` (from the stroke centre, within +-6 mm) or
+    ``"targets_counts"`` (sensor counts), and optionally ``"start_ms"`` (plant time of the
+    start, increasing). Maneuvers without a start follow ``spacing_ticks`` after the previous
+    one (the first at ``lead_ticks``). ``timed=False`` (the experiments, which time the
+    maneuvers themselves) refuses ``start_ms``.
+
+    Raises ``ValueError`` naming the entry, the parameter, its value and the allowed range.
+    """
+    path = pathlib.Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"maneuvers file {str(path)!r} cannot be read: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"maneuvers file {str(path)!r} is not valid JSON: {exc}") from None
+    entries = data.get("maneuvers") if isinstance(data, dict) else data
+    if not isinstance(entries, list) or not entries:
+        raise ValueError(f"maneuvers file {str(path)!r} must hold a non-empty list of "
+                         f"maneuvers (or {{\"maneuvers\": [...]}})")
+    span_mm = STROKE_HALF_M * 1e3
+    span_counts = int(math.floor(STROKE_HALF_M * 1e6 * sensor_gain_counts_per_um))
+    out, prev = [], None
+    for i, e in enumerate(entries):
+        where = f"maneuvers[{i}]"
+        keys = {"targets_mm", "targets_counts", "start_ms"}
+        if not isinstance(e, dict) or set(e) - keys or ("targets_mm" in e) == (
+                "targets_counts" in e):
+            raise ValueError(f"{where} = {e!r} must be an object with exactly one of "
+                             f"targets_mm, targets_counts (and optionally start_ms)")
+        unit = "targets_mm" if "targets_mm" in e else "targets_counts"
+        values = e[unit]
+        if not isinstance(values, list) or len(values) != channels:
+            raise ValueError(f"{where}.{unit} = {values!r} must be a list of {channels} "
+                             f"values (one per channel)")
+        targets = []
+        for j, v in enumerate(values):
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if unit == "targets_mm":
+                if not ok or abs(v) > span_mm:
+                    raise ValueError(f"{where}.targets_mm[{j}] = {v!r} is out of range: "
+                                     f"allowed [{-span_mm:g}, {span_mm:g}] mm")
+                targets.append(int(round(CENTRE_COUNTS + v * 1e3 * sensor_gain_counts_per_um)))
+            else:
+                lo, hi = CENTRE_COUNTS - span_counts, CENTRE_COUNTS + span_counts
+                if not ok or int(v) != v or not lo <= v <= hi:
+                    raise ValueError(f"{where}.targets_counts[{j}] = {v!r} is out of range: "
+                                     f"allowed integers in [{lo}, {hi}] (the +-6 mm stroke)")
+                targets.append(int(v))
+        if "start_ms" in e:
+            if not timed:
+                raise ValueError(f"{where}.start_ms = {e['start_ms']!r}: the experiments time "
+                                 f"the maneuvers themselves (--segment-ms); leave start_ms out")
+            v = e["start_ms"]
+            lo_tick = 1 if prev is None else prev + 1
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            start = int(round(v * 1e-3 / tick_s)) if ok else None
+            if start is None or start < lo_tick:
+                raise ValueError(f"{where}.start_ms = {v!r} is out of range: allowed >= "
+                                 f"{lo_tick * tick_s * 1e3:g} ms (after the previous start, "
+                                 f"one {tick_s * 1e6:g} us tick at least)")
+        else:
+            start = lead_ticks if prev is None else prev + spacing_ticks
+        out.append(Maneuver(start, tuple(targets)))
+        prev = start
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -54,6 +54,9 @@ from sim.experiments.robustness import (FRICTIONS_N, MASSES_KG, PAYLOADS_KG, SEA
                                         run_robustness)
 from sim.experiments.runner import EXECUTORS, RTL_BUILD_ROOT, open_executor, run_experiments
 from sim.experiments.specs import IMPULSE, VARIANTS, table4_specs, table5_specs
+from sim.loop import read_maneuvers
+from sim.plant.options import (add_plant_arguments, apply_plant_options, grams_to_kg,
+                               options_tag, plant_options)
 from sim.rtl.hdlsim import REPO
 
 __all__ = ["main", "DEFAULT_OUT", "RTL_BUILD_ROOT", "provenance"]
@@ -127,10 +130,10 @@ def cmd_table4(args, argv, log=print):
         controllers = ("rtl",) if args.no_float else ("rtl", "float")
         if args.controller:
             controllers = (args.controller,)
-        specs = table4_specs(args.n, variant=variant, seed=args.seed,
-                             segment_ms=args.segment_ms, target_half_mm=args.target_mm,
-                             chunk_size=args.chunk_size, controllers=controllers,
-                             check=args.check)
+        specs, custom = _customise(table4_specs(
+            args.n, variant=variant, seed=args.seed, segment_ms=args.segment_ms,
+            target_half_mm=args.target_mm, chunk_size=args.chunk_size,
+            controllers=controllers, check=args.check), args)
         tv = time.monotonic()
         runs = _run_specs(specs, out, args, log)
         main_c = controllers[0]
@@ -145,8 +148,9 @@ def cmd_table4(args, argv, log=print):
                     "chunks_ran": {c: len(r["ran"]) for c, r in runs.items()},
                     "spec_names": {c: sp.name for c, sp in specs.items()},
                     "paper": PAPER_TABLE4, **provenance(argv)})
-        _write(out / "results" / f"table4_{variant}{_n_tag(args.n)}.json", res)
-        if variant == "baseline" and main_c == "rtl":
+        res["custom"] = custom
+        _write(out / "results" / f"table4_{variant}{custom}{_n_tag(specs[main_c].n)}.json", res)
+        if variant == "baseline" and main_c == "rtl" and not custom:
             _write(out / "table4.json", {k: res[k] for k in (
                 "n", "n_settled", "settled_fraction", "settling_ms", "ess_um", "true_position",
                 "variant", "commit", "command")})
@@ -164,9 +168,10 @@ def cmd_table5(args, argv, log=print):
         controllers = ("rtl",) if args.no_float else ("rtl", "float")
         if args.controller:
             controllers = (args.controller,)
-        specs = table5_specs(args.n, variant=variant, seed=args.seed, impulse=args.impulse,
-                             target_half_mm=args.target_mm, chunk_size=args.chunk_size,
-                             controllers=controllers, check=args.check)
+        specs, custom = _customise(table5_specs(
+            args.n, variant=variant, seed=args.seed, impulse=args.impulse,
+            target_half_mm=args.target_mm, chunk_size=args.chunk_size,
+            controllers=controllers, check=args.check), args)
         tv = time.monotonic()
         runs = _run_specs(specs, out, args, log)
         main_c = controllers[0]
@@ -191,9 +196,10 @@ def cmd_table5(args, argv, log=print):
                     "wall_s_runs": {"/".join(c): r["wall_s"] for c, r in runs.items()},
                     "spec_names": {"/".join(c): sp.name for c, sp in specs.items()},
                     "paper": PAPER_TABLE5, **provenance(argv)})
-        tag = variant + ("_impulse" if args.impulse else "")
-        _write(out / "results" / f"table5_{tag}{_n_tag(args.n)}.json", res)
-        if variant == "baseline" and not args.impulse and main_c == "rtl":
+        res["custom"] = custom
+        tag = variant + ("_impulse" if args.impulse else "") + custom
+        _write(out / "results" / f"table5_{tag}{_n_tag(spec0.n)}.json", res)
+        if variant == "baseline" and not args.impulse and main_c == "rtl" and not custom:
             _write(out / "table5.json", {
                 **{w: {k: res[w][k] for k in ("n", "n_settled", "settled_fraction",
                                               "settling_ms", "ess_um", "true_position")}
@@ -210,9 +216,26 @@ def cmd_table5(args, argv, log=print):
     log(f"table5 done in {time.monotonic() - t0:.1f} s")
 
 
-def _kg(grams):
-    """Grams to kg through the decimal digits, so that 52.45 g is exactly ``52.45e-3``."""
-    return float(f"{grams!r}e-3")
+def _customise(specs, args):
+    """``specs`` with the command line's plant options and maneuvers file, and the tag that
+    keeps their results (and chunks) apart from the defaults' (``""`` for none)."""
+    opts = plant_options(args)
+    tag = options_tag(opts)
+    out = {}
+    for key, spec in specs.items():
+        changes = {"plant": apply_plant_options(spec.plant, opts)}
+        if args.maneuvers:
+            cfg = spec.cfg
+            changes["targets_counts"] = tuple(m.targets_counts for m in read_maneuvers(
+                args.maneuvers, channels=cfg.channels,
+                sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um, tick_s=cfg.period_s,
+                lead_ticks=spec.lead_ticks, spacing_ticks=spec.segment_ticks, timed=False))
+        out[key] = dataclasses.replace(spec, **changes)
+    if args.maneuvers:
+        tag += f"_file-{pathlib.Path(args.maneuvers).stem}"
+    if tag:
+        out = {k: dataclasses.replace(s, name=s.name + tag) for k, s in out.items()}
+    return out, tag
 
 
 def cmd_robustness(args, argv, log=print):
@@ -222,12 +245,14 @@ def cmd_robustness(args, argv, log=print):
         "feedforward": tuple(v == "on" for v in args.search_ff)}
     res = run_robustness(
         args.n, out, controller=args.controller or "rtl", frictions_n=tuple(args.frictions),
-        masses_kg=tuple(_kg(m) for m in args.masses_g), search=search,
-        payloads_kg=() if args.no_manipulator else tuple(_kg(p) for p in args.payloads_g),
+        masses_kg=tuple(grams_to_kg(m) for m in args.masses_g), search=search,
+        payloads_kg=() if args.no_manipulator else tuple(grams_to_kg(p) for p in args.payloads_g),
+        plant_options=plant_options(args),
         chunk_size=args.chunk_size, log=log, jobs=args.jobs, executor=args.executor,
         scheduler=args.scheduler, batch=args.batch)
-    res.update({"table": "robustness", **provenance(argv)})
-    _write(out / "results" / f"robustness{_n_tag(args.n)}.json", res)
+    custom = options_tag(plant_options(args))
+    res.update({"table": "robustness", "custom": custom, **provenance(argv)})
+    _write(out / "results" / f"robustness{custom}{_n_tag(args.n)}.json", res)
     for fc, c in res["claim"].items():
         log(f"robustness Fc = {fc} N: perturbed/nominal ratio {c['perturbed_ratio']}, claim "
             f"holds for 52.45 g: {c['holds_perturbed']}, for every mass: "
@@ -295,6 +320,10 @@ def main(argv=None):
     rob.add_argument("--no-search", action="store_true", help="leave the tuning search out")
     rob.add_argument("--no-manipulator", action="store_true",
                      help="leave the manipulator grid out")
+    ap.add_argument("--maneuvers", default=None, metavar="FILE",
+                    help="table4/table5: targets from a JSON file (sim.loop.read_maneuvers; "
+                         "no start_ms: --segment-ms times them), instead of drawn ones")
+    add_plant_arguments(ap)
     ap.add_argument("--out", default=str(DEFAULT_OUT))
     ap.add_argument("--no-report", action="store_true", help="do not rewrite report.md")
     args = ap.parse_args(argv)
@@ -306,16 +335,30 @@ def main(argv=None):
         ap.error(f"--batch must be >= 1, got {args.batch}")
     if args.scheduler is not None and args.executor != "dask":
         ap.error(f"--scheduler {args.scheduler} needs --executor dask")
-    if args.command == "table4":
-        args.seed = 4 if args.seed is None else args.seed
-        cmd_table4(args, argv)
-    elif args.command == "table5":
-        args.seed = 5 if args.seed is None else args.seed
-        cmd_table5(args, argv)
-    elif args.command == "robustness":
-        if args.seed is not None:
-            ap.error("robustness uses the Table IV / V seeds (4 and 5); --seed is not taken")
-        cmd_robustness(args, argv)
+    given = plant_options(args)
+    fixed = {"table5": ("--moving-mass-g",),
+             "robustness": ("--moving-mass-g", "--payload-g", "--coulomb-n")}
+    for flag in fixed.get(args.command, ()):
+        if flag in given:
+            ap.error(f"{flag}: {args.command} sets it itself (its grid or its two rigs)")
+    if args.maneuvers and args.command not in ("table4", "table5"):
+        ap.error(f"--maneuvers is for table4 and table5, not {args.command}")
+    try:
+        if args.command == "table4":
+            args.seed = 4 if args.seed is None else args.seed
+            cmd_table4(args, argv)
+        elif args.command == "table5":
+            args.seed = 5 if args.seed is None else args.seed
+            cmd_table5(args, argv)
+        elif args.command == "robustness":
+            if args.seed is not None:
+                ap.error("robustness uses the Table IV / V seeds (4 and 5); --seed is not "
+                         "taken")
+            cmd_robustness(args, argv)
+    except ValueError as exc:
+        if not str(exc).startswith(("--", "maneuvers")):
+            raise
+        ap.error(str(exc))     # a bad plant option or maneuvers file: usage error, exit 2
     if args.command == "report" or not args.no_report:
         path = write_report(pathlib.Path(args.out), argv=argv)
         print(f"wrote {path}")

@@ -36,6 +36,7 @@ from sim.experiments.analysis import score_records, table_summary
 from sim.experiments.paper import NOMINAL_MASS_KG, PERTURBED_MASS_KG
 from sim.experiments.runner import ExperimentSpec, run_experiments
 from sim.experiments.specs import table4_specs, table5_specs
+from sim.plant.options import apply_plant_options, options_tag
 from sim.plant.plant import PAYLOAD_TABLE2_KG
 
 __all__ = ["FRICTIONS_N", "MASSES_KG", "PAYLOADS_KG", "SEARCH", "SEARCH_FRICTION_N",
@@ -237,12 +238,14 @@ def search_table(summaries) -> list[dict]:
 
 def run_robustness(n, out, *, controller="rtl", frictions_n=FRICTIONS_N,
                    masses_kg=MASSES_KG, search=None, payloads_kg=PAYLOADS_KG,
-                   manipulator_frictions_n=None, chunk_size=10, log=print,
-                   **run_options) -> dict:
+                   manipulator_frictions_n=None, chunk_size=10, plant_options=None,
+                   log=print, **run_options) -> dict:
     """Run the map, the search and the manipulator grid; write the cells' JSON; return the
     summary (also what ``results/robustness[_n<N>].json`` holds).
 
     ``search={}`` or ``payloads_kg=()`` leave the search or the manipulator out;
+    ``plant_options`` (:func:`sim.plant.options.plant_options`: noise, gravity, viscous
+    friction) apply to every cell, and tag the cells' names;
     ``run_options`` go to :func:`sim.experiments.runner.run_experiments` (executor, jobs,
     batch, ...).
     """
@@ -255,6 +258,11 @@ def run_robustness(n, out, *, controller="rtl", frictions_n=FRICTIONS_N,
         cells += manipulator_cells(
             n, frictions_n=frictions_n if manipulator_frictions_n is None
             else manipulator_frictions_n, payloads_kg=payloads_kg, **common)
+    if plant_options:
+        tag = options_tag(plant_options)
+        cells = [dataclasses.replace(c, spec=dataclasses.replace(
+            c.spec, name=c.spec.name + tag,
+            plant=apply_plant_options(c.spec.plant, plant_options))) for c in cells]
     specs = {c.name: c.spec for c in cells}
     if len(specs) != len(cells):
         raise ValueError("two cells of the grid have the same name: repeated grid values?")

@@ -68,9 +68,10 @@ from sim.rtl.harness import VerilatorCore, build_harness
 from sim.rtl.hdlsim import REPO
 from sim.runs import prepare_rtl
 
-__all__ = ["ChunkSpec", "ExperimentSpec", "RtlBuild", "source_hash", "chunk_specs",
-           "compute_chunk", "compute_chunks", "batches", "store_chunk", "run_chunk", "load_chunk", "Pool", "open_executor",
-           "run_experiment", "run_experiments", "CONTROLLERS", "EXECUTORS", "RTL_BUILD_ROOT"]
+__all__ = ["ChunkSpec", "ExperimentSpec", "RtlBuild", "Pool", "source_hash", "chunk_specs",
+           "compute_chunk", "compute_chunks", "batches", "store_chunk", "run_chunk",
+           "load_chunk", "open_executor", "run_experiment", "run_experiments", "CONTROLLERS",
+           "EXECUTORS", "RTL_BUILD_ROOT"]
 
 #: Controllers a chunk can close the loop with.
 CONTROLLERS = ("rtl", "int", "float")
