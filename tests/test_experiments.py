@@ -358,3 +358,22 @@ def test_robustness_map_on_a_two_by_two_grid(tmp_path):
     assert "Largest friction for which the claim holds" in report and "Best cell" in report
     for name in ("robustness_ratio", "robustness_settled", "robustness_manipulator_ratio"):
         assert (out / "figures" / f"{name}.png").stat().st_size > 0
+
+
+def test_workers_build_the_rtl_of_a_sweep_and_it_equals_the_intmodel(tmp_path):
+    # Two designs (the paper's wo and half of it): the pool's workers build each harness
+    # themselves; every chunk of the RTL must hash as the bit-exact IntModel's.
+    base = table5_specs(2, controllers=("int",), chunk_size=1)[("nominal", "int")]
+    specs = {}
+    for wo in (1700.0, 850.0):
+        for c in ("int", "rtl"):
+            specs[(wo, c)] = dataclasses.replace(base, name=f"wo{wo:g}_{c}", controller=c,
+                                                 cfg=base.cfg.replace(wo=wo),
+                                                 segment_ticks=400)
+    logs = []
+    runs = exp_runner.run_experiments(specs, {k: tmp_path / s.name for k, s in specs.items()},
+                                      jobs=2, log=logs.append)
+    assert any("the workers build their harnesses" in line for line in logs)
+    for wo in (1700.0, 850.0):
+        assert _shas(runs[(wo, "rtl")]) == _shas(runs[(wo, "int")])
+    assert _shas(runs[(1700.0, "rtl")]) != _shas(runs[(850.0, "rtl")])

@@ -30,10 +30,13 @@ chunk's record as bytes and the client writes it, so workers need no access to `
 and a record depends only on the chunk's spec: the same chunks give the same
 ``trace_sha256`` on any executor (tests/test_experiments.py runs one chunk set on both).
 
-How a worker gets the RTL harness (``"rtl"`` specs): the client builds it once and sends its
-path (:class:`RtlBuild`). A worker that sees the file there (this machine, or a cluster on a
-shared filesystem mounted at the same path) loads it. A worker that does not builds it itself
-from its own checkout, under ``build/experiments/rtl`` of that checkout, after checking that
+How a worker gets the RTL harness (``"rtl"`` specs): for a run of one design the client
+builds it once and sends its path (:class:`RtlBuild`); a sweep over many designs (the
+robustness search) sends no path, and the workers build each design as its first chunk
+arrives, in parallel with chunks of designs already built. A worker that sees the file at the
+path (this machine, or a cluster on a shared filesystem mounted at the same path) loads it. A
+worker that does not builds it itself from its own checkout, in the client's build cache if
+it can write there, else under ``build/experiments/rtl`` of its checkout, after checking that
 its :func:`source_hash` equals the client's: a worker on other sources refuses to run, so a
 chunk's key always describes the code that computed it. Workers on other machines therefore
 need a checkout of the client's commit (``git archive``) with the environment of
@@ -254,17 +257,22 @@ class RtlBuild:
 
     Members
     -------
-    lib_path : str
-        The built shared library, on the client's filesystem.
-    manifest : dict
-        The emitted core's manifest (ports, widths, latency).
+    lib_path : str or None
+        The built shared library, on the client's filesystem; ``None``: not built by the
+        client (a sweep over many designs), the workers build it.
+    manifest : dict or None
+        The emitted core's manifest (ports, widths, latency), with ``lib_path``.
     src_hash : str
         :func:`source_hash` of the client's tree: a worker whose sources differ refuses to run.
+    build_root : str
+        The client's build cache; a worker that cannot write there builds under its own
+        :data:`RTL_BUILD_ROOT`.
     """
 
-    lib_path: str
-    manifest: dict
+    lib_path: str | None
+    manifest: dict | None
     src_hash: str
+    build_root: str = str(RTL_BUILD_ROOT)
 
 
 def _make_controller(spec, lib_manifest):
@@ -402,13 +410,17 @@ def _worker_rtl(spec, build: RtlBuild | None):
     if src != build.src_hash:
         raise RuntimeError(f"this worker's sources (hash {src}, {REPO}) differ from the "
                            f"client's ({build.src_hash}): check out the client's commit")
-    if pathlib.Path(build.lib_path).exists():
+    if build.lib_path is not None and pathlib.Path(build.lib_path).exists():
         return build.lib_path, build.manifest
     key = ("lib", json.dumps(spec.cfg.to_dict(), sort_keys=True, default=str))
     if key not in _WORKER_CACHE:
-        # No shared filesystem: build from this worker's own (identical) sources; the build
-        # cache is keyed by content, so concurrent workers of one machine build it once.
-        _WORKER_CACHE[key] = prepare_controller(spec, RTL_BUILD_ROOT, log=lambda _: None)
+        # Not built by the client, or no shared filesystem: build from this worker's own
+        # (identical) sources. The build cache is keyed by content and locked, so the workers
+        # of one machine build each design once.
+        root = pathlib.Path(build.build_root)
+        if not (root.exists() and os.access(root, os.W_OK)):
+            root = RTL_BUILD_ROOT
+        _WORKER_CACHE[key] = prepare_controller(spec, root, log=lambda _: None)
     return _WORKER_CACHE[key]
 
 
@@ -572,14 +584,28 @@ def run_experiments(specs, out_dirs, *, jobs=None, build_root=None, log=print,
     work = [(key, group) for key, plan in plans.items()
             for group in batches(specs[key], plan["todo"], batch)]
     total_ticks = sum(chunk_ticks(specs[k], c) for k, g in work for c in g)
+    serial = executor == "process" and (jobs == 1 or len(work) <= 1)
+    build_root = pathlib.Path(build_root or RTL_BUILD_ROOT)
+    designs = {json.dumps(specs[k].cfg.to_dict(), sort_keys=True, default=str)
+               for k, p in plans.items() if p["todo"] and specs[k].controller == "rtl"}
+    # One design: the client builds it (its log shows the build) and sends the path. A sweep
+    # over many designs: the workers build them as their chunks arrive, in parallel with the
+    # chunks of designs already built, instead of the client building all of them first.
+    lazy = not serial and len(designs) > 1
+    if lazy:
+        build_root.mkdir(parents=True, exist_ok=True)
+        log(f"{len(designs)} RTL designs: the workers build their harnesses (cached in "
+            f"{build_root})")
     builds = {}
     for key, plan in plans.items():
-        if plan["todo"]:
-            rtl = prepare_controller(specs[key], build_root or RTL_BUILD_ROOT, log=log)
-            builds[key] = None if rtl is None else RtlBuild(rtl[0], rtl[1], src)
+        if plan["todo"] and specs[key].controller == "rtl" and lazy:
+            builds[key] = RtlBuild(None, None, src, str(build_root))
+        elif plan["todo"]:
+            rtl = prepare_controller(specs[key], build_root, log=log)
+            builds[key] = None if rtl is None else RtlBuild(rtl[0], rtl[1], src,
+                                                            str(build_root))
     t_run = time.monotonic()
     finish = {key: t_run for key in specs}
-    serial = executor == "process" and (jobs == 1 or len(work) <= 1)
     label = "this process"
     if work and serial:
         finished_ticks, finished = 0, 0
