@@ -1,7 +1,10 @@
 # User commands. Every target sets up the environment itself (scripts/setup.sh) on first use.
 #   make rtl     generate build/rtl/adrc_core.v and its JSON manifest
 #   make cosim   closed-loop RTL + MuJoCo run of the paper's Fig. 9 scenario (SIM=verilator|icarus)
-#   make test    the test suite (both simulators)
+#   make test    lint, then the full test suite (both simulators): the README's and CI's suite
+#   make check   the quick tier: lint, then the tests not marked slow (unit tests and one short
+#                equality run per simulator); minutes only once the RTL builds are cached
+#   make lint    ruff over the tree
 #   make soak    long equality runs (10^6 ticks per simulator)
 #   make report  accuracy report (build/reports/accuracy.md)
 #   make area    open-tool area estimate (build/reports/area.md)
@@ -16,7 +19,7 @@ PRESET ?= simulation
 SIM ?= verilator
 JOBS ?= 2
 
-.PHONY: setup rtl cosim test soak report area bench bitstream table4 table5 clean
+.PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -45,8 +48,14 @@ bitstream: $(STAMP)
 cosim: $(STAMP)
 	$(RUN) python -m sim.cosim --sim $(SIM) --out build/cosim
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(RUN) ruff check .
+
+test: lint
 	$(RUN) python -m pytest -n $(JOBS) -q
+
+check: lint
+	$(RUN) python -m pytest -n $(JOBS) -q -m "not soak and not slow"
 
 soak: $(STAMP)
 	$(RUN) python -m pytest -q -m soak

@@ -15,15 +15,15 @@ import argparse
 import pathlib
 import time
 
+from amaranth.back import verilog
+from amaranth.hdl import Cat, Module, Shape, Signal
+from amaranth.lib import wiring
+from amaranth.lib.wiring import Flow, In, Out
+
 from boards.area_flow import estimate_intel, ice40_fmax, write_area_report
 from gen.config import PRESETS, preset
 from hdl.core import AdrcCore
 from hdl.emit import emit
-
-from amaranth.hdl import Module, Signal, Cat, Shape
-from amaranth.lib import wiring
-from amaranth.lib.wiring import In, Out, Flow
-from amaranth.back import verilog
 
 __all__ = ["PadWrapper", "main"]
 

@@ -10,8 +10,10 @@ Units: time in seconds (``_s``), frequency in hertz (``_hz``), bandwidths in rad
 ADC counts, velocities in counts per control tick, voltages in volts.
 """
 
-from dataclasses import dataclass, field, replace, asdict
-import math
+import functools
+from dataclasses import asdict, dataclass, field, replace
+
+from gen import checks
 
 __all__ = ["AdrcConfig", "PRESETS", "preset", "ConfigError"]
 
@@ -23,27 +25,10 @@ class ConfigError(ValueError):
 OBSERVER_FORMS = ("current", "printed")
 
 
-def _check_int(name, value, lo, hi):
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an integer, not {value!r}")
-    if not lo <= value <= hi:
-        raise ConfigError(f"{name} = {value} is out of range: allowed {lo} <= {name} <= {hi}")
-
-
-def _check_real(name, value, lo, hi, lo_open=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TypeError(f"{name} must be a real number, not {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"{name} = {value} must be finite")
-    low_ok = value > lo if lo_open else value >= lo
-    if not (low_ok and value <= hi):
-        op = "<" if lo_open else "<="
-        raise ConfigError(f"{name} = {value} is out of range: allowed {lo} {op} {name} <= {hi}")
-
-
-def _check_pow2(name, value):
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0 or value & (value - 1):
-        raise ConfigError(f"{name} = {value!r} must be a power of two (1, 2, 4, ... 2**20)")
+# The one validator (gen.checks), raising ConfigError for a value out of its range.
+_check_int = functools.partial(checks.check_int, error=ConfigError)
+_check_real = functools.partial(checks.check_real, error=ConfigError)
+_check_pow2 = functools.partial(checks.check_pow2, error=ConfigError)
 
 
 @dataclass(frozen=True)
@@ -153,37 +138,34 @@ class AdrcConfig:
                 f"period_s = {self.period_s} is {cycles:.6f} clock cycles at clock_hz = "
                 f"{self.clock_hz}: it must be a whole number of cycles")
         _check_int("sensor_bits", self.sensor_bits, 8, 24)
-        _check_real("wc", self.wc, 0.0, 1e5, lo_open=True)
-        _check_real("wo", self.wo, 0.0, 1e6, lo_open=True)
-        _check_real("b", self.b, 0.0, 1e15, lo_open=True)
-        _check_real("alpha_p", self.alpha_p, 0.0, 4.0, lo_open=True)
-        _check_real("alpha_v", self.alpha_v, 0.0, 4.0, lo_open=True)
-        _check_real("delta_p", self.delta_p, 0.0, float(self.fal_p_xmax_counts), lo_open=True)
+        _check_real("wc", self.wc, 0.0, 1e5, low_open=True)
+        _check_real("wo", self.wo, 0.0, 1e6, low_open=True)
+        _check_real("b", self.b, 0.0, 1e15, low_open=True)
+        _check_real("alpha_p", self.alpha_p, 0.0, 4.0, low_open=True)
+        _check_real("alpha_v", self.alpha_v, 0.0, 4.0, low_open=True)
+        _check_pow2("fal_p_xmax_counts", self.fal_p_xmax_counts, 1, 2**20)
+        _check_pow2("fal_v_xmax_counts_per_tick", self.fal_v_xmax_counts_per_tick, 1, 2**20)
+        _check_real("delta_p", self.delta_p, 0.0, float(self.fal_p_xmax_counts), low_open=True)
         _check_real("delta_v", self.delta_v, 0.0, float(self.fal_v_xmax_counts_per_tick),
-                    lo_open=True)
-        _check_real("supply_volts", self.supply_volts, 0.0, 1000.0, lo_open=True)
-        if self.observer_form not in OBSERVER_FORMS:
-            raise ConfigError(f"observer_form = {self.observer_form!r} must be one of "
-                              f"{', '.join(map(repr, OBSERVER_FORMS))}")
-        if not isinstance(self.feedforward, bool):
-            raise TypeError(f"feedforward must be a bool, not {self.feedforward!r}")
+                    low_open=True)
+        _check_real("supply_volts", self.supply_volts, 0.0, 1000.0, low_open=True)
+        checks.check_one_of("observer_form", self.observer_form, OBSERVER_FORMS,
+                            error=ConfigError)
+        checks.check_bool("feedforward", self.feedforward)
         _check_int("cycloid_lut_bits", self.cycloid_lut_bits, 4, 14)
         _check_int("gamma_frac_bits", self.gamma_frac_bits, 8, 24)
         _check_int("phase_frac_bits", self.phase_frac_bits, 12, 32)
-        _check_pow2("tf_segments", self.tf_segments)
-        _check_int("tf_segments", self.tf_segments, 1, 64)
-        _check_real("tf_supply_fraction", self.tf_supply_fraction, 0.0, 1.0, lo_open=True)
-        _check_real("tf_min_s", self.tf_min_s, 0.0, 10.0, lo_open=True)
+        _check_pow2("tf_segments", self.tf_segments, 1, 64)
+        _check_real("tf_supply_fraction", self.tf_supply_fraction, 0.0, 1.0, low_open=True)
+        _check_real("tf_min_s", self.tf_min_s, 0.0, 10.0, low_open=True)
         _check_int("fal_addr_bits", self.fal_addr_bits, 2, 12)
-        _check_pow2("fal_p_xmax_counts", self.fal_p_xmax_counts)
-        _check_pow2("fal_v_xmax_counts_per_tick", self.fal_v_xmax_counts_per_tick)
         _check_int("state_frac_bits", self.state_frac_bits, 8, 32)
         _check_int("coef_bits", self.coef_bits, 12, 36)
         _check_int("data_bits", self.data_bits, 18, 48)
         _check_int("u_frac_bits", self.u_frac_bits, 4, 24)
         for name in ("motor_constant_n_per_a", "coil_resistance_ohm",
                      "sensor_gain_counts_per_um"):
-            _check_real(name, getattr(self, name), 0.0, 1e6, lo_open=True)
+            _check_real(name, getattr(self, name), 0.0, 1e6, low_open=True)
         for name in ("coulomb_n", "viscous_n_s_per_m"):
             _check_real(name, getattr(self, name), 0.0, 1e6)
 
@@ -216,8 +198,5 @@ PRESETS = {
 
 def preset(preset_name, **changes):
     """A Table III preset, optionally with some fields changed."""
-    try:
-        base = PRESETS[preset_name]
-    except KeyError:
-        raise ConfigError(f"preset = {preset_name!r} must be one of {', '.join(map(repr, PRESETS))}")
+    base = PRESETS[checks.check_one_of("preset", preset_name, PRESETS, error=ConfigError)]
     return base.replace(**changes) if changes else base

@@ -13,8 +13,8 @@ exactly the same ones (``hdl/fixedpoint.py``):
 Nothing wraps: every store into a narrower format goes through :func:`saturate`.
 """
 
-from dataclasses import dataclass
 import math
+from dataclasses import dataclass
 
 __all__ = ["Q", "rescale", "saturate", "requant", "bits_for_signed", "bits_for_unsigned"]
 

@@ -11,45 +11,95 @@ kd T^2 = 2 wc T (with kd = 2 wc / T of eq. (12) because the velocity error is in
 """
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["paper_gains", "tick_gains", "observer_system", "observer_poles",
-           "printed_form_wo_t_limit", "l1_bounds"]
+__all__ = ["PaperGains", "TickGains", "paper_gains", "tick_gains", "observer_system",
+           "observer_poles", "printed_form_wo_t_limit", "l1_bounds"]
+
+
+@dataclass(frozen=True)
+class PaperGains:
+    """The gains as the paper writes them (real numbers, SI time units).
+
+    Attributes
+    ----------
+    kp : float
+        eq. (11), wc**2 in 1/s**2.
+    kd : float
+        eq. (12), 2 wc / T: rescaled for a velocity error in counts/tick.
+    beta : float
+        exp(-wo T), the observer pole of the current form.
+    beta01, beta02, beta03 : float
+        eq. (13), the observer gains (beta02 in 1/s, beta03 in 1/s**2).
+    """
+
+    kp: float
+    kd: float
+    beta: float
+    beta01: float
+    beta02: float
+    beta03: float
+
+
+@dataclass(frozen=True)
+class TickGains:
+    """The same gains in tick units: what the datapath multiplies by (module docstring).
+
+    Attributes
+    ----------
+    l1, l2, l3 : float
+        Observer gains beta01, beta02 T, beta03 T**2 (dimensionless).
+    kp_t, kd_t : float
+        n-PD gains kp T**2 and kd T**2.
+    bt2 : float
+        b T**2, counts/tick**2 per volt.
+    inv_bt2 : float
+        1 / (b T**2), volts per count/tick**2.
+    """
+
+    l1: float
+    l2: float
+    l3: float
+    kp_t: float
+    kd_t: float
+    bt2: float
+    inv_bt2: float
 
 
 def paper_gains(cfg):
-    """The gains as the paper writes them (real numbers, SI time units)."""
+    """The gains as the paper writes them: a :class:`PaperGains`."""
     T = cfg.period_s
     beta = math.exp(-cfg.wo * T)
-    return {
-        "kp": cfg.wc ** 2,                                   # eq. (11), 1/s^2
-        "kd": 2 * cfg.wc / T,                                # eq. (12), rescaled for counts/tick
-        "beta": beta,
-        "beta01": 1 - beta ** 3,                             # eq. (13)
-        "beta02": (1 - beta) ** 2 * (1 + beta) * 3 / (2 * T),
-        "beta03": (1 - beta) ** 3 / T ** 2,
-    }
+    return PaperGains(
+        kp=cfg.wc ** 2,                                      # eq. (11), 1/s^2
+        kd=2 * cfg.wc / T,                                   # eq. (12), rescaled for counts/tick
+        beta=beta,
+        beta01=1 - beta ** 3,                                # eq. (13)
+        beta02=(1 - beta) ** 2 * (1 + beta) * 3 / (2 * T),
+        beta03=(1 - beta) ** 3 / T ** 2,
+    )
 
 
 def tick_gains(cfg):
-    """The same gains in tick units (what the datapath multiplies by)."""
+    """The same gains in tick units (what the datapath multiplies by): a :class:`TickGains`."""
     g = paper_gains(cfg)
     T = cfg.period_s
-    return {
-        "l1": g["beta01"],
-        "l2": g["beta02"] * T,
-        "l3": g["beta03"] * T ** 2,
-        "kp_t": g["kp"] * T ** 2,
-        "kd_t": g["kd"] * T ** 2,
-        "bt2": cfg.b * T ** 2,           # counts/tick^2 per volt
-        "inv_bt2": 1.0 / (cfg.b * T ** 2),  # volts per count/tick^2
-    }
+    return TickGains(
+        l1=g.beta01,
+        l2=g.beta02 * T,
+        l3=g.beta03 * T ** 2,
+        kp_t=g.kp * T ** 2,
+        kd_t=g.kd * T ** 2,
+        bt2=cfg.b * T ** 2,              # counts/tick^2 per volt
+        inv_bt2=1.0 / (cfg.b * T ** 2),  # volts per count/tick^2
+    )
 
 
 def _gains_vector(cfg, gains=None):
     g = tick_gains(cfg) if gains is None else gains
-    return np.array([g["l1"], g["l2"], g["l3"]])
+    return np.array([g.l1, g.l2, g.l3])
 
 
 def observer_system(cfg, form=None, gains=None):
@@ -59,6 +109,7 @@ def observer_system(cfg, form=None, gains=None):
     tick (predict with the zero-order-hold model, then correct). For the printed form (eq. (10)),
     the update at tick k uses the sample and output of tick k-1: z(k) = (A0 - L C) z(k-1) +
     L y(k-1) + B0 u(k-1); it is written here with y delayed, so Ny multiplies y(k-1).
+    ``gains`` (a :class:`TickGains`, default ``tick_gains(cfg)``) supplies l1, l2 and l3.
     """
     form = cfg.observer_form if form is None else form
     L = _gains_vector(cfg, gains)

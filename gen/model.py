@@ -20,21 +20,23 @@ One tick, for both models (paper sections III-V):
 5. Law: u = (u0 - z3) / b, saturated to +-supply_volts.
 """
 
-import math
-
 import numpy as np
 
-from .fixed import rescale, saturate, requant
-from .design import derive
 from . import tables as _tables
+from .design import derive
+from .fixed import requant, rescale, saturate
 
-__all__ = ["IntModel", "FloatModel", "TickOutputs"]
+__all__ = ["IntModel", "FloatModel", "TickOutputs", "OUTPUT_KEYS"]
+
+#: The per-channel outputs of the core, in the order every consumer records them (the core's
+#: ``<key>_<i>`` ports, the models' :class:`TickOutputs`, the loop records, the harness).
+OUTPUT_KEYS = ("u", "ref", "z1", "z2", "z3")
 
 
 class TickOutputs(dict):
-    """Per-tick outputs: lists over channels of ``u``, ``ref``, ``z1``, ``z2``, ``z3``, plus
-    ``moving``. Integer model: raw integers of the formats in ``design.fmt``; float model: reals
-    in the same units (volts, counts, counts/tick, counts/tick^2)."""
+    """Per-tick outputs: lists over channels of each of :data:`OUTPUT_KEYS`, plus ``moving``.
+    Integer model: raw integers of the formats in ``design.fmt``; float model: reals in the
+    same units (volts, counts, counts/tick, counts/tick^2)."""
 
 
 def _mac(c_raw, c_frac, d_raw, d_frac, add_raw, fmt, negate=False):
@@ -53,6 +55,7 @@ class IntModel:
 
     def reset(self):
         n = self.cfg.channels
+        # by coefficient name: the names the gain port loads (Coefs.names())
         self.gains = {k: c.raw for k, c in self.d.coefs.items()}
         self.pending_gains = dict(self.gains)
         self.init_done = False
@@ -122,30 +125,28 @@ class IntModel:
         c = d.coefs
         for i in range(n):
             u_raw = self.u[i]
-            bu = _mac(g_raw["bt2"], c["bt2"].fmt.frac_bits, u_raw, f["u"].frac_bits, 0, f["bu"])
+            bu = _mac(g_raw["bt2"], c.bt2.fmt.frac_bits, u_raw, f.u.frac_bits, 0, f.bu)
             if self.cfg.observer_form == "current":
-                t3 = saturate(self.z3[i] + bu, f["t3"])
+                t3 = saturate(self.z3[i] + bu, f.t3)
                 # z1 + z2 + t3/2, summed one fraction bit finer so the halving is exact
-                z1p = requant((self.z1[i] << 1) + (self.z2[i] << 1) + t3, F + 1, f["z1p"])
-                z2p = saturate(self.z2[i] + t3, f["z2p"])
-                e = requant((ys[i] << F) - z1p, F, f["e"])
-                self.z1[i] = _mac(g_raw["l1"], c["l1"].fmt.frac_bits, e, f["e"].frac_bits,
-                                  z1p, f["z1"])
-                self.z2[i] = _mac(g_raw["l2"], c["l2"].fmt.frac_bits, e, f["e"].frac_bits,
-                                  z2p, f["z2"])
-                self.z3[i] = _mac(g_raw["l3"], c["l3"].fmt.frac_bits, e, f["e"].frac_bits,
-                                  self.z3[i], f["z3"])
+                z1p = requant((self.z1[i] << 1) + (self.z2[i] << 1) + t3, F + 1, f.z1p)
+                z2p = saturate(self.z2[i] + t3, f.z2p)
+                e = requant((ys[i] << F) - z1p, F, f.e)
+                self.z1[i] = _mac(g_raw["l1"], c.l1.fmt.frac_bits, e, f.e.frac_bits, z1p, f.z1)
+                self.z2[i] = _mac(g_raw["l2"], c.l2.fmt.frac_bits, e, f.e.frac_bits, z2p, f.z2)
+                self.z3[i] = _mac(g_raw["l3"], c.l3.fmt.frac_bits, e, f.e.frac_bits,
+                                  self.z3[i], f.z3)
             else:
-                t3 = saturate(self.z3[i] + bu, f["t3"])
-                z1p = saturate(self.z1[i] + self.z2[i], f["z1p"])
-                z2p = saturate(self.z2[i] + t3, f["z2p"])
-                e = requant(self.z1[i] - (self.y_prev[i] << F), F, f["e"])
-                self.z1[i] = _mac(g_raw["l1"], c["l1"].fmt.frac_bits, e, f["e"].frac_bits,
-                                  z1p, f["z1"], negate=True)
-                self.z2[i] = _mac(g_raw["l2"], c["l2"].fmt.frac_bits, e, f["e"].frac_bits,
-                                  z2p, f["z2"], negate=True)
-                self.z3[i] = _mac(g_raw["l3"], c["l3"].fmt.frac_bits, e, f["e"].frac_bits,
-                                  self.z3[i], f["z3"], negate=True)
+                t3 = saturate(self.z3[i] + bu, f.t3)
+                z1p = saturate(self.z1[i] + self.z2[i], f.z1p)
+                z2p = saturate(self.z2[i] + t3, f.z2p)
+                e = requant(self.z1[i] - (self.y_prev[i] << F), F, f.e)
+                self.z1[i] = _mac(g_raw["l1"], c.l1.fmt.frac_bits, e, f.e.frac_bits,
+                                  z1p, f.z1, negate=True)
+                self.z2[i] = _mac(g_raw["l2"], c.l2.fmt.frac_bits, e, f.e.frac_bits,
+                                  z2p, f.z2, negate=True)
+                self.z3[i] = _mac(g_raw["l3"], c.l3.fmt.frac_bits, e, f.e.frac_bits,
+                                  self.z3[i], f.z3, negate=True)
                 self.y_prev[i] = ys[i]
 
         # 3. profile
@@ -153,14 +154,13 @@ class IntModel:
         if self.start_pending:
             self.start_pending = False
             starts = [rescale(self.p[i], F, 0) for i in range(n)]
-            disp = [saturate(self.pending_targets[i] - starts[i], f["d"]) for i in range(n)]
+            disp = [saturate(self.pending_targets[i] - starts[i], f.d) for i in range(n)]
             dmax = max(abs(x) for x in disp)
-            seg = dmax >> (self.cfg.sensor_bits - int(math.log2(self.cfg.tf_segments)))
-            self.inv_tf = d.inv_tf_raw[min(seg, self.cfg.tf_segments - 1)]
+            self.inv_tf = d.inv_tf_raw[_tables.tf_segment_index(self.cfg, dmax)]
             for i in range(n):
                 self.target[i] = self.pending_targets[i]
-                self.k[i] = _mac(self.inv_tf, pf, disp[i], 0, 0, f["k"])
-                self.p[i] = saturate(starts[i] << F, f["p"])
+                self.k[i] = _mac(self.inv_tf, pf, disp[i], 0, 0, f.k)
+                self.p[i] = saturate(starts[i] << F, f.p)
             self.phase = self.inv_tf >> 1
             self.moving = True
         for i in range(n):
@@ -175,9 +175,8 @@ class IntModel:
                 g = d.cycloid_lut[_tables.cycloid_lut_index(self.phase, pf,
                                                              self.cfg.cycloid_lut_bits)]
                 for i in range(n):
-                    self.v[i] = _mac(g, f["gamma"].frac_bits, self.k[i], f["k"].frac_bits, 0,
-                                     f["v"])
-                    self.p[i] = saturate(self.p[i] + self.v[i], f["p"])
+                    self.v[i] = _mac(g, f.gamma.frac_bits, self.k[i], f.k.frac_bits, 0, f.v)
+                    self.p[i] = saturate(self.p[i] + self.v[i], f.p)
                 self.phase = self.phase + self.inv_tf
         else:
             for i in range(n):
@@ -185,36 +184,35 @@ class IntModel:
 
         # 4-5. n-PD and control law
         for i in range(n):
-            ep = saturate(self.p[i] - self.z1[i], f["ep"])
-            ev = saturate(self.v[i] - self.z2[i], f["ev"])
+            ep = saturate(self.p[i] - self.z1[i], f.ep)
+            ev = saturate(self.v[i] - self.z2[i], f.ev)
             fp = self._fal(d.fal_p, ep)
             fv = self._fal(d.fal_v, ev)
-            acc = saturate(self.v[i] - self.v_prev[i], f["a"]) if self.cfg.feedforward else 0
-            u0 = _mac(g_raw["kp_t"], c["kp_t"].fmt.frac_bits, fp, d.fal_p["out_fmt"].frac_bits,
-                      acc, f["u0"])
-            u0 = _mac(g_raw["kd_t"], c["kd_t"].fmt.frac_bits, fv, d.fal_v["out_fmt"].frac_bits,
-                      u0, f["u0"])
-            w = saturate(u0 - self.z3[i], f["w_acc"])
+            acc = saturate(self.v[i] - self.v_prev[i], f.a) if self.cfg.feedforward else 0
+            u0 = _mac(g_raw["kp_t"], c.kp_t.fmt.frac_bits, fp, d.fal_p.out_fmt.frac_bits,
+                      acc, f.u0)
+            u0 = _mac(g_raw["kd_t"], c.kd_t.fmt.frac_bits, fv, d.fal_v.out_fmt.frac_bits,
+                      u0, f.u0)
+            w = saturate(u0 - self.z3[i], f.w_acc)
             w = max(-d.w_limit_raw, min(d.w_limit_raw, w))
-            w = rescale(w, F, f["w"].frac_bits)
-            u = _mac(g_raw["inv_bt2"], c["inv_bt2"].fmt.frac_bits, w, f["w"].frac_bits, 0,
-                     f["u"])
+            w = rescale(w, F, f.w.frac_bits)
+            u = _mac(g_raw["inv_bt2"], c.inv_bt2.fmt.frac_bits, w, f.w.frac_bits, 0, f.u)
             self.u[i] = max(-d.u_limit_raw, min(d.u_limit_raw, u))
         return self._outputs()
 
     def _fal(self, rom, e_raw):
         """Piecewise-linear fal(): |e| clamped to x_max, chord of its segment, sign restored."""
         F = self.cfg.state_frac_bits
-        x = requant(abs(e_raw), F, rom["x_fmt"])
-        x = min(x, rom["x_max_raw"])
-        seg = min(x >> rom["seg_shift"], len(rom["slope_raw"]) - 1)
-        mag = _mac(rom["slope_raw"][seg], rom["slope_fmt"].frac_bits, x, rom["x_fmt"].frac_bits,
-                   rom["icpt_raw"][seg], rom["out_fmt"])
+        x = requant(abs(e_raw), F, rom.x_fmt)
+        x = min(x, rom.x_max_raw)
+        seg = min(x >> rom.seg_shift, len(rom.slope_raw) - 1)
+        mag = _mac(rom.slope_raw[seg], rom.slope_fmt.frac_bits, x, rom.x_fmt.frac_bits,
+                   rom.icpt_raw[seg], rom.out_fmt)
         return -mag if e_raw < 0 else mag
 
     def _outputs(self):
         F = self.cfg.state_frac_bits
-        return TickOutputs(u=list(self.u), ref=[requant(p, F, self.d.fmt["ref"]) for p in self.p],
+        return TickOutputs(u=list(self.u), ref=[requant(p, F, self.d.fmt.ref) for p in self.p],
                            z1=list(self.z1), z2=list(self.z2), z3=list(self.z3),
                            moving=int(self.moving))
 
@@ -260,8 +258,8 @@ class FloatModel:
             self.y_prev[:] = y
             self.init_done = True
             return self._outputs()
-        L = np.array([tg["l1"], tg["l2"], tg["l3"]])
-        bu = tg["bt2"] * self.u
+        L = np.array([tg.l1, tg.l2, tg.l3])
+        bu = tg.bt2 * self.u
         z1, z2, z3 = self.z[:, 0].copy(), self.z[:, 1].copy(), self.z[:, 2].copy()
         if cfg.observer_form == "current":
             z1p = z1 + z2 + (z3 + bu) / 2
@@ -282,8 +280,7 @@ class FloatModel:
             starts = np.floor(self.p + 0.5)
             disp = self.pending_targets - starts
             dmax = int(np.max(np.abs(disp)))
-            seg = dmax >> (cfg.sensor_bits - int(math.log2(cfg.tf_segments)))
-            self.tf_ticks = self.d.tf_segments[min(seg, cfg.tf_segments - 1)]["tf_ticks"]
+            self.tf_ticks = self.d.tf_segment(dmax).tf_ticks
             self.target = self.pending_targets.copy()
             self.k = disp / self.tf_ticks
             self.p = starts.copy()
@@ -309,10 +306,10 @@ class FloatModel:
                                        cfg.alpha_p, cfg.delta_p)
         fv = np.sign(ev) * _tables.fal(np.minimum(np.abs(ev), cfg.fal_v_xmax_counts_per_tick),
                                        cfg.alpha_v, cfg.delta_v)
-        u0 = tg["kp_t"] * fp + tg["kd_t"] * fv
+        u0 = tg.kp_t * fp + tg.kd_t * fv
         if cfg.feedforward:
             u0 = u0 + (self.v - self.v_prev)
-        self.u = np.clip((u0 - fz[:, 2]) * tg["inv_bt2"], -cfg.supply_volts, cfg.supply_volts)
+        self.u = np.clip((u0 - fz[:, 2]) * tg.inv_bt2, -cfg.supply_volts, cfg.supply_volts)
         return self._outputs()
 
     def _outputs(self):

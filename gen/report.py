@@ -17,14 +17,13 @@ import argparse
 import json
 import pathlib
 
-
 import numpy as np
 
-from .config import preset, PRESETS
-from .design import derive
-from .model import IntModel, FloatModel
-from .stimulus import make_stimulus
 from . import tables
+from .config import PRESETS, preset
+from .design import derive
+from .model import FloatModel, IntModel
+from .stimulus import make_stimulus
 
 __all__ = ["profile_errors", "fal_errors", "u_errors", "main"]
 
@@ -65,7 +64,7 @@ def fal_errors(cfg, alpha, delta, x_max, points=4000):
     m = IntModel(c, d)
     F = c.state_frac_bits
     e = np.linspace(0, 1.05 * x_max, points)
-    fx = np.array([m._fal(rom, int(round(x * 2 ** F))) / 2 ** rom["out_fmt"].frac_bits
+    fx = np.array([m._fal(rom, int(round(x * 2 ** F))) / 2 ** rom.out_fmt.frac_bits
                    for x in e])
     fd = tables.fal(np.minimum(e, x_max), alpha, delta)
     return e, fx, fd
@@ -173,7 +172,8 @@ def main(argv=None):
              f"displacement, largest velocity error **{s['max_vel_err_pct']:.3g} %** of the peak "
              f"velocity; every maneuver ends exactly on its target: {s['all_end_exact']}.", "",
              "![profile](accuracy_profile.png)", "",
-             "| displacement (counts) | tf (ticks) | max pos err (% of D) | max vel err (% of peak) |",
+             "| displacement (counts) | tf (ticks) | max pos err (% of D) "
+             "| max vel err (% of peak) |",
              "|---:|---:|---:|---:|"]
     for r in prof[:: max(1, len(prof) // 12)]:
         lines.append(f"| {r['displacement_counts']} | {r['tf_ticks']} | {r['pos_err_pct']:.3g} "

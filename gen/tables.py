@@ -5,10 +5,14 @@ tests all call these, so a change of a size or a width moves every consumer at o
 """
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["gamma", "cycloid_lut", "cycloid_lut_index", "fal", "fal_segments", "tf_table"]
+from .config import ConfigError
+
+__all__ = ["gamma", "cycloid_lut", "cycloid_lut_index", "fal", "fal_segments", "TfSegment",
+           "tf_table", "tf_segment_shift", "tf_segment_index"]
 
 
 def gamma(x):
@@ -64,6 +68,52 @@ def fal_segments(alpha, delta, x_max, addr_bits):
     return slope, intercept
 
 
+@dataclass(frozen=True)
+class TfSegment:
+    """One segment of the tf table (:func:`tf_table`).
+
+    Attributes
+    ----------
+    d_max_counts : float
+        Upper edge of the segment: the largest displacement it holds, in counts.
+    tf_ticks : int
+        Transient time of the cycloid for a maneuver in this segment, in control ticks.
+    tf_s : float
+        The same in seconds.
+    peak_volts : float
+        Largest voltage the cycloid's feed-forward needs at ``d_max_counts`` and ``tf_ticks``.
+    moving_mass_kg : float
+        Moving mass implied by the controller's b, used for ``peak_volts``.
+    """
+
+    d_max_counts: float
+    tf_ticks: int
+    tf_s: float
+    peak_volts: float
+    moving_mass_kg: float
+
+
+def tf_segment_shift(cfg):
+    """Right shift of the largest |displacement| (counts) that gives its tf-table segment.
+
+    The segments split the sensor range into ``tf_segments`` (a power of two) equal parts, so
+    the segment is the displacement's top ``log2(tf_segments)`` bits; the hardware does exactly
+    this shift (see :func:`tf_segment_index`).
+    """
+    return cfg.sensor_bits - int(math.log2(cfg.tf_segments))
+
+
+def tf_segment_index(cfg, dmax_counts):
+    """The tf-table segment of a maneuver whose largest |displacement| is ``dmax_counts``.
+
+    The one rule used by the models, the RTL (which takes :func:`tf_segment_shift` from here)
+    and the analysis: ``dmax >> tf_segment_shift(cfg)``, clamped to the last segment. For every
+    displacement within the sensor range this is the smallest segment whose upper edge
+    (:attr:`TfSegment.d_max_counts`) covers it.
+    """
+    return min(dmax_counts >> tf_segment_shift(cfg), cfg.tf_segments - 1)
+
+
 def tf_table(cfg):
     """Transient time per stroke segment, derived from what the actuator can deliver.
 
@@ -80,7 +130,7 @@ def tf_table(cfg):
     max V(t) <= tf_supply_fraction * supply_volts; the remaining supply is left to the feedback
     and to disturbance rejection.
 
-    Returns a list of dicts with ``d_max_counts``, ``tf_ticks``, ``tf_s``, ``peak_volts``.
+    Returns a tuple of :class:`TfSegment`, one per segment.
     """
     T = cfg.period_s
     kt = cfg.motor_constant_n_per_a
@@ -102,7 +152,6 @@ def tf_table(cfg):
         d_counts = full * (s + 1) / cfg.tf_segments
         d_m = d_counts / ks
         if r / kt * cfg.coulomb_n >= v_allow:
-            from .config import ConfigError
             raise ConfigError(
                 f"tf_supply_fraction * supply_volts = {v_allow} V cannot even overcome Coulomb "
                 f"friction ({r / kt * cfg.coulomb_n:.3f} V): allowed supply_volts > "
@@ -121,6 +170,6 @@ def tf_table(cfg):
                 hi = mid
             else:
                 lo = mid
-        segs.append({"d_max_counts": d_counts, "tf_ticks": hi, "tf_s": hi * T,
-                     "peak_volts": peak_volts(d_m, hi * T), "moving_mass_kg": m})
-    return segs
+        segs.append(TfSegment(d_max_counts=d_counts, tf_ticks=hi, tf_s=hi * T,
+                              peak_volts=peak_volts(d_m, hi * T), moving_mass_kg=m))
+    return tuple(segs)

@@ -24,20 +24,20 @@ PWM code: u (volts * 2**u_frac_bits, saturated at ``u_limit_raw`` = supply) is s
 full scale (code ``2**15 - 1`` = supply volts) with one constant multiply and round-half-up.
 """
 
-import math
 
 from amaranth import Cat, Module, Mux, Signal
 from amaranth.hdl import ResetInserter
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
+from gen.board import PWM_CODE_WIDTH, SCALE_SHIFT, pwm_code, pwm_scale
+from gen.checks import check_bool, check_int, check_one_of, check_real
 from gen.config import AdrcConfig
 from gen.design import derive
-from gen.board import PWM_CODE_WIDTH, SCALE_SHIFT, pwm_code, pwm_scale
-from hdl.core import AdrcCore, GAIN_NAMES
+from hdl._validating import validating
+from hdl.core import GAIN_NAMES, AdrcCore
 from hdl.fixedpoint import rescale
 from hdl.io import link_format as fmt
-from hdl.io._validate import check_int, check_real, validating
 from hdl.io.dispatch import Dispatcher
 from hdl.io.link import COUNTERS, FrameParser, ResponseFramer
 from hdl.io.logger import Logger, log_layout
@@ -116,16 +116,15 @@ class BoardTop(wiring.Component):
                  log_variables=("y", "z2", "z3", "u"), log_bits=18, log_channel=0,
                  log_depth=2047, valid_min_counts=1, valid_max_counts=65534,
                  max_missed_ticks=2, link_timeout_bits=30, runtime_gains=False):
-        with validating(self):
+        built = []   # the sub-components, silenced with the board if a later check fails
+        with validating(self, built):
             if not isinstance(cfg, AdrcConfig):
                 raise TypeError(f"cfg must be an AdrcConfig, not {cfg!r}")
             check_int("channels", cfg.channels, 1, fmt.TARGET_CHANNELS)
             if cfg.sensor_bits != 16:
                 raise ValueError(f"cfg.sensor_bits must be 16 (the ADC interfaces deliver 16-bit "
                                  f"counts), not {cfg.sensor_bits}")
-            if sensor not in SENSORS:
-                raise ValueError(f"sensor must be one of {', '.join(map(repr, SENSORS))}, "
-                                 f"not {sensor!r}")
+            check_one_of("sensor", sensor, SENSORS)
             if sensor == "ext_adc" and cfg.channels != 1:
                 raise ValueError(f"sensor 'ext_adc' reads one channel; cfg.channels is "
                                  f"{cfg.channels} (use sensor='onboard')")
@@ -136,8 +135,7 @@ class BoardTop(wiring.Component):
                 raise ValueError(f"adc_channels must have {cfg.channels} entries (one per "
                                  f"channel), not {len(adc_channels)}")
             check_int("sclk_div", sclk_div, 1, 255)
-            if not isinstance(runtime_gains, bool):
-                raise TypeError(f"runtime_gains must be a bool, not {runtime_gains!r}")
+            check_bool("runtime_gains", runtime_gains)
             design = derive(cfg)
             tick = cfg.tick_cycles if tick_divider is None else tick_divider
             latency = AdrcCore.latency_for(cfg)
@@ -155,21 +153,16 @@ class BoardTop(wiring.Component):
             layout = log_layout(design, variables=log_variables, bits=log_bits,
                                 channel=log_channel, depth=log_depth)
             # Sub-components last: each one built before a later one rejects its parameters
-            # is silenced, so a rejected BoardTop leaves no "never elaborated" warnings.
-            built = []
-            try:
-                built.append(AdrcCore(cfg, tick_divider=tick, design=design,
-                                      runtime_gains=runtime_gains))
-                built.append(Watchdog(channels=cfg.channels, sample_bits=16,
-                                      min_counts=valid_min_counts, max_counts=valid_max_counts,
-                                      max_missed_ticks=max_missed_ticks))
-                built.append(HBridgePwm(channels=cfg.channels, code_width=PWM_CODE_WIDTH,
-                                        clk_freq_hz=cfg.clock_hz, pwm_freq_hz=pwm_freq_hz,
-                                        dead_cycles=dead_cycles))
-            except (TypeError, ValueError):
-                for component in built:
-                    component._MustUse__silence = True
-                raise
+            # is silenced with the board, so a rejected BoardTop leaves no "never elaborated"
+            # warnings.
+            built.append(AdrcCore(cfg, tick_divider=tick, design=design,
+                                  runtime_gains=runtime_gains))
+            built.append(Watchdog(channels=cfg.channels, sample_bits=16,
+                                  min_counts=valid_min_counts, max_counts=valid_max_counts,
+                                  max_missed_ticks=max_missed_ticks))
+            built.append(HBridgePwm(channels=cfg.channels, code_width=PWM_CODE_WIDTH,
+                                    clk_freq_hz=cfg.clock_hz, pwm_freq_hz=pwm_freq_hz,
+                                    dead_cycles=dead_cycles))
             core, watchdog, pwm = built
         self._cfg = cfg
         self._design = design

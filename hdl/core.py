@@ -28,22 +28,25 @@ registered) and *written back* in a later one (round, add, saturate); independen
 overlap, so a write-back and the next issue share a cycle.
 """
 
-import math
-
-from amaranth.hdl import Module, Signal, Const, Mux, Array, signed, unsigned
+from amaranth.hdl import Array, Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import wiring
-from amaranth.lib.wiring import In, Out
 from amaranth.lib.memory import Memory
+from amaranth.lib.wiring import In, Out
 
+from gen.checks import check_int
 from gen.config import AdrcConfig, ConfigError
-from gen.design import derive
-from .fixedpoint import shape_of, rescale, saturate, requant, clamp
+from gen.design import Coefs, derive
+from gen.tables import tf_segment_shift
+from hdl._validating import validating
+
+from .fixedpoint import clamp, requant, rescale, saturate, shape_of
 
 __all__ = ["AdrcCore", "core_signature", "GAIN_NAMES"]
 
 #: The coefficients a run-time gain port can overwrite, by index (raw values, each in its
-#: format ``design.coefs[name].fmt``, which stays fixed).
-GAIN_NAMES = ("l1", "l2", "l3", "kp_t", "kd_t", "bt2", "inv_bt2")
+#: format ``getattr(design.coefs, name).fmt``, which stays fixed): the fields of
+#: :class:`gen.design.Coefs`, in their order.
+GAIN_NAMES = Coefs.names()
 
 
 def core_signature(cfg, design, runtime_gains=False):
@@ -58,11 +61,11 @@ def core_signature(cfg, design, runtime_gains=False):
         members[f"sensor_{i}"] = In(cfg.sensor_bits)
         members[f"target_{i}"] = In(cfg.sensor_bits)
     for i in range(cfg.channels):
-        members[f"u_{i}"] = Out(shape_of(f["u"]))
-        members[f"ref_{i}"] = Out(shape_of(f["ref"]))
-        members[f"z1_{i}"] = Out(shape_of(f["z1"]))
-        members[f"z2_{i}"] = Out(shape_of(f["z2"]))
-        members[f"z3_{i}"] = Out(shape_of(f["z3"]))
+        members[f"u_{i}"] = Out(shape_of(f.u))
+        members[f"ref_{i}"] = Out(shape_of(f.ref))
+        members[f"z1_{i}"] = Out(shape_of(f.z1))
+        members[f"z2_{i}"] = Out(shape_of(f.z2))
+        members[f"z3_{i}"] = Out(shape_of(f.z3))
     members["moving"] = Out(1)
     members["valid"] = Out(1)
     members["tick"] = Out(1)
@@ -88,7 +91,7 @@ class AdrcCore(wiring.Component):
     target_<i>, start : In
         A one-cycle ``start`` latches all targets; the maneuver begins at the next tick.
     u_<i> : Out(signed)
-        Control voltage, format ``design.fmt["u"]`` (volts * 2**u_frac_bits).
+        Control voltage, format ``design.fmt.u`` (volts * 2**u_frac_bits).
     ref_<i>, z1_<i>, z2_<i>, z3_<i> : Out(signed)
         Reference position (counts) and observer states (formats ``design.fmt``), for
         monitoring and logging.
@@ -111,7 +114,7 @@ class AdrcCore(wiring.Component):
     """
 
     def __init__(self, cfg, tick_divider=None, design=None, runtime_gains=False):
-        try:
+        with validating(self):
             if not isinstance(cfg, AdrcConfig):
                 raise TypeError(f"cfg must be an AdrcConfig, not {cfg!r}")
             self._cfg = cfg
@@ -119,17 +122,9 @@ class AdrcCore(wiring.Component):
             self._build_program()
             if tick_divider is None:
                 tick_divider = cfg.tick_cycles
-            if isinstance(tick_divider, bool) or not isinstance(tick_divider, int):
-                raise TypeError(f"tick_divider must be an integer, not {tick_divider!r}")
-            if not self.latency_cycles + 2 <= tick_divider <= (1 << 24):
-                raise ConfigError(
-                    f"tick_divider = {tick_divider} is out of range: allowed "
-                    f"{self.latency_cycles + 2} <= tick_divider <= {1 << 24} (the computation "
-                    f"takes {self.latency_cycles} cycles)")
-        except Exception:
-            # a rejected component was never meant to be elaborated: no "unused" warning
-            self._MustUse__silence = True
-            raise
+            check_int("tick_divider", tick_divider, self.latency_cycles + 2, 1 << 24,
+                      note=f"the computation takes {self.latency_cycles} cycles",
+                      error=ConfigError)
         self._tick_divider = tick_divider
         self._runtime_gains = bool(runtime_gains)
         super().__init__(core_signature(cfg, self._design, self._runtime_gains))
@@ -175,15 +170,15 @@ class AdrcCore(wiring.Component):
         m.d.comb += self.tick.eq(tick)
 
         # --- tables ------------------------------------------------------------------------
-        m.submodules.cycloid_lut = lut = Memory(shape=shape_of(f["gamma"]),
+        m.submodules.cycloid_lut = lut = Memory(shape=shape_of(f.gamma),
                                                 depth=len(d.cycloid_lut), init=d.cycloid_lut)
         lut_rd = lut.read_port()
         fal_mem = {}
         for w, rom in (("p", d.fal_p), ("v", d.fal_v)):
-            sm = Memory(shape=shape_of(rom["slope_fmt"]), depth=len(rom["slope_raw"]),
-                        init=rom["slope_raw"])
-            im = Memory(shape=shape_of(rom["icpt_fmt"]), depth=len(rom["icpt_raw"]),
-                        init=rom["icpt_raw"])
+            sm = Memory(shape=shape_of(rom.slope_fmt), depth=len(rom.slope_raw),
+                        init=rom.slope_raw)
+            im = Memory(shape=shape_of(rom.icpt_fmt), depth=len(rom.icpt_raw),
+                        init=rom.icpt_raw)
             m.submodules[f"fal_{w}_slope"] = sm
             m.submodules[f"fal_{w}_icpt"] = im
             fal_mem[w] = (sm.read_port(), im.read_port(), rom)
@@ -194,10 +189,10 @@ class AdrcCore(wiring.Component):
             shape = shape_of(fmt_or_shape) if hasattr(fmt_or_shape, "frac_bits") else fmt_or_shape
             return [Signal(shape, name=f"{name}_r{i}") for i in range(n)]
         st = {
-            "y": arr("y", f["y"]), "y_prev": arr("y_prev", f["y"]), "u": arr("u", f["u"]),
-            "z1": arr("z1", f["z1"]), "z2": arr("z2", f["z2"]), "z3": arr("z3", f["z3"]),
-            "p": arr("p", f["p"]), "v": arr("v", f["v"]), "v_prev": arr("v_prev", f["v"]),
-            "k": arr("k", f["k"]), "disp": arr("disp", f["d"]),
+            "y": arr("y", f.y), "y_prev": arr("y_prev", f.y), "u": arr("u", f.u),
+            "z1": arr("z1", f.z1), "z2": arr("z2", f.z2), "z3": arr("z3", f.z3),
+            "p": arr("p", f.p), "v": arr("v", f.v), "v_prev": arr("v_prev", f.v),
+            "k": arr("k", f.k), "disp": arr("disp", f.d),
             "target": arr("target", unsigned(cfg.sensor_bits)),
             "tgt_new": arr("tgt_new", unsigned(cfg.sensor_bits)),
         }
@@ -220,10 +215,10 @@ class AdrcCore(wiring.Component):
         starting = Signal()        # this tick begins a maneuver
         moving = Signal()
         finishing = Signal()       # this tick ends the profile (phase reached 1)
-        phase = Signal(shape_of(f["phase"]))
+        phase = Signal(shape_of(f.phase))
         inv_tf = Signal(cfg.coef_bits)
         dmax = Signal(cfg.sensor_bits + 1)
-        gamma = Signal(shape_of(f["gamma"]))
+        gamma = Signal(shape_of(f.gamma))
 
         # Start requests are latched with their targets whenever they come.
         with m.If(self.start):
@@ -241,13 +236,14 @@ class AdrcCore(wiring.Component):
             return [mul_c.eq(coef_val), mul_d.eq(data_val)]
 
         def cf(name):
-            return c[name].fmt.frac_bits
+            return getattr(c, name).fmt.frac_bits
 
         # Coefficients: constants, or registers loadable at run time (applied on the tick).
         if self._runtime_gains:
-            gain = {n_: Signal(cfg.coef_bits, name=f"gain_{n_}", init=c[n_].raw)
+            gain = {n_: Signal(cfg.coef_bits, name=f"gain_{n_}", init=getattr(c, n_).raw)
                     for n_ in GAIN_NAMES}
-            pending = {n_: Signal(cfg.coef_bits, name=f"gain_{n_}_next", init=c[n_].raw)
+            pending = {n_: Signal(cfg.coef_bits, name=f"gain_{n_}_next",
+                                  init=getattr(c, n_).raw)
                        for n_ in GAIN_NAMES}
             with m.If(self.gain_write):
                 with m.Switch(self.gain_index):
@@ -261,7 +257,7 @@ class AdrcCore(wiring.Component):
                 return gain[name]
         else:
             def coef_of(name):
-                return c[name].raw
+                return getattr(c, name).raw
 
         # --- shared write-back: round, add, saturate ----------------------------------------
         # One rounding shifter, adder and saturator serve every multiply-add; each step selects
@@ -269,17 +265,15 @@ class AdrcCore(wiring.Component):
         # and the simulators evaluate one chain instead of a dozen.) The product is pre-shifted
         # left by a constant so every shift is >= 1 and the rounding is uniform:
         # floor(x / 2**s + 1/2) == ((x >> (s - 1)) + 1) >> 1.
-        wb_ops = [(cf("bt2") + f["u"].frac_bits, f["bu"]),
-                  (cf("l1") + f["e"].frac_bits, f["z1"]), (cf("l2") + f["e"].frac_bits, f["z2"]),
-                  (cf("l3") + f["e"].frac_bits, f["z3"]), (PF, f["k"]),
-                  (f["gamma"].frac_bits + f["k"].frac_bits, f["v"]),
-                  (cf("kp_t") + d.fal_p["out_fmt"].frac_bits, f["u0"]),
-                  (cf("kd_t") + d.fal_v["out_fmt"].frac_bits, f["u0"]),
-                  (cf("inv_bt2") + f["w"].frac_bits, f["u"])]
-        for w_ in "pv":
-            rom_ = d.fal_p if w_ == "p" else d.fal_v
-            wb_ops.append((rom_["slope_fmt"].frac_bits + rom_["x_fmt"].frac_bits,
-                           rom_["out_fmt"]))
+        wb_ops = [(cf("bt2") + f.u.frac_bits, f.bu),
+                  (cf("l1") + f.e.frac_bits, f.z1), (cf("l2") + f.e.frac_bits, f.z2),
+                  (cf("l3") + f.e.frac_bits, f.z3), (PF, f.k),
+                  (f.gamma.frac_bits + f.k.frac_bits, f.v),
+                  (cf("kp_t") + d.fal_p.out_fmt.frac_bits, f.u0),
+                  (cf("kd_t") + d.fal_v.out_fmt.frac_bits, f.u0),
+                  (cf("inv_bt2") + f.w.frac_bits, f.u)]
+        for rom_ in (d.fal_p, d.fal_v):
+            wb_ops.append((rom_.slope_fmt.frac_bits + rom_.x_fmt.frac_bits, rom_.out_fmt))
         pre = max(0, max(fmt.frac_bits - pf + 1 for pf, fmt in wb_ops))
         shifts = [pf + pre - fmt.frac_bits for pf, fmt in wb_ops]
         wb_width = max(fmt.width for _, fmt in wb_ops) + 2
@@ -301,20 +295,20 @@ class AdrcCore(wiring.Component):
             return wb_res
 
         # --- scratch registers ---------------------------------------------------------------
-        bu = Signal(shape_of(f["bu"]))
-        z1p = Signal(shape_of(f["z1p"]))
-        z2p = Signal(shape_of(f["z2p"]))
-        e = Signal(shape_of(f["e"]))
-        ep = Signal(shape_of(f["ep"]))
-        ev = Signal(shape_of(f["ev"]))
-        fx = {w: Signal(shape_of(fal_mem[w][2]["x_fmt"]), name=f"fal_{w}_x") for w in "pv"}
+        bu = Signal(shape_of(f.bu))
+        z1p = Signal(shape_of(f.z1p))
+        z2p = Signal(shape_of(f.z2p))
+        e = Signal(shape_of(f.e))
+        ep = Signal(shape_of(f.ep))
+        ev = Signal(shape_of(f.ev))
+        fx = {w: Signal(shape_of(fal_mem[w][2].x_fmt), name=f"fal_{w}_x") for w in "pv"}
         fneg = {w: Signal(name=f"fal_{w}_neg") for w in "pv"}
-        fout = {w: Signal(shape_of(fal_mem[w][2]["out_fmt"]), name=f"fal_{w}_out") for w in "pv"}
-        u0 = Signal(shape_of(f["u0"]))
-        wq = Signal(shape_of(f["w"]))
+        fout = {w: Signal(shape_of(fal_mem[w][2].out_fmt), name=f"fal_{w}_out") for w in "pv"}
+        u0 = Signal(shape_of(f.u0))
+        wq = Signal(shape_of(f.w))
 
         current = cfg.observer_form == "current"
-        ef = f["e"].frac_bits
+        ef = f.e.frac_bits
 
         # ROM addresses follow their source registers combinationally: the source changes only
         # in known steps, so the registered read data is valid from the next cycle on.
@@ -323,9 +317,10 @@ class AdrcCore(wiring.Component):
         m.d.comb += lut_rd.addr.eq(Mux(j[a], ~j[:a], j[:a]))
         for w in "pv":
             srd, ird, rom = fal_mem[w]
-            seg = fx[w] >> rom["seg_shift"]
-            top = len(rom["slope_raw"]) - 1
-            m.d.comb += [srd.addr.eq(Mux(seg > top, top, seg)), ird.addr.eq(Mux(seg > top, top, seg))]
+            seg = fx[w] >> rom.seg_shift
+            top = len(rom.slope_raw) - 1
+            m.d.comb += [srd.addr.eq(Mux(seg > top, top, seg)),
+                         ird.addr.eq(Mux(seg > top, top, seg))]
 
         # ---- pass 1: observer and displacement ----------------------------------------------
         def p1(i, m):
@@ -333,46 +328,46 @@ class AdrcCore(wiring.Component):
             if i == 0:
                 C += issue(coef_of("bt2"), u)
             elif i == 1:
-                S += bu.eq(wb(cf("bt2") + f["u"].frac_bits, 0, f["bu"]))
+                S += bu.eq(wb(cf("bt2") + f.u.frac_bits, 0, f.bu))
             elif i == 2:
-                t3 = saturate(z3 + bu, f["t3"])
+                t3 = saturate(z3 + bu, f.t3)
                 if current:
                     # z1 + z2 + t3/2, summed one fraction bit finer so the halving is exact
-                    S += z1p.eq(requant((z1 << 1) + (z2 << 1) + t3, F + 1, f["z1p"]))
+                    S += z1p.eq(requant((z1 << 1) + (z2 << 1) + t3, F + 1, f.z1p))
                 else:
-                    S += z1p.eq(saturate(z1 + z2, f["z1p"]))
-                S += z2p.eq(saturate(z2 + t3, f["z2p"]))
+                    S += z1p.eq(saturate(z1 + z2, f.z1p))
+                S += z2p.eq(saturate(z2 + t3, f.z2p))
             elif i == 3:
                 if current:
-                    S += e.eq(requant((y << F) - z1p, F, f["e"]))
+                    S += e.eq(requant((y << F) - z1p, F, f.e))
                 else:
-                    S += [e.eq(requant(z1 - (st["y_prev"][0] << F), F, f["e"])),
+                    S += [e.eq(requant(z1 - (st["y_prev"][0] << F), F, f.e)),
                           st["y_prev"][0].eq(y)]
             elif i == 4:
                 C += issue(coef_of("l1"), e)
             elif i == 5:
                 C += issue(coef_of("l2"), e)
-                S += z1.eq(wb(cf("l1") + ef, z1p, f["z1"], negate=not current))
+                S += z1.eq(wb(cf("l1") + ef, z1p, f.z1, negate=not current))
             elif i == 6:
                 C += issue(coef_of("l3"), e)
-                S += z2.eq(wb(cf("l2") + ef, z2p, f["z2"], negate=not current))
+                S += z2.eq(wb(cf("l2") + ef, z2p, f.z2, negate=not current))
             elif i == 7:
-                S += z3.eq(wb(cf("l3") + ef, z3, f["z3"], negate=not current))
+                S += z3.eq(wb(cf("l3") + ef, z3, f.z3, negate=not current))
                 # displacement of this channel for a starting maneuver
                 start_cnt = rescale(p, F, 0)
-                dsp = saturate(st["tgt_new"][0] - start_cnt, f["d"])
+                dsp = saturate(st["tgt_new"][0] - start_cnt, f.d)
                 absd = Mux(dsp < 0, -dsp, dsp)
                 with m.If(starting):
-                    S += [disp.eq(dsp), p.eq(saturate(start_cnt << F, f["p"])),
+                    S += [disp.eq(dsp), p.eq(saturate(start_cnt << F, f.p)),
                           st["target"][0].eq(st["tgt_new"][0]),
                           dmax.eq(Mux(absd > dmax, absd, dmax))]
 
         # ---- global: tf lookup, end-of-profile, LUT read ----------------------------------
         def gl(i, m):
-            seg_shift = cfg.sensor_bits - int(math.log2(cfg.tf_segments))
             if i == 0:
                 with m.If(starting):
-                    sg = dmax >> seg_shift
+                    # gen.tables.tf_segment_index in hardware: the shift, then the clamp
+                    sg = dmax >> tf_segment_shift(cfg)
                     inv = tf_rom[Mux(sg > cfg.tf_segments - 1, cfg.tf_segments - 1, sg)]
                     m.d.sync += [inv_tf.eq(inv), phase.eq(inv >> 1), moving.eq(1)]
             elif i == 1:
@@ -388,26 +383,26 @@ class AdrcCore(wiring.Component):
                 S += v_prev.eq(v)
             elif i == 1:
                 with m.If(starting):
-                    S += k.eq(wb(PF, 0, f["k"]))
+                    S += k.eq(wb(PF, 0, f.k))
             elif i == 2:
                 C += issue(gamma, k)
             elif i == 3:
                 with m.If(moving & ~finishing):
-                    S += v.eq(wb(f["gamma"].frac_bits + f["k"].frac_bits, 0, f["v"]))
+                    S += v.eq(wb(f.gamma.frac_bits + f.k.frac_bits, 0, f.v))
                 with m.Else():
                     S += v.eq(0)
                 with m.If(finishing):
                     S += p.eq(st["target"][0] << F)
             elif i == 4:
                 with m.If(moving & ~finishing):
-                    S += p.eq(saturate(p + v, f["p"]))
+                    S += p.eq(saturate(p + v, f.p))
             elif i == 5:
-                S += [ep.eq(saturate(p - z1, f["ep"])), ev.eq(saturate(v - z2, f["ev"]))]
+                S += [ep.eq(saturate(p - z1, f.ep)), ev.eq(saturate(v - z2, f.ev))]
             elif i == 6:
                 for w, err in (("p", ep), ("v", ev)):
                     rom = fal_mem[w][2]
-                    x = requant(Mux(err < 0, -err, err), F, rom["x_fmt"])
-                    S += [fx[w].eq(clamp(x, 0, rom["x_max_raw"])), fneg[w].eq(err < 0)]
+                    x = requant(Mux(err < 0, -err, err), F, rom.x_fmt)
+                    S += [fx[w].eq(clamp(x, 0, rom.x_max_raw)), fneg[w].eq(err < 0)]
             elif i == 7:
                 pass                      # fal ROM read (addresses follow fx)
             elif i == 8:
@@ -421,14 +416,14 @@ class AdrcCore(wiring.Component):
                 C += issue(coef_of("kp_t"), fout["p"])
             elif i == 12:
                 C += issue(coef_of("kd_t"), fout["v"])
-                acc = saturate(v - v_prev, f["a"]) if cfg.feedforward else 0
-                S += u0.eq(wb(cf("kp_t") + d.fal_p["out_fmt"].frac_bits, acc, f["u0"]))
+                acc = saturate(v - v_prev, f.a) if cfg.feedforward else 0
+                S += u0.eq(wb(cf("kp_t") + d.fal_p.out_fmt.frac_bits, acc, f.u0))
             elif i == 13:
-                S += u0.eq(wb(cf("kd_t") + d.fal_v["out_fmt"].frac_bits, u0, f["u0"]))
+                S += u0.eq(wb(cf("kd_t") + d.fal_v.out_fmt.frac_bits, u0, f.u0))
             elif i == 14:
                 # a step of its own: chained after the write-back it was the longest path
-                wacc = clamp(saturate(u0 - z3, f["w_acc"]), -d.w_limit_raw, d.w_limit_raw)
-                S += wq.eq(rescale(wacc, F, f["w"].frac_bits))
+                wacc = clamp(saturate(u0 - z3, f.w_acc), -d.w_limit_raw, d.w_limit_raw)
+                S += wq.eq(rescale(wacc, F, f.w.frac_bits))
             elif i == 15:
                 C += issue(coef_of("inv_bt2"), wq)
 
@@ -476,7 +471,7 @@ class AdrcCore(wiring.Component):
                         elif name == "p2_rot":
                             # control law write back, then rotate; channel 0's u lands in slot
                             # n-1 because of the rotation (the later assignment wins)
-                            ur = wb(cf("inv_bt2") + f["w"].frac_bits, 0, f["u"])
+                            ur = wb(cf("inv_bt2") + f.w.frac_bits, 0, f.u)
                             with m.If(~init_tick):
                                 m.d.sync += rotate()
                                 m.d.sync += st["u"][n - 1].eq(
@@ -500,7 +495,7 @@ class AdrcCore(wiring.Component):
                     for i in range(n):
                         m.d.sync += [
                             getattr(self, f"u_{i}").eq(st["u"][i]),
-                            getattr(self, f"ref_{i}").eq(requant(st["p"][i], F, f["ref"])),
+                            getattr(self, f"ref_{i}").eq(requant(st["p"][i], F, f.ref)),
                             getattr(self, f"z1_{i}").eq(st["z1"][i]),
                             getattr(self, f"z2_{i}").eq(st["z2"][i]),
                             getattr(self, f"z3_{i}").eq(st["z3"][i]),
@@ -512,5 +507,5 @@ class AdrcCore(wiring.Component):
     @staticmethod
     def _fal_wb(S, w, fal_mem, fx, fneg, fout, wb):
         srd, ird, rom = fal_mem[w]
-        mag = wb(rom["slope_fmt"].frac_bits + rom["x_fmt"].frac_bits, ird.data, rom["out_fmt"])
+        mag = wb(rom.slope_fmt.frac_bits + rom.x_fmt.frac_bits, ird.data, rom.out_fmt)
         S += fout[w].eq(Mux(fneg[w], -mag, mag))

@@ -22,7 +22,8 @@ __all__ = ["emit", "main"]
 
 
 def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False):
-    """Write ``<name>.v`` and ``<name>.json`` under ``out_dir``; return (verilog, manifest) paths."""
+    """Write ``<name>.v`` and ``<name>.json`` under ``out_dir``; return the (verilog, manifest)
+    paths."""
     core = AdrcCore(cfg, tick_divider=tick_divider, runtime_gains=runtime_gains)
     text = verilog.convert(core, name=name, emit_src=False)
     # Yosys's banner names the directory its own binary was built in; keep the file free of
@@ -38,9 +39,10 @@ def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False)
     manifest["tick_divider"] = core.tick_divider
     manifest["latency_cycles"] = core.latency_cycles
     if runtime_gains:
+        coefs = core.design.coefs
         manifest["runtime_gains"] = [
-            {"index": i, "name": g, "format": str(core.design.coefs[g].fmt),
-             "default_raw": core.design.coefs[g].raw} for i, g in enumerate(GAIN_NAMES)]
+            {"index": i, "name": g, "format": str(getattr(coefs, g).fmt),
+             "default_raw": getattr(coefs, g).raw} for i, g in enumerate(GAIN_NAMES)]
     manifest["latency_note"] = ("cycles from the clock edge that latches the sensors (tick high) "
                                 "to the edge after which valid and all outputs are updated")
     ports = []

@@ -26,16 +26,14 @@ import pathlib
 import statistics
 import time
 
-import numpy as np
-
 from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.plant.bridge import spawn_plant_server
-from sim.rtl.harness import VerilatorCore, build_harness
 from sim.loop import OutputScale, fig9_maneuvers, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
-from sim.runs import prepare_rtl
+from sim.plant.bridge import spawn_plant_server
+from sim.rtl.cache import prepare_rtl
+from sim.rtl.harness import VerilatorCore, build_harness
 
 
 def _median_us(fn, ticks, repeats):
@@ -61,7 +59,7 @@ def main(argv=None):
     T = cfg.period_s
     n = args.ticks
     maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=n, lead_ticks=50)[:1]
-    plant_cfg = PlantConfig(tick_s=T, seed=0)
+    plant_cfg = PlantConfig.for_controller(cfg, seed=0)
     verilog, manifest = prepare_rtl(cfg, None, out / "bench_build")
     lib = build_harness(verilog, manifest, out / "bench_build", pgo=True)
     scale = OutputScale.of_int(derive(cfg))
@@ -89,17 +87,18 @@ def main(argv=None):
     rows["RemotePlant.step alone (socket)"] = _median_us(plant_socket, n, args.repeats)
 
     def float_loop():
-        run_loop(FloatModel(cfg), Plant(plant_cfg), maneuvers, n)
+        run_loop(FloatModel(cfg), Plant(plant_cfg), maneuvers, n, cfg=cfg)
     rows["float ADRC + in-process plant"] = _median_us(float_loop, n, args.repeats)
 
     def rtl_loop(overlap, transport):
         def run():
             with VerilatorCore(lib, manifest) as core:
                 if transport == "inproc":
-                    run_loop(core, Plant(plant_cfg), maneuvers, n, scale, overlap=overlap)
+                    run_loop(core, Plant(plant_cfg), maneuvers, n, scale, cfg=cfg,
+                             overlap=overlap)
                 else:
                     with spawn_plant_server(plant_cfg) as p:
-                        run_loop(core, p, maneuvers, n, scale, overlap=overlap)
+                        run_loop(core, p, maneuvers, n, scale, cfg=cfg, overlap=overlap)
         return run
     rows["RTL (harness, 2400 cycles/tick) + in-process plant"] = _median_us(
         rtl_loop(False, "inproc"), n, args.repeats)
@@ -111,7 +110,7 @@ def main(argv=None):
 
     # The profile-optimised build is the one timed: check it against the IntModel once.
     with VerilatorCore(lib, manifest) as core:
-        checked = run_loop(core, Plant(plant_cfg), maneuvers, min(n, 1500), scale,
+        checked = run_loop(core, Plant(plant_cfg), maneuvers, min(n, 1500), scale, cfg=cfg,
                            shadow=IntModel(cfg), raise_mismatch=False)
     core_us = rows["verilated core alone (harness, no plant)"][0]
     load = os.getloadavg()

@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import hashlib
 import json
 import pathlib
 import sys
@@ -171,17 +170,20 @@ def plot_fig9(res, cfg, out_dir, float_res=None):
     return paths
 
 
-def _progress(label):
+def _progress(label, tick_s):
     def show(k, n, loop):
         wall = time.monotonic() - loop.t_begin
-        sim_s = k * 48e-6
+        sim_s = k * tick_s
         print(f"\r  {label}: tick {k}/{n} ({100 * k / n:5.1f} %), {wall:6.1f} s wall, "
               f"RTF {sim_s / max(wall, 1e-9):.3f}", end="" if k < n else "\n", flush=True)
     return show
 
 
-def _run_with_progress(fn, progress_path, period_s=2.0):
-    """Run ``fn`` in a thread; meanwhile print the progress the cocotb module writes."""
+def _run_with_progress(fn, progress_path, tick_s, poll_s=2.0):
+    """Run ``fn`` in a thread; meanwhile print the progress the cocotb module writes.
+
+    ``tick_s`` (the control period) converts ticks to simulated time for the real-time factor.
+    """
     import threading
     progress_path = pathlib.Path(progress_path)
     if progress_path.exists():
@@ -196,11 +198,11 @@ def _run_with_progress(fn, progress_path, period_s=2.0):
     thread = threading.Thread(target=target, daemon=True)
     thread.start()
     while thread.is_alive():
-        thread.join(period_s)
+        thread.join(poll_s)
         try:
             k, n, wall = progress_path.read_text().split()
             print(f"\r  RTL (cocotb): tick {k}/{n}, {float(wall):6.1f} s wall, "
-                  f"RTF {int(k) * 48e-6 / max(float(wall), 1e-9):.4f}", end="", flush=True)
+                  f"RTF {int(k) * tick_s / max(float(wall), 1e-9):.4f}", end="", flush=True)
         except (OSError, ValueError):
             pass
     print()
@@ -236,9 +238,7 @@ def main(argv=None):
     lead = int(round(args.lead_ms * 1e-3 / T))
     maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=per, lead_ticks=lead)
     n_ticks = lead + len(maneuvers) * per
-    plant_cfg = PlantConfig(model="manipulator", tick_s=T, supply_volts=cfg.supply_volts,
-                            sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
-                            seed=args.seed)
+    plant_cfg = PlantConfig.for_controller(cfg, model="manipulator", seed=args.seed)
     if args.sim == "verilator" and args.tick_divider not in (None, cfg.tick_cycles):
         ap.error("--tick-divider is for icarus; the Verilator harness runs the true tick")
     print(f"cosim: {args.sim}, {len(maneuvers)} maneuvers, {n_ticks} ticks "
@@ -256,7 +256,7 @@ def main(argv=None):
         try:
             rtl = run_harness(cfg, plant, maneuvers, n_ticks, out / "build",
                               check=not args.no_check, overlap=args.overlap,
-                              progress=_progress("RTL"), pgo=True)
+                              progress=_progress("RTL", T), pgo=True)
             loop_violation_m = getattr(plant, "loop_violation_m", None)
         finally:
             close()
@@ -285,7 +285,7 @@ def main(argv=None):
             lambda: run_cocotb_loop("icarus", cfg, plant_cfg, args.transport, maneuvers,
                                     n_ticks, out / "build" / "icarus", tick_divider=divider,
                                     check=not args.no_check),
-            out / "build" / "icarus" / "progress.txt")
+            out / "build" / "icarus" / "progress.txt", T)
         if not info.get("ok"):
             print(f"FAIL: {info.get('error')}", file=sys.stderr)
             return 1
@@ -298,7 +298,7 @@ def main(argv=None):
     print("  float ADRC on the same plant and noise seed ...")
     plant, close = make_plant(plant_cfg, "inproc")
     try:
-        flt = run_float(cfg, plant, maneuvers, n_ticks, progress=_progress("float"))
+        flt = run_float(cfg, plant, maneuvers, n_ticks, progress=_progress("float", T))
     finally:
         close()
 

@@ -21,15 +21,15 @@ from cocotb.utils import get_sim_time
 
 from gen.config import AdrcConfig
 from gen.design import derive
-from gen.model import IntModel
-from sim.rtl.hdlsim import tb_args
-from sim.loop import KEYS, LockstepLoop, Maneuver, OutputScale
+from gen.model import OUTPUT_KEYS, IntModel
+from sim.loop import LockstepLoop, Maneuver, OutputScale
 from sim.plant import Plant, PlantConfig
 from sim.plant.bridge import spawn_plant_server
+from sim.rtl.hdlsim import tb_args
 
 
 def _read(dut, n):
-    out = {k: [getattr(dut, f"{k}_{i}").value.to_signed() for i in range(n)] for k in KEYS}
+    out = {k: [getattr(dut, f"{k}_{i}").value.to_signed() for i in range(n)] for k in OUTPUT_KEYS}
     out["moving"] = int(dut.moving.value)
     return out
 
@@ -61,7 +61,7 @@ async def closed_loop(dut):
             with open("progress.txt", "w") as fh:
                 fh.write(f"{k} {n_ticks} {time.monotonic() - loop.t_begin:.3f}\n")
 
-        loop = LockstepLoop(plant, maneuvers, a["ticks"], OutputScale.of_int(design),
+        loop = LockstepLoop(plant, maneuvers, a["ticks"], OutputScale.of_int(design), cfg=cfg,
                             shadow=IntModel(cfg, design) if a["check"] else None,
                             raise_mismatch=False, progress=progress, progress_every=100)
         dut.rst.value = 1
@@ -93,7 +93,7 @@ async def closed_loop(dut):
             if inputs is not None:
                 await FallingEdge(dut.clk)
         res = loop.results()
-        np.savez("record.npz", **{k: res[k] for k in KEYS + ("meas", "true", "moving")})
+        np.savez("record.npz", **{k: res[k] for k in OUTPUT_KEYS + ("meas", "true", "moving")})
         result.update({k: res[k] for k in ("ticks", "start_ticks", "targets_counts",
                                            "mismatches", "first_mismatches", "trace_sha256",
                                            "wall_s", "wall_plant_s")})

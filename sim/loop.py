@@ -1,4 +1,5 @@
-"""The lockstep closed loop shared by every controller: RTL (harness or cocotb), IntModel, FloatModel.
+"""The lockstep closed loop shared by every controller: RTL (harness or cocotb), IntModel,
+FloatModel.
 
 Time mapping
 ------------
@@ -31,12 +32,11 @@ import time
 
 import numpy as np
 
+from gen.model import OUTPUT_KEYS
 from sim.plant import CENTRE_COUNTS
 
 __all__ = ["Maneuver", "fig9_maneuvers", "OutputScale", "LockstepLoop", "run_loop",
            "LoopMismatch"]
-
-KEYS = ("u", "ref", "z1", "z2", "z3")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,9 +82,8 @@ class OutputScale:
     @classmethod
     def of_int(cls, design):
         f = design.fmt
-        return cls(u=2.0 ** f["u"].frac_bits, ref=2.0 ** f["ref"].frac_bits,
-                   z1=2.0 ** f["z1"].frac_bits, z2=2.0 ** f["z2"].frac_bits,
-                   z3=2.0 ** f["z3"].frac_bits)
+        return cls(u=2.0 ** f.u.frac_bits, ref=2.0 ** f.ref.frac_bits, z1=2.0 ** f.z1.frac_bits,
+                   z2=2.0 ** f.z2.frac_bits, z3=2.0 ** f.z3.frac_bits)
 
 
 class LoopMismatch(AssertionError):
@@ -102,6 +101,10 @@ class LockstepLoop:
         Control ticks to run.
     scale : OutputScale
         Converts the controller's outputs to real units.
+    cfg : gen.config.AdrcConfig
+        The controller's configuration. The plant's control period, supply and sensor gain
+        must equal the controller's (``ValueError`` naming both values otherwise; build the
+        plant with ``PlantConfig.for_controller(cfg)``).
     shadow : object with ``request_start`` / ``tick``, optional
         A bit-exact model fed the same sensors and starts; every output of every tick must
         equal the controller's (``LoopMismatch`` otherwise, raised at the end with the first
@@ -110,9 +113,12 @@ class LockstepLoop:
         Called every ``progress_every`` ticks.
     """
 
-    def __init__(self, plant, maneuvers, n_ticks, scale=OutputScale(), *, shadow=None,
+    def __init__(self, plant, maneuvers, n_ticks, scale=OutputScale(), *, cfg, shadow=None,
                  progress=None, progress_every=500, stop_on_mismatch=False,
                  raise_mismatch=True):
+        # The plant and the controller share the control period, the supply and the sensor
+        # gain; a pair that disagrees would run, just not as the system it claims to be.
+        plant.config.check_controller(cfg)
         self.plant = plant
         self.maneuvers = list(maneuvers)
         self.n_ticks = int(n_ticks)
@@ -161,7 +167,7 @@ class LockstepLoop:
         if self.shadow is not None:
             expected = self.shadow.tick(self._sensors)
             self._compare(k, outputs, expected)
-        row = [outputs[key] for key in KEYS] + [outputs["moving"]]
+        row = [outputs[key] for key in OUTPUT_KEYS] + [outputs["moving"]]
         row.append(self._sensors)
         row.append(self.plant.true_counts)
         rec.append(row)
@@ -183,7 +189,7 @@ class LockstepLoop:
         return self._inputs()
 
     def _compare(self, k, got, expected):
-        for key in KEYS + ("moving",):
+        for key in OUTPUT_KEYS + ("moving",):
             g, e = got[key], expected[key]
             if (list(g) != list(e)) if key != "moving" else (int(g) != int(e)):
                 self.mismatches += 1
@@ -197,18 +203,18 @@ class LockstepLoop:
         """Digest of every output of every tick (equal digests: identical runs)."""
         sha = hashlib.sha256()
         for row in self._rows:
-            sha.update(repr(row[:len(KEYS) + 1]).encode())
+            sha.update(repr(row[:len(OUTPUT_KEYS) + 1]).encode())
         return sha.hexdigest()
 
     def results(self) -> dict:
         """Record (numpy arrays, real units) plus run facts."""
         wall = time.monotonic() - self.t_begin
         rows, rec = self._rows, {}
-        for j, key in enumerate(KEYS):
+        for j, key in enumerate(OUTPUT_KEYS):
             rec[key] = np.array([r[j] for r in rows], dtype=float) / getattr(self.scale, key)
-        rec["moving"] = np.array([r[len(KEYS)] for r in rows], dtype=np.int8)
-        rec["meas"] = np.array([r[len(KEYS) + 1] for r in rows], dtype=np.int64)
-        rec["true"] = np.array([np.asarray(r[len(KEYS) + 2], dtype=float) for r in rows])
+        rec["moving"] = np.array([r[len(OUTPUT_KEYS)] for r in rows], dtype=np.int8)
+        rec["meas"] = np.array([r[len(OUTPUT_KEYS) + 1] for r in rows], dtype=np.int64)
+        rec["true"] = np.array([np.asarray(r[len(OUTPUT_KEYS) + 2], dtype=float) for r in rows])
         return {**rec, "ticks": self.k, "start_ticks": [m.start_tick for m in self.maneuvers],
                 "targets_counts": [list(m.targets_counts) for m in self.maneuvers],
                 "mismatches": self.mismatches, "first_mismatches": self.first_mismatches,
@@ -216,15 +222,16 @@ class LockstepLoop:
                 "wall_plant_s": self.wall_plant_s}
 
 
-def run_loop(controller, plant, maneuvers, n_ticks, scale=OutputScale(), *, shadow=None,
+def run_loop(controller, plant, maneuvers, n_ticks, scale=OutputScale(), *, cfg, shadow=None,
              progress=None, overlap=False, **kwargs) -> dict:
     """Close the loop around ``controller`` (``request_start`` / ``tick`` API) synchronously.
 
-    ``overlap=True`` (Verilator harness only) clocks the core's idle cycles in a C++ thread while
-    the plant steps.
+    ``cfg`` is the controller's configuration (checked against the plant's, see
+    :class:`LockstepLoop`). ``overlap=True`` (Verilator harness only) clocks the core's idle
+    cycles in a C++ thread while the plant steps.
     """
-    loop = LockstepLoop(plant, maneuvers, n_ticks, scale, shadow=shadow, progress=progress,
-                        **kwargs)
+    loop = LockstepLoop(plant, maneuvers, n_ticks, scale, cfg=cfg, shadow=shadow,
+                        progress=progress, **kwargs)
     hook = controller.idle_async if overlap else None
     inputs = loop.begin()
     while inputs is not None:

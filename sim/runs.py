@@ -6,8 +6,6 @@ The command line around them is :mod:`sim.cosim`; the experiments call them per 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import pathlib
 
 from gen.design import derive
@@ -15,30 +13,12 @@ from gen.model import FloatModel, IntModel
 from sim.loop import OutputScale, run_loop
 from sim.plant import Plant, PlantConfig
 from sim.plant.bridge import spawn_plant_server
-from sim.rtl.harness import VerilatorCore, build_harness, build_lock
-from sim.rtl.hdlsim import REPO, emit_core, run_cocotb
+from sim.rtl.cache import prepare_rtl
+from sim.rtl.harness import VerilatorCore, build_harness
+from sim.rtl.hdlsim import run_cocotb
 from sim.rtl.wrapper import write_clock_wrapper
 
-__all__ = ["rtl_dir", "prepare_rtl", "make_plant", "run_harness", "run_float", "run_cocotb_loop"]
-
-# Sources the emitted Verilog depends on: the RTL cache key covers them, so an edit of the core
-# or its tables is never hidden by a stale build.
-_RTL_SOURCES = sorted((REPO / "hdl").glob("*.py")) + sorted((REPO / "gen").glob("*.py"))
-
-
-def rtl_dir(cfg, tick_divider, root) -> pathlib.Path:
-    h = hashlib.sha256(json.dumps({"cfg": cfg.to_dict(), "div": tick_divider},
-                                  sort_keys=True).encode())
-    for path in _RTL_SOURCES:
-        h.update(path.read_bytes())
-    return pathlib.Path(root) / f"rtl_{h.hexdigest()[:12]}"
-
-
-def prepare_rtl(cfg, tick_divider, root):
-    """Emit the core for ``cfg`` (cached by content under ``root``); returns (verilog, manifest)."""
-    out = rtl_dir(cfg, tick_divider, root)
-    with build_lock(out):
-        return emit_core(cfg, tick_divider, out)
+__all__ = ["make_plant", "run_harness", "run_float", "run_cocotb_loop"]
 
 
 @dataclasses.dataclass
@@ -97,7 +77,7 @@ def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_p
     design = derive(cfg)
     with VerilatorCore(lib, manifest) as core:
         ctl = _TracedCore(core, fst_path, *fst_ticks)
-        res = run_loop(ctl, plant, maneuvers, n_ticks, OutputScale.of_int(design),
+        res = run_loop(ctl, plant, maneuvers, n_ticks, OutputScale.of_int(design), cfg=cfg,
                        shadow=IntModel(cfg, design) if check else None, progress=progress,
                        overlap=overlap, raise_mismatch=False)
         res["cycles"] = core.cycles
@@ -107,7 +87,8 @@ def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_p
 
 def run_float(cfg, plant, maneuvers, n_ticks, *, progress=None):
     """The float ADRC in the same loop (plain Python, no simulator)."""
-    return run_loop(FloatModel(cfg), plant, maneuvers, n_ticks, OutputScale(), progress=progress)
+    return run_loop(FloatModel(cfg), plant, maneuvers, n_ticks, OutputScale(), cfg=cfg,
+                    progress=progress)
 
 
 def run_cocotb_loop(sim, cfg, plant_cfg, transport, maneuvers, n_ticks, build_dir, *,
@@ -117,6 +98,7 @@ def run_cocotb_loop(sim, cfg, plant_cfg, transport, maneuvers, n_ticks, build_di
     Returns the cocotb module's results (facts as JSON, the record in ``record.npz`` in
     ``build_dir``).
     """
+    plant_cfg.check_controller(cfg)   # before the build; the loop in cocotb checks it again
     build_dir = pathlib.Path(build_dir)
     verilog, manifest = prepare_rtl(cfg, tick_divider, build_dir.parent)
     top = build_dir / "adrc_core_tb.v"

@@ -8,9 +8,18 @@ simulated.
 import dataclasses
 import struct
 
-from hdl.io.link_format import (CRC_PARAMETERS, MAX_REQUEST_PAYLOAD, REQUEST_LENGTH,
-                                RESPONSE_FLAG, STATUS_FIELDS, STATUS_LENGTH, SYNC,
-                                TARGET_CHANNELS, Command, Result)
+from hdl.io.link_format import (
+    CRC_PARAMETERS,
+    MAX_REQUEST_PAYLOAD,
+    REQUEST_LENGTH,
+    RESPONSE_FLAG,
+    STATUS_FIELDS,
+    STATUS_LENGTH,
+    SYNC,
+    TARGET_CHANNELS,
+    Command,
+    Result,
+)
 
 __all__ = ["Frame", "crc16", "encode_frame", "FrameDecoder", "set_targets", "start",
            "read_status", "read_log", "clear_faults", "load_gains", "decode_status",

@@ -19,12 +19,19 @@ import csv
 import pathlib
 import time
 
+from boards.host import protocol
 from gen.config import PRESETS, preset
 from gen.design import derive
-from hdl.io.link_format import (MAX_RESPONSE_PAYLOAD, RESPONSE_FLAG, TARGET_CHANNELS, Command,
-                                Fault, Flag, Result)
+from hdl.io.link_format import (
+    MAX_RESPONSE_PAYLOAD,
+    RESPONSE_FLAG,
+    TARGET_CHANNELS,
+    Command,
+    Fault,
+    Flag,
+    Result,
+)
 from hdl.io.logger import log_layout
-from boards.host import protocol
 
 __all__ = ["Link", "SerialLink", "Board", "LinkError", "run_experiment", "write_csv",
            "plot_log", "main"]

@@ -21,13 +21,15 @@ response has been handed to the framer, so a host that waits for each response n
 the parser; one that does not gets ``overruns`` counted by the parser.
 """
 
-from amaranth import Cat, Const, Module, Mux, Signal
+from amaranth import Cat, Module, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
+from gen.checks import check_int
+from hdl._validating import validating
+
 from . import link_format as fmt
-from ._validate import check_int, validating
-from .link import COUNTERS, HeaderLayout, RequestLayout
+from .link import HeaderLayout, RequestLayout
 from .logger import LogLayout
 
 __all__ = ["Dispatcher"]

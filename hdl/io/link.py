@@ -12,6 +12,8 @@ Bad frames are dropped, counted and never acted on:
 * no byte for ``timeout_cycles`` inside a frame (truncated frame): ``timeouts``;
 * a frame completed while the previous one was still not accepted: ``overruns``.
 
+Every counter saturates at ``2**16 - 1`` instead of wrapping.
+
 After any of these the parser hunts for the next SYNC, so the link recovers by itself. A SYNC
 value inside garbage starts a false frame that can swallow bytes of the next frame until the CRC
 check or the timeout ends it; the host should therefore leave a gap of at least the timeout
@@ -22,12 +24,16 @@ from amaranth import Module, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
+from gen.checks import check_int
+from hdl._validating import validating
+
 from . import link_format as fmt
-from ._validate import check_int, validating
 
 __all__ = ["RequestLayout", "HeaderLayout", "FrameParser", "ResponseFramer", "COUNTERS"]
 
-#: Names of the parser's error/traffic counters, all ``Out(16)`` and wrapping.
+#: Names of the parser's error/traffic counters, all ``Out(16)`` and saturating: each stops at
+#: ``2**16 - 1`` instead of wrapping to 0, so a reading never understates the traffic (proved
+#: in :mod:`hdl.io.link_formal`).
 COUNTERS = ("frames_ok", "crc_errors", "length_errors", "unknown_commands", "timeouts",
             "garbage_bytes", "overruns")
 
@@ -62,8 +68,10 @@ class FrameParser(wiring.Component):
         Received bytes; ``ready`` is always high (a UART cannot wait).
     request : Out(stream.Signature(RequestLayout(max_payload)))
         Valid requests (known command, right length, good CRC); held until ``ready``.
-    frames_ok, crc_errors, length_errors, unknown_commands, timeouts, garbage_bytes, overruns : Out(16)
-        Counters, see the module docstring.
+    <counter> : Out(16)
+        One per name of :data:`COUNTERS` (frames_ok, crc_errors, length_errors,
+        unknown_commands, timeouts, garbage_bytes, overruns), see the module docstring; each
+        saturates at ``2**16 - 1`` (never wraps).
     """
 
     def __init__(self, *, timeout_cycles, max_payload=fmt.MAX_REQUEST_PAYLOAD):
@@ -104,8 +112,10 @@ class FrameParser(wiring.Component):
         m.d.comb += timed_out.eq(in_frame & ~got & (idle == self._timeout_cycles - 1))
 
         def count(name):
+            # Saturate: a wrapped counter would read as "few errors" after 65 536 of them.
             counter = getattr(self, name)
-            m.d.sync += counter.eq(counter + 1)
+            with m.If(counter != 2 ** len(counter) - 1):
+                m.d.sync += counter.eq(counter + 1)
 
         with m.If(self.request.valid & self.request.ready):
             m.d.sync += self.request.valid.eq(0)

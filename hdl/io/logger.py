@@ -32,9 +32,12 @@ from amaranth.lib import data, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
+from gen.checks import check_int
 from gen.fixed import Q, requant
-from hdl.fixedpoint import requant as hw_requant, shape_of
-from ._validate import check_int, validating
+from hdl._validating import validating
+from hdl.fixedpoint import requant as hw_requant
+from hdl.fixedpoint import shape_of
+
 from .link_format import MAX_RESPONSE_PAYLOAD
 
 __all__ = ["LOG_VARIABLES", "LogField", "LogLayout", "log_layout", "m9k_blocks", "Logger",
@@ -185,7 +188,7 @@ def log_layout(design, *, variables=("y", "z2", "z3", "u"), bits=18, channel=0, 
     check_int("depth", depth, 1, 16384)
     fields = []
     for v in variables:
-        src = design.fmt[v]
+        src = getattr(design.fmt, v)
         int_bits = src.int_bits if src.signed else src.int_bits + 1
         if int_bits > bits:
             raise ValueError(f"bits = {bits} cannot hold {v} ({src}: {int_bits} integer bits "

@@ -36,7 +36,8 @@ from amaranth.hdl import signed
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_int, check_real, validating
+from gen.checks import check_int, check_real
+from hdl._validating import validating
 
 __all__ = ["HBridgePwm"]
 
@@ -82,7 +83,7 @@ class HBridgePwm(wiring.Component):
             check_int("code_width", code_width, 4, 24)
             check_real("clk_freq_hz", clk_freq_hz, 1e3)
             check_real("pwm_freq_hz", pwm_freq_hz, 20e3, clk_freq_hz / 100,
-                       what="20 kHz to clk_freq_hz / 100")
+                       note="20 kHz to clk_freq_hz / 100")
             period = round(clk_freq_hz / pwm_freq_hz)
             check_int("dead_cycles", dead_cycles, 0, period // 8)
 

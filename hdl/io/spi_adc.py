@@ -20,7 +20,8 @@ from amaranth import Cat, Module, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_int, validating
+from gen.checks import check_int
+from hdl._validating import validating
 
 __all__ = ["SpiFrame", "Adc128s022", "SpiAdc16Reader", "scale_12_to_16", "SampleLayout"]
 

@@ -1,4 +1,5 @@
-"""UART 8N1 transmitter and receiver (one start bit, 8 data bits LSB first, no parity, one stop bit).
+"""UART 8N1 transmitter and receiver (one start bit, 8 data bits LSB first, no parity, one stop
+bit).
 
 The bit period is an integer number of clock cycles, ``round(clk_freq_hz / baud)``; a baud rate
 that this integer divider cannot reach within :data:`MAX_BAUD_ERROR` (2 %) is rejected, since the
@@ -10,7 +11,8 @@ from amaranth.lib import stream, wiring
 from amaranth.lib.cdc import FFSynchronizer
 from amaranth.lib.wiring import In, Out
 
-from ._validate import validating
+from gen.checks import check_real
+from hdl._validating import validating
 
 __all__ = ["MAX_BAUD_ERROR", "baud_divider", "UARTTx", "UARTRx"]
 
@@ -29,11 +31,8 @@ def baud_divider(clk_freq_hz, baud):
         If ``baud`` is not positive, the divider is below 4 (too few cycles to find mid-bit),
         or the generated rate is off by more than :data:`MAX_BAUD_ERROR`.
     """
-    for name, value in (("clk_freq_hz", clk_freq_hz), ("baud", baud)):
-        if not isinstance(value, (int, float)) or isinstance(value, bool):
-            raise TypeError(f"{name} must be a real number, not {value!r}")
-        if not value > 0:
-            raise ValueError(f"{name} must be > 0, not {value!r}")
+    check_real("clk_freq_hz", clk_freq_hz, 0, low_open=True)
+    check_real("baud", baud, 0, low_open=True)
     divider = round(clk_freq_hz / baud)
     if divider < 4:
         raise ValueError(f"baud {baud!r} needs a divider of {divider} at clk_freq_hz "

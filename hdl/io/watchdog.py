@@ -19,7 +19,9 @@ from amaranth import Module, Signal
 from amaranth.lib import data, wiring
 from amaranth.lib.wiring import In, Out
 
-from ._validate import check_int, validating
+from gen.checks import check_int
+from hdl._validating import validating
+
 from .link_format import Fault
 
 __all__ = ["Watchdog"]

@@ -15,7 +15,8 @@ def score_records(records, cfg, which="meas", entry_rule="first"):
 
     ``records`` are chunk records (``meas``/``true``, ``start_ticks``, ``targets_counts`` and
     ``info["first"]``, the chunk's first maneuver index). Returns the list of
-    :func:`sim.experiments.metrics.evaluate_maneuvers` dicts with ``index`` made global and ``chunk`` added.
+    :func:`sim.experiments.metrics.evaluate_maneuvers` dicts with ``index`` made global and
+    ``chunk`` added.
     """
     out = []
     for rec in sorted(records, key=lambda r: r["info"]["first"]):
@@ -49,13 +50,11 @@ def tf_of_maneuvers(cfg, targets, initial_counts):
     """tf (ms) the core's tf table gives each maneuver: by the largest displacement from the
     previous target (the reference ends exactly there), as :class:`gen.model.IntModel` picks it."""
     design = derive(cfg)
-    shift = cfg.sensor_bits - int(np.log2(cfg.tf_segments))
     prev = list(initial_counts)
     out = []
     for t in targets:
         dmax = max(abs(int(a) - int(round(b))) for a, b in zip(t, prev))
-        seg = min(dmax >> shift, cfg.tf_segments - 1)
-        out.append(design.tf_segments[seg]["tf_s"] * 1e3)
+        out.append(design.tf_segment(dmax).tf_s * 1e3)
         prev = list(t)
     return out
 

@@ -8,7 +8,8 @@ manipulator with the generated RTL in the loop (native Verilator harness, true 2
 sensor noise. Targets are drawn uniformly (seeded) within +-``--target-mm`` of the stroke centre
 for each actuator; each maneuver starts from where the last one ended; the core picks tf from
 its tf table by the largest displacement (``gen.tables.tf_table``, read back here for the
-report). Each maneuver is followed by ``--segment-ms`` (70 ms, start to start) of dwell before the next, so that
+report). Each maneuver is followed by ``--segment-ms`` (70 ms, start to start) of dwell before
+the next, so that
 the 200-sample moving variance finds steady state and the steady-state mean has data.
 
 Table V (``table5``): the single voice-coil rig (``PlantConfig(model="single")``) with the
@@ -17,7 +18,8 @@ logged after each new target, as the paper's DE0-Nano experiment; 200 trials wit
 moving mass (24.55 g), then the same trials (same targets, same noise) with 52.45 g, without
 retuning. ``--impulse`` adds impulse noise to the sensor (see ``IMPULSE``).
 
-Both score with :mod:`sim.experiments.metrics` exactly as the paper (settling time in a +-30 um band around
+Both score with :mod:`sim.experiments.metrics` exactly as the paper (settling time in a +-30 um
+band around
 the steady-state value found by the moving variance of 200 samples under 200 counts^2,
 ``entry_rule="first"``; absolute steady-state error), on the measured sensor signal (what the
 paper scores) and on the true slider position (the sensor lags the slider by 300 us). The float
@@ -51,7 +53,7 @@ from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
 from sim.experiments.report import write_report
 from sim.experiments.runner import run_experiment
 from sim.experiments.specs import IMPULSE, VARIANTS, table4_specs, table5_specs
-from sim.rtl.hdlsim import REPO
+from sim.rtl.cache import REPO
 
 __all__ = ["main", "DEFAULT_OUT", "RTL_BUILD_ROOT", "provenance"]
 

@@ -41,6 +41,8 @@ from numbers import Integral, Real
 
 import numpy as np
 
+from gen.config import AdrcConfig
+
 __all__ = [
     "DEFAULT_TICK_US",
     "DEFAULT_WINDOW_SAMPLES",
@@ -54,16 +56,21 @@ __all__ = [
     "summarize",
 ]
 
-#: Control tick period (paper Table III, T = 48 us).
-DEFAULT_TICK_US = 48.0
+# The tick period and the sensor gain have their home in the controller's configuration. The
+# closed-loop callers (sim.cosim.score, sim.experiments.analysis) pass their cfg's values; these
+# defaults, for synthetic data and board logs, are gen.config's defaults, never a second copy.
+_CONTROLLER_DEFAULTS = AdrcConfig()
+#: Control tick period: ``AdrcConfig().period_s`` in us (paper Table III, T = 48 us).
+DEFAULT_TICK_US = _CONTROLLER_DEFAULTS.period_s * 1e6
 #: Moving-variance window (paper section VI).
 DEFAULT_WINDOW_SAMPLES = 200
 #: Moving-variance threshold for steady state (paper section VI, "200 ADC counts").
 DEFAULT_VARIANCE_THRESHOLD_COUNTS2 = 200.0
 #: Half-width of the settling band around the steady-state value (paper section VI).
 DEFAULT_BAND_UM = 30.0
-#: Sensor gain assumed for the simulation (paper Table I); the measured one is 5.43.
-DEFAULT_SENSOR_GAIN_COUNTS_PER_UM = 5.46
+#: Sensor gain assumed for the simulation: ``AdrcConfig().sensor_gain_counts_per_um`` (paper
+#: Table I, 5.46 counts/um); the measured one is 5.43.
+DEFAULT_SENSOR_GAIN_COUNTS_PER_UM = _CONTROLLER_DEFAULTS.sensor_gain_counts_per_um
 
 _ENTRY_RULES = ("first", "last")
 

@@ -292,7 +292,8 @@ def _section_table4(r, res, out, figs, paper):
     md = ["## Table IV: Monte Carlo on the manipulator (co-simulation)", "",
           f"Run: {_prov(r)}. Wall time of the closed-loop runs ({r['jobs']} processes): "
           f"{_wall(r)}; chunks run now / total: {r['chunks_ran']}.", "",
-          f"N = {r['n']} maneuvers, {_controller(r['controller'], cfg)} in the loop with the MuJoCo manipulator, "
+          f"N = {r['n']} maneuvers, {_controller(r['controller'], cfg)} in the loop with the "
+          "MuJoCo manipulator, "
           f"preset `simulation` (Table III), sensor noise ±{r['plant']['noise_counts']:.0f} "
           f"counts uniform. Targets uniform within ±{r['target_half_mm']} mm of the centre "
           f"(seed {r['seed']}), {r['segment_ms']} ms from one maneuver's start to the next, "
@@ -303,13 +304,14 @@ def _section_table4(r, res, out, figs, paper):
           "Parallel runs equal a serial one: the chunks are part of the experiment's "
           "definition (fixed size, each with its own plant, noise seed and controller, nothing "
           "passed between chunks), so any number of processes computes the same chunks; the "
-          "per-chunk trace hashes are in the results JSON and tests/test_experiments.py checks "
-          "one process against two.", "",
+          "per-chunk trace hashes are in the results JSON and "
+          "tests/sim/experiments/test_runner.py checks one process against two.", "",
           f"Settled: {r['n_settled']} of {r['n']} ({_pct(r['settled_fraction'])}); the "
           "statistics are over the settled maneuvers. Measured sensor signal, as the paper:", "",
           _table4_md(r, paper), ""]
     c = _LABEL[r["controller"]]
-    rows = [(f"{c}, measured (as the paper)", r), (f"{c}, true slider position", r["true_position"]),
+    rows = [(f"{c}, measured (as the paper)", r),
+            (f"{c}, true slider position", r["true_position"]),
             (f"{c}, measured, entry_rule=\"last\"", r["entry_rule_last"])]
     if "float" in r:
         rows += [("float ADRC, measured", r["float"]),
@@ -319,7 +321,8 @@ def _section_table4(r, res, out, figs, paper):
     settle = [m["settling_ms"] for m in r["maneuvers"] if m["settled"]]
     ess = [[m["ess_um"][c] for m in r["maneuvers"] if m["settled"]] for c in range(3)]
     _histograms(figs / "table4_hist.png", settle, ess,
-                f"Table IV, {_LABEL[r['controller']]} in the loop, N = {r['n']}", paper["settling_ms"]["mean"])
+                f"Table IV, {_LABEL[r['controller']]} in the loop, N = {r['n']}",
+                paper["settling_ms"]["mean"])
     md += ["![Table IV histograms](figures/table4_hist.png)", ""]
     m = closest_to_mean(r["maneuvers"])
     if m is not None:
@@ -400,7 +403,8 @@ def _section_table5(r, res, out, figs, paper):
     for k, w in enumerate(("nominal", "perturbed")):
         ess = [[m["ess_um"][0] for m in r[w]["maneuvers"] if m["settled"]]]
         _histograms(figs / f"table5_{w}_hist.png", settle[w], ess,
-                    f"Table V, {w} plant, {_LABEL[r[w]['controller']]} in the loop, N = {r[w]['n']}",
+                    f"Table V, {w} plant, {_LABEL[r[w]['controller']]} in the loop, "
+                    f"N = {r[w]['n']}",
                     paper[w]["settling_ms"]["mean"])
         md += [f"![Table V {w} histograms](figures/table5_{w}_hist.png)", ""]
         m = closest_to_mean(r[w]["maneuvers"])
@@ -478,7 +482,7 @@ def _section_why(res):
     """Why our numbers differ from the paper's, with the facts of our setup that bear on it."""
     md = ["## Why our numbers differ from the paper's", ""]
     sim = derive(preset("simulation"))
-    tf = ", ".join(f"{s['d_max_counts'] / 5460:.1f} mm: {s['tf_s'] * 1e3:.2f} ms"
+    tf = ", ".join(f"{s.d_max_counts / 5460:.1f} mm: {s.tf_s * 1e3:.2f} ms"
                    for s in sim.tf_segments)
     poles = {k: ", ".join(f"{abs(p):.3f}" for p in v) for k, v in sim.poles.items()}
     md += [f"- **The tf table is ours.** The paper does not give its tf values. Ours is derived "
@@ -492,9 +496,9 @@ def _section_why(res):
            "- **The plant geometry is ours** (NOTES.md: links leaning 40° tangentially, "
            "attachment radius 20 mm, link 48 mm); the paper's manipulator follows its ref. [23] "
            "with masses and inertias of Table II, which our model uses, but not its geometry.",
-           f"- **The observer form.** The eq. (13) gains place all observer poles at "
-           f"exp(-wo T) only for the current form; magnitudes of the poles of our builds "
-           f"(simulation preset): " + "; ".join(f"{k}: {v}" for k, v in poles.items())
+           "- **The observer form.** The eq. (13) gains place all observer poles at "
+           "exp(-wo T) only for the current form; magnitudes of the poles of our builds "
+           "(simulation preset): " + "; ".join(f"{k}: {v}" for k, v in poles.items())
            + ". The paper's own form is not known; the `printed` variant shows the effect.",
            "- **The steady-state rule.** The paper's 'first quiet window' rule calls a channel "
            "that barely moves steady from the start; its steady value is then the mean of the "
@@ -546,7 +550,8 @@ def _why_data(res):
                   f"{_pct(r5['nominal']['settled_fraction'])}, perturbed "
                   f"{_pct(r5['perturbed']['settled_fraction'])}; mean settling ratio "
                   f"perturbed/nominal {_f(ratio, 3)} against the paper's {paper_ratio:.3f}."
-                  + verdict + " Where our trials settle late or not at all, the slider comes to rest "
+                  + verdict + " Where our trials settle late or not at all, the slider comes "
+                  "to rest "
                   "outside the ±30 um band when the profile ends (Coulomb friction of Table I, "
                   "0.5 N, holds it) and creeps in only as the slow observer (wo = "
                   f"{cfg.wo:.0f} rad/s) builds up the disturbance estimate; see the figures of "

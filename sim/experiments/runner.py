@@ -15,7 +15,8 @@ ended (the plant is not reset), after ``segment_ticks`` of dwell.
 Each finished chunk is written atomically (temporary file, then ``os.replace``) to
 ``<out_dir>/chunk_<index>.npz`` together with the key of everything that determines it (the
 controller configuration, the plant configuration, the chunk's maneuvers and seed, a hash of
-the sources of the core, the models, the plant and the loop, and ``RECORD_VERSION``). A rerun loads the chunks whose key
+the sources of the core, the models, the plant and the loop, and ``RECORD_VERSION``). A rerun
+loads the chunks whose key
 matches and runs only the others, so an interrupted run resumes without redoing finished
 chunks, and a change of code or parameters is never hidden by a stale result.
 """
@@ -38,9 +39,8 @@ from gen.design import derive
 from gen.model import FloatModel, IntModel
 from sim.loop import Maneuver, OutputScale, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+from sim.rtl.cache import REPO, prepare_rtl
 from sim.rtl.harness import VerilatorCore, build_harness
-from sim.rtl.hdlsim import REPO
-from sim.runs import prepare_rtl
 
 __all__ = ["ChunkSpec", "ExperimentSpec", "source_hash", "chunk_specs", "run_chunk",
            "load_chunk", "run_experiment", "CONTROLLERS"]
@@ -51,7 +51,7 @@ CONTROLLERS = ("rtl", "int", "float")
 # Everything a chunk's result depends on besides its parameters: the core's sources (the RTL,
 # the IntModel and the FloatModel come from them), the plant, its models and the loop. How the
 # Verilator harness is compiled (sim/rtl/harness.py, its flags) is left out on purpose: the harness
-# is checked bit-exact against the IntModel (``--check`` here, tests/test_cosim.py), so its
+# is checked bit-exact against the IntModel (``--check`` here, tests/sim/test_runs.py), so its
 # build does not change a record, and a faster build must not throw finished chunks away.
 _SOURCE_GLOBS = ("hdl/*.py", "gen/*.py", "sim/plant/*.py", "sim/loop.py",
                  "sim/plant/models/*/*.xml")
@@ -128,6 +128,7 @@ class ExperimentSpec:
         if self.cfg.channels != self.plant.n_channels:
             raise ValueError(f"cfg.channels = {self.cfg.channels} does not match the plant's "
                              f"{self.plant.n_channels} channels (model {self.plant.model!r})")
+        self.plant.check_controller(self.cfg)
         if len(self.targets_counts) == 0:
             raise ValueError("targets_counts must hold at least one maneuver")
         for t in self.targets_counts:
@@ -244,8 +245,8 @@ def run_chunk(spec: ExperimentSpec, chunk: ChunkSpec, out_dir, rtl=None) -> path
         last[0] = k
 
     try:
-        res = run_loop(ctl, plant, maneuvers, n_ticks, scale, shadow=shadow, progress=progress,
-                       raise_mismatch=False)
+        res = run_loop(ctl, plant, maneuvers, n_ticks, scale, cfg=spec.cfg, shadow=shadow,
+                       progress=progress, raise_mismatch=False)
     finally:
         if closer is not None:
             closer.close()

@@ -38,9 +38,7 @@ def table4_specs(n=200, *, variant="baseline", seed=4, segment_ms=70.0, target_h
                  chunk_size=10, controllers=("rtl", "float"), check=False):
     """The Table IV runs: one :class:`ExperimentSpec` per controller."""
     cfg = preset("simulation", **VARIANTS[variant])
-    plant = PlantConfig(model="manipulator", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
-                        sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
-                        noise_counts=8.0)
+    plant = PlantConfig.for_controller(cfg, model="manipulator", noise_counts=8.0)
     targets = draw_targets(n, 3, seed, target_half_mm, cfg.sensor_gain_counts_per_um)
     seg = int(round(segment_ms * 1e-3 / cfg.period_s))
     return {c: ExperimentSpec(name=f"table4_{variant}_{c}", cfg=cfg, plant=plant,
@@ -56,10 +54,8 @@ def table5_specs(n=200, *, variant="baseline", seed=5, impulse=False, target_hal
     targets = draw_targets(n, 1, seed, target_half_mm, cfg.sensor_gain_counts_per_um)
     out = {}
     for which, mass in (("nominal", NOMINAL_MASS_KG), ("perturbed", PERTURBED_MASS_KG)):
-        plant = PlantConfig(model="single", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
-                            sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
-                            noise_counts=8.0, moving_mass_kg=mass,
-                            **(IMPULSE if impulse else {}))
+        plant = PlantConfig.for_controller(cfg, model="single", noise_counts=8.0,
+                                           moving_mass_kg=mass, **(IMPULSE if impulse else {}))
         tag = f"{variant}{'_impulse' if impulse else ''}"
         for c in controllers:
             # The same seed for both plants: the same targets and the same noise sequence, so

@@ -2,8 +2,16 @@
 (:mod:`sim.plant.plant`) and the socket bridge to a plant in another process
 (:mod:`sim.plant.bridge`). The package re-exports the plant's public names."""
 
-from sim.plant.plant import (CENTRE_COUNTS, COUNTS_MAX, MODEL_PATHS, MODELS_DIR, STROKE_HALF_M,
-                             ManipulatorGeometry, Plant, PlantConfig)
+from sim.plant.plant import (
+                             CENTRE_COUNTS,
+                             COUNTS_MAX,
+                             MODEL_PATHS,
+                             MODELS_DIR,
+                             STROKE_HALF_M,
+                             ManipulatorGeometry,
+                             Plant,
+                             PlantConfig,
+)
 
 __all__ = ["MODELS_DIR", "MODEL_PATHS", "CENTRE_COUNTS", "COUNTS_MAX", "STROKE_HALF_M",
            "PlantConfig", "Plant", "ManipulatorGeometry"]

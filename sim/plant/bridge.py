@@ -25,7 +25,8 @@ bad configuration, a malformed message. The client raises :class:`PlantBridgeErr
 reply, a closed connection, or no reply within ``timeout_s``, so a dead or hung server fails the
 caller within seconds instead of hanging it.
 
-Start a server with ``python -m sim.plant.bridge --serve --port 0``: it prints ``PORT <n>`` on stdout
+Start a server with ``python -m sim.plant.bridge --serve --port 0``: it prints ``PORT <n>`` on
+stdout
 once it listens, serves one client, and exits when that client closes, disconnects or stays
 silent longer than ``--idle-timeout``. :func:`spawn_plant_server` does all this from Python.
 """
@@ -327,7 +328,8 @@ class RemotePlant:
 @contextlib.contextmanager
 def spawn_plant_server(config: PlantConfig | None = None, *, timeout_s: float = 3.0,
                        startup_timeout_s: float = 20.0, idle_timeout_s: float = 60.0):
-    """Start ``python -m sim.plant.bridge --serve`` in a subprocess and yield a connected RemotePlant.
+    """Start ``python -m sim.plant.bridge --serve`` in a subprocess and yield a connected
+    RemotePlant.
 
     The server process is ``remote.server_process``; on exit the client closes and the process is
     waited for (killed if it does not finish within a few seconds).

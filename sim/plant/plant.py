@@ -31,12 +31,16 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from gen.checks import check_int, check_one_of, check_real
+from gen.config import AdrcConfig
+
 __all__ = [
     "MODELS_DIR",
     "MODEL_PATHS",
     "CENTRE_COUNTS",
     "COUNTS_MAX",
     "STROKE_HALF_M",
+    "SHARED_WITH_CONTROLLER",
     "PlantConfig",
     "Plant",
     "ManipulatorGeometry",
@@ -60,26 +64,17 @@ _LEGS = ("a", "b", "c")
 _NOISE_BLOCK_TICKS = 4096
 
 
-def _check_range(name, value, lo, hi, *, lo_open=False, hi_open=False):
-    """Raise ``ValueError`` naming ``name`` unless ``lo (<|<=) value (<|<=) hi``."""
-    try:
-        ok_type = not isinstance(value, bool) and math.isfinite(float(value))
-    except (TypeError, ValueError):
-        ok_type = False
-    if not ok_type:
-        raise ValueError(f"{name} must be a finite number, not {value!r}")
-    below = value <= lo if lo_open else value < lo
-    above = value >= hi if hi_open else value > hi
-    if below or above:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
-        raise ValueError(f"{name} = {value!r} is out of range: allowed {left}{lo}, {hi}{right}")
-
-
-def _check_int(name, value, lo, hi):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], not {value!r}")
-    _check_range(name, int(value), lo, hi)
+#: The physical quantities the plant shares with the controller: PlantConfig field -> AdrcConfig
+#: field. Their home is the controller's configuration (gen.config): build the plant with
+#: :meth:`PlantConfig.for_controller`; the closed loop refuses a pair that disagrees
+#: (:meth:`PlantConfig.check_controller`).
+SHARED_WITH_CONTROLLER = {
+    "tick_s": "period_s",
+    "supply_volts": "supply_volts",
+    "sensor_gain_counts_per_um": "sensor_gain_counts_per_um",
+}
+# The controller's defaults: a default PlantConfig agrees with a default AdrcConfig.
+_CONTROLLER_DEFAULTS = AdrcConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +86,8 @@ class PlantConfig:
     model : str
         ``"manipulator"`` (three legs) or ``"single"`` (one voice coil, the Table V rig).
     tick_s : float
-        Control period: voltages are held for one tick (zero-order hold). Paper: 48 us.
+        Control period: voltages are held for one tick (zero-order hold). The controller's
+        ``period_s`` (default: ``AdrcConfig().period_s``, the paper's 48 us).
     substeps : int
         MuJoCo steps per tick (timestep = ``tick_s / substeps``). Default 5 from the
         convergence study (``python -m sim.plant --convergence``): largest slider error against
@@ -100,11 +96,13 @@ class PlantConfig:
         at 5 ... 0.15 um); 5 is the first count under 5 um, a sixth of the paper's +-30 um
         settling band and close to the +-1.5 um sensor noise.
     supply_volts : float
-        H-bridge supply: commanded voltages are clamped to +-``supply_volts``.
+        H-bridge supply: commanded voltages are clamped to +-``supply_volts``. The
+        controller's ``supply_volts`` (default: ``AdrcConfig().supply_volts``).
     sensor_lag_s : float
         Time constant tau of the sensor's first-order lag (Table I: 300 us); 0 = no lag.
     sensor_gain_counts_per_um : float
-        Sensor gain K_S (Table I, simulation value: 5.46 counts/um).
+        Sensor gain K_S; the controller's ``sensor_gain_counts_per_um`` (default:
+        ``AdrcConfig().sensor_gain_counts_per_um``, Table I's simulation value 5.46 counts/um).
     noise_counts : float
         Half-width of the uniform sensor noise (paper: +-8 counts); 0 = off.
     impulse_noise_prob : float
@@ -126,11 +124,11 @@ class PlantConfig:
     """
 
     model: str = "manipulator"
-    tick_s: float = 48e-6
+    tick_s: float = _CONTROLLER_DEFAULTS.period_s
     substeps: int = 5
-    supply_volts: float = 24.0
+    supply_volts: float = _CONTROLLER_DEFAULTS.supply_volts
     sensor_lag_s: float = 300e-6
-    sensor_gain_counts_per_um: float = 5.46
+    sensor_gain_counts_per_um: float = _CONTROLLER_DEFAULTS.sensor_gain_counts_per_um
     noise_counts: float = 8.0
     impulse_noise_prob: float = 0.0
     impulse_noise_counts: float = 0.0
@@ -140,24 +138,24 @@ class PlantConfig:
     gravity_m_s2: float = 9.81
 
     def __post_init__(self):
-        if self.model not in MODEL_PATHS:
-            raise ValueError(f"model = {self.model!r} is not one of {sorted(MODEL_PATHS)}")
-        _check_range("tick_s", self.tick_s, 0.0, 1e-2, lo_open=True)
-        _check_int("substeps", self.substeps, 1, 1000)
-        _check_range("supply_volts", self.supply_volts, 0.0, 1000.0, lo_open=True)
-        _check_range("sensor_lag_s", self.sensor_lag_s, 0.0, 1.0)
-        _check_range("sensor_gain_counts_per_um", self.sensor_gain_counts_per_um, 0.0, 100.0,
-                     lo_open=True)
-        _check_range("noise_counts", self.noise_counts, 0.0, float(CENTRE_COUNTS))
-        _check_range("impulse_noise_prob", self.impulse_noise_prob, 0.0, 1.0)
-        _check_range("impulse_noise_counts", self.impulse_noise_counts, 0.0, float(COUNTS_MAX))
-        _check_int("seed", self.seed, 0, 2**63 - 1)
+        check_one_of("model", self.model, MODEL_PATHS)
+        check_real("tick_s", self.tick_s, 0.0, 1e-2, low_open=True)
+        check_int("substeps", self.substeps, 1, 1000)
+        check_real("supply_volts", self.supply_volts, 0.0, 1000.0, low_open=True)
+        check_real("sensor_lag_s", self.sensor_lag_s, 0.0, 1.0)
+        check_real("sensor_gain_counts_per_um", self.sensor_gain_counts_per_um, 0.0, 100.0,
+                   low_open=True)
+        check_real("noise_counts", self.noise_counts, 0.0, float(CENTRE_COUNTS))
+        check_real("impulse_noise_prob", self.impulse_noise_prob, 0.0, 1.0)
+        check_real("impulse_noise_counts", self.impulse_noise_counts, 0.0, float(COUNTS_MAX))
+        check_int("seed", self.seed, 0, 2**63 - 1)
         if self.moving_mass_kg is not None:
-            _check_range("moving_mass_kg", self.moving_mass_kg, 0.0, 10.0, lo_open=True)
-        _check_range("gravity_m_s2", self.gravity_m_s2, 0.0, 100.0)
+            check_real("moving_mass_kg", self.moving_mass_kg, 0.0, 10.0, low_open=True)
+        check_real("gravity_m_s2", self.gravity_m_s2, 0.0, 100.0)
         n = self.n_channels
         initial = self.initial_counts
-        if isinstance(initial, (int, float, np.integer, np.floating)) and not isinstance(initial, bool):
+        if (isinstance(initial, (int, float, np.integer, np.floating))
+                and not isinstance(initial, bool)):
             initial = (float(initial),) * n
         else:
             initial = tuple(initial)
@@ -167,8 +165,35 @@ class PlantConfig:
                     f"model {self.model!r}, not {len(initial)}")
         span = STROKE_HALF_M * 1e6 * self.sensor_gain_counts_per_um
         for value in initial:
-            _check_range("initial_counts", value, CENTRE_COUNTS - span, CENTRE_COUNTS + span)
+            check_real("initial_counts", value, CENTRE_COUNTS - span, CENTRE_COUNTS + span)
         object.__setattr__(self, "initial_counts", tuple(float(v) for v in initial))
+
+    @classmethod
+    def for_controller(cls, cfg: AdrcConfig, **fields) -> PlantConfig:
+        """The plant of the controller ``cfg``: the shared quantities come from ``cfg``.
+
+        ``tick_s``, ``supply_volts`` and ``sensor_gain_counts_per_um`` are copied from
+        ``cfg.period_s``, ``cfg.supply_volts`` and ``cfg.sensor_gain_counts_per_um`` (see
+        :data:`SHARED_WITH_CONTROLLER`); ``fields`` set the plant's own parameters.
+        """
+        for plant_name, cfg_name in SHARED_WITH_CONTROLLER.items():
+            if plant_name in fields:
+                raise TypeError(f"{plant_name} comes from the controller (cfg.{cfg_name} = "
+                                f"{getattr(cfg, cfg_name)}): do not pass it to for_controller")
+        shared = {p: getattr(cfg, c) for p, c in SHARED_WITH_CONTROLLER.items()}
+        return cls(**shared, **fields)
+
+    def check_controller(self, cfg: AdrcConfig) -> None:
+        """Raise ``ValueError`` unless this plant and the controller ``cfg`` agree.
+
+        They must have the same control period, supply and sensor gain
+        (:data:`SHARED_WITH_CONTROLLER`); the message names every pair that differs.
+        """
+        differ = [f"plant {p} = {getattr(self, p)} but controller {c} = {getattr(cfg, c)}"
+                  for p, c in SHARED_WITH_CONTROLLER.items() if getattr(self, p) != getattr(cfg, c)]
+        if differ:
+            raise ValueError("the plant and the controller disagree: " + "; ".join(differ)
+                             + " (build the plant with PlantConfig.for_controller(cfg))")
 
     @property
     def n_channels(self) -> int:
@@ -239,7 +264,8 @@ class ManipulatorGeometry:
         raise ValueError(f"forward kinematics did not converge for slider_m = {target.tolist()}")
 
     def joint_positions(self, rotation: np.ndarray) -> dict[str, np.ndarray]:
-        """qpos values of every joint for the platform at ``rotation`` (a consistent closed loop)."""
+        """qpos values of every joint for the platform at ``rotation`` (a consistent closed
+        loop)."""
         q = self.inverse_kinematics(rotation)
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, rotation.reshape(-1))
@@ -546,7 +572,7 @@ def workspace_report(points_per_axis: int = 9) -> dict:
 
 
 def convergence_voltages(n_channels: int, n_ticks: int, amplitude_volts: float = 12.0,
-                         tick_s: float = 48e-6) -> np.ndarray:
+                         tick_s: float = _CONTROLLER_DEFAULTS.period_s) -> np.ndarray:
     """Test sequence: sines of 60, 85 and 110 Hz, one per channel, phases 0, 1, 2 rad.
 
     At 12 V the sliders reach ~4 mm and reverse under Coulomb friction (stick-slip events); at

@@ -1,26 +1,23 @@
 """Build and run emitted Verilog under cocotb on Icarus or Verilator.
 
 One helper for every cocotb run of the project (core equality tests, the closed loop, the board):
-it emits the design for a configuration into its own build directory, adds the Verilator
-waivers, builds with ``cocotb_tools.runner`` and runs a cocotb test module, passing parameters
-through the environment (a JSON blob in ``ADRC_TB_ARGS``) and reading results back from a JSON
-file the test writes.
+it adds the Verilator waivers to the sources, builds them with ``cocotb_tools.runner`` in a
+build directory (under its :func:`sim.rtl.cache.lock`) and runs a cocotb test module, passing
+parameters through the environment (a JSON blob in ``ADRC_TB_ARGS``) and reading results back
+from a JSON file the test writes. Emitting the design and naming the build directory by content
+is :mod:`sim.rtl.cache`.
 """
 
-import contextlib
-import fcntl
-import hashlib
+import importlib.util
 import json
 import os
 import pathlib
 import shutil
 
-from hdl.emit import emit
+from sim.rtl.cache import lock
 
-__all__ = ["SIMULATORS", "REPO", "setup_toolchain", "emit_core", "run_cocotb", "tb_args",
-           "dir_lock"]
+__all__ = ["SIMULATORS", "WAIVERS", "setup_toolchain", "run_cocotb", "tb_args"]
 
-REPO = pathlib.Path(__file__).resolve().parents[2]
 SIMULATORS = ("icarus", "verilator")
 WAIVERS = pathlib.Path(__file__).resolve().parent / "verilator.vlt"
 
@@ -43,64 +40,34 @@ def setup_toolchain():
         raise RuntimeError("iverilog not found: run `make setup` (installs Debian's iverilog)")
 
 
-def _generator_digest():
-    """Hash of the generator's sources: a cached build is reused only for the same code."""
-    h = hashlib.sha1()
-    for folder in ("gen", "hdl"):
-        for path in sorted((REPO / folder).rglob("*.py")):
-            h.update(path.read_bytes())
-    return h.hexdigest()
-
-
-def config_key(cfg, tick_divider, extra=""):
-    blob = json.dumps({"cfg": cfg.to_dict(), "div": tick_divider, "x": extra,
-                       "src": _generator_digest()}, sort_keys=True)
-    return hashlib.sha1(blob.encode()).hexdigest()[:12]
-
-
-def emit_core(cfg, tick_divider, out_dir):
-    """Emit ``adrc_core.v`` + manifest into out_dir (cached by content)."""
-    out_dir = pathlib.Path(out_dir)
-    v = out_dir / "adrc_core.v"
-    j = out_dir / "adrc_core.json"
-    if not (v.exists() and j.exists()):
-        emit(cfg, out_dir, tick_divider=tick_divider)
-    return v, json.loads(j.read_text())
-
-
 def tb_args():
     """Inside a cocotb test: the parameters the runner passed."""
     return json.loads(os.environ["ADRC_TB_ARGS"])
-
-
-@contextlib.contextmanager
-def dir_lock(directory, name=".build.lock"):
-    """Exclusive lock on a build directory: parallel pytest workers may share one build.
-
-    Locks with different ``name`` are independent, so a caller holding one may take another on
-    the same directory (flock on a second open of the same file would deadlock)."""
-    directory = pathlib.Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    with open(directory / name, "w") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def run_cocotb(sim, sources, toplevel, test_module, build_dir, args, waves=False,
                build_args=(), test_dir=None, return_on_failure=False):
     """Build ``sources`` for ``sim`` and run ``test_module``; return the JSON it wrote.
 
-    The build goes to ``build_dir`` (under a lock, so runs may share it) and the test runs in
-    ``test_dir`` (default: the build dir), where the test module must write ``results.json``.
+    ``test_module`` is the cocotb module's full dotted name (``"sim.cosim_tb"``,
+    ``"tests.tb.core_tb"``): the simulator's Python imports it from this process's
+    ``sys.path``, which the runner hands on as its PYTHONPATH, so the module must be importable
+    here. The build goes to ``build_dir`` (under its lock, so runs may share it) and the test
+    runs in ``test_dir`` (default: the build dir), where the test module must write
+    ``results.json``.
     A failing cocotb test raises ``RuntimeError`` carrying that JSON when there is one, or,
     with ``return_on_failure``, returns it with ``"cocotb_failed": True`` (for tests that expect
     the failure, e.g. a plant that dies).
     """
     if sim not in SIMULATORS:
         raise ValueError(f"sim = {sim!r} must be one of {SIMULATORS}")
+    try:
+        found = importlib.util.find_spec(test_module) is not None
+    except ModuleNotFoundError:      # a parent package is missing
+        found = False
+    if not found:
+        raise ValueError(f"test_module = {test_module!r} is not importable from sys.path; "
+                         f"allowed: the dotted name of a module on it")
     setup_toolchain()
     from cocotb_tools.runner import get_runner
     build_dir = pathlib.Path(build_dir)
@@ -113,7 +80,7 @@ def run_cocotb(sim, sources, toplevel, test_module, build_dir, args, waves=False
         if waves:
             bargs += ["--trace-fst", "--trace-structs"]
         bargs += ["-O2", "--x-assign", "fast", "--x-initial", "fast"]
-    with dir_lock(build_dir):
+    with lock(build_dir):
         runner.build(sources=srcs, hdl_toplevel=toplevel, build_dir=build_dir, always=False,
                      build_args=bargs, timescale=("1ns", "1ps"), waves=waves,
                      log_file=build_dir / "build.log")
@@ -122,11 +89,6 @@ def run_cocotb(sim, sources, toplevel, test_module, build_dir, args, waves=False
     result_path = test_dir / "results.json"
     if result_path.exists():
         result_path.unlink()
-    # The runner passes its own sys.path to the simulator's Python as PYTHONPATH.
-    import sys
-    for extra in (str(REPO), str(REPO / "tests" / "tb")):
-        if extra not in sys.path:
-            sys.path.append(extra)
     env = {"ADRC_TB_ARGS": json.dumps(args)}
     try:
         runner.test(test_module=test_module, hdl_toplevel=toplevel, build_dir=build_dir,

@@ -2,8 +2,9 @@
 
 Generating the clock in the simulator (instead of from cocotb) removes a Python round trip per
 clock edge; on Icarus this is the difference between ~1.6k and ~6k cycles per second for the core.
-The wrapper holds ``rst`` high until the test releases it. It has the core's ports (minus ``clk``) as top-level nets of the same names, so a cocotb
-test addresses ``dut.<port>`` exactly as it would on the bare core.
+The wrapper holds ``rst`` high until the test releases it. It has the core's ports (minus
+``clk``) as top-level nets of the same names, so a cocotb test addresses ``dut.<port>`` exactly
+as it would on the bare core.
 """
 
 import pathlib

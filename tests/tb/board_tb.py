@@ -1,9 +1,10 @@
 """cocotb test: the whole board design in closed loop with the MuJoCo plant, through its pins.
 
-Around the emitted :class:`hdl.board.BoardTop` the Verilog wrapper (``tests/test_board_top.py``
-writes it) has a free-running clock (on Icarus; on Verilator cocotb's Clock drives it), a 16-bit SPI ADC model whose DOUT shifts ``adc_value`` out
-(MSB first, a new bit after every SCLK falling edge that follows a rising one) and, per channel,
-free-running counters of the clock cycles with gate ``a`` and gate ``b`` on.
+Around the emitted :class:`hdl.board.BoardTop` the Verilog wrapper (``tests/hdl/test_board.py``
+writes it) has a free-running clock (on Icarus; on Verilator cocotb's Clock drives it), a 16-bit
+SPI ADC model whose DOUT shifts ``adc_value`` out (MSB first, a new bit after every SCLK falling
+edge that follows a rising one) and, per channel, free-running counters of the clock cycles with
+gate ``a`` and gate ``b`` on.
 
 This module supplies the rest of the rig:
 
@@ -27,13 +28,13 @@ from cocotb.queue import Queue
 from cocotb.task import bridge, resume
 from cocotb.triggers import FallingEdge, RisingEdge, SimTimeoutError, Timer, with_timeout
 
+from boards.host import protocol
+from boards.host.tool import Board, Link, run_experiment
 from gen.config import AdrcConfig
 from gen.design import derive
 from hdl.io.logger import log_layout
-from sim.rtl.hdlsim import tb_args
-from boards.host import protocol
-from boards.host.tool import Board, Link, run_experiment
 from sim.plant import Plant, PlantConfig
+from sim.rtl.hdlsim import tb_args
 
 CLOCK_NS = 20
 
@@ -111,9 +112,8 @@ class Rig:
         self.dut = dut
         self.n = cfg.channels
         self.supply = cfg.supply_volts
-        self.plant = Plant(PlantConfig(model="single", tick_s=cfg.period_s,
-                                       supply_volts=cfg.supply_volts, seed=args["seed"],
-                                       noise_counts=args["noise_counts"]))
+        self.plant = Plant(PlantConfig.for_controller(cfg, model="single", seed=args["seed"],
+                                                      noise_counts=args["noise_counts"]))
         self.reading = [int(c) for c in self.plant.reset()]
         self.override = None         # fixed ADC word (fault injection) instead of the plant
         self.fed = []                # ADC word of every conversion
@@ -125,7 +125,8 @@ class Rig:
 
     def counters(self):
         d = self.dut
-        return (int(d.cycles.value), [int(getattr(d, f"a_cycles_{i}").value) for i in range(self.n)],
+        return (int(d.cycles.value),
+                [int(getattr(d, f"a_cycles_{i}").value) for i in range(self.n)],
                 [int(getattr(d, f"b_cycles_{i}").value) for i in range(self.n)])
 
     async def run(self):

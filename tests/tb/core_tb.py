@@ -6,18 +6,16 @@ import time
 
 import cocotb
 from cocotb.clock import Clock
-from cocotb.triggers import RisingEdge, FallingEdge, ReadOnly, ClockCycles
+from cocotb.triggers import ClockCycles, FallingEdge, ReadOnly, RisingEdge
 
 from gen.config import AdrcConfig
-from gen.model import IntModel, FloatModel
-from sim.rtl.hdlsim import tb_args
+from gen.model import OUTPUT_KEYS, FloatModel, IntModel
 from gen.stimulus import make_stimulus
-
-KEYS = ("u", "ref", "z1", "z2", "z3")
+from sim.rtl.hdlsim import tb_args
 
 
 def read_outputs(dut, n):
-    out = {k: [getattr(dut, f"{k}_{i}").value.to_signed() for i in range(n)] for k in KEYS}
+    out = {k: [getattr(dut, f"{k}_{i}").value.to_signed() for i in range(n)] for k in OUTPUT_KEYS}
     out["moving"] = int(dut.moving.value)
     return out
 
@@ -66,7 +64,7 @@ async def equality(dut):
         got = read_outputs(dut, n)
         exp = model.tick(sensors)
         fexp = fmodel.tick(sensors)
-        for k in KEYS + ("moving",):
+        for k in OUTPUT_KEYS + ("moving",):
             if got[k] != exp[k]:
                 mismatches += 1
                 if len(first) < 10:

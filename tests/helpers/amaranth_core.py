@@ -2,14 +2,12 @@
 
 from amaranth.sim import Simulator
 
-from gen.model import IntModel
-from hdl.core import AdrcCore, GAIN_NAMES
-
-KEYS = ("u", "ref", "z1", "z2", "z3")
+from gen.model import OUTPUT_KEYS, IntModel
+from hdl.core import GAIN_NAMES, AdrcCore
 
 
 def run_core_amaranth(cfg, stimulus, ticks, divider=None, gain_schedule=None):
-    """Drive ``AdrcCore`` with a stimulus generator (tests/tb/stimulus.py protocol).
+    """Drive ``AdrcCore`` with a stimulus generator (:func:`gen.stimulus.make_stimulus` protocol).
 
     ``gain_schedule`` ({tick: [(name, raw), ...]}) builds the core with run-time gains and
     writes them before that tick. Returns a dict with ``mismatches``, ``first``, ``trace``.
@@ -44,10 +42,10 @@ def run_core_amaranth(cfg, stimulus, ticks, divider=None, gain_schedule=None):
                 model.request_start(start)
             while not ctx.get(core.valid):
                 await ctx.tick()
-            got = {k: [ctx.get(getattr(core, f"{k}_{i}")) for i in range(n)] for k in KEYS}
+            got = {k: [ctx.get(getattr(core, f"{k}_{i}")) for i in range(n)] for k in OUTPUT_KEYS}
             got["moving"] = ctx.get(core.moving)
             exp = model.tick(sensors)
-            for k in KEYS + ("moving",):
+            for k in OUTPUT_KEYS + ("moving",):
                 if got[k] != exp[k]:
                     result["mismatches"] += 1
                     if len(result["first"]) < 10:

@@ -10,9 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from sim.plant import bridge
+from sim.plant import Plant, PlantConfig, bridge
 from sim.plant.bridge import PlantBridgeError, PlantServer, RemotePlant, spawn_plant_server
-from sim.plant import Plant, PlantConfig
 
 
 def _volts(n_ticks, n_channels, seed=3):

@@ -14,8 +14,8 @@ import pytest
 
 from gen.config import preset
 from hdl.core import AdrcCore
-from sim.rtl.hdlsim import REPO, config_key, dir_lock, emit_core, run_cocotb, setup_toolchain, WAIVERS
-
+from sim.rtl.cache import REPO, content_key, emit_core, keyed_dir
+from sim.rtl.hdlsim import WAIVERS, run_cocotb, setup_toolchain
 from sim.rtl.wrapper import write_clock_wrapper
 
 REPORT_DIR = REPO / "build" / "reports" / "equality"
@@ -25,24 +25,24 @@ def fast_divider(cfg):
     return AdrcCore.latency_for(cfg) + 2
 
 
-def run_equality(sim, cfg, mode, ticks, seed=1, divider=None, tag=""):
+def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag=""):
+    """One equality run of ``tests/tb/core_tb.py``, its build cached under ``root``."""
     divider = fast_divider(cfg) if divider is None else divider
-    key = config_key(cfg, divider)
+    key = content_key(cfg, tick_divider=divider)
     if sim == "icarus":
         # Icarus: the clock in the HDL saves a Python round trip per edge. Verilator would need
         # --timing for the wrapper's delay; cocotb's clock costs it little. Icarus compiles in
         # a second, so each run gets its own build.
-        bd = REPO / "build" / "tests" / f"core_{sim}_{key}_{mode}{tag}"
+        bd = root / f"core_{sim}_{key}_{mode}{tag}"
         v, man = emit_core(cfg, divider, bd)
         w = write_clock_wrapper(man["ports"], "adrc_core", bd / "adrc_core_tb.v")
         sources, top, hdl_clock, td = [v, w], "adrc_core_tb", True, None
     else:
         # Verilator builds take ~30 s: one build per design, shared (under a lock) by its runs
-        bd = REPO / "build" / "tests" / f"core_{sim}_{key}"
-        with dir_lock(bd):
-            v, man = emit_core(cfg, divider, bd)
+        bd = root / f"core_{sim}_{key}"
+        v, man = emit_core(cfg, divider, bd)
         sources, top, hdl_clock, td = [v], "adrc_core", False, bd / f"run_{mode}{tag}"
-    res = run_cocotb(sim, sources, top, "core_tb", bd,
+    res = run_cocotb(sim, sources, top, "tests.tb.core_tb", bd,
                      {"cfg": cfg.to_dict(), "mode": mode, "seed": seed, "ticks": ticks,
                       "hdl_clock": hdl_clock}, test_dir=td)
     res.update(simulator=sim, mode=mode, config=cfg.name, tick_divider=divider,
@@ -57,10 +57,11 @@ def run_equality(sim, cfg, mode, ticks, seed=1, divider=None, tag=""):
 MAIN_RUNS = [("random", 7000, 11), ("loop", 9000, 12), ("corner", 6000, 13)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sim", ["icarus", "verilator"])
 @pytest.mark.parametrize("mode,ticks,seed", MAIN_RUNS)
-def test_equality_simulation_preset(sim, mode, ticks, seed):
-    res = run_equality(sim, preset("simulation"), mode, ticks, seed)
+def test_equality_simulation_preset(build_root, sim, mode, ticks, seed):
+    res = run_equality(build_root, sim, preset("simulation"), mode, ticks, seed)
     assert res["ticks"] == ticks
     assert res["mismatches"] == 0, res["first_mismatches"]
     if mode == "loop":
@@ -69,6 +70,19 @@ def test_equality_simulation_preset(sim, mode, ticks, seed):
         # velocity error (0.07 % of peak) times the steep alpha_v = 2 fal(). A wrong format or
         # gain gives volts to tens of volts.
         assert res["max_u_diff_volts"] < 1.0, res["max_u_diff_volts"]
+
+
+@pytest.mark.parametrize("sim", ["icarus", "verilator"])
+def test_equality_short(build_root, sim):
+    """The quick tier's equality run (make check): every output of 300 random-stimulus ticks.
+
+    Its own tag (build directory and report) and seed, apart from the main runs above; on
+    Verilator it shares their cached build of the design.
+    """
+    res = run_equality(build_root, sim, preset("simulation"), "random", 300, seed=31,
+                       tag="_short")
+    assert res["ticks"] == 300
+    assert res["mismatches"] == 0, res["first_mismatches"]
 
 
 SWEEP = {
@@ -85,32 +99,33 @@ SWEEP = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SWEEP))
-def test_equality_sweep(name):
+def test_equality_sweep(build_root, name):
     cfg = SWEEP[name]
-    res = run_equality("icarus", cfg, "loop", 900, seed=21)
+    res = run_equality(build_root, "icarus", cfg, "loop", 900, seed=21)
     assert res["mismatches"] == 0, res["first_mismatches"]
-    res2 = run_equality("icarus", cfg, "random", 300, seed=22)
+    res2 = run_equality(build_root, "icarus", cfg, "random", 300, seed=22)
     assert res2["mismatches"] == 0, res2["first_mismatches"]
 
 
-def test_outputs_do_not_depend_on_tick_divider():
+def test_outputs_do_not_depend_on_tick_divider(build_root):
     cfg = preset("simulation")
     # its own tag: the main random run has the same design and mode, and may run in parallel
-    fast = run_equality("verilator", cfg, "random", 400, seed=5, tag="_div_fast")
-    slow = run_equality("verilator", cfg, "random", 400, seed=5, divider=cfg.tick_cycles,
-                        tag="_div2400")
+    fast = run_equality(build_root, "verilator", cfg, "random", 400, seed=5, tag="_div_fast")
+    slow = run_equality(build_root, "verilator", cfg, "random", 400, seed=5,
+                        divider=cfg.tick_cycles, tag="_div2400")
     assert slow["tick_divider"] == 2400 and fast["tick_divider"] < 100
     assert fast["mismatches"] == slow["mismatches"] == 0
     assert fast["trace_sha256"] == slow["trace_sha256"]
 
 
 @pytest.mark.parametrize("name", ["simulation", "printed", "five_channels"])
-def test_verilator_lint_clean(name):
+def test_verilator_lint_clean(build_root, name):
     """-Wall is clean apart from the documented waivers for Amaranth's output."""
     setup_toolchain()
     cfg = SWEEP.get(name) or preset(name)
-    bd = REPO / "build" / "tests" / f"lint_{config_key(cfg, None)}"
+    bd = keyed_dir(build_root, "lint", cfg, tick_divider=None)
     v, _ = emit_core(cfg, None, bd)
     out = subprocess.run(["verilator", "--lint-only", "-Wall", str(WAIVERS), str(v),
                           "--top-module", "adrc_core"], capture_output=True, text=True,
@@ -122,8 +137,9 @@ def test_verilator_lint_clean(name):
 @pytest.mark.soak
 @pytest.mark.parametrize("sim", ["icarus", "verilator"])
 @pytest.mark.parametrize("mode", ["random", "loop", "corner"])
-def test_soak(sim, mode):
+def test_soak(build_root, sim, mode):
     """10^6 ticks per simulator in total (make soak)."""
     ticks = {"random": 300_000, "loop": 400_000, "corner": 300_000}[mode]
-    res = run_equality(sim, preset("simulation"), mode, ticks, seed=101, tag="_soak")
+    res = run_equality(build_root, sim, preset("simulation"), mode, ticks, seed=101,
+                       tag="_soak")
     assert res["mismatches"] == 0, res["first_mismatches"]

@@ -9,10 +9,10 @@ import pytest
 from amaranth import Module
 from amaranth.sim import Simulator
 
+from boards.host import protocol
 from hdl.io import link_format as fmt
 from hdl.io.link import COUNTERS, FrameParser, ResponseFramer
 from hdl.io.uart import UARTRx
-from boards.host import protocol
 
 TIMEOUT = 200  # cycles; bytes arrive every BYTE_GAP cycles, far inside it
 BYTE_GAP = 3
@@ -216,9 +216,11 @@ def test_crc_is_the_catalog_ccitt_false():
 
 
 def test_parser_bad_parameters():
-    with pytest.raises(ValueError, match=r"timeout_cycles must be in range \[16, 16777216\], not 8"):
+    with pytest.raises(ValueError, match=r"timeout_cycles = 8 is out of range: allowed "
+                                         r"16 <= timeout_cycles <= 16777216"):
         FrameParser(timeout_cycles=8)
-    with pytest.raises(ValueError, match=r"max_payload must be in range \[6, 32\], not 4"):
+    with pytest.raises(ValueError,
+                       match=r"max_payload = 4 is out of range: allowed 6 <= max_payload <= 32"):
         FrameParser(timeout_cycles=100, max_payload=4)
     with pytest.raises(TypeError, match=r"timeout_cycles must be an integer, not 1.5"):
         FrameParser(timeout_cycles=1.5)

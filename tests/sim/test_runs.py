@@ -15,31 +15,46 @@ import pytest
 
 from gen.config import preset
 from gen.design import derive
-from hdl.core import AdrcCore
 from gen.model import FloatModel, IntModel
-from sim.plant.bridge import PlantBridgeError, spawn_plant_server
-from sim.cosim import rtl_dir, run_cocotb_loop, run_float, run_harness
-from sim.rtl.hdlsim import REPO
+from hdl.core import AdrcCore
 from sim.loop import Maneuver, OutputScale, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+from sim.plant.bridge import PlantBridgeError, spawn_plant_server
+from sim.rtl.cache import prepare_rtl, rtl_dir
+from sim.rtl.harness import VerilatorCore, build_harness
+from sim.runs import run_cocotb_loop, run_float, run_harness
 
-BUILD = REPO / "build" / "tests" / "cosim"
 CFG = preset("simulation")
 # ~1.6 mm moves, one actuator against the other two; first tf segment (248 ticks, 11.9 ms).
 MANEUVERS = [Maneuver(20, (CENTRE_COUNTS + 9000, CENTRE_COUNTS + 9000, CENTRE_COUNTS - 9000))]
 # The maneuver ends at tick 268; its settling takes ~220 ticks from the start (make cosim).
 TICKS = 400
-PLANT = PlantConfig(seed=7)
+PLANT = PlantConfig.for_controller(CFG, seed=7)
 # Short HDL tick for the cocotb runs (outputs do not depend on it; AdrcCore refuses less than
 # its latency + 2 cycles). Icarus runs this core at only ~2-5k cycles/s.
 COCOTB_DIVIDER = AdrcCore.latency_for(CFG) + 4
 
 
 @pytest.fixture(scope="module")
+def build(build_root):
+    """This module's build cache (the emitted core, the harness, the cocotb builds)."""
+    return build_root / "cosim"
+
+
+@pytest.fixture(scope="module")
+def harness_built(build):
+    """The emitted core and its harness, built before a plant server is spawned: the server
+    gives up after 60 s without a request, and a cold harness build can take longer."""
+    verilog, manifest = prepare_rtl(CFG, None, build)
+    return build_harness(verilog, manifest, build, log=lambda *a: None), manifest
+
+
+@pytest.fixture(scope="module")
 def reference():
     """IntModel closing the loop alone: the digest every RTL run must reproduce."""
     d = derive(CFG)
-    return run_loop(IntModel(CFG, d), Plant(PLANT), MANEUVERS, TICKS, OutputScale.of_int(d))
+    return run_loop(IntModel(CFG, d), Plant(PLANT), MANEUVERS, TICKS, OutputScale.of_int(d),
+                    cfg=CFG)
 
 
 def _check_closed_loop(res, reference):
@@ -51,34 +66,32 @@ def _check_closed_loop(res, reference):
     assert err_um.max() < 30.0, err_um
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sim", ["icarus", "verilator"])
-def test_cocotb_closed_loop_both_transports(sim, reference):
-    build = BUILD / f"{sim}_{rtl_dir(CFG, COCOTB_DIVIDER, BUILD).name}"
+def test_cocotb_closed_loop_both_transports(build, sim, reference):
+    sim_build = build / f"{sim}_{rtl_dir(CFG, COCOTB_DIVIDER, build).name}"
     for transport in ("inproc", "socket"):
-        info = run_cocotb_loop(sim, CFG, PLANT, transport, MANEUVERS, TICKS, build,
+        info = run_cocotb_loop(sim, CFG, PLANT, transport, MANEUVERS, TICKS, sim_build,
                                tick_divider=COCOTB_DIVIDER)
         assert info["ok"], info.get("error")
-        rec = np.load(build / "record.npz")
+        rec = np.load(sim_build / "record.npz")
         _check_closed_loop({**info, "true": rec["true"]}, reference)
         # HDL time per control tick is the divider's cycles at 20 ns.
         assert info["hdl_ns_per_tick"] == pytest.approx(COCOTB_DIVIDER * 20.0)
 
 
 @pytest.mark.parametrize("overlap", [False, True])
-def test_harness_closed_loop_true_tick(overlap, reference):
+def test_harness_closed_loop_true_tick(build, harness_built, overlap, reference):
     """Native harness at the true 2,400-cycle tick, plant behind the socket bridge."""
     with spawn_plant_server(PLANT) as plant:
-        res = run_harness(CFG, plant, MANEUVERS, TICKS, BUILD, overlap=overlap,
+        res = run_harness(CFG, plant, MANEUVERS, TICKS, build, overlap=overlap,
                           log=lambda *a: None)
     _check_closed_loop(res, reference)
     assert res["tick_divider"] == CFG.tick_cycles == 2400
 
 
-def test_harness_runs_exactly_one_divider_per_tick():
-    from sim.cosim import prepare_rtl
-    from sim.rtl.harness import VerilatorCore, build_harness
-    verilog, manifest = prepare_rtl(CFG, None, BUILD)
-    lib = build_harness(verilog, manifest, BUILD, log=lambda *a: None)
+def test_harness_runs_exactly_one_divider_per_tick(harness_built):
+    lib, manifest = harness_built
     with VerilatorCore(lib, manifest) as core:
         core.tick([CENTRE_COUNTS] * 3)
         c0 = core.cycles
@@ -91,8 +104,8 @@ def test_harness_runs_exactly_one_divider_per_tick():
         assert core.cycles - c0 == 50 * 2400
 
 
-def test_harness_in_process_plant(reference):
-    res = run_harness(CFG, Plant(PLANT), MANEUVERS, TICKS, BUILD, log=lambda *a: None)
+def test_harness_in_process_plant(build, reference):
+    res = run_harness(CFG, Plant(PLANT), MANEUVERS, TICKS, build, log=lambda *a: None)
     _check_closed_loop(res, reference)
 
 
@@ -111,7 +124,7 @@ def test_dead_plant_fails_fast():
             def progress(k, n, loop):
                 if k == 100:
                     plant.server_process.kill()
-            run_loop(FloatModel(CFG), plant, MANEUVERS, TICKS, progress=progress,
+            run_loop(FloatModel(CFG), plant, MANEUVERS, TICKS, cfg=CFG, progress=progress,
                      progress_every=50)
     assert time.monotonic() - t0 < 10.0
 
@@ -125,17 +138,17 @@ def test_hung_plant_fails_fast():
                 def progress(k, n, loop):
                     if k == 100:
                         os.kill(proc.pid, signal.SIGSTOP)
-                run_loop(FloatModel(CFG), plant, MANEUVERS, TICKS, progress=progress,
-                     progress_every=50)
+                run_loop(FloatModel(CFG), plant, MANEUVERS, TICKS, cfg=CFG, progress=progress,
+                         progress_every=50)
             finally:
                 os.kill(proc.pid, signal.SIGCONT)
     assert time.monotonic() - t0 < 12.0
 
 
-def test_dead_plant_fails_the_cocotb_run_fast():
-    build = BUILD / f"icarus_dead_{rtl_dir(CFG, COCOTB_DIVIDER, BUILD).name}"
+def test_dead_plant_fails_the_cocotb_run_fast(build):
+    dead_build = build / f"icarus_dead_{rtl_dir(CFG, COCOTB_DIVIDER, build).name}"
     t0 = time.monotonic()
-    info = run_cocotb_loop("icarus", CFG, PLANT, "socket", MANEUVERS, TICKS, build,
+    info = run_cocotb_loop("icarus", CFG, PLANT, "socket", MANEUVERS, TICKS, dead_build,
                            tick_divider=COCOTB_DIVIDER, kill_plant_at_tick=30)
     assert not info["ok"]
     assert "closed the connection" in info["error"]

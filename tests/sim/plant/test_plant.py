@@ -1,14 +1,22 @@
 """The MuJoCo plant: models, mechanics against independent references, sensor, configuration."""
 
+import dataclasses
 import math
 
 import mujoco
 import numpy as np
 import pytest
 
+from gen.config import AdrcConfig, preset
 from sim.plant.plant import (
-    CENTRE_COUNTS, COUNTS_MAX, MODELS_DIR, STROKE_HALF_M, Plant, PlantConfig,
-    convergence_study, workspace_report,
+    CENTRE_COUNTS,
+    COUNTS_MAX,
+    MODELS_DIR,
+    STROKE_HALF_M,
+    Plant,
+    PlantConfig,
+    convergence_study,
+    workspace_report,
 )
 
 TICK_S = 48e-6
@@ -32,7 +40,7 @@ def counts_at(position_m):
     return CENTRE_COUNTS + GAIN_COUNTS_PER_M * position_m
 
 
-# --- models -----------------------------------------------------------------------------------
+# --- models ---------------------------------------------------------------------------------------
 
 def test_every_model_is_found():
     names = {path.relative_to(MODELS_DIR).as_posix() for path in MODEL_FILES}
@@ -77,7 +85,7 @@ def test_moving_mass_reaches_the_model():
     assert manipulator.model.body("link_a").mass[0] == pytest.approx(3.94e-3)
 
 
-# --- kinematics and loop closure --------------------------------------------------------------
+# --- kinematics and loop closure ------------------------------------------------------------------
 
 def test_jacobian_well_conditioned_over_the_stroke_box():
     report = workspace_report(points_per_axis=5)
@@ -119,7 +127,7 @@ def test_loops_stay_closed_over_full_stroke_excursions():
     assert ik_error_m < 1e-6
 
 
-# --- single actuator against its ODE ----------------------------------------------------------
+# --- single actuator against its ODE --------------------------------------------------------------
 
 def _expm(matrix):
     """Matrix exponential by scaling and squaring of a Taylor series (no scipy)."""
@@ -201,7 +209,7 @@ def test_non_finite_volts_are_refused(bad):
     assert plant.time_s == 0.0  # nothing was stepped
 
 
-# --- friction and end stops -------------------------------------------------------------------
+# --- friction and end stops -----------------------------------------------------------------------
 
 def _hold_volts(net_force_n, mass_kg):
     # Coil force (at standstill, current = V / R) that leaves net_force_n after gravity.
@@ -247,7 +255,7 @@ def test_end_stops_hold(model):
     assert worst_overrun_m < 20e-6
 
 
-# --- sensor ----------------------------------------------------------------------------------
+# --- sensor ---------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("position_m", [0.0, 1.234e-3, -4.5e-3, STROKE_HALF_M, -STROKE_HALF_M])
 def test_sensor_gain_and_centre(position_m):
@@ -356,7 +364,7 @@ def test_sensor_clamps_to_the_adc_range():
     assert readings.min() == 0 and readings.max() <= 8 + 8 + 500
 
 
-# --- substeps ---------------------------------------------------------------------------------
+# --- substeps -------------------------------------------------------------------------------------
 
 def test_substep_convergence_supports_the_default():
     study = convergence_study(substeps_list=(1, 2, 5, 12), reference_substeps=48, n_ticks=600,
@@ -371,27 +379,72 @@ def test_substep_convergence_supports_the_default():
     assert study[1] > 10e-6
 
 
-# --- configuration ----------------------------------------------------------------------------
+# --- configuration --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"model": "dual"}, r"model = 'dual' is not one of \['manipulator', 'single'\]"),
-    ({"tick_s": -1.0}, r"tick_s = -1.0 is out of range: allowed \(0.0, 0.01\]"),
-    ({"tick_s": float("nan")}, r"tick_s must be a finite number"),
-    ({"substeps": 0}, r"substeps = 0 is out of range: allowed \[1, 1000\]"),
-    ({"substeps": 2.5}, r"substeps must be an integer in \[1, 1000\], not 2.5"),
-    ({"supply_volts": 0.0}, r"supply_volts = 0.0 is out of range"),
-    ({"sensor_lag_s": -3e-4}, r"sensor_lag_s = -0.0003 is out of range: allowed \[0.0, 1.0\]"),
-    ({"sensor_gain_counts_per_um": 0.0}, r"sensor_gain_counts_per_um = 0.0 is out of range"),
-    ({"noise_counts": -8.0}, r"noise_counts = -8.0 is out of range"),
-    ({"impulse_noise_prob": 1.5}, r"impulse_noise_prob = 1.5 is out of range: allowed \[0.0, 1.0\]"),
-    ({"impulse_noise_counts": -1.0}, r"impulse_noise_counts = -1.0 is out of range"),
-    ({"seed": -1}, r"seed = -1 is out of range"),
-    ({"seed": "x"}, r"seed must be an integer"),
-    ({"model": "single", "moving_mass_kg": 0.0}, r"moving_mass_kg = 0.0 is out of range"),
-    ({"initial_counts": 70000.0}, r"initial_counts = 70000.0 is out of range: allowed \[8.0, 65528.0\]"),
-    ({"initial_counts": (1.0, 2.0)}, r"initial_counts = \(1.0, 2.0\) must have 3 values"),
-    ({"gravity_m_s2": -9.81}, r"gravity_m_s2 = -9.81 is out of range"),
+@pytest.mark.parametrize("kwargs, exc, message", [
+    ({"model": "dual"}, ValueError, r"model = 'dual' must be one of 'manipulator', 'single'"),
+    ({"tick_s": -1.0}, ValueError, r"tick_s = -1.0 is out of range: allowed 0.0 < tick_s <= 0.01"),
+    ({"tick_s": float("nan")}, ValueError,
+     r"tick_s = nan is not finite: allowed 0.0 < tick_s <= 0.01"),
+    ({"substeps": 0}, ValueError, r"substeps = 0 is out of range: allowed 1 <= substeps <= 1000"),
+    ({"substeps": 2.5}, TypeError, r"substeps must be an integer, not 2.5"),
+    ({"supply_volts": 0.0}, ValueError, r"supply_volts = 0.0 is out of range"),
+    ({"sensor_lag_s": -3e-4}, ValueError,
+     r"sensor_lag_s = -0.0003 is out of range: allowed 0.0 <= sensor_lag_s <= 1.0"),
+    ({"sensor_gain_counts_per_um": 0.0}, ValueError,
+     r"sensor_gain_counts_per_um = 0.0 is out of range"),
+    ({"noise_counts": -8.0}, ValueError, r"noise_counts = -8.0 is out of range"),
+    ({"impulse_noise_prob": 1.5}, ValueError,
+     r"impulse_noise_prob = 1.5 is out of range: allowed 0.0 <= impulse_noise_prob <= 1.0"),
+    ({"impulse_noise_counts": -1.0}, ValueError, r"impulse_noise_counts = -1.0 is out of range"),
+    ({"seed": -1}, ValueError, r"seed = -1 is out of range"),
+    ({"seed": "x"}, TypeError, r"seed must be an integer, not 'x'"),
+    ({"model": "single", "moving_mass_kg": 0.0}, ValueError,
+     r"moving_mass_kg = 0.0 is out of range"),
+    ({"initial_counts": 70000.0}, ValueError,
+     r"initial_counts = 70000.0 is out of range: allowed 8.0 <= initial_counts <= 65528.0"),
+    ({"initial_counts": (1.0, 2.0)}, ValueError,
+     r"initial_counts = \(1.0, 2.0\) must have 3 values"),
+    ({"gravity_m_s2": -9.81}, ValueError, r"gravity_m_s2 = -9.81 is out of range"),
 ])
-def test_bad_config_raises_naming_the_parameter(kwargs, message):
-    with pytest.raises(ValueError, match=message):
+def test_bad_config_raises_naming_the_parameter(kwargs, exc, message):
+    with pytest.raises(exc, match=message):
         PlantConfig(**kwargs)
+
+
+# --- the quantities the plant shares with the controller ------------------------------------------
+
+@pytest.mark.parametrize("cfg", [
+    preset("simulation"),
+    preset("experiment", channels=1, period_s=40e-6, supply_volts=12.0,
+           sensor_gain_counts_per_um=5.43),
+])
+def test_for_controller_copies_period_supply_and_gain(cfg):
+    plant = PlantConfig.for_controller(cfg, model="single", seed=3)
+    assert (plant.tick_s, plant.supply_volts, plant.sensor_gain_counts_per_um) == (
+        cfg.period_s, cfg.supply_volts, cfg.sensor_gain_counts_per_um)
+    assert (plant.model, plant.seed) == ("single", 3)
+    plant.check_controller(cfg)   # agrees: no error
+
+
+def test_for_controller_refuses_a_second_copy():
+    with pytest.raises(TypeError, match=r"tick_s comes from the controller \(cfg.period_s = "
+                                        r"4.8e-05\)"):
+        PlantConfig.for_controller(preset("simulation"), tick_s=48e-6)
+
+
+def test_default_plant_agrees_with_the_default_controller():
+    PlantConfig().check_controller(AdrcConfig())
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"tick_s": 50e-6}, r"plant tick_s = 5e-05 but controller period_s = 4.8e-05"),
+    ({"supply_volts": 12.0}, r"plant supply_volts = 12.0 but controller supply_volts = 24.0"),
+    ({"sensor_gain_counts_per_um": 5.43},
+     r"plant sensor_gain_counts_per_um = 5.43 but controller sensor_gain_counts_per_um = 5.46"),
+])
+def test_check_controller_names_both_values(changes, message):
+    cfg = preset("simulation")
+    plant = dataclasses.replace(PlantConfig.for_controller(cfg), **changes)
+    with pytest.raises(ValueError, match=r"the plant and the controller disagree: " + message):
+        plant.check_controller(cfg)

@@ -116,6 +116,7 @@ def ice40_one(sources, tmp_path_factory):
                       device="up5k", clock_mhz=50.0)
 
 
+@pytest.mark.slow
 def test_memory_is_counted_in_m9k(intel_one):
     rom_bits = ROM_DEPTH * SAMPLE_BITS
     assert intel_one["memories"] == [{"width_bits": SAMPLE_BITS, "depth_words": ROM_DEPTH}]
@@ -125,6 +126,7 @@ def test_memory_is_counted_in_m9k(intel_one):
     assert intel_one["m9k_blocks"]["used"] >= math.ceil(rom_bits / EP4CE22["m9k_bits_per_block"])
 
 
+@pytest.mark.slow
 def test_multipliers_are_counted(intel_one, intel_two):
     assert intel_one["mult_18x18"]["used"] == 1
     assert intel_one["mult_9x9"]["used"] == 0
@@ -132,11 +134,13 @@ def test_multipliers_are_counted(intel_one, intel_two):
     assert intel_two["mult_18x18"]["used"] == 2
 
 
+@pytest.mark.slow
 def test_les_grow_with_a_second_multiplier(intel_one, intel_two):
     assert intel_one["les"]["used"] > 0
     assert intel_two["les"]["used"] > intel_one["les"]["used"]
 
 
+@pytest.mark.slow
 def test_le_estimate_lies_within_its_bounds(intel_one):
     detail = intel_one["les_detail"]
     assert detail["les_lower_bound"] <= intel_one["les"]["used"] <= detail["les_upper_bound"]
@@ -146,6 +150,7 @@ def test_le_estimate_lies_within_its_bounds(intel_one):
     assert detail["registers"] == 10 + 18 + 36 + 48
 
 
+@pytest.mark.slow
 def test_cycloneive_run_puts_the_multiplier_in_les(intel_one):
     soft = intel_one["les_soft_multipliers"]
     assert soft is not None
@@ -156,6 +161,7 @@ def test_cycloneive_run_puts_the_multiplier_in_les(intel_one):
     assert intel_one["notes"] == []
 
 
+@pytest.mark.slow
 def test_percentages_follow_used_over_total(intel_one):
     for key in ("les", "mult_18x18", "memory_bits", "m9k_blocks", "plls"):
         res = intel_one[key]
@@ -163,6 +169,7 @@ def test_percentages_follow_used_over_total(intel_one):
     assert intel_one["plls"]["used"] == 0
 
 
+@pytest.mark.slow
 def test_ice40_place_and_route(ice40_one):
     assert ice40_one["fmax_mhz"] > 0
     assert ice40_one["met"] == (ice40_one["fmax_mhz"] >= 50.0)
@@ -175,6 +182,7 @@ def test_ice40_place_and_route(ice40_one):
     assert ice40_one["dsp"]["total"] == 8 and ice40_one["bram"]["total"] == 30
 
 
+@pytest.mark.slow
 def test_report_files(intel_one, ice40_one, tmp_path):
     md_path, json_path = write_area_report(intel_one, tmp_path, fmax=ice40_one)
     assert json.loads(json_path.read_text()) == json.loads(

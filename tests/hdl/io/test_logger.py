@@ -1,24 +1,17 @@
-"""Logger (recording, readout, format shared with the host, memory budget) and watchdog (stale
-and range faults, latching, clear). Expected values come from the software model of each format
-(:func:`gen.fixed.requant`, :meth:`LogLayout.pack`) and from the stimulus itself."""
+"""Logger (recording, readout, format shared with the host, memory budget). Expected values
+come from the software model of the format (:func:`gen.fixed.requant`,
+:meth:`LogLayout.pack`) and from the stimulus itself."""
 
-import math
 import random
 
 import pytest
 from amaranth.sim import Simulator
 
 from gen.config import preset
-from gen.fixed import Q
 from gen.design import derive
-from hdl.io.link_format import Fault
-from hdl.io.logger import M9K_BITS, Logger, LogLayout, log_layout, m9k_blocks
-from hdl.io.watchdog import Watchdog
+from hdl.io.logger import M9K_BITS, Logger, log_layout, m9k_blocks
 
 DESIGN = derive(preset("experiment", channels=1))
-
-
-# --- logger ----------------------------------------------------------------------------------------
 
 
 def random_source(rng, layout):
@@ -145,117 +138,9 @@ def test_log_layout_bad_parameters():
         log_layout(DESIGN, variables=("y", "y"))
     with pytest.raises(ValueError, match=r"bits = 12 cannot hold y \(SQ17.0: 17 integer bits"):
         log_layout(DESIGN, bits=12)
-    with pytest.raises(ValueError, match=r"depth must be in range \[1, 16384\], not 0"):
+    with pytest.raises(ValueError, match=r"depth = 0 is out of range: allowed 1 <= depth <= 16384"):
         log_layout(DESIGN, depth=0)
-    with pytest.raises(ValueError, match=r"channel must be in range \[0, 0\], not 1"):
+    with pytest.raises(ValueError, match=r"channel = 1 is out of range: allowed 0 <= channel <= 0"):
         log_layout(DESIGN, channel=1)
     with pytest.raises(TypeError, match=r"layout must be a LogLayout, not 5"):
         Logger(5)
-
-
-# --- watchdog --------------------------------------------------------------------------------------
-
-
-def run_watchdog(schedule, **params):
-    """``schedule``: per tick period, a sample (int) or None (no sample); ("clear",) clears.
-    Returns (faults, safe) after each period."""
-    dut = Watchdog(**params)
-    out = []
-
-    async def tb(ctx):
-        for item in schedule:
-            if item == ("clear",):
-                ctx.set(dut.clear, 1)
-                await ctx.tick()
-                ctx.set(dut.clear, 0)
-                out.append((ctx.get(dut.faults), ctx.get(dut.safe)))
-                continue
-            await ctx.tick().repeat(3)
-            if item is not None:
-                ctx.set(dut.samples[0], item)
-                ctx.set(dut.sample_valid, 1)
-                await ctx.tick()
-                ctx.set(dut.sample_valid, 0)
-            await ctx.tick().repeat(3)
-            ctx.set(dut.tick, 1)
-            await ctx.tick()
-            ctx.set(dut.tick, 0)
-            await ctx.tick()
-            out.append((ctx.get(dut.faults), ctx.get(dut.safe)))
-
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.run()
-    return out
-
-
-def test_watchdog_quiet_with_good_samples():
-    rng = random.Random(4)
-    out = run_watchdog([rng.randint(100, 60000) for _ in range(20)], min_counts=100,
-                       max_counts=60000)
-    assert out == [(0, 0)] * 20
-
-
-@pytest.mark.parametrize("missed", [1, 2, 3])
-def test_watchdog_stale_after_max_missed_ticks(missed):
-    schedule = [1000] * 3 + [None] * missed + [1000] * 2
-    out = run_watchdog(schedule, max_missed_ticks=missed)
-    faults = [f for f, _ in out]
-    expected = Fault.SENSOR_STALE | (1 << 8)
-    # quiet until the missed-th silent period ends, latched afterwards though samples return
-    assert faults[:3 + missed - 1] == [0] * (3 + missed - 1)
-    assert faults[3 + missed - 1:] == [expected] * (len(schedule) - 3 - missed + 1)
-    assert all(safe == (f != 0) for f, safe in out)
-
-
-def test_watchdog_fewer_missed_than_limit_is_fine():
-    out = run_watchdog([1000, None, 1000, None, 1000, None], max_missed_ticks=2)
-    assert all(f == 0 for f, _ in out)
-
-
-@pytest.mark.parametrize("value,bad", [(99, True), (100, False), (60000, False), (60001, True),
-                                       (0, True), (65535, True)])
-def test_watchdog_range(value, bad):
-    out = run_watchdog([1000, value, 1000], min_counts=100, max_counts=60000)
-    expected = (Fault.SENSOR_RANGE | (1 << 8)) if bad else 0
-    assert [f for f, _ in out] == [0, expected, expected]
-
-
-def test_watchdog_clear_then_relatch():
-    out = run_watchdog([0, 1000, ("clear",), 1000, 1000, 65535], min_counts=1, max_counts=65534)
-    faults = [f for f, _ in out]
-    rng_fault = Fault.SENSOR_RANGE | (1 << 8)
-    assert faults == [rng_fault, rng_fault, 0, 0, 0, rng_fault]
-
-
-def test_watchdog_channel_bits():
-    dut = Watchdog(channels=3, min_counts=10, max_counts=100)
-    got = {}
-
-    async def tb(ctx):
-        ctx.set(dut.samples[0], 50)
-        ctx.set(dut.samples[1], 50)
-        ctx.set(dut.samples[2], 500)      # channel 2 out of range
-        ctx.set(dut.sample_valid, 0b111)
-        await ctx.tick()
-        ctx.set(dut.sample_valid, 0)
-        await ctx.tick()
-        got["faults"] = ctx.get(dut.faults)
-
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.run()
-    assert got["faults"] == Fault.SENSOR_RANGE | (1 << (8 + 2))
-
-
-def test_watchdog_bad_parameters():
-    with pytest.raises(ValueError, match=r"min_counts must be in range \[0, 10\], not 11"):
-        Watchdog(min_counts=11, max_counts=10)
-    with pytest.raises(ValueError, match=r"max_counts must be in range \[0, 255\], not 256"):
-        Watchdog(sample_bits=8, max_counts=256)
-    with pytest.raises(ValueError, match=r"max_missed_ticks must be in range \[1, 255\], not 0"):
-        Watchdog(max_missed_ticks=0)
-    with pytest.raises(TypeError, match=r"channels must be an integer, not 1.0"):
-        Watchdog(channels=1.0)

@@ -1,0 +1,279 @@
+"""The import graph of the product code: arrows only point down, and there is no cycle.
+
+Every module under ``gen/``, ``hdl/``, ``boards/`` and ``sim/`` is parsed (stdlib :mod:`ast`,
+nothing is imported) and each first-party import, at module level or inside a function, is an
+arrow from the importing module to the imported one. The test fails on
+
+1. a cycle;
+2. an upward arrow: the layers are ``gen < hdl < boards < sim.plant = sim.rtl < sim.loop =
+   sim.runs = sim.cosim_tb < sim.experiments = sim.cosim = sim.bench`` (:data:`LAYERS`); a module
+   no entry places fails too, so a new top-level module of ``sim/`` must be given its layer;
+3. a product module importing ``tests``;
+4. an import of a first-party module inside a function with no comment saying why on its line
+   or directly above its group of imports (an optional dependency, a build-time tool, a cheap
+   import for the module's other users), unless :data:`ALLOWED_LOCAL_IMPORTS` lists it with the
+   reason.
+
+Each failure prints the offending edge (importer -> imported, file:line).
+"""
+
+import ast
+import dataclasses
+import pathlib
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+PACKAGES = ("gen", "hdl", "boards", "sim")
+
+#: Layer of each room, lowest first: a module may import its own layer or a lower one. A key
+#: places the module of that name and, when it is a package, everything inside it.
+LAYERS = {
+    "gen": 0,
+    "hdl": 1,
+    "boards": 2,
+    "sim": 3,              # the package itself (its __init__ imports nothing above the plant)
+    "sim.plant": 3,
+    "sim.rtl": 3,
+    "sim.loop": 4,
+    "sim.runs": 4,
+    "sim.cosim_tb": 4,
+    "sim.experiments": 5,
+    "sim.cosim": 5,
+    "sim.bench": 5,
+}
+#: Keys of LAYERS that are packages whose submodules inherit the layer (the rest are modules,
+#: or packages listed for themselves only).
+ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments")
+
+#: ``(importer, imported): reason`` for imports inside functions that carry no comment.
+ALLOWED_LOCAL_IMPORTS: dict[tuple[str, str], str] = {}
+
+
+@dataclasses.dataclass(frozen=True)
+class Edge:
+    """One first-party import: ``src`` imports ``dst`` at ``path:line``."""
+    src: str
+    dst: str
+    path: str = "?"
+    line: int = 0
+    local: bool = False        # inside a function
+    explained: bool = True     # a comment on its line or directly above its group of imports
+
+    def __str__(self):
+        where = "function-level " if self.local else ""
+        return f"{self.src} -> {self.dst} ({where}import at {self.path}:{self.line})"
+
+
+def module_name(path: pathlib.Path, root: pathlib.Path) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def discover(root: pathlib.Path = REPO) -> dict[str, pathlib.Path]:
+    """``{module name: path}`` of every product module."""
+    return {module_name(p, root): p for pkg in PACKAGES for p in sorted((root / pkg).rglob("*.py"))}
+
+
+def _explained(lines: list[str], lineno: int) -> bool:
+    """A comment on the import's line, or directly above the run of imports it belongs to."""
+    def is_comment(text):
+        body = text.split("#", 1)[1].strip() if "#" in text else ""
+        return bool(body) and not body.startswith(("noqa", "type:"))
+    if is_comment(lines[lineno - 1]):
+        return True
+    k = lineno - 2
+    while k >= 0 and lines[k].strip().startswith(("import ", "from ")):
+        k -= 1
+    return k >= 0 and lines[k].strip().startswith("#") and is_comment(lines[k])
+
+
+def _resolve(name: str, modules) -> str:
+    """The longest prefix of ``name`` that is a known module (``a.b.c`` may be a function)."""
+    parts = name.split(".")
+    for n in range(len(parts), 0, -1):
+        candidate = ".".join(parts[:n])
+        if candidate in modules:
+            return candidate
+    return name
+
+
+def imports_of(module: str, path: pathlib.Path, modules, root: pathlib.Path = REPO):
+    """The first-party (and ``tests``) imports of one module, as :class:`Edge` objects."""
+    src = path.read_text()
+    lines = src.splitlines()
+    tree = ast.parse(src, filename=str(path))
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    local_nodes = {id(n) for fn in ast.walk(tree)
+                   if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+                   for n in ast.walk(fn) if isinstance(n, (ast.Import, ast.ImportFrom))}
+    rel = path.relative_to(root).as_posix()
+    edges = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - (node.level - 1)]
+                prefix = ".".join(base + ([node.module] if node.module else []))
+            else:
+                prefix = node.module
+            targets = [f"{prefix}.{a.name}" for a in node.names]
+        else:
+            continue
+        for target in targets:
+            if target.split(".")[0] not in PACKAGES + ("tests",):
+                continue
+            dst = _resolve(target, modules)
+            if dst == module:
+                continue
+            local = id(node) in local_nodes
+            edges.append(Edge(module, dst, rel, node.lineno, local,
+                              not local or _explained(lines, node.lineno)))
+    return edges
+
+
+def layer_of(module: str):
+    """The layer :data:`LAYERS` gives ``module``, or None when no entry places it."""
+    if module in LAYERS:
+        return LAYERS[module]
+    for room in sorted(ROOMS, key=len, reverse=True):
+        if module.startswith(room + "."):
+            return LAYERS[room]
+    return None
+
+
+def find_cycles(modules, edges) -> list[list[str]]:
+    """One cycle (as a closed path of module names) per strongly connected component."""
+    graph = {m: sorted({e.dst for e in edges if e.src == m and e.dst in modules}) for m in modules}
+    index, low, on_stack, stack, sccs = {}, {}, set(), [], []
+
+    def strongconnect(v):          # Tarjan; the graph is a few hundred nodes, recursion is fine
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                strongconnect(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            scc = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                scc.append(w)
+                if w == v:
+                    break
+            if len(scc) > 1 or v in graph[v]:
+                sccs.append(set(scc))
+
+    for v in sorted(graph):
+        if v not in index:
+            strongconnect(v)
+    cycles = []
+    for scc in sccs:
+        start = min(scc)
+        # breadth-first from start back to start inside the component: a shortest cycle
+        paths = {start: [start]}
+        frontier = [start]
+        found = None
+        while frontier and found is None:
+            nxt = []
+            for v in frontier:
+                for w in graph[v]:
+                    if w == start:
+                        found = paths[v] + [start]
+                        break
+                    if w in scc and w not in paths:
+                        paths[w] = paths[v] + [w]
+                        nxt.append(w)
+                if found:
+                    break
+            frontier = nxt
+        cycles.append(found)
+    return cycles
+
+
+def problems(modules, edges, layer=layer_of) -> list[str]:
+    """Every rule the graph breaks, one line each, naming the offending edge."""
+    out = []
+    for m in sorted(modules):
+        if not m.startswith("tests") and layer(m) is None:
+            out.append(f"unplaced module: {m} (give it a layer in LAYERS)")
+    for cycle in find_cycles(modules, edges):
+        out.append("import cycle: " + " -> ".join(cycle))
+    for e in edges:
+        if e.dst.split(".")[0] == "tests":
+            out.append(f"product code imports tests: {e}")
+            continue
+        lo, hi = layer(e.src), layer(e.dst)
+        if lo is not None and hi is not None and hi > lo:
+            out.append(f"upward import (layer {lo} -> {hi}): {e}")
+        if e.local and not e.explained and (e.src, e.dst) not in ALLOWED_LOCAL_IMPORTS:
+            out.append(f"function-level import without a comment saying why: {e}")
+    return out
+
+
+@pytest.fixture(scope="module")
+def graph():
+    modules = discover()
+    edges = [e for m, p in modules.items() for e in imports_of(m, p, modules)]
+    return modules, edges
+
+
+def test_every_module_is_parsed(graph):
+    modules, edges = graph
+    # the walk really covers the tree: each package and the modules other tests exercise
+    for name in ("gen.model", "hdl.core", "boards.de0_nano", "sim.plant.plant", "sim.rtl.cache",
+                 "sim.runs", "sim.experiments.runner", "sim.cosim"):
+        assert name in modules, name
+    assert any(e.src == "hdl.core" and e.dst.startswith("gen.") for e in edges)
+
+
+def test_import_graph_points_down_without_cycles(graph):
+    modules, edges = graph
+    found = problems(modules, edges)
+    assert not found, "\n" + "\n".join(found)
+
+
+def test_allow_list_entries_are_still_needed(graph):
+    """An allow-listed import that was removed or commented must leave the list."""
+    _, edges = graph
+    needed = {(e.src, e.dst) for e in edges if e.local and not e.explained}
+    assert set(ALLOWED_LOCAL_IMPORTS) <= needed, set(ALLOWED_LOCAL_IMPORTS) - needed
+
+
+def test_checker_reports_cycles_upward_arrows_and_the_rest(tmp_path):
+    """A tiny fake tree with each fault: the checker names every one (so the real test can fail)."""
+    files = {
+        "gen/__init__.py": "",
+        "gen/a.py": "from gen import b\n",
+        "gen/b.py": "import gen.a\n",                          # cycle gen.a <-> gen.b
+        "gen/c.py": "from hdl.core import X\n",                 # upward: gen -> hdl
+        "hdl/__init__.py": "",
+        "hdl/core.py": "X = 1\n\ndef f():\n    from gen import a\n    return a\n",  # no why
+        "hdl/ok.py": "def f():\n    # why: optional dependency\n    from gen import c\n",
+        "sim/__init__.py": "",
+        "sim/mystery.py": "from tests.helpers import h\n",      # unplaced; imports tests
+    }
+    for rel, text in files.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text)
+    modules = {module_name(p, tmp_path): p for p in sorted(tmp_path.rglob("*.py"))}
+    edges = [e for m, p in modules.items() for e in imports_of(m, p, modules, tmp_path)]
+    found = problems(modules, edges)
+    report = "\n".join(found)
+    assert "import cycle: gen.a -> gen.b -> gen.a" in found, report
+    assert any(f.startswith("upward import (layer 0 -> 1): gen.c -> hdl.core") for f in found)
+    assert any(f.startswith("function-level import without a comment saying why: "
+                            "hdl.core -> gen.a") for f in found), report
+    assert "unplaced module: sim.mystery (give it a layer in LAYERS)" in found, report
+    assert any(f.startswith("product code imports tests: sim.mystery -> tests.helpers")
+               for f in found), report
+    assert not any("hdl.ok" in f for f in found), report     # explained, and downward
+    assert len(found) == 5, report
