@@ -1,4 +1,5 @@
-"""The lockstep closed loop shared by every controller: RTL (harness or cocotb), IntModel, FloatModel.
+"""The lockstep closed loop shared by every controller: RTL (harness or cocotb), IntModel,
+FloatModel.
 
 Time mapping
 ------------
@@ -41,12 +42,12 @@ import time
 
 import numpy as np
 
+from gen.checks import check_int, check_real
+from gen.model import OUTPUT_KEYS
 from sim.plant import CENTRE_COUNTS, STROKE_HALF_M
 
 __all__ = ["Maneuver", "fig9_maneuvers", "read_maneuvers", "OutputScale", "LockstepLoop",
            "run_loop", "run_batch_loop", "LoopMismatch"]
-
-KEYS = ("u", "ref", "z1", "z2", "z3")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +87,8 @@ def read_maneuvers(path, *, channels, sensor_gain_counts_per_um, tick_s, lead_ti
     one (the first at ``lead_ticks``). ``timed=False`` (the experiments, which time the
     maneuvers themselves) refuses ``start_ms``.
 
-    Raises ``ValueError`` naming the entry, the parameter, its value and the allowed range.
+    Raises ``ValueError`` (``TypeError`` for a value of the wrong type) naming the entry, the
+    parameter, its value and the allowed range, in :mod:`gen.checks`' words.
     """
     path = pathlib.Path(path)
     try:
@@ -116,30 +118,22 @@ def read_maneuvers(path, *, channels, sensor_gain_counts_per_um, tick_s, lead_ti
                              f"values (one per channel)")
         targets = []
         for j, v in enumerate(values):
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            name = f"{where}.{unit}[{j}]"
             if unit == "targets_mm":
-                if not ok or abs(v) > span_mm:
-                    raise ValueError(f"{where}.targets_mm[{j}] = {v!r} is out of range: "
-                                     f"allowed [{-span_mm:g}, {span_mm:g}] mm")
+                check_real(name, v, -span_mm, span_mm, note="mm from the centre: the stroke")
                 targets.append(int(round(CENTRE_COUNTS + v * 1e3 * sensor_gain_counts_per_um)))
             else:
-                lo, hi = CENTRE_COUNTS - span_counts, CENTRE_COUNTS + span_counts
-                if not ok or int(v) != v or not lo <= v <= hi:
-                    raise ValueError(f"{where}.targets_counts[{j}] = {v!r} is out of range: "
-                                     f"allowed integers in [{lo}, {hi}] (the +-6 mm stroke)")
+                check_int(name, v, CENTRE_COUNTS - span_counts, CENTRE_COUNTS + span_counts,
+                          note="sensor counts: the +-6 mm stroke")
                 targets.append(int(v))
         if "start_ms" in e:
             if not timed:
                 raise ValueError(f"{where}.start_ms = {e['start_ms']!r}: the experiments time "
                                  f"the maneuvers themselves (--segment-ms); leave start_ms out")
-            v = e["start_ms"]
             lo_tick = 1 if prev is None else prev + 1
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            start = int(round(v * 1e-3 / tick_s)) if ok else None
-            if start is None or start < lo_tick:
-                raise ValueError(f"{where}.start_ms = {v!r} is out of range: allowed >= "
-                                 f"{lo_tick * tick_s * 1e3:g} ms (after the previous start, "
-                                 f"one {tick_s * 1e6:g} us tick at least)")
+            v = check_real(f"{where}.start_ms", e["start_ms"], round(lo_tick * tick_s * 1e3, 6),
+                           note="a tick after the previous start at least")
+            start = max(lo_tick, int(round(v * 1e-3 / tick_s)))
         else:
             start = lead_ticks if prev is None else prev + spacing_ticks
         out.append(Maneuver(start, tuple(targets)))
@@ -164,9 +158,8 @@ class OutputScale:
     @classmethod
     def of_int(cls, design):
         f = design.fmt
-        return cls(u=2.0 ** f["u"].frac_bits, ref=2.0 ** f["ref"].frac_bits,
-                   z1=2.0 ** f["z1"].frac_bits, z2=2.0 ** f["z2"].frac_bits,
-                   z3=2.0 ** f["z3"].frac_bits)
+        return cls(u=2.0 ** f.u.frac_bits, ref=2.0 ** f.ref.frac_bits, z1=2.0 ** f.z1.frac_bits,
+                   z2=2.0 ** f.z2.frac_bits, z3=2.0 ** f.z3.frac_bits)
 
 
 class LoopMismatch(AssertionError):
@@ -184,6 +177,10 @@ class LockstepLoop:
         Control ticks to run.
     scale : OutputScale
         Converts the controller's outputs to real units.
+    cfg : gen.config.AdrcConfig
+        The controller's configuration. The plant's control period, supply and sensor gain
+        must equal the controller's (``ValueError`` naming both values otherwise; build the
+        plant with ``PlantConfig.for_controller(cfg)``).
     shadow : object with ``request_start`` / ``tick``, optional
         A bit-exact model fed the same sensors and starts; every output of every tick must
         equal the controller's (``LoopMismatch`` otherwise, raised at the end with the first
@@ -192,9 +189,12 @@ class LockstepLoop:
         Called every ``progress_every`` ticks.
     """
 
-    def __init__(self, plant, maneuvers, n_ticks, scale=OutputScale(), *, shadow=None,
+    def __init__(self, plant, maneuvers, n_ticks, scale=OutputScale(), *, cfg, shadow=None,
                  progress=None, progress_every=500, stop_on_mismatch=False,
                  raise_mismatch=True):
+        # The plant and the controller share the control period, the supply and the sensor
+        # gain; a pair that disagrees would run, just not as the system it claims to be.
+        plant.config.check_controller(cfg)
         self.plant = plant
         self.maneuvers = list(maneuvers)
         self.n_ticks = int(n_ticks)
@@ -259,7 +259,7 @@ class LockstepLoop:
         if self.shadow is not None:
             expected = self.shadow.tick(self._sensors)
             self._compare(k, outputs, expected)
-        row = [outputs[key] for key in KEYS] + [outputs["moving"]]
+        row = [outputs[key] for key in OUTPUT_KEYS] + [outputs["moving"]]
         row.append(self._sensors)
         row.append(true_counts)
         self._rows.append(row)
@@ -281,7 +281,7 @@ class LockstepLoop:
         return self._inputs()
 
     def _compare(self, k, got, expected):
-        for key in KEYS + ("moving",):
+        for key in OUTPUT_KEYS + ("moving",):
             g, e = got[key], expected[key]
             if (list(g) != list(e)) if key != "moving" else (int(g) != int(e)):
                 self.mismatches += 1
@@ -295,18 +295,18 @@ class LockstepLoop:
         """Digest of every output of every tick (equal digests: identical runs)."""
         sha = hashlib.sha256()
         for row in self._rows:
-            sha.update(repr(row[:len(KEYS) + 1]).encode())
+            sha.update(repr(row[:len(OUTPUT_KEYS) + 1]).encode())
         return sha.hexdigest()
 
     def results(self) -> dict:
         """Record (numpy arrays, real units) plus run facts."""
         wall = time.monotonic() - self.t_begin
         rows, rec = self._rows, {}
-        for j, key in enumerate(KEYS):
+        for j, key in enumerate(OUTPUT_KEYS):
             rec[key] = np.array([r[j] for r in rows], dtype=float) / getattr(self.scale, key)
-        rec["moving"] = np.array([r[len(KEYS)] for r in rows], dtype=np.int8)
-        rec["meas"] = np.array([r[len(KEYS) + 1] for r in rows], dtype=np.int64)
-        rec["true"] = np.array([np.asarray(r[len(KEYS) + 2], dtype=float) for r in rows])
+        rec["moving"] = np.array([r[len(OUTPUT_KEYS)] for r in rows], dtype=np.int8)
+        rec["meas"] = np.array([r[len(OUTPUT_KEYS) + 1] for r in rows], dtype=np.int64)
+        rec["true"] = np.array([np.asarray(r[len(OUTPUT_KEYS) + 2], dtype=float) for r in rows])
         return {**rec, "ticks": self.k, "start_ticks": [m.start_tick for m in self.maneuvers],
                 "targets_counts": [list(m.targets_counts) for m in self.maneuvers],
                 "mismatches": self.mismatches, "first_mismatches": self.first_mismatches,
@@ -314,15 +314,16 @@ class LockstepLoop:
                 "wall_plant_s": self.wall_plant_s}
 
 
-def run_loop(controller, plant, maneuvers, n_ticks, scale=OutputScale(), *, shadow=None,
+def run_loop(controller, plant, maneuvers, n_ticks, scale=OutputScale(), *, cfg, shadow=None,
              progress=None, overlap=False, **kwargs) -> dict:
     """Close the loop around ``controller`` (``request_start`` / ``tick`` API) synchronously.
 
-    ``overlap=True`` (Verilator harness only) clocks the core's idle cycles in a C++ thread while
-    the plant steps.
+    ``cfg`` is the controller's configuration (checked against the plant's, see
+    :class:`LockstepLoop`). ``overlap=True`` (Verilator harness only) clocks the core's idle
+    cycles in a C++ thread while the plant steps.
     """
-    loop = LockstepLoop(plant, maneuvers, n_ticks, scale, shadow=shadow, progress=progress,
-                        **kwargs)
+    loop = LockstepLoop(plant, maneuvers, n_ticks, scale, cfg=cfg, shadow=shadow,
+                        progress=progress, **kwargs)
     hook = controller.idle_async if overlap else None
     inputs = loop.begin()
     while inputs is not None:
@@ -337,10 +338,14 @@ def run_loop(controller, plant, maneuvers, n_ticks, scale=OutputScale(), *, shad
 class _Trial:
     """What a trial's :class:`LockstepLoop` needs of its plant when a batch steps it."""
 
-    n_channels: int
+    config: object
+
+    @property
+    def n_channels(self) -> int:
+        return self.config.n_channels
 
 
-def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), *,
+def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), *, cfg,
                    shadows=None, progress=None, progress_every=500,
                    raise_mismatch=True) -> list[dict]:
     """Close ``plant.n_trials`` loops at once; one results dict per trial, as :func:`run_loop`.
@@ -355,6 +360,9 @@ def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), 
     n_ticks : int
         Ticks of every trial.
     scale : OutputScale
+    cfg : gen.config.AdrcConfig
+        The controllers' configuration (checked against every trial's plant, as
+        :class:`LockstepLoop` does).
     shadows : sequence, optional
         Per trial, a bit-exact model to check the controller against (as ``run_loop``'s
         ``shadow``).
@@ -375,9 +383,9 @@ def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), 
                       ("shadows", shadows)):
         if len(seq) != n:
             raise ValueError(f"{name} has {len(seq)} entries, must have one per trial ({n})")
-    view = _Trial(plant.n_channels)
-    loops = [LockstepLoop(view, m, n_ticks, scale, shadow=sh, raise_mismatch=raise_mismatch)
-             for m, sh in zip(maneuvers, shadows)]
+    loops = [LockstepLoop(_Trial(c), m, n_ticks, scale, cfg=cfg, shadow=sh,
+                          raise_mismatch=raise_mismatch)
+             for c, m, sh in zip(plant.configs, maneuvers, shadows)]
     t_begin = time.monotonic()
     wall_plant0 = plant.wall_mujoco_s + plant.wall_sensor_s
     wall_ctl = [0.0] * n

@@ -24,9 +24,18 @@ import mujoco
 import numpy as np
 from mujoco.batch import Batch
 
-from sim.plant.plant import (CENTRE_COUNTS, COUNTS_MAX, NOISE_BLOCK_TICKS, ManipulatorGeometry,
-                             PlantConfig, initial_qpos, load_model, noise_block,
-                             sensor_lag_coefficients, slider_joints)
+from sim.plant.plant import (
+    CENTRE_COUNTS,
+    COUNTS_MAX,
+    NOISE_BLOCK_TICKS,
+    ManipulatorGeometry,
+    PlantConfig,
+    initial_qpos,
+    load_model,
+    noise_block,
+    sensor_lag_coefficients,
+    slider_joints,
+)
 
 __all__ = ["BatchPlant"]
 

@@ -61,8 +61,8 @@ def apply_plant_options(config: PlantConfig, options: dict) -> PlantConfig:
         field, convert, _ = PLANT_OPTIONS[flag]
         try:
             config = dataclasses.replace(config, **{field: convert(value)})
-        except ValueError as exc:
-            raise ValueError(f"{flag} {value:g}: {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"{flag} {value:g}: {exc}") from None
     return config
 
 

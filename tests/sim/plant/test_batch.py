@@ -1,0 +1,49 @@
+"""The batched plant (``sim.plant.batch``): trial by trial equal to the per-trial Plant."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from sim.plant import Plant, PlantConfig
+from sim.plant.batch import BatchPlant
+from tests.helpers.plant_trials import vary_seed_and_start
+
+TICKS = 4200   # past one 4,096-tick noise block: the batch draws its second block too
+
+
+def _configs(model, n, **kwargs):
+    return vary_seed_and_start(PlantConfig(model=model, **kwargs), n)
+
+
+@pytest.mark.parametrize("model", ["manipulator", "single"])
+def test_batch_plant_equals_one_plant_per_trial(model):
+    configs = _configs(model, 4, impulse_noise_prob=0.01, impulse_noise_counts=120.0)
+    batch = BatchPlant(configs, nthread=2)
+    plants = [Plant(c) for c in configs]
+    np.testing.assert_array_equal(batch.reset(), [p.reset() for p in plants])
+    rng = np.random.default_rng(0)
+    for _ in range(TICKS):
+        # +-30 V exceeds the supply: the clamp, the end stops and stick-slip all take part.
+        volts = rng.uniform(-30.0, 30.0, size=(4, batch.n_channels))
+        got = batch.step(volts)
+        np.testing.assert_array_equal(got, [p.step(v) for p, v in zip(plants, volts)])
+        np.testing.assert_array_equal(batch.true_counts, [p.true_counts for p in plants])
+    np.testing.assert_array_equal(batch.loop_violation_m, [p.loop_violation_m for p in plants])
+    # Reset restarts every trial and its noise sequence.
+    np.testing.assert_array_equal(batch.reset(), [p.reset() for p in plants])
+
+
+def test_batch_plant_errors_name_the_parameter():
+    a, b = _configs("single", 2)
+    with pytest.raises(ValueError, match="differs from configs\\[0\\] in more than seed"):
+        BatchPlant([a, dataclasses.replace(b, noise_counts=3.0)])
+    with pytest.raises(ValueError, match="configs must hold at least one"):
+        BatchPlant([])
+    with pytest.raises(ValueError, match="nthread = -1 must be an integer >= 0"):
+        BatchPlant([a], nthread=-1)
+    batch = BatchPlant([a, b])
+    with pytest.raises(ValueError, match=r"volts has shape \(2,\), must be \(2, 1\)"):
+        batch.step([1.0, 2.0])
+    with pytest.raises(ValueError, match=r"volts of trials \[1\] .* must be finite"):
+        batch.step([[1.0], [float("nan")]])
