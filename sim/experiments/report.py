@@ -495,10 +495,10 @@ def _heatmap(path, cells, key, title, mass_label, mass_scale, fmt, vmin=None, vm
         for j in range(len(masses)):
             v = grid[i, j]
             text = "-" if np.isnan(v) else fmt.format(v)
-            # Dark text on the bright end of viridis, white on the dark end.
             bright = not np.isnan(v) and hi > lo and (v - lo) / (hi - lo) > 0.6
-            ax.text(j, i, text, ha="center", va="center", color="k" if bright else "w",
-                    fontsize=8)
+            # Dark text on the bright end of viridis and on empty (unsettled) cells.
+            ax.text(j, i, text, ha="center", va="center",
+                    color="k" if bright or np.isnan(v) else "w", fontsize=8)
     ax.set_xticks(range(len(masses)), [f"{m * mass_scale:.2f}" for m in masses])
     ax.set_yticks(range(len(fcs)), [f"{f:g}" for f in fcs])
     ax.set_xlabel(mass_label)
@@ -535,8 +535,10 @@ def _section_robustness(res, figs):
            f"{r['trial_ticks']} trial-ticks. {_prov(r)}.", "",
            "Single-actuator rig, Table III experiment tuning, Table V's 2047-tick log. Ratio: "
            "the cell's mean settling time over that of the nominal 24.55 g cell of the same "
-           f"friction. The paper's claim holds when the 52.45 g rig and the nominal one settle "
-           f"every trial and the ratio is <= {r['claim_ratio']}.", ""]
+           "friction, each mean over the trials of its cell that settled (a cell where few "
+           "settled has a ratio of few trials; read it with the settled fraction). The paper's "
+           f"claim holds when the 52.45 g rig and the nominal one settle every trial and the "
+           f"ratio is <= {r['claim_ratio']}.", ""]
     for key, title, fname, fmt, lim in (
             ("ratio", "mean settling ratio to the nominal mass", "robustness_ratio.png",
              "{:.2f}", (None, None)),
