@@ -25,16 +25,22 @@ How the simulators run (time mapping in :mod:`sim.loop`):
   harness at 2,400), only the HDL time per tick does. ``--tick-divider 2400`` forces the true
   tick. Icarus writes no FST here.
 
-Every RTL tick is also checked against the bit-exact :class:`gen.model.IntModel` (``--no-check``
-skips it).
+Every RTL tick is also checked against the bit-exact :class:`gen.model.IntModel`: by default
+replayed on the recorded sensors and starts in a second process while the float run goes on
+(:func:`sim.loop.replay_check`, the same check as a shadow in the loop, off the loop's time),
+``--check inline`` in the loop on every tick, ``--check none`` (``--no-check``) not at all;
+``summary.json`` says which (``intmodel_check``).
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import contextlib
 import csv
 import dataclasses
 import json
+import multiprocessing
 import pathlib
 import sys
 import time
@@ -42,12 +48,13 @@ import time
 import numpy as np
 
 from gen.config import preset
+from gen.model import OUTPUT_KEYS
 from hdl.core import AdrcCore
 from sim.experiments import metrics
 from sim.loop import fig9_maneuvers, read_maneuvers
 from sim.plant import CENTRE_COUNTS, PlantConfig
 from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
-from sim.runs import make_plant, run_cocotb_loop, run_float, run_harness
+from sim.runs import make_plant, replay_intmodel, run_cocotb_loop, run_float, run_harness
 
 #: Icarus's default HDL tick: the core's latency + 4 cycles (AdrcCore needs >= + 2; the
 #: start pulse and sensor set-up take the other two after each valid).
@@ -228,13 +235,20 @@ def main(argv=None):
                          "core accepts; the Verilator harness always runs the true 2400)")
     ap.add_argument("--overlap", action="store_true",
                     help="verilator: clock the idle cycles while the plant steps (a thread)")
-    ap.add_argument("--no-check", action="store_true", help="skip the RTL vs IntModel check")
+    ap.add_argument("--check", choices=("process", "inline", "none"), default="process",
+                    help="verilator: the RTL vs IntModel check on every tick, replayed on the "
+                         "recorded sensors in a second process beside the float run "
+                         "(default), in the loop on every tick, or none")
+    ap.add_argument("--no-check", action="store_true", help="same as --check none")
     ap.add_argument("--maneuvers", default=None, metavar="FILE",
                     help="maneuvers from a JSON file (sim.loop.read_maneuvers) instead of "
                          "Fig. 9's; entries without start_ms follow --maneuver-ms apart")
     add_plant_arguments(ap)
     args = ap.parse_args(argv)
 
+    check = "none" if args.no_check else args.check
+    if args.sim == "icarus" and check == "process":
+        check = "inline"     # cocotb checks in its own loop (tests/tb/cosim_tb.py)
     out = pathlib.Path(args.out)
     cfg = preset("simulation")
     T = cfg.period_s
@@ -270,7 +284,7 @@ def main(argv=None):
         plant, close = make_plant(plant_cfg, args.transport)
         try:
             rtl = run_harness(cfg, plant, maneuvers, n_ticks, out / "build",
-                              check=not args.no_check, overlap=args.overlap,
+                              check=check == "inline", overlap=args.overlap,
                               progress=_progress("RTL", T), pgo=True)
             loop_violation_m = getattr(plant, "loop_violation_m", None)
         finally:
@@ -299,7 +313,7 @@ def main(argv=None):
         info = _run_with_progress(
             lambda: run_cocotb_loop("icarus", cfg, plant_cfg, args.transport, maneuvers,
                                     n_ticks, out / "build" / "icarus", tick_divider=divider,
-                                    check=not args.no_check),
+                                    check=check == "inline"),
             out / "build" / "icarus" / "progress.txt", T)
         if not info.get("ok"):
             print(f"FAIL: {info.get('error')}", file=sys.stderr)
@@ -310,12 +324,25 @@ def main(argv=None):
     # The loop's own wall time: the Verilator build (cached) and plant start-up are not in it.
     wall_rtl = float(rtl["wall_s"])
 
-    print("  float ADRC on the same plant and noise seed ...")
-    plant, close = make_plant(plant_cfg, "inproc")
-    try:
-        flt = run_float(cfg, plant, maneuvers, n_ticks, progress=_progress("float", T))
-    finally:
-        close()
+    with contextlib.ExitStack() as stack:
+        replay = None
+        if check == "process":
+            print("  IntModel check of every RTL tick: replayed in a second process ...")
+            pool = stack.enter_context(concurrent.futures.ProcessPoolExecutor(
+                1, mp_context=multiprocessing.get_context("spawn")))
+            replay = pool.submit(replay_intmodel, cfg, {
+                k: rtl[k] for k in ("meas", "moving", "start_ticks", "targets_counts",
+                                    *OUTPUT_KEYS)})
+        print("  float ADRC on the same plant and noise seed ...")
+        plant, close = make_plant(plant_cfg, "inproc")
+        try:
+            flt = run_float(cfg, plant, maneuvers, n_ticks, progress=_progress("float", T))
+        finally:
+            close()
+        if replay is not None:
+            checked = replay.result()
+            rtl["mismatches"] = checked["mismatches"]
+            rtl["first_mismatches"] = checked["first_mismatches"]
 
     rtl_score, flt_score = score(rtl, cfg), score(flt, cfg)
     sim_s = n_ticks * T
@@ -331,13 +358,19 @@ def main(argv=None):
         "maneuvers": _maneuver_summary(*rtl_score),
         "rtl_vs_float": compare_runs(rtl, flt, rtl_score, flt_score,
                                      cfg.sensor_gain_counts_per_um),
-        "rtl_vs_intmodel_mismatches": None if args.no_check else int(rtl["mismatches"]),
+        "rtl_vs_intmodel_mismatches": None if check == "none" else int(rtl["mismatches"]),
+        "intmodel_check": {
+            "process": "every tick, replayed on the recorded sensors and starts in a second "
+                       "process after the loop (not in wall_s)",
+            "inline": "every tick, in the loop (in wall_s)",
+            "none": "not checked"}[check],
         "loop_violation_um": None if loop_violation_m is None else loop_violation_m * 1e6,
         "sim_s": sim_s,
         "wall_s": wall_rtl,
-        "rtf_note": ("wall_s is the closed loop only (no build, no FST rerun); it includes "
-                     "the per-tick IntModel check" + ("" if args.sim == "verilator" else
-                     " and cocotb") + ": make bench measures the loop without it"),
+        "rtf_note": ("wall_s is the closed loop only (no build, no FST rerun)"
+                     + ("; it includes the per-tick IntModel check" if check == "inline"
+                        else "") + ("" if args.sim == "verilator" else "; and cocotb")
+                     + "; make bench measures the loop alone"),
         "rtf": sim_s / wall_rtl,
         "wall_s_total": time.monotonic() - t0,
         "fst": str(fst_path) if fst_path else None,

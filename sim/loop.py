@@ -47,7 +47,7 @@ from gen.model import OUTPUT_KEYS
 from sim.plant import CENTRE_COUNTS, STROKE_HALF_M
 
 __all__ = ["Maneuver", "fig9_maneuvers", "read_maneuvers", "OutputScale", "LockstepLoop",
-           "run_loop", "run_batch_loop", "LoopMismatch"]
+           "run_loop", "replay_check", "run_batch_loop", "LoopMismatch"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -332,6 +332,42 @@ def run_loop(controller, plant, maneuvers, n_ticks, scale=OutputScale(), *, cfg,
             controller.request_start(start)
         inputs = loop.advance(controller.tick(sensors), step_hook=hook)
     return loop.results()
+
+
+def replay_check(model, record, scale=OutputScale(), *, max_report=5) -> dict:
+    """Check a finished run against a bit-exact ``model`` by replaying its inputs.
+
+    ``model`` (``request_start`` / ``tick``, e.g. a fresh :class:`gen.model.IntModel`) is fed
+    the recorded sensor readings of every tick (``record["meas"]``) and the maneuver starts
+    at their ticks, exactly what a ``shadow`` in the loop is fed, so the check is the same;
+    it only runs after the loop, or beside it in another process, instead of inside every
+    tick. Recorded outputs are compared in real units (the scales are powers of two, so the
+    division is exact).
+
+    Returns ``{"ticks", "mismatches", "first_mismatches"}``.
+    """
+    starts = {int(t): list(c) for t, c in zip(record["start_ticks"], record["targets_counts"])}
+    meas = np.asarray(record["meas"]).tolist()
+    got = {key: np.asarray(record[key]) for key in OUTPUT_KEYS}
+    moving = np.asarray(record["moving"]).tolist()
+    mismatches, first = 0, []
+    for k, sensors in enumerate(meas):
+        if k in starts:
+            model.request_start(starts[k])
+        out = model.tick(sensors)
+        for key in OUTPUT_KEYS:
+            expected = np.asarray(out[key], dtype=float) / getattr(scale, key)
+            if not np.array_equal(expected, got[key][k]):
+                mismatches += 1
+                if len(first) < max_report:
+                    first.append({"tick": k, "key": key, "rtl": got[key][k].tolist(),
+                                  "model": expected.tolist()})
+        if int(out["moving"]) != int(moving[k]):
+            mismatches += 1
+            if len(first) < max_report:
+                first.append({"tick": k, "key": "moving", "rtl": moving[k],
+                              "model": int(out["moving"])})
+    return {"ticks": len(meas), "mismatches": mismatches, "first_mismatches": first}
 
 
 @dataclasses.dataclass(frozen=True)

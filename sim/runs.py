@@ -10,7 +10,7 @@ import pathlib
 
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import OutputScale, run_loop
+from sim.loop import OutputScale, replay_check, run_loop
 from sim.plant import Plant, PlantConfig
 from sim.plant.bridge import spawn_plant_server
 from sim.rtl.cache import prepare_rtl
@@ -18,7 +18,7 @@ from sim.rtl.harness import VerilatorCore, build_harness
 from sim.rtl.hdlsim import run_cocotb
 from sim.rtl.wrapper import write_clock_wrapper
 
-__all__ = ["make_plant", "run_harness", "run_float", "run_cocotb_loop"]
+__all__ = ["make_plant", "run_harness", "replay_intmodel", "run_float", "run_cocotb_loop"]
 
 
 @dataclasses.dataclass
@@ -83,6 +83,13 @@ def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_p
         res["cycles"] = core.cycles
         res["tick_divider"] = core.tick_divider
     return res
+
+
+def replay_intmodel(cfg, record) -> dict:
+    """:func:`sim.loop.replay_check` of an RTL run's ``record`` against a fresh IntModel
+    (a top-level function, so that a second process can run it)."""
+    design = derive(cfg)
+    return replay_check(IntModel(cfg, design), record, OutputScale.of_int(design))
 
 
 def run_float(cfg, plant, maneuvers, n_ticks, *, progress=None):

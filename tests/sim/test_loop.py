@@ -10,7 +10,15 @@ import pytest
 from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import LockstepLoop, Maneuver, OutputScale, read_maneuvers, run_batch_loop, run_loop
+from sim.loop import (
+    LockstepLoop,
+    Maneuver,
+    OutputScale,
+    read_maneuvers,
+    replay_check,
+    run_batch_loop,
+    run_loop,
+)
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.plant.batch import BatchPlant
 from tests.helpers.plant_trials import vary_seed_and_start
@@ -114,3 +122,23 @@ def test_experiments_time_the_maneuvers_themselves(tmp_path):
     path = _file(tmp_path, [{"targets_mm": [0, 0, 0], "start_ms": 10.0}])
     with pytest.raises(ValueError, match=r"maneuvers\[0\].start_ms = 10.0: the experiments time"):
         _read(path, timed=False)
+
+
+def test_replay_check_equals_the_shadow_in_the_loop_and_finds_a_changed_output():
+    cfg = preset("experiment", channels=1)
+    design = derive(cfg)
+    scale = OutputScale.of_int(design)
+    plant = Plant(PlantConfig.for_controller(cfg, model="single", seed=3))
+    maneuvers = [Maneuver(20, (CENTRE_COUNTS + 9000,)), Maneuver(400, (CENTRE_COUNTS - 4000,))]
+    res = run_loop(IntModel(cfg, design), plant, maneuvers, 700, scale, cfg=cfg,
+                   shadow=IntModel(cfg, design))
+    assert res["mismatches"] == 0
+    check = replay_check(IntModel(cfg, design), res, scale)
+    assert check == {"ticks": 700, "mismatches": 0, "first_mismatches": []}
+    # One output of one tick off by one LSB, and a start moved by a tick: both are found.
+    res["z3"] = res["z3"].copy()
+    res["z3"][300, 0] += 1.0 / scale.z3
+    check = replay_check(IntModel(cfg, design), res, scale)
+    assert check["mismatches"] == 1 and check["first_mismatches"][0]["tick"] == 300
+    res["start_ticks"] = [21, 400]
+    assert replay_check(IntModel(cfg, design), res, scale)["first_mismatches"][0]["tick"] <= 22
