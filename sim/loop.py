@@ -28,7 +28,7 @@ a :class:`sim.plant.batch.BatchPlant`: per tick it ticks every controller, then 
 plants in one call. Each trial's record is made by its own :class:`LockstepLoop` (the same
 code as the single loop's), and the batch plant is bit-identical to one plant per trial, so
 trial ``i`` equals :func:`run_loop` on ``Plant(plant.configs[i])``: the same
-``trace_sha256`` (tests/test_loop_batch.py). The single loop stays the reference.
+``trace_sha256`` (tests/sim/test_loop.py). The single loop stays the reference.
 """
 
 from __future__ import annotations

@@ -29,7 +29,8 @@ spawned processes (the default) or :mod:`dask.distributed` (``executor="dask"``:
 joins an existing cluster; ``client.get_executor()`` is the executor). A task returns the
 chunk's record as bytes and the client writes it, so workers need no access to ``out_dir``,
 and a record depends only on the chunk's spec: the same chunks give the same
-``trace_sha256`` on any executor (tests/test_experiments.py runs one chunk set on both).
+``trace_sha256`` on any executor (tests/sim/experiments/test_runner.py runs one chunk set
+on both).
 
 How a worker gets the RTL harness (``"rtl"`` specs): for a run of one design the client
 builds it once and sends its path (:class:`RtlBuild`); a sweep over many designs (the

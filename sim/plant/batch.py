@@ -8,7 +8,8 @@ noise, rounding, clamping) works on ``(N, channels)`` arrays with the same float
 operations in the same order as :class:`~sim.plant.Plant`'s per-trial Python floats, and each
 trial draws its noise from its own generator seeded as the per-trial plant's. Trial ``i`` of a
 batch therefore gives exactly the readings of ``Plant(configs[i])``
-(tests/test_plant_batch.py compares them, and the closed loops' trace hashes).
+(tests/sim/plant/test_batch.py compares them; tests/sim/test_loop.py the closed loops' trace
+hashes).
 
 The per-trial :class:`~sim.plant.Plant` stays the reference; this is a faster way to compute
 the same thing.
