@@ -69,20 +69,29 @@ CORE_ROW = "verilated core alone (harness, no plant)"
 PLANT_ROW = "Plant.step alone (in process)"
 
 
-def _split(rows, splits, trial_ticks):
-    """Per-tick split of the single and the batched loop (see the module docstring)."""
-    plant_us = rows[MUJOCO_ROW][0]
-    single = {"rtl": rows[CORE_ROW][0], "plant": plant_us,
-              "sensor model": rows[PLANT_ROW][0] - plant_us, "total": rows[SINGLE_ROW][0]}
-    single["python overhead"] = (single["total"] - single["rtl"] - single["plant"]
-                                 - single["sensor model"])
+def _split(rows, splits, trial_ticks, batch_row):
+    """Per-tick split of the single and the batched loop (see the module docstring).
+
+    ``single`` from wall medians, ``single_cpu`` from CPU medians of the same rows (on a
+    loaded machine the CPU figures are the steadier ones); ``batched`` from the wall timers
+    inside the median batched run, with that row's CPU total as ``total_cpu``.
+    """
+    def single_of(i):
+        plant_us = rows[MUJOCO_ROW][i]
+        d = {"rtl": rows[CORE_ROW][i], "plant": plant_us,
+             "sensor model": rows[PLANT_ROW][i] - plant_us, "total": rows[SINGLE_ROW][i]}
+        d["python overhead"] = d["total"] - d["rtl"] - d["plant"] - d["sensor model"]
+        d["ratio_to_plant"] = d["total"] / plant_us
+        return d
     median = sorted(splits, key=lambda s: s["total"])[len(splits) // 2]
     batched = {k: v / trial_ticks * 1e6 for k, v in median.items()}
     batched["python overhead"] = (batched["total"] - batched["rtl"] - batched["plant"]
                                   - batched["sensor model"])
-    for d in (single, batched):
-        d["ratio_to_plant"] = d["total"] / plant_us
-    return {"single": single, "batched": batched, "plant_own_us": plant_us}
+    batched["ratio_to_plant"] = batched["total"] / rows[MUJOCO_ROW][0]
+    batched["total_cpu"] = rows[batch_row][2]
+    batched["ratio_to_plant_cpu"] = rows[batch_row][2] / rows[MUJOCO_ROW][2]
+    return {"single": single_of(0), "single_cpu": single_of(2), "batched": batched,
+            "plant_own_us": rows[MUJOCO_ROW][0], "plant_own_cpu_us": rows[MUJOCO_ROW][2]}
 
 
 def main(argv=None):
@@ -201,7 +210,7 @@ def main(argv=None):
                      "rtf_cpu": T * 1e6 / v[2] if v[2] > 0 else None}
                  for k, v in rows.items()},
     }
-    result["split_us_per_tick"] = split = _split(rows, splits, n * nb)
+    result["split_us_per_tick"] = split = _split(rows, splits, n * nb, batch_row)
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     lines = ["# Closed-loop speed", "",
              f"Median of {args.repeats} runs of {n} ticks each; one tick = {T * 1e6:.0f} us of "
@@ -225,12 +234,16 @@ def main(argv=None):
               "substeps alone, sensor model = Plant.step minus MuJoCo alone, Python overhead = "
               "the rest of the loop). Batched loop: timers inside it, per trial-tick (median "
               "run). Ratio = the loop's time over the plant's own cost (MuJoCo alone).", "",
-              "| us per tick | single loop | batched loop (per trial-tick) |",
-              "|---|---:|---:|"]
+              "| us per tick | single loop, wall | single loop, CPU | batched loop, wall "
+              "(per trial-tick) |", "|---|---:|---:|---:|"]
+    sw, sc, bw = split["single"], split["single_cpu"], split["batched"]
     for part in ("rtl", "plant", "sensor model", "python overhead", "total"):
-        lines.append(f"| {part} | {split['single'][part]:.1f} | {split['batched'][part]:.1f} |")
-    lines += [f"| ratio to the plant's own cost | {split['single']['ratio_to_plant']:.2f} | "
-              f"{split['batched']['ratio_to_plant']:.2f} |", ""]
+        lines.append(f"| {part} | {sw[part]:.1f} | {sc[part]:.1f} | {bw[part]:.1f} |")
+    lines += [f"| total, CPU | | {sc['total']:.1f} | {bw['total_cpu']:.1f} |",
+              f"| ratio to the plant's own cost (wall) | {sw['ratio_to_plant']:.2f} | | "
+              f"{bw['ratio_to_plant']:.2f} |",
+              f"| ratio to the plant's own cost (CPU) | | {sc['ratio_to_plant']:.2f} | "
+              f"{bw['ratio_to_plant_cpu']:.2f} |", ""]
     (out / "bench.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
