@@ -22,12 +22,13 @@ chunks, and a change of code or parameters is never hidden by a stale result.
 
 Executors
 ---------
-Chunks are the unit of work whatever runs them: :func:`run_experiment` submits one task per
-chunk to a ``concurrent.futures`` executor (:func:`open_executor`), either a local pool of
-spawned processes (the default) or :mod:`dask.distributed` (``executor="dask"``:
+Chunks are the unit of work whatever runs them: :func:`run_experiments` submits one task per
+chunk (or per ``batch`` of equal-length chunks, run at once by the batched loop of
+:mod:`sim.loop`) to a ``concurrent.futures`` executor (:func:`open_executor`), either a local
+pool of spawned processes (the default) or :mod:`dask.distributed` (``executor="dask"``:
 ``Client()`` starts a LocalCluster sized to the machine, ``scheduler="tcp://host:8786"``
-joins an existing cluster; ``client.get_executor()`` is the executor). A task returns the
-chunk's record as bytes and the client writes it, so workers need no access to ``out_dir``,
+joins an existing cluster; ``client.get_executor()`` is the executor). A task returns its
+chunks' records as bytes and the client writes them, so workers need no access to ``out_dir``,
 and a record depends only on the chunk's spec: the same chunks give the same
 ``trace_sha256`` on any executor (tests/sim/experiments/test_runner.py runs one chunk set
 on both).
