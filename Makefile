@@ -20,6 +20,9 @@ STAMP := $(VENV)/.stamp
 PRESET ?= simulation
 SIM ?= verilator
 JOBS ?= 2
+# The experiments' executor: EXECUTOR=dask (a LocalCluster), SCHEDULER=tcp://host:8786 (a cluster).
+EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECUTOR),dask)) \
+	$(if $(SCHEDULER),--scheduler $(SCHEDULER))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
 	clean
@@ -40,14 +43,15 @@ area: $(STAMP)
 	$(RUN) python -m boards.area
 
 table4: $(STAMP)
-	$(RUN) python -m sim.experiments table4 $(if $(N),--n $(N)) $(if $(VARIANT),--variant $(VARIANT))
+	$(RUN) python -m sim.experiments table4 $(if $(N),--n $(N)) $(if $(VARIANT),--variant $(VARIANT)) \
+		$(EXPERIMENT_OPTIONS)
 
 table5: $(STAMP)
-	$(RUN) python -m sim.experiments table5 $(if $(N),--n $(N)) $(if $(VARIANT),--variant $(VARIANT))
+	$(RUN) python -m sim.experiments table5 $(if $(N),--n $(N)) $(if $(VARIANT),--variant $(VARIANT)) \
+		$(EXPERIMENT_OPTIONS)
 
 robustness: $(STAMP)
-	$(RUN) python -m sim.experiments robustness $(if $(N),--n $(N)) \
-		$(if $(EXECUTOR),--executor $(EXECUTOR)) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
+	$(RUN) python -m sim.experiments robustness $(if $(N),--n $(N)) $(EXPERIMENT_OPTIONS)
 
 bitstream: $(STAMP)
 	$(RUN) python -m boards.build $(if $(PROGRAM),--program)
