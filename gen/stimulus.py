@@ -13,7 +13,25 @@ previous tick's outputs, so a closed-loop sequence can react to the controller. 
 
 import random
 
-__all__ = ["make_stimulus"]
+import numpy as np
+
+__all__ = ["make_stimulus", "draw_targets"]
+
+
+def draw_targets(n, channels, seed, target_half_mm, gain_counts_per_um, centre_counts):
+    """``n`` targets per channel, uniform integers within +-``target_half_mm`` of
+    ``centre_counts`` (the stroke centre's sensor reading): the Table IV/V protocol's targets.
+
+    Always draws at least 200 rows and keeps the first ``n``: a quick ``--n 20`` run is then
+    the prefix of the full run (and reuses its chunks). The simulated experiments
+    (:mod:`sim.experiments`) and the host tool's ``--trials`` draw from here, so the same seed
+    gives the same targets in both.
+    """
+    half = int(round(target_half_mm * 1000.0 * gain_counts_per_um))
+    rng = np.random.default_rng(seed)
+    rows = rng.integers(centre_counts - half, centre_counts + half, size=(max(n, 200), channels),
+                        endpoint=True)
+    return tuple(tuple(int(x) for x in r) for r in rows[:n])
 
 
 def make_stimulus(mode, cfg, seed):

@@ -196,6 +196,7 @@ class BoardTop(wiring.Component):
     design = property(lambda self: self._design)
     layout = property(lambda self: self._layout)
     sensor = property(lambda self: self._sensor)
+    adc_channels = property(lambda self: self._adc_channels)
     tick_divider = property(lambda self: self._tick)
     conversion_cycles = property(lambda self: self._conversion_cycles)
     pwm = property(lambda self: self._pwm)

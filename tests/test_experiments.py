@@ -16,11 +16,12 @@ import pytest
 from gen.config import preset
 from gen.design import derive
 from gen.model import IntModel
+from gen.stimulus import draw_targets
 from sim.experiments import runner as exp_runner
 from sim.experiments.analysis import (analyse, mean_settling_ratio, score_records,
                                       table_summary, tf_of_maneuvers)
 from sim.experiments.cli import main
-from sim.experiments.specs import draw_targets, table4_specs, table5_specs
+from sim.experiments.specs import table4_specs, table5_specs
 from sim.experiments.runner import ExperimentSpec, chunk_specs, run_experiment
 from sim.plant import CENTRE_COUNTS, PlantConfig
 
@@ -154,12 +155,12 @@ def test_tf_of_maneuvers_matches_the_core_choice():
 
 
 def test_targets_are_reproducible_prefixes_within_the_stroke():
-    a = draw_targets(200, 3, 4, 5.5, GAIN)
-    b = draw_targets(20, 3, 4, 5.5, GAIN)
+    a = draw_targets(200, 3, 4, 5.5, GAIN, CENTRE_COUNTS)
+    b = draw_targets(20, 3, 4, 5.5, GAIN, CENTRE_COUNTS)
     assert a[:20] == b
     half = 5.5 * 1000 * GAIN
     assert all(abs(x - CENTRE_COUNTS) <= half + 0.5 for t in a for x in t)
-    assert draw_targets(20, 3, 5, 5.5, GAIN) != b
+    assert draw_targets(20, 3, 5, 5.5, GAIN, CENTRE_COUNTS) != b
 
 
 def test_spec_errors_name_the_parameter():

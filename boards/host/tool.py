@@ -4,6 +4,15 @@
 starts the maneuver, waits for the logger's record (2,047 ticks), reads it over the link and
 writes ``log.csv`` and ``log.png`` (y and the reference, z2, z3, u against time) into ``--out``.
 ``--status`` only prints the status; ``--clear`` clears latched watchdog faults first.
+``--trials N`` runs the Table V protocol instead: N random targets (``--seed``; the same draw as
+``make table5``'s, :func:`gen.stimulus.draw_targets`), one maneuver and log each, saved in
+``--out/trial_NNN/`` with a ``trials.csv`` index.
+
+``--port`` is a serial device or any pyserial URL: ``/dev/ttyUSB0`` for the DE0-Nano's USB-serial
+adapter, ``/dev/pts/N`` or ``socket://localhost:PORT`` for the simulated board
+(``python -m sim.board_sim``). Every response timeout and wait is wall-clock time sized for the
+real board; ``--slack K`` multiplies all of them by K for a board that runs K times slower than
+real time (the board simulation prints the K it needs), never changing the defaults.
 
 The board is reached through a :class:`Link` (bytes in, bytes out, sleep): :class:`SerialLink`
 is a pyserial port; the whole-board simulation (``tests/tb/board_tb.py``) passes a link that
@@ -21,13 +30,14 @@ import time
 
 from gen.config import PRESETS, preset
 from gen.design import derive
+from gen.stimulus import draw_targets
 from hdl.io.link_format import (MAX_RESPONSE_PAYLOAD, RESPONSE_FLAG, TARGET_CHANNELS, Command,
                                 Fault, Flag, Result)
 from hdl.io.logger import log_layout
 from boards.host import protocol
 
-__all__ = ["Link", "SerialLink", "Board", "LinkError", "run_experiment", "write_csv",
-           "plot_log", "main"]
+__all__ = ["Link", "SerialLink", "Board", "LinkError", "run_experiment", "run_trials",
+           "write_csv", "plot_log", "main"]
 
 
 class LinkError(RuntimeError):
@@ -86,6 +96,10 @@ class Board:
         Line rate, to size the response timeouts (frame time x 2 + ``slack_s``).
     slack_s : float
         Extra time allowed for a response (USB-serial latency on a real host).
+    timeout_scale : float
+        Multiplies every wall-clock timeout and wait (response timeouts, the retry gap, the
+        polling of :func:`run_experiment`): 1 for a real board, about 1 / real-time factor for a
+        simulated one.
     retries : int
         Resends of an unanswered request. The host waits ``gap_s`` (more than the board's
         inter-byte timeout) before a resend, so a partial frame in the board's parser is
@@ -93,12 +107,16 @@ class Board:
     gap_s : float
     """
 
-    def __init__(self, link, *, baud=115200, slack_s=0.05, retries=2, gap_s=None):
+    def __init__(self, link, *, baud=115200, slack_s=0.05, timeout_scale=1.0, retries=2,
+                 gap_s=None):
+        if not (isinstance(timeout_scale, (int, float)) and 1.0 <= timeout_scale <= 1e6):
+            raise ValueError(f"timeout_scale must be in range [1, 1e6], not {timeout_scale!r}")
         self.link = link
         self.baud = baud
         self.slack_s = slack_s
+        self.timeout_scale = timeout_scale
         self.retries = retries
-        self.gap_s = 40 * 10 / baud if gap_s is None else gap_s
+        self.gap_s = (40 * 10 / baud if gap_s is None else gap_s) * timeout_scale
         self.decoder = protocol.FrameDecoder(max_payload=MAX_RESPONSE_PAYLOAD, requests=False)
 
     def _frame_time(self, payload_bytes):
@@ -106,8 +124,8 @@ class Board:
 
     def request(self, frame, command, *, response_bytes=1):
         """Send ``frame`` and return the response frame to ``command``."""
-        timeout = 2 * (self._frame_time(len(frame) - 6) + self._frame_time(response_bytes)) \
-            + self.slack_s
+        timeout = (2 * (self._frame_time(len(frame) - 6) + self._frame_time(response_bytes))
+                   + self.slack_s) * self.timeout_scale
         for attempt in range(self.retries + 1):
             if attempt:
                 self.decoder.timeout()
@@ -158,9 +176,12 @@ def run_experiment(board, layout, targets_counts, *, poll_s=0.02, timeout_s=5.0,
                    clear_faults=False):
     """Set the targets, start, wait for the complete record and read it.
 
+    ``poll_s`` and ``timeout_s`` are real-board times, scaled by ``board.timeout_scale``.
     Returns ``(entries, status)``: the decoded log and the status after the record was full.
     Raises :class:`LinkError` when the board refuses the start or the record does not fill.
     """
+    poll_s *= board.timeout_scale
+    timeout_s *= board.timeout_scale
     if clear_faults:
         board.clear_faults()
     result = board.set_targets(targets_counts)
@@ -179,6 +200,34 @@ def run_experiment(board, layout, targets_counts, *, poll_s=0.02, timeout_s=5.0,
         if waited > timeout_s:
             raise LinkError(f"log not full after {timeout_s} s: {status}")
     return board.read_log(layout), status
+
+
+def run_trials(board, layout, targets, out_dir, period_s, *, clear_faults=False, log=print):
+    """The Table V protocol: one :func:`run_experiment` per row of ``targets``, each log saved
+    as ``out_dir/trial_NNN/log.csv`` and ``log.png``; ``out_dir/trials.csv`` lists the trials.
+
+    Returns the list of trial directories.
+    """
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows, dirs = [], []
+    for k, target in enumerate(targets):
+        entries, status = run_experiment(board, layout, list(target),
+                                         clear_faults=clear_faults and k == 0)
+        trial = out_dir / f"trial_{k:03d}"
+        trial.mkdir(exist_ok=True)
+        write_csv(trial / "log.csv", entries, layout, period_s)
+        plot_log(trial / "log.png", entries, layout, period_s)
+        first, last = entries[0].get("y"), entries[-1].get("y")
+        rows.append([k, *target, first, last, status["faults"], trial.name])
+        dirs.append(trial)
+        log(f"trial {k}: target {list(target)}, y {first} -> {last}: {trial}")
+    with (out_dir / "trials.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["trial", *(f"target_{i}" for i in range(len(targets[0]))), "first_y",
+                    "last_y", "faults", "log"])
+        w.writerows(rows)
+    return dirs
 
 
 def write_csv(path, entries, layout, period_s):
@@ -226,17 +275,43 @@ def _parser():
     ap.add_argument("--status", action="store_true", help="print the status and exit")
     ap.add_argument("--clear", action="store_true", help="clear watchdog faults first")
     ap.add_argument("--out", default="build/experiment")
+    ap.add_argument("--slack", type=float, default=1.0,
+                    help="multiply every timeout and wait by this (a simulated board slower "
+                         "than real time; default 1: the real board)")
+    ap.add_argument("--trials", type=int, default=None,
+                    help="Table V protocol: this many random targets, one log each")
+    ap.add_argument("--seed", type=int, default=5, help="--trials: seed of the targets")
+    ap.add_argument("--target-half-mm", type=float, default=5.5,
+                    help="--trials: targets within +-this of the stroke centre")
+    ap.add_argument("--centre-counts", type=int, default=None,
+                    help="--trials: sensor reading at the stroke centre (default: mid-range)")
     return ap
 
 
 def main(argv=None):
-    args = _parser().parse_args(argv)
+    ap = _parser()
+    args = ap.parse_args(argv)
+    if not 1.0 <= args.slack <= 1e6:
+        ap.error(f"--slack must be in range [1, 1e6], not {args.slack:g}")
+    if args.trials is not None:
+        if args.trials < 1:
+            ap.error(f"--trials must be at least 1, not {args.trials}")
+        if args.target:
+            ap.error("--trials draws its own targets: give no --target")
     cfg = preset(args.preset, channels=args.channels)
     layout = log_layout(derive(cfg), variables=args.log_variables.split(","),
                         bits=args.log_bits, depth=args.log_depth)
     link = SerialLink(args.port, args.baud)
-    board = Board(link, baud=args.baud)
+    board = Board(link, baud=args.baud, timeout_scale=args.slack)
     try:
+        if args.trials is not None:
+            centre = ((cfg.sensor_max_counts + 1) // 2 if args.centre_counts is None
+                      else args.centre_counts)
+            targets = draw_targets(args.trials, cfg.channels, args.seed, args.target_half_mm,
+                                   cfg.sensor_gain_counts_per_um, centre)
+            run_trials(board, layout, targets, args.out, cfg.period_s, clear_faults=args.clear)
+            print(pathlib.Path(args.out) / "trials.csv")
+            return 0
         if args.status or not args.target:
             status = board.status()
             for key, value in status.items():

@@ -1,13 +1,12 @@
 """The experiments' run specifications: variants, targets, Table IV and Table V specs."""
 
-import numpy as np
-
 from gen.config import preset
+from gen.stimulus import draw_targets
 from sim.experiments.paper import NOMINAL_MASS_KG, PERTURBED_MASS_KG, TABLE5_LOG_TICKS
 from sim.experiments.runner import ExperimentSpec
 from sim.plant import CENTRE_COUNTS, PlantConfig
 
-__all__ = ["VARIANTS", "IMPULSE", "draw_targets", "table4_specs", "table5_specs"]
+__all__ = ["VARIANTS", "IMPULSE", "table4_specs", "table5_specs"]
 
 #: Controller variants: changes to the paper preset (``baseline`` is the preset itself).
 VARIANTS = {
@@ -21,19 +20,6 @@ VARIANTS = {
 IMPULSE = {"impulse_noise_prob": 0.002, "impulse_noise_counts": 150.0}
 
 
-def draw_targets(n, channels, seed, target_half_mm, gain_counts_per_um):
-    """``n`` targets per channel, uniform integers within +-``target_half_mm`` of the centre.
-
-    Always draws at least 200 rows and keeps the first ``n``: a quick ``--n 20`` run is then
-    the prefix of the full run (and reuses its chunks).
-    """
-    half = int(round(target_half_mm * 1000.0 * gain_counts_per_um))
-    rng = np.random.default_rng(seed)
-    rows = rng.integers(CENTRE_COUNTS - half, CENTRE_COUNTS + half, size=(max(n, 200), channels),
-                        endpoint=True)
-    return tuple(tuple(int(x) for x in r) for r in rows[:n])
-
-
 def table4_specs(n=200, *, variant="baseline", seed=4, segment_ms=70.0, target_half_mm=5.5,
                  chunk_size=10, controllers=("rtl", "float"), check=False):
     """The Table IV runs: one :class:`ExperimentSpec` per controller."""
@@ -41,7 +27,8 @@ def table4_specs(n=200, *, variant="baseline", seed=4, segment_ms=70.0, target_h
     plant = PlantConfig(model="manipulator", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
                         sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
                         noise_counts=8.0)
-    targets = draw_targets(n, 3, seed, target_half_mm, cfg.sensor_gain_counts_per_um)
+    targets = draw_targets(n, 3, seed, target_half_mm, cfg.sensor_gain_counts_per_um,
+                           CENTRE_COUNTS)
     seg = int(round(segment_ms * 1e-3 / cfg.period_s))
     return {c: ExperimentSpec(name=f"table4_{variant}_{c}", cfg=cfg, plant=plant,
                               targets_counts=targets, segment_ticks=seg, chunk_size=chunk_size,
@@ -53,7 +40,8 @@ def table5_specs(n=200, *, variant="baseline", seed=5, impulse=False, target_hal
                  chunk_size=10, controllers=("rtl", "float"), check=False):
     """The Table V runs: ``{(plant, controller): spec}`` for the nominal and perturbed rig."""
     cfg = preset("experiment", channels=1, **VARIANTS[variant])
-    targets = draw_targets(n, 1, seed, target_half_mm, cfg.sensor_gain_counts_per_um)
+    targets = draw_targets(n, 1, seed, target_half_mm, cfg.sensor_gain_counts_per_um,
+                           CENTRE_COUNTS)
     out = {}
     for which, mass in (("nominal", NOMINAL_MASS_KG), ("perturbed", PERTURBED_MASS_KG)):
         plant = PlantConfig(model="single", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,

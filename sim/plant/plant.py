@@ -117,6 +117,10 @@ class PlantConfig:
         Slider (actuator moving) mass. ``None`` keeps the model's value: 24.55 g for
         ``"single"`` (Table V nominal; 52.45 g is the perturbed rig), 31.96 g for the
         manipulator (Table II).
+    coulomb_n, viscous_n_s_per_m : float or None
+        Coulomb friction force (N, the joint's ``frictionloss``) and viscous friction
+        (N s/m, its ``damping``) of every slider. ``None`` keeps the model's values (eq. (1),
+        Table I: 0.5 N and 0.16 N s/m, the values the controller's profile table assumes).
     initial_counts : float or sequence of float
         Initial true slider position(s) in sensor counts (one value for all channels, or one per
         channel); must lie within the stroke. The manipulator starts at rest in the platform
@@ -136,6 +140,8 @@ class PlantConfig:
     impulse_noise_counts: float = 0.0
     seed: int = 0
     moving_mass_kg: float | None = None
+    coulomb_n: float | None = None
+    viscous_n_s_per_m: float | None = None
     initial_counts: float | tuple[float, ...] = float(CENTRE_COUNTS)
     gravity_m_s2: float = 9.81
 
@@ -154,6 +160,10 @@ class PlantConfig:
         _check_int("seed", self.seed, 0, 2**63 - 1)
         if self.moving_mass_kg is not None:
             _check_range("moving_mass_kg", self.moving_mass_kg, 0.0, 10.0, lo_open=True)
+        if self.coulomb_n is not None:
+            _check_range("coulomb_n", self.coulomb_n, 0.0, 100.0)
+        if self.viscous_n_s_per_m is not None:
+            _check_range("viscous_n_s_per_m", self.viscous_n_s_per_m, 0.0, 1000.0)
         _check_range("gravity_m_s2", self.gravity_m_s2, 0.0, 100.0)
         n = self.n_channels
         initial = self.initial_counts
@@ -273,6 +283,12 @@ def _load_model(config: PlantConfig) -> mujoco.MjModel:
         for body in spec.bodies:
             if body.name.startswith("slider"):
                 body.mass = config.moving_mass_kg
+    for joint in spec.joints:
+        if joint.name.startswith("slider"):
+            if config.coulomb_n is not None:
+                joint.frictionloss = config.coulomb_n
+            if config.viscous_n_s_per_m is not None:
+                joint.damping[0] = config.viscous_n_s_per_m
     model = spec.compile()
     model.opt.timestep = config.tick_s / config.substeps
     model.opt.gravity[:] = (0.0, 0.0, -config.gravity_m_s2)

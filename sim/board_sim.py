@@ -1,0 +1,481 @@
+"""The simulated board on a serial port: the board design on Verilator, the MuJoCo plant on its
+pins, its UART on a pseudo terminal or a TCP socket (``make board-sim``).
+
+``python -m sim.board_sim`` runs :class:`hdl.board.BoardTop` (the design ``make bitstream``
+wraps in the DE0-Nano's I/O buffers) in the native harness of :mod:`sim.rtl.board_harness`: the
+ADC's SPI pins are fed by the plant (the single voice coil for one channel, the manipulator for
+three), the PWM outputs are averaged over each control period into the coil voltages, and the
+UART pins are bridged, at the real bit time, to a serial endpoint that a stock client opens:
+
+* ``--port-kind pty`` (default): a pseudo terminal; its ``/dev/pts/N`` is printed at start;
+* ``--port-kind socket``: a TCP listener for pyserial's ``socket://HOST:PORT`` URL, on loopback
+  unless ``--bind`` names another interface (then it warns: the link has no authentication);
+* ``--port-kind both``.
+
+The host tool then runs the experiment exactly as on the board::
+
+    python -m boards.host.tool --port /dev/pts/N --target 38228 --slack 25
+
+It runs until stopped: Ctrl-C (SIGINT) or SIGTERM end it with exit code 0. A client may come and
+go: while none is connected, the board's replies are dropped (as on an unplugged cable), and
+bytes a client sent before it left still reach the board. The simulation is slower than real
+time; it measures its real-time factor (RTF: board seconds per wall second) and prints it with
+the ``--slack`` the host tool needs (its wall-clock timeouts multiplied by about 2 / RTF).
+
+Time mapping: control period k of the board (between the chip-select edges that start
+conversions k and k + 1) is plant tick k. Conversion k delivers the plant's reading after k
+ticks (conversion 0 the plant at rest); the plant holds, over tick k, the mean voltage the
+bridge put on the coil in that window. ``--record`` saves what the core read per conversion,
+the coil voltages and the true positions (``.npz``), so a run can be replayed through the
+:class:`gen.model.IntModel`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import ipaddress
+import json
+import math
+import os
+import pathlib
+import signal
+import socket
+import sys
+import time
+import tty
+
+import numpy as np
+
+from boards.host import protocol
+from gen.config import PRESETS, preset
+from hdl.board import BoardTop
+from hdl.io.link_format import Command
+from sim.plant import Plant, PlantConfig
+from sim.rtl.board_harness import VerilatorBoard, build_board_harness
+from sim.rtl.hdlsim import REPO
+
+__all__ = ["BoardSimulation", "PtyEndpoint", "SocketEndpoint", "first_core_conversion",
+           "suggested_slack", "main"]
+
+#: Wall seconds between the progress lines (board time, RTF, bytes moved).
+REPORT_EVERY_S = 5.0
+#: Periods between accept() polls of a socket listener (a system call each).
+ACCEPT_EVERY_PERIODS = 64
+
+
+def suggested_slack(rtf):
+    """Timeout multiplier for the host tool at real-time factor ``rtf`` (a factor 2 of margin
+    for a loaded machine), at least 1."""
+    return max(1, math.ceil(2.0 / max(rtf, 1e-6)))
+
+
+def first_core_conversion(words, valid_min_counts=1, valid_max_counts=65534):
+    """Index of the conversion the core's first tick reads, from the words of every conversion.
+
+    The board holds the core in reset until a conversion of every channel is in range (the
+    watchdog's limits) and releases it so that its first tick falls right after the next
+    conversion (:mod:`hdl.board`): that conversion is the core's first sensor sample.
+    """
+    for k, row in enumerate(words):
+        if all(valid_min_counts <= w <= valid_max_counts for w in row):
+            return k + 1
+    raise ValueError("no conversion had every channel in range: the core never started")
+
+
+class BoardSimulation:
+    """The board harness with the plant on its pins, one control period per :meth:`step`.
+
+    Parameters
+    ----------
+    cfg : AdrcConfig
+    board_args : dict
+        Keyword arguments of :class:`BoardTop` besides ``cfg``.
+    plant_cfg : PlantConfig
+        Its ``tick_s`` and ``supply_volts`` must equal the configuration's (one home each).
+    build_root : path
+        Harness build cache.
+    trace : bool
+        Use the FST-capable build (:meth:`trace`).
+    record : bool
+        Keep per-conversion records (:meth:`records`).
+
+    Members
+    -------
+    board : BoardTop
+    hw : VerilatorBoard
+    plant : Plant
+    periods : int
+        Control periods completed since reset.
+    """
+
+    def __init__(self, cfg, board_args, plant_cfg, build_root, *, trace=False, record=False,
+                 log=print):
+        if plant_cfg.tick_s != cfg.period_s or plant_cfg.supply_volts != cfg.supply_volts:
+            raise ValueError(f"plant_cfg tick_s = {plant_cfg.tick_s} and supply_volts = "
+                             f"{plant_cfg.supply_volts} must equal the controller's period_s = "
+                             f"{cfg.period_s} and supply_volts = {cfg.supply_volts}")
+        if plant_cfg.n_channels != cfg.channels:
+            raise ValueError(f"the plant model {plant_cfg.model!r} has {plant_cfg.n_channels} "
+                             f"channels; cfg.channels is {cfg.channels}")
+        self.cfg = cfg
+        self.board = BoardTop(cfg, **board_args)
+        lib = build_board_harness(self.board, board_args, build_root, trace=trace, log=log)
+        self.hw = VerilatorBoard(lib, self.board)
+        self.plant = Plant(plant_cfg)
+        self.periods = 0
+        self._record = record
+        self._words, self._volts, self._true = [], [], []
+        # The window from reset to conversion 0; conversion 0 reads the plant at rest.
+        self.hw.run_period()
+        self._convert(self.plant.reset())
+
+    def _convert(self, counts):
+        counts = [int(c) for c in counts]
+        self.hw.set_adc(counts)
+        if self._record:
+            self._words.append(self.hw.adc_words(counts))
+            self._true.append(self.plant.true_counts.tolist())
+
+    def step(self):
+        """One control period: clock the board to the next conversion, step the plant with the
+        window's mean coil voltages, set the ADC to the new reading. Returns the bytes the
+        board sent meanwhile."""
+        cycles, on_a, on_b = self.hw.run_period()
+        supply = self.cfg.supply_volts
+        volts = [supply * (a - b) / cycles for a, b in zip(on_a, on_b)]
+        if self._record:
+            self._volts.append(volts)
+        self._convert(self.plant.step(volts))
+        self.periods += 1
+        return self.hw.receive()
+
+    def send(self, data):
+        """Bytes onto the board's ``uart_rx`` line (queued, sent at the bit time)."""
+        self.hw.send(data)
+
+    @property
+    def board_time_s(self):
+        return self.periods * self.cfg.period_s
+
+    def records(self):
+        """``{"adc_words": (conversions, channels), "volts": (periods, channels),
+        "true_counts": (conversions, channels)}`` as arrays (``record=True``)."""
+        return {"adc_words": np.array(self._words, dtype=np.int64),
+                "volts": np.array(self._volts, dtype=float),
+                "true_counts": np.array(self._true, dtype=float)}
+
+    def close(self):
+        self.hw.close()
+
+
+class PtyEndpoint:
+    """A pseudo terminal: the simulation holds the master side, a client opens ``name``.
+
+    The slave side is put in raw mode (no echo, no line editing: bytes pass unchanged) and
+    closed again: reading the master then fails with EIO exactly while no client has it open,
+    which is how a client's coming and going is seen.
+    """
+
+    kind = "pty"
+
+    def __init__(self):
+        self._master, slave = os.openpty()
+        self.name = os.ttyname(slave)
+        tty.setraw(slave)
+        os.close(slave)
+        os.set_blocking(self._master, False)
+        self.connected = False
+        self.dropped_bytes = 0
+
+    @property
+    def url(self):
+        return self.name
+
+    def read(self):
+        """Bytes from the client (non-blocking; empty when none)."""
+        try:
+            data = os.read(self._master, 65536)
+        except BlockingIOError:
+            self.connected = True
+            return b""
+        except OSError as exc:
+            if exc.errno != errno.EIO:
+                raise
+            self.connected = False
+            return b""
+        self.connected = True
+        return data
+
+    def write(self, data):
+        if not self.connected:
+            self.dropped_bytes += len(data)
+            return
+        try:
+            sent = os.write(self._master, data)
+        except (BlockingIOError, OSError):
+            sent = 0
+        self.dropped_bytes += len(data) - sent
+
+    def close(self):
+        os.close(self._master)
+
+
+class SocketEndpoint:
+    """A TCP listener for pyserial's ``socket://`` URL; one client at a time."""
+
+    kind = "socket"
+
+    def __init__(self, bind="127.0.0.1", port=0):
+        self._listener = socket.create_server((bind, port))
+        self._listener.setblocking(False)
+        self.bind = bind
+        self.port = self._listener.getsockname()[1]
+        self._client = None
+        self.dropped_bytes = 0
+
+    @property
+    def url(self):
+        host = "localhost" if self.bind in ("127.0.0.1", "localhost") else self.bind
+        return f"socket://{host}:{self.port}"
+
+    @property
+    def connected(self):
+        return self._client is not None
+
+    def poll_accept(self):
+        """Take a waiting client if there is none; a second one is refused (closed)."""
+        try:
+            conn, _ = self._listener.accept()
+        except BlockingIOError:
+            return
+        if self._client is not None:
+            conn.close()
+            return
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._client = conn
+
+    def read(self):
+        if self._client is None:
+            return b""
+        try:
+            data = self._client.recv(65536)
+        except BlockingIOError:
+            return b""
+        except OSError:
+            data = b""
+        if not data:                      # orderly close or reset: wait for the next client
+            self._client.close()
+            self._client = None
+        return data
+
+    def write(self, data):
+        if self._client is None:
+            self.dropped_bytes += len(data)
+            return
+        try:
+            sent = self._client.send(data)
+        except (BlockingIOError, OSError):
+            sent = 0
+        self.dropped_bytes += len(data) - sent
+
+    def close(self):
+        if self._client is not None:
+            self._client.close()
+        self._listener.close()
+
+
+def _is_loopback(host):
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except socket.gaierror:
+        return False
+    return all(ipaddress.ip_address(info[4][0]).is_loopback for info in infos)
+
+
+class _StartWatch:
+    """Finds START requests in the bytes sent to the board (for ``--fst-on-start``)."""
+
+    def __init__(self):
+        self._decoder = protocol.FrameDecoder()
+
+    def feed(self, data):
+        return any(f.command == Command.START for f in self._decoder.feed(data))
+
+
+def _parser():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="experiment", choices=sorted(PRESETS))
+    ap.add_argument("--channels", type=int, default=1, choices=(1, 3),
+                    help="1: the single voice coil (Table V rig); 3: the manipulator")
+    ap.add_argument("--sensor", choices=("ext_adc", "onboard"), default=None,
+                    help="the board's ADC (default ext_adc for 1 channel, onboard for 3)")
+    ap.add_argument("--moving-mass-kg", type=float, default=None,
+                    help="slider mass (default: the model's, 24.55 g for the single coil)")
+    ap.add_argument("--coulomb-n", type=float, default=None, help="Coulomb friction, N")
+    ap.add_argument("--viscous-n-s-per-m", type=float, default=None,
+                    help="viscous friction, N s/m")
+    ap.add_argument("--noise-counts", type=float, default=8.0, help="sensor noise half-width")
+    ap.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    ap.add_argument("--baud", type=float, default=115200)
+    ap.add_argument("--log-variables", default="y,z2,z3,u")
+    ap.add_argument("--log-bits", type=int, default=18)
+    ap.add_argument("--log-depth", type=int, default=2047)
+    ap.add_argument("--port-kind", choices=("pty", "socket", "both"), default="pty")
+    ap.add_argument("--bind", default="127.0.0.1",
+                    help="socket: interface to listen on (default loopback only)")
+    ap.add_argument("--port", type=int, default=0, help="socket: TCP port (0: any free one)")
+    ap.add_argument("--record", default=None,
+                    help="at exit, save per-conversion ADC words, coil voltages and true "
+                         "positions to this .npz (and a .json summary beside it)")
+    ap.add_argument("--fst", default=None, help="write an FST of the board's internals")
+    ap.add_argument("--fst-periods", default=None, metavar="FIRST:LAST",
+                    help="FST window in control periods since reset")
+    ap.add_argument("--fst-on-start", type=int, default=None, metavar="N",
+                    help="FST of N periods from the first START request")
+    ap.add_argument("--max-board-s", type=float, default=None,
+                    help="stop after this much board time (default: run until stopped)")
+    ap.add_argument("--build", default=str(REPO / "build" / "board_sim"),
+                    help="harness build cache")
+    return ap
+
+
+class _Stop(Exception):
+    """SIGTERM, handled like Ctrl-C."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Stop()
+
+
+def main(argv=None):
+    ap = _parser()
+    args = ap.parse_args(argv)
+    sensor = args.sensor or ("ext_adc" if args.channels == 1 else "onboard")
+    if args.fst is None and (args.fst_periods or args.fst_on_start):
+        ap.error("--fst-periods and --fst-on-start need --fst PATH")
+    if args.fst is not None and (args.fst_periods is None) == (args.fst_on_start is None):
+        ap.error("--fst needs exactly one of --fst-periods FIRST:LAST or --fst-on-start N")
+    fst_window = None
+    if args.fst_periods is not None:
+        try:
+            first, last = (int(x) for x in args.fst_periods.split(":"))
+        except ValueError:
+            ap.error(f"--fst-periods must be FIRST:LAST (integers), not {args.fst_periods!r}")
+        if not 0 <= first < last:
+            ap.error(f"--fst-periods {args.fst_periods!r}: allowed 0 <= FIRST < LAST")
+        fst_window = (first, last)
+    try:
+        cfg = preset(args.preset, channels=args.channels)
+        board_args = dict(sensor=sensor, baud=args.baud,
+                          log_variables=tuple(args.log_variables.split(",")),
+                          log_bits=args.log_bits, log_depth=args.log_depth)
+        plant_cfg = PlantConfig(model="single" if args.channels == 1 else "manipulator",
+                                tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
+                                sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
+                                noise_counts=args.noise_counts, seed=args.seed,
+                                moving_mass_kg=args.moving_mass_kg, coulomb_n=args.coulomb_n,
+                                viscous_n_s_per_m=args.viscous_n_s_per_m)
+        sim = BoardSimulation(cfg, board_args, plant_cfg, args.build,
+                              trace=args.fst is not None, record=args.record is not None,
+                              log=lambda *a: print(*a, file=sys.stderr, flush=True))
+    except (TypeError, ValueError) as exc:
+        ap.error(str(exc))
+
+    endpoints = []
+    if args.port_kind in ("pty", "both"):
+        endpoints.append(PtyEndpoint())
+    if args.port_kind in ("socket", "both"):
+        if not _is_loopback(args.bind):
+            print(f"board-sim: WARNING: listening on {args.bind}, not loopback: anyone who can "
+                  f"reach this port can drive the simulated board (the link has no "
+                  f"authentication)", flush=True)
+        endpoints.append(SocketEndpoint(args.bind, args.port))
+    sockets = [e for e in endpoints if e.kind == "socket"]
+    info = sim.board.describe()
+    for e in endpoints:
+        print(f"board-sim: {e.kind} {e.url}", flush=True)
+    print(f"board-sim: {args.preset} preset, {args.channels} channel(s), sensor {sensor}, "
+          f"{args.baud:g} baud (divider {info['uart_divider']}), log "
+          f"{args.log_variables} x {args.log_depth}; Ctrl-C stops", flush=True)
+
+    # Installed explicitly: a shell starts background jobs with SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler of its own.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    start_watch = _StartWatch() if args.fst_on_start else None
+    tracing = False
+    wall0 = time.perf_counter()
+    last_report, last_periods = wall0, 0
+    rtf_announced = False
+    max_periods = (None if args.max_board_s is None
+                   else int(round(args.max_board_s / cfg.period_s)))
+    was_connected = [False] * len(endpoints)
+    try:
+        while max_periods is None or sim.periods < max_periods:
+            if fst_window is not None:
+                if sim.periods == fst_window[0] and not tracing:
+                    sim.hw.trace(args.fst)
+                    tracing = True
+                elif sim.periods == fst_window[1] and tracing:
+                    sim.hw.trace(None)
+                    tracing = False
+                    fst_window = None
+                    print(f"board-sim: wrote {args.fst}", flush=True)
+            out = sim.step()
+            if sockets and sim.periods % ACCEPT_EVERY_PERIODS == 0:
+                for e in sockets:
+                    e.poll_accept()
+            for i, e in enumerate(endpoints):
+                if out:
+                    e.write(out)
+                data = e.read()
+                if data:
+                    sim.send(data)
+                    if start_watch is not None and start_watch.feed(data):
+                        start_watch = None
+                        fst_window = (sim.periods + 1, sim.periods + 1 + args.fst_on_start)
+                if e.connected != was_connected[i]:
+                    was_connected[i] = e.connected
+                    print(f"board-sim: client {'connected' if e.connected else 'gone'} "
+                          f"({e.kind})", flush=True)
+            now = time.perf_counter()
+            if now - last_report >= (1.0 if not rtf_announced else REPORT_EVERY_S):
+                rtf = (sim.periods - last_periods) * cfg.period_s / (now - last_report)
+                if not rtf_announced:
+                    print(f"board-sim: real-time factor {rtf:.3f}: run the host tool with "
+                          f"--slack {suggested_slack(rtf)}", flush=True)
+                    rtf_announced = True
+                else:
+                    print(f"board-sim: board time {sim.board_time_s:.3f} s, RTF {rtf:.3f}, "
+                          f"{sim.hw.bytes_sent} bytes in, leds {sim.hw.leds:08b}", flush=True)
+                last_report, last_periods = now, sim.periods
+    except (KeyboardInterrupt, _Stop):
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        wall = time.perf_counter() - wall0
+        if tracing:
+            sim.hw.trace(None)
+            print(f"board-sim: wrote {args.fst} (window cut short)", flush=True)
+        for e in endpoints:
+            e.close()
+        summary = {"periods": sim.periods, "board_s": sim.board_time_s, "wall_s": wall,
+                   "rtf": sim.board_time_s / wall if wall > 0 else None,
+                   "cycles": sim.hw.cycles, "framing_errors": sim.hw.framing_errors,
+                   "bytes_to_board": sim.hw.bytes_sent, "board": info,
+                   "dropped_bytes": {e.kind: e.dropped_bytes for e in endpoints}}
+        if args.record is not None:
+            path = pathlib.Path(args.record)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(path, **sim.records())
+            path.with_suffix(".json").write_text(json.dumps(summary, indent=1, default=str))
+        sim.close()
+        print(f"board-sim: stopped after {sim.board_time_s:.3f} s of board time in "
+              f"{wall:.1f} s (RTF {summary['rtf'] or 0:.3f})", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
