@@ -259,7 +259,11 @@ class BoardTop(wiring.Component):
         # --- core, held until the first good sample --------------------------------------------
         hold = Signal(init=1)
         have_sample = Signal()
-        with m.If(sample_valid.all() & ~wd.safe):
+        # The ADC128S022 delivers the channels of a scan in consecutive frames, one sample_valid
+        # bit at a time: remember which channels have delivered.
+        seen = Signal(n)
+        m.d.sync += seen.eq(seen | sample_valid)
+        with m.If(sample_valid.any() & (seen | sample_valid).all() & ~wd.safe):
             m.d.sync += have_sample.eq(1)
         # Released at phase conv + 3: its first tick is T - 1 cycles later, at phase conv + 2.
         release_phase = self._conversion_cycles + 3

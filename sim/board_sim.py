@@ -48,6 +48,7 @@ import tty
 import numpy as np
 
 from boards.host import protocol
+from boards.host.tool import Link
 from gen.config import PRESETS, preset
 from hdl.board import BoardTop
 from hdl.io.link_format import Command
@@ -55,7 +56,7 @@ from sim.plant import Plant, PlantConfig
 from sim.rtl.board_harness import VerilatorBoard, build_board_harness
 from sim.rtl.hdlsim import REPO
 
-__all__ = ["BoardSimulation", "PtyEndpoint", "SocketEndpoint", "first_core_conversion",
+__all__ = ["BoardSimulation", "BoardLink", "PtyEndpoint", "SocketEndpoint", "first_core_conversion",
            "suggested_slack", "main"]
 
 #: Wall seconds between the progress lines (board time, RTF, bytes moved).
@@ -167,6 +168,33 @@ class BoardSimulation:
 
     def close(self):
         self.hw.close()
+
+
+class BoardLink(Link):
+    """The host tool's :class:`~boards.host.tool.Link` straight into a :class:`BoardSimulation`
+    in this process: timeouts and sleeps are board time (the simulation is stepped through
+    them), so no slack is needed. For tests and scripted runs (fault injection) that drive the
+    board from Python without a serial port."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        self._pending = bytearray()
+
+    def write(self, data):
+        self.sim.send(data)
+
+    def read(self, timeout_s):
+        periods = max(1, math.ceil(timeout_s / self.sim.cfg.period_s))
+        for _ in range(periods):
+            if self._pending:
+                break
+            self._pending += self.sim.step()
+        data, self._pending = bytes(self._pending), bytearray()
+        return data
+
+    def sleep(self, seconds):
+        for _ in range(math.ceil(seconds / self.sim.cfg.period_s)):
+            self._pending += self.sim.step()
 
 
 class PtyEndpoint:
