@@ -8,6 +8,7 @@
 #   make bench   speed benchmarks (build/reports/bench.md)
 #   make bitstream  DE0-Nano build: .sof with Quartus on PATH, else the Quartus project (PROGRAM=1)
 #   make table4 / make table5  the paper's experiments (N=... for a quick look)
+#   make board-sim  the board design + plant on a serial port (pty; ARGS="--port-kind socket" etc.)
 SHELL := /bin/bash
 VENV ?= .venv
 RUN := scripts/run
@@ -16,7 +17,7 @@ PRESET ?= simulation
 SIM ?= verilator
 JOBS ?= 2
 
-.PHONY: setup rtl cosim test soak report area bench bitstream table4 table5 clean
+.PHONY: setup rtl cosim test soak report area bench bitstream table4 table5 board-sim clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -41,6 +42,9 @@ table5: $(STAMP)
 
 bitstream: $(STAMP)
 	$(RUN) python -m boards.build $(if $(PROGRAM),--program)
+
+board-sim: $(STAMP)
+	$(RUN) python -m sim.board_sim $(ARGS)
 
 cosim: $(STAMP)
 	$(RUN) python -m sim.cosim --sim $(SIM) --out build/cosim

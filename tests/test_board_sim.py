@@ -1,0 +1,296 @@
+"""The simulated board on a serial port (``python -m sim.board_sim``) driven by the host tool's
+command line through a real pyserial port, as on the DE0-Nano.
+
+The board simulation and the host tool run as subprocesses; the link runs at 3.125 MBd and the
+logger holds 512 entries (both options of both programs) so that one maneuver with its log
+readout is ~50 ms of board time. The host tool's timeouts get the ``--slack`` the simulation
+announces. The in-process tests (:class:`sim.board_sim.BoardLink`) check the three-channel
+board with the ADC128S022 the same way, without a port.
+"""
+
+import csv
+import os
+import pathlib
+import random
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import serial
+
+from boards.host import protocol
+from boards.host.tool import Board, run_experiment
+from gen.config import preset
+from gen.design import derive
+from gen.model import IntModel
+from hdl.io.link_format import Flag
+from hdl.io.logger import log_layout
+from sim.board_sim import BoardLink, BoardSimulation, first_core_conversion
+from sim.plant import PlantConfig
+from sim.rtl.hdlsim import REPO
+
+BAUD = 3_125_000
+LOG_DEPTH = 512
+COMMON = ["--baud", str(BAUD), "--log-depth", str(LOG_DEPTH)]
+BUILD = REPO / "build" / "tests" / "board_sim"
+#: Wall time allowed for a board simulation to start: the first run builds the harness.
+START_TIMEOUT_S = 900
+
+
+class BoardSimProcess:
+    """``python -m sim.board_sim`` in a subprocess; its stdout collected by a thread."""
+
+    def __init__(self, *args):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sim.board_sim", *COMMON, "--build", str(BUILD), *args],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.lines = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        rtf = self.wait_for(r"real-time factor ([0-9.]+): run the host tool with --slack (\d+)",
+                            START_TIMEOUT_S)
+        self.rtf, self.slack = float(rtf.group(1)), int(rtf.group(2))
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, pattern, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for line in list(self.lines):
+                hit = re.search(pattern, line)
+                if hit:
+                    return hit
+            if self.proc.poll() is not None and not self._reader.is_alive():
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"no line matching {pattern!r}; output:\n" + "\n".join(self.lines))
+
+    def endpoint(self, kind):
+        return self.wait_for(rf"board-sim: {kind} (\S+)", 1).group(1)
+
+    def children(self):
+        """Processes whose parent is the board simulation."""
+        out = []
+        for stat in pathlib.Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == self.proc.pid:
+                out.append(int(stat.parent.name))
+        return out
+
+    def interrupt(self, timeout_s=30):
+        """Ctrl-C; returns the exit code."""
+        self.proc.send_signal(signal.SIGINT)
+        code = self.proc.wait(timeout_s)
+        self._close()
+        return code
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._close()
+
+    def _close(self):
+        self._reader.join(5)
+        self.proc.stdout.close()
+
+
+def host_tool(port, slack, *args):
+    """The host tool's command line against ``port``; returns its stdout (fails on an error)."""
+    res = subprocess.run([sys.executable, "-m", "boards.host.tool", "--port", port,
+                          "--slack", str(slack), *COMMON, *args],
+                         cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return res.stdout
+
+
+def parse_status(text):
+    return {key: int(value) for key, value in re.findall(r"^\s*(\w+): (\d+)$", text, re.M)}
+
+
+def read_log_csv(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def replay(cfg, layout, words, entries, targets):
+    """The log the IntModel predicts for the board's sensor words, aligned on the logged y.
+
+    ``words``: what the core read at every conversion; ``entries``: the board's log (dicts of
+    real values). The core's first tick reads conversion :func:`first_core_conversion`; the
+    maneuver starts at the tick whose sample is the log's first y (the logged y sequence must
+    occur exactly once in the core's samples). Returns ``(expected entries, start tick)``.
+    """
+    core = words[first_core_conversion(words):]
+    ys = [tuple([int(e["y"])]) for e in entries]
+    ch = [(w[layout.channel],) for w in core]
+    hits = [k for k in range(len(ch) - len(ys) + 1) if ch[k:k + len(ys)] == ys]
+    assert len(hits) == 1, f"the logged y occurs {len(hits)} times in the core's samples"
+    start = hits[0]
+    model = IntModel(cfg, derive(cfg))
+    expected = []
+    for k, w in enumerate(core[:start + len(entries)]):
+        if k == start:
+            model.request_start(list(targets))
+        out = model.tick(list(w))
+        if k >= start:
+            raw = {"y": w[layout.channel]}
+            raw.update({name: out[name][layout.channel] for name in layout.names if name != "y"})
+            stored = layout.quantise(raw)
+            expected.append({f.name: f.stored.to_real(stored[f.name]) for f in layout.fields})
+    return expected, start
+
+
+@pytest.fixture(scope="module")
+def shared_sim():
+    """One board simulation on a pty for the tests that do not stop it."""
+    sim = BoardSimProcess("--seed", "5")
+    yield sim
+    sim.kill()
+
+
+def test_experiment_through_the_pty_is_bit_exact_and_ctrl_c_ends_cleanly(tmp_path):
+    cfg = preset("experiment", channels=1)
+    layout = log_layout(derive(cfg), depth=LOG_DEPTH)
+    record = tmp_path / "record.npz"
+    sim = BoardSimProcess("--seed", "3", "--record", str(record))
+    try:
+        pts = sim.endpoint("pty")
+        assert re.fullmatch(r"/dev/pts/\d+", pts)
+        idle = parse_status(host_tool(pts, sim.slack, "--status"))
+        target = idle["sensor_0"] + 3000       # 0.55 mm at 5.46 counts/um
+        out = host_tool(pts, sim.slack, "--target", str(target), "--out", str(tmp_path))
+        assert (tmp_path / "log.csv").exists() and (tmp_path / "log.png").exists(), out
+        full = parse_status(host_tool(pts, sim.slack, "--status"))
+        children = sim.children()
+        code = sim.interrupt()
+    finally:
+        sim.kill()
+    assert code == 0, "\n".join(sim.lines)
+    assert children == []
+    assert not os.path.exists(pts), "the pseudo terminal outlived the board simulation"
+    assert any("stopped after" in line for line in sim.lines)
+
+    # Status and faults: a complete record, no fault, no link error, the maneuver over.
+    assert full["faults"] == 0 and idle["faults"] == 0
+    assert full["flags"] & Flag.LOG_FULL and not full["flags"] & Flag.MOVING
+    assert full["log_count"] == LOG_DEPTH
+    for name in ("crc_errors", "length_errors", "unknown_commands", "timeouts",
+                 "garbage_bytes", "overruns"):
+        assert full[name] == 0, name
+    # SET_TARGETS, START, the polls and the log blocks since the idle status, all answered.
+    assert full["frames_ok"] - idle["frames_ok"] >= 2 + layout.blocks + 1
+
+    # The log equals the IntModel fed the samples the board's core read.
+    entries = [{k: float(v) for k, v in row.items()} for row in read_log_csv(tmp_path / "log.csv")]
+    assert len(entries) == LOG_DEPTH
+    words = np.load(record)["adc_words"].tolist()
+    expected, start = replay(cfg, layout, words, entries, [target])
+    got = [{name: e[name] for name in layout.names} for e in entries]
+    assert got == expected
+    assert start > 0
+    assert max(abs(e["u"]) for e in entries) > 1.0        # the coil was driven
+    assert abs(entries[-1]["y"] - target) < 30 * cfg.sensor_gain_counts_per_um
+
+
+def test_garbage_client_then_the_next_client_gets_correct_answers(shared_sim):
+    pts = shared_sim.endpoint("pty")
+    before = parse_status(host_tool(pts, shared_sim.slack, "--status"))
+    rng = random.Random(11)
+    garbage = bytes(rng.randrange(256) for _ in range(300))
+    garbage += protocol.set_targets(40000, 0, 0)[:5]            # ends inside a frame
+    client = serial.serial_for_url(pts, baudrate=BAUD)
+    client.write(garbage)
+    client.flush()
+    # Stay until the board has taken the bytes (300 bytes: ~1 ms of board time), then leave.
+    time.sleep(min(30.0, 2e-3 * shared_sim.slack + 0.5))
+    client.close()
+    time.sleep(0.5)
+    after = parse_status(host_tool(pts, shared_sim.slack, "--status"))
+    decoder = protocol.FrameDecoder()
+    decoder.feed(garbage)
+    decoder.timeout()                # the line went quiet inside the last frame
+    expected = decoder.counters
+    assert expected["timeouts"] == 1 and expected["garbage_bytes"] > 0
+    for name, count in expected.items():
+        if name != "frames_ok":
+            assert after[name] - before[name] == count, name
+    # The garbage acted on nothing: no maneuver, no record, no fault.
+    assert after["faults"] == 0 and after["flags"] == before["flags"] == 0
+    assert any("client gone" in line for line in shared_sim.lines)
+
+
+def test_trials_write_one_log_per_target(shared_sim, tmp_path):
+    pts = shared_sim.endpoint("pty")
+    host_tool(pts, shared_sim.slack, "--trials", "2", "--seed", "5", "--out", str(tmp_path))
+    rows = read_log_csv(tmp_path / "trials.csv")
+    assert [r["trial"] for r in rows] == ["0", "1"]
+    for r in rows:
+        log = tmp_path / r["log"]
+        assert (log / "log.png").exists()
+        entries = read_log_csv(log / "log.csv")
+        assert len(entries) == LOG_DEPTH
+        assert float(entries[0]["y"]) == float(r["first_y"])
+        assert r["faults"] == "0"
+    assert rows[0]["target_0"] != rows[1]["target_0"]
+
+
+def test_socket_on_another_interface_warns_and_serves(tmp_path):
+    sim = BoardSimProcess("--port-kind", "socket", "--bind", "0.0.0.0")
+    try:
+        url = sim.endpoint("socket")
+        port = url.rsplit(":", 1)[1]
+        status = parse_status(host_tool(f"socket://localhost:{port}", sim.slack, "--status"))
+        code = sim.interrupt()
+    finally:
+        sim.kill()
+    assert code == 0
+    assert status["faults"] == 0 and status["frames_ok"] >= 1
+    warnings = [line for line in sim.lines if "WARNING" in line]
+    assert len(warnings) == 1 and "0.0.0.0" in warnings[0] and "authentication" in warnings[0]
+
+
+def test_loopback_socket_does_not_warn(shared_sim):
+    assert not any("WARNING" in line for line in shared_sim.lines)
+
+
+def test_three_channels_onboard_adc_in_process():
+    """The manipulator on the ADC128S022 (a scan of 3 + 1 frames per period): the host tool's
+    experiment over :class:`BoardLink` matches the IntModel, and every channel reaches its
+    target's neighbourhood (the core did start: it once waited for all channels at once)."""
+    cfg = preset("experiment", channels=3)
+    depth = 300
+    plant = PlantConfig(model="manipulator", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
+                        seed=2)
+    sim = BoardSimulation(cfg, dict(sensor="onboard", baud=BAUD, log_depth=depth), plant,
+                          BUILD, record=True)
+    try:
+        board = Board(BoardLink(sim), baud=BAUD)
+        layout = log_layout(derive(cfg), depth=depth)
+        board.link.sleep(0.002)
+        idle = board.status()
+        start_true = sim.plant.true_counts.copy()
+        targets = [idle["sensor_0"] + 3000, 32768 - 2000, 32768 - 4000]
+        entries, status = run_experiment(board, layout, targets)
+        rec = sim.records()
+    finally:
+        sim.close()
+    assert status["faults"] == 0 and status["log_count"] == depth
+    expected, _ = replay(cfg, layout, rec["adc_words"].tolist(), entries, targets)
+    assert [{n: e[n] for n in layout.names} for e in entries] == expected
+    # The ADC128S022's 12 bits: every word the core read is a scaled 12-bit value.
+    words = rec["adc_words"]
+    assert np.array_equal(words, ((words >> 4) << 4) | (words >> 12))
+    # Each leg went at least 90 % of the way in the 14 ms the log covers.
+    remaining = np.abs(rec["true_counts"][-1] - targets)
+    assert np.all(remaining < 0.1 * np.abs(np.array(targets) - start_true)), remaining
