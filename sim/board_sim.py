@@ -53,7 +53,8 @@ from gen.config import PRESETS, preset
 from hdl.board import BoardTop
 from hdl.io.link_format import Command
 from sim.plant import Plant, PlantConfig
-from sim.rtl.board_harness import VerilatorBoard, build_board_harness
+from sim.rtl.board_harness import VerilatorBoard, build_board_harness, wave_groups
+from sim.rtl.waves import write_gtkw
 from sim.rtl.hdlsim import REPO
 
 __all__ = ["BoardSimulation", "BoardLink", "PtyEndpoint", "SocketEndpoint", "first_core_conversion",
@@ -450,7 +451,8 @@ def main(argv=None):
                     sim.hw.trace(None)
                     tracing = False
                     fst_window = None
-                    print(f"board-sim: wrote {args.fst}", flush=True)
+                    gtkw = write_gtkw(args.fst, wave_groups(sim.board))
+                    print(f"board-sim: wrote {args.fst} and {gtkw}", flush=True)
             out = sim.step()
             if sockets and sim.periods % ACCEPT_EVERY_PERIODS == 0:
                 for e in sockets:
@@ -486,7 +488,8 @@ def main(argv=None):
         wall = time.perf_counter() - wall0
         if tracing:
             sim.hw.trace(None)
-            print(f"board-sim: wrote {args.fst} (window cut short)", flush=True)
+            gtkw = write_gtkw(args.fst, wave_groups(sim.board))
+            print(f"board-sim: wrote {args.fst} and {gtkw} (window cut short)", flush=True)
         for e in endpoints:
             e.close()
         summary = {"periods": sim.periods, "board_s": sim.board_time_s, "wall_s": wall,

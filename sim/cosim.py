@@ -11,7 +11,9 @@ on the same plant and noise seed, and writes to ``--out``:
 - ``trace.csv``: one row per tick (see :func:`write_trace_csv` for the columns and units);
 - ``fig9_position.png``, ``fig9_velocity.png``, ``fig9_disturbance.png``, ``fig9_voltage.png``;
 - ``rtl_window.fst``: the RTL's internal signals over a window of ticks around the first
-  maneuver's start (``--fst-ticks``; the whole run would be ~1 GB).
+  maneuver's start (``--fst-ticks``; the whole run would be ~1 GB), and ``rtl_window.gtkw``,
+  the GTKWave view of it: the controller per channel in its fixed-point scaling
+  (:mod:`sim.rtl.waves`).
 
 How the simulators run (time mapping in :mod:`sim.loop`):
 
@@ -43,10 +45,12 @@ import time
 import numpy as np
 
 from gen.config import preset
+from gen.design import derive
 from hdl.core import AdrcCore
 from sim.experiments import metrics
 from sim.loop import fig9_maneuvers
 from sim.plant import CENTRE_COUNTS, PlantConfig
+from sim.rtl.waves import CORE_HARNESS_SCOPE, core_groups, write_gtkw
 from sim.runs import make_plant, run_cocotb_loop, run_float, run_harness
 
 #: Icarus's default HDL tick: the core's latency + 4 cycles (AdrcCore needs >= + 2; the
@@ -276,6 +280,7 @@ def main(argv=None):
             for key in ("u", "ref", "z1", "z2", "z3", "meas"):
                 if not np.array_equal(again[key], rtl[key][:fst_span[1]]):
                     raise RuntimeError(f"the traced rerun differs from the main run in {key}")
+            write_gtkw(fst_path, core_groups(derive(cfg), CORE_HARNESS_SCOPE))
     else:
         divider = args.tick_divider or _ICARUS_DEFAULT_DIVIDER
         eta = n_ticks * (0.02 + divider / 3e3)
@@ -342,8 +347,8 @@ def main(argv=None):
           f"settling diff {d['settling_ms_rtl_minus_float']} ms")
     print(f"  loop violation {summary['loop_violation_um']} um, RTF {summary['rtf']:.3f}, "
           f"RTL vs IntModel mismatches {summary['rtl_vs_intmodel_mismatches']}")
-    print(f"wrote {out}/summary.json, trace.csv, fig9_*.png" + (f", {fst_path.name}" if fst_path
-                                                                else ""))
+    print(f"wrote {out}/summary.json, trace.csv, fig9_*.png"
+          + (f", {fst_path.name}, {fst_path.with_suffix('.gtkw').name}" if fst_path else ""))
     bad = [k for k, m in enumerate(summary["maneuvers"]) if not m["settled"]]
     if summary["rtl_vs_intmodel_mismatches"]:
         print("FAIL: the RTL differs from the integer model", file=sys.stderr)
