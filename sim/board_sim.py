@@ -441,6 +441,7 @@ def main(argv=None):
     max_periods = (None if args.max_board_s is None
                    else int(round(args.max_board_s / cfg.period_s)))
     was_connected = [False] * len(endpoints)
+    connected_at = [(0, 0.0)] * len(endpoints)      # (periods, wall) when a client came
     try:
         while max_periods is None or sim.periods < max_periods:
             if fst_window is not None:
@@ -468,8 +469,16 @@ def main(argv=None):
                         fst_window = (sim.periods + 1, sim.periods + 1 + args.fst_on_start)
                 if e.connected != was_connected[i]:
                     was_connected[i] = e.connected
-                    print(f"board-sim: client {'connected' if e.connected else 'gone'} "
-                          f"({e.kind})", flush=True)
+                    now = time.perf_counter()
+                    if e.connected:
+                        connected_at[i] = (sim.periods, now)
+                        print(f"board-sim: client connected ({e.kind})", flush=True)
+                    else:
+                        board_s = (sim.periods - connected_at[i][0]) * cfg.period_s
+                        wall_s = now - connected_at[i][1]
+                        print(f"board-sim: client gone ({e.kind}) after {board_s:.3f} s of "
+                              f"board time in {wall_s:.1f} s (RTF {board_s / wall_s:.3f})",
+                              flush=True)
             now = time.perf_counter()
             if now - last_report >= (1.0 if not rtf_announced else REPORT_EVERY_S):
                 rtf = (sim.periods - last_periods) * cfg.period_s / (now - last_report)
