@@ -367,7 +367,49 @@ def _parser():
                     help="stop after this much board time (default: run until stopped)")
     ap.add_argument("--build", default=str(REPO / "build" / "board_sim"),
                     help="harness build cache")
+    ap.add_argument("--bench", type=int, default=None, metavar="PERIODS",
+                    help="measure the speed over this many periods (no serial port) into "
+                         "build/reports/board_sim_bench.md, then exit")
     return ap
+
+
+def bench(sim, periods, out_dir):
+    """Speed of the board simulation without a serial port: ``periods`` control periods of the
+    board harness alone (ADC inputs fixed), then of the board with the plant. Writes
+    ``board_sim_bench.json`` and ``.md`` to ``out_dir``; returns the result."""
+    rows = {}
+    hw, cycles_per_period = sim.hw, sim.board.tick_divider
+    for name, fn in (("board harness alone (pins modelled in C++, no plant)", hw.run_period),
+                     ("board + plant (one Plant.step per period)", sim.step)):
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(periods):
+            fn()
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        rows[name] = {"wall_us_per_period": wall / periods * 1e6,
+                      "cpu_us_per_period": cpu / periods * 1e6,
+                      "cycles_per_s_wall": periods * cycles_per_period / wall,
+                      "cycles_per_s_cpu": periods * cycles_per_period / cpu,
+                      "rtf_wall": periods * sim.cfg.period_s / wall,
+                      "rtf_cpu": periods * sim.cfg.period_s / cpu}
+    load = os.getloadavg()
+    result = {"periods": periods, "cycles_per_period": cycles_per_period,
+              "board": sim.board.describe(), "load_average_1_5_15": list(load), "rows": rows}
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "board_sim_bench.json").write_text(json.dumps(result, indent=1, default=str))
+    lines = ["# Board simulation speed", "",
+             f"{periods} control periods of {cycles_per_period} cycles each, "
+             f"{sim.cfg.channels} channel(s), sensor {sim.board.sensor}; machine load average "
+             f"{load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} at the end (2 cores, shared).", "",
+             "| what | wall us/period | M cycles/s (wall) | RTF (wall) | RTF (CPU) |",
+             "|---|---:|---:|---:|---:|"]
+    for name, r in rows.items():
+        lines.append(f"| {name} | {r['wall_us_per_period']:.0f} | "
+                     f"{r['cycles_per_s_wall'] / 1e6:.2f} | {r['rtf_wall']:.3f} | "
+                     f"{r['rtf_cpu']:.3f} |")
+    (out / "board_sim_bench.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return result
 
 
 class _Stop(Exception):
@@ -411,6 +453,12 @@ def main(argv=None):
                               log=lambda *a: print(*a, file=sys.stderr, flush=True))
     except (TypeError, ValueError) as exc:
         ap.error(str(exc))
+    if args.bench is not None:
+        try:
+            bench(sim, args.bench, REPO / "build" / "reports")
+        finally:
+            sim.close()
+        return 0
 
     endpoints = []
     if args.port_kind in ("pty", "both"):
