@@ -109,6 +109,12 @@ class BoardSimulation:
     plant : Plant
     periods : int
         Control periods completed since reset.
+    sensor_hook : callable or None
+        ``hook(period, counts) -> counts``: what the ADC converts instead of the plant's
+        reading (fault injection: stuck-at, dropout to a rail, bursts); ``None``: the plant.
+    coil_hook : callable or None
+        ``hook(period, volts) -> volts``: what the plant gets instead of the bridge's mean
+        voltages (an open coil, a supply sag); ``None``: the bridge's.
     """
 
     def __init__(self, cfg, board_args, plant_cfg, build_root, *, trace=False, record=False,
@@ -126,6 +132,8 @@ class BoardSimulation:
         self.hw = VerilatorBoard(lib, self.board)
         self.plant = Plant(plant_cfg)
         self.periods = 0
+        self.sensor_hook = None
+        self.coil_hook = None
         self._record = record
         self._words, self._volts, self._true = [], [], []
         # The window from reset to conversion 0; conversion 0 reads the plant at rest.
@@ -134,6 +142,8 @@ class BoardSimulation:
 
     def _convert(self, counts):
         counts = [int(c) for c in counts]
+        if self.sensor_hook is not None:
+            counts = [int(c) for c in self.sensor_hook(self.periods, counts)]
         self.hw.set_adc(counts)
         if self._record:
             self._words.append(self.hw.adc_words(counts))
@@ -146,6 +156,8 @@ class BoardSimulation:
         cycles, on_a, on_b = self.hw.run_period()
         supply = self.cfg.supply_volts
         volts = [supply * (a - b) / cycles for a, b in zip(on_a, on_b)]
+        if self.coil_hook is not None:
+            volts = list(self.coil_hook(self.periods, volts))
         if self._record:
             self._volts.append(volts)
         self._convert(self.plant.step(volts))

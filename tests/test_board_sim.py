@@ -28,7 +28,7 @@ from boards.host.tool import Board, run_experiment
 from gen.config import preset
 from gen.design import derive
 from gen.model import IntModel
-from hdl.io.link_format import Flag
+from hdl.io.link_format import Fault, Flag
 from hdl.io.logger import log_layout
 from sim.board_sim import BoardLink, BoardSimulation, first_core_conversion
 from sim.plant import PlantConfig
@@ -153,8 +153,8 @@ def replay(cfg, layout, words, entries, targets):
 
 @pytest.fixture(scope="module")
 def shared_sim():
-    """One board simulation on a pty for the tests that do not stop it."""
-    sim = BoardSimProcess("--seed", "5")
+    """One board simulation (a pty and a loopback socket) for the tests that do not stop it."""
+    sim = BoardSimProcess("--seed", "5", "--port-kind", "both")
     yield sim
     sim.kill()
 
@@ -260,7 +260,11 @@ def test_socket_on_another_interface_warns_and_serves(tmp_path):
     assert len(warnings) == 1 and "0.0.0.0" in warnings[0] and "authentication" in warnings[0]
 
 
-def test_loopback_socket_does_not_warn(shared_sim):
+def test_loopback_socket_serves_without_a_warning(shared_sim):
+    url = shared_sim.endpoint("socket")
+    assert re.fullmatch(r"socket://localhost:\d+", url)
+    status = parse_status(host_tool(url, shared_sim.slack, "--status"))
+    assert status["faults"] == 0 and status["frames_ok"] >= 1
     assert not any("WARNING" in line for line in shared_sim.lines)
 
 
@@ -294,3 +298,34 @@ def test_three_channels_onboard_adc_in_process():
     # Each leg went at least 90 % of the way in the 14 ms the log covers.
     remaining = np.abs(rec["true_counts"][-1] - targets)
     assert np.all(remaining < 0.1 * np.abs(np.array(targets) - start_true)), remaining
+
+
+def test_sensor_hook_rail_reading_latches_a_fault_and_0_v():
+    """The fault-injection hook: a sensor stuck at 0 counts (a rail) latches SENSOR_RANGE, and
+    the bridge puts exactly 0 V mean on the coil (equal on-times of both diagonals) from the
+    period after the fault on, until the host clears it."""
+    cfg = preset("experiment", channels=1)
+    plant = PlantConfig(model="single", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
+                        seed=4)
+    board_args = dict(sensor="ext_adc", baud=BAUD, log_variables=("y", "z2", "z3", "u"),
+                      log_bits=18, log_depth=LOG_DEPTH)
+    sim = BoardSimulation(cfg, board_args, plant, BUILD, record=True)
+    try:
+        board = Board(BoardLink(sim), baud=BAUD)
+        board.link.sleep(0.002)
+        assert board.status()["faults"] == 0
+        sim.sensor_hook = lambda period, counts: [0] * len(counts)
+        fault_period = sim.periods
+        board.link.sleep(0.001)
+        faulted = board.status()
+        sim.sensor_hook = None
+        board.link.sleep(0.001)
+        latched = board.status()
+        rec = sim.records()
+    finally:
+        sim.close()
+    assert faulted["faults"] & Fault.SENSOR_RANGE and latched["faults"] == faulted["faults"]
+    assert faulted["sensor_0"] == 0
+    assert np.all(rec["adc_words"][fault_period + 1:fault_period + 5] == 0)
+    # The core's u may have been nonzero before; after the watchdog, 0 V in every window.
+    assert np.all(rec["volts"][fault_period + 3:] == 0.0), rec["volts"][fault_period:][:8]

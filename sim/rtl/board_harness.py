@@ -402,7 +402,10 @@ def build_board_harness(board: BoardTop, board_args: dict, build_root, *, trace:
     if trace:
         flags += ["--trace-fst", "--trace-structs"]
     cflags = "-fPIC -std=c++17 -march=native -fno-semantic-interposition -fno-plt"
-    extra = json.dumps({"board": board_args, "cpp": cpp, "wrapper": wrapper, "flags": flags,
+    # 115200 and 115200.0 make the same board: one cache entry.
+    args = {k: int(v) if isinstance(v, float) and v.is_integer() else v
+            for k, v in board_args.items()}
+    extra = json.dumps({"board": args, "cpp": cpp, "wrapper": wrapper, "flags": flags,
                         "cflags": cflags, "make": _MAKE_OPT, "waivers": WAIVERS.read_text(),
                         "verilator": _verilator_version()}, sort_keys=True, default=str)
     key = config_key(board.cfg, board.tick_divider, extra)
@@ -511,6 +514,10 @@ class VerilatorBoard:
         if len(counts) != self.channels:
             raise ValueError(f"counts has {len(counts)} values; the board has {self.channels} "
                              f"channels")
+        for c in counts:
+            if not 0 <= int(c) <= 0xFFFF:
+                raise ValueError(f"counts value {c!r} is out of range: allowed integers "
+                                 f"0 <= counts <= 65535")
         a = self._adc
         if self.sensor == "ext_adc":
             a[0] = int(counts[0])
