@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 import pytest
+import pywellen
 import serial
 
 from boards.host import protocol
@@ -329,3 +330,23 @@ def test_sensor_hook_rail_reading_latches_a_fault_and_0_v():
     assert np.all(rec["adc_words"][fault_period + 1:fault_period + 5] == 0)
     # The core's u may have been nonzero before; after the watchdog, 0 V in every window.
     assert np.all(rec["volts"][fault_period + 3:] == 0.0), rec["volts"][fault_period:][:8]
+
+
+def test_fst_window_from_the_first_start(tmp_path):
+    """``--fst-on-start N``: the dump covers the N control periods after the START request,
+    i.e. exactly N core ticks (``valid`` pulses), and gets its ``.gtkw``."""
+    fst = tmp_path / "start.fst"
+    sim = BoardSimProcess("--fst", str(fst), "--fst-on-start", "20")
+    try:
+        client = serial.serial_for_url(sim.endpoint("pty"), baudrate=BAUD)
+        client.write(protocol.set_targets(33000, 0, 0) + protocol.start())
+        client.flush()
+        sim.wait_for(r"board-sim: wrote .*start\.fst and .*start\.gtkw", 120)
+        client.close()
+        code = sim.interrupt()
+    finally:
+        sim.kill()
+    assert code == 0
+    valid = next(v for v in pywellen.Waveform(str(fst)).all_vars()
+                 if v.full_name.endswith(".core.valid"))
+    assert sum(value == 1 for _, value in valid.tv) == 20
