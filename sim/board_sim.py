@@ -54,10 +54,11 @@ from hdl.board import BoardTop
 from hdl.io.link_format import Command
 from sim.plant import Plant, PlantConfig
 from sim.rtl.board_harness import VerilatorBoard, build_board_harness, wave_groups
+from sim.rtl.cache import REPO
 from sim.rtl.waves import write_gtkw
-from sim.rtl.hdlsim import REPO
 
-__all__ = ["BoardSimulation", "BoardLink", "PtyEndpoint", "SocketEndpoint", "first_core_conversion",
+__all__ = ["BoardSimulation", "BoardLink", "PtyEndpoint", "SocketEndpoint",
+           "first_core_conversion",
            "suggested_slack", "main"]
 
 #: Wall seconds between the progress lines (board time, RTF, bytes moved).
@@ -94,7 +95,8 @@ class BoardSimulation:
     board_args : dict
         Keyword arguments of :class:`BoardTop` besides ``cfg``.
     plant_cfg : PlantConfig
-        Its ``tick_s`` and ``supply_volts`` must equal the configuration's (one home each).
+        It must agree with ``cfg`` (:meth:`PlantConfig.check_controller`; make it with
+        :meth:`PlantConfig.for_controller`).
     build_root : path
         Harness build cache.
     trace : bool
@@ -119,10 +121,7 @@ class BoardSimulation:
 
     def __init__(self, cfg, board_args, plant_cfg, build_root, *, trace=False, record=False,
                  log=print):
-        if plant_cfg.tick_s != cfg.period_s or plant_cfg.supply_volts != cfg.supply_volts:
-            raise ValueError(f"plant_cfg tick_s = {plant_cfg.tick_s} and supply_volts = "
-                             f"{plant_cfg.supply_volts} must equal the controller's period_s = "
-                             f"{cfg.period_s} and supply_volts = {cfg.supply_volts}")
+        plant_cfg.check_controller(cfg)
         if plant_cfg.n_channels != cfg.channels:
             raise ValueError(f"the plant model {plant_cfg.model!r} has {plant_cfg.n_channels} "
                              f"channels; cfg.channels is {cfg.channels}")
@@ -454,12 +453,10 @@ def main(argv=None):
         board_args = dict(sensor=sensor, baud=args.baud,
                           log_variables=tuple(args.log_variables.split(",")),
                           log_bits=args.log_bits, log_depth=args.log_depth)
-        plant_cfg = PlantConfig(model="single" if args.channels == 1 else "manipulator",
-                                tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
-                                sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
-                                noise_counts=args.noise_counts, seed=args.seed,
-                                moving_mass_kg=args.moving_mass_kg, coulomb_n=args.coulomb_n,
-                                viscous_n_s_per_m=args.viscous_n_s_per_m)
+        plant_cfg = PlantConfig.for_controller(
+            cfg, model="single" if args.channels == 1 else "manipulator",
+            noise_counts=args.noise_counts, seed=args.seed, moving_mass_kg=args.moving_mass_kg,
+            coulomb_n=args.coulomb_n, viscous_n_s_per_m=args.viscous_n_s_per_m)
         sim = BoardSimulation(cfg, board_args, plant_cfg, args.build,
                               trace=args.fst is not None, record=args.record is not None,
                               log=lambda *a: print(*a, file=sys.stderr, flush=True))

@@ -84,14 +84,14 @@ def core_groups(design, scope, *, title="channel"):
     list of (str, list of Trace)
     """
     cfg = design.cfg
+    units = ", ".join(f"{key} {unit}" for key, unit in _CORE_OUTPUTS)
     groups = []
     for i in range(cfg.channels):
         traces = [Trace(f"{scope}.sensor_{i}", cfg.sensor_bits)]
-        for key, unit in _CORE_OUTPUTS:
-            q = design.fmt[key]
+        for key, _ in _CORE_OUTPUTS:
+            q = getattr(design.fmt, key)
             traces.append(Trace(f"{scope}.{key}_{i}", q.width, q.signed, q.frac_bits))
-        groups.append((f"{title} {i} (sensor, ref, z1 in counts; z2 /tick; z3 /tick^2; u V)",
-                       traces))
+        groups.append((f"{title} {i}: sensor counts, {units}", traces))
     return groups
 
 

@@ -12,7 +12,7 @@ from gen.design import derive
 from hdl.board import BoardTop
 from sim.plant import Plant, PlantConfig
 from sim.rtl.board_harness import wave_groups
-from sim.rtl.hdlsim import REPO
+from sim.rtl.cache import REPO
 from sim.rtl.waves import CORE_HARNESS_SCOPE, core_groups, gtkw_path, gtkw_signals, write_gtkw
 from sim.runs import run_harness
 
@@ -64,14 +64,15 @@ def test_board_sim_fst_has_a_matching_gtkw(tmp_path):
     d = derive(cfg)
     got = shifts(text)
     for key in ("u", "z1", "z2", "z3"):
-        assert got[f"board.adrc_board_harness.dut.core.{key}_0"] == d.fmt[key].frac_bits, key
+        frac_bits = getattr(d.fmt, key).frac_bits
+        assert got[f"board.adrc_board_harness.dut.core.{key}_0"] == frac_bits, key
 
 
 def test_cosim_fst_has_a_matching_gtkw(tmp_path):
     """The harness FST behind ``make cosim``'s ``rtl_window.fst``, with the groups it gets."""
     cfg = preset("simulation")
     fst = tmp_path / "rtl_window.fst"
-    plant = Plant(PlantConfig(seed=1, tick_s=cfg.period_s, supply_volts=cfg.supply_volts))
+    plant = Plant(PlantConfig.for_controller(cfg, seed=1))
     run_harness(cfg, plant, [], 12, CORE_BUILD, check=False, fst_path=fst, fst_ticks=(2, 12))
     groups = core_groups(derive(cfg), CORE_HARNESS_SCOPE)
     write_gtkw(fst, groups)

@@ -33,7 +33,7 @@ from hdl.io.link_format import Fault, Flag
 from hdl.io.logger import log_layout
 from sim.board_sim import BoardLink, BoardSimulation, first_core_conversion
 from sim.plant import PlantConfig
-from sim.rtl.hdlsim import REPO
+from sim.rtl.cache import REPO
 
 BAUD = 3_125_000
 LOG_DEPTH = 512
@@ -275,8 +275,7 @@ def test_three_channels_onboard_adc_in_process():
     target's neighbourhood (the core did start: it once waited for all channels at once)."""
     cfg = preset("experiment", channels=3)
     depth = 300
-    plant = PlantConfig(model="manipulator", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
-                        seed=2)
+    plant = PlantConfig.for_controller(cfg, model="manipulator", seed=2)
     sim = BoardSimulation(cfg, dict(sensor="onboard", baud=BAUD, log_depth=depth), plant,
                           BUILD, record=True)
     try:
@@ -306,8 +305,7 @@ def test_sensor_hook_rail_reading_latches_a_fault_and_0_v():
     the bridge puts exactly 0 V mean on the coil (equal on-times of both diagonals) from the
     period after the fault on, until the host clears it."""
     cfg = preset("experiment", channels=1)
-    plant = PlantConfig(model="single", tick_s=cfg.period_s, supply_volts=cfg.supply_volts,
-                        seed=4)
+    plant = PlantConfig.for_controller(cfg, model="single", seed=4)
     board_args = dict(sensor="ext_adc", baud=BAUD, log_variables=("y", "z2", "z3", "u"),
                       log_bits=18, log_depth=LOG_DEPTH)
     sim = BoardSimulation(cfg, board_args, plant, BUILD, record=True)
