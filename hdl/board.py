@@ -193,7 +193,14 @@ class BoardTop(wiring.Component):
     tick_divider = property(lambda self: self._tick)
     conversion_cycles = property(lambda self: self._conversion_cycles)
     pwm = property(lambda self: self._pwm)
+    watchdog = property(lambda self: self._watchdog)
     latency_cycles = property(lambda self: self._core.latency_cycles)
+
+    def silence_unused(self):
+        """Declare this design read for its parameters only (a simulation whose build is
+        cached): no "created but never used" warnings from it and its blocks."""
+        for component in (self, self._core, self._watchdog, self._pwm):
+            component._MustUse__silence = True
 
     @property
     def uart_divider(self):

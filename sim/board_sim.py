@@ -57,9 +57,8 @@ from sim.rtl.board_harness import VerilatorBoard, build_board_harness, wave_grou
 from sim.rtl.cache import REPO
 from sim.rtl.waves import write_gtkw
 
-__all__ = ["BoardSimulation", "BoardLink", "PtyEndpoint", "SocketEndpoint",
-           "first_core_conversion",
-           "suggested_slack", "main"]
+__all__ = ["BoardSimulation", "BoardLink", "PtyEndpoint", "SocketEndpoint", "suggested_slack",
+           "main"]
 
 #: Wall seconds between the progress lines (board time, RTF, bytes moved).
 REPORT_EVERY_S = 5.0
@@ -71,19 +70,6 @@ def suggested_slack(rtf):
     """Timeout multiplier for the host tool at real-time factor ``rtf`` (a factor 2 of margin
     for a loaded machine), at least 1."""
     return max(1, math.ceil(2.0 / max(rtf, 1e-6)))
-
-
-def first_core_conversion(words, valid_min_counts=1, valid_max_counts=65534):
-    """Index of the conversion the core's first tick reads, from the words of every conversion.
-
-    The board holds the core in reset until a conversion of every channel is in range (the
-    watchdog's limits) and releases it so that its first tick falls right after the next
-    conversion (:mod:`hdl.board`): that conversion is the core's first sensor sample.
-    """
-    for k, row in enumerate(words):
-        if all(valid_min_counts <= w <= valid_max_counts for w in row):
-            return k + 1
-    raise ValueError("no conversion had every channel in range: the core never started")
 
 
 class BoardSimulation:
@@ -170,6 +156,21 @@ class BoardSimulation:
     @property
     def board_time_s(self):
         return self.periods * self.cfg.period_s
+
+    def first_core_conversion(self):
+        """Index (into :meth:`records`' ``adc_words``) of the conversion the core's first tick
+        reads.
+
+        The board holds the core in reset until a conversion of every channel is inside the
+        watchdog's range, and releases it so that its first tick falls right after the next
+        conversion (:mod:`hdl.board`): that conversion is the core's first sensor sample.
+        """
+        wd = self.board.watchdog
+        for k, row in enumerate(self._words):
+            if all(wd.min_counts <= w <= wd.max_counts for w in row):
+                return k + 1
+        raise ValueError("no conversion has had every channel in range: the core has not "
+                         "started")
 
     def records(self):
         """``{"adc_words": (conversions, channels), "volts": (periods, channels),
@@ -509,7 +510,7 @@ def main(argv=None):
                     sim.hw.trace(None)
                     tracing = False
                     fst_window = None
-                    gtkw = write_gtkw(args.fst, wave_groups(sim.board))
+                    gtkw = write_gtkw(args.fst, wave_groups(sim.board.design))
                     print(f"board-sim: wrote {args.fst} and {gtkw}", flush=True)
             out = sim.step()
             if sockets and sim.periods % ACCEPT_EVERY_PERIODS == 0:
@@ -554,13 +555,15 @@ def main(argv=None):
         wall = time.perf_counter() - wall0
         if tracing:
             sim.hw.trace(None)
-            gtkw = write_gtkw(args.fst, wave_groups(sim.board))
+            gtkw = write_gtkw(args.fst, wave_groups(sim.board.design))
             print(f"board-sim: wrote {args.fst} and {gtkw} (window cut short)", flush=True)
         for e in endpoints:
             e.close()
         summary = {"periods": sim.periods, "board_s": sim.board_time_s, "wall_s": wall,
                    "rtf": sim.board_time_s / wall if wall > 0 else None,
                    "cycles": sim.hw.cycles, "framing_errors": sim.hw.framing_errors,
+                   "first_core_conversion": (sim.first_core_conversion()
+                                             if args.record is not None else None),
                    "bytes_to_board": sim.hw.bytes_sent, "board": info,
                    "dropped_bytes": {e.kind: e.dropped_bytes for e in endpoints}}
         if args.record is not None:

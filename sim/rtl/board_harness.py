@@ -355,15 +355,15 @@ def board_ports(board: BoardTop) -> list[dict]:
     return ports
 
 
-def wave_groups(board: BoardTop) -> list:
-    """The GTKWave groups of the board's FST (:mod:`sim.rtl.waves`): its pins and the core's
-    tick, then the controller per channel in its fixed-point scaling."""
-    n = board.cfg.channels
+def wave_groups(design) -> list:
+    """The GTKWave groups of the FST of a board with the core ``design`` (:mod:`sim.rtl.waves`):
+    its pins and the core's tick, then the controller per channel in its fixed-point scaling."""
+    n = design.cfg.channels
     pins = [waves.Trace(f"{BOARD_SCOPE}.{name}", width) for name, width in (
         ("adc_cs", 1), ("adc_sclk", 1), ("adc_copi", 1), ("adc_cipo", 1), ("pwm_a", n),
         ("pwm_b", n), ("pwm_en", n), ("uart_rx", 1), ("uart_tx", 1), ("leds", 8))]
     pins += [waves.Trace(f"{CORE_SCOPE}.{name}", 1) for name in ("tick", "valid", "moving")]
-    return [("board pins, core tick", pins), *waves.core_groups(board.design, CORE_SCOPE)]
+    return [("board pins, core tick", pins), *waves.core_groups(design, CORE_SCOPE)]
 
 
 def _generate_cpp(channels: int, period_ns: float) -> str:
@@ -381,7 +381,8 @@ def build_board_harness(board: BoardTop, board_args: dict, build_root, *, trace:
     Parameters
     ----------
     board : BoardTop
-        The design; it is converted to Verilog only when the cache has no build for it.
+        The design; it is converted to Verilog only when the cache has no build for it
+        (otherwise it is marked as read for its parameters: :meth:`BoardTop.silence_unused`).
     board_args : dict
         The keyword arguments ``board`` was made with (besides its ``cfg``): with the
         configuration and the generator's sources they key the cache, so that a cached build is
@@ -420,6 +421,7 @@ def build_board_harness(board: BoardTop, board_args: dict, build_root, *, trace:
     lib = out_dir / "libadrc_board.so"
     with lock(out_dir):
         if lib.exists():
+            board.silence_unused()       # only its parameters were needed
             return lib
         vpath = out_dir / f"{TOP}.v"
         vpath.write_text(verilog.convert(board, name=TOP, emit_src=False))

@@ -9,6 +9,8 @@ board with the ADC128S022 the same way, without a port.
 """
 
 import csv
+import gc
+import json
 import os
 import pathlib
 import random
@@ -23,6 +25,7 @@ import numpy as np
 import pytest
 import pywellen
 import serial
+from amaranth.hdl import UnusedElaboratable
 
 from boards.host import protocol
 from boards.host.tool import Board, run_experiment
@@ -31,7 +34,7 @@ from gen.design import derive
 from gen.model import IntModel
 from hdl.io.link_format import Fault, Flag
 from hdl.io.logger import log_layout
-from sim.board_sim import BoardLink, BoardSimulation, first_core_conversion
+from sim.board_sim import BoardLink, BoardSimulation
 from sim.plant import PlantConfig
 from sim.rtl.cache import REPO
 
@@ -102,7 +105,8 @@ class BoardSimProcess:
         self._close()
 
     def _close(self):
-        self._reader.join(5)
+        # The process has exited: its end of the pipe is closed, so the reader sees EOF.
+        self._reader.join()
         self.proc.stdout.close()
 
 
@@ -124,15 +128,16 @@ def read_log_csv(path):
         return list(csv.DictReader(fh))
 
 
-def replay(cfg, layout, words, entries, targets):
+def replay(cfg, layout, words, first, entries, targets):
     """The log the IntModel predicts for the board's sensor words, aligned on the logged y.
 
-    ``words``: what the core read at every conversion; ``entries``: the board's log (dicts of
-    real values). The core's first tick reads conversion :func:`first_core_conversion`; the
-    maneuver starts at the tick whose sample is the log's first y (the logged y sequence must
-    occur exactly once in the core's samples). Returns ``(expected entries, start tick)``.
+    ``words``: what the core read at every conversion, ``first`` the one its first tick read
+    (:meth:`BoardSimulation.first_core_conversion`); ``entries``: the board's log (dicts of
+    real values). The maneuver starts at the tick whose sample is the log's first y (the logged
+    y sequence must occur exactly once in the core's samples). Returns ``(expected entries,
+    start tick)``.
     """
-    core = words[first_core_conversion(words):]
+    core = words[first:]
     ys = [tuple([int(e["y"])]) for e in entries]
     ch = [(w[layout.channel],) for w in core]
     hits = [k for k in range(len(ch) - len(ys) + 1) if ch[k:k + len(ys)] == ys]
@@ -195,8 +200,11 @@ def test_experiment_through_the_pty_is_bit_exact_and_ctrl_c_ends_cleanly(tmp_pat
     # The log equals the IntModel fed the samples the board's core read.
     entries = [{k: float(v) for k, v in row.items()} for row in read_log_csv(tmp_path / "log.csv")]
     assert len(entries) == LOG_DEPTH
-    words = np.load(record)["adc_words"].tolist()
-    expected, start = replay(cfg, layout, words, entries, [target])
+    with np.load(record) as rec:
+        words = rec["adc_words"].tolist()
+    first = json.loads(record.with_suffix(".json").read_text())["first_core_conversion"]
+    assert first == 1          # the plant at rest is in range from conversion 0 on
+    expected, start = replay(cfg, layout, words, first, entries, [target])
     got = [{name: e[name] for name in layout.names} for e in entries]
     assert got == expected
     assert start > 0
@@ -287,10 +295,11 @@ def test_three_channels_onboard_adc_in_process():
         targets = [idle["sensor_0"] + 3000, 32768 - 2000, 32768 - 4000]
         entries, status = run_experiment(board, layout, targets)
         rec = sim.records()
+        first = sim.first_core_conversion()
     finally:
         sim.close()
     assert status["faults"] == 0 and status["log_count"] == depth
-    expected, _ = replay(cfg, layout, rec["adc_words"].tolist(), entries, targets)
+    expected, _ = replay(cfg, layout, rec["adc_words"].tolist(), first, entries, targets)
     assert [{n: e[n] for n in layout.names} for e in entries] == expected
     # The ADC128S022's 12 bits: every word the core read is a scaled 12-bit value.
     words = rec["adc_words"]
@@ -300,7 +309,7 @@ def test_three_channels_onboard_adc_in_process():
     assert np.all(remaining < 0.1 * np.abs(np.array(targets) - start_true)), remaining
 
 
-def test_sensor_hook_rail_reading_latches_a_fault_and_0_v():
+def test_sensor_hook_rail_reading_latches_a_fault_and_0_v(monkeypatch):
     """The fault-injection hook: a sensor stuck at 0 counts (a rail) latches SENSOR_RANGE, and
     the bridge puts exactly 0 V mean on the coil (equal on-times of both diagonals) from the
     period after the fault on, until the host clears it."""
@@ -323,6 +332,12 @@ def test_sensor_hook_rail_reading_latches_a_fault_and_0_v():
         rec = sim.records()
     finally:
         sim.close()
+    # The design behind a cached build is never elaborated: collecting it must not warn
+    # ("created but never used", an error under pytest's filterwarnings). Amaranth keeps that
+    # warning silent until something has been elaborated in the process: unsilence it here.
+    monkeypatch.setattr(UnusedElaboratable, "_MustUse__silence", False)
+    del sim, board
+    gc.collect()
     assert faulted["faults"] & Fault.SENSOR_RANGE and latched["faults"] == faulted["faults"]
     assert faulted["sensor_0"] == 0
     assert np.all(rec["adc_words"][fault_period + 1:fault_period + 5] == 0)

@@ -9,7 +9,6 @@ import pywellen
 
 from gen.config import preset
 from gen.design import derive
-from hdl.board import BoardTop
 from sim.plant import Plant, PlantConfig
 from sim.rtl.board_harness import wave_groups
 from sim.rtl.cache import REPO
@@ -59,9 +58,8 @@ def test_board_sim_fst_has_a_matching_gtkw(tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     assert f"wrote {fst} and {gtkw_path(fst)}" in res.stdout
     cfg = preset("experiment", channels=1)
-    board = BoardTop(cfg, baud=3125000, log_depth=512)
-    text = check_gtkw_against_fst(fst, wave_groups(board))
     d = derive(cfg)
+    text = check_gtkw_against_fst(fst, wave_groups(d))
     got = shifts(text)
     for key in ("u", "z1", "z2", "z3"):
         frac_bits = getattr(d.fmt, key).frac_bits
