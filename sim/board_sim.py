@@ -12,9 +12,10 @@ UART pins are bridged, at the real bit time, to a serial endpoint that a stock c
   unless ``--bind`` names another interface (then it warns: the link has no authentication);
 * ``--port-kind both``.
 
-The host tool then runs the experiment exactly as on the board::
+The host tool then runs the experiment exactly as on the board, with the ``--slack K`` the
+simulation prints::
 
-    python -m boards.host.tool --port /dev/pts/N --target 38228 --slack 25
+    python -m boards.host.tool --port /dev/pts/N --target 38228 --slack K
 
 It runs until stopped: Ctrl-C (SIGINT) or SIGTERM end it with exit code 0. A client may come and
 go: while none is connected, the board's replies are dropped (as on an unplugged cable), and
@@ -27,7 +28,8 @@ conversions k and k + 1) is plant tick k. Conversion k delivers the plant's read
 ticks (conversion 0 the plant at rest); the plant holds, over tick k, the mean voltage the
 bridge put on the coil in that window. ``--record`` saves what the core read per conversion,
 the coil voltages and the true positions (``.npz``), so a run can be replayed through the
-:class:`gen.model.IntModel`.
+:class:`gen.model.IntModel`; :class:`BoardLink` drives a :class:`BoardSimulation` from Python
+without a port (board-time timeouts), and its ``sensor_hook``/``coil_hook`` inject faults.
 """
 
 from __future__ import annotations
