@@ -29,6 +29,7 @@ import pathlib
 import time
 
 from boards.host import protocol
+from gen.checks import check_int, check_real
 from gen.config import PRESETS, preset
 from gen.design import derive
 from gen.stimulus import draw_targets
@@ -116,8 +117,7 @@ class Board:
 
     def __init__(self, link, *, baud=115200, slack_s=0.05, timeout_scale=1.0, retries=2,
                  gap_s=None):
-        if not (isinstance(timeout_scale, (int, float)) and 1.0 <= timeout_scale <= 1e6):
-            raise ValueError(f"timeout_scale must be in range [1, 1e6], not {timeout_scale!r}")
+        check_real("timeout_scale", timeout_scale, 1.0, 1e6)
         self.link = link
         self.baud = baud
         self.slack_s = slack_s
@@ -298,11 +298,13 @@ def _parser():
 def main(argv=None):
     ap = _parser()
     args = ap.parse_args(argv)
-    if not 1.0 <= args.slack <= 1e6:
-        ap.error(f"--slack must be in range [1, 1e6], not {args.slack:g}")
+    try:
+        check_real("--slack", args.slack, 1.0, 1e6)
+        if args.trials is not None:
+            check_int("--trials", args.trials, 1, 100_000)
+    except ValueError as exc:
+        ap.error(str(exc))
     if args.trials is not None:
-        if args.trials < 1:
-            ap.error(f"--trials must be at least 1, not {args.trials}")
         if args.target:
             ap.error("--trials draws its own targets: give no --target")
     cfg = preset(args.preset, channels=args.channels)

@@ -74,6 +74,27 @@ def test_plant_runs_without_warnings(config):
     assert not any(plant.data.warning[i].number for i in range(mujoco.mjtWarning.mjNWARNING.value))
 
 
+def test_friction_reaches_the_model():
+    """``coulomb_n`` and ``viscous_n_s_per_m`` replace the joints' frictionloss and damping
+    (every slider), and a free slider under the same force moves further with less friction."""
+    default = Plant(quiet(model="single"))
+    assert default.model.joint("slider").frictionloss[0] == pytest.approx(0.5)
+    assert default.model.joint("slider").damping[0] == pytest.approx(0.16)
+    light = Plant(quiet(model="single", coulomb_n=0.1, viscous_n_s_per_m=0.05))
+    assert light.model.joint("slider").frictionloss[0] == pytest.approx(0.1)
+    assert light.model.joint("slider").damping[0] == pytest.approx(0.05)
+    legs = Plant(quiet(coulomb_n=0.7)).model
+    assert [legs.joint(f"slider_{leg}").frictionloss[0] for leg in "abc"] == [0.7] * 3
+    for plant in (default, light):
+        for _ in range(100):
+            plant.step([3.0])
+    assert light.true_counts[0] > default.true_counts[0] > CENTRE_COUNTS
+    with pytest.raises(ValueError, match=r"coulomb_n = -1 is out of range"):
+        quiet(coulomb_n=-1)
+    with pytest.raises(ValueError, match=r"viscous_n_s_per_m = 2000 is out of range"):
+        quiet(viscous_n_s_per_m=2000)
+
+
 def test_moving_mass_reaches_the_model():
     assert Plant(quiet(model="single")).model.body("slider").mass[0] == pytest.approx(24.55e-3)
     plant = Plant(quiet(model="single", moving_mass_kg=52.45e-3))
