@@ -34,6 +34,7 @@ from gen.design import derive
 from gen.model import IntModel
 from hdl.io.link_format import Fault, Flag
 from hdl.io.logger import log_layout
+from sim import board_sim
 from sim.board_sim import BoardLink, BoardSimulation
 from sim.plant import PlantConfig
 from sim.rtl.cache import REPO
@@ -363,3 +364,17 @@ def test_fst_window_from_the_first_start(tmp_path):
     valid = next(v for v in pywellen.Waveform(str(fst)).all_vars()
                  if v.full_name.endswith(".core.valid"))
     assert sum(value == 1 for _, value in valid.tv) == 20
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--baud", "20e6"], r"baud 20000000.0 needs a divider of 2 .* allowed baud <= "),
+    (["--fst", "x.fst", "--fst-periods", "5:3"], r"allowed 0 <= FIRST < LAST"),
+    (["--fst", "x.fst"], r"exactly one of --fst-periods FIRST:LAST or --fst-on-start N"),
+    (["--fst-on-start", "4"], r"need --fst PATH"),
+    (["--coulomb-n", "-1"], r"coulomb_n = -1.0 is out of range"),
+])
+def test_bad_options_are_refused_before_any_build(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        board_sim.main(argv)
+    assert exc.value.code == 2
+    assert re.search(message, capsys.readouterr().err)
