@@ -6,6 +6,7 @@
 #                equality run per simulator); minutes only once the RTL builds are cached
 #   make lint    ruff over the tree
 #   make soak    long equality runs (10^6 ticks per simulator)
+#   make formal  every formal property (SymbiYosys from PyPI): build/reports/formal.md
 #   make report  accuracy report (build/reports/accuracy.md)
 #   make area    open-tool area estimate (build/reports/area.md)
 #   make bench   speed benchmarks (build/reports/bench.md)
@@ -19,7 +20,7 @@ PRESET ?= simulation
 SIM ?= verilator
 JOBS ?= 2
 
-.PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 clean
+.PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 formal clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -59,6 +60,9 @@ check: lint
 
 soak: $(STAMP)
 	$(RUN) python -m pytest -q -m soak
+
+formal: $(STAMP)
+	$(RUN) python -m hdl.formal --out build/reports
 
 bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports

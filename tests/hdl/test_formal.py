@@ -1,0 +1,322 @@
+"""Formal checks (hdl.formal and the specs beside the link and the watchdog).
+
+Runs every registry entry marked ``quick`` (each a few seconds; ``make formal`` runs them all),
+shows on deliberately broken blocks, built here, that the properties fail where they must
+(the proofs are not vacuous), and tests the driver's log reading on canned SymbiYosys output.
+"""
+
+import json
+import random
+from unittest import mock
+
+import pytest
+from amaranth import Elaboratable, Module, Signal
+from amaranth.sim import Simulator
+
+from hdl import formal
+from hdl._validating import silence_unused
+from hdl.io import link_format
+from hdl.io.link import COUNTERS, FrameParser
+from hdl.io.link_formal import CRC_INIT, LinkSpec, crc16, crc16_value
+from hdl.io.watchdog import Watchdog
+from hdl.io.watchdog_formal import WatchdogSpec
+
+QUICK = [check for check in formal.CHECKS if check.quick]
+
+
+@pytest.mark.parametrize("check", QUICK, ids=[check.name for check in QUICK])
+def test_property_holds(check, tmp_path):
+    result = formal.run_check(check, work_dir=tmp_path)
+    assert result.status == "PASS", f"{result.detail} (log {result.log_path})"
+    assert result.line().startswith(f"PASS {check.name} {check.mode} depth={check.depth} ")
+
+
+# --- deliberately broken blocks: the properties must catch them -------------------------------
+
+class _StuckMatch(Elaboratable):
+    """A CRC processor whose ``match_detected`` is stuck at 1."""
+
+    def __init__(self, parameters):
+        self._real = parameters.create()
+        self.start, self.data, self.valid = self._real.start, self._real.data, self._real.valid
+        self.crc = self._real.crc
+        self.match_detected = Signal()
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.real = self._real
+        m.d.comb += self.match_detected.eq(1)
+        return m
+
+
+class _StuckMatchParameters:
+    def __init__(self, parameters):
+        self._parameters = parameters
+
+    def create(self):
+        return _StuckMatch(self._parameters)
+
+
+class CrcBlindParser(FrameParser):
+    """A parser that skips the CRC comparison: every frame's CRC "matches"."""
+
+    def elaborate(self, platform):
+        # FrameParser builds its CRC unit from link_format.CRC_PARAMETERS in elaborate().
+        stuck = _StuckMatchParameters(link_format.CRC_PARAMETERS)
+        with mock.patch.object(link_format, "CRC_PARAMETERS", stuck):
+            return super().elaborate(platform)
+
+
+class WrappingParser(FrameParser):
+    """Counters that wrap from 2**16 - 1 to 0."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        for name in COUNTERS:
+            counter = getattr(self, name)
+            # A later assignment in the same domain takes priority over the saturating one.
+            with m.If(counter == 2 ** 16 - 1):
+                m.d.sync += counter.eq(0)
+        return m
+
+
+class ForgetfulWatchdog(Watchdog):
+    """A watchdog that holds a fault for one cycle only: it forgets to latch."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        with m.If(self.faults != 0):
+            m.d.sync += self.faults.eq(0)
+        return m
+
+
+def test_crc_property_catches_a_parser_that_skips_the_crc(tmp_path):
+    # The shortest frame (no payload) at one byte every 2 cycles is presented at step 10.
+    result = formal.run(LinkSpec(check="crc", parser_cls=CrcBlindParser), name="crc_blind",
+                        mode="bmc", depth=12, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert any(name.startswith("crc: ") and name.endswith(" crc ok") for name in result.failed)
+    assert not any(name.startswith("invariant") for name in result.failed), result.failed
+
+
+def test_counter_property_catches_a_wrapping_counter(tmp_path):
+    spec = LinkSpec(check="counters", parser_cls=WrappingParser, free_counter_init=True)
+    result = formal.run(spec, name="wrapping", mode="bmc", depth=3, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert any(name.startswith("counters: ") and "never decreases" in name
+               for name in result.failed), result.failed
+
+
+def test_latch_property_catches_a_watchdog_that_forgets(tmp_path):
+    result = formal.run(WatchdogSpec(watchdog_cls=ForgetfulWatchdog), name="forgetful",
+                        mode="bmc", depth=4, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert "latched: no fault bit falls without clear" in result.failed
+
+
+# --- the checker's own CRC -----------------------------------------------------------------
+
+def test_crc16_reference_is_the_link_format_crc():
+    rng = random.Random(11)
+    for n in range(40):
+        data = bytes(rng.randrange(256) for _ in range(n))
+        assert crc16(data) == link_format.CRC_PARAMETERS.compute(data)
+    assert crc16(b"123456789") == 0x29B1  # CRC-16/IBM-3740's catalogue check value
+
+
+def test_crc16_value_in_gateware_equals_the_reference():
+    inputs = [Signal(8, name=f"in{i}") for i in range(10)]
+    start = Signal(16)
+    whole = {n: Signal(16, name=f"crc{n}") for n in range(len(inputs) + 1)}
+    resumed = Signal(16)
+    m = Module()
+    m.d.comb += [whole[n].eq(crc16_value(inputs[:n])) for n in whole]
+    m.d.comb += resumed.eq(crc16_value(inputs[3:], start))   # from a CRC so far
+    rng = random.Random(5)
+
+    async def testbench(ctx):
+        for _ in range(25):
+            data = bytes(rng.randrange(256) for _ in inputs)
+            for sig, byte in zip(inputs, data):
+                ctx.set(sig, byte)
+            ctx.set(start, crc16(data[:3]))
+            for n, sig in whole.items():
+                assert ctx.get(sig) == crc16(data[:n])
+            assert ctx.get(resumed) == crc16(data)
+        assert crc16(b"") == CRC_INIT
+
+    sim = Simulator(m)
+    sim.add_testbench(testbench)
+    sim.run()
+
+
+# --- the driver ----------------------------------------------------------------------------
+
+IL = r"""attribute \top 1
+module \top
+end
+module \top.spec
+  attribute \src "/x/link_formal.py:300"
+  cell $check $12
+    parameter \FORMAT "crc: START crc ok"
+    parameter \FLAVOR "assert"
+  end
+  attribute \src "/x/link_formal.py:300"
+  cell $check $15
+    parameter \FORMAT "crc: READ_LOG crc ok"
+    parameter \FLAVOR "assert"
+  end
+  attribute \src "/x/link_formal.py:310"
+  cell $check $20
+    parameter \FORMAT "cover: START request"
+    parameter \FLAVOR "cover"
+  end
+end
+"""
+
+PASS_LOG = """\
+SBY 14:19:54 [toy] engine_0.induction: ##   0:00:00  Temporal induction successful.
+SBY 14:19:54 [toy] summary: engine_0 (smtbmc yices) returned pass for basecase
+SBY 14:19:54 [toy] summary: engine_0 (smtbmc yices) returned pass for induction
+SBY 14:19:54 [toy] summary: successful proof by k-induction.
+SBY 14:19:54 [toy] DONE (PASS, rc=0)
+"""
+
+FAIL_LOG = """\
+SBY 14:20:18 [toy] engine_0: ##   0:00:00  Assert failed in top.spec: /x/link_formal.py:300 \
+(_witness_.check_15)
+SBY 14:20:18 [toy] summary: engine_0 (smtbmc yices) returned FAIL
+SBY 14:20:18 [toy] summary: counterexample trace: toy/engine_0/trace.vcd
+SBY 14:20:18 [toy] summary:   failed assertion top.spec._witness_.check_15 at \
+/x/link_formal.py:300 step 9
+SBY 14:20:18 [toy] DONE (FAIL, rc=2)
+"""
+
+UNKNOWN_LOG = """\
+SBY 14:22:09 [t] summary: engine_0 (smtbmc yices) returned pass for basecase
+SBY 14:22:09 [t] summary: engine_0 (smtbmc yices) returned FAIL for induction
+SBY 14:22:09 [t] summary: counterexample trace [induction]: t/engine_0/trace_induct.vcd
+SBY 14:22:09 [t] summary:   failed assertion top.spec._witness_.check_12 at /x/link_formal.py:300
+SBY 14:22:09 [t] DONE (UNKNOWN, rc=4)
+"""
+
+COVER_LOG = """\
+SBY 14:22:10 [t] summary: engine_0 (smtbmc yices) returned FAIL
+SBY 14:22:10 [t] summary: cover trace: t/engine_0/trace0.vcd
+SBY 14:22:10 [t] summary:   reached cover statement top.spec._witness_.check_99 at /x/a.py:1 step 2
+SBY 14:22:10 [t] summary: unreached cover statements:
+SBY 14:22:10 [t] summary:   top.spec._witness_.check_20 at /x/link_formal.py:310
+SBY 14:22:10 [t] DONE (FAIL, rc=2)
+"""
+
+
+def test_property_messages_by_witness_and_by_line():
+    messages = formal.property_messages(IL)
+    assert messages["top.spec._witness_.check_15"] == ["crc: READ_LOG crc ok"]
+    assert messages["/x/link_formal.py:300"] == ["crc: START crc ok", "crc: READ_LOG crc ok"]
+    assert messages["top.spec._witness_.check_20"] == ["cover: START request"]
+
+
+@pytest.mark.parametrize("log, status, failed, detail", [
+    (PASS_LOG, "PASS", (), "successful proof by k-induction."),
+    (FAIL_LOG, "FAIL", ("crc: READ_LOG crc ok",), "counterexample: crc: READ_LOG crc ok"),
+    (UNKNOWN_LOG, "FAIL", ("crc: START crc ok",),
+     "not proved: the induction step fails for crc: START crc ok"),
+    (COVER_LOG, "FAIL", ("cover: START request",), "unreached cover: cover: START request"),
+    ("SBY 1:00:00 [t] ERROR: Missing section [engines]\n", "ERROR", (),
+     "SBY 1:00:00 [t] ERROR: Missing section [engines]"),
+    ("SBY 1:00:00 [t] DONE (TIMEOUT, rc=8)\n", "ERROR", (), "SymbiYosys status TIMEOUT"),
+])
+def test_parse_log(log, status, failed, detail):
+    assert formal.parse_log(log, formal.property_messages(IL)) == (status, failed, detail)
+
+
+def test_parse_log_without_messages_names_witness_and_line():
+    _, failed, _ = formal.parse_log(FAIL_LOG)
+    assert failed == ("top.spec._witness_.check_15 at /x/link_formal.py:300",)
+
+
+def test_run_reports_a_missing_tool_as_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(formal, "_tool", lambda name: None if name == formal.SBY else name)
+    result = formal.run(WatchdogSpec(), name="no_tool", mode="prove", depth=2,
+                        work_dir=tmp_path)
+    assert result.status == "ERROR"
+    assert result.detail.startswith(f"not found: {formal.SBY}")
+    assert result.log_path.read_text().startswith("not found")
+
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    ({"name": "a/b"}, ValueError, r"name = 'a/b' must be letters, digits and '_'"),
+    ({"mode": "sim"}, ValueError, r"mode = 'sim' must be one of 'prove', 'bmc', 'cover'"),
+    ({"depth": 0}, ValueError, r"depth = 0 is out of range: allowed 1 <= depth <= 10000"),
+    ({"depth": 2.0}, TypeError, r"depth must be an integer, not 2.0"),
+    ({"timeout_s": 0}, ValueError, r"timeout_s = 0 is out of range: allowed 1 <= timeout_s"),
+    ({"solver": "minisat"}, ValueError, r"solver = 'minisat' must be one of 'yices', 'z3'"),
+])
+def test_run_rejects_bad_parameters(kwargs, error, match, tmp_path):
+    args = {"name": "x", "mode": "prove", "depth": 2, **kwargs}
+    spec = WatchdogSpec()
+    with pytest.raises(error, match=match):
+        formal.run(spec, work_dir=tmp_path, **args)
+    silence_unused(spec, spec.dut)   # rejected before elaboration, as intended
+
+
+def test_spec_rejects_bad_parameters():
+    with pytest.raises(ValueError, match=r"check = 'speed' must be one of 'crc', 'lockup'"):
+        LinkSpec(check="speed")
+    with pytest.raises(ValueError, match=r"free_counter_init = True is only for "
+                                         r"check='counters', not check='crc'"):
+        LinkSpec(check="crc", free_counter_init=True)
+
+
+def test_reports_table_and_json(tmp_path):
+    results = [formal.FormalResult("link_crc", "prove", 2, "PASS", 6.04, tmp_path / "a.log"),
+               formal.FormalResult("watchdog", "prove", 2, "FAIL", 2.5, tmp_path / "b.log",
+                                   ("latched: no fault bit falls without clear",),
+                                   "counterexample: latched: no fault bit falls without clear")]
+    md_path, json_path = formal.write_reports(results, tmp_path / "reports")
+    md = md_path.read_text()
+    assert "| `link_crc` | prove | 2 | PASS | 6.0 | every request the parser presents" in md
+    assert "| `watchdog` | prove | 2 | FAIL | 2.5 | **counterexample: latched:" in md
+    assert "1 of 2 passed." in md
+    data = json.loads(json_path.read_text())
+    assert data["solver"] == formal.SOLVER
+    assert data["results"][1]["failed"] == ["latched: no fault bit falls without clear"]
+    assert data["results"][0]["seconds"] == 6.04
+
+
+def test_registry_names_unique_modes_valid():
+    names = [check.name for check in formal.CHECKS]
+    assert len(names) == len(set(names))
+    assert all(check.mode in formal.MODES and check.depth >= 1 for check in formal.CHECKS)
+    assert {"link_crc", "link_lockup", "link_counters", "watchdog"} <= set(names)
+
+
+def test_main_lists_and_rejects_unknown_names(capsys):
+    assert formal.main(["--list"]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in listed] == [check.name for check in formal.CHECKS]
+    with pytest.raises(SystemExit) as exit_info:
+        formal.main(["--only", "nonsense"])
+    assert exit_info.value.code == 2
+    assert "--only nonsense: not a property" in capsys.readouterr().err
+
+
+def test_main_prints_a_line_per_check_writes_reports_and_fails_on_any_failure(
+        tmp_path, monkeypatch, capsys):
+    statuses = {"link_crc": "PASS", "watchdog": "FAIL"}
+
+    def fake_run_check(check, **_):
+        return formal.FormalResult(check.name, check.mode, check.depth, statuses[check.name],
+                                   1.5, tmp_path / f"{check.name}.log", (), "canned")
+
+    monkeypatch.setattr(formal, "run_check", fake_run_check)
+    depth = {check.name: check.depth for check in formal.CHECKS}
+    out = tmp_path / "reports"
+    assert formal.main(["--only", "link_crc", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.splitlines()[0] == (
+        f"PASS link_crc prove depth={depth['link_crc']} 1.5s")
+    assert formal.main(["--only", "link_crc", "watchdog", "--out", str(out)]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1].startswith(f"FAIL watchdog prove depth={depth['watchdog']} 1.5s  (canned; ")
+    assert f"| `watchdog` | prove | {depth['watchdog']} | FAIL |" in (out / "formal.md").read_text()
