@@ -6,6 +6,7 @@
 #                equality run per simulator); minutes only once the RTL builds are cached
 #   make lint    ruff over the tree
 #   make soak    long equality runs (10^6 ticks per simulator)
+#   make formal  every formal property (SymbiYosys from PyPI): build/reports/formal.md
 #   make report  accuracy report (build/reports/accuracy.md)
 #   make area    open-tool area estimate (build/reports/area.md)
 #   make bench   speed benchmarks (build/reports/bench.md)
@@ -13,6 +14,7 @@
 #   make table4 / make table5  the paper's experiments (N=... for a quick look)
 #   make robustness  the Table V claim over friction x mass, the tuning search, the manipulator
 #                    (N=... trials per cell, default 200; EXECUTOR=dask, SCHEDULER=tcp://...)
+#   make board-sim  the board design + plant on a serial port (pty; ARGS="--port-kind socket" etc.)
 SHELL := /bin/bash
 VENV ?= .venv
 RUN := scripts/run
@@ -25,7 +27,7 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	clean
+	formal board-sim clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -56,6 +58,9 @@ robustness: $(STAMP)
 bitstream: $(STAMP)
 	$(RUN) python -m boards.build $(if $(PROGRAM),--program)
 
+board-sim: $(STAMP)
+	$(RUN) python -m sim.board_sim $(ARGS)
+
 cosim: $(STAMP)
 	$(RUN) python -m sim.cosim --sim $(SIM) --out build/cosim
 
@@ -70,6 +75,9 @@ check: lint
 
 soak: $(STAMP)
 	$(RUN) python -m pytest -q -m soak
+
+formal: $(STAMP)
+	$(RUN) python -m hdl.formal --out build/reports
 
 bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports

@@ -101,7 +101,7 @@ def _tuning_tag(tuning):
 
 def _single_cell(part, template, friction_n, mass_kg, tuning):
     plant = dataclasses.replace(template.plant, moving_mass_kg=mass_kg,
-                                coulomb_friction_n=friction_n)
+                                coulomb_n=friction_n)
     cfg = template.cfg.replace(**tuning) if tuning else template.cfg
     name = (f"robust_{part}_{_tuning_tag(tuning)}_fc{friction_n:g}_m{_g(mass_kg)}_"
             f"{template.controller}")
@@ -145,7 +145,7 @@ def manipulator_cells(n, *, frictions_n=FRICTIONS_N, payloads_kg=PAYLOADS_KG, se
     for fc in frictions_n:
         for payload in sorted(set(payloads_kg) | {PAYLOAD_TABLE2_KG}):
             plant = dataclasses.replace(template.plant, payload_mass_kg=payload,
-                                        coulomb_friction_n=fc)
+                                        coulomb_n=fc)
             spec = dataclasses.replace(
                 template, plant=plant,
                 name=f"robust_manipulator_fc{fc:g}_p{_g(payload)}_{controller}")

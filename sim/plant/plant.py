@@ -124,18 +124,16 @@ class PlantConfig:
         Slider (actuator moving) mass. ``None`` keeps the model's value: 24.55 g for
         ``"single"`` (Table V nominal; 52.45 g is the perturbed rig), 31.96 g for the
         manipulator (Table II).
+    coulomb_n, viscous_n_s_per_m : float or None
+        Coulomb friction force (N, the joint's ``frictionloss``) and viscous friction
+        (N s/m, its ``damping``) of every slider. ``None`` keeps the model's values (eq. (1),
+        Table I: 0.5 N and 0.16 N s/m, the values the controller's profile table assumes).
     initial_counts : float or sequence of float
         Initial true slider position(s) in sensor counts (one value for all channels, or one per
         channel); must lie within the stroke. The manipulator starts at rest in the platform
         orientation these slider positions define (forward kinematics), the sensor lag settled.
     gravity_m_s2 : float
         Gravity along -z, the actuator axes' direction (0 = horizontal rig / weightless).
-    coulomb_friction_n : float or None
-        Coulomb friction of each slider (MuJoCo ``frictionloss``). ``None`` keeps the model's
-        value: eq. (1)'s 0.5 N.
-    viscous_friction_n_s_per_m : float or None
-        Viscous friction of each slider (MuJoCo joint ``damping``). ``None`` keeps the model's
-        value: eq. (1)'s 0.16 N s/m.
     payload_mass_kg : float or None
         Manipulator only: the payload on the platform. ``None`` keeps Table II's platform
         (58.46 g with a 50 g payload). The payload is taken as distributed like Table II's
@@ -154,10 +152,10 @@ class PlantConfig:
     impulse_noise_counts: float = 0.0
     seed: int = 0
     moving_mass_kg: float | None = None
+    coulomb_n: float | None = None
+    viscous_n_s_per_m: float | None = None
     initial_counts: float | tuple[float, ...] = float(CENTRE_COUNTS)
     gravity_m_s2: float = 9.81
-    coulomb_friction_n: float | None = None
-    viscous_friction_n_s_per_m: float | None = None
     payload_mass_kg: float | None = None
 
     def __post_init__(self):
@@ -174,12 +172,11 @@ class PlantConfig:
         check_int("seed", self.seed, 0, 2**63 - 1)
         if self.moving_mass_kg is not None:
             check_real("moving_mass_kg", self.moving_mass_kg, 0.0, 10.0, low_open=True)
+        if self.coulomb_n is not None:
+            check_real("coulomb_n", self.coulomb_n, 0.0, 100.0)
+        if self.viscous_n_s_per_m is not None:
+            check_real("viscous_n_s_per_m", self.viscous_n_s_per_m, 0.0, 1000.0)
         check_real("gravity_m_s2", self.gravity_m_s2, 0.0, 100.0)
-        if self.coulomb_friction_n is not None:
-            check_real("coulomb_friction_n", self.coulomb_friction_n, 0.0, 100.0)
-        if self.viscous_friction_n_s_per_m is not None:
-            check_real("viscous_friction_n_s_per_m", self.viscous_friction_n_s_per_m, 0.0,
-                       1000.0)
         if self.payload_mass_kg is not None:
             if self.model != "manipulator":
                 raise ValueError(f"payload_mass_kg = {self.payload_mass_kg!r} applies to model "
@@ -338,11 +335,10 @@ def load_model(config: PlantConfig) -> mujoco.MjModel:
             body.inertia = [x * scale for x in body.inertia]
     for joint in spec.joints:
         if joint.name.startswith("slider"):
-            if config.coulomb_friction_n is not None:
-                joint.frictionloss = config.coulomb_friction_n
-            if config.viscous_friction_n_s_per_m is not None:
-                # MuJoCo 4's damping is a polynomial in the velocity: keep only its linear term.
-                joint.damping = [config.viscous_friction_n_s_per_m, 0.0, 0.0]
+            if config.coulomb_n is not None:
+                joint.frictionloss = config.coulomb_n
+            if config.viscous_n_s_per_m is not None:
+                joint.damping[0] = config.viscous_n_s_per_m
     model = spec.compile()
     model.opt.timestep = config.tick_s / config.substeps
     model.opt.gravity[:] = (0.0, 0.0, -config.gravity_m_s2)

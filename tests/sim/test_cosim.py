@@ -7,7 +7,7 @@ from sim.cosim import main
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--coulomb-n", "-0.5"], "coulomb_friction_n = -0.5 is out of range"),
+    (["--coulomb-n", "-0.5"], "coulomb_n = -0.5 is out of range"),
     (["--seed", "-1"], r"seed = -1 is out of range"),
     (["--maneuvers", "/nonexistent.json"], "cannot be read"),
 ])

@@ -48,7 +48,7 @@ def test_experiment_with_plant_options_and_a_maneuvers_file(tmp_path):
                  "--out", str(out), "--no-report"]) == 0
     res = json.loads((out / "results" / "table4_baseline_coulomb-n0.25_file-two_n2.json")
                      .read_text())
-    assert res["n"] == 2 and res["plant"]["coulomb_friction_n"] == 0.25
+    assert res["n"] == 2 and res["plant"]["coulomb_n"] == 0.25
     assert [m["targets_counts"] for m in res["maneuvers"]] == [
         [CENTRE_COUNTS + 5460, CENTRE_COUNTS - 5460, CENTRE_COUNTS + 2730], [CENTRE_COUNTS] * 3]
     assert not (out / "table4.json").exists()     # only a default baseline RTL run fills it

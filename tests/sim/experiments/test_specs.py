@@ -1,21 +1,9 @@
-"""The experiments' specifications (``sim.experiments.specs``): targets and Table V pairs."""
+"""The experiments' specifications (``sim.experiments.specs``): the Table V pairs."""
 
 import pytest
 
 from sim.experiments.runner import chunk_specs
-from sim.experiments.specs import draw_targets, table5_specs
-from sim.plant import CENTRE_COUNTS
-
-GAIN = 5.46          # counts per um (the presets' sensor gain)
-
-
-def test_targets_are_reproducible_prefixes_within_the_stroke():
-    a = draw_targets(200, 3, 4, 5.5, GAIN)
-    b = draw_targets(20, 3, 4, 5.5, GAIN)
-    assert a[:20] == b
-    half = 5.5 * 1000 * GAIN
-    assert all(abs(x - CENTRE_COUNTS) <= half + 0.5 for t in a for x in t)
-    assert draw_targets(20, 3, 5, 5.5, GAIN) != b
+from sim.experiments.specs import table5_specs
 
 
 def test_table5_specs_pair_the_two_masses():

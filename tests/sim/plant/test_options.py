@@ -27,7 +27,7 @@ def test_plant_options_reach_the_configuration():
     opts = plant_options(args)
     cfg = apply_plant_options(PlantConfig(), opts)
     assert cfg.moving_mass_kg == 52.45e-3 and cfg.payload_mass_kg == 0.1
-    assert (cfg.coulomb_friction_n, cfg.viscous_friction_n_s_per_m) == (0.25, 0.3)
+    assert (cfg.coulomb_n, cfg.viscous_n_s_per_m) == (0.25, 0.3)
     assert (cfg.noise_counts, cfg.gravity_m_s2) == (4.0, 0.0)
     assert options_tag(opts) == ("_moving-mass-g52.45_payload-g100_coulomb-n0.25"
                                  "_viscous-n-s-per-m0.3_noise-counts4_gravity-m-s20")
@@ -36,9 +36,9 @@ def test_plant_options_reach_the_configuration():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--coulomb-n", "-1"], r"--coulomb-n -1: coulomb_friction_n = -1.0 is out of range: "
-                            r"allowed 0.0 <= coulomb_friction_n <= 100.0"),
-    (["--viscous-n-s-per-m", "2000"], r"viscous_friction_n_s_per_m = 2000.0 is out of range"),
+    (["--coulomb-n", "-1"], r"--coulomb-n -1: coulomb_n = -1.0 is out of range: "
+                            r"allowed 0.0 <= coulomb_n <= 100.0"),
+    (["--viscous-n-s-per-m", "2000"], r"viscous_n_s_per_m = 2000.0 is out of range"),
     (["--moving-mass-g", "0"], r"--moving-mass-g 0: moving_mass_kg = 0.0 is out of range: "
                                r"allowed 0.0 < moving_mass_kg <= 10.0"),
     (["--noise-counts", "-2"], r"noise_counts = -2.0 is out of range"),
