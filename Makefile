@@ -7,6 +7,8 @@
 #   make lint    ruff over the tree
 #   make soak    long equality runs (10^6 ticks per simulator)
 #   make formal  every formal property (SymbiYosys from PyPI): build/reports/formal.md
+#   make fuzz    link fuzz: 10^6 random and mutated frames into the parser on Verilator (FRAMES=,
+#                SEED=), judged by a reference from the link format: build/reports/fuzz.json
 #   make report  accuracy report (build/reports/accuracy.md)
 #   make area    open-tool area estimate (build/reports/area.md)
 #   make bench   speed benchmarks (build/reports/bench.md)
@@ -22,12 +24,14 @@ STAMP := $(VENV)/.stamp
 PRESET ?= simulation
 SIM ?= verilator
 JOBS ?= 2
+FRAMES ?= 1000000
+SEED ?= 1
 # The experiments' executor: EXECUTOR=dask (a LocalCluster), SCHEDULER=tcp://host:8786 (a cluster).
 EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECUTOR),dask)) \
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal board-sim clean
+	formal fuzz board-sim clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -78,6 +82,9 @@ soak: $(STAMP)
 
 formal: $(STAMP)
 	$(RUN) python -m hdl.formal --out build/reports
+
+fuzz: $(STAMP)
+	$(RUN) python -m sim.rtl.link_fuzz --frames $(FRAMES) --seed $(SEED) --out build/reports
 
 bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports

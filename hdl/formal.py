@@ -342,13 +342,15 @@ def run_check(check, *, work_dir=WORK_DIR, timeout_s=DEFAULT_TIMEOUT_S, solver=S
 
 
 def _registry():
-    link_shows = ("every request the parser presents is the last frame received: SYNC, "
+    link_shows = ("every request the parser presents is the last frame received before its "
+                  "CRC check (bytes in consecutive cycles included): SYNC, "
                   "command, length, payload and 2 CRC bytes whose CRC-16 matches, no gap above "
                   "the timeout, a known command with its own length")
     watchdog_shows = ("a bad sample, or max_missed_ticks empty tick periods, on any channel "
-                      f"sets safe and its fault bits {wf.REACTION_CYCLES} cycle later (unless "
-                      "clear in that cycle); faults stay latched until clear; clear empties "
-                      "them; no fault bit without its condition")
+                      f"sets safe and its fault bits {wf.REACTION_CYCLES} cycle later (a bad "
+                      "sample in the cycle of a clear too); faults stay latched until clear; "
+                      "after a clear they are exactly that cycle's range faults; no fault bit "
+                      "without its condition")
     return (
         Check("link_crc", lambda: lf.LinkSpec(check="crc"), "prove", lf.PROVE_DEPTH,
               link_shows + f" (max_payload {lf.MAX_PAYLOAD}, the board's)"),
@@ -368,11 +370,18 @@ def _registry():
               lf.PROVE_DEPTH,
               "each of the 7 counters never decreases, steps by at most 1 a cycle and stays "
               "at 2**16 - 1 once there: it saturates, never wraps"),
+        Check("link_accounting", lambda: lf.LinkSpec(check="accounting"), "prove",
+              lf.PROVE_DEPTH,
+              "every byte received is part of a frame that is emitted or counted: "
+              "garbage_bytes equals the garbage of a reference framer written from the "
+              "format, the frame counters together count each of its frames once, and every "
+              "frame emitted is taken or counted as overrun; bytes in consecutive cycles "
+              "included (while no counter has saturated)"),
         Check("link_cover", lambda: lf.LinkCover(), "cover", lf.COVER_DEPTH,
               "reachable: each of the 6 commands presented as a request, every counter "
               "counting, a parser still in a frame after timeout_cycles silent cycles (the "
-              "lock-up bound is tight); depth: the longest request at one byte every 2 cycles "
-              "is presented at step 22"),
+              "lock-up bound is tight), a frame starting in the cycle of the previous one's "
+              "CRC check; depth: the deepest cover (the timeout one) is reached at step 17"),
         Check("link_counter_saturation_cover", lambda: lf.CounterSaturationCover(), "cover",
               lf.SATURATION_COVER_DEPTH,
               "reachable, from free counter values: each counter steps from 2**16 - 2 to "
@@ -387,7 +396,8 @@ def _registry():
               "samples, max_missed_ticks 255)"),
         Check("watchdog_cover", lambda: wf.WatchdogCover(), "cover", wf.COVER_DEPTH,
               "reachable: a range fault, a stale fault and all channels at once latch safe; "
-              "clear releases it; a fault latches again after a clear"),
+              "clear releases it; a fault latches again after a clear; a bad sample in the "
+              "cycle of a clear is latched"),
     )
 
 
@@ -417,10 +427,10 @@ def write_reports(results, out_dir, *, checks=CHECKS, solver=SOLVER):
         "Logs under `build/formal/<property>/`. Written by `python -m hdl.formal` "
         "(`make formal`).",
         "",
-        "Assumptions: the link specs leave every input free except that no byte arrives in the "
-        "cycle right after a byte (a UART delivers one per 10 bit times); the watchdog specs "
-        "assume nothing. No reset: it would return to the initial state every check starts "
-        "from. The properties, invariants and parameters are stated in "
+        "Assumptions: none on the inputs (bytes may come in consecutive cycles, far denser "
+        "than a UART's); the link accounting spec holds while no counter has saturated "
+        "(saturation is `link_counters`). No reset: it would return to the initial state "
+        "every check starts from. The properties, invariants and parameters are stated in "
         "`hdl/io/link_formal.py` and `hdl/io/watchdog_formal.py`.",
         "",
         *rows,

@@ -4,7 +4,9 @@ response framer (header + payload bytes in, UART TX bytes out). The format is in
 
 Bad frames are dropped, counted and never acted on:
 
-* a byte other than SYNC while hunting for a frame: ``garbage_bytes``;
+* a byte other than SYNC while hunting for a frame: ``garbage_bytes`` (the parser hunts from
+  the cycle right after a frame's last byte, the cycle of its CRC check, so frames may come
+  back to back with no gap: no byte is ever dropped uncounted);
 * LENGTH above ``max_payload``, or a valid frame whose LENGTH differs from the command's:
   ``length_errors``;
 * a CRC mismatch: ``crc_errors``;
@@ -122,13 +124,16 @@ class FrameParser(wiring.Component):
 
         m.d.comb += [crc.data.eq(byte), crc.valid.eq(0), crc.start.eq(0)]
 
+        def hunt():
+            with m.If(got):
+                with m.If(byte == fmt.SYNC):
+                    m.next = "COMMAND"
+                with m.Else():
+                    count("garbage_bytes")
+
         with m.FSM() as fsm:
             with m.State("HUNT"):
-                with m.If(got):
-                    with m.If(byte == fmt.SYNC):
-                        m.next = "COMMAND"
-                    with m.Else():
-                        count("garbage_bytes")
+                hunt()
             with m.State("COMMAND"):
                 with m.If(timed_out):
                     count("timeouts")
@@ -200,6 +205,10 @@ class FrameParser(wiring.Component):
                         self.request.valid.eq(1),
                     ]
                 m.next = "HUNT"
+                # A byte in this cycle already belongs to what follows the frame: hunt on it
+                # (ignoring it would drop a SYNC, and a frame with it, uncounted: found by the
+                # accounting property of hdl.io.link_formal).
+                hunt()
 
         # Inter-byte timeout inside a frame: a truncated frame is dropped, not completed by the
         # first bytes of the next one.

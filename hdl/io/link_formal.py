@@ -1,31 +1,33 @@
 """Formal specs of the host-link parser (:class:`hdl.io.link.FrameParser`), run by
 :mod:`hdl.formal`.
 
-Every spec drives the parser's inputs from ``AnySeq`` (any byte, any time, ``request.ready``
-free) under one assumption: **no byte in the cycle right after a byte.** The UART receiver
-delivers one byte per 10 bit times (434 cycles per bit at 115 200 Bd and 50 MHz), so the
-assumption is far weaker than the real line; without it the parser drops a byte that arrives
-in its one-cycle CHECK state, uncounted (noted in the report of issue 11).
+Every spec drives the parser's inputs from ``AnySeq`` with no assumption: any byte, at any
+time (bytes in consecutive cycles included, far denser than a UART's one byte per 10 bit
+times), ``request.ready`` free. (Until issue 11 the specs assumed no byte in the cycle right
+after a byte: the parser dropped a byte arriving in its one-cycle CHECK state, uncounted. It
+now hunts in that cycle, and the accounting property below fails for the old parser.)
 
 The properties are stated on the parser's ports plus a checker in the spec:
 
-* a **history** of the last ``max_payload + 5`` bytes received, each with a flag "the gap
+* a **history** of the last ``max_payload + 6`` bytes received, each with a flag "the gap
   before it was at most ``timeout_cycles``";
 * ``since``, the cycles since the last byte (saturating at ``timeout_cycles + 1``);
 * ``frame_bytes`` and ``frame_crc``: the number of bytes received since the parser last took a
-  byte while hunting, and the checker's own CRC-16 over them (:func:`crc16_value`, a bitwise
-  implementation independent of :class:`amaranth.lib.crc.Processor`, which the parser uses).
-  Only the parser's HUNT state is trusted here, not its idea of a SYNC or of a frame's end.
+  byte while hunting (in HUNT, or in CHECK, the cycle after a frame's last byte), and the
+  checker's own CRC-16 over them (:func:`crc16_value`, a bitwise implementation independent
+  of :class:`amaranth.lib.crc.Processor`, which the parser uses). Only the parser's hunting
+  states are trusted here, not its idea of a SYNC or of a frame's end.
 
 **CRC** (``check="crc"``): whenever the parser presents a new request (valid rises, or the
 payload changes while valid, or a request follows an accepted one in the same cycle), the
-last ``length + 5`` bytes received were SYNC, command, length, the request's payload bytes and
-two CRC bytes; exactly ``length + 4`` bytes came after that SYNC and their CRC (the CRC bytes
-included) is 0, the residue of CRC-16/IBM-3740, which holds exactly when the received CRC
-matches the bytes before it; no gap after the SYNC exceeded the timeout; the command is known
-and ``length`` is the one :data:`~hdl.io.link_format.REQUEST_LENGTH` gives it. A request held
-unchanged was checked when it was new. So every request acted on is a frame received whole
-with a valid CRC.
+last ``length + 5`` bytes received before the cycle of its CRC check (the cycle before the
+request appears; a byte in it already belongs to what follows) were SYNC, command, length,
+the request's payload bytes and two CRC bytes; exactly ``length + 4`` bytes came after that
+SYNC and their CRC (the CRC bytes included) is 0, the residue of CRC-16/IBM-3740, which holds
+exactly when the received CRC matches the bytes before it; no gap after the SYNC exceeded the
+timeout; the command is known and ``length`` is the one
+:data:`~hdl.io.link_format.REQUEST_LENGTH` gives it. A request held unchanged was checked when
+it was new. So every request acted on is a frame received whole with a valid CRC.
 
 **Lock-up** (``check="lockup"``): ``timeout_cycles + 1`` cycles without a byte always leave the
 parser in HUNT (waiting for SYNC), whatever came before, and ``rx.ready`` is always high. The
@@ -35,6 +37,26 @@ frame states) by the ``max_payload + 4``-th byte after the byte that started it.
 
 **Counters** (``check="counters"``): every counter of :data:`~hdl.io.link.COUNTERS` never
 decreases, steps by at most 1 per cycle and stays at ``2**16 - 1`` once there.
+
+**Accounting** (``check="accounting"``): every byte the parser receives is either part of a
+frame that is emitted or counted by some counter. The checker runs a *reference framer*
+written from :mod:`hdl.io.link_format` alone, which looks at nothing of the parser: hunting,
+a SYNC opens a frame and any other byte is garbage; in a frame the second byte after SYNC is
+LENGTH, above ``max_payload`` it ends the frame, else the frame ends with its
+``LENGTH + 4``-th byte after SYNC; a frame with no byte for ``timeout_cycles`` cycles ends
+there. It counts the garbage bytes and the frame ends it sees, and the spec asserts
+
+* ``garbage_bytes`` equals the reference's garbage count (a garbage byte is counted in the
+  cycle it arrives);
+* ``frames_ok + crc_errors + length_errors + unknown_commands + timeouts`` equals the
+  reference's count of frame ends, less one in the cycle of a CRC check (a frame that ended
+  with its last byte is classified one cycle later): each frame is counted exactly once;
+* ``frames_ok`` equals the requests taken (``valid & ready``) plus ``overruns`` plus the one
+  still presented: every frame emitted is either consumed or counted as overrun.
+
+So no byte is dropped uncounted, whatever the timing. These equalities hold while no counter
+has saturated (assumed here; saturation is the counters property): a saturated counter reads
+"at least ``2**16 - 1``".
 
 k-induction needs invariants that tie the parser's registers to the checker (a state reached
 after a long gap cannot be told from an unreachable one within k steps otherwise): for each FSM
@@ -53,7 +75,7 @@ proof covers exactly the buffer the board has, LENGTH bytes 7 and 8 that no comm
 included). The commands and their lengths are the real ones.
 """
 
-from amaranth import Cat, Const, Elaboratable, Fragment, Module, Signal, Value
+from amaranth import Cat, Const, Elaboratable, Fragment, Module, Mux, Signal, Value
 from amaranth.asserts import AnySeq
 from amaranth.hdl import Assert, Assume, Cover
 
@@ -74,9 +96,9 @@ MAX_PAYLOAD = fmt.MAX_REQUEST_PAYLOAD
 #: k of the k-induction. With the invariants every link property is 1-inductive (measured:
 #: all close at k = 1); run at 2 so that a change needing one more step still closes.
 PROVE_DEPTH = 2
-#: The longest request (SET_TARGETS, 11 bytes) at one byte every 2 cycles ends at step 20;
-#: CHECK at 21, the request is presented at 22. Two back-to-back START frames (the overrun
-#: cover) need 21 steps.
+#: Bytes may come in consecutive cycles: the longest request (SET_TARGETS, 11 bytes) is
+#: presented at step 12; the deepest cover, a parser still in a frame after ``timeout_cycles``
+#: (16) silent cycles, is reached at step 17 (measured). 24 for margin.
 COVER_DEPTH = 24
 SATURATION_COVER_DEPTH = 24
 #: Bytes of a frame besides its payload: SYNC, COMMAND, LENGTH, CRC_HI, CRC_LO.
@@ -187,19 +209,21 @@ class _Harness:
             m.d.sync += since.eq(1)
         with m.Elif(since != t + 1):
             m.d.sync += since.eq(since + 1)
-        m.d.comb += Assume(~(got & (since == 1)))
 
-        # h[0] is the newest byte; gap_ok[i]: the gap before h[i] was at most the timeout.
-        self.h = [Signal(8, name=f"hist{i}") for i in range(self.depth)]
-        self.gap_ok = [Signal(name=f"gap_ok{i}") for i in range(self.depth)]
+        # h[0] is the newest byte; gap_ok[i]: the gap before h[i] was at most the timeout. One
+        # byte more than a frame: a request is checked against the history as it was in the
+        # cycle of its CRC check, and a byte may have come in that cycle (see ``_check_request``).
+        self.h = [Signal(8, name=f"hist{i}") for i in range(self.depth + 1)]
+        self.gap_ok = [Signal(name=f"gap_ok{i}") for i in range(self.depth + 1)]
         with m.If(got):
             m.d.sync += [self.h[0].eq(byte), self.gap_ok[0].eq(since <= t)]
-            m.d.sync += [self.h[i].eq(self.h[i - 1]) for i in range(1, self.depth)]
-            m.d.sync += [self.gap_ok[i].eq(self.gap_ok[i - 1]) for i in range(1, self.depth)]
+            m.d.sync += [self.h[i].eq(self.h[i - 1]) for i in range(1, len(self.h))]
+            m.d.sync += [self.gap_ok[i].eq(self.gap_ok[i - 1]) for i in range(1, len(self.h))]
 
-        # The frame as the checker sees it: every byte the parser receives while hunting starts
-        # a frame (only the parser's state is trusted here, not its idea of what a SYNC is);
-        # the checker counts the bytes after it and runs its own CRC over them. At a request
+        # The frame as the checker sees it: every byte the parser receives while hunting (HUNT,
+        # or CHECK: the cycle after a frame's last byte) starts a frame (only the parser's
+        # state is trusted here, not its idea of what a SYNC is); the checker counts the bytes
+        # after it and runs its own CRC over them. At a request
         # the count must be the frame's length - 1 and the first byte a SYNC, so the CRC is
         # over exactly the last bytes received. (A CRC register per window of the history, with
         # no reference to the parser at all, was tried: its induction step must match 13 XOR
@@ -208,21 +232,27 @@ class _Harness:
         self.frame_crc = Signal(16, init=CRC_INIT)
         self.frame_bytes = Signal(range(self.depth + 1))
         with m.If(got):
-            with m.If(self.state_is("HUNT")):
+            with m.If(self.state_is("HUNT") | self.state_is("CHECK")):
                 m.d.sync += [self.frame_crc.eq(CRC_INIT), self.frame_bytes.eq(0)]
             with m.Else():
                 m.d.sync += self.frame_crc.eq(crc16_value([byte], self.frame_crc))
                 with m.If(self.frame_bytes != self.depth):
                     m.d.sync += self.frame_bytes.eq(self.frame_bytes + 1)
 
-        # One-cycle-delayed copies of the request port, to tell a new request from a held one.
+        # One-cycle-delayed copies of the request port, to tell a new request from a held one,
+        # and of the frame checker, to see a request against the cycle of its CRC check.
         self.past_valid = Signal()   # the first cycle has no past
         self.past_req_valid = Signal()
         self.past_req_ready = Signal()
         self.past_req = Signal.like(p.request.payload.as_value())
+        self.past_got = Signal()
+        self.past_frame_crc = Signal.like(self.frame_crc)
+        self.past_frame_bytes = Signal.like(self.frame_bytes)
         m.d.sync += [self.past_valid.eq(1), self.past_req_valid.eq(p.request.valid),
                      self.past_req_ready.eq(p.request.ready),
-                     self.past_req.eq(p.request.payload.as_value())]
+                     self.past_req.eq(p.request.payload.as_value()), self.past_got.eq(got),
+                     self.past_frame_crc.eq(self.frame_crc),
+                     self.past_frame_bytes.eq(self.frame_bytes)]
         self.new = new = Signal()
         m.d.comb += new.eq(p.request.valid & (
             ~self.past_valid | ~self.past_req_valid | self.past_req_ready
@@ -232,6 +262,14 @@ class _Harness:
 
     def state_is(self, name):
         return self.regs["state"] == self.regs["encoding"][name]
+
+    def hist_before(self, i):
+        """History byte ``i`` as it was a cycle ago (before a byte that came in that cycle)."""
+        return Mux(self.past_got, self.h[i + 1], self.h[i])
+
+    def gap_ok_before(self, i):
+        """``gap_ok[i]`` as it was a cycle ago."""
+        return Mux(self.past_got, self.gap_ok[i + 1], self.gap_ok[i])
 
     def _frame_so_far(self, m, condition, n_after_sync, length, tag):
         """Assert, under ``condition``, that the newest ``n_after_sync + 1`` history bytes are
@@ -299,7 +337,12 @@ _FREE_COUNTERS = tuple(f"setattr -unset init w:{name}" for name in COUNTERS)
 
 
 def _check_request(m, harness):
-    """The CRC property: a new request is the last frame received, whole and valid."""
+    """The CRC property: a new request is the last frame received, whole and valid.
+
+    A request is presented the cycle after the parser's CRC check, which is the cycle after
+    the frame's last byte; a byte in the check's cycle already belongs to what follows (the
+    parser hunts on it), so the request is compared with the checker as it was a cycle ago.
+    """
     p = harness.parser
     req = p.request.payload
     known = Cat(*(req.command == int(cmd) for cmd in fmt.REQUEST_LENGTH)).any()
@@ -307,20 +350,21 @@ def _check_request(m, harness):
     for cmd, length in fmt.REQUEST_LENGTH.items():
         c = harness.new & (req.command == int(cmd))
         frame = length + FRAME_OVERHEAD
-        h = harness.h
         m.d.comb += Assert(~c | (req.length == length), f"crc: {cmd.name} length")
         expected = {frame - 1: Const(fmt.SYNC, 8), frame - 2: req.command,
                     frame - 3: Const(length, 8)}
         for j in range(length):
             expected[frame - 4 - j] = req.payload[j]
         for position, value in expected.items():
-            m.d.comb += Assert(~c | (h[position] == value),
+            m.d.comb += Assert(~c | (harness.hist_before(position) == value),
                                f"crc: {cmd.name} byte {frame - 1 - position} received")
         # The CRC of the bytes after SYNC, their own CRC bytes included, is 0 (the residue of
         # CRC-16/IBM-3740: no final XOR) exactly when the received CRC matches the others.
-        m.d.comb += Assert(~c | ((harness.frame_bytes == frame - 1) & (harness.frame_crc == 0)),
+        m.d.comb += Assert(~c | ((harness.past_frame_bytes == frame - 1)
+                                 & (harness.past_frame_crc == 0)),
                            f"crc: {cmd.name} crc ok")
-        m.d.comb += Assert(~c | Cat(*harness.gap_ok[:frame - 1]).all(),
+        m.d.comb += Assert(~c | Cat(*(harness.gap_ok_before(i)
+                                      for i in range(frame - 1))).all(),
                            f"crc: {cmd.name} frame not interrupted")
 
 
@@ -357,13 +401,89 @@ def _check_counters(m, harness):
         ]
 
 
+def _check_accounting(m, harness):
+    """The accounting property (module docstring): a reference framer from the format alone,
+    its garbage and frame-end counts, and the parser's counters held against them."""
+    h = harness
+    p = h.parser
+    got, byte = h.got, h.byte
+    top = 2 ** 16 - 1
+    counters = {name: getattr(p, name) for name in COUNTERS}
+    # The equalities are exact while no counter has saturated (module docstring).
+    m.d.comb += [Assume(counter != top) for counter in counters.values()]
+
+    ref_open = Signal()
+    ref_n = Signal(range(h.max_payload + FRAME_OVERHEAD))   # bytes after SYNC so far
+    ref_len = Signal(8)
+    garbage = Signal()
+    length_end = Signal()
+    full_end = Signal()
+    timeout_end = Signal()
+    m.d.comb += [
+        garbage.eq(got & ~ref_open & (byte != fmt.SYNC)),
+        length_end.eq(got & ref_open & (ref_n == 1) & (byte > h.max_payload)),
+        full_end.eq(got & ref_open & (ref_n >= 2) & (ref_n + 1 == ref_len + 4)),
+        timeout_end.eq(ref_open & ~got & (h.since == h.timeout)),
+    ]
+    with m.If(got):
+        with m.If(~ref_open):
+            m.d.sync += [ref_open.eq(byte == fmt.SYNC), ref_n.eq(0)]
+        with m.Elif(length_end | full_end):
+            m.d.sync += ref_open.eq(0)
+        with m.Else():
+            m.d.sync += ref_n.eq(ref_n + 1)
+            with m.If(ref_n == 1):
+                m.d.sync += ref_len.eq(byte)
+    with m.Elif(timeout_end):
+        m.d.sync += ref_open.eq(0)
+
+    # Totals modulo 2**16, as the counters are while they have not saturated.
+    ref_garbage = Signal(16)
+    ref_frames = Signal(16)
+    checking = Signal()      # the cycle after a whole frame's last byte: its CRC check
+    delivered = Signal(16)
+    m.d.sync += [ref_garbage.eq(ref_garbage + garbage),
+                 ref_frames.eq(ref_frames + (length_end | full_end | timeout_end)),
+                 checking.eq(full_end),
+                 delivered.eq(delivered + (p.request.valid & p.request.ready))]
+    frame_counts = sum(counters[name] for name in
+                       ("frames_ok", "crc_errors", "length_errors", "unknown_commands",
+                        "timeouts"))
+    m.d.comb += [
+        Assert(counters["garbage_bytes"] == ref_garbage,
+               "accounting: every byte outside a frame is counted as garbage"),
+        Assert((frame_counts + checking)[:16] == ref_frames,
+               "accounting: every frame is counted once (ok or one error counter)"),
+        Assert(counters["frames_ok"] == (delivered + counters["overruns"]
+                                         + p.request.valid)[:16],
+               "accounting: every frame emitted is taken or counted as overrun"),
+    ]
+
+    # Invariants: the reference framer is where the parser is.
+    r = h.regs
+    in_frame = Cat(*(h.state_is(name) for name in
+                     ("COMMAND", "LENGTH", "PAYLOAD", "CRC_HI", "CRC_LO"))).any()
+    m.d.comb += [
+        Assert(ref_open == in_frame, "invariant accounting: reference open in a frame"),
+        Assert(checking == h.state_is("CHECK"), "invariant accounting: checking in CHECK"),
+        Assert(~h.state_is("COMMAND") | (ref_n == 0), "invariant accounting: COMMAND"),
+        Assert(~h.state_is("LENGTH") | (ref_n == 1), "invariant accounting: LENGTH"),
+        Assert(~h.state_is("PAYLOAD") | ((ref_n == 2 + r["index"]) & (ref_len == r["length"])),
+               "invariant accounting: PAYLOAD"),
+        Assert(~h.state_is("CRC_HI") | ((ref_n == 2 + r["length"]) & (ref_len == r["length"])),
+               "invariant accounting: CRC_HI"),
+        Assert(~h.state_is("CRC_LO") | ((ref_n == 3 + r["length"]) & (ref_len == r["length"])),
+               "invariant accounting: CRC_LO"),
+    ]
+
+
 class LinkSpec(Elaboratable):
     """The parser with free inputs, the invariants and one group of properties.
 
     Parameters
     ----------
     check : str
-        ``"crc"``, ``"lockup"`` or ``"counters"`` (module docstring).
+        ``"crc"``, ``"lockup"``, ``"counters"`` or ``"accounting"`` (module docstring).
     timeout_cycles, max_payload : int
         The parser's parameters (:class:`~hdl.io.link.FrameParser` validates them).
     parser_cls : type
@@ -374,7 +494,8 @@ class LinkSpec(Elaboratable):
         a bounded check reaches saturation; for ``check="counters"`` only.
     """
 
-    CHECKS = {"crc": _check_request, "lockup": _check_lockup, "counters": _check_counters}
+    CHECKS = {"crc": _check_request, "lockup": _check_lockup, "counters": _check_counters,
+              "accounting": _check_accounting}
 
     def __init__(self, *, check, timeout_cycles=TIMEOUT_CYCLES, max_payload=MAX_PAYLOAD,
                  parser_cls=FrameParser, free_counter_init=False):
@@ -400,7 +521,7 @@ class LinkCover(Elaboratable):
     counter counting (a good frame, a CRC error, a length error, an unknown command, a
     timeout, a garbage byte, an overrun); a parser still in a frame after ``timeout_cycles``
     silent cycles and one still in a frame at its ``max_payload + 3``-th byte (both lock-up
-    bounds are tight).
+    bounds are tight); a frame starting in the cycle of the previous frame's CRC check.
     """
 
     def __init__(self, *, timeout_cycles=TIMEOUT_CYCLES, max_payload=MAX_PAYLOAD):
@@ -419,6 +540,10 @@ class LinkCover(Elaboratable):
                           "cover: in a frame after timeout silent cycles")
         m.d.comb += Cover(h.state_is("CRC_LO") & (h.frame_bytes == h.max_payload + 3),
                           "cover: in a frame at its max_payload + 3-th byte")
+        # Only a SYNC in the cycle of the CRC check puts the parser in the next frame's
+        # COMMAND state as the request appears: frames back to back are parsed.
+        m.d.comb += Cover(h.new & h.state_is("COMMAND"),
+                          "cover: a SYNC in the cycle of a CRC check starts the next frame")
         return m
 
 

@@ -9,10 +9,14 @@ Two conditions are checked, per channel:
   beam, or an ADC whose data line is open, reads at (or near) a rail.
 
 Faults are latched (:class:`~hdl.io.link_format.Fault` bits, bits 8+ flag the channels) until
-``clear``; a condition that persists latches again at the next check. While any fault is
-latched ``safe`` is high: the board top then forces every PWM code to 0 (0 V mean coil voltage:
-the bridge stays enabled and brakes the coil through its back-EMF instead of letting the current
-freewheel into the supply) and refuses START.
+``clear``. On ``clear`` the faults become exactly the range conditions of that cycle: a bad
+sample in the very cycle of the clear is latched, not lost (a clear has no priority over a new
+fault). The stale count restarts at the clear, as if a sample had just come, so a sensor that
+stays silent latches its stale fault again after ``max_missed_ticks`` empty periods.
+
+While any fault is latched ``safe`` is high: the board top then forces every PWM code to 0 (0 V
+mean coil voltage: the bridge stays enabled and brakes the coil through its back-EMF instead of
+letting the current freewheel into the supply) and refuses START.
 """
 
 from amaranth import Module, Signal
@@ -51,7 +55,8 @@ class Watchdog(wiring.Component):
     tick : In(1)
         Check point of the stale test, once per control period.
     clear : In(1)
-        Clear the latched faults and the missed-tick counters.
+        Clear the latched faults and the missed-tick counters; a range fault of the same cycle
+        is latched (see above).
     faults : Out(16)
         Latched :class:`~hdl.io.link_format.Fault` bits; bit ``8 + i``: channel ``i`` faulted.
     safe : Out(1)
@@ -109,15 +114,20 @@ class Watchdog(wiring.Component):
                 bad[i].eq(valid & ((sample < self._min) | (sample > self._max))),
             ]
 
-        any_stale = stale.any()
-        any_bad = bad.any()
+        range_new = Signal(16)
+        stale_new = Signal(16)
+        m.d.comb += [
+            range_new.eq((bad.any() * int(Fault.SENSOR_RANGE)) | (bad << CHANNEL_BITS_OFFSET)),
+            stale_new.eq((stale.any() * int(Fault.SENSOR_STALE))
+                         | (stale << CHANNEL_BITS_OFFSET)),
+        ]
         with m.If(self.clear):
-            m.d.sync += self.faults.eq(0)
+            # The clear empties what was latched before, not this cycle's bad samples: were
+            # they dropped, a sensor glitching at the moment the host clears would go unseen
+            # (found by the formal spec, hdl.io.watchdog_formal). The stale count restarts
+            # here (above), so a stale condition of this cycle is not one after it.
+            m.d.sync += self.faults.eq(range_new)
         with m.Else():
-            new = Signal(16)
-            m.d.comb += new.eq((any_stale * int(Fault.SENSOR_STALE))
-                               | (any_bad * int(Fault.SENSOR_RANGE))
-                               | ((stale | bad) << CHANNEL_BITS_OFFSET))
-            m.d.sync += self.faults.eq(self.faults | new)
+            m.d.sync += self.faults.eq(self.faults | range_new | stale_new)
         m.d.comb += self.safe.eq(self.faults != 0)
         return m

@@ -14,16 +14,19 @@ conditions from the watchdog's docstring in its own terms, per channel ``i``:
 
 Properties (``WatchdogSpec``, k-induction), with ``expected`` = the
 :class:`~hdl.io.link_format.Fault` bits of the conditions present in a cycle (SENSOR_STALE,
-SENSOR_RANGE, bit ``8 + i`` for each channel involved):
+SENSOR_RANGE, bit ``8 + i`` for each channel involved) and ``expected_range`` its range part:
 
-* **reaction, N = 1**: every ``expected`` bit is set in ``faults`` one cycle later, and ``safe``
-  is high, unless ``clear`` was high in that cycle. For a stale sensor that is 2 cycles after
-  the ``tick`` strobe that ends the ``max_missed_ticks``-th empty period (the count reaches
-  its limit at that tick's clock edge);
+* **reaction, N = 1**: every bit a cycle must latch is set in ``faults`` one cycle later, and
+  ``safe`` is high: all of ``expected``, or in a cycle with ``clear`` its range part
+  ``expected_range`` (the clear restarts the stale count, so a stale condition ends there).
+  For a stale sensor that is 2 cycles after the ``tick`` strobe that ends the
+  ``max_missed_ticks``-th empty period (the count reaches its limit at that tick's clock edge);
 * **latched**: no ``faults`` bit falls unless ``clear`` was high the cycle before;
-* **clear**: the cycle after ``clear``, ``faults`` is 0 and ``safe`` low (whatever the
-  conditions: a bad sample in the very cycle of ``clear`` is not latched, see the report of
-  issue 11); it stays 0 until a condition appears;
+* **clear**: the cycle after ``clear``, ``faults`` is exactly ``expected_range`` of the clear's
+  cycle: what was latched before is gone, a bad sample in the very cycle of the clear is
+  latched (before the fix of issue 11 a clear won over it and the fault was lost; the test
+  ``test_clear_property_catches_a_clear_that_wins_over_a_new_fault`` keeps that version
+  failing);
 * **no false alarm**: a ``faults`` bit rises only if it was ``expected`` the cycle before;
 * ``safe`` is high exactly while some fault is latched.
 
@@ -39,7 +42,7 @@ of :mod:`hdl.formal` repeats the proof at the largest parameters the watchdog ac
 (``watchdog_limits``: 8 channels, 24-bit samples, ``max_missed_ticks = 255``).
 """
 
-from amaranth import Cat, Elaboratable, Fragment, Module, Signal
+from amaranth import Cat, Elaboratable, Fragment, Module, Mux, Signal
 from amaranth.asserts import AnySeq
 from amaranth.hdl import Assert, Cover
 
@@ -126,20 +129,30 @@ class _Harness:
                        f"invariant {i}: stale at the limit is latched"),
             ]
 
+        self.expected_range = Signal(16)
         self.expected = Signal(16)
-        m.d.comb += self.expected.eq(
-            (self.stale.any() * int(Fault.SENSOR_STALE))
-            | (self.range_bad.any() * int(Fault.SENSOR_RANGE))
-            | ((self.stale | self.range_bad) << CHANNEL_BITS_OFFSET))
+        # The bits this cycle must latch: a clear keeps only the range conditions.
+        self.due = Signal(16)
+        m.d.comb += [
+            self.expected_range.eq((self.range_bad.any() * int(Fault.SENSOR_RANGE))
+                                   | (self.range_bad << CHANNEL_BITS_OFFSET)),
+            self.expected.eq(self.expected_range
+                             | (self.stale.any() * int(Fault.SENSOR_STALE))
+                             | (self.stale << CHANNEL_BITS_OFFSET)),
+            self.due.eq(Mux(dut.clear, self.expected_range, self.expected)),
+        ]
 
         self.past_valid = Signal()
         self.past_clear = Signal()
         self.past_faults = Signal(16)
         self.past_expected = Signal(16)
+        self.past_expected_range = Signal(16)
+        self.past_due = Signal(16)
         self.past_safe = Signal()
         m.d.sync += [self.past_valid.eq(1), self.past_clear.eq(dut.clear),
                      self.past_faults.eq(dut.faults), self.past_expected.eq(self.expected),
-                     self.past_safe.eq(dut.safe)]
+                     self.past_expected_range.eq(self.expected_range),
+                     self.past_due.eq(self.due), self.past_safe.eq(dut.safe)]
 
 
 class WatchdogSpec(Elaboratable):
@@ -167,14 +180,14 @@ class WatchdogSpec(Elaboratable):
         faults = self.dut.faults
         running = h.past_valid & ~h.past_clear
         m.d.comb += [
-            Assert(~running | ((faults & h.past_expected) == h.past_expected),
+            Assert(~h.past_valid | ((faults & h.past_due) == h.past_due),
                    "reaction: expected fault bits set 1 cycle after the condition"),
-            Assert(~running | (h.past_expected == 0) | self.dut.safe,
+            Assert(~h.past_valid | (h.past_due == 0) | self.dut.safe,
                    "reaction: safe 1 cycle after the condition"),
             Assert(~running | ((faults & h.past_faults) == h.past_faults),
                    "latched: no fault bit falls without clear"),
-            Assert(~(h.past_valid & h.past_clear) | ((faults == 0) & ~self.dut.safe),
-                   "clear: faults 0 and safe low after clear"),
+            Assert(~(h.past_valid & h.past_clear) | (faults == h.past_expected_range),
+                   "clear: faults are exactly the range conditions of the clear's cycle"),
             Assert(~h.past_valid | ((faults & ~(h.past_faults | h.past_expected)) == 0),
                    "no false alarm: a fault bit rises only after its condition"),
             Assert(self.dut.safe == (faults != 0), "safe: high exactly while a fault is latched"),
@@ -183,8 +196,9 @@ class WatchdogSpec(Elaboratable):
 
 
 class WatchdogCover(Elaboratable):
-    """Covers: a range and a stale fault latch ``safe``, ``clear`` releases it, and a fault
-    latches again after a clear (the properties of :class:`WatchdogSpec` are not vacuous)."""
+    """Covers: a range and a stale fault latch ``safe``, ``clear`` releases it, a fault
+    latches again after a clear, and a bad sample in the cycle of a clear is latched (the
+    properties of :class:`WatchdogSpec` are not vacuous)."""
 
     def __init__(self, **params):
         with validating(self):
@@ -209,5 +223,8 @@ class WatchdogCover(Elaboratable):
             Cover(h.past_valid & h.past_safe & h.past_clear & ~self.dut.safe,
                   "cover: clear releases safe"),
             Cover(released & rose, "cover: latches again after a clear"),
+            Cover(h.past_valid & h.past_safe & h.past_clear
+                  & ((faults & int(Fault.SENSOR_RANGE)) != 0),
+                  "cover: a bad sample in the cycle of a clear is latched"),
         ]
         return m

@@ -20,6 +20,7 @@ from hdl.io.link import COUNTERS, FrameParser
 from hdl.io.link_formal import CRC_INIT, LinkSpec, crc16, crc16_value
 from hdl.io.watchdog import Watchdog
 from hdl.io.watchdog_formal import WatchdogSpec
+from tests.helpers.link_mutants import DropInCheckParser
 
 QUICK = [check for check in formal.CHECKS if check.quick]
 
@@ -90,12 +91,34 @@ class ForgetfulWatchdog(Watchdog):
         return m
 
 
+class ClearFirstWatchdog(Watchdog):
+    """The watchdog before the fix of issue 11: ``clear`` wins over a new fault, so a bad
+    sample in the cycle of a clear is never latched."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        with m.If(self.clear):
+            m.d.sync += self.faults.eq(0)
+        return m
+
+
 def test_crc_property_catches_a_parser_that_skips_the_crc(tmp_path):
-    # The shortest frame (no payload) at one byte every 2 cycles is presented at step 10.
+    # The shortest frame (no payload), one byte a cycle: bytes at steps 0-4, CHECK at 5, the
+    # request at 6.
     result = formal.run(LinkSpec(check="crc", parser_cls=CrcBlindParser), name="crc_blind",
                         mode="bmc", depth=12, work_dir=tmp_path)
     assert result.status == "FAIL", result.detail
     assert any(name.startswith("crc: ") and name.endswith(" crc ok") for name in result.failed)
+    assert not any(name.startswith("invariant") for name in result.failed), result.failed
+
+
+def test_accounting_property_catches_a_parser_that_drops_a_byte_after_a_frame(tmp_path):
+    # DropInCheckParser (tests/helpers/link_mutants.py) is the parser before the fix.
+    # START (5 bytes) in consecutive cycles ends at step 4; the byte in CHECK comes at step 5.
+    result = formal.run(LinkSpec(check="accounting", parser_cls=DropInCheckParser),
+                        name="drop_in_check", mode="bmc", depth=8, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert "accounting: every byte outside a frame is counted as garbage" in result.failed
     assert not any(name.startswith("invariant") for name in result.failed), result.failed
 
 
@@ -112,6 +135,15 @@ def test_latch_property_catches_a_watchdog_that_forgets(tmp_path):
                         mode="bmc", depth=4, work_dir=tmp_path)
     assert result.status == "FAIL", result.detail
     assert "latched: no fault bit falls without clear" in result.failed
+
+
+def test_clear_property_catches_a_clear_that_wins_over_a_new_fault(tmp_path):
+    result = formal.run(WatchdogSpec(watchdog_cls=ClearFirstWatchdog), name="clear_first",
+                        mode="bmc", depth=3, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert "reaction: expected fault bits set 1 cycle after the condition" in result.failed
+    assert "clear: faults are exactly the range conditions of the clear's cycle" in result.failed
+    assert not any(name.startswith("invariant") for name in result.failed), result.failed
 
 
 # --- the checker's own CRC -----------------------------------------------------------------

@@ -18,8 +18,9 @@ TIMEOUT = 200  # cycles; bytes arrive every BYTE_GAP cycles, far inside it
 BYTE_GAP = 3
 
 
-def parse(events, *, ready=True):
-    """Feed ``events`` (bytes, or ``("gap", cycles)``) to a parser; return requests and counters."""
+def parse(events, *, ready=True, byte_gap=BYTE_GAP):
+    """Feed ``events`` (bytes, or ``("gap", cycles)``) to a parser, a byte every ``byte_gap``
+    cycles; return requests and counters."""
     dut = FrameParser(timeout_cycles=TIMEOUT)
     requests = []
     counters = {}
@@ -34,7 +35,8 @@ def parse(events, *, ready=True):
                 ctx.set(dut.rx.valid, 1)
                 await ctx.tick()
                 ctx.set(dut.rx.valid, 0)
-                await ctx.tick().repeat(BYTE_GAP - 1)
+                if byte_gap > 1:
+                    await ctx.tick().repeat(byte_gap - 1)
         await ctx.tick().repeat(5)
         counters.update({name: ctx.get(getattr(dut, name)) for name in COUNTERS})
 
@@ -126,6 +128,23 @@ def test_random_noise_never_yields_a_request():
     assert requests == host_frames
     assert requests[-1] == (fmt.Command.READ_STATUS, b"")
     assert {k: counters[k] for k in host_counters} == host_counters
+
+
+def test_bytes_in_consecutive_cycles_none_dropped():
+    # Frames and garbage back to back, one byte every cycle: the byte after a frame's last one
+    # arrives in the cycle of its CRC check and must still start a frame or count as garbage.
+    # The stray SYNC before SET_TARGETS opens a false frame (command SYNC, LENGTH 1) that takes
+    # 5 of its bytes and fails the CRC; the other 6 are garbage (module docstring of hdl.io.link).
+    events = [GOOD[1] + GOOD[2] + b"\x00" + GOOD[3] + bytes([fmt.SYNC]) + GOOD[0],
+              ("gap", TIMEOUT + 10)]
+    requests, counters = parse(events, byte_gap=1)
+    host_frames, host_counters = host_view(events)
+    assert requests == host_frames
+    assert [command for command, _ in requests] == [fmt.Command.START, fmt.Command.READ_STATUS,
+                                                     fmt.Command.READ_LOG]
+    assert {k: counters[k] for k in host_counters} == host_counters
+    assert counters["crc_errors"] == 1
+    assert counters["garbage_bytes"] == 1 + len(GOOD[0]) - 5
 
 
 def test_unaccepted_request_counts_overrun():

@@ -83,6 +83,39 @@ def test_watchdog_clear_then_relatch():
     assert faults == [rng_fault, rng_fault, 0, 0, 0, rng_fault]
 
 
+def test_watchdog_clear_keeps_a_bad_sample_of_its_own_cycle():
+    # Channel 0 latches a range fault, channel 1 goes stale; then a clear comes in the cycle of
+    # a bad sample on channel 1: only that cycle's range fault survives the clear.
+    dut = Watchdog(channels=2, min_counts=10, max_counts=100, max_missed_ticks=1)
+    got = []
+
+    async def tb(ctx):
+        ctx.set(dut.samples[0], 5)
+        ctx.set(dut.sample_valid, 0b01)
+        await ctx.tick()
+        ctx.set(dut.sample_valid, 0)
+        ctx.set(dut.tick, 1)              # channel 1 had no sample this period: stale
+        await ctx.tick()
+        ctx.set(dut.tick, 0)
+        await ctx.tick()
+        got.append(ctx.get(dut.faults))
+        ctx.set(dut.samples[1], 500)
+        ctx.set(dut.sample_valid, 0b10)
+        ctx.set(dut.clear, 1)
+        await ctx.tick()
+        ctx.set(dut.sample_valid, 0)
+        ctx.set(dut.clear, 0)
+        got.append((ctx.get(dut.faults), ctx.get(dut.safe)))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    sim.run()
+    channel = [1 << 8, 1 << 9]
+    assert got[0] == Fault.SENSOR_RANGE | Fault.SENSOR_STALE | channel[0] | channel[1]
+    assert got[1] == (Fault.SENSOR_RANGE | channel[1], 1)
+
+
 def test_watchdog_channel_bits():
     dut = Watchdog(channels=3, min_counts=10, max_counts=100)
     got = {}
