@@ -1,7 +1,10 @@
 """Reference models of the core, tick by tick.
 
-:class:`IntModel` is the bit-exact contract for the RTL: every line is one fixed-point operation
-of :mod:`gen.fixed` on the formats of :mod:`gen.design`, in the order the hardware does them.
+:class:`IntModel` is the bit-exact contract for the RTL: it runs the core's program
+(:mod:`gen.schedule`) operation by operation in the order the hardware issues them, with the
+datapath's arithmetic. :class:`EquationModel` writes the same fixed-point equations out, one
+operation of :mod:`gen.fixed` per line, in the order of the paper; the tests require both to
+agree on every output of every tick, so the program is checked against the equations.
 :class:`FloatModel` evaluates the same equations in double precision (exact gains, exact cycloid,
 exact fal(), no rounding); only the saturation of u to the supply and the clamp of the fal()
 input at x_max are kept, because they are part of the controller, not of its quantisation.
@@ -26,9 +29,10 @@ import numpy as np
 
 from .fixed import rescale, saturate, requant
 from .design import derive
+from . import schedule as _schedule
 from . import tables as _tables
 
-__all__ = ["IntModel", "FloatModel", "TickOutputs"]
+__all__ = ["IntModel", "EquationModel", "FloatModel", "TickOutputs", "default_schedule"]
 
 
 class TickOutputs(dict):
@@ -43,33 +47,14 @@ def _mac(c_raw, c_frac, d_raw, d_frac, add_raw, fmt, negate=False):
     return saturate(add_raw - p if negate else add_raw + p, fmt)
 
 
-class IntModel:
-    """Bit-exact integer model of the whole core (all channels)."""
+class _Inputs:
+    """The core's inputs common to both integer models: gains, start requests, range checks."""
 
-    def __init__(self, cfg, design=None):
-        self.cfg = cfg
-        self.d = derive(cfg) if design is None else design
-        self.reset()
-
-    def reset(self):
-        n = self.cfg.channels
+    def _reset_inputs(self):
         self.gains = {k: c.raw for k, c in self.d.coefs.items()}
         self.pending_gains = dict(self.gains)
         self.init_done = False
         self.start_pending = False
-        self.moving = False
-        self.phase = 0
-        self.inv_tf = 0
-        self.z1 = [0] * n
-        self.z2 = [0] * n
-        self.z3 = [0] * n
-        self.p = [0] * n
-        self.v = [0] * n
-        self.v_prev = [0] * n
-        self.k = [0] * n
-        self.target = [0] * n
-        self.u = [0] * n
-        self.y_prev = [0] * n
 
     def load_gain(self, name, raw):
         """Overwrite a coefficient's raw value from the next tick on (the core's gain port)."""
@@ -96,6 +81,91 @@ class IntModel:
             if not (isinstance(v, (int, np.integer)) and 0 <= v <= top):
                 raise ValueError(f"{name} value {v!r} is out of range: allowed integers "
                                  f"0 <= {name} <= {top}")
+
+
+class IntModel(_Inputs):
+    """Bit-exact integer model of the whole core (all channels): the core's program run
+    operation by operation in the hardware's issue order.
+
+    Parameters
+    ----------
+    cfg : AdrcConfig
+    design : Design or None
+    sched : gen.schedule.Schedule or None
+        The program and its schedule; default ``AdrcCore``'s (:func:`default_schedule`).
+    """
+
+    def __init__(self, cfg, design=None, sched=None):
+        self.cfg = cfg
+        self.d = derive(cfg) if design is None else design
+        self.sched = default_schedule(self.d) if sched is None else sched
+        self.reset()
+
+    def reset(self):
+        self._reset_inputs()
+        self.state = _schedule.TickState(rf={}, y=[0] * self.cfg.channels,
+                                         tgt=[0] * self.cfg.channels, gains=self.gains)
+
+    def _slot(self, name):
+        return [self.state.rf.get((name, i), 0) for i in range(self.cfg.channels)]
+
+    # the channel states, for inspection (raw integers of design.fmt)
+    p = property(lambda self: self._slot("p"))
+    v = property(lambda self: self._slot("v"))
+    z1 = property(lambda self: self._slot("z1"))
+    z2 = property(lambda self: self._slot("z2"))
+    z3 = property(lambda self: self._slot("z3"))
+    u = property(lambda self: self._slot("u"))
+    moving = property(lambda self: self.state.moving)
+
+    def tick(self, sensors):
+        self._check_counts("sensors", sensors)
+        st = self.state
+        self.gains.update(self.pending_gains)
+        st.gains = self.gains
+        st.y = [int(y) for y in sensors]
+        st.init = not self.init_done
+        st.starting = self.start_pending and self.init_done
+        if st.starting:
+            st.tgt = list(self.pending_targets)
+            self.start_pending = False
+        _schedule.run_tick(self.sched, st, self.d)
+        self.init_done = True
+        return TickOutputs(**{k: list(st.outputs[k]) for k in _schedule.OUTPUTS},
+                           moving=int(st.moving))
+
+
+def default_schedule(design, read_ports=2, pipeline=None):
+    """The schedule the core uses by default for ``design``."""
+    return _schedule.schedule(_schedule.build_program(design), design.cfg.channels,
+                              pipeline=pipeline, read_ports=read_ports)
+
+
+class EquationModel(_Inputs):
+    """The core's fixed-point equations written out (all channels), the specification the
+    program of :mod:`gen.schedule` is checked against."""
+
+    def __init__(self, cfg, design=None):
+        self.cfg = cfg
+        self.d = derive(cfg) if design is None else design
+        self.reset()
+
+    def reset(self):
+        n = self.cfg.channels
+        self._reset_inputs()
+        self.moving = False
+        self.phase = 0
+        self.inv_tf = 0
+        self.z1 = [0] * n
+        self.z2 = [0] * n
+        self.z3 = [0] * n
+        self.p = [0] * n
+        self.v = [0] * n
+        self.v_prev = [0] * n
+        self.k = [0] * n
+        self.target = [0] * n
+        self.u = [0] * n
+        self.y_prev = [0] * n
 
     # -- the tick ---------------------------------------------------------------------------
     def tick(self, sensors):

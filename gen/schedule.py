@@ -1,0 +1,688 @@
+"""The program of the core: its operations, their schedule, and their meaning.
+
+One control tick of the core is a fixed list of *operations* per channel (:func:`build_program`),
+each the same shape, which is the shape of the core's one datapath::
+
+    X = C * D            (a multiply: C on the coefficient port, D = the B operand on the data port)
+    X = [-|abs] B        (an add: the B operand itself, optionally negated or made absolute)
+    R = [-] rescale(X, shift)                     round half up (or shift left when shift < 0)
+    Y = clamp(A + R, lo, hi)                      A: a register, an input, a ROM word, or 0
+    Y = -Y if the fal() sign flag of B is set     (post_neg)
+    write Y to a register and/or an output port
+
+Registers are per-channel *slots* of a register file (block RAM in the core). A *schedule*
+(:func:`schedule`) places every (operation, channel) at an issue cycle so that the pipelined
+hardware reads every operand after its producer wrote it, and writes no register before its
+last reader read it; the pipeline's cycle offsets (:class:`Pipeline`) and the number of register
+file read ports are the resources. From the schedule follow:
+
+* the core's microcode (:meth:`Schedule.microcode`): one word per cycle, the issued operation and
+  channel, and the one global step (the tf lookup);
+* the tick-to-done latency (:attr:`Schedule.latency_cycles`, the manifest's ``latency_cycles``);
+* the integer model's order of operations: :class:`gen.model.IntModel` runs
+  :func:`run_tick`, which executes the scheduled operations one by one in issue order with
+  :func:`execute`, the same arithmetic the hardware does. Because every dependent pair of
+  operations issues in program order, this order gives the values the pipeline computes.
+
+Change the program (reorder two independent operations, insert an idle step) and the microcode,
+the latency and the model's order move together; the outputs do not change
+(``tests/test_schedule.py``).
+"""
+
+from dataclasses import dataclass, field, replace
+import math
+
+from .fixed import Q, bits_for_signed, rescale
+from . import tables as _tables
+
+__all__ = ["Pipeline", "Op", "Program", "Schedule", "build_program", "schedule", "run_tick",
+           "execute", "TickState", "OUTPUTS"]
+
+#: Output ports per channel written by operations (``moving`` is global).
+OUTPUTS = ("u", "ref", "z1", "z2", "z3")
+
+
+def _fmt(d, name):
+    return d.fmt[name]
+
+
+def _rom(d, which):
+    return d.fal_p if which == "p" else d.fal_v
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    """Cycle offsets of the core's pipeline, relative to an operation's issue cycle.
+
+    ``mul_stages`` is the number of register stages of the multiplier (1: one registered
+    product). A multiply reads its B operand at offset 0 (so the fal() ROM address, which comes
+    from it, has a cycle before the coefficient is needed); an add reads B later, at the cycle
+    its value is needed beside the product; the addend A is read just before the adder; the
+    result is written back at ``write`` (the end of that cycle) and can be read from the next.
+    """
+    mul_stages: int = 1
+
+    def __post_init__(self):
+        if isinstance(self.mul_stages, bool) or not isinstance(self.mul_stages, int) \
+                or not 1 <= self.mul_stages <= 4:
+            raise ValueError(f"mul_stages = {self.mul_stages!r} is out of range: allowed "
+                             f"integers 1 <= mul_stages <= 4")
+
+    mac_read = 0
+
+    @property
+    def alu_read(self):
+        return self.mul_stages
+
+    @property
+    def product(self):
+        """Stage whose end registers the product (and the add's X)."""
+        return self.mul_stages + 1
+
+    @property
+    def coarse(self):
+        return self.mul_stages + 2
+
+    @property
+    def fine(self):
+        return self.mul_stages + 3
+
+    @property
+    def a_read(self):
+        return self.mul_stages + 3
+
+    @property
+    def add(self):
+        return self.mul_stages + 4
+
+    @property
+    def clamp(self):
+        return self.mul_stages + 5
+
+    @property
+    def write(self):
+        return self.mul_stages + 6
+
+
+@dataclass(frozen=True)
+class Op:
+    """One operation of the program, applied to each channel (see the module docstring).
+
+    Sources are tuples: ``("rf", slot)`` a register-file slot of the channel; ``("ext", "y" |
+    "tgt", shift)`` the channel's latched sensor sample or target shifted left; ``("icpt",
+    table)`` the fal() intercept ROM word addressed by the B operand; ``("gain", name)``,
+    ``("const", raw)``, ``("gamma",)``, ``("inv_tf",)``, ``("slope", table)`` on the
+    coefficient port.
+
+    ``pred``: ``"always"``, ``"starting"`` (a maneuver starts this tick) or ``"run"`` (the
+    profile moves and does not finish this tick); when it is false the operation writes nothing,
+    or 0 with ``zero_when_off``. ``init``: on the first tick after reset the result is replaced
+    by ``("zero",)`` or an ``("ext", ...)`` value. ``a_fin``: a slot read as A instead of ``a``
+    while the profile finishes. ``flag_out``: store the sign of B above the data-port bits (the
+    fal() inputs); ``post_neg``: negate the result when B carries that flag (the fal() outputs).
+    ``dmax``: fold |result| into the largest displacement of the tick. ``kind="nop"``: an idle
+    step that every later operation waits for.
+    """
+    name: str
+    kind: str
+    dst: str = None
+    b: tuple = None
+    shift: int = 0
+    lo: int = 0
+    hi: int = 0
+    coef: tuple = None
+    a: tuple = None
+    a_fin: str = None
+    x: str = "none"
+    r_neg: bool = False
+    pred: str = "always"
+    zero_when_off: bool = False
+    init: tuple = None
+    flag_out: bool = False
+    post_neg: bool = False
+    dmax: bool = False
+    out: str = None
+    cycles: int = 1           # issue slots taken (idle steps)
+
+    @property
+    def reads(self):
+        """(slot, offset kind) of every register-file read: ``"b"`` or ``"a"``."""
+        r = []
+        if self.b and self.b[0] == "rf":
+            r.append((self.b[1], "b"))
+        if self.a and self.a[0] == "rf":
+            r.append((self.a[1], "a"))
+        if self.a_fin:
+            r.append((self.a_fin, "a"))
+        return r
+
+    @property
+    def uses_profile_state(self):
+        """Reads what the tf step writes (1/tf, the phase's gamma, run/finishing)."""
+        return (self.coef in (("gamma",), ("inv_tf",)) or self.pred == "run"
+                or self.a_fin is not None)
+
+
+#: The global step between the displacements and the profile: tf lookup on the largest |d|.
+TF = "tf"
+
+
+@dataclass(frozen=True)
+class Program:
+    """The operations of a tick in program order, the register-file slots and their formats."""
+    ops: tuple
+    slots: dict                 # slot -> Q (the values it holds)
+    word_bits: int              # register-file word width
+    flag_bit: int               # bit of a fal() input word holding the sign of its error
+    data_bits: int
+
+    @property
+    def channel_ops(self):
+        return tuple(op for op in self.ops if op != TF)
+
+    @property
+    def slot_bits(self):
+        return max(1, (len(self.slots) - 1).bit_length())
+
+    def slot_index(self, name):
+        return list(self.slots).index(name)
+
+    def swapped(self, first, second):
+        """The program with two operations (by name) exchanged."""
+        names = [op if op == TF else op.name for op in self.ops]
+        i, j = names.index(first), names.index(second)
+        ops = list(self.ops)
+        ops[i], ops[j] = ops[j], ops[i]
+        return replace(self, ops=tuple(ops))
+
+    def with_idle(self, after, cycles=1):
+        """The program with an idle step of ``cycles`` issue slots after operation ``after``."""
+        names = [op if op == TF else op.name for op in self.ops]
+        i = names.index(after)
+        idle = Op(name=f"idle_after_{after}", kind="nop", cycles=cycles)
+        return replace(self, ops=self.ops[:i + 1] + (idle,) + self.ops[i + 1:])
+
+
+def _range_fmt(fmt):
+    return fmt.min_raw, fmt.max_raw
+
+
+def build_program(design):
+    """The operations of one tick for ``design`` (its configuration's observer form and
+    feed-forward), each exactly one fixed-point operation of the integer model's equations."""
+    d = design
+    cfg = d.cfg
+    F = cfg.state_frac_bits
+    PF = cfg.phase_frac_bits
+    f = lambda name: _fmt(d, name)       # noqa: E731
+    cf = lambda name: d.coefs[name].fmt.frac_bits       # noqa: E731
+    ef = f("e").frac_bits
+    current = cfg.observer_form == "current"
+    slots = {}
+
+    def slot(name, fmt):
+        slots.setdefault(name, fmt)
+        return name
+
+    def rf(name):
+        return ("rf", name)
+
+    for name in ("u", "z1", "z2", "z3", "p", "v", "k"):
+        slot(name, f(name))
+    slot("tgt_f", f("p"))           # target << F (fits p: both cover the sensor range)
+    ops = []
+    # --- observer ---------------------------------------------------------------------------
+    ops.append(Op("bu", "mac", dst=slot("bu", f("bu")), coef=("gain", "bt2"), b=rf("u"),
+                  shift=cf("bt2") + f("u").frac_bits - f("bu").frac_bits,
+                  lo=f("bu").min_raw, hi=f("bu").max_raw))
+    ops.append(Op("t3", "alu", dst=slot("t3", f("t3")), a=rf("bu"), b=rf("z3"),
+                  lo=f("t3").min_raw, hi=f("t3").max_raw))
+    ops.append(Op("z2p", "alu", dst=slot("z2p", f("z2p")), a=rf("t3"), b=rf("z2"),
+                  lo=f("z2p").min_raw, hi=f("z2p").max_raw))
+    z1, z2 = f("z1"), f("z2")
+    if current:
+        # z1 + z2 + t3/2, summed one fraction bit finer and rounded once: the sum z1 + z2 is
+        # kept exact (no saturation) and t3/2 rounded half up onto it
+        s12 = Q(True, max(z1.int_bits, z2.int_bits) + 1, F)
+        ops.append(Op("s12", "alu", dst=slot("s12", s12), a=rf("z1"), b=rf("z2"),
+                      lo=s12.min_raw, hi=s12.max_raw))
+        ops.append(Op("z1p", "alu", dst=slot("z1p", f("z1p")), a=rf("s12"), b=rf("t3"),
+                      shift=1, lo=f("z1p").min_raw, hi=f("z1p").max_raw))
+        # e = requant((y << F) - z1p, F, e) = (y << ef) + rescale(-z1p, F - ef): y << F is a
+        # multiple of the rounding step, so it passes the rounding unchanged
+        ops.append(Op("e", "alu", dst=slot("e", f("e")), a=("ext", "y", ef), b=rf("z1p"),
+                      x="neg", shift=F - ef, lo=f("e").min_raw, hi=f("e").max_raw))
+        neg = False
+    else:
+        ops.append(Op("z1p", "alu", dst=slot("z1p", f("z1p")), a=rf("z1"), b=rf("z2"),
+                      lo=f("z1p").min_raw, hi=f("z1p").max_raw))
+        # e = requant(z1 - (y_prev << F), F, e) = rescale(z1, F - ef) - (y_prev << ef)
+        ops.append(Op("e", "alu", dst=slot("e", f("e")), a=rf("y_prev_neg"), b=rf("z1"),
+                      shift=F - ef, lo=f("e").min_raw, hi=f("e").max_raw))
+        slot("y_prev_neg", f("e"))
+        ops.append(Op("y_prev", "alu", dst="y_prev_neg", b=("ext", "y", ef), r_neg=True,
+                      lo=f("e").min_raw, hi=f("e").max_raw))
+        neg = True
+    for i, (z, addend, init) in enumerate((("z1", "z1p", ("ext", "y", F)),
+                                           ("z2", "z2p", ("zero",)),
+                                           ("z3", "z3", ("zero",))), 1):
+        g = f"l{i}"
+        ops.append(Op(z, "mac", dst=z, coef=("gain", g), b=rf("e"), a=rf(addend), r_neg=neg,
+                      shift=cf(g) + ef - F, lo=f(z).min_raw, hi=f(z).max_raw, init=init,
+                      out=z))
+    # --- profile: a starting maneuver -------------------------------------------------------
+    st = Q(True, f("p").int_bits + 1, 0)
+    ops.append(Op("disp", "alu", dst=slot("disp", f("d")), a=("ext", "tgt", 0), b=rf("p"),
+                  shift=F, r_neg=True, lo=f("d").min_raw, hi=f("d").max_raw,
+                  pred="starting", dmax=True))
+    ops.append(Op("start", "alu", dst=slot("start", st), b=rf("p"), shift=F,
+                  lo=st.min_raw, hi=st.max_raw, pred="starting"))
+    # p = saturate(start << F): on the multiplier with a power-of-two coefficient, whose
+    # left shift is free (the rounding stage then only shifts by what the port cannot)
+    one = cfg.coef_bits - 1
+    ops.append(Op("p_start", "mac", dst="p", coef=("const", 1 << one), b=rf("start"),
+                  shift=one - F, lo=f("p").min_raw, hi=f("p").max_raw, pred="starting"))
+    ops.append(Op("target", "alu", dst="tgt_f", a=("ext", "tgt", F), lo=f("p").min_raw,
+                  hi=f("p").max_raw, pred="starting", init=("ext", "y", F)))
+    ops.append(TF)
+    ops.append(Op("k", "mac", dst="k", coef=("inv_tf",), b=rf("disp"),
+                  shift=PF - f("k").frac_bits, lo=f("k").min_raw, hi=f("k").max_raw,
+                  pred="starting"))
+    # --- profile: every tick ----------------------------------------------------------------
+    if cfg.feedforward:
+        slot("v_prev", f("v"))
+        ops.append(Op("v_prev", "alu", dst="v_prev", b=rf("v"), lo=f("v").min_raw,
+                      hi=f("v").max_raw, init=("zero",)))
+    ops.append(Op("v", "mac", dst="v", coef=("gamma",), b=rf("k"),
+                  shift=f("gamma").frac_bits + f("k").frac_bits - f("v").frac_bits,
+                  lo=f("v").min_raw, hi=f("v").max_raw, pred="run", zero_when_off=True))
+    # p = p + v while running (v = 0 otherwise); the target while finishing (v = 0 then)
+    ops.append(Op("p", "alu", dst="p", a=rf("p"), a_fin="tgt_f", b=rf("v"),
+                  lo=f("p").min_raw, hi=f("p").max_raw, init=("ext", "y", F)))
+    ops.append(Op("ref", "alu", b=rf("p"), shift=F - f("ref").frac_bits,
+                  lo=f("ref").min_raw, hi=f("ref").max_raw, out="ref"))
+    # --- n-PD and control law ---------------------------------------------------------------
+    ops.append(Op("ep", "alu", dst=slot("ep", f("ep")), a=rf("p"), b=rf("z1"), r_neg=True,
+                  lo=f("ep").min_raw, hi=f("ep").max_raw))
+    ops.append(Op("ev", "alu", dst=slot("ev", f("ev")), a=rf("v"), b=rf("z2"), r_neg=True,
+                  lo=f("ev").min_raw, hi=f("ev").max_raw))
+    for w in "pv":
+        rom = _rom(d, w)
+        x = rom["x_fmt"]
+        ops.append(Op(f"fal_{w}_x", "alu", dst=slot(f"x_{w}", x), b=rf(f"e{w}"), x="abs",
+                      shift=F - x.frac_bits, lo=max(0, x.min_raw),
+                      hi=min(rom["x_max_raw"], x.max_raw), flag_out=True))
+    for w in "pv":
+        rom = _rom(d, w)
+        out = rom["out_fmt"]
+        ops.append(Op(f"fal_{w}", "mac", dst=slot(f"fal_{w}", out), coef=("slope", w),
+                      b=rf(f"x_{w}"), a=("icpt", w),
+                      shift=rom["slope_fmt"].frac_bits + rom["x_fmt"].frac_bits - out.frac_bits,
+                      lo=out.min_raw, hi=out.max_raw, post_neg=True))
+    if cfg.feedforward:
+        ops.append(Op("acc", "alu", dst=slot("acc", f("a")), a=rf("v"), b=rf("v_prev"),
+                      r_neg=True, lo=f("a").min_raw, hi=f("a").max_raw))
+    slot("u0", f("u0"))
+    ops.append(Op("u0_p", "mac", dst="u0", coef=("gain", "kp_t"), b=rf("fal_p"),
+                  a=rf("acc") if cfg.feedforward else None,
+                  shift=cf("kp_t") + d.fal_p["out_fmt"].frac_bits - f("u0").frac_bits,
+                  lo=f("u0").min_raw, hi=f("u0").max_raw))
+    ops.append(Op("u0_v", "mac", dst="u0", coef=("gain", "kd_t"), b=rf("fal_v"), a=rf("u0"),
+                  shift=cf("kd_t") + d.fal_v["out_fmt"].frac_bits - f("u0").frac_bits,
+                  lo=f("u0").min_raw, hi=f("u0").max_raw))
+    # (u0 - z3) saturated to w_acc, then clamped to +-w_limit: one clamp to the intersection
+    # (the slot's values are those of the clamp, narrow enough for the data port)
+    wa = f("w_acc")
+    lo, hi = max(wa.min_raw, -d.w_limit_raw), min(wa.max_raw, d.w_limit_raw)
+    wq = Q(True, bits_for_signed(max(-lo, hi) / 2 ** F), F)
+    ops.append(Op("w", "alu", dst=slot("w_acc", wq), a=rf("u0"), b=rf("z3"), r_neg=True,
+                  lo=lo, hi=hi))
+    wf = f("w").frac_bits
+    if wf >= F:
+        # w = w_acc << (wf - F) is exact: folded into the multiply's shift
+        u_src, u_frac = "w_acc", F
+    else:
+        slot("w", f("w"))
+        ops.append(Op("w_round", "alu", dst="w", b=rf("w_acc"), shift=F - wf,
+                      lo=f("w").min_raw, hi=f("w").max_raw))
+        u_src, u_frac = "w", wf
+    u = f("u")
+    ops.append(Op("u", "mac", dst="u", coef=("gain", "inv_bt2"), b=rf(u_src),
+                  shift=cf("inv_bt2") + u_frac - u.frac_bits,
+                  lo=max(u.min_raw, -d.u_limit_raw), hi=min(u.max_raw, d.u_limit_raw),
+                  init=("zero",), out="u"))
+
+    # Data-port operands must fit the port; the sign flag of a fal() input sits above it.
+    for op in ops:
+        if op != TF and op.kind == "mac" and op.b[0] == "rf":
+            fm = slots[op.b[1]]
+            if fm.width > cfg.data_bits:
+                raise AssertionError(f"{op.name}: operand {op.b[1]} ({fm}) is wider than the "
+                                     f"data port ({cfg.data_bits} bits)")
+    word = max(max(q.width for q in slots.values()), f("ref").width, cfg.data_bits + 2)
+    return Program(ops=tuple(ops), slots=slots, word_bits=word, flag_bit=cfg.data_bits,
+                   data_bits=cfg.data_bits)
+
+
+# --- schedule -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Issue:
+    cycle: int
+    op: int                     # index into Program.channel_ops
+    ch: int
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Issue cycle of every (operation, channel) and of the tf step.
+
+    Members
+    -------
+    program, pipeline, channels, read_ports
+    issues : tuple of Issue, in issue order
+    tf_cycle : int
+    cycles : int
+        Cycles from the first issue to the last write-back, inclusive.
+    latency_cycles : int
+        Clock edges from the one that accepts ``tick`` (and latches the sensors) to the one
+        after which ``done`` is high and every output holds the tick's value: ``cycles + 1``.
+    """
+    program: Program
+    pipeline: Pipeline
+    channels: int
+    read_ports: int
+    issues: tuple
+    tf_cycle: int
+    cycles: int
+
+    @property
+    def latency_cycles(self):
+        return self.cycles + 1
+
+    def order(self):
+        """Execution order: ("tf",) or (op, channel), the issue order of the hardware."""
+        events = [(i.cycle, 1, (self.program.channel_ops[i.op], i.ch)) for i in self.issues]
+        events.append((self.tf_cycle, 0, (TF,)))
+        return [e[2] for e in sorted(events, key=lambda e: (e[0], e[1]))]
+
+    def microcode(self):
+        """One word per cycle: ``(valid, op index, channel, tf)``."""
+        words = [[0, 0, 0, 0] for _ in range(self.cycles)]
+        for i in self.issues:
+            words[i.cycle][:3] = [1, i.op, i.ch]
+        words[self.tf_cycle][3] = 1
+        return [tuple(w) for w in words]
+
+
+def schedule(program, channels, pipeline=None, read_ports=2):
+    """List-schedule every (operation, channel): cycle by cycle, issue the ready instance with
+    the longest dependency path to the end of the tick (ties: program order).
+
+    Resources per cycle: one issue, ``read_ports`` register-file reads (with two ports, one
+    serves the B operands and one the A operands), one tf step. An instance is ready when every
+    earlier instance (in program order) touching one of its registers is placed and the timing
+    allows it: a read at least one cycle after the producer's write-back, a write-back no
+    earlier than the cycle of an earlier read of the old value, and issue after the other
+    instance, so that issue order is a valid program order. An idle step waits for everything
+    before it and holds everything after it back.
+    """
+    pipe = Pipeline() if pipeline is None else pipeline
+    if read_ports not in (1, 2):
+        raise ValueError(f"read_ports = {read_ports!r} must be 1 or 2")
+    chops = program.channel_ops
+    op_index = {id(op): k for k, op in enumerate(chops)}
+
+    # Instances in program order: ("op", op, ch), ("tf",), ("nop", op).
+    inst = []
+    for op in program.ops:
+        if op == TF:
+            inst.append(("tf", None, None))
+        elif op.kind == "nop":
+            inst.append(("nop", op, None))
+        else:
+            inst.extend(("op", op, ch) for ch in range(channels))
+
+    def read_offset(op, kind):
+        if kind == "a":
+            return pipe.a_read
+        return pipe.mac_read if op.kind == "mac" else pipe.alu_read
+
+    # Dependencies: deps[j] = [(i, delta)]: t_j >= t_i + delta.
+    deps = [[] for _ in inst]
+    last_w, reads_since = {}, {}
+    dmax_writers, tf_index, barrier = [], None, None
+    users_of_tf = []
+    for j, (kind, op, ch) in enumerate(inst):
+        if barrier is not None:
+            deps[j].append((barrier, op_cycles(inst[barrier][1], channels)))
+        if kind == "tf":
+            deps[j] += [(i, pipe.write + 1) for i in dmax_writers]
+            tf_index = j
+            continue
+        if kind == "nop":
+            deps[j] += [(i, 1) for i in range(j)]
+            barrier = j
+            continue
+        for slot, rk in op.reads:
+            loc = (slot, ch)
+            if loc in last_w:
+                deps[j].append((last_w[loc], max(1, pipe.write + 1 - read_offset(op, rk))))
+        if op.dst is not None:
+            loc = (op.dst, ch)
+            for i, o in reads_since.get(loc, []):
+                deps[j].append((i, max(1, o - pipe.write)))
+            if loc in last_w:
+                deps[j].append((last_w[loc], 1))
+        if op.uses_profile_state:
+            deps[j].append((tf_index, 1))
+        for slot, rk in op.reads:
+            reads_since.setdefault((slot, ch), []).append((j, read_offset(op, rk)))
+        if op.dst is not None:
+            last_w[(op.dst, ch)] = j
+            reads_since[(op.dst, ch)] = []
+        if op.dmax:
+            dmax_writers.append(j)
+
+    # Priority: the longest path (in cycles) from an instance to the end of the tick.
+    succ = [[] for _ in inst]
+    for j, dl in enumerate(deps):
+        for i, delta in dl:
+            succ[i].append((j, delta))
+    height = [0] * len(inst)
+    for i in reversed(range(len(inst))):
+        base = pipe.write if inst[i][0] == "op" else 0
+        height[i] = max([base] + [delta + height[j] for j, delta in succ[i]])
+
+    placed = {}
+    port_use = set()
+    issued = set()
+    remaining = set(range(len(inst)))
+    t = 0
+    while remaining:
+        ready = []
+        for j in remaining:
+            if all(i in placed and placed[i] + delta <= t for i, delta in deps[j]):
+                ready.append(j)
+        # the global tf step and idle steps take no read port; an idle step takes the cycles
+        for j in sorted(ready):
+            kind, op, ch = inst[j]
+            if kind == "tf":
+                placed[j] = t
+                remaining.discard(j)
+            elif kind == "nop" and t not in issued:
+                n_cyc = op_cycles(op, channels)
+                for c in range(t, t + n_cyc):
+                    issued.add(c)
+                placed[j] = t
+                remaining.discard(j)
+        if t not in issued:
+            best = None
+            for j in ready:
+                kind, op, ch = inst[j]
+                if kind != "op" or j not in remaining:
+                    continue
+                ports = [((0 if read_ports == 1 or rk == "b" else 1), t + read_offset(op, rk))
+                         for _, rk in op.reads]
+                if any(p in port_use for p in ports) or len(set(ports)) < len(ports) \
+                        and not op.a_fin:
+                    continue
+                if best is None or (height[j], -j) > (height[best[0]], -best[0]):
+                    best = (j, ports)
+            if best is not None:
+                j, ports = best
+                placed[j] = t
+                issued.add(t)
+                port_use.update(ports)
+                remaining.discard(j)
+        t += 1
+        if t > 100000:
+            raise AssertionError("the scheduler made no progress")
+    issues = sorted((Issue(placed[j], op_index[id(op)], ch) for j, (kind, op, ch)
+                     in enumerate(inst) if kind == "op"), key=lambda i: i.cycle)
+    tf_cycle = placed[tf_index]
+    ends = [placed[j] + pipe.write for j, x in enumerate(inst) if x[0] == "op"]
+    ends += [placed[j] + op_cycles(x[1], channels) - 1 for j, x in enumerate(inst)
+             if x[0] == "nop"]
+    return Schedule(program=program, pipeline=pipe, channels=channels, read_ports=read_ports,
+                    issues=tuple(issues), tf_cycle=tf_cycle, cycles=max(ends + [tf_cycle]) + 1)
+
+
+def op_cycles(op, channels):
+    """Issue slots an idle step takes: ``op.cycles`` per channel."""
+    return op.cycles * channels
+
+
+# --- meaning: one operation on Python integers ----------------------------------------------
+@dataclass
+class TickState:
+    """What a tick's operations read and write (the core's registers, in Python integers)."""
+    rf: dict                    # (slot, channel) -> raw word
+    y: list                     # latched sensor samples
+    tgt: list                   # targets of a starting maneuver
+    gains: dict                 # coefficient name -> raw
+    init: bool = False
+    starting: bool = False
+    moving: bool = False
+    phase: int = 0
+    inv_tf: int = 0
+    dmax: int = 0
+    outputs: dict = field(default_factory=dict)
+
+
+def _clamp(x, lo, hi):
+    return lo if x < lo else hi if x > hi else x
+
+
+def _signed(raw, bits):
+    raw &= (1 << bits) - 1
+    return raw - (1 << bits) if raw >> (bits - 1) else raw
+
+
+def execute(op, ch, st, design, program):
+    """One operation for channel ``ch``: exactly the core's datapath (module docstring)."""
+    cfg = design.cfg
+    PF = cfg.phase_frac_bits
+    finishing = st.moving and (st.phase >> PF) != 0
+    on = (op.pred == "always" or (op.pred == "starting" and st.starting)
+          or (op.pred == "run" and st.moving and not finishing))
+
+    def ext(src):
+        return (st.y[ch] if src[1] == "y" else st.tgt[ch]) << src[2]
+
+    def write(value):
+        if op.dst is not None:
+            st.rf[(op.dst, ch)] = value
+        if op.out is not None:
+            st.outputs.setdefault(op.out, [0] * cfg.channels)[ch] = value
+
+    if st.init and op.init is not None:
+        write(0 if op.init == ("zero",) else ext(op.init))
+        return
+    if not on and not op.zero_when_off:
+        return
+    flag = 0
+    if op.b is None:
+        x = 0
+    else:
+        b = ext(op.b) if op.b[0] == "ext" else st.rf.get((op.b[1], ch), 0)
+        if op.kind == "mac":
+            data = _signed(b, program.data_bits)
+            flag = (b >> program.flag_bit) & 1
+            x = _coef(op, st, design, data) * data
+        else:
+            x = b
+            if op.x == "neg":
+                x = -x
+            elif op.x == "abs":
+                flag = int(x < 0)
+                x = abs(x)
+    r = rescale(x, op.shift, 0)
+    if op.r_neg:
+        r = -r
+    if op.a is None:
+        a = 0
+    elif op.a[0] == "rf":
+        slot = op.a_fin if (op.a_fin and finishing) else op.a[1]
+        a = st.rf.get((slot, ch), 0)
+    elif op.a[0] == "ext":
+        a = ext(op.a)
+    else:                                   # ("icpt", table)
+        rom = _rom(design, op.a[1])
+        a = rom["icpt_raw"][_fal_seg(rom, _signed(b, program.data_bits))]
+    y = _clamp(a + r if on else 0, op.lo, op.hi)
+    if op.post_neg and flag:
+        y = -y
+    if op.dmax and on:
+        st.dmax = max(st.dmax, abs(y))
+    write(y + (flag << program.flag_bit) if op.flag_out else y)
+
+
+def _fal_seg(rom, x):
+    return min(x >> rom["seg_shift"], len(rom["slope_raw"]) - 1)
+
+
+def _coef(op, st, design, data):
+    kind = op.coef[0]
+    if kind == "gain":
+        return st.gains[op.coef[1]]
+    if kind == "const":
+        return op.coef[1]
+    if kind == "inv_tf":
+        return st.inv_tf
+    if kind == "gamma":
+        cfg = design.cfg
+        return design.cycloid_lut[_tables.cycloid_lut_index(st.phase, cfg.phase_frac_bits,
+                                                             cfg.cycloid_lut_bits)]
+    rom = _rom(design, op.coef[1])                      # ("slope", table)
+    return rom["slope_raw"][_fal_seg(rom, data)]
+
+
+def tf_step(st, design):
+    """The global step: on a start, 1/tf of the largest |d|'s segment; the phase starts at half
+    a step (midpoint velocities) and the profile runs."""
+    cfg = design.cfg
+    if st.starting:
+        seg = st.dmax >> (cfg.sensor_bits - int(math.log2(cfg.tf_segments)))
+        st.inv_tf = design.inv_tf_raw[min(seg, cfg.tf_segments - 1)]
+        st.phase = st.inv_tf >> 1
+        st.moving = True
+
+
+def end_step(st, design):
+    """After the last operation: the phase advances, or the profile ends on the target."""
+    if st.moving:
+        if st.phase >> design.cfg.phase_frac_bits:
+            st.moving = False
+        else:
+            st.phase += st.inv_tf
+
+
+def run_tick(sched, st, design):
+    """Execute one tick of ``sched`` on ``st`` in the hardware's issue order."""
+    st.dmax = 0
+    for item in sched.order():
+        if item[0] == TF:
+            tf_step(st, design)
+        else:
+            execute(item[0], item[1], st, design, sched.program)
+    end_step(st, design)
