@@ -1,55 +1,76 @@
-"""The ADRC core: all channels on one shared multiplier, sequenced once per control tick.
+"""The ADRC core: one tick of every channel per ``tick`` strobe, on one sequenced datapath.
 
 Architecture
 ------------
-A control tick is 2,400 clock cycles at 50 MHz and the whole computation needs about a hundred
-multiply-adds, so one multiplier serves every operation of every channel (the paper's point is
-area on a small FPGA). The channel state lives in *rotating* register arrays: the sequencer always
-works on element 0 and rotates every array by one at the end of a channel's pass, so no
-channel-indexed multiplexers are needed and, after ``channels`` rotations, each array is back in
-order.
+A control tick has 2,400 clock cycles at 50 MHz and needs about thirty operations per channel,
+so one datapath serves every operation of every channel (the paper's point is area on a small
+FPGA). Everything the datapath does is data (:mod:`gen.schedule`):
 
-One tick, in a fixed number of cycles (the latency does not depend on the data):
+* the *program*: each operation is one multiply-or-add, rounding shift, add, clamp and
+  write-back, with its operands named by register-file slot;
+* the *schedule*: the cycle at which each (operation, channel) issues, from which the
+  *microcode* ROM (one word per cycle: operation, channel, tf step) and the latency follow.
 
-1. ``sample``: latch all sensor inputs (and, on a pending start, the latched targets).
-2. Pass 1, per channel: observer update, and on a start the displacement d = target - start and
-   the running max |d|.
-3. Global: tf table lookup for the largest |d|; end-of-profile test; cycloid LUT read.
-4. Pass 2, per channel: k = d/tf (on a start), reference velocity and position, the two fal()
-   lookups and the n-PD, the control law u = (u0 - z3)/b with saturation.
-5. ``present``: all outputs update in the same cycle, with a one-cycle ``valid`` strobe.
+The channel state (observer, reference, temporaries) lives in a register file in block RAM
+(``Memory``: one write port and one or two read ports, addressed by (channel, slot)); the
+operands are addressed, not multiplexed. The tables (cycloid LUT, fal() slopes and intercepts,
+the microcode) are ``Memory`` ROMs. The pipeline, per operation (offsets in
+:class:`gen.schedule.Pipeline`)::
 
-Every operation is one of :mod:`hdl.fixedpoint`'s on the formats of :mod:`gen.design`, in the
-same order as :class:`gen.model.IntModel`, which is the bit-exact contract for this RTL.
+    issue   read B (a multiply's data operand)
+    +1      data port register; fal() ROM address from it; read B of an add
+    +2      product = coefficient x data  |  X = B, -B or |B| (an add)       -> register
+    +3      coarse rounding shift                                            -> register
+    +4      fine shift (and the sign of R); read A; fal() intercept address  -> register
+    +5      S = A + R  (R rounded half up through the carry-in)              -> register
+    +6      Y = clamp(S, lo, hi)                                             -> register
+    +7      write back Y (negated for a fal() output with its sign flag), outputs, max |d|
 
-The shared multiplier has an unsigned coefficient port (``coef_bits``) and a signed data port
-(``data_bits``). An operation is *issued* in one cycle (operands onto the ports; the product is
-registered) and *written back* in a later one (round, add, saturate); independent operations
-overlap, so a write-back and the next issue share a cycle.
+Channels interleave in the pipeline, so its depth is hidden; the schedule guarantees that every
+operand is read after its producer wrote it. :class:`gen.model.IntModel` executes the same
+program in the same order with the same arithmetic, which is the bit-exact contract.
+
+Ports and timing
+----------------
+``tick`` (a one-cycle strobe) latches the sensors and starts the computation; ``done`` is a
+one-cycle strobe ``latency_cycles`` clock edges later. From ``done`` until the next accepted
+tick every output holds that tick's value; *between* ``tick`` and ``done`` the outputs change
+one by one as their operations write back. The latency is fixed (it never depends on the data).
+A ``tick`` while ``busy`` is refused (nothing happens to the computation) and sets the sticky
+``overrun`` flag, cleared only by reset. The core has no timer: the board (or
+:class:`hdl.standalone.AdrcStandalone`) strobes ``tick`` once per control period.
 """
 
 import math
 
-from amaranth.hdl import Module, Signal, Const, Mux, Array, signed, unsigned
+from amaranth.hdl import Module, Signal, Const, Mux, Array, Cat, signed, unsigned
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 from amaranth.lib.memory import Memory
 
-from gen.config import AdrcConfig, ConfigError
+from gen.config import AdrcConfig
 from gen.design import derive
-from .fixedpoint import shape_of, rescale, saturate, requant, clamp
+from gen.model import default_schedule
+from gen.schedule import OUTPUTS, Pipeline
+from gen.fixed import bits_for_signed
+from .fixedpoint import shape_of, clamp
 
-__all__ = ["AdrcCore", "core_signature", "GAIN_NAMES"]
+__all__ = ["AdrcCore", "core_signature", "GAIN_NAMES", "OUTPUTS"]
 
 #: The coefficients a run-time gain port can overwrite, by index (raw values, each in its
 #: format ``design.coefs[name].fmt``, which stays fixed).
 GAIN_NAMES = ("l1", "l2", "l3", "kp_t", "kd_t", "bt2", "inv_bt2")
 
 
+def output_shapes(design):
+    """Amaranth shape of each per-channel output port."""
+    f = design.fmt
+    return {k: shape_of(f[k]) for k in OUTPUTS}
+
+
 def core_signature(cfg, design, runtime_gains=False):
     """Port list of the core (also written to the JSON manifest)."""
-    f = design.fmt
-    members = {"start": In(1)}
+    members = {"tick": In(1), "start": In(1)}
     if runtime_gains:
         members["gain_write"] = In(1)
         members["gain_index"] = In(range(len(GAIN_NAMES)))
@@ -57,460 +78,500 @@ def core_signature(cfg, design, runtime_gains=False):
     for i in range(cfg.channels):
         members[f"sensor_{i}"] = In(cfg.sensor_bits)
         members[f"target_{i}"] = In(cfg.sensor_bits)
+    shapes = output_shapes(design)
     for i in range(cfg.channels):
-        members[f"u_{i}"] = Out(shape_of(f["u"]))
-        members[f"ref_{i}"] = Out(shape_of(f["ref"]))
-        members[f"z1_{i}"] = Out(shape_of(f["z1"]))
-        members[f"z2_{i}"] = Out(shape_of(f["z2"]))
-        members[f"z3_{i}"] = Out(shape_of(f["z3"]))
+        for k in OUTPUTS:
+            members[f"{k}_{i}"] = Out(shapes[k])
     members["moving"] = Out(1)
-    members["valid"] = Out(1)
-    members["tick"] = Out(1)
+    members["done"] = Out(1)
+    members["busy"] = Out(1)
+    members["overrun"] = Out(1)
     return wiring.Signature(members)
 
 
 class AdrcCore(wiring.Component):
-    """The multi-channel ADRC core.
+    """The multi-channel ADRC core (see the module docstring).
 
     Parameters
     ----------
     cfg : AdrcConfig
-    tick_divider : int or None
-        Clock cycles per control tick; ``None`` uses ``cfg.tick_cycles`` (2,400 at 50 MHz and
-        48 us). A shorter divider only speeds up simulation: the per-tick outputs do not depend
-        on it (the datapath is sequenced in a fixed number of cycles after each tick). It must
-        leave room for the computation: ``latency + 2 <= tick_divider``.
+    design : Design or None
+        ``derive(cfg)`` by default.
+    runtime_gains : bool
+        Replace the seven coefficients (:data:`GAIN_NAMES`) by registers loadable through
+        ``gain_write/gain_index/gain_value``, applied at the next accepted tick.
+    sched : gen.schedule.Schedule or None
+        The program and its schedule; default :func:`gen.model.default_schedule` with
+        ``read_ports``. Give the same one to :class:`gen.model.IntModel`.
+    read_ports : int
+        Register-file read ports (1 or 2): two halve the latency, one saves the block RAM of
+        the second copy.
+    ucode : str
+        ``"memory"`` (the microcode in a ROM ``Memory``) or ``"logic"`` (a constant table in
+        LUTs).
+    lut_fold : bool
+        Store the half of the cycloid LUT up to t/tf = 1/4 and fold the rest
+        (gamma(1/2 - x) = 2 - gamma(x)), when the table is exactly symmetric (it is for the
+        presets: checked, else the full table is stored).
 
     Ports
     -----
+    tick : In(1)
+        One-cycle strobe: latch the sensors (and, on a pending start, the targets) and compute
+        one control tick. Refused while ``busy`` (see ``overrun``).
     sensor_<i> : In(sensor_bits)
-        Position samples in ADC counts, latched on the first cycle of each tick.
+        Position samples in ADC counts, latched on an accepted ``tick``.
     target_<i>, start : In
         A one-cycle ``start`` latches all targets; the maneuver begins at the next tick.
-    u_<i> : Out(signed)
-        Control voltage, format ``design.fmt["u"]`` (volts * 2**u_frac_bits).
-    ref_<i>, z1_<i>, z2_<i>, z3_<i> : Out(signed)
-        Reference position (counts) and observer states (formats ``design.fmt``), for
-        monitoring and logging.
+    u_<i>, ref_<i>, z1_<i>, z2_<i>, z3_<i> : Out(signed)
+        Control voltage (``design.fmt["u"]``), reference position (counts) and observer
+        states, valid from ``done`` to the next accepted tick.
     moving : Out(1)
-        A profile is running.
-    valid : Out(1)
-        One-cycle strobe: all outputs changed this cycle.
-    tick : Out(1)
-        One-cycle strobe on the cycle the sensors are latched.
+        A profile is running (updated with ``done``).
+    done : Out(1)
+        One-cycle strobe: the tick's outputs are all valid.
+    busy : Out(1)
+        A tick is being computed (from the cycle after ``tick`` to the cycle before ``done``).
+    overrun : Out(1)
+        Sticky: a ``tick`` came while ``busy`` and was refused.
     gain_write, gain_index, gain_value : In (only with ``runtime_gains=True``)
-        Overwrite coefficient ``GAIN_NAMES[gain_index]`` with the raw ``gain_value`` (in the
-        coefficient's fixed format). A write is held and takes effect at the next tick, so one
-        tick never mixes old and new gains. The formats were sized for the configured gains: a
-        loaded gain outside them is still saturated, never wrapped, but the worst-case ranges
-        no longer hold.
+        Overwrite coefficient ``GAIN_NAMES[gain_index]`` with the raw ``gain_value``.
 
     Members
     -------
-    cfg, design, tick_divider, latency_cycles
+    cfg, design, schedule, latency_cycles
     """
 
-    def __init__(self, cfg, tick_divider=None, design=None, runtime_gains=False):
+    def __init__(self, cfg, design=None, runtime_gains=False, sched=None, read_ports=2,
+                 ucode="memory", lut_fold=True):
         try:
             if not isinstance(cfg, AdrcConfig):
                 raise TypeError(f"cfg must be an AdrcConfig, not {cfg!r}")
+            if ucode not in ("memory", "logic"):
+                raise ValueError(f"ucode = {ucode!r} must be 'memory' or 'logic'")
             self._cfg = cfg
             self._design = derive(cfg) if design is None else design
-            self._build_program()
-            if tick_divider is None:
-                tick_divider = cfg.tick_cycles
-            if isinstance(tick_divider, bool) or not isinstance(tick_divider, int):
-                raise TypeError(f"tick_divider must be an integer, not {tick_divider!r}")
-            if not self.latency_cycles + 2 <= tick_divider <= (1 << 24):
-                raise ConfigError(
-                    f"tick_divider = {tick_divider} is out of range: allowed "
-                    f"{self.latency_cycles + 2} <= tick_divider <= {1 << 24} (the computation "
-                    f"takes {self.latency_cycles} cycles)")
+            self._sched = (default_schedule(self._design, read_ports=read_ports)
+                           if sched is None else sched)
+            if self._sched.pipeline != Pipeline():
+                raise ValueError(f"the core implements {Pipeline()}, not "
+                                 f"{self._sched.pipeline}")
+            if self._sched.channels != cfg.channels:
+                raise ValueError(f"the schedule is for {self._sched.channels} channels, the "
+                                 f"configuration has {cfg.channels}")
         except Exception:
             # a rejected component was never meant to be elaborated: no "unused" warning
             self._MustUse__silence = True
             raise
-        self._tick_divider = tick_divider
         self._runtime_gains = bool(runtime_gains)
+        self._ucode = ucode
+        self._lut_fold = lut_fold and _lut_symmetric(self._design)
         super().__init__(core_signature(cfg, self._design, self._runtime_gains))
 
     cfg = property(lambda self: self._cfg)
     design = property(lambda self: self._design)
-    tick_divider = property(lambda self: self._tick_divider)
+    schedule = property(lambda self: self._sched)
     runtime_gains = property(lambda self: self._runtime_gains)
 
-    #: Cycles of each part of the program: pass 1 (observer; the last step rotates the channel
-    #: arrays), the global steps (tf lookup, end of profile, LUT read) and pass 2 (profile, n-PD,
-    #: law; the last step writes u back and rotates). The passes repeat once per channel.
-    PASS1_STEPS, GLOBAL_STEPS, PASS2_STEPS = 9, 3, 17
+    @property
+    def latency_cycles(self):
+        return self._sched.latency_cycles
 
     @classmethod
-    def latency_for(cls, cfg):
-        """Tick-to-valid latency in cycles for ``cfg`` (without building a component): the
-        sample cycle, the passes, the global steps and the present cycle."""
-        return (1 + cfg.channels * cls.PASS1_STEPS + cls.GLOBAL_STEPS
-                + cfg.channels * cls.PASS2_STEPS + 1)
-
-    def _build_program(self):
-        """The program: one (name, index) per clock cycle of a channel pass or global step."""
-        p1 = [(f"p1_{i}", i) for i in range(self.PASS1_STEPS - 1)] + [("p1_rot", None)]
-        g = [(f"g_{i}", i) for i in range(self.GLOBAL_STEPS)]
-        p2 = [(f"p2_{i}", i) for i in range(self.PASS2_STEPS - 1)] + [("p2_rot", None)]
-        self._steps = [("sample", None)] + p1 + g + p2 + [("present", None)]
-        self.latency_cycles = self.latency_for(self._cfg)
+    def latency_for(cls, cfg, read_ports=2):
+        """Tick-to-done latency in cycles for ``cfg`` (from the default schedule)."""
+        return default_schedule(derive(cfg), read_ports=read_ports).latency_cycles
 
     def elaborate(self, platform):
-        cfg, d = self._cfg, self._design
-        f, c = d.fmt, d.coefs
+        cfg, d, sched = self._cfg, self._design, self._sched
+        prog, pipe = sched.program, sched.pipeline
+        ops = prog.channel_ops
         n = cfg.channels
-        F = cfg.state_frac_bits
+        W, SB, DB, FB = prog.word_bits, prog.slot_bits, cfg.data_bits, prog.flag_bit
         PF = cfg.phase_frac_bits
         m = Module()
 
-        # --- tick divider ------------------------------------------------------------------
-        div = Signal(range(self._tick_divider), init=self._tick_divider - 1)
-        tick = Signal()
-        m.d.comb += tick.eq(div == 0)
-        m.d.sync += div.eq(Mux(tick, self._tick_divider - 1, div - 1))
-        m.d.comb += self.tick.eq(tick)
+        def table(fn, shape):
+            """Per-operation constant, selected by an operation index."""
+            return lambda op_sig: Array(Const(fn(op), shape) for op in ops)[op_sig]
 
-        # --- tables ------------------------------------------------------------------------
-        m.submodules.cycloid_lut = lut = Memory(shape=shape_of(f["gamma"]),
-                                                depth=len(d.cycloid_lut), init=d.cycloid_lut)
-        lut_rd = lut.read_port()
-        fal_mem = {}
-        for w, rom in (("p", d.fal_p), ("v", d.fal_v)):
-            sm = Memory(shape=shape_of(rom["slope_fmt"]), depth=len(rom["slope_raw"]),
-                        init=rom["slope_raw"])
-            im = Memory(shape=shape_of(rom["icpt_fmt"]), depth=len(rom["icpt_raw"]),
-                        init=rom["icpt_raw"])
-            m.submodules[f"fal_{w}_slope"] = sm
-            m.submodules[f"fal_{w}_icpt"] = im
-            fal_mem[w] = (sm.read_port(), im.read_port(), rom)
-        tf_rom = Array(Const(r, cfg.coef_bits) for r in d.inv_tf_raw)
+        def flag_of(fn):
+            return table(lambda op: int(bool(fn(op))), 1)
 
-        # --- rotating per-channel state -----------------------------------------------------
-        def arr(name, fmt_or_shape):
-            shape = shape_of(fmt_or_shape) if hasattr(fmt_or_shape, "frac_bits") else fmt_or_shape
-            return [Signal(shape, name=f"{name}_r{i}") for i in range(n)]
-        st = {
-            "y": arr("y", f["y"]), "y_prev": arr("y_prev", f["y"]), "u": arr("u", f["u"]),
-            "z1": arr("z1", f["z1"]), "z2": arr("z2", f["z2"]), "z3": arr("z3", f["z3"]),
-            "p": arr("p", f["p"]), "v": arr("v", f["v"]), "v_prev": arr("v_prev", f["v"]),
-            "k": arr("k", f["k"]), "disp": arr("disp", f["d"]),
-            "target": arr("target", unsigned(cfg.sensor_bits)),
-            "tgt_new": arr("tgt_new", unsigned(cfg.sensor_bits)),
-        }
-        tgt_latch = [Signal(cfg.sensor_bits, name=f"tgt_latch_{i}") for i in range(n)]
-
-        def rotate():
-            stmts = []
-            for a in st.values():
-                for i in range(n):
-                    stmts.append(a[i].eq(a[(i + 1) % n]))
-            return stmts
-
-        y, u, z1, z2, z3 = st["y"][0], st["u"][0], st["z1"][0], st["z2"][0], st["z3"][0]
-        p, v, v_prev, k, disp = st["p"][0], st["v"][0], st["v_prev"][0], st["k"][0], st["disp"][0]
-
-        # --- global control state -----------------------------------------------------------
+        # --- control: tick, start, sensors ---------------------------------------------------
+        busy = Signal()
+        pc = Signal(range(sched.cycles + 1))
         init_done = Signal()
-        init_tick = Signal()       # this tick initialises: no other state is written
+        init = Signal()              # this tick initialises the channels on their samples
         start_req = Signal()
-        starting = Signal()        # this tick begins a maneuver
+        starting = Signal()
         moving = Signal()
-        finishing = Signal()       # this tick ends the profile (phase reached 1)
-        phase = Signal(shape_of(f["phase"]))
+        phase = Signal(shape_of(d.fmt["phase"]))
         inv_tf = Signal(cfg.coef_bits)
         dmax = Signal(cfg.sensor_bits + 1)
-        gamma = Signal(shape_of(f["gamma"]))
+        tgt_latch = [Signal(cfg.sensor_bits, name=f"tgt_latch_{i}") for i in range(n)]
+        tgt = [Signal(cfg.sensor_bits, name=f"tgt_{i}") for i in range(n)]
+        ys = [Signal(cfg.sensor_bits, name=f"y_{i}") for i in range(n)]
+        accept = Signal()
+        m.d.comb += [accept.eq(self.tick & ~busy), self.busy.eq(busy)]
+        finishing = Signal()
+        run = Signal()
+        m.d.comb += [finishing.eq(moving & phase[PF]), run.eq(moving & ~finishing)]
 
-        # Start requests are latched with their targets whenever they come.
         with m.If(self.start):
             m.d.sync += start_req.eq(1)
             for i in range(n):
                 m.d.sync += tgt_latch[i].eq(getattr(self, f"target_{i}"))
+        with m.If(self.tick & busy):
+            m.d.sync += self.overrun.eq(1)
 
-        # --- shared multiplier ---------------------------------------------------------------
-        mul_c = Signal(cfg.coef_bits)
-        mul_d = Signal(signed(cfg.data_bits))
-        prod = Signal(signed(cfg.coef_bits + cfg.data_bits + 1))
-        m.d.sync += prod.eq(mul_c * mul_d)
-
-        def issue(coef_val, data_val):
-            return [mul_c.eq(coef_val), mul_d.eq(data_val)]
-
-        def cf(name):
-            return c[name].fmt.frac_bits
-
-        # Coefficients: constants, or registers loadable at run time (applied on the tick).
+        gains = {}
         if self._runtime_gains:
-            gain = {n_: Signal(cfg.coef_bits, name=f"gain_{n_}", init=c[n_].raw)
-                    for n_ in GAIN_NAMES}
-            pending = {n_: Signal(cfg.coef_bits, name=f"gain_{n_}_next", init=c[n_].raw)
-                       for n_ in GAIN_NAMES}
+            pending = {}
+            for g in GAIN_NAMES:
+                gains[g] = Signal(cfg.coef_bits, name=f"gain_{g}", init=d.coefs[g].raw)
+                pending[g] = Signal(cfg.coef_bits, name=f"gain_{g}_next", init=d.coefs[g].raw)
             with m.If(self.gain_write):
                 with m.Switch(self.gain_index):
-                    for idx_, n_ in enumerate(GAIN_NAMES):
-                        with m.Case(idx_):
-                            m.d.sync += pending[n_].eq(self.gain_value)
-            with m.If(tick):
-                m.d.sync += [gain[n_].eq(pending[n_]) for n_ in GAIN_NAMES]
+                    for idx, g in enumerate(GAIN_NAMES):
+                        with m.Case(idx):
+                            m.d.sync += pending[g].eq(self.gain_value)
+            with m.If(accept):
+                m.d.sync += [gains[g].eq(pending[g]) for g in GAIN_NAMES]
 
-            def coef_of(name):
-                return gain[name]
-        else:
-            def coef_of(name):
-                return c[name].raw
-
-        # --- shared write-back: round, add, saturate ----------------------------------------
-        # One rounding shifter, adder and saturator serve every multiply-add; each step selects
-        # its shift, addend, sign and bounds. (One unit instead of one per operation: fewer LEs,
-        # and the simulators evaluate one chain instead of a dozen.) The product is pre-shifted
-        # left by a constant so every shift is >= 1 and the rounding is uniform:
-        # floor(x / 2**s + 1/2) == ((x >> (s - 1)) + 1) >> 1.
-        wb_ops = [(cf("bt2") + f["u"].frac_bits, f["bu"]),
-                  (cf("l1") + f["e"].frac_bits, f["z1"]), (cf("l2") + f["e"].frac_bits, f["z2"]),
-                  (cf("l3") + f["e"].frac_bits, f["z3"]), (PF, f["k"]),
-                  (f["gamma"].frac_bits + f["k"].frac_bits, f["v"]),
-                  (cf("kp_t") + d.fal_p["out_fmt"].frac_bits, f["u0"]),
-                  (cf("kd_t") + d.fal_v["out_fmt"].frac_bits, f["u0"]),
-                  (cf("inv_bt2") + f["w"].frac_bits, f["u"])]
-        for w_ in "pv":
-            rom_ = d.fal_p if w_ == "p" else d.fal_v
-            wb_ops.append((rom_["slope_fmt"].frac_bits + rom_["x_fmt"].frac_bits,
-                           rom_["out_fmt"]))
-        pre = max(0, max(fmt.frac_bits - pf + 1 for pf, fmt in wb_ops))
-        shifts = [pf + pre - fmt.frac_bits for pf, fmt in wb_ops]
-        wb_width = max(fmt.width for _, fmt in wb_ops) + 2
-        wb_sm1 = Signal(range(max(shifts)))          # shift - 1
-        wb_add = Signal(signed(wb_width))
-        wb_neg = Signal()
-        wb_min = Signal(signed(wb_width))
-        wb_max = Signal(signed(wb_width))
-        wb_res = Signal(signed(wb_width))
-        rounded = (((prod << pre) >> wb_sm1) + 1) >> 1
-        m.d.comb += wb_res.eq(clamp(Mux(wb_neg, wb_add - rounded, wb_add + rounded),
-                                    wb_min, wb_max))
-
-        def wb(prod_frac, add, fmt, negate=False):
-            if (prod_frac, fmt) not in wb_ops:
-                raise AssertionError(f"write-back ({prod_frac}, {fmt}) missing from wb_ops")
-            m.d.comb += [wb_sm1.eq(prod_frac + pre - fmt.frac_bits - 1), wb_add.eq(add),
-                         wb_neg.eq(negate), wb_min.eq(fmt.min_raw), wb_max.eq(fmt.max_raw)]
-            return wb_res
-
-        # --- scratch registers ---------------------------------------------------------------
-        bu = Signal(shape_of(f["bu"]))
-        z1p = Signal(shape_of(f["z1p"]))
-        z2p = Signal(shape_of(f["z2p"]))
-        e = Signal(shape_of(f["e"]))
-        ep = Signal(shape_of(f["ep"]))
-        ev = Signal(shape_of(f["ev"]))
-        fx = {w: Signal(shape_of(fal_mem[w][2]["x_fmt"]), name=f"fal_{w}_x") for w in "pv"}
-        fneg = {w: Signal(name=f"fal_{w}_neg") for w in "pv"}
-        fout = {w: Signal(shape_of(fal_mem[w][2]["out_fmt"]), name=f"fal_{w}_out") for w in "pv"}
-        u0 = Signal(shape_of(f["u0"]))
-        wq = Signal(shape_of(f["w"]))
-
-        current = cfg.observer_form == "current"
-        ef = f["e"].frac_bits
-
-        # ROM addresses follow their source registers combinationally: the source changes only
-        # in known steps, so the registered read data is valid from the next cycle on.
-        a = cfg.cycloid_lut_bits
-        j = phase[PF - a - 1:PF]
-        m.d.comb += lut_rd.addr.eq(Mux(j[a], ~j[:a], j[:a]))
-        for w in "pv":
-            srd, ird, rom = fal_mem[w]
-            seg = fx[w] >> rom["seg_shift"]
-            top = len(rom["slope_raw"]) - 1
-            m.d.comb += [srd.addr.eq(Mux(seg > top, top, seg)), ird.addr.eq(Mux(seg > top, top, seg))]
-
-        # ---- pass 1: observer and displacement ----------------------------------------------
-        def p1(i, m):
-            S, C = m.d.sync, m.d.comb
-            if i == 0:
-                C += issue(coef_of("bt2"), u)
-            elif i == 1:
-                S += bu.eq(wb(cf("bt2") + f["u"].frac_bits, 0, f["bu"]))
-            elif i == 2:
-                t3 = saturate(z3 + bu, f["t3"])
-                if current:
-                    # z1 + z2 + t3/2, summed one fraction bit finer so the halving is exact
-                    S += z1p.eq(requant((z1 << 1) + (z2 << 1) + t3, F + 1, f["z1p"]))
-                else:
-                    S += z1p.eq(saturate(z1 + z2, f["z1p"]))
-                S += z2p.eq(saturate(z2 + t3, f["z2p"]))
-            elif i == 3:
-                if current:
-                    S += e.eq(requant((y << F) - z1p, F, f["e"]))
-                else:
-                    S += [e.eq(requant(z1 - (st["y_prev"][0] << F), F, f["e"])),
-                          st["y_prev"][0].eq(y)]
-            elif i == 4:
-                C += issue(coef_of("l1"), e)
-            elif i == 5:
-                C += issue(coef_of("l2"), e)
-                S += z1.eq(wb(cf("l1") + ef, z1p, f["z1"], negate=not current))
-            elif i == 6:
-                C += issue(coef_of("l3"), e)
-                S += z2.eq(wb(cf("l2") + ef, z2p, f["z2"], negate=not current))
-            elif i == 7:
-                S += z3.eq(wb(cf("l3") + ef, z3, f["z3"], negate=not current))
-                # displacement of this channel for a starting maneuver
-                start_cnt = rescale(p, F, 0)
-                dsp = saturate(st["tgt_new"][0] - start_cnt, f["d"])
-                absd = Mux(dsp < 0, -dsp, dsp)
-                with m.If(starting):
-                    S += [disp.eq(dsp), p.eq(saturate(start_cnt << F, f["p"])),
-                          st["target"][0].eq(st["tgt_new"][0]),
-                          dmax.eq(Mux(absd > dmax, absd, dmax))]
-
-        # ---- global: tf lookup, end-of-profile, LUT read ----------------------------------
-        def gl(i, m):
-            seg_shift = cfg.sensor_bits - int(math.log2(cfg.tf_segments))
-            if i == 0:
-                with m.If(starting):
-                    sg = dmax >> seg_shift
-                    inv = tf_rom[Mux(sg > cfg.tf_segments - 1, cfg.tf_segments - 1, sg)]
-                    m.d.sync += [inv_tf.eq(inv), phase.eq(inv >> 1), moving.eq(1)]
-            elif i == 1:
-                m.d.sync += finishing.eq(moving & phase[PF])
-            elif i == 2:
-                m.d.sync += gamma.eq(lut_rd.data)
-
-        # ---- pass 2: profile, n-PD, law -----------------------------------------------------
-        def p2(i, m):
-            S, C = m.d.sync, m.d.comb
-            if i == 0:
-                C += issue(inv_tf, disp)
-                S += v_prev.eq(v)
-            elif i == 1:
-                with m.If(starting):
-                    S += k.eq(wb(PF, 0, f["k"]))
-            elif i == 2:
-                C += issue(gamma, k)
-            elif i == 3:
-                with m.If(moving & ~finishing):
-                    S += v.eq(wb(f["gamma"].frac_bits + f["k"].frac_bits, 0, f["v"]))
-                with m.Else():
-                    S += v.eq(0)
-                with m.If(finishing):
-                    S += p.eq(st["target"][0] << F)
-            elif i == 4:
-                with m.If(moving & ~finishing):
-                    S += p.eq(saturate(p + v, f["p"]))
-            elif i == 5:
-                S += [ep.eq(saturate(p - z1, f["ep"])), ev.eq(saturate(v - z2, f["ev"]))]
-            elif i == 6:
-                for w, err in (("p", ep), ("v", ev)):
-                    rom = fal_mem[w][2]
-                    x = requant(Mux(err < 0, -err, err), F, rom["x_fmt"])
-                    S += [fx[w].eq(clamp(x, 0, rom["x_max_raw"])), fneg[w].eq(err < 0)]
-            elif i == 7:
-                pass                      # fal ROM read (addresses follow fx)
-            elif i == 8:
-                C += issue(fal_mem["p"][0].data, fx["p"])
-            elif i == 9:
-                C += issue(fal_mem["v"][0].data, fx["v"])
-                self._fal_wb(S, "p", fal_mem, fx, fneg, fout, wb)
-            elif i == 10:
-                self._fal_wb(S, "v", fal_mem, fx, fneg, fout, wb)
-            elif i == 11:
-                C += issue(coef_of("kp_t"), fout["p"])
-            elif i == 12:
-                C += issue(coef_of("kd_t"), fout["v"])
-                acc = saturate(v - v_prev, f["a"]) if cfg.feedforward else 0
-                S += u0.eq(wb(cf("kp_t") + d.fal_p["out_fmt"].frac_bits, acc, f["u0"]))
-            elif i == 13:
-                S += u0.eq(wb(cf("kd_t") + d.fal_v["out_fmt"].frac_bits, u0, f["u0"]))
-            elif i == 14:
-                # a step of its own: chained after the write-back it was the longest path
-                wacc = clamp(saturate(u0 - z3, f["w_acc"]), -d.w_limit_raw, d.w_limit_raw)
-                S += wq.eq(rescale(wacc, F, f["w"].frac_bits))
-            elif i == 15:
-                C += issue(coef_of("inv_bt2"), wq)
-
-        # --- sequencer -------------------------------------------------------------------------
-        steps = self._steps
-        pc = Signal(range(len(steps) + 1))
-        ch = Signal(range(max(2, n)))
-        busy = Signal()
-        p1_start = 1
-        g_start = p1_start + self.PASS1_STEPS
-        p2_start = g_start + self.GLOBAL_STEPS
-        present = p2_start + self.PASS2_STEPS
-
-        with m.If(tick):
-            # sample
-            m.d.sync += [busy.eq(1), pc.eq(p1_start), ch.eq(0), dmax.eq(0)]
-            for i in range(n):
-                m.d.sync += st["y"][i].eq(getattr(self, f"sensor_{i}"))
-            m.d.sync += [init_tick.eq(~init_done), init_done.eq(1)]
-            m.d.sync += starting.eq(start_req & init_done)
+        m.d.sync += self.done.eq(0)
+        last = sched.cycles - 1
+        with m.If(accept):
+            m.d.sync += [busy.eq(1), pc.eq(0), dmax.eq(0), init.eq(~init_done),
+                         init_done.eq(1), starting.eq(start_req & init_done)]
+            m.d.sync += [ys[i].eq(getattr(self, f"sensor_{i}")) for i in range(n)]
             with m.If(start_req & init_done):
                 m.d.sync += start_req.eq(self.start)     # a start in this very cycle waits
-                for i in range(n):
-                    m.d.sync += st["tgt_new"][i].eq(tgt_latch[i])
-            with m.If(~init_done):
-                for i in range(n):
-                    ys = getattr(self, f"sensor_{i}")
-                    m.d.sync += [st["z1"][i].eq(ys << F), st["z2"][i].eq(0), st["z3"][i].eq(0),
-                                 st["p"][i].eq(ys << F), st["target"][i].eq(ys),
-                                 st["v"][i].eq(0), st["v_prev"][i].eq(0), st["u"][i].eq(0),
-                                 st["y_prev"][i].eq(ys)]
+                m.d.sync += [tgt[i].eq(tgt_latch[i]) for i in range(n)]
         with m.Elif(busy):
             m.d.sync += pc.eq(pc + 1)
-            with m.Switch(pc):
-                for idx in range(p1_start, present):
-                    name, i = steps[idx]
-                    with m.Case(idx):
-                        if name == "p1_rot":
-                            with m.If(~init_tick):
-                                m.d.sync += rotate()
-                            with m.If(ch != n - 1):
-                                m.d.sync += [ch.eq(ch + 1), pc.eq(p1_start)]
-                            with m.Else():
-                                m.d.sync += ch.eq(0)
-                        elif name == "p2_rot":
-                            # control law write back, then rotate; channel 0's u lands in slot
-                            # n-1 because of the rotation (the later assignment wins)
-                            ur = wb(cf("inv_bt2") + f["w"].frac_bits, 0, f["u"])
-                            with m.If(~init_tick):
-                                m.d.sync += rotate()
-                                m.d.sync += st["u"][n - 1].eq(
-                                    clamp(ur, -d.u_limit_raw, d.u_limit_raw))
-                            with m.If(ch != n - 1):
-                                m.d.sync += [ch.eq(ch + 1), pc.eq(p2_start)]
-                            with m.Else():
-                                m.d.sync += ch.eq(0)
-                        else:
-                            with m.If(~init_tick):
-                                {"p1": p1, "g": gl, "p2": p2}[name.split("_")[0]](i, m)
-                with m.Case(present):
-                    m.d.sync += busy.eq(0)
-                    with m.If(~init_tick):
-                        with m.If(moving & ~finishing):
-                            m.d.sync += phase.eq(phase + inv_tf)
-                        with m.If(finishing):
-                            m.d.sync += moving.eq(0)
-                    m.d.sync += self.valid.eq(1)
-                    m.d.sync += self.moving.eq(Mux(init_tick, moving, moving & ~finishing))
-                    for i in range(n):
-                        m.d.sync += [
-                            getattr(self, f"u_{i}").eq(st["u"][i]),
-                            getattr(self, f"ref_{i}").eq(requant(st["p"][i], F, f["ref"])),
-                            getattr(self, f"z1_{i}").eq(st["z1"][i]),
-                            getattr(self, f"z2_{i}").eq(st["z2"][i]),
-                            getattr(self, f"z3_{i}").eq(st["z3"][i]),
-                        ]
-        with m.If(self.valid):
-            m.d.sync += self.valid.eq(0)
+            with m.If(pc == last):
+                # the end step: the phase advances, or the profile ends on its target
+                m.d.sync += [busy.eq(0), self.done.eq(1), self.moving.eq(run)]
+                with m.If(run):
+                    m.d.sync += phase.eq(phase + inv_tf)
+                with m.If(finishing):
+                    m.d.sync += moving.eq(0)
+
+        # --- microcode -----------------------------------------------------------------------
+        OB = max(1, (len(ops) - 1).bit_length())
+        CB = max(1, (n - 1).bit_length())
+        words = [v | (o << 1) | (c << (1 + OB)) | (t << (1 + OB + CB))
+                 for v, o, c, t in sched.microcode()]
+        word = Signal(2 + OB + CB)
+        if self._ucode == "memory":
+            # one word beyond the last, so that the look-ahead address never leaves the ROM
+            m.submodules.ucode = rom = Memory(shape=unsigned(len(word)), depth=len(words) + 1,
+                                              init=words + [0])
+            rd = rom.read_port()
+            m.d.comb += [rd.addr.eq(Mux(busy, pc + 1, 0)), word.eq(rd.data)]
+        else:
+            m.d.comb += word.eq(Array(Const(w, len(word)) for w in words + [0])[pc])
+        depth = pipe.write + 1
+        v = [Signal(name=f"v{k}") for k in range(depth)]
+        opk = [Signal(range(max(2, len(ops))), name=f"op{k}") for k in range(depth)]
+        chk = [Signal(range(max(2, n)), name=f"ch{k}") for k in range(depth)]
+        m.d.comb += [v[0].eq(busy & word[0]), opk[0].eq(word[1:1 + OB]),
+                     chk[0].eq(word[1 + OB:1 + OB + CB])]
+        for k in range(1, depth):
+            m.d.sync += [v[k].eq(v[k - 1]), opk[k].eq(opk[k - 1]), chk[k].eq(chk[k - 1])]
+        tf_step = Signal()
+        m.d.comb += tf_step.eq(busy & word[1 + OB + CB])
+        with m.If(tf_step & starting):
+            seg_shift = cfg.sensor_bits - int(math.log2(cfg.tf_segments))
+            sg = dmax >> seg_shift
+            inv = Array(Const(r, cfg.coef_bits) for r in d.inv_tf_raw)[
+                Mux(sg > cfg.tf_segments - 1, cfg.tf_segments - 1, sg)]
+            m.d.sync += [inv_tf.eq(inv), phase.eq(inv >> 1), moving.eq(1)]
+
+        # --- register file ---------------------------------------------------------------------
+        m.submodules.rf = rf = Memory(shape=signed(W), depth=n << SB, init=[])
+        wp = rf.write_port()
+        ports = [rf.read_port() for _ in range(sched.read_ports)]
+        slot_index = {s: i for i, s in enumerate(prog.slots)}
+
+        def addr(slot_sig, ch_sig):
+            return Cat(slot_sig[:SB], ch_sig)
+
+        def rf_slot(field):
+            """Slot index of an operation's ("rf", slot) source ``field`` (0 if none)."""
+            def fn(op):
+                src = getattr(op, field)
+                return slot_index[src[1]] if src and src[0] == "rf" else 0
+            return table(fn, SB)
+
+        b_slot, a_slot = rf_slot("b"), rf_slot("a")
+        fin_slot = table(lambda op: slot_index[op.a_fin] if op.a_fin else 0, SB)
+        has_fin = flag_of(lambda op: op.a_fin)
+        rf_b = flag_of(lambda op: op.b and op.b[0] == "rf")
+        rf_a = flag_of(lambda op: op.a and op.a[0] == "rf")
+        is_mac = flag_of(lambda op: op.kind == "mac")
+        K_ALU, K_A = pipe.alu_read, pipe.a_read
+        b_mac_rd = v[0] & is_mac(opk[0]) & rf_b(opk[0])
+        b_alu_rd = v[K_ALU] & ~is_mac(opk[K_ALU]) & rf_b(opk[K_ALU])
+        a_slot_now = Mux(has_fin(opk[K_A]) & finishing, fin_slot(opk[K_A]), a_slot(opk[K_A]))
+        a_rd = v[K_A] & rf_a(opk[K_A])
+        b_addr = Mux(b_mac_rd, addr(b_slot(opk[0]), chk[0]),
+                     addr(b_slot(opk[K_ALU]), chk[K_ALU]))
+        a_addr = addr(a_slot_now, chk[K_A])
+        if len(ports) == 2:
+            m.d.comb += [ports[0].addr.eq(b_addr), ports[1].addr.eq(a_addr)]
+            rdata_b, rdata_a = ports[0].data, ports[1].data
+        else:
+            m.d.comb += ports[0].addr.eq(Mux(a_rd, a_addr, b_addr))
+            rdata_b = rdata_a = ports[0].data
+
+        # --- tables ----------------------------------------------------------------------------
+        roms = {"p": d.fal_p, "v": d.fal_v}
+        fab = cfg.fal_addr_bits
+        m.submodules.fal_slope = slope_mem = Memory(
+            shape=unsigned(cfg.coef_bits), depth=2 << fab,
+            init=roms["p"]["slope_raw"] + roms["v"]["slope_raw"])
+        icpt_w = max(roms[w]["icpt_fmt"].width for w in "pv")
+        m.submodules.fal_icpt = icpt_mem = Memory(
+            shape=signed(icpt_w), depth=2 << fab,
+            init=roms["p"]["icpt_raw"] + roms["v"]["icpt_raw"])
+        slope_rd, icpt_rd = slope_mem.read_port(), icpt_mem.read_port()
+        fal_tbl = flag_of(lambda op: (op.coef == ("slope", "v")) or (op.a == ("icpt", "v")))
+        gamma = self._cycloid(m, phase)
+
+        # stage 1: the data port, the fal() segment of the data (ROM address)
+        dr = Signal(signed(DB))
+        flag1 = Signal()
+        m.d.sync += [dr.eq(rdata_b[:DB]), flag1.eq(rdata_b[FB])]
+        data1 = rdata_b[:DB].as_signed()
+        sp, sv = roms["p"]["seg_shift"], roms["v"]["seg_shift"]
+        seg_raw = Mux(fal_tbl(opk[1]), data1 >> sv, data1 >> sp)
+        top = (1 << fab) - 1
+        seg = Signal(fab)
+        m.d.comb += [seg.eq(Mux(seg_raw > top, top, seg_raw)),
+                     slope_rd.addr.eq(Cat(seg, fal_tbl(opk[1])))]
+        segk = {2: Signal(fab, name="seg2")}
+        m.d.sync += segk[2].eq(seg)
+        for k in range(3, K_A + 1):
+            segk[k] = Signal(fab, name=f"seg{k}")
+            m.d.sync += segk[k].eq(segk[k - 1])
+        m.d.comb += icpt_rd.addr.eq(Cat(segk[K_A], fal_tbl(opk[K_A])))
+
+        # stage 2: the product, or the add's X
+        K_P = pipe.product
+        coef_kind = {"gain": 0, "const": 0, "gamma": 1, "inv_tf": 2, "slope": 3}
+        kind = table(lambda op: coef_kind[op.coef[0]] if op.coef else 0, 2)(opk[K_P])
+        if self._runtime_gains:
+            gidx = table(lambda op: GAIN_NAMES.index(op.coef[1]) if op.coef and
+                         op.coef[0] == "gain" else 0, 3)(opk[K_P])
+            const_c = table(lambda op: op.coef[1] if op.coef and op.coef[0] == "const"
+                            else 0, cfg.coef_bits)(opk[K_P])
+            is_gain = flag_of(lambda op: op.coef and op.coef[0] == "gain")(opk[K_P])
+            c0 = Mux(is_gain, Array(gains[g] for g in GAIN_NAMES)[gidx], const_c)
+        else:
+            c0 = table(lambda op: _const_coef(op, d), cfg.coef_bits)(opk[K_P])
+        coef = Signal(cfg.coef_bits)
+        with m.Switch(kind):
+            with m.Case(0):
+                m.d.comb += coef.eq(c0)
+            with m.Case(1):
+                m.d.comb += coef.eq(gamma)
+            with m.Case(2):
+                m.d.comb += coef.eq(inv_tf)
+            with m.Case(3):
+                m.d.comb += coef.eq(slope_rd.data)
+        b_ext = flag_of(lambda op: op.b and op.b[0] == "ext")(opk[K_P])
+        ext_b = self._ext(m, "b", opk[K_P], chk[K_P], ys, tgt, ops)
+        xb = Mux(b_ext, ext_b, rdata_b)
+        x_neg = flag_of(lambda op: op.x == "neg")(opk[K_P])
+        x_abs = flag_of(lambda op: op.x == "abs")(opk[K_P])
+        has_b = flag_of(lambda op: op.b is not None)(opk[K_P])
+        neg_now = x_neg | (x_abs & xb[-1])
+        prod = Cat(coef, Const(0, 1)).as_signed() * dr
+        xw = max(len(prod), W + 1)
+        xp = Signal(signed(xw))
+        flagk = {}
+        flagk[K_P + 1] = Signal(name=f"flag{K_P + 1}")
+        # the sign flag: a multiply's comes with its data word, an |B|'s is B's sign
+        flag_mid = Signal()
+        if K_P > 2:
+            raise AssertionError("mul_stages > 1 is not implemented in the core")
+        m.d.comb += flag_mid.eq(flag1)
+        with m.If(is_mac(opk[K_P])):
+            m.d.sync += [xp.eq(prod), flagk[K_P + 1].eq(flag_mid)]
+        with m.Else():
+            m.d.sync += [xp.eq(Mux(has_b, Mux(neg_now, -xb, xb), 0)),
+                         flagk[K_P + 1].eq(x_abs & xb[-1])]
+        for k in range(K_P + 2, depth):
+            flagk[k] = Signal(name=f"flag{k}")
+            m.d.sync += flagk[k].eq(flagk[k - 1])
+
+        # stages 3-4: the rounding shift. R = rescale(X, s) for s in [-L, max]:
+        # t = (X << (L + 1)) >> (s + L), R = (t + 1) >> 1 (== floor(X / 2**s + 1/2))
+        shifts = [op.shift for op in ops]
+        L = max(0, -min(shifts))
+        amt_max = max(shifts) + L
+        r_bits = max(_r_bits(op, d, prog, self._runtime_gains) for op in ops)
+        tw = r_bits + 2
+        xl = Signal(signed(xw + L + 1))
+        m.d.comb += xl.eq(xp << (L + 1))
+        amt = table(lambda op: op.shift + L, range(amt_max + 1))
+        h = Signal(signed(tw + 7))
+        m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(opk[pipe.coarse])[3:]))
+        t = Signal(signed(tw))
+        r_neg = flag_of(lambda op: op.r_neg)(opk[pipe.fine])
+        # -floor((t + 1)/2) == floor((~t + 1)/2): the sign of R goes into t, the +1 into S
+        tshift = h >> amt(opk[pipe.fine])[:3]
+        m.d.sync += t.eq(Mux(r_neg, ~tshift, tshift))
+
+        # stage 5: S = A + R (or the initial value, or 0 when the operation is off)
+        K_S = pipe.add
+        o = opk[K_S]
+        a_kind = table(lambda op: {None: 0, "rf": 1, "ext": 2, "icpt": 3}[op.a[0] if op.a
+                                                                       else None], 2)(o)
+        ext_a = self._ext(m, "a", o, chk[K_S], ys, tgt, ops)
+        ext_init = self._ext(m, "init", o, chk[K_S], ys, tgt, ops)
+        a_val = Signal(signed(W + 1))
+        with m.Switch(a_kind):
+            with m.Case(1):
+                m.d.comb += a_val.eq(rdata_a)
+            with m.Case(2):
+                m.d.comb += a_val.eq(ext_a)
+            with m.Case(3):
+                m.d.comb += a_val.eq(icpt_rd.data)
+        pred = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o)
+        on = Signal()
+        m.d.comb += on.eq(Array([Const(1), starting, run, Const(0)])[pred])
+        has_init = flag_of(lambda op: op.init is not None)(o)
+        zero_off = flag_of(lambda op: op.zero_when_off)(o)
+        sw = max(W, tw) + 2
+        s = Signal(signed(sw))
+        use_init = init & has_init
+        m.d.sync += s.eq(Mux(use_init, ext_init,
+                             Mux(on, a_val + (t >> 1) + t[0], 0)))
+        wen = {K_S + 1: Signal(name=f"wen{K_S + 1}")}
+        m.d.sync += wen[K_S + 1].eq(use_init | on | zero_off)
+        for k in range(K_S + 2, depth):
+            wen[k] = Signal(name=f"wen{k}")
+            m.d.sync += wen[k].eq(wen[k - 1])
+
+        # stage 6: clamp
+        o = opk[pipe.clamp]
+        lo = table(lambda op: op.lo, signed(sw))(o)
+        hi = table(lambda op: op.hi, signed(sw))(o)
+        y = Signal(signed(W))
+        m.d.sync += y.eq(clamp(s, lo, hi))
+
+        # stage 7: write back
+        K_W = pipe.write
+        o, c, fl = opk[K_W], chk[K_W], flagk[K_W]
+        post_neg = flag_of(lambda op: op.post_neg)(o)
+        flag_out = flag_of(lambda op: op.flag_out)(o)
+        has_dst = flag_of(lambda op: op.dst is not None)(o)
+        dst = table(lambda op: slot_index[op.dst] if op.dst else 0, SB)(o)
+        wval = Signal(signed(W))
+        m.d.comb += wval.eq(Mux(post_neg & fl, -y, y))
+        wdata = Signal(signed(W))
+        m.d.comb += wdata.eq(Mux(flag_out, wval | (fl << FB), wval))
+        active = v[K_W] & wen[K_W]
+        m.d.comb += [wp.addr.eq(addr(dst, c)), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
+        out_idx = table(lambda op: 1 + OUTPUTS.index(op.out) if op.out else 0, 3)(o)
+        for k_i, key in enumerate(OUTPUTS, 1):
+            for i in range(n):
+                with m.If(active & (out_idx == k_i) & (c == i)):
+                    m.d.sync += getattr(self, f"{key}_{i}").eq(wval)
+        is_dmax = flag_of(lambda op: op.dmax)(o)
+        absd = Mux(wval < 0, -wval, wval)
+        with m.If(active & is_dmax & (absd > dmax)):
+            m.d.sync += dmax.eq(absd)
         return m
 
-    @staticmethod
-    def _fal_wb(S, w, fal_mem, fx, fneg, fout, wb):
-        srd, ird, rom = fal_mem[w]
-        mag = wb(rom["slope_fmt"].frac_bits + rom["x_fmt"].frac_bits, ird.data, rom["out_fmt"])
-        S += fout[w].eq(Mux(fneg[w], -mag, mag))
+    def _cycloid(self, m, phase):
+        """gamma = LUT(phase): the read port follows the phase; data valid one cycle later."""
+        cfg, d = self._cfg, self._design
+        a = cfg.cycloid_lut_bits
+        PF = cfg.phase_frac_bits
+        j = phase[PF - a - 1:PF]
+        idx = Mux(j[a], ~j[:a], j[:a])             # fold [1/2, 1) onto [0, 1/2)
+        gamma = Signal(cfg.coef_bits)
+        if self._lut_fold:
+            half = d.cycloid_lut[:len(d.cycloid_lut) // 2]
+            m.submodules.cycloid_lut = lut = Memory(shape=unsigned(cfg.gamma_frac_bits + 1),
+                                                    depth=len(half), init=half)
+            rd = lut.read_port()
+            hi = Signal()
+            m.d.comb += rd.addr.eq(Mux(idx[a - 1], ~idx[:a - 1], idx[:a - 1]))
+            m.d.sync += hi.eq(idx[a - 1])
+            m.d.comb += gamma.eq(Mux(hi, (2 << cfg.gamma_frac_bits) - rd.data, rd.data))
+        else:
+            m.submodules.cycloid_lut = lut = Memory(shape=shape_of(d.fmt["gamma"]),
+                                                    depth=len(d.cycloid_lut),
+                                                    init=d.cycloid_lut)
+            rd = lut.read_port()
+            m.d.comb += [rd.addr.eq(idx), gamma.eq(rd.data)]
+        return gamma
+
+    def _ext(self, m, which, op_sig, ch_sig, ys, tgt, ops):
+        """The channel's latched sample or target, shifted, for the ``which`` source of the
+        operation ``op_sig`` (``"a"``, ``"b"`` or ``"init"``); 0 where it has none."""
+        def src(op):
+            s = op.a if which == "a" else op.b if which == "b" else op.init
+            return s if s and s[0] == "ext" else None
+        cases = sorted({(s[1], s[2]) for s in map(src, ops) if s})
+        if not cases:
+            return Const(0, 1)
+        sel = Array(Const(1 + cases.index((s[1], s[2])) if s else 0,
+                          range(len(cases) + 1)) for s in map(src, ops))[op_sig]
+        val = Signal(signed(self._cfg.sensor_bits + 2 + max(c[1] for c in cases)),
+                     name=f"ext_{which}")
+        y_ch, t_ch = Array(ys)[ch_sig], Array(tgt)[ch_sig]
+        with m.Switch(sel):
+            for k, (what, sh) in enumerate(cases, 1):
+                with m.Case(k):
+                    m.d.comb += val.eq((y_ch if what == "y" else t_ch) << sh)
+        return val
+
+
+def _const_coef(op, d):
+    if not op.coef:
+        return 0
+    if op.coef[0] == "gain":
+        return d.coefs[op.coef[1]].raw
+    if op.coef[0] == "const":
+        return op.coef[1]
+    return 0
+
+
+def _r_bits(op, d, prog, runtime_gains):
+    """Signed bits of the largest |R| an operation can produce (sizes the shifter output)."""
+    if op.b is None:
+        return 1
+    cfg = d.cfg
+    if op.b[0] == "ext":
+        x = ((1 << cfg.sensor_bits) - 1) << op.b[2]
+    else:
+        f = prog.slots[op.b[1]]
+        x = max(-f.min_raw, f.max_raw)
+    if op.kind == "mac":
+        kind = op.coef[0]
+        if kind == "gain":
+            c = (1 << cfg.coef_bits) - 1 if runtime_gains else d.coefs[op.coef[1]].raw
+        elif kind == "const":
+            c = op.coef[1]
+        elif kind == "inv_tf":
+            c = max(d.inv_tf_raw)
+        elif kind == "gamma":
+            c = max(d.cycloid_lut)
+        else:
+            c = max((d.fal_p if op.coef[1] == "p" else d.fal_v)["slope_raw"])
+        x = x * c
+    r = (x >> op.shift) + 1 if op.shift >= 0 else x << -op.shift
+    return bits_for_signed(r)
+
+
+def _lut_symmetric(d):
+    """gamma(1/2 - x) == 2 - gamma(x) holds exactly for the stored table."""
+    lut, g = d.cycloid_lut, d.cfg.gamma_frac_bits
+    n = len(lut)
+    return n >= 2 and all(lut[n - 1 - j] == (2 << g) - lut[j] for j in range(n // 2))
