@@ -4,9 +4,10 @@ Emits the core for a preset, runs :func:`boards.area_flow.estimate_intel` (EP4CE
 Yosys's max10/cycloneive runs) and :func:`boards.area_flow.ice40_fmax` (place and route on an
 iCE40 HX8K), and writes ``build/reports/area.md`` and ``area.json``.
 
-No iCE40 package has pads for the core's ~400 port bits, so place and route uses
-:class:`PadWrapper`: the inputs arrive through a serial shift register and every output bit is
-captured on ``valid`` into a shift register read out on one pin. Nothing of the core can be
+The core measured is :class:`hdl.core.AdrcCore` itself (``tick`` in, no timer). No iCE40
+package has pads for its ~400 port bits, so place and route uses :class:`PadWrapper`: the inputs
+arrive through a serial shift register and every output bit is captured on ``done`` into a
+shift register read out on one pin. Nothing of the core can be
 optimised away, and the wrapper adds one register per port bit (reported separately, as it is
 not part of the core).
 """
@@ -54,7 +55,7 @@ class PadWrapper(wiring.Component):
             pos += w
         flat = Cat(*outs)
         sreg_out = Signal(len(flat))
-        with m.If(core.valid):
+        with m.If(core.done):
             m.d.sync += sreg_out.eq(flat)
         with m.Else():
             m.d.sync += sreg_out.eq(sreg_out[1:])
@@ -73,7 +74,7 @@ def main(argv=None):
     cfg = preset(args.preset)
     out = pathlib.Path(args.out)
     work = pathlib.Path("build/area")
-    v, j = emit(cfg, work / "rtl")
+    v, j = emit(cfg, work / "rtl", bare=True)
     t0 = time.time()
     res = estimate_intel([v], "adrc_core", work / "intel",
                          include_cycloneive=not args.no_cycloneive)

@@ -405,6 +405,16 @@ class Schedule:
         events.append((self.tf_cycle, 0, (TF,)))
         return [e[2] for e in sorted(events, key=lambda e: (e[0], e[1]))]
 
+    def swapped(self, first, second):
+        """The schedule with the issue cycles of two instances, ``(op name, channel)`` each,
+        exchanged (whether that is still legal is for the caller to check)."""
+        ops = self.program.channel_ops
+        key = {(ops[i.op].name, i.ch): i for i in self.issues}
+        a, b = key[first], key[second]
+        moved = {id(a): Issue(b.cycle, a.op, a.ch), id(b): Issue(a.cycle, b.op, b.ch)}
+        issues = sorted((moved.get(id(i), i) for i in self.issues), key=lambda i: i.cycle)
+        return replace(self, issues=tuple(issues))
+
     def microcode(self):
         """One word per cycle: ``(valid, op index, channel, tf)``."""
         words = [[0, 0, 0, 0] for _ in range(self.cycles)]

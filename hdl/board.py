@@ -9,16 +9,18 @@ Timing of a control period (``T`` clock cycles, 2,400 at 50 MHz and 48 us)::
 
     phase 0        sensor conversion starts; watchdog stale check of the previous period
     phase ~S       sample(s) registered (S = conversion time, see ``conversion_cycles``)
-    phase S+2      the core latches the sensors (its ``tick``) and computes for ``latency`` cycles
-    +latency       ``valid``: u, observer states out; logger writes one entry; PWM codes latched
+    phase S+2      the board strobes the core's ``tick``: it latches the sensors and computes
+                   for ``latency`` cycles
+    +latency       ``done``: u, observer states out; logger writes one entry; PWM codes latched
     +4             a new PWM period starts with the new code (the PWM period is ``T`` by default)
 
 So a sample is at most ``S + 2`` cycles old when the core uses it, and u acts on the coil
 ``latency + 4`` cycles after the sample, for exactly one period. The core is held in reset until
 the first in-range sample is registered, so that it initialises its observer and reference on a
-real position (it starts from the sensor reading of its first tick), and released at the phase
-that puts its tick right after the conversion. The PWM is held in reset until 4 cycles after the
-core's first ``valid``, which aligns its periods with the core's updates.
+real position (it starts from the sensor reading of its first tick); the board strobes its
+``tick`` once per period right after the conversion (the core has no timer of its own). The PWM
+is held in reset until 4 cycles after the core's first ``done``, which aligns its periods with
+the core's updates.
 
 PWM code: u (volts * 2**u_frac_bits, saturated at ``u_limit_raw`` = supply) is scaled to the PWM
 full scale (code ``2**15 - 1`` = supply volts) with one constant multiply and round-half-up.
@@ -158,8 +160,7 @@ class BoardTop(wiring.Component):
             # is silenced, so a rejected BoardTop leaves no "never elaborated" warnings.
             built = []
             try:
-                built.append(AdrcCore(cfg, tick_divider=tick, design=design,
-                                      runtime_gains=runtime_gains))
+                built.append(AdrcCore(cfg, design=design, runtime_gains=runtime_gains))
                 built.append(Watchdog(channels=cfg.channels, sample_bits=16,
                                       min_counts=valid_min_counts, max_counts=valid_max_counts,
                                       max_missed_ticks=max_missed_ticks))
@@ -255,16 +256,20 @@ class BoardTop(wiring.Component):
             m.d.comb += wd.samples[i].eq(raw)   # looked at only with its sample_valid bit
         m.d.comb += [wd.sample_valid.eq(sample_valid), wd.tick.eq(period_start)]
 
-        # --- core, held until the first good sample --------------------------------------------
+        # --- core, held until the first good sample; its tick right after each conversion ------
         hold = Signal(init=1)
         have_sample = Signal()
         with m.If(sample_valid.all() & ~wd.safe):
             m.d.sync += have_sample.eq(1)
         # Released at phase conv + 3: its first tick is T - 1 cycles later, at phase conv + 2.
-        release_phase = self._conversion_cycles + 3
+        tick_phase = self._conversion_cycles + 2
+        release_phase = tick_phase + 1
         with m.If(hold & have_sample & (phase == release_phase - 1)):
             m.d.sync += hold.eq(0)
+        core_tick = Signal()
+        m.d.comb += core_tick.eq(~hold & (phase == tick_phase))
         m.submodules.core = ResetInserter(hold)(core)
+        m.d.comb += core.tick.eq(core_tick)
         for i in range(n):
             m.d.comb += getattr(core, f"sensor_{i}").eq(sensors[i])
 
@@ -298,13 +303,13 @@ class BoardTop(wiring.Component):
         lay = self._layout
         ch = lay.channel
         y_latched = Signal(16)
-        with m.If(core.tick):
+        with m.If(core_tick):
             m.d.sync += y_latched.eq(sensors[ch])
         m.submodules.logger = logger = Logger(lay)
         for f in lay.fields:
             src = y_latched if f.name == "y" else getattr(core, f"{f.name}_{ch}")
             m.d.comb += logger.values[f.name].eq(src)
-        m.d.comb += [logger.strobe.eq(core.valid), logger.arm.eq(disp.start),
+        m.d.comb += [logger.strobe.eq(core.done), logger.arm.eq(disp.start),
                      logger.read_addr.eq(disp.log_addr), disp.log_data.eq(logger.read_data)]
 
         # --- status ------------------------------------------------------------------------------
@@ -322,7 +327,7 @@ class BoardTop(wiring.Component):
         pwm = self._pwm
         pwm_hold = Signal(init=1)
         align = Signal(range(5))
-        with m.If(pwm_hold & (core.valid | (align != 0))):
+        with m.If(pwm_hold & (core.done | (align != 0))):
             m.d.sync += align.eq(align + 1)
             with m.If(align == 3):
                 m.d.sync += pwm_hold.eq(0)
@@ -332,12 +337,12 @@ class BoardTop(wiring.Component):
             u = getattr(core, f"u_{i}")
             code = rescale(u * scale, SCALE_SHIFT, 0)
             m.d.comb += pwm.code[i].eq(Mux(wd.safe, 0, code))
-        m.d.comb += [pwm.strobe.eq(core.valid | wd.safe), pwm.enable.eq(1),
+        m.d.comb += [pwm.strobe.eq(core.done | wd.safe), pwm.enable.eq(1),
                      self.pwm_a.eq(pwm.a), self.pwm_b.eq(pwm.b), self.pwm_en.eq(pwm.en)]
 
         # --- LEDs ------------------------------------------------------------------------------
         ticks = Signal(14)
-        with m.If(core.tick):
+        with m.If(core_tick):
             m.d.sync += ticks.eq(ticks + 1)
         activity = Signal()
         with m.If(parser.request.valid & parser.request.ready):

@@ -3,23 +3,24 @@
 from amaranth.sim import Simulator
 
 from gen.model import IntModel
-from hdl.core import AdrcCore, GAIN_NAMES
+from hdl.core import AdrcCore, GAIN_NAMES, OUTPUTS
 
-KEYS = ("u", "ref", "z1", "z2", "z3")
+KEYS = OUTPUTS
 
 
-def run_core_amaranth(cfg, stimulus, ticks, divider=None, gain_schedule=None):
-    """Drive ``AdrcCore`` with a stimulus generator (tests/tb/stimulus.py protocol).
+def run_core_amaranth(cfg, stimulus, ticks, gap=0, gain_schedule=None, **core_args):
+    """Drive ``AdrcCore`` with a stimulus generator (gen/stimulus.py protocol), one ``tick``
+    strobe per control tick, ``gap`` idle cycles after each ``done``.
 
     ``gain_schedule`` ({tick: [(name, raw), ...]}) builds the core with run-time gains and
-    writes them before that tick. Returns a dict with ``mismatches``, ``first``, ``trace``.
+    writes them before that tick; ``core_args`` go to :class:`AdrcCore` (e.g. ``sched``), and
+    the model runs the core's schedule. Returns a dict with ``mismatches``, ``first``,
+    ``trace`` and ``latencies`` (cycles from each tick to its ``done``).
     """
-    if divider is None:
-        divider = AdrcCore.latency_for(cfg) + 2
-    core = AdrcCore(cfg, tick_divider=divider, runtime_gains=gain_schedule is not None)
-    model = IntModel(cfg, core.design)
+    core = AdrcCore(cfg, runtime_gains=gain_schedule is not None, **core_args)
+    model = IntModel(cfg, core.design, core.schedule)
     n = cfg.channels
-    result = {"mismatches": 0, "first": [], "trace": []}
+    result = {"mismatches": 0, "first": [], "trace": [], "latencies": []}
     next(stimulus)
 
     async def bench(ctx):
@@ -42,8 +43,14 @@ def run_core_amaranth(cfg, stimulus, ticks, divider=None, gain_schedule=None):
                 await ctx.tick()
                 ctx.set(core.start, 0)
                 model.request_start(start)
-            while not ctx.get(core.valid):
+            ctx.set(core.tick, 1)
+            await ctx.tick()
+            ctx.set(core.tick, 0)
+            cycles = 1
+            while not ctx.get(core.done):
                 await ctx.tick()
+                cycles += 1
+            result["latencies"].append(cycles)
             got = {k: [ctx.get(getattr(core, f"{k}_{i}")) for i in range(n)] for k in KEYS}
             got["moving"] = ctx.get(core.moving)
             exp = model.tick(sensors)
@@ -55,7 +62,9 @@ def run_core_amaranth(cfg, stimulus, ticks, divider=None, gain_schedule=None):
                                                 "model": exp[k]})
             result["trace"].append(got)
             outputs = got
-            await ctx.tick()
+            if gap:
+                await ctx.tick().repeat(gap)
+        result["overrun"] = ctx.get(core.overrun)
 
     sim = Simulator(core)
     sim.add_clock(20e-9)

@@ -17,6 +17,7 @@ from gen.gains import observer_poles, observer_system, printed_form_wo_t_limit
 from gen.model import IntModel, FloatModel
 from gen import tables
 from hdl.core import AdrcCore
+from hdl.standalone import AdrcStandalone
 from hdl import fixedpoint as hfx
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
@@ -81,7 +82,7 @@ def test_tick_divider_must_leave_room():
     lat = AdrcCore.latency_for(cfg)
     with pytest.raises(ConfigError, match=rf"tick_divider = {lat} is out of range: allowed "
                                           rf"{lat + 2} <= tick_divider"):
-        AdrcCore(cfg, tick_divider=lat)
+        AdrcStandalone(cfg, tick_divider=lat)
 
 
 def test_unknown_preset():
@@ -252,9 +253,14 @@ def test_core_amaranth_sim_equals_model(mode, ticks):
 
 
 def test_core_latency_is_constant():
-    """valid comes latency_cycles after every tick, whatever the data."""
+    """done comes latency_cycles after every tick, whatever the data, in the bare core (ticks
+    back to back) and in the standalone wrapper (its own timer)."""
     cfg = preset("simulation", channels=2)
-    core = AdrcCore(cfg, tick_divider=AdrcCore.latency_for(cfg) + 5)
+    r = run_core_amaranth(cfg, make_stimulus("random", cfg, 4), 40)
+    assert r["mismatches"] == 0, r["first"]
+    lat = AdrcCore.latency_for(cfg)
+    assert set(r["latencies"]) == {lat}
+    top = AdrcStandalone(cfg, tick_divider=lat + 5)
     stim = make_stimulus("random", cfg, 4)
     next(stim)
     gaps = []
@@ -262,22 +268,63 @@ def test_core_latency_is_constant():
     async def bench(ctx):
         t_tick = None
         cycle = 0
-        for _ in range(40 * core.tick_divider):
+        for _ in range(40 * top.tick_divider):
             ys, start = stim.send(None)
             for i in range(2):
-                ctx.set(getattr(core, f"sensor_{i}"), ys[i])
-            if ctx.get(core.tick):
+                ctx.set(getattr(top, f"sensor_{i}"), ys[i])
+            if ctx.get(top.tick):
                 t_tick = cycle
             await ctx.tick()
             cycle += 1
-            if ctx.get(core.valid):
+            if ctx.get(top.valid):
                 gaps.append(cycle - t_tick)
+
+    sim = Simulator(top)
+    sim.add_clock(20e-9)
+    sim.add_testbench(bench)
+    sim.run()
+    assert len(gaps) >= 39 and set(gaps) == {top.latency_cycles}
+
+
+def test_tick_during_computation_is_refused_and_flagged():
+    """A tick while busy changes nothing of the computation and sets the sticky overrun."""
+    cfg = preset("simulation", channels=1)
+    core = AdrcCore(cfg)
+    model = IntModel(cfg, core.design, core.schedule)
+    seen = {}
+
+    async def bench(ctx):
+        for t, extra in enumerate((None, None, 30, None, 2)):
+            ctx.set(core.sensor_0, 30000 + 100 * t)
+            ctx.set(core.tick, 1)
+            await ctx.tick()
+            ctx.set(core.tick, 0)
+            cycles = 1
+            while not ctx.get(core.done):
+                if extra is not None and cycles == extra:
+                    ctx.set(core.sensor_0, 1)      # a stray tick with another sample
+                    ctx.set(core.tick, 1)
+                    await ctx.tick()
+                    ctx.set(core.tick, 0)
+                    cycles += 1
+                    seen.setdefault("overrun_at", (t, ctx.get(core.overrun)))
+                    continue
+                await ctx.tick()
+                cycles += 1
+            got = ctx.get(core.u_0), ctx.get(core.z1_0)
+            exp = model.tick([30000 + 100 * t])
+            seen.setdefault("ticks", []).append((cycles, got == (exp["u"][0], exp["z1"][0]),
+                                                 ctx.get(core.overrun)))
 
     sim = Simulator(core)
     sim.add_clock(20e-9)
     sim.add_testbench(bench)
     sim.run()
-    assert len(gaps) >= 39 and set(gaps) == {core.latency_cycles}
+    lat = core.latency_cycles
+    assert seen["overrun_at"] == (2, 1)
+    # every tick equal to the model, each in latency cycles, overrun sticky from tick 2 on
+    assert seen["ticks"] == [(lat, True, 0), (lat, True, 0), (lat, True, 1), (lat, True, 1),
+                             (lat, True, 1)]
 
 
 def test_runtime_gains_equal_model():
@@ -290,12 +337,9 @@ def test_runtime_gains_equal_model():
     # loaded values are raw integers in the core's fixed coefficient formats
     sched = {150: [("kp_t", d.coefs["kp_t"].raw // 2)],
              300: [(k, d.coefs[k].fmt.from_real(ds.coefs[k].value)) for k in ("l1", "l2", "l3")]}
-    # room for three one-cycle writes between valid and the next tick
-    div = AdrcCore.latency_for(cfg) + 8
-    r = run_core_amaranth(cfg, make_stimulus("loop", cfg, 21), 450, divider=div,
-                          gain_schedule=sched)
+    r = run_core_amaranth(cfg, make_stimulus("loop", cfg, 21), 450, gain_schedule=sched)
     assert r["mismatches"] == 0, r["first"]
-    plain = run_core_amaranth(cfg, make_stimulus("loop", cfg, 21), 450, divider=div)
+    plain = run_core_amaranth(cfg, make_stimulus("loop", cfg, 21), 450)
     assert plain["trace"][:150] == r["trace"][:150]     # written before tick 150 ...
     assert plain["trace"][150] != r["trace"][150]       # ... applied from tick 150 on
 

@@ -1,0 +1,161 @@
+"""The program as data: the schedule against the equations, the pipeline, and the RTL.
+
+* :class:`gen.model.IntModel` (the program run in issue order) equals
+  :class:`gen.model.EquationModel` (the fixed-point equations written out) on every output of
+  every tick, for the swept configurations;
+* every schedule respects the pipeline: checked here cycle by cycle, independently of the
+  scheduler's own bookkeeping;
+* changing the program (two independent operations swapped, an idle step inserted) moves the
+  microcode, the latency and the model's order together, and the RTL built from the changed
+  schedule still equals the model, with the same outputs as before.
+"""
+
+import sys
+import pathlib
+
+import pytest
+
+from gen.config import preset
+from gen.design import derive
+from gen.model import EquationModel, IntModel, default_schedule
+from gen.schedule import TF, Pipeline, build_program, schedule
+from gen.stimulus import make_stimulus
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from amaranth_harness import run_core_amaranth   # noqa: E402
+from test_core_rtl import SWEEP                   # noqa: E402
+
+CONFIGS = {"simulation": preset("simulation"), **SWEEP}
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+@pytest.mark.parametrize("mode", ["loop", "random", "corner"])
+def test_program_equals_the_equations(name, mode):
+    cfg = CONFIGS[name]
+    d = derive(cfg)
+    prog_model, eq_model = IntModel(cfg, d), EquationModel(cfg, d)
+    stim = make_stimulus(mode, cfg, 5)
+    next(stim)
+    out, bad = None, []
+    for t in range(1500):
+        ys, start = stim.send(out)
+        if start is not None:
+            prog_model.request_start(start)
+            eq_model.request_start(start)
+        got, out = prog_model.tick(ys), eq_model.tick(ys)
+        if got != out:
+            bad.append((t, {k: (got[k], out[k]) for k in out if got[k] != out[k]}))
+    assert not bad, bad[:3]
+
+
+def _timing_violations(sched):
+    """Replay the schedule cycle by cycle: every read after its producer's write-back, every
+    write-back no earlier than the reads of the value it replaces (program order decides who
+    is the producer), one issue and one write per cycle, and the read ports' capacity."""
+    pipe, prog = sched.pipeline, sched.program
+    ops = prog.channel_ops
+    rank = {}
+    for k, op in enumerate(prog.ops):
+        rank[TF if op == TF else op.name] = k
+    events = []           # (program rank, channel, kind, location, cycle)
+    port = {}
+    for i in sched.issues:
+        op = ops[i.op]
+        for slot, kind in op.reads:
+            off = pipe.a_read if kind == "a" else (pipe.mac_read if op.kind == "mac"
+                                                   else pipe.alu_read)
+            events.append((rank[op.name], i.ch, "r", slot, i.cycle + off))
+            p = 0 if sched.read_ports == 1 or kind == "b" else 1
+            port.setdefault((p, i.cycle + off), set()).add(op.name)
+        if op.dst:
+            events.append((rank[op.name], i.ch, "w", op.dst, i.cycle + pipe.write))
+    bad = [k for k, users in port.items() if len(users) > 1]
+    issue_cycles = [i.cycle for i in sched.issues]
+    if len(set(issue_cycles)) != len(issue_cycles):
+        bad.append("two issues in one cycle")
+    for r1, ch1, k1, loc1, c1 in events:
+        for r2, ch2, k2, loc2, c2 in events:
+            if (ch1, loc1) != (ch2, loc2) or r1 >= r2 or "w" not in (k1, k2):
+                continue
+            # r1 comes first in program order
+            if k1 == "w" and k2 == "r" and not c2 > c1:
+                bad.append(("read before write", loc1, ch1, r1, r2))
+            if k1 == "r" and k2 == "w" and not c2 >= c1:
+                bad.append(("write before read", loc1, ch1, r1, r2))
+            if k1 == "w" and k2 == "w" and not c2 > c1:
+                bad.append(("writes reordered", loc1, ch1, r1, r2))
+    return bad
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+@pytest.mark.parametrize("ports", [1, 2])
+def test_schedule_respects_the_pipeline(name, ports):
+    sched = default_schedule(derive(CONFIGS[name]), read_ports=ports)
+    assert _timing_violations(sched) == []
+    assert sched.latency_cycles == sched.cycles + 1
+
+
+def test_a_broken_schedule_is_caught():
+    """The replay above finds a read moved before its producer's write-back."""
+    sched = default_schedule(derive(preset("simulation")))
+    ops = sched.program.channel_ops
+    e = next(i for i in sched.issues if ops[i.op].name == "e" and i.ch == 0)
+    z1 = next(i for i in sched.issues if ops[i.op].name == "z1" and i.ch == 0)
+    moved = [i if i is not z1 else type(i)(e.cycle + 1, z1.op, z1.ch) for i in sched.issues]
+    broken = type(sched)(**{**sched.__dict__, "issues": tuple(moved)})
+    assert any(v[0] == "read before write" for v in _timing_violations(broken)
+               if isinstance(v, tuple))
+
+
+def _order(sched):
+    return [(item[0] if item[0] == TF else item[0].name, *item[1:]) for item in sched.order()]
+
+
+def _first_legal_swap(sched):
+    """Two adjacent issues of different operations whose exchange keeps the schedule legal."""
+    ops = sched.program.channel_ops
+    for a, b in zip(sched.issues, sched.issues[1:]):
+        if ops[a.op].name != ops[b.op].name:
+            cand = sched.swapped((ops[a.op].name, a.ch), (ops[b.op].name, b.ch))
+            if _timing_violations(cand) == []:
+                return cand, (ops[a.op].name, a.ch), (ops[b.op].name, b.ch)
+    raise AssertionError("no legal swap of two adjacent operations")
+
+
+def test_changing_the_schedule_moves_microcode_latency_and_model_together():
+    cfg = preset("simulation")
+    d = derive(cfg)
+    prog = build_program(d)
+    base = schedule(prog, cfg.channels)
+    swapped, first, second = _first_legal_swap(base)
+    idle = schedule(prog.with_idle(after="z3", cycles=2), cfg.channels)
+    for changed in (swapped, idle):
+        assert changed.microcode() != base.microcode()
+        assert _order(changed) != _order(base)
+        assert _timing_violations(changed) == []
+    assert idle.latency_cycles > base.latency_cycles == swapped.latency_cycles
+    assert _order(swapped).index(second) < _order(swapped).index(first)
+    assert _order(base).index(first) < _order(base).index(second)
+    # a program reordered (two independent operations) is a different microcode for the
+    # same arithmetic
+    reordered = schedule(prog.swapped("ep", "ev"), cfg.channels)
+    assert reordered.microcode() != base.microcode()
+    # the RTL of each schedule equals the model of the same schedule, and the outputs are
+    # those of the default program
+    traces = {}
+    for tag, sched in (("base", base), ("swapped", swapped), ("idle", idle),
+                       ("reordered", reordered)):
+        r = run_core_amaranth(cfg, make_stimulus("loop", cfg, 8), 120, sched=sched)
+        assert r["mismatches"] == 0, (tag, r["first"])
+        assert set(r["latencies"]) == {sched.latency_cycles}, tag
+        traces[tag] = r["trace"]
+    assert traces["swapped"] == traces["base"] == traces["idle"] == traces["reordered"]
+
+
+def test_bad_schedule_parameters_rejected():
+    d = derive(preset("simulation"))
+    with pytest.raises(ValueError, match=r"read_ports = 3 must be 1 or 2"):
+        schedule(build_program(d), 3, read_ports=3)
+    with pytest.raises(ValueError, match=r"mul_stages = 0 is out of range: allowed integers "
+                                         r"1 <= mul_stages <= 4"):
+        Pipeline(mul_stages=0)
