@@ -7,8 +7,7 @@ each the same shape, which is the shape of the core's one datapath::
     X = [-|abs] B        (an add: the B operand itself, optionally negated or made absolute)
     R = [-] rescale(X, shift)                     round half up (or shift left when shift < 0)
     Y = clamp(A + R, lo, hi)                      A: a register, an input, a ROM word, or 0
-    Y = -Y if the fal() sign flag of B is set     (post_neg)
-    write Y to a register and/or an output port
+    write Y to a register and/or an output port   (with B's sign flag, for fal())
 
 Registers are per-channel *slots* of a register file (block RAM in the core). A *schedule*
 (:func:`schedule`) places every (operation, channel) at an issue cycle so that the pipelined
@@ -36,7 +35,7 @@ from .fixed import Q, bits_for_signed, rescale
 from . import tables as _tables
 
 __all__ = ["Pipeline", "Op", "Program", "Schedule", "build_program", "schedule", "run_tick",
-           "execute", "TickState", "OUTPUTS"]
+           "execute", "TickState", "OUTPUTS", "result_range", "needs_clamp"]
 
 #: Output ports per channel written by operations (``moving`` is global).
 OUTPUTS = ("u", "ref", "z1", "z2", "z3")
@@ -114,13 +113,18 @@ class Op:
     ``("const", raw)``, ``("gamma",)``, ``("inv_tf",)``, ``("slope", table)`` on the
     coefficient port.
 
+    ``x``: for an add, X = ``"neg"`` -B or ``"abs"`` |B| (then B's sign is the flag); for a
+    multiply, ``"flag"`` negates the product when B carries the sign flag (the fal() outputs
+    keep their magnitude and sign apart: -(c m) is exact, so the sign goes into the product
+    that uses them).
+
     ``pred``: ``"always"``, ``"starting"`` (a maneuver starts this tick) or ``"run"`` (the
     profile moves and does not finish this tick); when it is false the operation writes nothing,
     or 0 with ``zero_when_off``. ``init``: on the first tick after reset the result is replaced
     by ``("zero",)`` or an ``("ext", ...)`` value. ``a_fin``: a slot read as A instead of ``a``
-    while the profile finishes. ``flag_out``: store the sign of B above the data-port bits (the
-    fal() inputs); ``post_neg``: negate the result when B carries that flag (the fal() outputs).
-    ``dmax``: fold |result| into the largest displacement of the tick. ``kind="nop"``: an idle
+    while the profile finishes. ``flag_out``: store the flag (the sign of B for ``x="abs"``,
+    B's own flag for a multiply) above the data-port bits of the result (the fal() inputs and
+    outputs). ``dmax``: fold |result| into the largest displacement of the tick. ``kind="nop"``: an idle
     step that every later operation waits for.
     """
     name: str
@@ -139,7 +143,6 @@ class Op:
     zero_when_off: bool = False
     init: tuple = None
     flag_out: bool = False
-    post_neg: bool = False
     dmax: bool = False
     out: str = None
     cycles: int = 1           # issue slots taken (idle steps)
@@ -318,16 +321,17 @@ def build_program(design):
         ops.append(Op(f"fal_{w}", "mac", dst=slot(f"fal_{w}", out), coef=("slope", w),
                       b=rf(f"x_{w}"), a=("icpt", w),
                       shift=rom["slope_fmt"].frac_bits + rom["x_fmt"].frac_bits - out.frac_bits,
-                      lo=out.min_raw, hi=out.max_raw, post_neg=True))
+                      lo=out.min_raw, hi=out.max_raw, flag_out=True))
     if cfg.feedforward:
         ops.append(Op("acc", "alu", dst=slot("acc", f("a")), a=rf("v"), b=rf("v_prev"),
                       r_neg=True, lo=f("a").min_raw, hi=f("a").max_raw))
     slot("u0", f("u0"))
-    ops.append(Op("u0_p", "mac", dst="u0", coef=("gain", "kp_t"), b=rf("fal_p"),
+    ops.append(Op("u0_p", "mac", dst="u0", coef=("gain", "kp_t"), b=rf("fal_p"), x="flag",
                   a=rf("acc") if cfg.feedforward else None,
                   shift=cf("kp_t") + d.fal_p["out_fmt"].frac_bits - f("u0").frac_bits,
                   lo=f("u0").min_raw, hi=f("u0").max_raw))
     ops.append(Op("u0_v", "mac", dst="u0", coef=("gain", "kd_t"), b=rf("fal_v"), a=rf("u0"),
+                  x="flag",
                   shift=cf("kd_t") + d.fal_v["out_fmt"].frac_bits - f("u0").frac_bits,
                   lo=f("u0").min_raw, hi=f("u0").max_raw))
     # (u0 - z3) saturated to w_acc, then clamped to +-w_limit: one clamp to the intersection
@@ -619,6 +623,8 @@ def execute(op, ch, st, design, program):
             data = _signed(b, program.data_bits)
             flag = (b >> program.flag_bit) & 1
             x = _coef(op, st, design, data) * data
+            if op.x == "flag" and flag:
+                x = -x
         else:
             x = b
             if op.x == "neg":
@@ -640,11 +646,75 @@ def execute(op, ch, st, design, program):
         rom = _rom(design, op.a[1])
         a = rom["icpt_raw"][_fal_seg(rom, _signed(b, program.data_bits))]
     y = _clamp(a + r if on else 0, op.lo, op.hi)
-    if op.post_neg and flag:
-        y = -y
     if op.dmax and on:
         st.dmax = max(st.dmax, abs(y))
-    write(y + (flag << program.flag_bit) if op.flag_out else y)
+    if op.flag_out:
+        y = (y & ((1 << program.data_bits) - 1)) | (flag << program.flag_bit)
+    write(y)
+
+
+def _src_range(src, program, design):
+    """(min, max) of an A or B source's raw values (a fal() word: of its data bits)."""
+    cfg = design.cfg
+    if src is None:
+        return 0, 0
+    if src[0] == "rf":
+        fmt = program.slots[src[1]]
+        return fmt.min_raw, fmt.max_raw
+    if src[0] == "ext":
+        return 0, ((1 << cfg.sensor_bits) - 1) << src[2]
+    icpt = _rom(design, src[1])["icpt_raw"]                        # ("icpt", table)
+    return min(icpt), max(icpt)
+
+
+def _coef_max(op, design, runtime_gains):
+    cfg = design.cfg
+    kind = op.coef[0]
+    if kind == "gain":
+        return (1 << cfg.coef_bits) - 1 if runtime_gains else design.coefs[op.coef[1]].raw
+    if kind == "const":
+        return op.coef[1]
+    if kind == "inv_tf":
+        return max(design.inv_tf_raw)
+    if kind == "gamma":
+        return max(design.cycloid_lut)
+    return max(_rom(design, op.coef[1])["slope_raw"])
+
+
+def result_range(op, program, design, runtime_gains=False):
+    """Bounds of R and of S = A + R (before the clamp) for any operands in their formats:
+    ``((r_min, r_max), (s_min, s_max))``. With ``runtime_gains`` a gain may be any
+    coefficient-port value."""
+    if op.b is None:
+        xr = (0, 0)
+    else:
+        lo, hi = _src_range(op.b, program, design)
+        if op.kind == "mac":
+            c = _coef_max(op, design, runtime_gains)
+            xr = (min(c * lo, 0), max(c * hi, 0))
+            if op.x == "flag":
+                m = max(-xr[0], xr[1])
+                xr = (-m, m)
+        elif op.x == "neg":
+            xr = (-hi, -lo)
+        elif op.x == "abs":
+            xr = (0, max(-lo, hi))
+        else:
+            xr = (lo, hi)
+    r = (rescale(xr[0], op.shift, 0), rescale(xr[1], op.shift, 0))
+    if op.r_neg:
+        r = (-r[1], -r[0])
+    alo, ahi = _src_range(op.a, program, design)
+    if op.a_fin:
+        flo, fhi = _src_range(("rf", op.a_fin), program, design)
+        alo, ahi = min(alo, flo), max(ahi, fhi)
+    return r, (min(alo + r[0], 0), max(ahi + r[1], 0))
+
+
+def needs_clamp(op, program, design, runtime_gains=False):
+    """Whether the clamp can change the result: False when S provably lies within it."""
+    _, (smin, smax) = result_range(op, program, design, runtime_gains)
+    return not (op.lo <= smin and smax <= op.hi)
 
 
 def _fal_seg(rom, x):

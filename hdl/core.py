@@ -24,7 +24,7 @@ the microcode) are ``Memory`` ROMs. The pipeline, per operation (offsets in
     +4      fine shift (and the sign of R); read A; fal() intercept address  -> register
     +5      S = A + R  (R rounded half up through the carry-in)              -> register
     +6      Y = clamp(S, lo, hi)                                             -> register
-    +7      write back Y (negated for a fal() output with its sign flag), outputs, max |d|
+    +7      write back Y (with a fal() word's sign flag), outputs, tf segment of max |d|
 
 Channels interleave in the pipeline, so its depth is hidden; the schedule guarantees that every
 operand is read after its producer wrote it. :class:`gen.model.IntModel` executes the same
@@ -51,7 +51,7 @@ from amaranth.lib.memory import Memory
 from gen.config import AdrcConfig
 from gen.design import derive
 from gen.model import default_schedule
-from gen.schedule import OUTPUTS, Pipeline
+from gen.schedule import OUTPUTS, Pipeline, needs_clamp, result_range
 from gen.fixed import bits_for_signed
 from .fixedpoint import shape_of, clamp
 
@@ -208,10 +208,13 @@ class AdrcCore(wiring.Component):
         moving = Signal()
         phase = Signal(shape_of(d.fmt["phase"]))
         inv_tf = Signal(cfg.coef_bits)
-        dmax = Signal(cfg.sensor_bits + 1)
-        tgt_latch = [Signal(cfg.sensor_bits, name=f"tgt_latch_{i}") for i in range(n)]
-        tgt = [Signal(cfg.sensor_bits, name=f"tgt_{i}") for i in range(n)]
-        ys = [Signal(cfg.sensor_bits, name=f"y_{i}") for i in range(n)]
+        # only the tf segment of max |d| matters: min(max|d| >> seg_shift, segments - 1)
+        seg_shift = cfg.sensor_bits - int(math.log2(cfg.tf_segments))
+        dseg = Signal(range(cfg.tf_segments))
+        tgt_latch = [Signal(cfg.sensor_bits, name=f"tgt_latch_{i}", reset_less=True)
+                     for i in range(n)]
+        tgt = [Signal(cfg.sensor_bits, name=f"tgt_{i}", reset_less=True) for i in range(n)]
+        ys = [Signal(cfg.sensor_bits, name=f"y_{i}", reset_less=True) for i in range(n)]
         accept = Signal()
         m.d.comb += [accept.eq(self.tick & ~busy), self.busy.eq(busy)]
         finishing = Signal()
@@ -242,7 +245,7 @@ class AdrcCore(wiring.Component):
         m.d.sync += self.done.eq(0)
         last = sched.cycles - 1
         with m.If(accept):
-            m.d.sync += [busy.eq(1), pc.eq(0), dmax.eq(0), init.eq(~init_done),
+            m.d.sync += [busy.eq(1), pc.eq(0), dseg.eq(0), init.eq(~init_done),
                          init_done.eq(1), starting.eq(start_req & init_done)]
             m.d.sync += [ys[i].eq(getattr(self, f"sensor_{i}")) for i in range(n)]
             with m.If(start_req & init_done):
@@ -274,8 +277,9 @@ class AdrcCore(wiring.Component):
             m.d.comb += word.eq(Array(Const(w, len(word)) for w in words + [0])[pc])
         depth = pipe.write + 1
         v = [Signal(name=f"v{k}") for k in range(depth)]
-        opk = [Signal(range(max(2, len(ops))), name=f"op{k}") for k in range(depth)]
-        chk = [Signal(range(max(2, n)), name=f"ch{k}") for k in range(depth)]
+        opk = [Signal(range(max(2, len(ops))), name=f"op{k}", reset_less=True)
+               for k in range(depth)]
+        chk = [Signal(range(max(2, n)), name=f"ch{k}", reset_less=True) for k in range(depth)]
         m.d.comb += [v[0].eq(busy & word[0]), opk[0].eq(word[1:1 + OB]),
                      chk[0].eq(word[1 + OB:1 + OB + CB])]
         for k in range(1, depth):
@@ -283,10 +287,7 @@ class AdrcCore(wiring.Component):
         tf_step = Signal()
         m.d.comb += tf_step.eq(busy & word[1 + OB + CB])
         with m.If(tf_step & starting):
-            seg_shift = cfg.sensor_bits - int(math.log2(cfg.tf_segments))
-            sg = dmax >> seg_shift
-            inv = Array(Const(r, cfg.coef_bits) for r in d.inv_tf_raw)[
-                Mux(sg > cfg.tf_segments - 1, cfg.tf_segments - 1, sg)]
+            inv = Array(Const(r, cfg.coef_bits) for r in d.inv_tf_raw)[dseg]
             m.d.sync += [inv_tf.eq(inv), phase.eq(inv >> 1), moving.eq(1)]
 
         # --- register file ---------------------------------------------------------------------
@@ -341,8 +342,8 @@ class AdrcCore(wiring.Component):
         gamma = self._cycloid(m, phase)
 
         # stage 1: the data port, the fal() segment of the data (ROM address)
-        dr = Signal(signed(DB))
-        flag1 = Signal()
+        dr = Signal(signed(DB), reset_less=True)
+        flag1 = Signal(reset_less=True)
         m.d.sync += [dr.eq(rdata_b[:DB]), flag1.eq(rdata_b[FB])]
         data1 = rdata_b[:DB].as_signed()
         sp, sv = roms["p"]["seg_shift"], roms["v"]["seg_shift"]
@@ -351,10 +352,10 @@ class AdrcCore(wiring.Component):
         seg = Signal(fab)
         m.d.comb += [seg.eq(Mux(seg_raw > top, top, seg_raw)),
                      slope_rd.addr.eq(Cat(seg, fal_tbl(opk[1])))]
-        segk = {2: Signal(fab, name="seg2")}
+        segk = {2: Signal(fab, name="seg2", reset_less=True)}
         m.d.sync += segk[2].eq(seg)
         for k in range(3, K_A + 1):
-            segk[k] = Signal(fab, name=f"seg{k}")
+            segk[k] = Signal(fab, name=f"seg{k}", reset_less=True)
             m.d.sync += segk[k].eq(segk[k - 1])
         m.d.comb += icpt_rd.addr.eq(Cat(segk[K_A], fal_tbl(opk[K_A])))
 
@@ -386,25 +387,22 @@ class AdrcCore(wiring.Component):
         xb = Mux(b_ext, ext_b, rdata_b)
         x_neg = flag_of(lambda op: op.x == "neg")(opk[K_P])
         x_abs = flag_of(lambda op: op.x == "abs")(opk[K_P])
+        x_flag = flag_of(lambda op: op.x == "flag")(opk[K_P])
         has_b = flag_of(lambda op: op.b is not None)(opk[K_P])
-        neg_now = x_neg | (x_abs & xb[-1])
-        prod = Cat(coef, Const(0, 1)).as_signed() * dr
-        xw = max(len(prod), W + 1)
-        xp = Signal(signed(xw))
-        flagk = {}
-        flagk[K_P + 1] = Signal(name=f"flag{K_P + 1}")
-        # the sign flag: a multiply's comes with its data word, an |B|'s is B's sign
-        flag_mid = Signal()
         if K_P > 2:
             raise AssertionError("mul_stages > 1 is not implemented in the core")
-        m.d.comb += flag_mid.eq(flag1)
-        with m.If(is_mac(opk[K_P])):
-            m.d.sync += [xp.eq(prod), flagk[K_P + 1].eq(flag_mid)]
-        with m.Else():
-            m.d.sync += [xp.eq(Mux(has_b, Mux(neg_now, -xb, xb), 0)),
-                         flagk[K_P + 1].eq(x_abs & xb[-1])]
+        mac_p = is_mac(opk[K_P])
+        # the sign flag: a multiply's comes with its data word, an |B|'s is B's sign
+        flag_now = Mux(mac_p, flag1, x_abs & xb[-1])
+        neg_now = Mux(mac_p, x_flag & flag1, x_neg | (x_abs & xb[-1]))
+        prod = Cat(coef, Const(0, 1)).as_signed() * dr
+        src = Mux(mac_p, prod, Mux(has_b, xb, 0))
+        xw = max(len(prod), W) + 1
+        xp = Signal(signed(xw), reset_less=True)
+        flagk = {K_P + 1: Signal(name=f"flag{K_P + 1}", reset_less=True)}
+        m.d.sync += [xp.eq(Mux(neg_now, -src, src)), flagk[K_P + 1].eq(flag_now)]
         for k in range(K_P + 2, depth):
-            flagk[k] = Signal(name=f"flag{k}")
+            flagk[k] = Signal(name=f"flag{k}", reset_less=True)
             m.d.sync += flagk[k].eq(flagk[k - 1])
 
         # stages 3-4: the rounding shift. R = rescale(X, s) for s in [-L, max]:
@@ -412,14 +410,16 @@ class AdrcCore(wiring.Component):
         shifts = [op.shift for op in ops]
         L = max(0, -min(shifts))
         amt_max = max(shifts) + L
-        r_bits = max(_r_bits(op, d, prog, self._runtime_gains) for op in ops)
+        rg = self._runtime_gains
+        r_bits = max(bits_for_signed(max(-r[0], r[1])) for r in
+                     (result_range(op, prog, d, rg)[0] for op in ops))
         tw = r_bits + 2
         xl = Signal(signed(xw + L + 1))
         m.d.comb += xl.eq(xp << (L + 1))
         amt = table(lambda op: op.shift + L, range(amt_max + 1))
-        h = Signal(signed(tw + 7))
+        h = Signal(signed(tw + 7), reset_less=True)
         m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(opk[pipe.coarse])[3:]))
-        t = Signal(signed(tw))
+        t = Signal(signed(tw), reset_less=True)
         r_neg = flag_of(lambda op: op.r_neg)(opk[pipe.fine])
         # -floor((t + 1)/2) == floor((~t + 1)/2): the sign of R goes into t, the +1 into S
         tshift = h >> amt(opk[pipe.fine])[:3]
@@ -428,63 +428,81 @@ class AdrcCore(wiring.Component):
         # stage 5: S = A + R (or the initial value, or 0 when the operation is off)
         K_S = pipe.add
         o = opk[K_S]
-        a_kind = table(lambda op: {None: 0, "rf": 1, "ext": 2, "icpt": 3}[op.a[0] if op.a
+        a_kind = table(lambda op: {None: 0, "rf": 1, "icpt": 2, "ext": 3}[op.a[0] if op.a
                                                                        else None], 2)(o)
-        ext_a = self._ext(m, "a", o, chk[K_S], ys, tgt, ops)
-        ext_init = self._ext(m, "init", o, chk[K_S], ys, tgt, ops)
-        a_val = Signal(signed(W + 1))
-        with m.Switch(a_kind):
-            with m.Case(1):
-                m.d.comb += a_val.eq(rdata_a)
-            with m.Case(2):
-                m.d.comb += a_val.eq(ext_a)
-            with m.Case(3):
-                m.d.comb += a_val.eq(icpt_rd.data)
         pred = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o)
         on = Signal()
         m.d.comb += on.eq(Array([Const(1), starting, run, Const(0)])[pred])
         has_init = flag_of(lambda op: op.init is not None)(o)
         zero_off = flag_of(lambda op: op.zero_when_off)(o)
+        use_init = Signal()
+        m.d.comb += use_init.eq(init & has_init)
+        # one input path for A's ("ext", ...) and the initial values
+        ext_s = self._ext(m, "s", o, chk[K_S], ys, tgt, ops, init=use_init)
+        a_val = Signal(signed(W + 1))
+        r_on = on & ~use_init
+        with m.If(use_init):
+            m.d.comb += a_val.eq(ext_s)
+        with m.Elif(on):
+            with m.Switch(a_kind):
+                with m.Case(1):
+                    m.d.comb += a_val.eq(rdata_a)
+                with m.Case(2):
+                    m.d.comb += a_val.eq(icpt_rd.data)
+                with m.Case(3):
+                    m.d.comb += a_val.eq(ext_s)
         sw = max(W, tw) + 2
-        s = Signal(signed(sw))
-        use_init = init & has_init
-        m.d.sync += s.eq(Mux(use_init, ext_init,
-                             Mux(on, a_val + (t >> 1) + t[0], 0)))
-        wen = {K_S + 1: Signal(name=f"wen{K_S + 1}")}
+        s = Signal(signed(sw), reset_less=True)
+        m.d.sync += s.eq(a_val + Mux(r_on, (t >> 1) + t[0], 0))
+        wen = {K_S + 1: Signal(name=f"wen{K_S + 1}", reset_less=True)}
         m.d.sync += wen[K_S + 1].eq(use_init | on | zero_off)
         for k in range(K_S + 2, depth):
-            wen[k] = Signal(name=f"wen{k}")
+            wen[k] = Signal(name=f"wen{k}", reset_less=True)
             m.d.sync += wen[k].eq(wen[k - 1])
+        # the clamp's bounds, by a small id decoded here (0: the clamp cannot bind)
+        bounds = [None]
+        for op in ops:
+            if needs_clamp(op, prog, d, rg) and (op.lo, op.hi) not in bounds:
+                bounds.append((op.lo, op.hi))
+        bid = Signal(range(len(bounds)), reset_less=True)
+        m.d.sync += bid.eq(table(lambda op: bounds.index((op.lo, op.hi))
+                                 if needs_clamp(op, prog, d, rg) else 0,
+                                 range(len(bounds)))(o))
 
         # stage 6: clamp
-        o = opk[pipe.clamp]
-        lo = table(lambda op: op.lo, signed(sw))(o)
-        hi = table(lambda op: op.hi, signed(sw))(o)
-        y = Signal(signed(W))
-        m.d.sync += y.eq(clamp(s, lo, hi))
+        lo = Array(Const(b[0] if b else 0, signed(sw)) for b in bounds)[bid]
+        hi = Array(Const(b[1] if b else 0, signed(sw)) for b in bounds)[bid]
+        y = Signal(signed(W), reset_less=True)
+        m.d.sync += y.eq(Mux(bid == 0, s, clamp(s, lo, hi)))
 
         # stage 7: write back
         K_W = pipe.write
         o, c, fl = opk[K_W], chk[K_W], flagk[K_W]
-        post_neg = flag_of(lambda op: op.post_neg)(o)
         flag_out = flag_of(lambda op: op.flag_out)(o)
         has_dst = flag_of(lambda op: op.dst is not None)(o)
         dst = table(lambda op: slot_index[op.dst] if op.dst else 0, SB)(o)
-        wval = Signal(signed(W))
-        m.d.comb += wval.eq(Mux(post_neg & fl, -y, y))
+        wval = y
         wdata = Signal(signed(W))
-        m.d.comb += wdata.eq(Mux(flag_out, wval | (fl << FB), wval))
+        m.d.comb += wdata.eq(Mux(flag_out, Cat(y[:DB], fl), y))
         active = v[K_W] & wen[K_W]
         m.d.comb += [wp.addr.eq(addr(dst, c)), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
         out_idx = table(lambda op: 1 + OUTPUTS.index(op.out) if op.out else 0, 3)(o)
+        # the output registers need no reset: each is written on every tick before done
         for k_i, key in enumerate(OUTPUTS, 1):
             for i in range(n):
+                port = getattr(self, f"{key}_{i}")
+                reg = Signal(port.shape(), name=f"out_{key}_{i}", reset_less=True)
+                m.d.comb += port.eq(reg)
                 with m.If(active & (out_idx == k_i) & (c == i)):
-                    m.d.sync += getattr(self, f"{key}_{i}").eq(wval)
+                    m.d.sync += reg.eq(wval)
+        # tf segment of |d|: floor(-d / 2**s) = (~d >> s) + (d has no bits below s), for d < 0
         is_dmax = flag_of(lambda op: op.dmax)(o)
-        absd = Mux(wval < 0, -wval, wval)
-        with m.If(active & is_dmax & (absd > dmax)):
-            m.d.sync += dmax.eq(absd)
+        dw = y[:cfg.sensor_bits + 1].as_signed()
+        mag_seg = Mux(dw < 0, (~dw >> seg_shift) + (dw[:seg_shift] == 0), dw >> seg_shift)
+        top_seg = cfg.tf_segments - 1
+        cand = Mux(mag_seg > top_seg, top_seg, mag_seg)
+        with m.If(active & is_dmax & (cand > dseg)):
+            m.d.sync += dseg.eq(cand)
         return m
 
     def _cycloid(self, m, phase):
@@ -500,7 +518,7 @@ class AdrcCore(wiring.Component):
             m.submodules.cycloid_lut = lut = Memory(shape=unsigned(cfg.gamma_frac_bits + 1),
                                                     depth=len(half), init=half)
             rd = lut.read_port()
-            hi = Signal()
+            hi = Signal(reset_less=True)
             m.d.comb += rd.addr.eq(Mux(idx[a - 1], ~idx[:a - 1], idx[:a - 1]))
             m.d.sync += hi.eq(idx[a - 1])
             m.d.comb += gamma.eq(Mux(hi, (2 << cfg.gamma_frac_bits) - rd.data, rd.data))
@@ -512,17 +530,30 @@ class AdrcCore(wiring.Component):
             m.d.comb += [rd.addr.eq(idx), gamma.eq(rd.data)]
         return gamma
 
-    def _ext(self, m, which, op_sig, ch_sig, ys, tgt, ops):
-        """The channel's latched sample or target, shifted, for the ``which`` source of the
-        operation ``op_sig`` (``"a"``, ``"b"`` or ``"init"``); 0 where it has none."""
-        def src(op):
-            s = op.a if which == "a" else op.b if which == "b" else op.init
-            return s if s and s[0] == "ext" else None
-        cases = sorted({(s[1], s[2]) for s in map(src, ops) if s})
+    def _ext(self, m, which, op_sig, ch_sig, ys, tgt, ops, init=None):
+        """The channel's latched sample or target, shifted, for operation ``op_sig``: its B
+        source (``which="b"``), or (``"s"``) its A source, or its initial value while ``init``;
+        0 where it has none."""
+        def srcs(op):
+            if which == "b":
+                return [op.b], [None]
+            return [op.a], [op.init]
+
+        def ext(s_):
+            return (s_[1], s_[2]) if s_ and s_[0] == "ext" else None
+        cases = sorted({ext(x) for op in ops for part in srcs(op) for x in part} - {None})
         if not cases:
             return Const(0, 1)
-        sel = Array(Const(1 + cases.index((s[1], s[2])) if s else 0,
-                          range(len(cases) + 1)) for s in map(src, ops))[op_sig]
+
+        def sel_of(op, k):
+            x = ext(srcs(op)[k][0])
+            return 1 + cases.index(x) if x else 0
+        sel_a = Array(Const(sel_of(op, 0), range(len(cases) + 1)) for op in ops)[op_sig]
+        if which == "s":
+            sel_i = Array(Const(sel_of(op, 1), range(len(cases) + 1)) for op in ops)[op_sig]
+            sel = Mux(init, sel_i, sel_a)
+        else:
+            sel = sel_a
         val = Signal(signed(self._cfg.sensor_bits + 2 + max(c[1] for c in cases)),
                      name=f"ext_{which}")
         y_ch, t_ch = Array(ys)[ch_sig], Array(tgt)[ch_sig]
@@ -541,33 +572,6 @@ def _const_coef(op, d):
     if op.coef[0] == "const":
         return op.coef[1]
     return 0
-
-
-def _r_bits(op, d, prog, runtime_gains):
-    """Signed bits of the largest |R| an operation can produce (sizes the shifter output)."""
-    if op.b is None:
-        return 1
-    cfg = d.cfg
-    if op.b[0] == "ext":
-        x = ((1 << cfg.sensor_bits) - 1) << op.b[2]
-    else:
-        f = prog.slots[op.b[1]]
-        x = max(-f.min_raw, f.max_raw)
-    if op.kind == "mac":
-        kind = op.coef[0]
-        if kind == "gain":
-            c = (1 << cfg.coef_bits) - 1 if runtime_gains else d.coefs[op.coef[1]].raw
-        elif kind == "const":
-            c = op.coef[1]
-        elif kind == "inv_tf":
-            c = max(d.inv_tf_raw)
-        elif kind == "gamma":
-            c = max(d.cycloid_lut)
-        else:
-            c = max((d.fal_p if op.coef[1] == "p" else d.fal_v)["slope_raw"])
-        x = x * c
-    r = (x >> op.shift) + 1 if op.shift >= 0 else x << -op.shift
-    return bits_for_signed(r)
 
 
 def _lut_symmetric(d):

@@ -35,7 +35,7 @@ def program_manifest(sched):
             continue
         entry = {"name": op.name, "kind": op.kind}
         for key in ("dst", "b", "a", "a_fin", "coef", "shift", "lo", "hi", "x", "r_neg",
-                    "pred", "zero_when_off", "init", "flag_out", "post_neg", "dmax", "out"):
+                    "pred", "zero_when_off", "init", "flag_out", "dmax", "out"):
             value = getattr(op, key)
             if value not in (None, False, "none") and not (key == "pred" and value == "always"):
                 entry[key] = list(value) if isinstance(value, tuple) else value

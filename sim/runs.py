@@ -26,19 +26,22 @@ __all__ = ["rtl_dir", "prepare_rtl", "make_plant", "run_harness", "run_float", "
 _RTL_SOURCES = sorted((REPO / "hdl").glob("*.py")) + sorted((REPO / "gen").glob("*.py"))
 
 
-def rtl_dir(cfg, tick_divider, root) -> pathlib.Path:
-    h = hashlib.sha256(json.dumps({"cfg": cfg.to_dict(), "div": tick_divider},
+def rtl_dir(cfg, tick_divider, root, bare=False) -> pathlib.Path:
+    h = hashlib.sha256(json.dumps({"cfg": cfg.to_dict(), "div": tick_divider, "bare": bare},
                                   sort_keys=True).encode())
     for path in _RTL_SOURCES:
         h.update(path.read_bytes())
     return pathlib.Path(root) / f"rtl_{h.hexdigest()[:12]}"
 
 
-def prepare_rtl(cfg, tick_divider, root):
-    """Emit the core for ``cfg`` (cached by content under ``root``); returns (verilog, manifest)."""
-    out = rtl_dir(cfg, tick_divider, root)
+def prepare_rtl(cfg, tick_divider, root, bare=False):
+    """Emit the core for ``cfg`` (cached by content under ``root``); returns (verilog, manifest).
+
+    The standalone top with a ``tick_divider``-cycle timer, or with ``bare`` the core alone
+    (``tick`` in; ``tick_divider`` must be None)."""
+    out = rtl_dir(cfg, tick_divider, root, bare)
     with build_lock(out):
-        return emit_core(cfg, tick_divider, out)
+        return emit_core(cfg, tick_divider, out, bare=bare)
 
 
 @dataclasses.dataclass
@@ -85,13 +88,18 @@ class _TracedCore:
 
 def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_path=None,
                 fst_ticks=(0, 0), overlap=False, progress=None, tick_divider=None, pgo=False,
-                log=print):
+                strobe=True, log=print):
     """The RTL through the native Verilator harness in the loop; returns the loop results.
 
-    With ``fst_path`` the traced build runs and dumps ticks ``[fst_ticks[0], fst_ticks[1])``;
-    ``pgo`` selects the profile-optimised untraced build.
+    With ``strobe`` (and no ``tick_divider``) the harness runs the bare core and strobes its
+    ``tick`` back to back (latency + 2 cycles per tick); otherwise the standalone top with its
+    timer of ``tick_divider`` cycles (default the true 2,400). The outputs are the same either
+    way (the core's per-tick outputs do not depend on the tick spacing). With ``fst_path`` the
+    traced build runs and dumps ticks ``[fst_ticks[0], fst_ticks[1])``; ``pgo`` selects the
+    profile-optimised untraced build.
     """
-    verilog, manifest = prepare_rtl(cfg, tick_divider, build_root)
+    bare = strobe and tick_divider is None
+    verilog, manifest = prepare_rtl(cfg, tick_divider, build_root, bare=bare)
     lib = build_harness(verilog, manifest, build_root, trace=fst_path is not None,
                         pgo=pgo and fst_path is None, log=log)
     design = derive(cfg)

@@ -66,12 +66,23 @@ def test_cocotb_closed_loop_both_transports(sim, reference):
 
 @pytest.mark.parametrize("overlap", [False, True])
 def test_harness_closed_loop_true_tick(overlap, reference):
-    """Native harness at the true 2,400-cycle tick, plant behind the socket bridge."""
+    """Native harness, standalone top at the true 2,400-cycle tick, socket plant."""
     with spawn_plant_server(PLANT) as plant:
-        res = run_harness(CFG, plant, MANEUVERS, TICKS, BUILD, overlap=overlap,
+        res = run_harness(CFG, plant, MANEUVERS, TICKS, BUILD, overlap=overlap, strobe=False,
                           log=lambda *a: None)
     _check_closed_loop(res, reference)
     assert res["tick_divider"] == CFG.tick_cycles == 2400
+
+
+def test_harness_strobed_ticks_same_loop(reference):
+    """Native harness on the bare core, ticks strobed back to back: the same closed loop."""
+    with spawn_plant_server(PLANT) as plant:
+        res = run_harness(CFG, plant, MANEUVERS, TICKS, BUILD, log=lambda *a: None)
+    _check_closed_loop(res, reference)
+    assert res["tick_divider"] is None
+    # one start pulse cycle per maneuver, the tick strobe, and the computation
+    lat = AdrcCore.latency_for(CFG)
+    assert res["cycles"] == TICKS * (lat + 1) + len(MANEUVERS)
 
 
 def test_harness_runs_exactly_one_divider_per_tick():

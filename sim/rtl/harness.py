@@ -49,7 +49,7 @@ import time
 
 from sim.rtl.hdlsim import REPO, WAIVERS, dir_lock, setup_toolchain
 
-__all__ = ["KEYS", "build_harness", "VerilatorCore", "build_lock"]
+__all__ = ["KEYS", "build_harness", "VerilatorCore", "build_lock", "strobed"]
 
 
 def build_lock(directory):
@@ -225,9 +225,10 @@ void adrc_reset(void* p, int cycles) {
 }
 
 // One control tick. sensors[CHANNELS]; start != 0 pulses start for one cycle with targets.
-// Runs the clock until the tick edge has latched the sensors and valid has risen, then packs
-// u, ref, z1, z2, z3 (per channel, sign-extended) and moving into out[5*CHANNELS+1].
-// Returns the cycles run, or -1 if valid did not come within max_cycles.
+// Runs the clock until the tick edge has latched the sensors and the outputs are valid (the
+// standalone top's timer ticks and valid rises; or, on the bare core, this strobes tick and
+// waits for done), then packs u, ref, z1, z2, z3 (per channel, sign-extended) and moving into
+// out[5*CHANNELS+1]. Returns the cycles run, or -1 if the outputs did not come in max_cycles.
 int64_t adrc_step(void* p, const uint32_t* sensors, int start, const uint32_t* targets,
                   int64_t* out, int64_t max_cycles) {
     auto* h = static_cast<Harness*>(p);
@@ -243,19 +244,7 @@ int64_t adrc_step(void* p, const uint32_t* sensors, int start, const uint32_t* t
         t->start = 0;
         t->eval();
     }
-    bool sampled = false;
-    for (;;) {
-        if ((int64_t)(h->cycles - begin) >= max_cycles) return -1;
-        // tick is combinational (divider == 0): high now means the next rising edge latches.
-        const bool tick_edge = t->tick;
-        if (tick_edge) {
-            h->last_tick_edge = h->cycles;
-            h->seen_tick = true;
-            sampled = true;
-        }
-        h->cycle();
-        if (sampled && t->valid) break;
-    }
+@WAIT_FOR_OUTPUTS@
 @PACK_OUTPUTS@
     out[@N_OUT@] = t->moving;
     return (int64_t)(h->cycles - begin);
@@ -270,6 +259,7 @@ int64_t adrc_idle_async(void* p, int64_t margin) {
     auto* h = static_cast<Harness*>(p);
     h->wait_idle();
     if (!h->seen_tick) return 0;
+    if (h->divider == 0) return 0;   // ticks strobed back to back: no idle stretch
     const uint64_t until = h->last_tick_edge + h->divider - (uint64_t)margin;
     if (until <= h->cycles) return 0;
     if (!h->worker.joinable()) h->worker = std::thread([h] { h->worker_loop(); });
@@ -294,6 +284,41 @@ int adrc_trace_supported() { return VM_TRACE != 0; }
 """
 
 
+# The standalone top (its own timer): clock until its tick has latched the sensors and valid rose.
+_TIMED_WAIT = r"""    bool sampled = false;
+    for (;;) {
+        if ((int64_t)(h->cycles - begin) >= max_cycles) return -1;
+        // tick is combinational (divider == 0): high now means the next rising edge latches.
+        const bool tick_edge = t->tick;
+        if (tick_edge) {
+            h->last_tick_edge = h->cycles;
+            h->seen_tick = true;
+            sampled = true;
+        }
+        h->cycle();
+        if (sampled && t->valid) break;
+    }"""
+
+# The bare core: strobe tick (the wrapper's input registers pass it on one cycle later), then
+# clock until done. No idle cycles: ticks run back to back.
+_STROBED_WAIT = r"""    t->tick = 1;
+    h->cycle();
+    t->tick = 0;
+    t->eval();
+    h->last_tick_edge = h->cycles;
+    h->seen_tick = true;
+    for (;;) {
+        if ((int64_t)(h->cycles - begin) >= max_cycles) return -1;
+        h->cycle();
+        if (t->done) break;
+    }"""
+
+
+def strobed(manifest: dict) -> bool:
+    """The manifest is the bare core's (a ``tick`` input), which the harness strobes."""
+    return any(p["name"] == "tick" and p["direction"] == "in" for p in manifest["ports"])
+
+
 def _generate_cpp(manifest: dict, period_ns: float = 20.0) -> str:
     ports = {p["name"]: p for p in manifest["ports"]}
     top = manifest.get("top", "adrc_core") + "_harness"
@@ -311,9 +336,12 @@ def _generate_cpp(manifest: dict, period_ns: float = 20.0) -> str:
             pack.append(f"    out[{k_index * n + i}] = sext(uint64_t(t->{key}_{i}), "
                         f"{port['width']});")
     half_ps = round(period_ns * 1000 / 2)
+    if strobed(manifest):
+        zero += "\n    h->top->tick = 0;"
     text = _CPP
     for key, value in {"@TOP@": top, "@N@": str(n), "@HALF_PS@": str(half_ps),
                        "@ZERO_INPUTS@": zero, "@SET_SENSORS@": sens, "@SET_TARGETS@": tgts,
+                       "@WAIT_FOR_OUTPUTS@": _STROBED_WAIT if strobed(manifest) else _TIMED_WAIT,
                        "@PACK_OUTPUTS@": "\n".join(pack), "@N_OUT@": str(len(KEYS) * n)}.items():
         text = text.replace(key, value)
     return text
@@ -496,8 +524,9 @@ class VerilatorCore:
     -------
     cycles : int
         Clock cycles simulated so far.
-    tick_divider : int
-        Clock cycles per control tick of the verilated core.
+    tick_divider : int or None
+        Clock cycles per control tick of the verilated standalone top; ``None`` for the bare
+        core, whose ticks the harness strobes back to back.
     """
 
     def __init__(self, lib_path, manifest: dict, *, reset_cycles: int = 3):
@@ -515,9 +544,10 @@ class VerilatorCore:
         lib.adrc_cycles.restype = ctypes.c_uint64
         lib.adrc_cycles.argtypes = [ctypes.c_void_p]
         self.n = n = manifest["config"]["channels"]
-        self.tick_divider = int(manifest["tick_divider"])
-        self._max_cycles = 2 * self.tick_divider + 16
-        self._handle = ctypes.c_void_p(lib.adrc_new(self.tick_divider))
+        # None: the bare core, ticks strobed back to back (latency + 2 cycles each)
+        self.tick_divider = None if strobed(manifest) else int(manifest["tick_divider"])
+        self._max_cycles = 2 * (self.tick_divider or manifest["latency_cycles"]) + 16
+        self._handle = ctypes.c_void_p(lib.adrc_new(self.tick_divider or 0))
         self._sensors = (ctypes.c_uint32 * n)()
         self._targets = (ctypes.c_uint32 * n)()
         self._out = (ctypes.c_int64 * (len(KEYS) * n + 1))()

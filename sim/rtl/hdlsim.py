@@ -58,13 +58,14 @@ def config_key(cfg, tick_divider, extra=""):
     return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
 
-def emit_core(cfg, tick_divider, out_dir):
-    """Emit ``adrc_core.v`` + manifest into out_dir (cached by content)."""
+def emit_core(cfg, tick_divider, out_dir, bare=False):
+    """Emit ``adrc_core.v`` + manifest into out_dir (cached by content): the standalone top
+    (its own tick timer), or with ``bare`` the core itself (``tick`` in)."""
     out_dir = pathlib.Path(out_dir)
     v = out_dir / "adrc_core.v"
     j = out_dir / "adrc_core.json"
     if not (v.exists() and j.exists()):
-        emit(cfg, out_dir, tick_divider=tick_divider)
+        emit(cfg, out_dir, tick_divider=tick_divider, bare=bare)
     return v, json.loads(j.read_text())
 
 
