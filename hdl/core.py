@@ -287,7 +287,7 @@ class AdrcCore(wiring.Component):
         tf_step = Signal()
         m.d.comb += tf_step.eq(busy & word[1 + OB + CB])
         with m.If(tf_step & starting):
-            inv = Array(Const(r, cfg.coef_bits) for r in d.inv_tf_raw)[dseg]
+            inv = _const_mux([Const(r, cfg.coef_bits) for r in d.inv_tf_raw], dseg)
             m.d.sync += [inv_tf.eq(inv), phase.eq(inv >> 1), moving.eq(1)]
 
         # --- register file ---------------------------------------------------------------------
@@ -562,6 +562,18 @@ class AdrcCore(wiring.Component):
                 with m.Case(k):
                     m.d.comb += val.eq((y_ch if what == "y" else t_ch) << sh)
         return val
+
+
+def _const_mux(values, index):
+    """``values[index]`` as a tree of ``Mux``: continuous assignments in the Verilog. (As an
+    ``Array`` Amaranth emits an ``always @*`` case, which Icarus never evaluates when the index
+    keeps its initial value; the tf table's index does while every maneuver is short.)"""
+    level, bit = list(values), 0
+    while len(level) > 1:
+        level = [Mux(index[bit], level[k + 1], level[k]) if k + 1 < len(level) else level[k]
+                 for k in range(0, len(level), 2)]
+        bit += 1
+    return level[0]
 
 
 def _const_coef(op, d):

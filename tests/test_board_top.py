@@ -3,8 +3,8 @@ closed loop with the MuJoCo plant on Icarus and Verilator (``tests/tb/board_tb.p
 
 Closed-loop settings (measured run times are in the final report):
 
-* Icarus, shortened: 240-cycle tick (the core's per-tick arithmetic does not depend on it; the
-  PWM period is the tick, so its resolution is 240 counts instead of 2,400), SPI SCLK = clk/2,
+* Icarus, shortened: 480-cycle tick (the core's per-tick arithmetic does not depend on it; the
+  PWM period is the tick, so its resolution is 480 counts instead of 2,400), SPI SCLK = clk/2,
   UART at clk/5 (10 MBd), a 255-entry log (12.2 ms: the 1 mm maneuver's profile is 248 ticks),
   2-cycle dead band;
 * Verilator, the real timing except the UART: 2,400-cycle tick (48 us at 50 MHz), 3.125 MHz
@@ -337,8 +337,12 @@ COUNTER = """  reg [31:0] a_cycles_{i} = 32'd0, b_cycles_{i} = 32'd0;
   end
 """
 
+# Icarus: a tick long enough that every PWM pulse of this maneuver lies inside the conversion
+# window the check of u below compares it with. The PWM period starts 4 cycles after the core's
+# done, conversion + latency = 41 + 81 cycles into the window (the one-channel latency was 31
+# cycles before the compact core): at 240 and 320 cycles the check failed by 0.31 and 0.22 V.
 SETTINGS = {
-    "icarus": dict(tick_divider=240, sclk_div=1, baud=50e6 / 5, log_depth=255, dead_cycles=2),
+    "icarus": dict(tick_divider=480, sclk_div=1, baud=50e6 / 5, log_depth=255, dead_cycles=2),
     "verilator": dict(tick_divider=2400, sclk_div=8, baud=50e6 / 16, log_depth=2047,
                       dead_cycles=10),
 }

@@ -100,7 +100,7 @@ def test_outputs_do_not_depend_on_tick_divider():
     fast = run_equality("verilator", cfg, "random", 400, seed=5, tag="_div_fast")
     slow = run_equality("verilator", cfg, "random", 400, seed=5, divider=cfg.tick_cycles,
                         tag="_div2400")
-    assert slow["tick_divider"] == 2400 and fast["tick_divider"] < 100
+    assert slow["tick_divider"] == 2400 and fast["tick_divider"] == fast_divider(cfg) < 2400
     assert fast["mismatches"] == slow["mismatches"] == 0
     assert fast["trace_sha256"] == slow["trace_sha256"]
 
