@@ -18,7 +18,7 @@ from gen.design import derive
 from hdl.core import AdrcCore
 from gen.model import FloatModel, IntModel
 from sim.plant.bridge import PlantBridgeError, spawn_plant_server
-from sim.cosim import rtl_dir, run_cocotb_loop, run_float, run_harness
+from sim.runs import rtl_dir, run_cocotb_loop, run_float, run_harness
 from sim.rtl.hdlsim import REPO
 from sim.loop import Maneuver, OutputScale, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
@@ -86,7 +86,7 @@ def test_harness_strobed_ticks_same_loop(reference):
 
 
 def test_harness_runs_exactly_one_divider_per_tick():
-    from sim.cosim import prepare_rtl
+    from sim.runs import prepare_rtl
     from sim.rtl.harness import VerilatorCore, build_harness
     verilog, manifest = prepare_rtl(CFG, None, BUILD)
     lib = build_harness(verilog, manifest, BUILD, log=lambda *a: None)
