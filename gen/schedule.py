@@ -29,20 +29,12 @@ the latency and the model's order move together; the outputs do not change
 """
 
 from dataclasses import dataclass, field, replace
-import math
 
-from .fixed import Q, bits_for_signed, rescale
 from . import tables as _tables
+from .fixed import Q, bits_for_signed, rescale
 
 __all__ = ["Pipeline", "Op", "Program", "Schedule", "build_program", "schedule", "run_tick",
-           "execute", "TickState", "OUTPUTS", "result_range", "needs_clamp"]
-
-#: Output ports per channel written by operations (``moving`` is global).
-OUTPUTS = ("u", "ref", "z1", "z2", "z3")
-
-
-def _fmt(d, name):
-    return d.fmt[name]
+           "execute", "TickState", "result_range", "needs_clamp"]
 
 
 def _rom(d, which):
@@ -124,8 +116,8 @@ class Op:
     by ``("zero",)`` or an ``("ext", ...)`` value. ``a_fin``: a slot read as A instead of ``a``
     while the profile finishes. ``flag_out``: store the flag (the sign of B for ``x="abs"``,
     B's own flag for a multiply) above the data-port bits of the result (the fal() inputs and
-    outputs). ``dmax``: fold |result| into the largest displacement of the tick. ``kind="nop"``: an idle
-    step that every later operation waits for.
+    outputs). ``dmax``: fold |result| into the largest displacement of the tick.
+    ``kind="nop"``: an idle step that every later operation waits for.
     """
     name: str
     kind: str
@@ -217,8 +209,8 @@ def build_program(design):
     cfg = d.cfg
     F = cfg.state_frac_bits
     PF = cfg.phase_frac_bits
-    f = lambda name: _fmt(d, name)       # noqa: E731
-    cf = lambda name: d.coefs[name].fmt.frac_bits       # noqa: E731
+    f = lambda name: getattr(d.fmt, name)       # noqa: E731
+    cf = lambda name: getattr(d.coefs, name).fmt.frac_bits       # noqa: E731
     ef = f("e").frac_bits
     current = cfg.observer_form == "current"
     slots = {}
@@ -311,16 +303,16 @@ def build_program(design):
                   lo=f("ev").min_raw, hi=f("ev").max_raw))
     for w in "pv":
         rom = _rom(d, w)
-        x = rom["x_fmt"]
+        x = rom.x_fmt
         ops.append(Op(f"fal_{w}_x", "alu", dst=slot(f"x_{w}", x), b=rf(f"e{w}"), x="abs",
                       shift=F - x.frac_bits, lo=max(0, x.min_raw),
-                      hi=min(rom["x_max_raw"], x.max_raw), flag_out=True))
+                      hi=min(rom.x_max_raw, x.max_raw), flag_out=True))
     for w in "pv":
         rom = _rom(d, w)
-        out = rom["out_fmt"]
+        out = rom.out_fmt
         ops.append(Op(f"fal_{w}", "mac", dst=slot(f"fal_{w}", out), coef=("slope", w),
                       b=rf(f"x_{w}"), a=("icpt", w),
-                      shift=rom["slope_fmt"].frac_bits + rom["x_fmt"].frac_bits - out.frac_bits,
+                      shift=rom.slope_fmt.frac_bits + rom.x_fmt.frac_bits - out.frac_bits,
                       lo=out.min_raw, hi=out.max_raw, flag_out=True))
     if cfg.feedforward:
         ops.append(Op("acc", "alu", dst=slot("acc", f("a")), a=rf("v"), b=rf("v_prev"),
@@ -328,11 +320,11 @@ def build_program(design):
     slot("u0", f("u0"))
     ops.append(Op("u0_p", "mac", dst="u0", coef=("gain", "kp_t"), b=rf("fal_p"), x="flag",
                   a=rf("acc") if cfg.feedforward else None,
-                  shift=cf("kp_t") + d.fal_p["out_fmt"].frac_bits - f("u0").frac_bits,
+                  shift=cf("kp_t") + d.fal_p.out_fmt.frac_bits - f("u0").frac_bits,
                   lo=f("u0").min_raw, hi=f("u0").max_raw))
     ops.append(Op("u0_v", "mac", dst="u0", coef=("gain", "kd_t"), b=rf("fal_v"), a=rf("u0"),
                   x="flag",
-                  shift=cf("kd_t") + d.fal_v["out_fmt"].frac_bits - f("u0").frac_bits,
+                  shift=cf("kd_t") + d.fal_v.out_fmt.frac_bits - f("u0").frac_bits,
                   lo=f("u0").min_raw, hi=f("u0").max_raw))
     # (u0 - z3) saturated to w_acc, then clamped to +-w_limit: one clamp to the intersection
     # (the slot's values are those of the clamp, narrow enough for the data port)
@@ -465,7 +457,6 @@ def schedule(program, channels, pipeline=None, read_ports=2):
     deps = [[] for _ in inst]
     last_w, reads_since = {}, {}
     dmax_writers, tf_index, barrier = [], None, None
-    users_of_tf = []
     for j, (kind, op, ch) in enumerate(inst):
         if barrier is not None:
             deps[j].append((barrier, op_cycles(inst[barrier][1], channels)))
@@ -644,7 +635,7 @@ def execute(op, ch, st, design, program):
         a = ext(op.a)
     else:                                   # ("icpt", table)
         rom = _rom(design, op.a[1])
-        a = rom["icpt_raw"][_fal_seg(rom, _signed(b, program.data_bits))]
+        a = rom.icpt_raw[_fal_seg(rom, _signed(b, program.data_bits))]
     y = _clamp(a + r if on else 0, op.lo, op.hi)
     if op.dmax and on:
         st.dmax = max(st.dmax, abs(y))
@@ -663,7 +654,7 @@ def _src_range(src, program, design):
         return fmt.min_raw, fmt.max_raw
     if src[0] == "ext":
         return 0, ((1 << cfg.sensor_bits) - 1) << src[2]
-    icpt = _rom(design, src[1])["icpt_raw"]                        # ("icpt", table)
+    icpt = _rom(design, src[1]).icpt_raw                        # ("icpt", table)
     return min(icpt), max(icpt)
 
 
@@ -671,14 +662,15 @@ def _coef_max(op, design, runtime_gains):
     cfg = design.cfg
     kind = op.coef[0]
     if kind == "gain":
-        return (1 << cfg.coef_bits) - 1 if runtime_gains else design.coefs[op.coef[1]].raw
+        return ((1 << cfg.coef_bits) - 1 if runtime_gains
+                else getattr(design.coefs, op.coef[1]).raw)
     if kind == "const":
         return op.coef[1]
     if kind == "inv_tf":
         return max(design.inv_tf_raw)
     if kind == "gamma":
         return max(design.cycloid_lut)
-    return max(_rom(design, op.coef[1])["slope_raw"])
+    return max(_rom(design, op.coef[1]).slope_raw)
 
 
 def result_range(op, program, design, runtime_gains=False):
@@ -718,7 +710,7 @@ def needs_clamp(op, program, design, runtime_gains=False):
 
 
 def _fal_seg(rom, x):
-    return min(x >> rom["seg_shift"], len(rom["slope_raw"]) - 1)
+    return min(x >> rom.seg_shift, len(rom.slope_raw) - 1)
 
 
 def _coef(op, st, design, data):
@@ -734,16 +726,14 @@ def _coef(op, st, design, data):
         return design.cycloid_lut[_tables.cycloid_lut_index(st.phase, cfg.phase_frac_bits,
                                                              cfg.cycloid_lut_bits)]
     rom = _rom(design, op.coef[1])                      # ("slope", table)
-    return rom["slope_raw"][_fal_seg(rom, data)]
+    return rom.slope_raw[_fal_seg(rom, data)]
 
 
 def tf_step(st, design):
     """The global step: on a start, 1/tf of the largest |d|'s segment; the phase starts at half
     a step (midpoint velocities) and the profile runs."""
-    cfg = design.cfg
     if st.starting:
-        seg = st.dmax >> (cfg.sensor_bits - int(math.log2(cfg.tf_segments)))
-        st.inv_tf = design.inv_tf_raw[min(seg, cfg.tf_segments - 1)]
+        st.inv_tf = design.inv_tf_raw[_tables.tf_segment_index(design.cfg, st.dmax)]
         st.phase = st.inv_tf >> 1
         st.moving = True
 

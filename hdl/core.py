@@ -41,31 +41,33 @@ A ``tick`` while ``busy`` is refused (nothing happens to the computation) and se
 :class:`hdl.standalone.AdrcStandalone`) strobes ``tick`` once per control period.
 """
 
-import math
-
-from amaranth.hdl import Module, Signal, Const, Mux, Array, Cat, signed, unsigned
+from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import wiring
-from amaranth.lib.wiring import In, Out
 from amaranth.lib.memory import Memory
+from amaranth.lib.wiring import In, Out
 
+from gen.checks import check_one_of
 from gen.config import AdrcConfig
-from gen.design import derive
-from gen.model import default_schedule
-from gen.schedule import OUTPUTS, Pipeline, needs_clamp, result_range
+from gen.design import Coefs, derive
 from gen.fixed import bits_for_signed
-from .fixedpoint import shape_of, clamp
+from gen.model import OUTPUT_KEYS, default_schedule
+from gen.schedule import Pipeline, needs_clamp, result_range
+from gen.tables import tf_segment_shift
+from hdl._validating import validating
 
-__all__ = ["AdrcCore", "core_signature", "GAIN_NAMES", "OUTPUTS"]
+from .fixedpoint import clamp, shape_of
+
+__all__ = ["AdrcCore", "core_signature", "GAIN_NAMES", "OUTPUT_KEYS"]
 
 #: The coefficients a run-time gain port can overwrite, by index (raw values, each in its
-#: format ``design.coefs[name].fmt``, which stays fixed).
-GAIN_NAMES = ("l1", "l2", "l3", "kp_t", "kd_t", "bt2", "inv_bt2")
+#: format ``getattr(design.coefs, name).fmt``, which stays fixed): the fields of
+#: :class:`gen.design.Coefs`, in their order.
+GAIN_NAMES = Coefs.names()
 
 
 def output_shapes(design):
     """Amaranth shape of each per-channel output port."""
-    f = design.fmt
-    return {k: shape_of(f[k]) for k in OUTPUTS}
+    return {k: shape_of(getattr(design.fmt, k)) for k in OUTPUT_KEYS}
 
 
 def core_signature(cfg, design, runtime_gains=False):
@@ -80,7 +82,7 @@ def core_signature(cfg, design, runtime_gains=False):
         members[f"target_{i}"] = In(cfg.sensor_bits)
     shapes = output_shapes(design)
     for i in range(cfg.channels):
-        for k in OUTPUTS:
+        for k in OUTPUT_KEYS:
             members[f"{k}_{i}"] = Out(shapes[k])
     members["moving"] = Out(1)
     members["done"] = Out(1)
@@ -124,7 +126,7 @@ class AdrcCore(wiring.Component):
     target_<i>, start : In
         A one-cycle ``start`` latches all targets; the maneuver begins at the next tick.
     u_<i>, ref_<i>, z1_<i>, z2_<i>, z3_<i> : Out(signed)
-        Control voltage (``design.fmt["u"]``), reference position (counts) and observer
+        Control voltage (``design.fmt.u``), reference position (counts) and observer
         states, valid from ``done`` to the next accepted tick.
     moving : Out(1)
         A profile is running (updated with ``done``).
@@ -144,11 +146,10 @@ class AdrcCore(wiring.Component):
 
     def __init__(self, cfg, design=None, runtime_gains=False, sched=None, read_ports=2,
                  ucode="memory", lut_fold=True):
-        try:
+        with validating(self):
             if not isinstance(cfg, AdrcConfig):
                 raise TypeError(f"cfg must be an AdrcConfig, not {cfg!r}")
-            if ucode not in ("memory", "logic"):
-                raise ValueError(f"ucode = {ucode!r} must be 'memory' or 'logic'")
+            check_one_of("ucode", ucode, ("memory", "logic"))
             self._cfg = cfg
             self._design = derive(cfg) if design is None else design
             self._sched = (default_schedule(self._design, read_ports=read_ports)
@@ -159,10 +160,6 @@ class AdrcCore(wiring.Component):
             if self._sched.channels != cfg.channels:
                 raise ValueError(f"the schedule is for {self._sched.channels} channels, the "
                                  f"configuration has {cfg.channels}")
-        except Exception:
-            # a rejected component was never meant to be elaborated: no "unused" warning
-            self._MustUse__silence = True
-            raise
         self._runtime_gains = bool(runtime_gains)
         self._ucode = ucode
         self._lut_fold = lut_fold and _lut_symmetric(self._design)
@@ -206,10 +203,10 @@ class AdrcCore(wiring.Component):
         start_req = Signal()
         starting = Signal()
         moving = Signal()
-        phase = Signal(shape_of(d.fmt["phase"]))
+        phase = Signal(shape_of(d.fmt.phase))
         inv_tf = Signal(cfg.coef_bits)
         # only the tf segment of max |d| matters: min(max|d| >> seg_shift, segments - 1)
-        seg_shift = cfg.sensor_bits - int(math.log2(cfg.tf_segments))
+        seg_shift = tf_segment_shift(cfg)
         dseg = Signal(range(cfg.tf_segments))
         tgt_latch = [Signal(cfg.sensor_bits, name=f"tgt_latch_{i}", reset_less=True)
                      for i in range(n)]
@@ -232,8 +229,9 @@ class AdrcCore(wiring.Component):
         if self._runtime_gains:
             pending = {}
             for g in GAIN_NAMES:
-                gains[g] = Signal(cfg.coef_bits, name=f"gain_{g}", init=d.coefs[g].raw)
-                pending[g] = Signal(cfg.coef_bits, name=f"gain_{g}_next", init=d.coefs[g].raw)
+                raw = getattr(d.coefs, g).raw
+                gains[g] = Signal(cfg.coef_bits, name=f"gain_{g}", init=raw)
+                pending[g] = Signal(cfg.coef_bits, name=f"gain_{g}_next", init=raw)
             with m.If(self.gain_write):
                 with m.Switch(self.gain_index):
                     for idx, g in enumerate(GAIN_NAMES):
@@ -314,7 +312,6 @@ class AdrcCore(wiring.Component):
         is_mac = flag_of(lambda op: op.kind == "mac")
         K_ALU, K_A = pipe.alu_read, pipe.a_read
         b_mac_rd = v[0] & is_mac(opk[0]) & rf_b(opk[0])
-        b_alu_rd = v[K_ALU] & ~is_mac(opk[K_ALU]) & rf_b(opk[K_ALU])
         a_slot_now = Mux(has_fin(opk[K_A]) & finishing, fin_slot(opk[K_A]), a_slot(opk[K_A]))
         a_rd = v[K_A] & rf_a(opk[K_A])
         b_addr = Mux(b_mac_rd, addr(b_slot(opk[0]), chk[0]),
@@ -332,11 +329,11 @@ class AdrcCore(wiring.Component):
         fab = cfg.fal_addr_bits
         m.submodules.fal_slope = slope_mem = Memory(
             shape=unsigned(cfg.coef_bits), depth=2 << fab,
-            init=roms["p"]["slope_raw"] + roms["v"]["slope_raw"])
-        icpt_w = max(roms[w]["icpt_fmt"].width for w in "pv")
+            init=list(roms["p"].slope_raw + roms["v"].slope_raw))
+        icpt_w = max(roms[w].icpt_fmt.width for w in "pv")
         m.submodules.fal_icpt = icpt_mem = Memory(
             shape=signed(icpt_w), depth=2 << fab,
-            init=roms["p"]["icpt_raw"] + roms["v"]["icpt_raw"])
+            init=list(roms["p"].icpt_raw + roms["v"].icpt_raw))
         slope_rd, icpt_rd = slope_mem.read_port(), icpt_mem.read_port()
         fal_tbl = flag_of(lambda op: (op.coef == ("slope", "v")) or (op.a == ("icpt", "v")))
         gamma = self._cycloid(m, phase)
@@ -346,7 +343,7 @@ class AdrcCore(wiring.Component):
         flag1 = Signal(reset_less=True)
         m.d.sync += [dr.eq(rdata_b[:DB]), flag1.eq(rdata_b[FB])]
         data1 = rdata_b[:DB].as_signed()
-        sp, sv = roms["p"]["seg_shift"], roms["v"]["seg_shift"]
+        sp, sv = roms["p"].seg_shift, roms["v"].seg_shift
         seg_raw = Mux(fal_tbl(opk[1]), data1 >> sv, data1 >> sp)
         top = (1 << fab) - 1
         seg = Signal(fab)
@@ -486,9 +483,9 @@ class AdrcCore(wiring.Component):
         m.d.comb += wdata.eq(Mux(flag_out, Cat(y[:DB], fl), y))
         active = v[K_W] & wen[K_W]
         m.d.comb += [wp.addr.eq(addr(dst, c)), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
-        out_idx = table(lambda op: 1 + OUTPUTS.index(op.out) if op.out else 0, 3)(o)
+        out_idx = table(lambda op: 1 + OUTPUT_KEYS.index(op.out) if op.out else 0, 3)(o)
         # the output registers need no reset: each is written on every tick before done
-        for k_i, key in enumerate(OUTPUTS, 1):
+        for k_i, key in enumerate(OUTPUT_KEYS, 1):
             for i in range(n):
                 port = getattr(self, f"{key}_{i}")
                 reg = Signal(port.shape(), name=f"out_{key}_{i}", reset_less=True)
@@ -514,7 +511,7 @@ class AdrcCore(wiring.Component):
         idx = Mux(j[a], ~j[:a], j[:a])             # fold [1/2, 1) onto [0, 1/2)
         gamma = Signal(cfg.coef_bits)
         if self._lut_fold:
-            half = d.cycloid_lut[:len(d.cycloid_lut) // 2]
+            half = list(d.cycloid_lut[:len(d.cycloid_lut) // 2])
             m.submodules.cycloid_lut = lut = Memory(shape=unsigned(cfg.gamma_frac_bits + 1),
                                                     depth=len(half), init=half)
             rd = lut.read_port()
@@ -523,9 +520,9 @@ class AdrcCore(wiring.Component):
             m.d.sync += hi.eq(idx[a - 1])
             m.d.comb += gamma.eq(Mux(hi, (2 << cfg.gamma_frac_bits) - rd.data, rd.data))
         else:
-            m.submodules.cycloid_lut = lut = Memory(shape=shape_of(d.fmt["gamma"]),
+            m.submodules.cycloid_lut = lut = Memory(shape=shape_of(d.fmt.gamma),
                                                     depth=len(d.cycloid_lut),
-                                                    init=d.cycloid_lut)
+                                                    init=list(d.cycloid_lut))
             rd = lut.read_port()
             m.d.comb += [rd.addr.eq(idx), gamma.eq(rd.data)]
         return gamma
@@ -580,7 +577,7 @@ def _const_coef(op, d):
     if not op.coef:
         return 0
     if op.coef[0] == "gain":
-        return d.coefs[op.coef[1]].raw
+        return getattr(d.coefs, op.coef[1]).raw
     if op.coef[0] == "const":
         return op.coef[1]
     return 0

@@ -57,7 +57,8 @@ def program_manifest(sched):
 
 def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False, bare=False,
          **core_args):
-    """Write ``<name>.v`` and ``<name>.json`` under ``out_dir``; return (verilog, manifest) paths.
+    """Write ``<name>.v`` and ``<name>.json`` under ``out_dir``; return the (verilog, manifest)
+    paths.
 
     ``bare`` emits :class:`~hdl.core.AdrcCore` (no timer; ``tick_divider`` must be ``None``),
     otherwise :class:`~hdl.standalone.AdrcStandalone`; ``core_args`` go to the core.
@@ -86,9 +87,10 @@ def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False,
     manifest["latency_cycles"] = core.latency_cycles
     manifest["program"] = program_manifest(core.schedule)
     if runtime_gains:
+        coefs = core.design.coefs
         manifest["runtime_gains"] = [
-            {"index": i, "name": g, "format": str(core.design.coefs[g].fmt),
-             "default_raw": core.design.coefs[g].raw} for i, g in enumerate(GAIN_NAMES)]
+            {"index": i, "name": g, "format": str(getattr(coefs, g).fmt),
+             "default_raw": getattr(coefs, g).raw} for i, g in enumerate(GAIN_NAMES)]
     manifest["latency_note"] = ("clock edges from the one that latches the sensors (tick high) "
                                 "to the one after which valid (done) is high and all outputs "
                                 "hold the tick's values")

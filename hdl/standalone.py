@@ -6,11 +6,14 @@ core: ``make rtl``'s default top (module ``adrc_core``), the cocotb benches and 
 Verilator harness.
 """
 
-from amaranth.hdl import Module, Signal, Mux
+from amaranth.hdl import Module, Mux, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
-from gen.config import AdrcConfig, ConfigError
+from gen.checks import check_int
+from gen.config import ConfigError
+from hdl._validating import validating
+
 from .core import AdrcCore, core_signature
 
 __all__ = ["AdrcStandalone"]
@@ -55,20 +58,12 @@ class AdrcStandalone(wiring.Component):
 
     def __init__(self, cfg, tick_divider=None, **core_args):
         core = AdrcCore(cfg, **core_args)
-        try:
+        with validating(self, [core]):
             if tick_divider is None:
                 tick_divider = cfg.tick_cycles
-            if isinstance(tick_divider, bool) or not isinstance(tick_divider, int):
-                raise TypeError(f"tick_divider must be an integer, not {tick_divider!r}")
-            if not core.latency_cycles + 2 <= tick_divider <= (1 << 24):
-                raise ConfigError(
-                    f"tick_divider = {tick_divider} is out of range: allowed "
-                    f"{core.latency_cycles + 2} <= tick_divider <= {1 << 24} (the computation "
-                    f"takes {core.latency_cycles} cycles)")
-        except Exception:
-            core._MustUse__silence = True
-            self._MustUse__silence = True
-            raise
+            check_int("tick_divider", tick_divider, core.latency_cycles + 2, 1 << 24,
+                      note=f"the computation takes {core.latency_cycles} cycles",
+                      error=ConfigError)
         self._core = core
         self._tick_divider = tick_divider
         super().__init__(standalone_signature(cfg, core.design, core.runtime_gains))

@@ -10,9 +10,6 @@
   schedule still equals the model, with the same outputs as before.
 """
 
-import sys
-import pathlib
-
 import pytest
 
 from gen.config import preset
@@ -20,10 +17,8 @@ from gen.design import derive
 from gen.model import EquationModel, IntModel, default_schedule
 from gen.schedule import TF, Pipeline, build_program, schedule
 from gen.stimulus import make_stimulus
-
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from amaranth_harness import run_core_amaranth   # noqa: E402
-from test_core_rtl import SWEEP                   # noqa: E402
+from tests.helpers.amaranth_core import run_core_amaranth
+from tests.helpers.configs import SWEEP
 
 CONFIGS = {"simulation": preset("simulation"), **SWEEP}
 

@@ -2,15 +2,13 @@
 
 from amaranth.sim import Simulator
 
-from gen.model import IntModel
-from hdl.core import AdrcCore, GAIN_NAMES, OUTPUTS
-
-KEYS = OUTPUTS
+from gen.model import OUTPUT_KEYS, IntModel
+from hdl.core import GAIN_NAMES, AdrcCore
 
 
 def run_core_amaranth(cfg, stimulus, ticks, gap=0, gain_schedule=None, **core_args):
-    """Drive ``AdrcCore`` with a stimulus generator (gen/stimulus.py protocol), one ``tick``
-    strobe per control tick, ``gap`` idle cycles after each ``done``.
+    """Drive ``AdrcCore`` with a stimulus generator (:func:`gen.stimulus.make_stimulus`
+    protocol), one ``tick`` strobe per control tick, ``gap`` idle cycles after each ``done``.
 
     ``gain_schedule`` ({tick: [(name, raw), ...]}) builds the core with run-time gains and
     writes them before that tick; ``core_args`` go to :class:`AdrcCore` (e.g. ``sched``), and
@@ -51,10 +49,10 @@ def run_core_amaranth(cfg, stimulus, ticks, gap=0, gain_schedule=None, **core_ar
                 await ctx.tick()
                 cycles += 1
             result["latencies"].append(cycles)
-            got = {k: [ctx.get(getattr(core, f"{k}_{i}")) for i in range(n)] for k in KEYS}
+            got = {k: [ctx.get(getattr(core, f"{k}_{i}")) for i in range(n)] for k in OUTPUT_KEYS}
             got["moving"] = ctx.get(core.moving)
             exp = model.tick(sensors)
-            for k in KEYS + ("moving",):
+            for k in OUTPUT_KEYS + ("moving",):
                 if got[k] != exp[k]:
                     result["mismatches"] += 1
                     if len(result["first"]) < 10:
