@@ -13,7 +13,9 @@ not part of the core).
 """
 
 import argparse
+import json
 import pathlib
+import sys
 import time
 
 from amaranth.back import verilog
@@ -21,7 +23,7 @@ from amaranth.hdl import Cat, Module, Shape, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import Flow, In, Out
 
-from boards.area_flow import estimate_intel, ice40_fmax, write_area_report
+from boards.area_flow import estimate_intel, ice40_fmax
 from gen.config import PRESETS, preset
 from hdl.core import AdrcCore
 from hdl.emit import emit
@@ -35,8 +37,8 @@ class PadWrapper(wiring.Component):
     sin: In(1)
     sout: Out(1)
 
-    def __init__(self, cfg):
-        self._core = AdrcCore(cfg)
+    def __init__(self, cfg, **core_args):
+        self._core = AdrcCore(cfg, **core_args)
         super().__init__()
 
     def elaborate(self, platform):
@@ -63,34 +65,112 @@ class PadWrapper(wiring.Component):
         return m
 
 
+#: The goals of the compact core (issue 9), for the table's configuration (simulation preset,
+#: 3 channels): the report states each measured figure beside its goal.
+GOALS = {"les": 1500, "multipliers_18x18": 2, "m9k_blocks": 6, "latency_cycles": 100,
+         "fmax_mhz": 50.0}
+
+
+def core_area(cfg, work, include_cycloneive=False, **core_args):
+    """Emit the bare core for ``cfg`` under ``work`` and count it (:func:`estimate_intel`)."""
+    v, j = emit(cfg, work / "rtl", bare=True, **core_args)
+    res = estimate_intel([v], "adrc_core", work / "intel", include_cycloneive=include_cycloneive)
+    res["latency_cycles"] = json.loads(j.read_text())["latency_cycles"]
+    return res
+
+
+def core_pnr(cfg, work, device, **core_args):
+    """Place and route the core behind :class:`PadWrapper` on an iCE40 at 50 MHz."""
+    pv = work / f"adrc_core_pads_{device}.v"
+    work.mkdir(parents=True, exist_ok=True)
+    pv.write_text(verilog.convert(PadWrapper(cfg, **core_args), name="adrc_core_pads",
+                                  emit_src=False))
+    res = ice40_fmax([pv], "adrc_core_pads", work / device, device=device,
+                     clock_mhz=GOALS["fmax_mhz"])
+    res["note"] = ("core behind a serial pad wrapper (one register per port bit added); "
+                   f"iCE40 {device.upper()}, nextpnr-ice40 --freq 50, seed {res['seed']}")
+    return res
+
+
+def _goal(value, goal, at_most=True):
+    ok = value <= goal if at_most else value >= goal
+    return f"{'met' if ok else 'missed'} ({'<=' if at_most else '>='} {goal:,})"
+
+
+def write_core_report(rows, pnr, out_dir, preset_name, command):
+    """``area.md`` and ``area.json``: the core for each channel count and its iCE40 runs."""
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines = [f"# Area and timing of the core (`hdl.core.AdrcCore`, {preset_name} preset)", "",
+             f"Produced by `{command}`. LEs, registers, multipliers and M9K from Yosys "
+             "`synth_intel -family max10` (the EP4CE22's LE, multiplier and M9K architecture; "
+             "see the caveats in `area.json` for the direction of each error); the core is "
+             "the bare one (tick in, no timer).", "",
+             "| channels | LEs | registers | LUT cells | 18x18 mult | 9x9 mult | M9K | "
+             "latency (cycles) |", "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for n, r in sorted(rows.items()):
+        d = r["les_detail"]
+        lines.append(f"| {n} | {r['les']['used']:,} | {d['registers']:,} | "
+                     f"{d['lut_cells']:,} | {r['mult_18x18']['used']} | {r['mult_9x9']['used']} "
+                     f"| {r['m9k_blocks']['used']} | {r['latency_cycles']} |")
+    if 3 in rows:
+        r = rows[3]
+        lines += ["", "Goals (3 channels):", "",
+                  f"- LEs {r['les']['used']:,}: {_goal(r['les']['used'], GOALS['les'])}",
+                  f"- 18x18 multipliers {r['mult_18x18']['used']}: "
+                  f"{_goal(r['mult_18x18']['used'], GOALS['multipliers_18x18'])}",
+                  f"- M9K {r['m9k_blocks']['used']}: "
+                  f"{_goal(r['m9k_blocks']['used'], GOALS['m9k_blocks'])}",
+                  f"- latency {r['latency_cycles']} cycles: "
+                  f"{_goal(r['latency_cycles'], GOALS['latency_cycles'])}"]
+    if pnr:
+        lines += ["", "## iCE40 place and route, 3 channels, nextpnr `--freq 50`", "",
+                  "| device | logic cells | DSP | BRAM | Fmax (MHz) | 50 MHz | critical path "
+                  "(from -> to, delay: logic + routing) |", "|---|---:|---:|---:|---:|---|---|"]
+        for f in pnr.values():
+            cp = f["critical_path"]
+            path = (f"{cp['from']} -> {cp['to']}, {cp['delay_ns']} ns: {cp['logic_ns']} + "
+                    f"{cp['routing_ns']}" if cp else "-")
+            lc = f["logic_cells"]
+            lines.append(f"| {f['device']} | {lc['used']:,} / {lc['total']:,} "
+                         f"({lc['percent']:.1f} %) | {f['dsp']['used']} / {f['dsp']['total']} | "
+                         f"{f['bram']['used']} / {f['bram']['total']} | {f['fmax_mhz']} | "
+                         f"{'met' if f['met'] else 'not met'} | {path} |")
+        lines += ["", "The pad wrapper adds one register per port bit (inputs shifted in "
+                  "serially, outputs captured on done): the logic cells include them."]
+    md, js = out_dir / "area.md", out_dir / "area.json"
+    md.write_text("\n".join(lines) + "\n")
+    js.write_text(json.dumps({"preset": preset_name, "command": command, "goals": GOALS,
+                              "intel": {str(n): r for n, r in rows.items()}, "ice40": pnr},
+                             indent=2, sort_keys=True) + "\n")
+    return md, js
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="simulation", choices=sorted(PRESETS))
     ap.add_argument("--out", default="build/reports")
+    ap.add_argument("--channels", default="1,3,5",
+                    help="comma-separated channel counts to count (default 1,3,5)")
     ap.add_argument("--no-ice40", action="store_true", help="skip the iCE40 place and route")
-    ap.add_argument("--no-cycloneive", action="store_true",
-                    help="skip the slow all-soft-multiplier cycloneive run")
+    ap.add_argument("--cycloneive", action="store_true",
+                    help="also run the slow all-soft-multiplier cycloneive count")
     args = ap.parse_args(argv)
-    cfg = preset(args.preset)
-    out = pathlib.Path(args.out)
     work = pathlib.Path("build/area")
-    v, j = emit(cfg, work / "rtl", bare=True)
-    t0 = time.time()
-    res = estimate_intel([v], "adrc_core", work / "intel",
-                         include_cycloneive=not args.no_cycloneive)
-    print(f"intel estimate: {time.time() - t0:.1f} s")
-    fmax = None
-    if not args.no_ice40:
+    rows = {}
+    for n in (int(x) for x in args.channels.split(",")):
         t0 = time.time()
-        pv = work / "rtl" / "adrc_core_pads.v"
-        pv.write_text(verilog.convert(PadWrapper(cfg), name="adrc_core_pads", emit_src=False))
-        fmax = ice40_fmax([pv], "adrc_core_pads", work / "ice40", device="hx8k",
-                          clock_mhz=50.0)
-        fmax["note"] = ("core behind a serial pad wrapper (one register per port bit added); "
-                        "iCE40 HX8K, nextpnr-ice40, seed 1")
-        print(f"ice40 place and route: {time.time() - t0:.1f} s")
-    res["design"] = {"preset": args.preset, "channels": cfg.channels, "top": "adrc_core"}
-    md, js = write_area_report(res, out, fmax=fmax)
+        rows[n] = core_area(preset(args.preset, channels=n), work / f"core_{n}ch",
+                            include_cycloneive=args.cycloneive)
+        print(f"{n} channels: {rows[n]['les']['used']} LE ({time.time() - t0:.0f} s)")
+    pnr = {}
+    if not args.no_ice40:
+        for dev in ("hx8k", "up5k"):
+            t0 = time.time()
+            pnr[dev] = core_pnr(preset(args.preset, channels=3), work / "ice40", dev)
+            print(f"{dev}: {pnr[dev]['fmax_mhz']} MHz ({time.time() - t0:.0f} s)")
+    command = "python -m boards.area_core " + " ".join(argv if argv is not None else sys.argv[1:])
+    md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip())
     print(f"wrote {md} and {js}")
     print(md.read_text())
 

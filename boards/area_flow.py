@@ -565,8 +565,50 @@ def ice40_fmax(verilog_paths, top, work_dir, device="up5k", clock_mhz=50.0, *,
         "dsp": _resource(cells.get("SB_MAC16", 0), total("ICESTORM_DSP")),
         "io": _resource(util.get("SB_IO", {}).get("used", 0), total("SB_IO")),
         "logic_cells": _resource(util.get("ICESTORM_LC", {}).get("used", 0), logic_cells),
+        "critical_path": critical_path(report),
         "seconds": {"yosys": round(yosys_s, 2), "nextpnr": round(nextpnr_s, 2)},
         "yosys": stat.get("creator", "unknown"),
+    }
+
+
+def _cell_name(cell):
+    """A nextpnr cell name without the packer's suffixes: ``core.xl_SB_DFF_Q_1_D_SB_LUT4_O_LC``
+    -> ``core.xl`` (the design signal it was made for)."""
+    return cell.split("_SB_")[0].split("$SB_")[0].removesuffix("_LC")
+
+
+def critical_path(report):
+    """The worst register-to-register path of a nextpnr ``--report`` JSON.
+
+    Returns
+    -------
+    dict or None
+        ``from`` and ``to`` (the design signals of its start and end cells, packer suffixes
+        removed), ``delay_ns`` (sum of its segments), ``logic_ns`` and ``routing_ns`` (their
+        split), ``cells`` (the distinct design signals along it, in order) and ``segments``;
+        ``None`` when the report has no clock-to-clock path.
+    """
+    paths = [p for p in report.get("critical_paths", []) if not p["from"].startswith("<")]
+    if not paths:
+        return None
+    segs = max(paths, key=lambda p: sum(s["delay"] for s in p["path"]))["path"]
+    cells = []
+    for seg in segs:
+        for end in ("from", "to"):
+            name = _cell_name(seg[end]["cell"])
+            if not cells or cells[-1] != name:
+                cells.append(name)
+    by_type = {}
+    for seg in segs:
+        by_type[seg["type"]] = by_type.get(seg["type"], 0.0) + seg["delay"]
+    return {
+        "from": cells[0],
+        "to": cells[-1],
+        "delay_ns": round(sum(s["delay"] for s in segs), 3),
+        "logic_ns": round(sum(v for k, v in by_type.items() if k != "routing"), 3),
+        "routing_ns": round(by_type.get("routing", 0.0), 3),
+        "cells": cells,
+        "segments": len(segs),
     }
 
 

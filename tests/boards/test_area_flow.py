@@ -15,7 +15,14 @@ from amaranth.back import verilog
 from amaranth.lib import memory, wiring
 from amaranth.lib.wiring import In, Out
 
-from boards.area_flow import EP4CE22, ToolError, estimate_intel, ice40_fmax, write_area_report
+from boards.area_flow import (
+    EP4CE22,
+    ToolError,
+    critical_path,
+    estimate_intel,
+    ice40_fmax,
+    write_area_report,
+)
 
 ROM_DEPTH = 1024
 SAMPLE_BITS = 18
@@ -180,6 +187,33 @@ def test_ice40_place_and_route(ice40_one):
     # Every port bit is a pad: x, fold, and the clk and rst that Amaranth's convert adds.
     assert ice40_one["io"]["used"] == SAMPLE_BITS + FOLD_BITS + 2
     assert ice40_one["dsp"]["total"] == 8 and ice40_one["bram"]["total"] == 30
+    # the worst path bounds the clock: its delay is the period of the achieved Fmax
+    path = ice40_one["critical_path"]
+    assert path["delay_ns"] == pytest.approx(1e3 / ice40_one["fmax_mhz"], rel=0.02)
+    assert path["logic_ns"] + path["routing_ns"] == pytest.approx(path["delay_ns"], abs=1e-3)
+
+
+def test_critical_path_of_a_canned_report():
+    """The worst clock-to-clock path, named by its design signals (packer suffixes off)."""
+    def seg(kind, a, b, delay):
+        return {"type": kind, "from": {"cell": a, "port": "Q"}, "to": {"cell": b, "port": "I0"},
+                "delay": delay}
+    ff = "core.acc_SB_DFF_Q_3_D_SB_LUT4_O_LC"
+    report = {"critical_paths": [
+        {"from": "<async>", "to": "posedge clk", "path": [seg("routing", "rst$sb_io", "x", 9.0)]},
+        {"from": "posedge clk", "to": "posedge clk", "path": [
+            seg("clk-to-q", ff, ff, 0.5),
+            seg("routing", ff, "core.sum_SB_LUT4_O_LC", 1.25),
+            seg("logic", "core.sum_SB_LUT4_O_LC", "core.sum_SB_LUT4_O_LC", 0.75),
+            seg("setup", "core.sum_SB_LUT4_O_LC", "core.sum_SB_LUT4_O_LC", 0.25)]},
+        {"from": "posedge clk", "to": "posedge clk", "path": [
+            seg("logic", "core.a_LC", "core.b_LC", 1.0)]},
+    ]}
+    path = critical_path(report)
+    assert path["from"] == "core.acc" and path["to"] == "core.sum"
+    assert path["delay_ns"] == 2.75 and path["routing_ns"] == 1.25 and path["logic_ns"] == 1.5
+    assert path["cells"] == ["core.acc", "core.sum"] and path["segments"] == 4
+    assert critical_path({"critical_paths": [report["critical_paths"][0]]}) is None
 
 
 @pytest.mark.slow

@@ -6,6 +6,7 @@ plant and noise seed, a bit-exact controller gives a bit-identical closed loop, 
 it (cocotb on Icarus or Verilator, the native harness, in-process or socket plant).
 """
 
+import inspect
 import os
 import signal
 import time
@@ -103,9 +104,11 @@ def test_harness_strobed_ticks_same_loop(build, strobed_built, reference):
         res = run_harness(CFG, plant, MANEUVERS, TICKS, build, log=lambda *a: None)
     _check_closed_loop(res, reference)
     assert res["tick_divider"] is None
-    # one start pulse cycle per maneuver, the tick strobe, and the computation
+    # the harness's reset, one start pulse cycle per maneuver, then per tick the strobe and
+    # the computation: nothing else is clocked
+    reset = inspect.signature(VerilatorCore).parameters["reset_cycles"].default
     lat = AdrcCore.latency_for(CFG)
-    assert res["cycles"] == TICKS * (lat + 1) + len(MANEUVERS)
+    assert res["cycles"] == reset + TICKS * (lat + 1) + len(MANEUVERS)
 
 
 def test_harness_runs_exactly_one_divider_per_tick(harness_built):
