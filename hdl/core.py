@@ -338,11 +338,13 @@ class AdrcCore(wiring.Component):
         fal_tbl = flag_of(lambda op: (op.coef == ("slope", "v")) or (op.a == ("icpt", "v")))
         gamma = self._cycloid(m, phase)
 
-        # stage 1: the data port, the fal() segment of the data (ROM address)
-        dr = Signal(signed(DB), reset_less=True)
+        # stage 1: the data port (a fal() output's sign applied here, off the product's path:
+        # c * (-m) == -(c * m) exactly), the fal() segment of the data (ROM address)
+        dr = Signal(signed(DB + 1), reset_less=True)
         flag1 = Signal(reset_less=True)
-        m.d.sync += [dr.eq(rdata_b[:DB]), flag1.eq(rdata_b[FB])]
         data1 = rdata_b[:DB].as_signed()
+        x_flag1 = flag_of(lambda op: op.x == "flag")(opk[1])
+        m.d.sync += [dr.eq(Mux(x_flag1 & rdata_b[FB], -data1, data1)), flag1.eq(rdata_b[FB])]
         sp, sv = roms["p"].seg_shift, roms["v"].seg_shift
         seg_raw = Mux(fal_tbl(opk[1]), data1 >> sv, data1 >> sp)
         top = (1 << fab) - 1
@@ -384,20 +386,21 @@ class AdrcCore(wiring.Component):
         xb = Mux(b_ext, ext_b, rdata_b)
         x_neg = flag_of(lambda op: op.x == "neg")(opk[K_P])
         x_abs = flag_of(lambda op: op.x == "abs")(opk[K_P])
-        x_flag = flag_of(lambda op: op.x == "flag")(opk[K_P])
         has_b = flag_of(lambda op: op.b is not None)(opk[K_P])
         if K_P > 2:
             raise AssertionError("mul_stages > 1 is not implemented in the core")
         mac_p = is_mac(opk[K_P])
         # the sign flag: a multiply's comes with its data word, an |B|'s is B's sign
         flag_now = Mux(mac_p, flag1, x_abs & xb[-1])
-        neg_now = Mux(mac_p, x_flag & flag1, x_neg | (x_abs & xb[-1]))
+        neg_now = x_neg | (x_abs & xb[-1])
         prod = Cat(coef, Const(0, 1)).as_signed() * dr
-        src = Mux(mac_p, prod, Mux(has_b, xb, 0))
+        xb_in = Mux(has_b, xb, 0)
+        # an add's negation runs beside the multiplier, not after it
+        x_add = Mux(neg_now, -xb_in, xb_in)
         xw = max(len(prod), W) + 1
         xp = Signal(signed(xw), reset_less=True)
         flagk = {K_P + 1: Signal(name=f"flag{K_P + 1}", reset_less=True)}
-        m.d.sync += [xp.eq(Mux(neg_now, -src, src)), flagk[K_P + 1].eq(flag_now)]
+        m.d.sync += [xp.eq(Mux(mac_p, prod, x_add)), flagk[K_P + 1].eq(flag_now)]
         for k in range(K_P + 2, depth):
             flagk[k] = Signal(name=f"flag{k}", reset_less=True)
             m.d.sync += flagk[k].eq(flagk[k - 1])
@@ -503,13 +506,15 @@ class AdrcCore(wiring.Component):
         return m
 
     def _cycloid(self, m, phase):
-        """gamma = LUT(phase): the read port follows the phase; data valid one cycle later."""
+        """gamma = LUT(phase), registered: valid two cycles after the phase changes (the
+        schedule issues the operations that use it at least a cycle after the tf step, so
+        their coefficient stage comes three cycles after it)."""
         cfg, d = self._cfg, self._design
         a = cfg.cycloid_lut_bits
         PF = cfg.phase_frac_bits
         j = phase[PF - a - 1:PF]
         idx = Mux(j[a], ~j[:a], j[:a])             # fold [1/2, 1) onto [0, 1/2)
-        gamma = Signal(cfg.coef_bits)
+        gamma = Signal(cfg.coef_bits, reset_less=True)
         if self._lut_fold:
             half = list(d.cycloid_lut[:len(d.cycloid_lut) // 2])
             m.submodules.cycloid_lut = lut = Memory(shape=unsigned(cfg.gamma_frac_bits + 1),
@@ -517,14 +522,15 @@ class AdrcCore(wiring.Component):
             rd = lut.read_port()
             hi = Signal(reset_less=True)
             m.d.comb += rd.addr.eq(Mux(idx[a - 1], ~idx[:a - 1], idx[:a - 1]))
-            m.d.sync += hi.eq(idx[a - 1])
-            m.d.comb += gamma.eq(Mux(hi, (2 << cfg.gamma_frac_bits) - rd.data, rd.data))
+            m.d.sync += hi.eq(idx[a - 1])       # aligned with the read data
+            m.d.sync += gamma.eq(Mux(hi, (2 << cfg.gamma_frac_bits) - rd.data, rd.data))
         else:
             m.submodules.cycloid_lut = lut = Memory(shape=shape_of(d.fmt.gamma),
                                                     depth=len(d.cycloid_lut),
                                                     init=list(d.cycloid_lut))
             rd = lut.read_port()
-            m.d.comb += [rd.addr.eq(idx), gamma.eq(rd.data)]
+            m.d.comb += rd.addr.eq(idx)
+            m.d.sync += gamma.eq(rd.data)
         return gamma
 
     def _ext(self, m, which, op_sig, ch_sig, ys, tgt, ops, init=None):
