@@ -6,11 +6,13 @@
 #                equality run per simulator); minutes only once the RTL builds are cached
 #   make lint    ruff over the tree
 #   make soak    long equality runs (10^6 ticks per simulator)
+#   make formal  every formal property (SymbiYosys from PyPI): build/reports/formal.md
 #   make report  accuracy report (build/reports/accuracy.md)
 #   make area    open-tool area estimate (build/reports/area.md)
 #   make bench   speed benchmarks (build/reports/bench.md)
 #   make bitstream  DE0-Nano build: .sof with Quartus on PATH, else the Quartus project (PROGRAM=1)
 #   make table4 / make table5  the paper's experiments (N=... for a quick look)
+#   make board-sim  the board design + plant on a serial port (pty; ARGS="--port-kind socket" etc.)
 SHELL := /bin/bash
 VENV ?= .venv
 RUN := scripts/run
@@ -19,7 +21,7 @@ PRESET ?= simulation
 SIM ?= verilator
 JOBS ?= 2
 
-.PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 clean
+.PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 formal board-sim clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -45,6 +47,9 @@ table5: $(STAMP)
 bitstream: $(STAMP)
 	$(RUN) python -m boards.build $(if $(PROGRAM),--program)
 
+board-sim: $(STAMP)
+	$(RUN) python -m sim.board_sim $(ARGS)
+
 cosim: $(STAMP)
 	$(RUN) python -m sim.cosim --sim $(SIM) --out build/cosim
 
@@ -59,6 +64,9 @@ check: lint
 
 soak: $(STAMP)
 	$(RUN) python -m pytest -q -m soak
+
+formal: $(STAMP)
+	$(RUN) python -m hdl.formal --out build/reports
 
 bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports

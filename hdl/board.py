@@ -190,10 +190,18 @@ class BoardTop(wiring.Component):
     design = property(lambda self: self._design)
     layout = property(lambda self: self._layout)
     sensor = property(lambda self: self._sensor)
+    adc_channels = property(lambda self: self._adc_channels)
     tick_divider = property(lambda self: self._tick)
     conversion_cycles = property(lambda self: self._conversion_cycles)
     pwm = property(lambda self: self._pwm)
+    watchdog = property(lambda self: self._watchdog)
     latency_cycles = property(lambda self: self._core.latency_cycles)
+
+    def silence_unused(self):
+        """Declare this design read for its parameters only (a simulation whose build is
+        cached): no "created but never used" warnings from it and its blocks."""
+        for component in (self, self._core, self._watchdog, self._pwm):
+            component._MustUse__silence = True
 
     @property
     def uart_divider(self):
@@ -252,7 +260,11 @@ class BoardTop(wiring.Component):
         # --- core, held until the first good sample --------------------------------------------
         hold = Signal(init=1)
         have_sample = Signal()
-        with m.If(sample_valid.all() & ~wd.safe):
+        # The ADC128S022 delivers the channels of a scan in consecutive frames, one sample_valid
+        # bit at a time: remember which channels have delivered.
+        seen = Signal(n)
+        m.d.sync += seen.eq(seen | sample_valid)
+        with m.If(sample_valid.any() & (seen | sample_valid).all() & ~wd.safe):
             m.d.sync += have_sample.eq(1)
         # Released at phase conv + 3: its first tick is T - 1 cycles later, at phase conv + 2.
         tick_phase = self._conversion_cycles + 2

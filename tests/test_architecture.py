@@ -37,6 +37,7 @@ LAYERS = {
     "sim.rtl": 3,
     "sim.loop": 4,
     "sim.runs": 4,
+    "sim.board_sim": 4,
     "sim.cosim_tb": 4,
     "sim.experiments": 5,
     "sim.cosim": 5,
