@@ -362,7 +362,7 @@ def wave_groups(design) -> list:
     pins = [waves.Trace(f"{BOARD_SCOPE}.{name}", width) for name, width in (
         ("adc_cs", 1), ("adc_sclk", 1), ("adc_copi", 1), ("adc_cipo", 1), ("pwm_a", n),
         ("pwm_b", n), ("pwm_en", n), ("uart_rx", 1), ("uart_tx", 1), ("leds", 8))]
-    pins += [waves.Trace(f"{CORE_SCOPE}.{name}", 1) for name in ("tick", "valid", "moving")]
+    pins += [waves.Trace(f"{CORE_SCOPE}.{name}", 1) for name in ("tick", "done", "moving")]
     return [("board pins, core tick", pins), *waves.core_groups(design, CORE_SCOPE)]
 
 
