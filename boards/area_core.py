@@ -71,6 +71,11 @@ GOALS = {"les": 1500, "multipliers_18x18": 2, "m9k_blocks": 6, "latency_cycles":
          "fmax_mhz": 50.0}
 
 
+#: Variants of the 3-channel core in the report besides the default: fewer block RAMs (one
+#: register-file read port, the microcode in LUTs) for more latency.
+VARIANTS = {"1 read port, microcode in LUTs": {"read_ports": 1, "ucode": "logic"}}
+
+
 def core_area(cfg, work, include_cycloneive=False, **core_args):
     """Emit the bare core for ``cfg`` under ``work`` and count it (:func:`estimate_intel`)."""
     v, j = emit(cfg, work / "rtl", bare=True, **core_args)
@@ -97,7 +102,7 @@ def _goal(value, goal, at_most=True):
     return f"{'met' if ok else 'missed'} ({'<=' if at_most else '>='} {goal:,})"
 
 
-def write_core_report(rows, pnr, out_dir, preset_name, command):
+def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
     """``area.md`` and ``area.json``: the core for each channel count and its iCE40 runs."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -111,6 +116,11 @@ def write_core_report(rows, pnr, out_dir, preset_name, command):
     for n, r in sorted(rows.items()):
         d = r["les_detail"]
         lines.append(f"| {n} | {r['les']['used']:,} | {d['registers']:,} | "
+                     f"{d['lut_cells']:,} | {r['mult_18x18']['used']} | {r['mult_9x9']['used']} "
+                     f"| {r['m9k_blocks']['used']} | {r['latency_cycles']} |")
+    for name, r in (variants or {}).items():
+        d = r["les_detail"]
+        lines.append(f"| 3, {name} | {r['les']['used']:,} | {d['registers']:,} | "
                      f"{d['lut_cells']:,} | {r['mult_18x18']['used']} | {r['mult_9x9']['used']} "
                      f"| {r['m9k_blocks']['used']} | {r['latency_cycles']} |")
     if 3 in rows:
@@ -141,7 +151,8 @@ def write_core_report(rows, pnr, out_dir, preset_name, command):
     md, js = out_dir / "area.md", out_dir / "area.json"
     md.write_text("\n".join(lines) + "\n")
     js.write_text(json.dumps({"preset": preset_name, "command": command, "goals": GOALS,
-                              "intel": {str(n): r for n, r in rows.items()}, "ice40": pnr},
+                              "intel": {str(n): r for n, r in rows.items()},
+                              "variants": variants or {}, "ice40": pnr},
                              indent=2, sort_keys=True) + "\n")
     return md, js
 
@@ -163,6 +174,13 @@ def main(argv=None):
         rows[n] = core_area(preset(args.preset, channels=n), work / f"core_{n}ch",
                             include_cycloneive=args.cycloneive)
         print(f"{n} channels: {rows[n]['les']['used']} LE ({time.time() - t0:.0f} s)")
+    variants = {}
+    for name, core_args in VARIANTS.items():
+        variants[name] = core_area(preset(args.preset, channels=3),
+                                   work / ("core_3ch_" + "_".join(f"{k}{v}" for k, v in
+                                                                   core_args.items())),
+                                   **core_args)
+        print(f"3 channels, {name}: {variants[name]['les']['used']} LE")
     pnr = {}
     if not args.no_ice40:
         for dev in ("hx8k", "up5k"):
@@ -170,7 +188,7 @@ def main(argv=None):
             pnr[dev] = core_pnr(preset(args.preset, channels=3), work / "ice40", dev)
             print(f"{dev}: {pnr[dev]['fmax_mhz']} MHz ({time.time() - t0:.0f} s)")
     command = "python -m boards.area_core " + " ".join(argv if argv is not None else sys.argv[1:])
-    md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip())
+    md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip(), variants)
     print(f"wrote {md} and {js}")
     print(md.read_text())
 

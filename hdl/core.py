@@ -195,6 +195,13 @@ class AdrcCore(wiring.Component):
         def flag_of(fn):
             return table(lambda op: int(bool(fn(op))), 1)
 
+        def early(fn, shape, k, name):
+            """``fn(op)`` of the operation in stage ``k``, decoded in stage ``k - 1`` and
+            registered: the decode leaves the stage's path (timing)."""
+            reg = Signal(shape, name=name, reset_less=True)
+            m.d.sync += reg.eq(table(fn, shape)(opk[k - 1]))
+            return reg
+
         # --- control: tick, start, sensors ---------------------------------------------------
         busy = Signal()
         pc = Signal(range(sched.cycles + 1))
@@ -361,16 +368,17 @@ class AdrcCore(wiring.Component):
         # stage 2: the product, or the add's X
         K_P = pipe.product
         coef_kind = {"gain": 0, "const": 0, "gamma": 1, "inv_tf": 2, "slope": 3}
-        kind = table(lambda op: coef_kind[op.coef[0]] if op.coef else 0, 2)(opk[K_P])
+        kind = early(lambda op: coef_kind[op.coef[0]] if op.coef else 0, 2, K_P, "coef_kind")
         if self._runtime_gains:
-            gidx = table(lambda op: GAIN_NAMES.index(op.coef[1]) if op.coef and
-                         op.coef[0] == "gain" else 0, 3)(opk[K_P])
-            const_c = table(lambda op: op.coef[1] if op.coef and op.coef[0] == "const"
-                            else 0, cfg.coef_bits)(opk[K_P])
-            is_gain = flag_of(lambda op: op.coef and op.coef[0] == "gain")(opk[K_P])
+            gidx = early(lambda op: GAIN_NAMES.index(op.coef[1]) if op.coef and
+                         op.coef[0] == "gain" else 0, 3, K_P, "gain_idx")
+            const_c = early(lambda op: op.coef[1] if op.coef and op.coef[0] == "const"
+                            else 0, cfg.coef_bits, K_P, "const_coef")
+            is_gain = early(lambda op: int(bool(op.coef and op.coef[0] == "gain")), 1, K_P,
+                            "is_gain")
             c0 = Mux(is_gain, Array(gains[g] for g in GAIN_NAMES)[gidx], const_c)
         else:
-            c0 = table(lambda op: _const_coef(op, d), cfg.coef_bits)(opk[K_P])
+            c0 = early(lambda op: _const_coef(op, d), cfg.coef_bits, K_P, "const_coef")
         coef = Signal(cfg.coef_bits)
         with m.Switch(kind):
             with m.Case(0):
@@ -416,31 +424,35 @@ class AdrcCore(wiring.Component):
         tw = r_bits + 2
         xl = Signal(signed(xw + L + 1))
         m.d.comb += xl.eq(xp << (L + 1))
-        amt = table(lambda op: op.shift + L, range(amt_max + 1))
+        def amt(k):
+            return early(lambda op: op.shift + L, range(amt_max + 1), k, f"shift{k}")
         h = Signal(signed(tw + 7), reset_less=True)
-        m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(opk[pipe.coarse])[3:]))
+        m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(pipe.coarse)[3:]))
         t = Signal(signed(tw), reset_less=True)
         r_neg = flag_of(lambda op: op.r_neg)(opk[pipe.fine])
         # -floor((t + 1)/2) == floor((~t + 1)/2): the sign of R goes into t, the +1 into S
-        tshift = h >> amt(opk[pipe.fine])[:3]
+        tshift = h >> amt(pipe.fine)[:3]
         m.d.sync += t.eq(Mux(r_neg, ~tshift, tshift))
 
         # stage 5: S = A + R (or the initial value, or 0 when the operation is off)
         K_S = pipe.add
         o = opk[K_S]
-        a_kind = table(lambda op: {None: 0, "rf": 1, "icpt": 2, "ext": 3}[op.a[0] if op.a
-                                                                       else None], 2)(o)
-        pred = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o)
-        on = Signal()
-        m.d.comb += on.eq(Array([Const(1), starting, run, Const(0)])[pred])
-        has_init = flag_of(lambda op: op.init is not None)(o)
+        # the stage's controls decoded one stage earlier (run and starting are stable by then:
+        # the operations that use run issue after the tf step)
+        a_kind = early(lambda op: {None: 0, "rf": 1, "icpt": 2, "ext": 3}[op.a[0] if op.a
+                                                                       else None], 2, K_S,
+                       "a_kind")
+        o4 = opk[K_S - 1]
+        pred4 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o4)
+        init4 = init & flag_of(lambda op: op.init is not None)(o4)
+        on4 = Array([Const(1), starting, run, Const(0)])[pred4]
+        on, use_init, r_on = (Signal(name=n_, reset_less=True)
+                              for n_ in ("on", "use_init", "r_on"))
+        m.d.sync += [on.eq(on4), use_init.eq(init4), r_on.eq(on4 & ~init4)]
         zero_off = flag_of(lambda op: op.zero_when_off)(o)
-        use_init = Signal()
-        m.d.comb += use_init.eq(init & has_init)
         # one input path for A's ("ext", ...) and the initial values
         ext_s = self._ext(m, "s", o, chk[K_S], ys, tgt, ops, init=use_init)
         a_val = Signal(signed(W + 1))
-        r_on = on & ~use_init
         with m.If(use_init):
             m.d.comb += a_val.eq(ext_s)
         with m.Elif(on):
