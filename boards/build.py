@@ -9,28 +9,102 @@ writes the complete Quartus project there (Verilog, ``.qsf`` with the pin assign
 with the 50 MHz clock, the ``build_adrc_board.sh`` script and ``adrc_board_plan.zip``, the same
 plan as an archive for a machine that has Quartus), says that Quartus is needed for the
 bitstream, and exits 0.
+
+Timing constraints (``.sdc``): the platform's 50 MHz clock, plus :func:`io_constraints`: the
+clock's uncertainty, and every other pin cut from timing analysis, because each is slow or
+asynchronous by design (the UART input passes a two-register synchroniser, the SPI ADC's SCLK
+is a register output at clk/(2 sclk_div) whose data the design samples several cycles after the
+edge, the PWM/H-bridge outputs and LEDs are registered levels with microsecond-scale
+meaning). With Quartus, the flow reads the timing analyser's report (:func:`sta_summary`),
+prints Fmax and the worst setup slack, and fails (exit 1) on a negative slack.
 """
 
 import argparse
 import json
 import pathlib
+import re
 import sys
 
 from boards.de0_nano import DE0NanoPlatform
 from boards.top import De0NanoTop
 from gen.config import PRESETS, preset
 
-__all__ = ["NAME", "make_plan", "main"]
+__all__ = ["NAME", "make_plan", "io_constraints", "sta_summary", "main"]
 
 NAME = "adrc_board"
 DEFAULT_OUT = "build/de0_nano"
 
 
+def _pins(qsf):
+    """The top-level pins a ``.qsf`` assigns locations to."""
+    return sorted(set(re.findall(r'set_location_assignment\s+-to\s+"?([^\s"]+)"?', qsf)))
+
+
+def io_constraints(qsf, clock):
+    """SDC lines beyond the clock: uncertainty, and the board's pins other than ``clock`` cut
+    from timing (see the module docstring for why each is slow or asynchronous)."""
+    lines = ["derive_clock_uncertainty",
+             "# Board I/O: asynchronous or slow by design (UART synchronised, SPI at clk/16,",
+             "# registered PWM and LED levels): not timed against the 50 MHz clock."]
+    for pin in _pins(qsf):
+        if pin != clock:
+            lines.append(f'set_false_path -from [get_ports "{pin}"]')
+            lines.append(f'set_false_path -to [get_ports "{pin}"]')
+    return "\n".join(lines)
+
+
 def make_plan(cfg, **board_kwargs):
-    """The platform build plan of the board design (nothing is run); returns (plan, top)."""
+    """The platform build plan of the board design (nothing is run); returns (plan, top).
+
+    The ``.sdc`` gets :func:`io_constraints` (a first plan gives the pin names)."""
     top = De0NanoTop(cfg, **board_kwargs)
-    plan = DE0NanoPlatform().build(top, name=NAME, do_build=False)
+    platform = DE0NanoPlatform()
+    first = platform.build(top, name=NAME, do_build=False)
+    clock = re.search(r'create_clock .*\[get_ports "([^"]+)"\]', first.files[f"{NAME}.sdc"])[1]
+    extra = io_constraints(first.files[f"{NAME}.qsf"], clock)
+    top = De0NanoTop(cfg, **board_kwargs)
+    plan = DE0NanoPlatform().build(top, name=NAME, do_build=False, add_constraints=extra)
     return plan, top
+
+
+def _tables(text, title):
+    """Rows (lists of cells) of every report table whose title contains ``title``."""
+    out, lines = [], text.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith(";") and title in line:
+            rows, j = [], i + 1
+            while j < len(lines) and (lines[j].startswith(";") or lines[j].startswith("+")):
+                if lines[j].startswith(";"):
+                    rows.append([c.strip() for c in lines[j].strip().strip(";").split(";")])
+                j += 1
+            out.append((line.strip(" ;"), rows[1:]))         # rows[0] is the header
+    return out
+
+
+def sta_summary(report):
+    """Fmax and worst setup slack from a Quartus timing analyser report (``<name>.sta.rpt``).
+
+    Returns
+    -------
+    dict
+        ``fmax_mhz``: {model: {clock: MHz}} from every "Fmax Summary" table;
+        ``setup_slack_ns``: {model: {clock: ns}} from every "Setup Summary"; ``worst_fmax_mhz``
+        and ``worst_setup_slack_ns`` over all models and clocks (None if the report has none).
+    """
+    fmax, slack = {}, {}
+    for title, rows in _tables(report, "Fmax Summary"):
+        model = title.replace("Fmax Summary", "").strip()
+        for row in rows:
+            fmax.setdefault(model, {})[row[2]] = float(row[0].split()[0])
+    for title, rows in _tables(report, "Setup Summary"):
+        model = title.replace("Setup Summary", "").strip()
+        for row in rows:
+            slack.setdefault(model, {})[row[0]] = float(row[1])
+    all_f = [v for d in fmax.values() for v in d.values()]
+    all_s = [v for d in slack.values() for v in d.values()]
+    return {"fmax_mhz": fmax, "setup_slack_ns": slack,
+            "worst_fmax_mhz": min(all_f) if all_f else None,
+            "worst_setup_slack_ns": min(all_s) if all_s else None}
 
 
 def _parser():
@@ -65,6 +139,13 @@ def main(argv=None):
         return 0
     products = plan.execute_local(out)
     print(f"built {out / (NAME + '.sof')}")
+    timing = sta_summary((out / f"{NAME}.sta.rpt").read_text())
+    print(f"Quartus timing: Fmax {timing['worst_fmax_mhz']} MHz (worst model and clock), worst "
+          f"setup slack {timing['worst_setup_slack_ns']} ns")
+    if timing["worst_setup_slack_ns"] is None or timing["worst_setup_slack_ns"] < 0:
+        print("FAIL: the design does not meet the 50 MHz clock (negative or no setup slack)",
+              file=sys.stderr)
+        return 1
     if args.program:
         platform.toolchain_program(products, NAME)
         print("programmed the DE0-Nano over JTAG")

@@ -1,5 +1,6 @@
 """The vendor-tool-free build plan (``boards.build``): pins, clock constraint, files."""
 
+import pathlib
 import re
 
 import pytest
@@ -73,3 +74,78 @@ def test_build_without_quartus_writes_project(tmp_path, monkeypatch, capsys):
     assert "Quartus is needed" in text
     for name in ("adrc_board.v", "adrc_board.qsf", "adrc_board.sdc", "adrc_board_plan.zip"):
         assert (tmp_path / "de0" / name).exists(), name
+
+
+def test_plan_sdc_constrains_the_io(plan_files):
+    """Besides the 50 MHz clock: its uncertainty, and every other pin of the .qsf cut from
+    timing in both directions (slow or asynchronous by design)."""
+    sdc, qsf = plan_files["adrc_board.sdc"], plan_files["adrc_board.qsf"]
+    clock = re.search(r'create_clock .*\[get_ports "([^"]+)"\]', sdc)[1]
+    pins = set(_locations(qsf)) - {clock}
+    assert len(pins) >= 10 and "derive_clock_uncertainty" in sdc
+    cut_from = set(re.findall(r'set_false_path -from \[get_ports "(\S+)"\]', sdc))
+    cut_to = set(re.findall(r'set_false_path -to \[get_ports "(\S+)"\]', sdc))
+    assert cut_from == cut_to == pins
+
+
+# The shape of a Quartus Prime timing analyser report (<name>.sta.rpt): the Fmax and setup
+# summaries of each timing model (values invented for the test).
+STA_REPORT = """\
++-------------------------------------------------------------------------------+
+; Slow 1200mV 85C Model Fmax Summary                                            ;
++-----------+-----------------+---------------+------+
+; Fmax      ; Restricted Fmax ; Clock Name    ; Note ;
++-----------+-----------------+---------------+------+
+; 61.25 MHz ; 61.25 MHz       ; clk50_0__io   ;      ;
++-----------+-----------------+---------------+------+
+
++-------------------------------------------------+
+; Slow 1200mV 85C Model Setup Summary             ;
++---------------+--------+---------------+
+; Clock         ; Slack  ; End Point TNS ;
++---------------+--------+---------------+
+; clk50_0__io   ; {slow} ; 0.000         ;
++---------------+--------+---------------+
+
++-------------------------------------------------------------------------------+
+; Slow 1200mV 0C Model Fmax Summary                                             ;
++-----------+-----------------+---------------+------+
+; Fmax      ; Restricted Fmax ; Clock Name    ; Note ;
++-----------+-----------------+---------------+------+
+; 66.8 MHz  ; 66.8 MHz        ; clk50_0__io   ;      ;
++-----------+-----------------+---------------+------+
+
++-------------------------------------------------+
+; Fast 1200mV 0C Model Setup Summary              ;
++---------------+--------+---------------+
+; Clock         ; Slack  ; End Point TNS ;
++---------------+--------+---------------+
+; clk50_0__io   ; 11.402 ; 0.000         ;
++---------------+--------+---------------+
+"""
+
+
+def test_sta_summary_of_a_canned_report():
+    s = build.sta_summary(STA_REPORT.format(slow="3.674"))
+    assert s["fmax_mhz"] == {"Slow 1200mV 85C Model": {"clk50_0__io": 61.25},
+                             "Slow 1200mV 0C Model": {"clk50_0__io": 66.8}}
+    assert s["worst_fmax_mhz"] == 61.25 and s["worst_setup_slack_ns"] == 3.674
+    assert build.sta_summary("no tables")["worst_setup_slack_ns"] is None
+
+
+@pytest.mark.parametrize("slow,rc", [("3.674", 0), ("-0.812", 1)])
+def test_build_with_quartus_fails_on_negative_slack(tmp_path, monkeypatch, capsys, slow, rc):
+    """With Quartus (stood in for: the plan's execution writes the report) the flow prints
+    Fmax and the slack and fails on a negative slack."""
+    from amaranth.build.plat import Platform
+    from amaranth.build.run import BuildPlan
+
+    def fake_execute(plan, root):
+        (pathlib.Path(root) / "adrc_board.sta.rpt").write_text(STA_REPORT.format(slow=slow))
+        return None
+    monkeypatch.setattr(Platform, "has_required_tools", lambda self: True)
+    monkeypatch.setattr(BuildPlan, "execute_local", fake_execute)
+    assert build.main(["--out", str(tmp_path / "de0")]) == rc
+    out = capsys.readouterr()
+    assert f"worst setup slack {float(slow)} ns" in out.out and "Fmax 61.25 MHz" in out.out
+    assert ("FAIL" in out.err) == (rc == 1)
