@@ -45,19 +45,23 @@ def _rom(d, which):
 class Pipeline:
     """Cycle offsets of the core's pipeline, relative to an operation's issue cycle.
 
-    ``mul_stages`` is the number of register stages of the multiplier (1: one registered
-    product). A multiply reads its B operand at offset 0 (so the fal() ROM address, which comes
-    from it, has a cycle before the coefficient is needed); an add reads B later, at the cycle
-    its value is needed beside the product; the addend A is read just before the adder; the
-    result is written back at ``write`` (the end of that cycle) and can be read from the next.
+    ``mul_stages`` is the number of register stages up to the product (1: coefficient x data
+    registered; 2: the coefficient registered first, off the multiplier's path);
+    ``shift_stages`` those of the rounding shift (2: coarse then fine; 1: one barrel shift). A
+    multiply reads its B operand at offset 0 (so the fal() ROM address, which comes from it,
+    has a cycle before the coefficient is needed); an add reads B later, at the cycle its value
+    is needed beside the product; the addend A is read just before the adder; the result is
+    written back at ``write`` (the end of that cycle) and can be read from the next.
     """
     mul_stages: int = 1
+    shift_stages: int = 2
 
     def __post_init__(self):
-        if isinstance(self.mul_stages, bool) or not isinstance(self.mul_stages, int) \
-                or not 1 <= self.mul_stages <= 4:
-            raise ValueError(f"mul_stages = {self.mul_stages!r} is out of range: allowed "
-                             f"integers 1 <= mul_stages <= 4")
+        for name, value, hi in (("mul_stages", self.mul_stages, 2),
+                                ("shift_stages", self.shift_stages, 2)):
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= hi:
+                raise ValueError(f"{name} = {value!r} is out of range: allowed integers "
+                                 f"1 <= {name} <= {hi}")
 
     mac_read = 0
 
@@ -72,27 +76,28 @@ class Pipeline:
 
     @property
     def coarse(self):
-        return self.mul_stages + 2
+        """Stage of the coarse shift (the only shift stage with ``shift_stages=1``)."""
+        return self.product + 1
 
     @property
     def fine(self):
-        return self.mul_stages + 3
+        return self.product + self.shift_stages
 
     @property
     def a_read(self):
-        return self.mul_stages + 3
+        return self.fine
 
     @property
     def add(self):
-        return self.mul_stages + 4
+        return self.fine + 1
 
     @property
     def clamp(self):
-        return self.mul_stages + 5
+        return self.add + 1
 
     @property
     def write(self):
-        return self.mul_stages + 6
+        return self.add + 2
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,7 @@ from gen.config import AdrcConfig
 from gen.design import Coefs, derive
 from gen.fixed import bits_for_signed
 from gen.model import OUTPUT_KEYS, default_schedule
-from gen.schedule import Pipeline, needs_clamp, result_range
+from gen.schedule import needs_clamp, result_range
 from gen.tables import tf_segment_shift
 from hdl._validating import validating
 
@@ -111,6 +111,11 @@ class AdrcCore(wiring.Component):
     ucode : str
         ``"memory"`` (the microcode in a ROM ``Memory``) or ``"logic"`` (a constant table in
         LUTs).
+    pipeline : gen.schedule.Pipeline or None
+        The pipeline's stages (default ``Pipeline()``: one multiplier stage, a two-stage
+        shift); ``Pipeline(mul_stages=2, shift_stages=1)`` registers the coefficient before
+        the multiplier at the same depth (for fabrics without DSP blocks). Ignored with
+        ``sched`` (its pipeline is used).
     lut_fold : bool
         Store the half of the cycloid LUT up to t/tf = 1/4 and fold the rest
         (gamma(1/2 - x) = 2 - gamma(x)), when the table is exactly symmetric (it is for the
@@ -145,18 +150,16 @@ class AdrcCore(wiring.Component):
     """
 
     def __init__(self, cfg, design=None, runtime_gains=False, sched=None, read_ports=2,
-                 ucode="memory", lut_fold=True):
+                 ucode="memory", lut_fold=True, pipeline=None):
         with validating(self):
             if not isinstance(cfg, AdrcConfig):
                 raise TypeError(f"cfg must be an AdrcConfig, not {cfg!r}")
             check_one_of("ucode", ucode, ("memory", "logic"))
             self._cfg = cfg
             self._design = derive(cfg) if design is None else design
-            self._sched = (default_schedule(self._design, read_ports=read_ports)
+            self._sched = (default_schedule(self._design, read_ports=read_ports,
+                                            pipeline=pipeline)
                            if sched is None else sched)
-            if self._sched.pipeline != Pipeline():
-                raise ValueError(f"the core implements {Pipeline()}, not "
-                                 f"{self._sched.pipeline}")
             if self._sched.channels != cfg.channels:
                 raise ValueError(f"the schedule is for {self._sched.channels} channels, the "
                                  f"configuration has {cfg.channels}")
@@ -365,20 +368,21 @@ class AdrcCore(wiring.Component):
             m.d.sync += segk[k].eq(segk[k - 1])
         m.d.comb += icpt_rd.addr.eq(Cat(segk[K_A], fal_tbl(opk[K_A])))
 
-        # stage 2: the product, or the add's X
-        K_P = pipe.product
+        # stage 2: the coefficient (ROM, LUT, registers); the product (and the add's X) at the
+        # end of stage K_P: 2, or 3 with the coefficient and data registered first
+        K_C, K_P = 2, pipe.product
         coef_kind = {"gain": 0, "const": 0, "gamma": 1, "inv_tf": 2, "slope": 3}
-        kind = early(lambda op: coef_kind[op.coef[0]] if op.coef else 0, 2, K_P, "coef_kind")
+        kind = early(lambda op: coef_kind[op.coef[0]] if op.coef else 0, 2, K_C, "coef_kind")
         if self._runtime_gains:
             gidx = early(lambda op: GAIN_NAMES.index(op.coef[1]) if op.coef and
-                         op.coef[0] == "gain" else 0, 3, K_P, "gain_idx")
+                         op.coef[0] == "gain" else 0, 3, K_C, "gain_idx")
             const_c = early(lambda op: op.coef[1] if op.coef and op.coef[0] == "const"
-                            else 0, cfg.coef_bits, K_P, "const_coef")
-            is_gain = early(lambda op: int(bool(op.coef and op.coef[0] == "gain")), 1, K_P,
+                            else 0, cfg.coef_bits, K_C, "const_coef")
+            is_gain = early(lambda op: int(bool(op.coef and op.coef[0] == "gain")), 1, K_C,
                             "is_gain")
             c0 = Mux(is_gain, Array(gains[g] for g in GAIN_NAMES)[gidx], const_c)
         else:
-            c0 = early(lambda op: _const_coef(op, d), cfg.coef_bits, K_P, "const_coef")
+            c0 = early(lambda op: _const_coef(op, d), cfg.coef_bits, K_C, "const_coef")
         coef = Signal(cfg.coef_bits)
         with m.Switch(kind):
             with m.Case(0):
@@ -395,13 +399,18 @@ class AdrcCore(wiring.Component):
         x_neg = flag_of(lambda op: op.x == "neg")(opk[K_P])
         x_abs = flag_of(lambda op: op.x == "abs")(opk[K_P])
         has_b = flag_of(lambda op: op.b is not None)(opk[K_P])
-        if K_P > 2:
-            raise AssertionError("mul_stages > 1 is not implemented in the core")
         mac_p = is_mac(opk[K_P])
+        if pipe.mul_stages == 1:
+            c_m, d_m, flag_m = coef, dr, flag1
+        else:
+            c_m = Signal(cfg.coef_bits, name="coef_r", reset_less=True)
+            d_m = Signal(signed(DB + 1), name="data_r", reset_less=True)
+            flag_m = Signal(name="flag2", reset_less=True)
+            m.d.sync += [c_m.eq(coef), d_m.eq(dr), flag_m.eq(flag1)]
         # the sign flag: a multiply's comes with its data word, an |B|'s is B's sign
-        flag_now = Mux(mac_p, flag1, x_abs & xb[-1])
+        flag_now = Mux(mac_p, flag_m, x_abs & xb[-1])
         neg_now = x_neg | (x_abs & xb[-1])
-        prod = Cat(coef, Const(0, 1)).as_signed() * dr
+        prod = Cat(c_m, Const(0, 1)).as_signed() * d_m
         xb_in = Mux(has_b, xb, 0)
         # an add's negation runs beside the multiplier, not after it
         x_add = Mux(neg_now, -xb_in, xb_in)
@@ -426,12 +435,15 @@ class AdrcCore(wiring.Component):
         m.d.comb += xl.eq(xp << (L + 1))
         def amt(k):
             return early(lambda op: op.shift + L, range(amt_max + 1), k, f"shift{k}")
-        h = Signal(signed(tw + 7), reset_less=True)
-        m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(pipe.coarse)[3:]))
         t = Signal(signed(tw), reset_less=True)
         r_neg = flag_of(lambda op: op.r_neg)(opk[pipe.fine])
+        if pipe.shift_stages == 2:
+            h = Signal(signed(tw + 7), reset_less=True)
+            m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(pipe.coarse)[3:]))
+            tshift = h >> amt(pipe.fine)[:3]
+        else:
+            tshift = xl >> amt(pipe.fine)
         # -floor((t + 1)/2) == floor((~t + 1)/2): the sign of R goes into t, the +1 into S
-        tshift = h >> amt(pipe.fine)[:3]
         m.d.sync += t.eq(Mux(r_neg, ~tshift, tshift))
 
         # stage 5: S = A + R (or the initial value, or 0 when the operation is off)

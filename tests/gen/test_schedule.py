@@ -152,5 +152,7 @@ def test_bad_schedule_parameters_rejected():
     with pytest.raises(ValueError, match=r"read_ports = 3 must be 1 or 2"):
         schedule(build_program(d), 3, read_ports=3)
     with pytest.raises(ValueError, match=r"mul_stages = 0 is out of range: allowed integers "
-                                         r"1 <= mul_stages <= 4"):
+                                         r"1 <= mul_stages <= 2"):
         Pipeline(mul_stages=0)
+    with pytest.raises(ValueError, match=r"shift_stages = 3 is out of range"):
+        Pipeline(shift_stages=3)
