@@ -16,8 +16,8 @@ What the estimate over- and under-counts, besides the caveats of :mod:`boards.ar
   I/O blocks as for the core).
 
 With ``--ice40`` (default on) the same design is placed and routed on an iCE40 HX8K for an Fmax
-figure, with the log shortened to 1023 entries because the full 147 Kbit record does not fit
-the HX8K's 128 Kbit of block RAM (that is the only change).
+figure, with the log shortened to 511 entries because the core's 15 RAM40_4K blocks and a longer
+record do not fit the HX8K's 32 (that is the only change).
 """
 
 import argparse
@@ -57,11 +57,12 @@ def board_resources(cfg, work_dir, *, include_cycloneive=False, ice40=True, **kw
                      "board": board.describe()}
     if ice40:
         v2 = work_dir / "rtl_ice40" / "adrc_board.v"
-        _emit(cfg, v2, **{**kwargs, "log_depth": 1023})
+        _emit(cfg, v2, **{**kwargs, "log_depth": 511})
         t0 = time.time()
         res["ice40"] = ice40_fmax([v2], "adrc_board", work_dir / "ice40", device="hx8k",
                                   clock_mhz=50.0)
-        res["ice40"]["note"] = "log_depth 1023 (the 2047-entry log exceeds the HX8K's BRAM)"
+        res["ice40"]["note"] = ("log_depth 511: the core's 15 RAM40_4K blocks and a 1023-entry "
+                                "log (18) exceed the HX8K's 32")
         res["ice40_seconds"] = round(time.time() - t0, 1)
     return res
 

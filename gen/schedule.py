@@ -466,7 +466,8 @@ def schedule(program, channels, pipeline=None, read_ports=2):
         if barrier is not None:
             deps[j].append((barrier, op_cycles(inst[barrier][1], channels)))
         if kind == "tf":
-            deps[j] += [(i, pipe.write + 1) for i in dmax_writers]
+            # the tf segment of max |d| is registered one cycle after the write-back
+            deps[j] += [(i, pipe.write + 2) for i in dmax_writers]
             tf_index = j
             continue
         if kind == "nop":

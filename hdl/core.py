@@ -524,8 +524,12 @@ class AdrcCore(wiring.Component):
         dw = y[:cfg.sensor_bits + 1].as_signed()
         mag_seg = Mux(dw < 0, (~dw >> seg_shift) + (dw[:seg_shift] == 0), dw >> seg_shift)
         top_seg = cfg.tf_segments - 1
-        cand = Mux(mag_seg > top_seg, top_seg, mag_seg)
-        with m.If(active & is_dmax & (cand > dseg)):
+        # registered, then folded in a cycle later (the schedule leaves the tf step that cycle)
+        cand = Signal(range(cfg.tf_segments), reset_less=True)
+        cand_v = Signal()
+        m.d.sync += [cand.eq(Mux(mag_seg > top_seg, top_seg, mag_seg)),
+                     cand_v.eq(active & is_dmax)]
+        with m.If(cand_v & (cand > dseg)):
             m.d.sync += dseg.eq(cand)
         return m
 
