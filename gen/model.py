@@ -31,7 +31,7 @@ from .design import derive
 from .fixed import requant, rescale, saturate
 
 __all__ = ["IntModel", "EquationModel", "FloatModel", "TickOutputs", "OUTPUT_KEYS",
-           "default_schedule"]
+           "default_schedule", "DEFAULT_PIPELINE"]
 
 #: The per-channel outputs of the core, in the order every consumer records them (the core's
 #: ``<key>_<i>`` ports, the models' :class:`TickOutputs`, the loop records, the harness).
@@ -141,10 +141,18 @@ class IntModel(_Inputs):
                            moving=int(st.moving))
 
 
+#: The core's default pipeline: the coefficient registered before the multiplier and the
+#: rounding shift in one stage (measured: 54.8 MHz on the iCE40 HX8K, whose multiplier is soft,
+#: against 45.2 MHz with the product in one stage after the coefficient ROM; same depth).
+DEFAULT_PIPELINE = _schedule.Pipeline(mul_stages=2, shift_stages=1)
+
+
 def default_schedule(design, read_ports=2, pipeline=None):
-    """The schedule the core uses by default for ``design``."""
+    """The schedule the core uses by default for ``design`` (``pipeline`` default
+    :data:`DEFAULT_PIPELINE`)."""
     return _schedule.schedule(_schedule.build_program(design), design.cfg.channels,
-                              pipeline=pipeline, read_ports=read_ports)
+                              pipeline=DEFAULT_PIPELINE if pipeline is None else pipeline,
+                              read_ports=read_ports)
 
 
 class EquationModel(_Inputs):

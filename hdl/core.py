@@ -18,15 +18,18 @@ the microcode) are ``Memory`` ROMs. The pipeline, per operation (offsets in
 :class:`gen.schedule.Pipeline`)::
 
     issue   read B (a multiply's data operand)
-    +1      data port register; fal() ROM address from it; read B of an add
-    +2      product = coefficient x data  |  X = B, -B or |B| (an add)       -> register
-    +3      coarse rounding shift                                            -> register
-    +4      fine shift (and the sign of R); read A; fal() intercept address  -> register
+    +1      data port register (a fal() output's sign applied); fal() ROM address from it
+    +2      coefficient (constant, gain, gamma, 1/tf, fal() slope) and data registered; read
+            B of an add
+    +3      product = coefficient x data  |  X = B, -B or |B| (an add)       -> register
+    +4      rounding shift (and the sign of R); read A; fal() intercept address -> register
     +5      S = A + R  (R rounded half up through the carry-in)              -> register
     +6      Y = clamp(S, lo, hi)                                             -> register
     +7      write back Y (with a fal() word's sign flag), outputs, tf segment of max |d|
 
-Channels interleave in the pipeline, so its depth is hidden; the schedule guarantees that every
+(This is the default pipeline, :data:`gen.model.DEFAULT_PIPELINE`; ``Pipeline(1, 2)`` multiplies
+at +2 from the unregistered coefficient and shifts in two stages, the same depth.) Channels
+interleave in the pipeline, so its depth is hidden; the schedule guarantees that every
 operand is read after its producer wrote it. :class:`gen.model.IntModel` executes the same
 program in the same order with the same arithmetic, which is the bit-exact contract.
 
@@ -112,10 +115,9 @@ class AdrcCore(wiring.Component):
         ``"memory"`` (the microcode in a ROM ``Memory``) or ``"logic"`` (a constant table in
         LUTs).
     pipeline : gen.schedule.Pipeline or None
-        The pipeline's stages (default ``Pipeline()``: one multiplier stage, a two-stage
-        shift); ``Pipeline(mul_stages=2, shift_stages=1)`` registers the coefficient before
-        the multiplier at the same depth (for fabrics without DSP blocks). Ignored with
-        ``sched`` (its pipeline is used).
+        The pipeline's stages; default :data:`gen.model.DEFAULT_PIPELINE` (the coefficient
+        registered before the multiplier, a one-stage rounding shift). Ignored with ``sched``
+        (its pipeline is used).
     lut_fold : bool
         Store the half of the cycloid LUT up to t/tf = 1/4 and fold the rest
         (gamma(1/2 - x) = 2 - gamma(x)), when the table is exactly symmetric (it is for the
@@ -463,7 +465,10 @@ class AdrcCore(wiring.Component):
         m.d.sync += [on.eq(on4), use_init.eq(init4), r_on.eq(on4 & ~init4)]
         zero_off = flag_of(lambda op: op.zero_when_off)(o)
         # one input path for A's ("ext", ...) and the initial values
-        ext_s = self._ext(m, "s", o, chk[K_S], ys, tgt, ops, init=use_init)
+        # (selected a stage early too, by channel, and registered)
+        ext_4 = self._ext(m, "s", o4, chk[K_S - 1], ys, tgt, ops, init=init4)
+        ext_s = Signal(ext_4.shape(), name="ext_s", reset_less=True)
+        m.d.sync += ext_s.eq(ext_4)
         a_val = Signal(signed(W + 1))
         with m.If(use_init):
             m.d.comb += a_val.eq(ext_s)

@@ -96,8 +96,9 @@ COUNTER = """  reg [31:0] a_cycles_{i} = 32'd0, b_cycles_{i} = 32'd0;
 
 # Icarus: a tick long enough that every PWM pulse of this maneuver lies inside the conversion
 # window the check of u below compares it with. The PWM period starts 4 cycles after the core's
-# done, conversion + latency = 41 + 81 cycles into the window (the one-channel latency was 31
-# cycles before the compact core): at 240 and 320 cycles the check failed by 0.31 and 0.22 V.
+# done, conversion + latency = 41 + 77 cycles into the window (the one-channel latency was 31
+# cycles before the compact core): with an 81-cycle latency the check failed at 240 and 320
+# cycles by 0.31 and 0.22 V.
 SETTINGS = {
     "icarus": dict(tick_divider=480, sclk_div=1, baud=50e6 / 5, log_depth=255, dead_cycles=2),
     "verilator": dict(tick_divider=2400, sclk_div=8, baud=50e6 / 16, log_depth=2047,
