@@ -202,9 +202,10 @@ class AdrcCore(wiring.Component):
 
         def early(fn, shape, k, name):
             """``fn(op)`` of the operation in stage ``k``, decoded in stage ``k - 1`` and
-            registered: the decode leaves the stage's path (timing)."""
+            registered: the decode leaves the stage's path (timing). A tree of ``Mux``, not an
+            ``Array``: Yosys would turn a registered constant table into a block-RAM ROM."""
             reg = Signal(shape, name=name, reset_less=True)
-            m.d.sync += reg.eq(table(fn, shape)(opk[k - 1]))
+            m.d.sync += reg.eq(_const_mux([Const(fn(op), shape) for op in ops], opk[k - 1]))
             return reg
 
         # --- control: tick, start, sensors ---------------------------------------------------
