@@ -17,14 +17,16 @@ on the same plant and noise seed, and writes to ``--out``:
 
 How the simulators run (time mapping in :mod:`sim.loop`):
 
-- ``verilator``: the native harness of :mod:`sim.rtl.harness` (clock in C++, Python once per tick),
-  the plant in process or behind the socket bridge (``--transport socket``).
+- ``verilator``: the native harness of :mod:`sim.rtl.harness` (clock in C++, Python once per tick)
+  on the bare core, its ticks strobed back to back (latency + 1 cycles each; the outputs do not
+  depend on the tick spacing), the plant in process or behind the socket bridge
+  (``--transport socket``).
 - ``icarus``: cocotb with the HDL clock (:mod:`tests.tb.cosim_tb`). Icarus runs this core at
   only ~2-5k cycles/s here (measured: ~42 ms per 100-cycle tick under load), so at the true
   2,400 cycles per tick the scenario would take hours. Its default tick is therefore the
-  shortest the core accepts (latency + 4 = 84 cycles, about 5 min): the core's outputs do not
-  depend on the divider (the tests check that a run at 84 cycles is bit-identical to the
-  harness at 2,400), only the HDL time per tick does. ``--tick-divider 2400`` forces the true
+  shortest the standalone top accepts plus two (latency + 4 cycles, about 5 min): the core's
+  outputs do not depend on the divider (the tests check that such a run is bit-identical to the
+  harness at 2,400 and strobed), only the HDL time per tick does. ``--tick-divider 2400`` forces the true
   tick. Icarus writes no FST here.
 
 Every RTL tick is also checked against the bit-exact :class:`gen.model.IntModel` (``--no-check``

@@ -11,9 +11,9 @@ and the reading at ``(k + 1) T`` goes back to the controller before tick ``k + 1
 HDL time, tick ``k`` is the rising clock edge where the core's ``tick`` strobe latches the
 sensors, ``k * tick_divider`` clock cycles after the first tick (``tick_divider`` = 2,400 at
 50 MHz: 48 us, the same clock as the plant's; a shorter divider in tests only compresses the HDL
-time, the outputs do not depend on it). One simplification: the core presents ``u(k)`` 83 cycles
-(1.66 us) after the tick, but the plant applies it from ``k T``, i.e. the loop ignores the
-controller's computation delay (3 % of T).
+time, the outputs do not depend on it). One simplification: the core presents ``u(k)``
+``latency_cycles`` (99 for 3 channels: 1.98 us) after the tick, but the plant applies it from
+``k T``, i.e. the loop ignores the controller's computation delay (4 % of T).
 
 A maneuver requested for tick ``k`` is signalled before that tick (``request_start`` / the
 ``start`` pulse), so the profile's first step is at tick ``k``; ``start_ticks`` in the results
