@@ -65,13 +65,18 @@ class _TracedCore:
 
 def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_path=None,
                 fst_ticks=(0, 0), overlap=False, progress=None, tick_divider=None, pgo=False,
-                log=print):
+                strobe=True, log=print):
     """The RTL through the native Verilator harness in the loop; returns the loop results.
 
-    With ``fst_path`` the traced build runs and dumps ticks ``[fst_ticks[0], fst_ticks[1])``;
-    ``pgo`` selects the profile-optimised untraced build.
+    With ``strobe`` (and no ``tick_divider``) the harness runs the bare core and strobes its
+    ``tick`` back to back (latency + 1 cycles per tick); otherwise the standalone top with its
+    timer of ``tick_divider`` cycles (default the true 2,400). The outputs are the same either
+    way: the core's per-tick outputs do not depend on the tick spacing. With ``fst_path`` the
+    traced build runs and dumps ticks ``[fst_ticks[0], fst_ticks[1])``; ``pgo`` selects the
+    profile-optimised untraced build.
     """
-    verilog, manifest = prepare_rtl(cfg, tick_divider, build_root)
+    bare = strobe and tick_divider is None
+    verilog, manifest = prepare_rtl(cfg, tick_divider, build_root, bare=bare)
     lib = build_harness(verilog, manifest, build_root, trace=fst_path is not None,
                         pgo=pgo and fst_path is None, log=log)
     design = derive(cfg)

@@ -114,27 +114,33 @@ def lock(directory):
                 held.handle = None
 
 
-def emit_core(cfg, tick_divider, out_dir):
-    """Emit ``adrc_core.v`` + ``adrc_core.json`` into ``out_dir`` unless they are there.
+def emit_core(cfg, tick_divider, out_dir, bare=False):
+    """Emit ``adrc_core.v`` + ``adrc_core.json`` into ``out_dir`` unless they are there: the
+    standalone top (its own ``tick_divider``-cycle timer), or with ``bare`` the core itself
+    (``tick`` in; ``tick_divider`` must be None).
 
     Under ``out_dir``'s lock; the caller names ``out_dir`` by a key that covers ``cfg``,
-    ``tick_divider`` and the generator (:func:`rtl_dir`, or a :func:`keyed_dir` of its own).
-    Returns (Verilog path, manifest).
+    ``tick_divider``, ``bare`` and the generator (:func:`rtl_dir`, or a :func:`keyed_dir` of
+    its own). Returns (Verilog path, manifest).
     """
     out_dir = pathlib.Path(out_dir)
     v = out_dir / "adrc_core.v"
     j = out_dir / "adrc_core.json"
     with lock(out_dir):
         if not (v.exists() and j.exists()):
-            emit(cfg, out_dir, tick_divider=tick_divider)
+            emit(cfg, out_dir, tick_divider=tick_divider, bare=bare)
         return v, json.loads(j.read_text())
 
 
-def rtl_dir(cfg, tick_divider, root) -> pathlib.Path:
-    """Cache directory of the core emitted for ``cfg`` and ``tick_divider`` under ``root``."""
+def rtl_dir(cfg, tick_divider, root, bare=False) -> pathlib.Path:
+    """Cache directory of the core emitted for ``cfg``, ``tick_divider`` and ``bare`` under
+    ``root``."""
+    if bare:
+        return keyed_dir(root, "rtl", cfg, tick_divider=tick_divider, bare=True)
     return keyed_dir(root, "rtl", cfg, tick_divider=tick_divider)
 
 
-def prepare_rtl(cfg, tick_divider, root):
-    """Emit the core for ``cfg`` (cached by content under ``root``); returns (verilog, manifest)."""
-    return emit_core(cfg, tick_divider, rtl_dir(cfg, tick_divider, root))
+def prepare_rtl(cfg, tick_divider, root, bare=False):
+    """Emit the core for ``cfg`` (cached by content under ``root``); returns (verilog, manifest).
+    """
+    return emit_core(cfg, tick_divider, rtl_dir(cfg, tick_divider, root, bare), bare=bare)

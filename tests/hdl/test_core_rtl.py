@@ -17,6 +17,7 @@ from hdl.core import AdrcCore
 from sim.rtl.cache import REPO, content_key, emit_core, keyed_dir
 from sim.rtl.hdlsim import WAIVERS, run_cocotb, setup_toolchain
 from sim.rtl.wrapper import write_clock_wrapper
+from tests.helpers.configs import SWEEP
 
 REPORT_DIR = REPO / "build" / "reports" / "equality"
 
@@ -85,20 +86,6 @@ def test_equality_short(build_root, sim):
     assert res["mismatches"] == 0, res["first_mismatches"]
 
 
-SWEEP = {
-    "experiment": preset("experiment"),
-    "printed": preset("simulation", observer_form="printed", name="printed"),
-    "one_channel": preset("experiment", channels=1, name="one_channel"),
-    "five_channels": preset("simulation", channels=5, name="five_channels"),
-    "small_tables": preset("simulation", cycloid_lut_bits=7, fal_addr_bits=5, tf_segments=8,
-                           name="small_tables"),
-    "narrow": preset("simulation", state_frac_bits=14, data_bits=22, coef_bits=14,
-                     u_frac_bits=8, gamma_frac_bits=12, phase_frac_bits=20, name="narrow"),
-    "wide_feedforward": preset("simulation", state_frac_bits=26, data_bits=34, coef_bits=25,
-                               feedforward=True, fal_p_xmax_counts=4096, name="wide_ff"),
-}
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SWEEP))
 def test_equality_sweep(build_root, name):
@@ -115,7 +102,7 @@ def test_outputs_do_not_depend_on_tick_divider(build_root):
     fast = run_equality(build_root, "verilator", cfg, "random", 400, seed=5, tag="_div_fast")
     slow = run_equality(build_root, "verilator", cfg, "random", 400, seed=5,
                         divider=cfg.tick_cycles, tag="_div2400")
-    assert slow["tick_divider"] == 2400 and fast["tick_divider"] < 100
+    assert slow["tick_divider"] == 2400 and fast["tick_divider"] == fast_divider(cfg) < 2400
     assert fast["mismatches"] == slow["mismatches"] == 0
     assert fast["trace_sha256"] == slow["trace_sha256"]
 

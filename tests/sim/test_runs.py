@@ -6,6 +6,7 @@ plant and noise seed, a bit-exact controller gives a bit-identical closed loop, 
 it (cocotb on Icarus or Verilator, the native harness, in-process or socket plant).
 """
 
+import inspect
 import os
 import signal
 import time
@@ -50,6 +51,13 @@ def harness_built(build):
 
 
 @pytest.fixture(scope="module")
+def strobed_built(build):
+    """The bare core (tick in) and its harness, which strobes the ticks back to back."""
+    verilog, manifest = prepare_rtl(CFG, None, build, bare=True)
+    return build_harness(verilog, manifest, build, log=lambda *a: None), manifest
+
+
+@pytest.fixture(scope="module")
 def reference():
     """IntModel closing the loop alone: the digest every RTL run must reproduce."""
     d = derive(CFG)
@@ -82,12 +90,25 @@ def test_cocotb_closed_loop_both_transports(build, sim, reference):
 
 @pytest.mark.parametrize("overlap", [False, True])
 def test_harness_closed_loop_true_tick(build, harness_built, overlap, reference):
-    """Native harness at the true 2,400-cycle tick, plant behind the socket bridge."""
+    """Native harness, standalone top at the true 2,400-cycle tick, socket plant."""
     with spawn_plant_server(PLANT) as plant:
-        res = run_harness(CFG, plant, MANEUVERS, TICKS, build, overlap=overlap,
+        res = run_harness(CFG, plant, MANEUVERS, TICKS, build, overlap=overlap, strobe=False,
                           log=lambda *a: None)
     _check_closed_loop(res, reference)
     assert res["tick_divider"] == CFG.tick_cycles == 2400
+
+
+def test_harness_strobed_ticks_same_loop(build, strobed_built, reference):
+    """Native harness on the bare core, ticks strobed back to back: the same closed loop."""
+    with spawn_plant_server(PLANT) as plant:
+        res = run_harness(CFG, plant, MANEUVERS, TICKS, build, log=lambda *a: None)
+    _check_closed_loop(res, reference)
+    assert res["tick_divider"] is None
+    # the harness's reset, one start pulse cycle per maneuver, then per tick the strobe and
+    # the computation: nothing else is clocked
+    reset = inspect.signature(VerilatorCore).parameters["reset_cycles"].default
+    lat = AdrcCore.latency_for(CFG)
+    assert res["cycles"] == reset + TICKS * (lat + 1) + len(MANEUVERS)
 
 
 def test_harness_runs_exactly_one_divider_per_tick(harness_built):
