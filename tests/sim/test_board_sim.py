@@ -348,7 +348,7 @@ def test_sensor_hook_rail_reading_latches_a_fault_and_0_v(monkeypatch):
 
 def test_fst_window_from_the_first_start(tmp_path):
     """``--fst-on-start N``: the dump covers the N control periods after the START request,
-    i.e. exactly N core ticks (``valid`` pulses), and gets its ``.gtkw``."""
+    i.e. exactly N core ticks (``done`` pulses), and gets its ``.gtkw``."""
     fst = tmp_path / "start.fst"
     sim = BoardSimProcess("--fst", str(fst), "--fst-on-start", "20")
     try:
@@ -361,9 +361,10 @@ def test_fst_window_from_the_first_start(tmp_path):
     finally:
         sim.kill()
     assert code == 0
-    valid = next(v for v in pywellen.Waveform(str(fst)).all_vars()
-                 if v.full_name.endswith(".core.valid"))
-    assert sum(value == 1 for _, value in valid.tv) == 20
+    # The tick-strobed core says ``done`` once per computed tick (it has no ``valid``).
+    done = next(v for v in pywellen.Waveform(str(fst)).all_vars()
+                if v.full_name.endswith(".core.done"))
+    assert sum(value == 1 for _, value in done.tv) == 20
 
 
 @pytest.mark.parametrize("argv, message", [
