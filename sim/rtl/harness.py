@@ -481,27 +481,38 @@ def _train(lib_path, manifest, ticks=3000):
             core.tick(ys)
 
 
+def verilate_library(*, out_dir, top, sources, flags, cflags, lib, log, what, ldflags="-shared"):
+    """Verilate ``sources`` (Verilog and C++) with top ``top`` into the shared library ``lib``.
+
+    The one build recipe of the native harnesses (core, board, link fuzz): the waivers first,
+    ``_MAKE_OPT`` for make, the command and its output in ``out_dir/build.log``; a failure
+    raises with the end of the compiler's output. ``what`` names the build in the messages.
+    """
+    cmd = ["verilator", "--cc", "--exe", "--build", "-j", "2", *flags,
+           "--top-module", top, "--prefix", f"V{top}", "-Mdir", str(out_dir / "obj"),
+           "-CFLAGS", cflags, "-LDFLAGS", ldflags,
+           *[x for opt in _MAKE_OPT for x in ("-MAKEFLAGS", opt)],
+           "-o", str(lib), str(WAIVERS), *map(str, sources)]
+    t0 = time.monotonic()
+    log(f"building the {what} in {out_dir} (cached afterwards) ...")
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    (out_dir / "build.log").write_text(" ".join(cmd) + "\n" + result.stdout + result.stderr)
+    if result.returncode != 0 or not lib.exists():
+        raise RuntimeError(f"{what} build failed (see {out_dir / 'build.log'}):\n"
+                           f"{result.stderr[-3000:]}")
+    log(f"  built in {time.monotonic() - t0:.1f} s")
+
+
 def _build(*, cmd_dir, cpp, wrapper, manifest, flags, cflags, verilog_path, lib, log, extra=""):
     """One verilate + compile + link; ``extra`` goes to both the compiler and the linker."""
     out_dir = cmd_dir
     (out_dir / "harness.cpp").write_text(cpp)
     wrapper_path = out_dir / "adrc_harness_top.v"
     wrapper_path.write_text(wrapper)
-    top = manifest.get("top", "adrc_core") + "_harness"
-    cmd = ["verilator", "--cc", "--exe", "--build", "-j", "2", *flags,
-           "--top-module", top, "--prefix", f"V{top}", "-Mdir", str(out_dir / "obj"),
-           "-CFLAGS", f"{cflags} {extra}".strip(), "-LDFLAGS", f"-shared {extra}".strip(),
-           *[x for opt in _MAKE_OPT for x in ("-MAKEFLAGS", opt)],
-           "-o", str(lib), str(WAIVERS), str(verilog_path), str(wrapper_path),
-           str(out_dir / "harness.cpp")]
-    t0 = time.monotonic()
-    log(f"building the Verilator harness in {out_dir} (cached afterwards) ...")
-    result = subprocess.run(cmd, capture_output=True, text=True)
-    (out_dir / "build.log").write_text(" ".join(cmd) + "\n" + result.stdout + result.stderr)
-    if result.returncode != 0 or not lib.exists():
-        raise RuntimeError(f"Verilator harness build failed (see {out_dir / 'build.log'}):\n"
-                           f"{result.stderr[-3000:]}")
-    log(f"  built in {time.monotonic() - t0:.1f} s")
+    verilate_library(out_dir=out_dir, top=manifest.get("top", "adrc_core") + "_harness",
+                     sources=[verilog_path, wrapper_path, out_dir / "harness.cpp"], flags=flags,
+                     cflags=f"{cflags} {extra}".strip(), ldflags=f"-shared {extra}".strip(),
+                     lib=lib, log=log, what="Verilator harness")
 
 
 def main(argv=None):

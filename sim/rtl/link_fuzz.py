@@ -46,7 +46,6 @@ import hashlib
 import json
 import pathlib
 import random
-import subprocess
 import sys
 import time
 from array import array
@@ -60,7 +59,7 @@ from hdl.io.link import COUNTERS, FrameParser
 from sim.rtl.cache import REPO, keyed_dir, lock
 
 # The core harness's Verilator helpers (make flags; the version for the cache key).
-from sim.rtl.harness import _MAKE_OPT, _verilator_version
+from sim.rtl.harness import _MAKE_OPT, _verilator_version, verilate_library
 from sim.rtl.hdlsim import WAIVERS, setup_toolchain
 
 __all__ = ["BYTE", "IDLE", "READY", "RESET", "SNAPSHOT", "KINDS", "CHUNK_FRAMES",
@@ -536,19 +535,8 @@ def build_fuzz_harness(build_root, *, timeout_cycles=DEFAULT_TIMEOUT_CYCLES,
         verilog_path.write_text(text)
         cpp_path = out_dir / "link_fuzz.cpp"
         cpp_path.write_text(cpp)
-        cmd = ["verilator", "--cc", "--exe", "--build", "-j", "2", *flags,
-               "--top-module", _TOP, "--prefix", f"V{_TOP}", "-Mdir", str(out_dir / "obj"),
-               "-CFLAGS", cflags, "-LDFLAGS", "-shared",
-               *[x for opt in _MAKE_OPT for x in ("-MAKEFLAGS", opt)],
-               "-o", str(lib), str(WAIVERS), str(verilog_path), str(cpp_path)]
-        started = time.monotonic()
-        log(f"building the link fuzz loop in {out_dir} (cached afterwards) ...")
-        result = subprocess.run(cmd, capture_output=True, text=True)
-        (out_dir / "build.log").write_text(" ".join(cmd) + "\n" + result.stdout + result.stderr)
-        if result.returncode != 0 or not lib.exists():
-            raise RuntimeError(f"link fuzz build failed (see {out_dir / 'build.log'}):\n"
-                               f"{result.stderr[-3000:]}")
-        log(f"  built in {time.monotonic() - started:.1f} s")
+        verilate_library(out_dir=out_dir, top=_TOP, sources=[verilog_path, cpp_path],
+                         flags=flags, cflags=cflags, lib=lib, log=log, what="link fuzz loop")
     return lib
 
 
