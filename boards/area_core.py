@@ -15,6 +15,7 @@ not part of the core).
 import argparse
 import json
 import pathlib
+import re
 import sys
 import time
 
@@ -23,12 +24,12 @@ from amaranth.hdl import Cat, Module, Shape, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import Flow, In, Out
 
-from boards.area_flow import estimate_intel, ice40_fmax
+from boards.area_flow import estimate_intel, ice40_fmax, le_breakdown
 from gen.config import PRESETS, preset
 from hdl.core import AdrcCore
 from hdl.emit import emit
 
-__all__ = ["PadWrapper", "main"]
+__all__ = ["PadWrapper", "BLOCKS", "blocks_of", "main"]
 
 
 class PadWrapper(wiring.Component):
@@ -76,11 +77,47 @@ GOALS = {"les": 1500, "multipliers_18x18": 2, "m9k_blocks": 6, "latency_cycles":
 VARIANTS = {"1 read port, microcode in LUTs": {"read_ports": 1, "ucode": "logic"}}
 
 
+#: The core's blocks, by the register groups of :func:`boards.area_flow.le_breakdown` (a
+#: regular expression on the group name each; the first match wins, the rest is "control").
+#: Each group is the register and the logic in front of it, so a block is the stage's logic.
+BLOCKS = (
+    ("output registers (u, ref, z1..z3 per channel)", r"(u|ref|z[123])_<i>|port .*"),
+    ("adder stage: A select, S = A + R", r"s|ext_s|a_kind|on|use_init|r_on"),
+    ("rounding shift", r"t|h|shift\d+"),
+    ("product / add operand X (negate, abs, select)", r"xp|flag\d+"),
+    ("clamp and write-back (register-file data, address)", r"y|wdata|bid|mem rf|wen\d+"),
+    ("data and coefficient ports, fal() and cycloid ROMs", r"dr|data_r|coef_r|const_coef|"
+     r"coef_kind|gain_.*|gamma|hi|seg\d+|mult|mem (fal_.*|cycloid_lut)"),
+    ("profile state (phase, 1/tf, tf segment of the largest displacement)", r"phase|inv_tf|dseg|cand|cand_v|"
+     r"moving"),
+    ("sensors and targets (latched per channel)", r"(y|tgt|tgt_latch)_<i>"),
+    ("sequencer (pc, microcode, per-stage operation and channel)", r"pc|mem ucode|op\d+|ch\d+|"
+     r"v\d+|busy|done|overrun|init|init_done|start_req|starting"),
+)
+
+
+def blocks_of(groups):
+    """Sum :func:`boards.area_flow.le_breakdown` groups into :data:`BLOCKS`: block ->
+    ``{"registers", "luts", "groups"}``."""
+    out = {name: {"registers": 0, "luts": 0.0, "groups": []} for name, _ in BLOCKS}
+    out["control (the rest)"] = {"registers": 0, "luts": 0.0, "groups": []}
+    for g, v in sorted(groups.items()):
+        name = next((n for n, rx in BLOCKS if re.fullmatch(rx, g)), "control (the rest)")
+        out[name]["registers"] += v["registers"]
+        out[name]["luts"] += v["luts"]
+        out[name]["groups"].append(g)
+    return out
+
+
 def core_area(cfg, work, include_cycloneive=False, **core_args):
-    """Emit the bare core for ``cfg`` under ``work`` and count it (:func:`estimate_intel`)."""
+    """Emit the bare core for ``cfg`` under ``work`` and count it (:func:`estimate_intel`),
+    with the LUTs and registers per block (:func:`blocks_of`) in ``blocks``."""
     v, j = emit(cfg, work / "rtl", bare=True, **core_args)
     res = estimate_intel([v], "adrc_core", work / "intel", include_cycloneive=include_cycloneive)
     res["latency_cycles"] = json.loads(j.read_text())["latency_cycles"]
+    groups = le_breakdown(res["runs"]["max10"]["netlist"], "adrc_core")
+    res["blocks"] = blocks_of(groups)
+    res["register_groups"] = groups
     return res
 
 
@@ -133,6 +170,27 @@ def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
                   f"{_goal(r['m9k_blocks']['used'], GOALS['m9k_blocks'])}",
                   f"- latency {r['latency_cycles']} cycles: "
                   f"{_goal(r['latency_cycles'], GOALS['latency_cycles'])}"]
+    if 3 in rows and "blocks" in rows[3]:
+        r = rows[3]
+        lines += ["", "## Where the LEs go (3 channels)", "",
+                  "Each register of the max10 netlist is counted in its block, each LUT in the "
+                  "blocks whose input cone holds it (the logic between registers, RAMs and the "
+                  "multiplier, traced back from the block's registers; a shared LUT split "
+                  "equally): `boards.area_flow.le_breakdown`, blocks in "
+                  "`boards.area_core.BLOCKS`. An LE holds one LUT and one register, so a "
+                  "block's LEs lie between max(LUTs, registers) and their sum "
+                  f"({r['les_detail']['registers_paired_with_their_lut']:,} registers of the "
+                  "core share an LE with their LUT).", "",
+                  "| block | registers | LUTs | register groups |", "|---|---:|---:|---|"]
+        for name, b in sorted(r["blocks"].items(), key=lambda kv: -(kv[1]["luts"]
+                                                                   + kv[1]["registers"])):
+            groups = ", ".join(f"`{g}`" for g in b["groups"][:12])
+            more = f" and {len(b['groups']) - 12} more" if len(b["groups"]) > 12 else ""
+            lines.append(f"| {name} | {b['registers']:,} | {b['luts']:,.0f} | "
+                         f"{groups}{more} |")
+        tot_r = sum(b["registers"] for b in r["blocks"].values())
+        tot_l = sum(b["luts"] for b in r["blocks"].values())
+        lines.append(f"| total | {tot_r:,} | {tot_l:,.0f} | |")
     if pnr:
         lines += ["", "## iCE40 place and route, 3 channels, nextpnr `--freq 50`", "",
                   "| device | logic cells | DSP | BRAM | Fmax (MHz) | 50 MHz | critical path "

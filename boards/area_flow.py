@@ -51,6 +51,7 @@ Every input is therefore copied into ``work_dir`` and the tools run there with r
 
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -63,6 +64,7 @@ __all__ = [
     "ToolError",
     "estimate_intel",
     "ice40_fmax",
+    "le_breakdown",
     "write_area_report",
 ]
 
@@ -269,6 +271,85 @@ def _count_intel(cells):
     }
 
 
+def _group_name(net):
+    """A register's group: its signal name without the bit index, Yosys's ``$N`` suffix of a
+    renamed duplicate, and with a per-channel index ``_<digits>`` written ``_<i>``."""
+    name = re.sub(r"\[\d+\]$", "", net).split("$")[0] or net
+    return re.sub(r"_\d+$", "_<i>", name)
+
+
+def le_breakdown(netlist_path, top):
+    """Where the LEs of a mapped ``synth_intel`` netlist go, by the register they feed.
+
+    Every register (``dffeas``) is counted in the group of its signal name (see
+    :func:`_group_name`); every LUT is counted in the groups whose input cone contains it
+    (the combinational logic between registers, block RAMs, multipliers and ports, traced
+    backwards from each group's inputs), split equally where several groups share it. The
+    inputs of a block RAM, a multiplier or an output port form groups of their own (``mem
+    <name>``, ``mult``, ``port <name>``). The LUT shares sum to the netlist's LUT count.
+
+    Returns
+    -------
+    dict
+        group -> ``{"registers": int, "luts": float}``.
+    """
+    cells = _netlist_cells(netlist_path, top)
+    modules = json.loads(Path(netlist_path).read_text())["modules"]
+    mod = next(m for n, m in modules.items() if n.lstrip("\\") == top)
+    net_of = {}                     # bit -> a name of its net, a user's name before Yosys's
+    for name, net in sorted(mod["netnames"].items(), key=lambda kv: kv[0].startswith("$")):
+        for i, bit in enumerate(net["bits"]):
+            if isinstance(bit, int):
+                net_of.setdefault(bit, f"{name}[{i}]")
+    lut_of = {}                     # combout bit -> (cell name, input bits)
+    for name, cell in cells.items():
+        if cell["type"].endswith("_lcell_comb"):
+            ins = [b for port, bits in cell["connections"].items() if port != "combout"
+                   for b in bits if isinstance(b, int)]
+            lut_of[cell["connections"]["combout"][0]] = (name, ins)
+    sinks = {}                      # group -> input bits
+    groups = {}
+    for name, cell in cells.items():
+        kind, conns = cell["type"], cell["connections"]
+        if kind == "dffeas":
+            g = _group_name(net_of.get(conns["q"][0], name))
+            groups.setdefault(g, {"registers": 0, "luts": 0.0})["registers"] += 1
+        elif kind.endswith("_lcell_comb"):
+            continue
+        elif kind == _M9K_COUNT_CELL:
+            g = f"mem {name.split('.')[0]}"
+        elif kind.endswith(("_mac_mult", "_mac_out")):
+            g = "mult"
+        else:
+            g = f"cell {kind}"
+        dirs = cell.get("port_directions", {})
+        bits = [b for port, bs in conns.items() if dirs.get(port) == "input" for b in bs
+                if isinstance(b, int)]
+        sinks.setdefault(g, []).extend(bits)
+    for name, port in mod["ports"].items():
+        if port["direction"] == "output":
+            sinks.setdefault(f"port {_group_name(name)}", []).extend(
+                b for b in port["bits"] if isinstance(b, int))
+    reached = {}                    # LUT cell -> groups whose cone holds it
+    for g, bits in sinks.items():
+        seen, stack = set(), [b for b in bits if b in lut_of]
+        while stack:
+            b = stack.pop()
+            if b in seen:
+                continue
+            seen.add(b)
+            cell, ins = lut_of[b]
+            reached.setdefault(cell, set()).add(g)
+            stack.extend(i for i in ins if i in lut_of and i not in seen)
+    for cell, gs in reached.items():
+        for g in gs:
+            groups.setdefault(g, {"registers": 0, "luts": 0.0})["luts"] += 1.0 / len(gs)
+    unreached = len(lut_of) - len(reached)
+    if unreached:
+        groups["(drives nothing)"] = {"registers": 0, "luts": float(unreached)}
+    return groups
+
+
 #: Black-box cell type that stands for one M9K block in the counting netlist.
 _M9K_COUNT_CELL = "adrc_m9k_count"
 
@@ -347,6 +428,7 @@ write_json netlist.json
         "cells_by_type": stat["design"].get("num_cells_by_type", {}),
         "yosys": stat.get("creator", "unknown"),
         "seconds": round(seconds, 2),
+        "netlist": str(run_dir / "netlist.json"),
     })
     return counts
 

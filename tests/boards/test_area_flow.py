@@ -21,6 +21,7 @@ from boards.area_flow import (
     critical_path,
     estimate_intel,
     ice40_fmax,
+    le_breakdown,
     write_area_report,
 )
 
@@ -155,6 +156,21 @@ def test_le_estimate_lies_within_its_bounds(intel_one):
     # accumulator. The address counter only feeds the ROM's read address, which Yosys's own
     # M9K techmap leaves unconnected (the counter then vanishes); the flow's map must keep it.
     assert detail["registers"] == 10 + 18 + 36 + 48
+
+
+@pytest.mark.slow
+def test_le_breakdown_counts_every_register_and_lut_once(intel_one):
+    groups = le_breakdown(intel_one["runs"]["max10"]["netlist"], "top")
+    detail = intel_one["les_detail"]
+    assert sum(g["registers"] for g in groups.values()) == detail["registers"]
+    assert sum(g["luts"] for g in groups.values()) == pytest.approx(detail["lut_cells"])
+    # the registers by name, from the design's structure (see the test above)
+    assert {k: groups[k]["registers"] for k in ("addr", "operand0", "product0", "acc")} == {
+        "addr": 10, "operand0": 18, "product0": 36, "acc": 48}
+    # the accumulator's adder is the logic in front of acc; the product register takes the
+    # multiplier's output directly, the address counter's incrementer is in front of addr
+    assert groups["acc"]["luts"] >= ACC_BITS
+    assert groups["addr"]["luts"] > 0
 
 
 @pytest.mark.slow
