@@ -88,8 +88,8 @@ BLOCKS = (
     ("clamp and write-back (register-file data, address)", r"y|wdata|bid|mem rf|wen\d+"),
     ("data and coefficient ports, fal() and cycloid ROMs", r"dr|data_r|coef_r|const_coef|"
      r"coef_kind|gain_.*|gamma|hi|seg\d+|mult|mem (fal_.*|cycloid_lut)"),
-    ("profile state (phase, 1/tf, tf segment of the largest displacement)", r"phase|inv_tf|dseg|cand|cand_v|"
-     r"moving"),
+    ("profile state (phase, 1/tf, tf segment of the largest displacement)",
+     r"phase|inv_tf|dseg|cand|cand_v|moving"),
     ("sensors and targets (latched per channel)", r"(y|tgt|tgt_latch)_<i>"),
     ("sequencer (pc, microcode, per-stage operation and channel)", r"pc|mem ucode|op\d+|ch\d+|"
      r"v\d+|busy|done|overrun|init|init_done|start_req|starting"),

@@ -341,7 +341,7 @@ def le_breakdown(netlist_path, top):
             cell, ins = lut_of[b]
             reached.setdefault(cell, set()).add(g)
             stack.extend(i for i in ins if i in lut_of and i not in seen)
-    for cell, gs in reached.items():
+    for gs in reached.values():
         for g in gs:
             groups.setdefault(g, {"registers": 0, "luts": 0.0})["luts"] += 1.0 / len(gs)
     unreached = len(lut_of) - len(reached)
