@@ -1,13 +1,15 @@
-"""``make area``: open-tool area estimate of the core (and Fmax on an iCE40).
+"""``make area``: open-tool area estimate of the core, and Fmax on iCE40 and ECP5.
 
 Emits the core for a preset, runs :func:`boards.area_flow.estimate_intel` (EP4CE22 counts from
-Yosys's max10/cycloneive runs) and :func:`boards.area_flow.ice40_fmax` (place and route on an
-iCE40 HX8K), and writes ``build/reports/area.md`` and ``area.json``.
+Yosys's max10/cycloneive runs) with the LEs per block (:func:`boards.area_flow.le_breakdown`),
+and places and routes it (:data:`FABRICS`: iCE40 HX8K and UP5K with nextpnr-ice40, ECP5 with
+nextpnr-ecp5); writes ``build/reports/area.md`` and ``area.json``.
 
-The core measured is :class:`hdl.core.AdrcCore` itself (``tick`` in, no timer). No iCE40
-package has pads for its ~400 port bits, so place and route uses :class:`PadWrapper`: the inputs
-arrive through a serial shift register and every output bit is captured on ``done`` into a
-shift register read out on one pin. Nothing of the core can be
+The core measured is :class:`hdl.core.AdrcEngine` (``tick`` in, no timer, the outputs as the
+write-back stream); :class:`hdl.core.AdrcCore` (the engine plus today's parallel output
+registers) is counted in a row of its own. No package has pads for the core's ports, so place
+and route uses :class:`PadWrapper`: the inputs arrive through a serial shift register and the
+output bits are captured into a shift register read out on one pin. Nothing of the core can be
 optimised away, and the wrapper adds one register per port bit (reported separately, as it is
 not part of the core).
 """
@@ -24,22 +26,24 @@ from amaranth.hdl import Cat, Module, Shape, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import Flow, In, Out
 
-from boards.area_flow import estimate_intel, ice40_fmax, le_breakdown
+from boards.area_flow import ecp5_fmax, estimate_intel, ice40_fmax, le_breakdown
 from gen.config import PRESETS, preset
-from hdl.core import AdrcCore
+from hdl.core import AdrcEngine
 from hdl.emit import emit
 
 __all__ = ["PadWrapper", "BLOCKS", "blocks_of", "main"]
 
 
 class PadWrapper(wiring.Component):
-    """The core behind a 1-bit serial input and a 1-bit serial output (for pad-limited P&R)."""
+    """The core behind a 1-bit serial input and a 1-bit serial output (for pad-limited P&R).
+
+    ``component`` is :class:`hdl.core.AdrcEngine` (default) or :class:`hdl.core.AdrcCore`."""
 
     sin: In(1)
     sout: Out(1)
 
-    def __init__(self, cfg, **core_args):
-        self._core = AdrcCore(cfg, **core_args)
+    def __init__(self, cfg, component=None, **core_args):
+        self._core = (component or AdrcEngine)(cfg, **core_args)
         super().__init__()
 
     def elaborate(self, platform):
@@ -58,7 +62,9 @@ class PadWrapper(wiring.Component):
             pos += w
         flat = Cat(*outs)
         sreg_out = Signal(len(flat))
-        with m.If(core.done):
+        # the engine's outputs are its write-back stream: captured on each of its words
+        capture = core.done | core.out_valid if hasattr(core, "out_valid") else core.done
+        with m.If(capture):
             m.d.sync += sreg_out.eq(flat)
         with m.Else():
             m.d.sync += sreg_out.eq(sreg_out[1:])
@@ -81,11 +87,12 @@ VARIANTS = {"1 read port, microcode in LUTs": {"read_ports": 1, "ucode": "logic"
 #: regular expression on the group name each; the first match wins, the rest is "control").
 #: Each group is the register and the logic in front of it, so a block is the stage's logic.
 BLOCKS = (
-    ("output registers (u, ref, z1..z3 per channel)", r"(u|ref|z[123])_<i>|port .*"),
+    ("output registers (u, ref, z1..z3 per channel)", r"(port )?(u|ref|z[123])_<i>"),
     ("adder stage: A select, S = A + R", r"s|ext_s|a_kind|on|use_init|r_on"),
     ("rounding shift", r"t|h|shift\d+"),
     ("product / add operand X (negate, abs, select)", r"xp|flag\d+"),
-    ("clamp and write-back (register-file data, address)", r"y|wdata|bid|mem rf|wen\d+"),
+    ("clamp and write-back (register-file data, address)",
+     r"y|wdata|bid|mem rf|wen\d+|(port )?out_.*"),
     ("data and coefficient ports, fal() and cycloid ROMs", r"dr|data_r|coef_r|const_coef|"
      r"coef_kind|gain_.*|gamma|hi|seg\d+|mult|mem (fal_.*|cycloid_lut)"),
     ("profile state (phase, 1/tf, tf segment of the largest displacement)",
@@ -109,28 +116,45 @@ def blocks_of(groups):
     return out
 
 
-def core_area(cfg, work, include_cycloneive=False, **core_args):
-    """Emit the bare core for ``cfg`` under ``work`` and count it (:func:`estimate_intel`),
-    with the LUTs and registers per block (:func:`blocks_of`) in ``blocks``."""
-    v, j = emit(cfg, work / "rtl", bare=True, **core_args)
-    res = estimate_intel([v], "adrc_core", work / "intel", include_cycloneive=include_cycloneive)
-    res["latency_cycles"] = json.loads(j.read_text())["latency_cycles"]
-    groups = le_breakdown(res["runs"]["max10"]["netlist"], "adrc_core")
+def core_area(cfg, work, include_cycloneive=False, parallel_outputs=False, **core_args):
+    """Emit the engine (:class:`hdl.core.AdrcEngine`; with ``parallel_outputs`` the bare
+    :class:`hdl.core.AdrcCore`, today's ports) for ``cfg`` under ``work`` and count it
+    (:func:`estimate_intel`), with the LUTs and registers per block (:func:`blocks_of`) in
+    ``blocks``."""
+    if parallel_outputs:
+        v, j = emit(cfg, work / "rtl", bare=True, **core_args)
+        top, latency = "adrc_core", json.loads(j.read_text())["latency_cycles"]
+    else:
+        engine = AdrcEngine(cfg, **core_args)
+        top, latency = "adrc_engine", engine.latency_cycles
+        v = work / "rtl" / f"{top}.v"
+        v.parent.mkdir(parents=True, exist_ok=True)
+        v.write_text(verilog.convert(engine, name=top, emit_src=False))
+    res = estimate_intel([v], top, work / "intel", include_cycloneive=include_cycloneive)
+    res["latency_cycles"] = latency
+    groups = le_breakdown(res["runs"]["max10"]["netlist"], top)
     res["blocks"] = blocks_of(groups)
     res["register_groups"] = groups
     return res
 
 
-def core_pnr(cfg, work, device, **core_args):
-    """Place and route the core behind :class:`PadWrapper` on an iCE40 at 50 MHz."""
-    pv = work / f"adrc_core_pads_{device}.v"
+#: The place-and-route runs of the report: (name, flow, device).
+FABRICS = (("hx8k", ice40_fmax, "hx8k"), ("up5k", ice40_fmax, "up5k"),
+           ("ecp5_25k", ecp5_fmax, "25k"))
+
+
+def core_pnr(cfg, work, fabric, **core_args):
+    """Place and route the engine behind :class:`PadWrapper` at 50 MHz on ``fabric`` (a name
+    of :data:`FABRICS`)."""
+    _, flow, device = next(f for f in FABRICS if f[0] == fabric)
+    pv = work / f"adrc_core_pads_{fabric}.v"
     work.mkdir(parents=True, exist_ok=True)
     pv.write_text(verilog.convert(PadWrapper(cfg, **core_args), name="adrc_core_pads",
                                   emit_src=False))
-    res = ice40_fmax([pv], "adrc_core_pads", work / device, device=device,
-                     clock_mhz=GOALS["fmax_mhz"])
-    res["note"] = ("core behind a serial pad wrapper (one register per port bit added); "
-                   f"iCE40 {device.upper()}, nextpnr-ice40 --freq 50, seed {res['seed']}")
+    res = flow([pv], "adrc_core_pads", work / fabric, device=device,
+               clock_mhz=GOALS["fmax_mhz"])
+    res["note"] = ("engine behind a serial pad wrapper (one register per port bit added); "
+                   f"{res['device']}, nextpnr --freq 50, seed {res['seed']}")
     return res
 
 
@@ -140,14 +164,19 @@ def _goal(value, goal, at_most=True):
 
 
 def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
-    """``area.md`` and ``area.json``: the core for each channel count and its iCE40 runs."""
+    """``area.md`` and ``area.json``: the core for each channel count and its place and route
+    runs."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    lines = [f"# Area and timing of the core (`hdl.core.AdrcCore`, {preset_name} preset)", "",
+    lines = [f"# Area and timing of the core (`hdl.core.AdrcEngine`, {preset_name} preset)",
+             "",
              f"Produced by `{command}`. LEs, registers, multipliers and M9K from Yosys "
              "`synth_intel -family max10` (the EP4CE22's LE, multiplier and M9K architecture; "
-             "see the caveats in `area.json` for the direction of each error); the core is "
-             "the bare one (tick in, no timer).", "",
+             "see the caveats in `area.json` for the direction of each error). The core "
+             "counted is `hdl.core.AdrcEngine`: tick in, no timer, the outputs as its "
+             "write-back stream (`out_valid`, `out_key`, `out_channel`, `out_data`); "
+             "`hdl.core.AdrcCore` is the engine plus one register per output and channel "
+             "(today's parallel ports u/ref/z1..z3 per channel), counted in its own row.", "",
              "| channels | LEs | registers | LUT cells | 18x18 mult | 9x9 mult | M9K | "
              "latency (cycles) |", "|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for n, r in sorted(rows.items()):
@@ -192,7 +221,11 @@ def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
         tot_l = sum(b["luts"] for b in r["blocks"].values())
         lines.append(f"| total | {tot_r:,} | {tot_l:,.0f} | |")
     if pnr:
-        lines += ["", "## iCE40 place and route, 3 channels, nextpnr `--freq 50`", "",
+        lines += ["", "## Place and route, engine, 3 channels, nextpnr `--freq 50`", "",
+                  "iCE40: logic cells (one LUT4, one flip-flop, one carry each); ECP5: LUT4s "
+                  "(`TRELLIS_COMB`). DSP: iCE40 `SB_MAC16` / ECP5 `MULT18X18D`; BRAM: "
+                  "`SB_RAM40_4K` / `DP16KD`. The HX8K has no DSP: its multiplier is soft. "
+                  "nextpnr places the ECP5 LFE5U-12F on the 25F's die, so the 25F is given.", "",
                   "| device | logic cells | DSP | BRAM | Fmax (MHz) | 50 MHz | critical path "
                   "(from -> to, delay: logic + routing) |", "|---|---:|---:|---:|---:|---|---|"]
         for f in pnr.values():
@@ -210,7 +243,7 @@ def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
     md.write_text("\n".join(lines) + "\n")
     js.write_text(json.dumps({"preset": preset_name, "command": command, "goals": GOALS,
                               "intel": {str(n): r for n, r in rows.items()},
-                              "variants": variants or {}, "ice40": pnr},
+                              "variants": variants or {}, "pnr": pnr},
                              indent=2, sort_keys=True) + "\n")
     return md, js
 
@@ -221,7 +254,8 @@ def main(argv=None):
     ap.add_argument("--out", default="build/reports")
     ap.add_argument("--channels", default="1,3,5",
                     help="comma-separated channel counts to count (default 1,3,5)")
-    ap.add_argument("--no-ice40", action="store_true", help="skip the iCE40 place and route")
+    ap.add_argument("--no-ice40", "--no-pnr", action="store_true",
+                    help="skip the place and route runs (iCE40, ECP5)")
     ap.add_argument("--cycloneive", action="store_true",
                     help="also run the slow all-soft-multiplier cycloneive count")
     args = ap.parse_args(argv)
@@ -232,7 +266,8 @@ def main(argv=None):
         rows[n] = core_area(preset(args.preset, channels=n), work / f"core_{n}ch",
                             include_cycloneive=args.cycloneive)
         print(f"{n} channels: {rows[n]['les']['used']} LE ({time.time() - t0:.0f} s)")
-    variants = {}
+    variants = {"with parallel output registers (`AdrcCore`)": core_area(
+        preset(args.preset, channels=3), work / "core_3ch_parallel", parallel_outputs=True)}
     for name, core_args in VARIANTS.items():
         variants[name] = core_area(preset(args.preset, channels=3),
                                    work / ("core_3ch_" + "_".join(f"{k}{v}" for k, v in
@@ -241,10 +276,10 @@ def main(argv=None):
         print(f"3 channels, {name}: {variants[name]['les']['used']} LE")
     pnr = {}
     if not args.no_ice40:
-        for dev in ("hx8k", "up5k"):
+        for fabric, _, _ in FABRICS:
             t0 = time.time()
-            pnr[dev] = core_pnr(preset(args.preset, channels=3), work / "ice40", dev)
-            print(f"{dev}: {pnr[dev]['fmax_mhz']} MHz ({time.time() - t0:.0f} s)")
+            pnr[fabric] = core_pnr(preset(args.preset, channels=3), work / "pnr", fabric)
+            print(f"{fabric}: {pnr[fabric]['fmax_mhz']} MHz ({time.time() - t0:.0f} s)")
     command = "python -m boards.area_core " + " ".join(argv if argv is not None else sys.argv[1:])
     md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip(), variants)
     print(f"wrote {md} and {js}")

@@ -56,11 +56,12 @@ from gen.fixed import bits_for_signed
 from gen.model import OUTPUT_KEYS, default_schedule
 from gen.schedule import needs_clamp, result_range
 from gen.tables import tf_segment_shift
-from hdl._validating import validating
+from hdl._validating import silence_unused, validating
 
 from .fixedpoint import clamp, shape_of
 
-__all__ = ["AdrcCore", "core_signature", "GAIN_NAMES", "OUTPUT_KEYS"]
+__all__ = ["AdrcCore", "AdrcEngine", "core_signature", "engine_signature", "GAIN_NAMES",
+           "OUTPUT_KEYS"]
 
 #: The coefficients a run-time gain port can overwrite, by index (raw values, each in its
 #: format ``getattr(design.coefs, name).fmt``, which stays fixed): the fields of
@@ -73,8 +74,7 @@ def output_shapes(design):
     return {k: shape_of(getattr(design.fmt, k)) for k in OUTPUT_KEYS}
 
 
-def core_signature(cfg, design, runtime_gains=False):
-    """Port list of the core (also written to the JSON manifest)."""
+def _input_members(cfg, runtime_gains):
     members = {"tick": In(1), "start": In(1)}
     if runtime_gains:
         members["gain_write"] = In(1)
@@ -83,19 +83,40 @@ def core_signature(cfg, design, runtime_gains=False):
     for i in range(cfg.channels):
         members[f"sensor_{i}"] = In(cfg.sensor_bits)
         members[f"target_{i}"] = In(cfg.sensor_bits)
+    return members
+
+
+def _status_members():
+    return {"moving": Out(1), "done": Out(1), "busy": Out(1), "overrun": Out(1)}
+
+
+def engine_signature(cfg, design, word_bits, runtime_gains=False):
+    """Port list of :class:`AdrcEngine`: the core's inputs and status, the outputs as the
+    write-back stream (``out_valid``, ``out_key``, ``out_channel``, ``out_data``)."""
+    members = _input_members(cfg, runtime_gains)
+    members["out_valid"] = Out(1)
+    members["out_key"] = Out(range(len(OUTPUT_KEYS)))
+    members["out_channel"] = Out(range(max(2, cfg.channels)))
+    members["out_data"] = Out(signed(word_bits))
+    members.update(_status_members())
+    return wiring.Signature(members)
+
+
+def core_signature(cfg, design, runtime_gains=False):
+    """Port list of the core (also written to the JSON manifest)."""
+    members = _input_members(cfg, runtime_gains)
     shapes = output_shapes(design)
     for i in range(cfg.channels):
         for k in OUTPUT_KEYS:
             members[f"{k}_{i}"] = Out(shapes[k])
-    members["moving"] = Out(1)
-    members["done"] = Out(1)
-    members["busy"] = Out(1)
-    members["overrun"] = Out(1)
+    members.update(_status_members())
     return wiring.Signature(members)
 
 
-class AdrcCore(wiring.Component):
-    """The multi-channel ADRC core (see the module docstring).
+class AdrcEngine(wiring.Component):
+    """The multi-channel ADRC core's datapath and sequencer (see the module docstring), with
+    its outputs as the write-back stream: :class:`AdrcCore` is this plus the parallel output
+    registers.
 
     Parameters
     ----------
@@ -132,9 +153,11 @@ class AdrcCore(wiring.Component):
         Position samples in ADC counts, latched on an accepted ``tick``.
     target_<i>, start : In
         A one-cycle ``start`` latches all targets; the maneuver begins at the next tick.
-    u_<i>, ref_<i>, z1_<i>, z2_<i>, z3_<i> : Out(signed)
-        Control voltage (``design.fmt.u``), reference position (counts) and observer
-        states, valid from ``done`` to the next accepted tick.
+    out_valid, out_key, out_channel, out_data : Out
+        The write-back of an output: in a cycle with ``out_valid`` high, the value of
+        output ``OUTPUT_KEYS[out_key]`` (u, ref, z1, z2 or z3) of channel ``out_channel`` is
+        ``out_data`` truncated to that output's shape (``output_shapes(design)``). Each
+        output is written exactly once per tick, between the accepting edge and ``done``.
     moving : Out(1)
         A profile is running (updated with ``done``).
     done : Out(1)
@@ -168,7 +191,8 @@ class AdrcCore(wiring.Component):
         self._runtime_gains = bool(runtime_gains)
         self._ucode = ucode
         self._lut_fold = lut_fold and _lut_symmetric(self._design)
-        super().__init__(core_signature(cfg, self._design, self._runtime_gains))
+        super().__init__(engine_signature(cfg, self._design, self._sched.program.word_bits,
+                                          self._runtime_gains))
 
     cfg = property(lambda self: self._cfg)
     design = property(lambda self: self._design)
@@ -483,7 +507,12 @@ class AdrcCore(wiring.Component):
                     m.d.comb += a_val.eq(ext_s)
         sw = max(W, tw) + 2
         s = Signal(signed(sw), reset_less=True)
-        m.d.sync += s.eq(a_val + Mux(r_on, (t >> 1) + t[0], 0))
+        # A + floor(t/2) + t[0] as one adder with t[0] as its carry-in: (2A + c) + (2B + c)
+        # = 2(A + B + c), so the sum's bits above the lowest are A + B + c (an incrementer
+        # before the adder would cost as many LUTs as the adder itself without carry chains)
+        rr = Mux(r_on, t, 0)
+        wide = (Cat(rr[0], a_val).as_signed() + Cat(rr[0], rr >> 1).as_signed())
+        m.d.sync += s.eq(wide[1:].as_signed())
         wen = {K_S + 1: Signal(name=f"wen{K_S + 1}", reset_less=True)}
         m.d.sync += wen[K_S + 1].eq(use_init | on | zero_off)
         for k in range(K_S + 2, depth):
@@ -516,15 +545,11 @@ class AdrcCore(wiring.Component):
         m.d.comb += wdata.eq(Mux(flag_out, Cat(y[:DB], fl), y))
         active = v[K_W] & wen[K_W]
         m.d.comb += [wp.addr.eq(addr(dst, c)), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
-        out_idx = table(lambda op: 1 + OUTPUT_KEYS.index(op.out) if op.out else 0, 3)(o)
-        # the output registers need no reset: each is written on every tick before done
-        for k_i, key in enumerate(OUTPUT_KEYS, 1):
-            for i in range(n):
-                port = getattr(self, f"{key}_{i}")
-                reg = Signal(port.shape(), name=f"out_{key}_{i}", reset_less=True)
-                m.d.comb += port.eq(reg)
-                with m.If(active & (out_idx == k_i) & (c == i)):
-                    m.d.sync += reg.eq(wval)
+        has_out = flag_of(lambda op: op.out)(o)
+        out_key = table(lambda op: OUTPUT_KEYS.index(op.out) if op.out else 0,
+                        range(len(OUTPUT_KEYS)))(o)
+        m.d.comb += [self.out_valid.eq(active & has_out), self.out_key.eq(out_key),
+                     self.out_channel.eq(c), self.out_data.eq(wval)]
         # tf segment of |d|: floor(-d / 2**s) = (~d >> s) + (d has no bits below s), for d < 0
         is_dmax = flag_of(lambda op: op.dmax)(o)
         dw = y[:cfg.sensor_bits + 1].as_signed()
@@ -599,6 +624,69 @@ class AdrcCore(wiring.Component):
                 with m.Case(k):
                     m.d.comb += val.eq((y_ch if what == "y" else t_ch) << sh)
         return val
+
+
+class AdrcCore(wiring.Component):
+    """The multi-channel ADRC core (see the module docstring): :class:`AdrcEngine` and one
+    register per output and channel, written from its write-back stream.
+
+    Parameters
+    ----------
+    cfg, design, runtime_gains, sched, read_ports, ucode, pipeline, lut_fold
+        As :class:`AdrcEngine`.
+
+    Ports
+    -----
+    The engine's inputs and status (``tick``, ``sensor_<i>``, ``start``, ``target_<i>``,
+    ``gain_*``, ``moving``, ``done``, ``busy``, ``overrun``), and:
+
+    u_<i>, ref_<i>, z1_<i>, z2_<i>, z3_<i> : Out(signed)
+        Control voltage (``design.fmt.u``), reference position (counts) and observer
+        states, valid from ``done`` to the next accepted tick (between ``tick`` and ``done``
+        they change one by one as their operations write back).
+
+    Members
+    -------
+    engine, cfg, design, schedule, latency_cycles
+    """
+
+    def __init__(self, cfg, design=None, runtime_gains=False, sched=None, read_ports=2,
+                 ucode="memory", lut_fold=True, pipeline=None):
+        self._engine = AdrcEngine(cfg, design=design, runtime_gains=runtime_gains, sched=sched,
+                                  read_ports=read_ports, ucode=ucode, lut_fold=lut_fold,
+                                  pipeline=pipeline)
+        # the engine is elaborated with this core or not at all: the core's own "never
+        # elaborated" warning (or its silencing, by a wrapper that rejects it) speaks for both
+        silence_unused(self._engine)
+        super().__init__(core_signature(cfg, self._engine.design, self._engine.runtime_gains))
+
+    engine = property(lambda self: self._engine)
+    cfg = property(lambda self: self._engine.cfg)
+    design = property(lambda self: self._engine.design)
+    schedule = property(lambda self: self._engine.schedule)
+    runtime_gains = property(lambda self: self._engine.runtime_gains)
+    latency_cycles = property(lambda self: self._engine.latency_cycles)
+    latency_for = AdrcEngine.latency_for
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.engine = e = self._engine
+        for name, member in e.signature.members.items():
+            if name.startswith("out_"):
+                continue
+            if member.flow == In:
+                m.d.comb += getattr(e, name).eq(getattr(self, name))
+            else:
+                m.d.comb += getattr(self, name).eq(getattr(e, name))
+        # the output registers need no reset: each is written on every tick before done
+        for k, key in enumerate(OUTPUT_KEYS):
+            for i in range(self.cfg.channels):
+                port = getattr(self, f"{key}_{i}")
+                reg = Signal(port.shape(), name=f"out_{key}_{i}", reset_less=True)
+                m.d.comb += port.eq(reg)
+                with m.If(e.out_valid & (e.out_key == k) & (e.out_channel == i)):
+                    m.d.sync += reg.eq(e.out_data)
+        return m
 
 
 def _const_mux(values, index):

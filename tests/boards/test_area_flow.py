@@ -19,6 +19,8 @@ from boards.area_flow import (
     EP4CE22,
     ToolError,
     critical_path,
+    ecp5_fmax,
+    ecp5_result,
     estimate_intel,
     ice40_fmax,
     le_breakdown,
@@ -209,6 +211,55 @@ def test_ice40_place_and_route(ice40_one):
     assert path["logic_ns"] + path["routing_ns"] == pytest.approx(path["delay_ns"], abs=1e-3)
 
 
+@pytest.fixture(scope="module")
+def ecp5_one(sources, tmp_path_factory):
+    return ecp5_fmax([sources[1]], "top", tmp_path_factory.mktemp("ecp5"), clock_mhz=50.0)
+
+
+@pytest.mark.slow
+def test_ecp5_place_and_route(ecp5_one):
+    assert ecp5_one["fmax_mhz"] > 0
+    assert ecp5_one["met"] == (ecp5_one["fmax_mhz"] >= 50.0)
+    assert ecp5_one["lut4"]["used"] > 0
+    # the registers: address, operand, product, accumulator (as in the Intel count)
+    assert ecp5_one["dff"]["used"] == 10 + 18 + 36 + 48
+    # 18,432 ROM bits fill one 18-Kbit DP16KD (1024 x 18); one 18x18 product, one MULT18X18D
+    assert ecp5_one["bram"]["used"] == 1 and ecp5_one["dsp"]["used"] == 1
+    assert ecp5_one["io"]["used"] == SAMPLE_BITS + FOLD_BITS + 2
+    path = ecp5_one["critical_path"]
+    assert path["delay_ns"] == pytest.approx(1e3 / ecp5_one["fmax_mhz"], rel=0.02)
+
+
+def test_ecp5_result_of_a_canned_report():
+    """Utilisation by the ECP5's cell types, Fmax per clock, and the worst path named without
+    the packer's suffixes."""
+    def seg(kind, a, b, delay):
+        return {"type": kind, "from": {"cell": a, "port": "Q"}, "to": {"cell": b, "port": "A"},
+                "delay": delay}
+    report = {
+        "utilization": {"TRELLIS_COMB": {"used": 85, "available": 24288},
+                        "TRELLIS_FF": {"used": 112, "available": 24288},
+                        "DP16KD": {"used": 1, "available": 56},
+                        "MULT18X18D": {"used": 1, "available": 28},
+                        "TRELLIS_IO": {"used": 28, "available": 197}},
+        "fmax": {"$glbnet$clk$TRELLIS_IO_IN": {"achieved": 79.681, "constraint": 50.0}},
+        "critical_paths": [{"from": "posedge clk", "to": "posedge clk", "path": [
+            seg("clk-to-q", "rom.0.0", "rom.0.0", 4.0),
+            seg("routing", "rom.0.0", "$3_MULT18X18D_P9", 1.5),
+            seg("logic", "$3_MULT18X18D_P9", "product0_TRELLIS_FF_Q_32", 6.5),
+            seg("setup", "product0_TRELLIS_FF_Q_32", "product0_TRELLIS_FF_Q_32", 0.5)]}]}
+    r = ecp5_result(report, {"creator": "Yosys"}, "25k", "CABGA256", 1, 50.0)
+    assert (r["lut4"]["used"], r["dff"]["used"], r["bram"]["used"], r["dsp"]["used"],
+            r["io"]["used"]) == (85, 112, 1, 1, 28)
+    assert r["bram"]["total"] == 56 and r["dsp"]["percent"] == pytest.approx(100 / 28, abs=0.01)
+    assert r["fmax_mhz"] == 79.68 and r["met"] is True
+    assert r["critical_path"]["from"] == "rom.0.0" and r["critical_path"]["to"] == "product0"
+    assert r["critical_path"]["delay_ns"] == 12.5 and r["critical_path"]["routing_ns"] == 1.5
+    slow = ecp5_result({**report, "fmax": {"clk": {"achieved": 42.0, "constraint": 50.0}}},
+                       {}, "25k", "CABGA256", 1, 50.0)
+    assert slow["met"] is False and slow["fmax_mhz"] == 42.0
+
+
 def test_critical_path_of_a_canned_report():
     """The worst clock-to-clock path, named by its design signals (packer suffixes off)."""
     def seg(kind, a, b, delay):
@@ -273,6 +324,15 @@ def test_nextpnr_error_raises_with_its_message(tmp_path):
 def test_ice40_parameter_errors(tmp_path, kwargs, match):
     with pytest.raises(ValueError, match=match):
         ice40_fmax([tmp_path / "unused.v"], "top", tmp_path, **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"device": "hx8k"}, r"device must be one of \['12k', '25k'\], got 'hx8k'"),
+    ({"clock_mhz": float("inf")}, r"clock_mhz must be a positive finite number, got inf"),
+])
+def test_ecp5_parameter_errors(tmp_path, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ecp5_fmax([tmp_path / "unused.v"], "top", tmp_path, **kwargs)
 
 
 def test_bad_top_and_missing_source(tmp_path):
