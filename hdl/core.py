@@ -60,7 +60,7 @@ from hdl._validating import validating
 
 from .fixedpoint import clamp, shape_of
 
-__all__ = ["AdrcCore", "core_signature", "GAIN_NAMES", "OUTPUT_KEYS"]
+__all__ = ["AdrcCore", "CoreProbe", "core_signature", "GAIN_NAMES", "OUTPUT_KEYS"]
 
 #: The coefficients a run-time gain port can overwrite, by index (raw values, each in its
 #: format ``getattr(design.coefs, name).fmt``, which stays fixed): the fields of
@@ -537,7 +537,36 @@ class AdrcCore(wiring.Component):
                      cand_v.eq(active & is_dmax)]
         with m.If(cand_v & (cand > dseg)):
             m.d.sync += dseg.eq(cand)
+
+        # --- observation hook (formal specs only: hdl.core_formal) ---------------------------
+        probe = getattr(self, "_probe", None)
+        if probe is not None:
+            def later(value, cycles, name):
+                for k in range(cycles):
+                    reg = Signal(value.shape(), name=f"probe_{name}_{k}", reset_less=True)
+                    m.d.sync += reg.eq(value)
+                    value = reg
+                return value
+            b_mac = later(rdata_b, K_P - 1, "b_mac")        # a multiply reads B at issue
+            b_kp = Mux(mac_p, b_mac, xb)
+            m.d.comb += [probe.valid.eq(active), probe.rf_write.eq(wp.en),
+                         probe.op.eq(o), probe.ch.eq(c), probe.value.eq(y),
+                         probe.coef.eq(later(c_m, K_W - K_P, "coef")),
+                         probe.b.eq(later(b_kp, K_W - K_P, "b")),
+                         probe.a.eq(later(a_val, K_W - K_S, "a")),
+                         probe.r_on.eq(later(r_on, K_W - K_S, "r_on")),
+                         probe.sum.eq(later(s, K_W - K_S - 1, "sum"))]
+            probe.state.update(init_done=init_done, start_req=start_req, moving=moving,
+                               phase=phase, inv_tf=inv_tf, rf=rf)
         return m
+
+    def observe(self):
+        """Observation hook for the formal specs (:mod:`hdl.core_formal`); call before
+        elaboration. Returns a :class:`CoreProbe` that elaborate drives (it adds the probe's
+        delay registers only then: an ordinary build is unchanged)."""
+        self._probe = CoreProbe(self)
+        return self._probe
+
 
     def _cycloid(self, m, phase):
         """gamma = LUT(phase), registered: valid two cycles after the phase changes (the
@@ -599,6 +628,41 @@ class AdrcCore(wiring.Component):
                 with m.Case(k):
                     m.d.comb += val.eq((y_ch if what == "y" else t_ch) << sh)
         return val
+
+
+class CoreProbe:
+    """What the core's write-back stage does, aligned to the cycle of the write-back.
+
+    Attributes (Signals, driven by :meth:`AdrcCore.elaborate` after :meth:`AdrcCore.observe`)
+    ----------
+    valid : an operation writes back this cycle (its register and/or its output port)
+    rf_write : the register file's write enable
+    op, ch : the operation (index into ``schedule.program.channel_ops``) and its channel
+    coef : the multiplier's coefficient (a multiply)
+    b : the B operand word as read (register word with its flag bit, or the input value)
+    a : the addend A as added (0 when the operation is off; the initial value on the
+        first tick)
+    r_on : R = rescale(X) is added (not for an initial value, nor when off)
+    sum : S = A + R, the accumulator before the clamp
+    value : Y, the value written (before a fal() word's flag is attached) and output
+    state : dict of the registers that carry a tick's state besides the register file
+        (``init_done, start_req, moving, phase, inv_tf``) and the register file ``rf``, by
+        name, for a spec that starts from a free state
+    """
+
+    def __init__(self, core):
+        cfg, prog = core.cfg, core.schedule.program
+        wide = prog.word_bits + cfg.coef_bits + cfg.data_bits + 8
+        self.valid, self.rf_write = Signal(name="probe_valid"), Signal(name="probe_rf_write")
+        self.op = Signal(range(max(2, len(prog.channel_ops))), name="probe_op")
+        self.ch = Signal(range(max(2, cfg.channels)), name="probe_ch")
+        self.coef = Signal(cfg.coef_bits, name="probe_coef")
+        self.b = Signal(signed(wide), name="probe_b")
+        self.a = Signal(signed(wide), name="probe_a")
+        self.r_on = Signal(name="probe_r_on")
+        self.sum = Signal(signed(wide), name="probe_sum")
+        self.value = Signal(signed(prog.word_bits), name="probe_value")
+        self.state = {}
 
 
 def _const_mux(values, index):
