@@ -552,6 +552,7 @@ class AdrcCore(wiring.Component):
             m.d.comb += [probe.valid.eq(active), probe.rf_write.eq(wp.en),
                          probe.op.eq(o), probe.ch.eq(c), probe.value.eq(y),
                          probe.coef.eq(later(c_m, K_W - K_P, "coef")),
+                         probe.x.eq(later(xp, K_W - K_P - 1, "x")),
                          probe.b.eq(later(b_kp, K_W - K_P, "b")),
                          probe.a.eq(later(a_val, K_W - K_S, "a")),
                          probe.r_on.eq(later(r_on, K_W - K_S, "r_on")),
@@ -640,6 +641,7 @@ class CoreProbe:
     op, ch : the operation (index into ``schedule.program.channel_ops``) and its channel
     coef : the multiplier's coefficient (a multiply)
     b : the B operand word as read (register word with its flag bit, or the input value)
+    x : X, the product (a multiply) or B, -B or |B| (an add), as registered for the shift
     a : the addend A as added (0 when the operation is off; the initial value on the
         first tick)
     r_on : R = rescale(X) is added (not for an initial value, nor when off)
@@ -658,6 +660,7 @@ class CoreProbe:
         self.ch = Signal(range(max(2, cfg.channels)), name="probe_ch")
         self.coef = Signal(cfg.coef_bits, name="probe_coef")
         self.b = Signal(signed(wide), name="probe_b")
+        self.x = Signal(signed(wide), name="probe_x")
         self.a = Signal(signed(wide), name="probe_a")
         self.r_on = Signal(name="probe_r_on")
         self.sum = Signal(signed(wide), name="probe_sum")
