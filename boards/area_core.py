@@ -26,7 +26,13 @@ from amaranth.hdl import Cat, Module, Shape, Signal
 from amaranth.lib import wiring
 from amaranth.lib.wiring import Flow, In, Out
 
-from boards.area_flow import ecp5_fmax, estimate_intel, ice40_fmax, le_breakdown
+from boards.area_flow import (
+    M9K_COUNT_CELL,
+    ecp5_fmax,
+    estimate_intel,
+    ice40_fmax,
+    le_breakdown,
+)
 from gen.config import PRESETS, preset
 from hdl.core import AdrcEngine
 from hdl.emit import emit
@@ -135,7 +141,19 @@ def core_area(cfg, work, include_cycloneive=False, parallel_outputs=False, **cor
     groups = le_breakdown(res["runs"]["max10"]["netlist"], top)
     res["blocks"] = blocks_of(groups)
     res["register_groups"] = groups
+    res["m9k_by_memory"] = m9k_by_memory(res["runs"]["max10"]["netlist"], top)
     return res
+
+
+def m9k_by_memory(netlist_path, top):
+    """M9K blocks per memory of the design (by the memory's name in the counting netlist)."""
+    modules = json.loads(pathlib.Path(netlist_path).read_text())["modules"]
+    cells = next(m for n, m in modules.items() if n.lstrip("\\") == top)["cells"]
+    out = {}
+    for name, cell in cells.items():
+        if cell["type"] == M9K_COUNT_CELL:
+            out[name.split(".")[0]] = out.get(name.split(".")[0], 0) + 1
+    return dict(sorted(out.items()))
 
 
 #: The place-and-route runs of the report: (name, flow, device).
@@ -199,6 +217,13 @@ def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
                   f"{_goal(r['m9k_blocks']['used'], GOALS['m9k_blocks'])}",
                   f"- latency {r['latency_cycles']} cycles: "
                   f"{_goal(r['latency_cycles'], GOALS['latency_cycles'])}"]
+        if r.get("m9k_by_memory"):
+            lines += ["", "M9K by memory (3 channels): " + ", ".join(
+                f"`{k}` {v}" for k, v in r["m9k_by_memory"].items()) + "; the memories "
+                "(width x depth, before mapping): " + ", ".join(
+                f"{x['width_bits']} x {x['depth_words']}" for x in r["memories"]
+                if x["depth_words"] * x["width_bits"] > 256) + ". Yosys's M9K rules know one "
+                "read and one write port: a memory with two read ports is one copy per port."]
     if 3 in rows and "blocks" in rows[3]:
         r = rows[3]
         lines += ["", "## Where the LEs go (3 channels)", "",

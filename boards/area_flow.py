@@ -38,7 +38,7 @@ has two bugs that matter here:
 
 The flow therefore runs ``synth_intel`` up to the block-RAM step, applies Yosys's own M9K
 rules (``brams_m9k.txt``, so the number of blocks is Yosys's), maps the blocks with its own
-techmap to a counting black box (:data:`_M9K_COUNT_CELL`) that keeps every address, data and
+techmap to a counting black box (:data:`M9K_COUNT_CELL`) that keeps every address, data and
 enable bit connected and accepts ``INIT``, and resumes ``synth_intel``. The netlist is for
 counting only and is never used for anything else.
 
@@ -62,6 +62,7 @@ __all__ = [
     "EP4CE22",
     "ECP5_DEVICES",
     "ICE40_DEVICES",
+    "M9K_COUNT_CELL",
     "ToolError",
     "ecp5_fmax",
     "estimate_intel",
@@ -254,7 +255,7 @@ def _count_intel(cells):
                 mult_9x9 += 1
             else:
                 mult_18x18 += 1
-        elif kind in (_M9K_COUNT_CELL, "altsyncram"):
+        elif kind in (M9K_COUNT_CELL, "altsyncram"):
             m9k += 1
         elif kind.endswith("_pll") or kind == "altpll":
             plls += 1
@@ -326,7 +327,7 @@ def le_breakdown(netlist_path, top):
             groups.setdefault(g, {"registers": 0, "luts": 0.0})["registers"] += 1
         elif kind.endswith("_lcell_comb"):
             continue
-        elif kind == _M9K_COUNT_CELL:
+        elif kind == M9K_COUNT_CELL:
             g = f"mem {name.split('.')[0]}"
         elif kind.endswith(("_mac_mult", "_mac_out")):
             g = "mult"
@@ -361,14 +362,14 @@ def le_breakdown(netlist_path, top):
 
 
 #: Black-box cell type that stands for one M9K block in the counting netlist.
-_M9K_COUNT_CELL = "adrc_m9k_count"
+M9K_COUNT_CELL = "adrc_m9k_count"
 
 # Replaces Yosys's brams_map_m9k.v for the $__M9K_ALTSYNCRAM_SINGLEPORT_FULL cells that its
 # brams_m9k.txt rules produce (port A1 reads, B1 writes). Port widths of the black box are the
 # M9K maximums (13 address bits at 8K x 1, 36 data bits at 256 x 36).
 _M9K_COUNT_BLACKBOX = f"""\
 (* blackbox *)
-module {_M9K_COUNT_CELL} (CLK2, CLK3, A1ADDR, A1DATA, A1EN, B1ADDR, B1DATA, B1EN);
+module {M9K_COUNT_CELL} (CLK2, CLK3, A1ADDR, A1DATA, A1EN, B1ADDR, B1DATA, B1EN);
    parameter CFG_ABITS = 8;
    parameter CFG_DBITS = 36;
    input CLK2, CLK3, A1EN, B1EN;
@@ -392,7 +393,7 @@ module \\$__M9K_ALTSYNCRAM_SINGLEPORT_FULL (CLK2, CLK3, A1ADDR, A1DATA, A1EN, B1
    input [CFG_ABITS-1:0] A1ADDR, B1ADDR;
    input [CFG_DBITS-1:0] B1DATA;
    output [CFG_DBITS-1:0] A1DATA;
-   {_M9K_COUNT_CELL} #(.CFG_ABITS(CFG_ABITS), .CFG_DBITS(CFG_DBITS)) _TECHMAP_REPLACE_ (
+   {M9K_COUNT_CELL} #(.CFG_ABITS(CFG_ABITS), .CFG_DBITS(CFG_DBITS)) _TECHMAP_REPLACE_ (
       .CLK2(CLK2), .CLK3(CLK3), .A1ADDR(A1ADDR), .A1DATA(A1DATA), .A1EN(A1EN),
       .B1ADDR(B1ADDR), .B1DATA(B1DATA), .B1EN(B1EN));
 endmodule
