@@ -1,13 +1,14 @@
 """The core (``hdl.core.AdrcCore``) in Amaranth's own simulator against the integer model."""
 
 import pytest
+from amaranth.hdl import Shape
 from amaranth.sim import Simulator
 
 from gen.config import ConfigError, preset
 from gen.design import derive
-from gen.model import IntModel
+from gen.model import OUTPUT_KEYS, IntModel
 from gen.stimulus import make_stimulus
-from hdl.core import AdrcCore
+from hdl.core import AdrcCore, AdrcEngine, output_shapes
 from hdl.standalone import AdrcStandalone
 from tests.helpers.amaranth_core import run_core_amaranth
 
@@ -122,3 +123,59 @@ def test_runtime_gains_equal_model():
     plain = run_core_amaranth(cfg, make_stimulus("loop", cfg, 21), 450)
     assert plain["trace"][:150] == r["trace"][:150]     # written before tick 150 ...
     assert plain["trace"][150] != r["trace"][150]       # ... applied from tick 150 on
+
+
+def test_engine_stream_brings_each_output_once_per_tick():
+    """The engine's write-back stream: every (output, channel) exactly once between the
+    accepting edge and done, its value (truncated to the output's shape) the model's."""
+    cfg = preset("simulation", channels=2)
+    eng = AdrcEngine(cfg)
+    model = IntModel(cfg, eng.design, eng.schedule)
+    shapes = {k: Shape.cast(v) for k, v in output_shapes(eng.design).items()}
+    stim = make_stimulus("random", cfg, 5)
+    next(stim)
+    ticks = []
+
+    def as_port(key, raw):
+        w = shapes[key].width
+        raw &= (1 << w) - 1
+        return raw - (1 << w) if shapes[key].signed and raw >> (w - 1) else raw
+
+    async def bench(ctx):
+        outputs = None
+        for _ in range(12):
+            sensors, start = stim.send(outputs)
+            for i in range(2):
+                ctx.set(getattr(eng, f"sensor_{i}"), sensors[i])
+            if start is not None:
+                for i in range(2):
+                    ctx.set(getattr(eng, f"target_{i}"), start[i])
+                ctx.set(eng.start, 1)
+                await ctx.tick()
+                ctx.set(eng.start, 0)
+                model.request_start(start)
+            ctx.set(eng.tick, 1)
+            await ctx.tick()
+            ctx.set(eng.tick, 0)
+            words = []
+            while True:
+                if ctx.get(eng.out_valid):
+                    words.append((OUTPUT_KEYS[ctx.get(eng.out_key)], ctx.get(eng.out_channel),
+                                  ctx.get(eng.out_data)))
+                if ctx.get(eng.done):
+                    break
+                await ctx.tick()
+            exp = model.tick(sensors)
+            ticks.append((words, exp))
+            outputs = {k: [as_port(k, v) for key, ch, v in sorted(words) if key == k]
+                       for k in OUTPUT_KEYS}
+
+    sim = Simulator(eng)
+    sim.add_clock(20e-9)
+    sim.add_testbench(bench)
+    sim.run()
+    for words, exp in ticks:
+        assert sorted((k, c) for k, c, _ in words) == sorted(
+            (k, c) for k in OUTPUT_KEYS for c in range(2))
+        assert {(k, c): as_port(k, v) for k, c, v in words} == {
+            (k, c): exp[k][c] for k in OUTPUT_KEYS for c in range(2)}
