@@ -10,7 +10,7 @@ from gen.model import OUTPUT_KEYS, IntModel
 from gen.stimulus import make_stimulus
 from hdl.core import AdrcCore, AdrcEngine, output_shapes
 from hdl.standalone import AdrcStandalone
-from tests.helpers.amaranth_core import run_core_amaranth
+from tests.helpers.amaranth_core import run_core_amaranth, strobe_tick
 
 
 def test_tick_divider_must_leave_room():
@@ -145,18 +145,7 @@ def test_engine_stream_brings_each_output_once_per_tick():
         outputs = None
         for _ in range(12):
             sensors, start = stim.send(outputs)
-            for i in range(2):
-                ctx.set(getattr(eng, f"sensor_{i}"), sensors[i])
-            if start is not None:
-                for i in range(2):
-                    ctx.set(getattr(eng, f"target_{i}"), start[i])
-                ctx.set(eng.start, 1)
-                await ctx.tick()
-                ctx.set(eng.start, 0)
-                model.request_start(start)
-            ctx.set(eng.tick, 1)
-            await ctx.tick()
-            ctx.set(eng.tick, 0)
+            await strobe_tick(ctx, eng, model, sensors, start)
             words = []
             while True:
                 if ctx.get(eng.out_valid):

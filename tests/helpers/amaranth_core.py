@@ -6,6 +6,24 @@ from gen.model import OUTPUT_KEYS, IntModel
 from hdl.core import GAIN_NAMES, AdrcCore
 
 
+async def strobe_tick(ctx, core, model, sensors, start):
+    """Set the sensors, strobe ``start`` with the targets (and tell ``model``) when a maneuver
+    starts, then strobe ``tick``: the inputs of one control tick of a core or an engine."""
+    n = len(sensors)
+    for i in range(n):
+        ctx.set(getattr(core, f"sensor_{i}"), sensors[i])
+    if start is not None:
+        for i in range(n):
+            ctx.set(getattr(core, f"target_{i}"), start[i])
+        ctx.set(core.start, 1)
+        await ctx.tick()
+        ctx.set(core.start, 0)
+        model.request_start(start)
+    ctx.set(core.tick, 1)
+    await ctx.tick()
+    ctx.set(core.tick, 0)
+
+
 def run_core_amaranth(cfg, stimulus, ticks, gap=0, gain_schedule=None, **core_args):
     """Drive ``AdrcCore`` with a stimulus generator (:func:`gen.stimulus.make_stimulus`
     protocol), one ``tick`` strobe per control tick, ``gap`` idle cycles after each ``done``.
@@ -32,18 +50,7 @@ def run_core_amaranth(cfg, stimulus, ticks, gap=0, gain_schedule=None, **core_ar
                 await ctx.tick()
                 ctx.set(core.gain_write, 0)
                 model.load_gain(name, raw)
-            for i in range(n):
-                ctx.set(getattr(core, f"sensor_{i}"), sensors[i])
-            if start is not None:
-                for i in range(n):
-                    ctx.set(getattr(core, f"target_{i}"), start[i])
-                ctx.set(core.start, 1)
-                await ctx.tick()
-                ctx.set(core.start, 0)
-                model.request_start(start)
-            ctx.set(core.tick, 1)
-            await ctx.tick()
-            ctx.set(core.tick, 0)
+            await strobe_tick(ctx, core, model, sensors, start)
             cycles = 1
             while not ctx.get(core.done):
                 await ctx.tick()
