@@ -263,7 +263,8 @@ def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
                          f"{f['bram']['used']} / {f['bram']['total']} | {f['fmax_mhz']} | "
                          f"{'met' if f['met'] else 'not met'} | {path} |")
         lines += ["", "The pad wrapper adds one register per port bit (inputs shifted in "
-                  "serially, outputs captured on done): the logic cells include them."]
+                  "serially, outputs captured on each write-back word and on done): the logic "
+                  "cells include them."]
     md, js = out_dir / "area.md", out_dir / "area.json"
     md.write_text("\n".join(lines) + "\n")
     js.write_text(json.dumps({"preset": preset_name, "command": command, "goals": GOALS,
