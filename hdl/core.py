@@ -42,6 +42,13 @@ one by one as their operations write back. The latency is fixed (it never depend
 A ``tick`` while ``busy`` is refused (nothing happens to the computation) and sets the sticky
 ``overrun`` flag, cleared only by reset. The core has no timer: the board (or
 :class:`hdl.standalone.AdrcStandalone`) strobes ``tick`` once per control period.
+
+:class:`AdrcEngine` is the datapath and sequencer with the outputs as its write-back stream
+(``out_valid``, ``out_key``, ``out_channel``, ``out_data``: each output of each channel once per
+tick); :class:`AdrcCore` adds one register per output and channel (the parallel ports above,
+written from the stream, so the two have the same timing). The output registers are a quarter
+of :class:`AdrcCore`'s area (``make area``), so a design that needs only some outputs takes the
+engine.
 """
 
 from amaranth.hdl import Array, Cat, Const, Module, Mux, Signal, signed, unsigned
