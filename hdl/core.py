@@ -46,7 +46,7 @@ A ``tick`` while ``busy`` is refused (nothing happens to the computation) and se
 :class:`AdrcEngine` is the datapath and sequencer with the outputs as its write-back stream
 (``out_valid``, ``out_key``, ``out_channel``, ``out_data``: each output of each channel once per
 tick); :class:`AdrcCore` adds one register per output and channel (the parallel ports above,
-written from the stream, so the two have the same timing). The output registers are a quarter
+written from the stream, so the two have the same timing). The output registers are about a fifth
 of :class:`AdrcCore`'s area (``make area``), so a design that needs only some outputs takes the
 engine.
 """
