@@ -4,15 +4,19 @@
 per control tick (48 us of plant time, 2,400 clock cycles at 50 MHz), median over ``--repeats``
 runs of ``--ticks`` ticks of the Fig. 9 scenario's first maneuver:
 
-- the verilated core alone (native harness, no plant), giving cycles per second;
+- the verilated core alone (native harness, no plant): the bare core with its ticks strobed
+  back to back (latency + 1 cycles each, as ``make cosim`` and the experiments run it), and
+  the standalone top at the true 2,400 cycles per tick for reference;
 - the plant alone (``Plant.step``), in process and over the socket bridge;
 - the float ADRC closing the loop (no simulator);
-- the RTL closing the loop: harness + in-process plant, sequential and with the idle cycles
-  clocked in a C++ thread while the plant steps (``overlap``), and harness + socket plant;
+- the RTL closing the loop: strobed core + in-process plant, + socket plant, and the
+  standalone top + in-process plant;
 - the plant's own cost (MuJoCo's substeps alone, no sensor model, no Python around it) and the
   batched plant (:class:`sim.plant.batch.BatchPlant`, ``--batch`` trials, 1 and 2 threads);
-- the batched loop (:func:`sim.loop.run_batch_loop`): ``--batch`` RTL instances + the batched
-  plant, per trial-tick.
+- the batched loop (:func:`sim.loop.run_batch_loop`) per trial-tick: ``--batch`` strobed cores
+  in one harness stepped in one call (:class:`sim.rtl.harness.VerilatorCores`) + the batched
+  plant on one thread, and the same with one :class:`~sim.rtl.harness.VerilatorCore` per
+  trial (a ctypes call each).
 
 The per-tick split (RTL, plant, sensor model, Python overhead) of the single loop comes from
 the components timed alone (RTL = the core alone; plant = MuJoCo alone; sensor model =
@@ -49,7 +53,7 @@ from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.plant.batch import BatchPlant
 from sim.plant.bridge import spawn_plant_server
 from sim.rtl.cache import prepare_rtl
-from sim.rtl.harness import VerilatorCore, build_harness
+from sim.rtl.harness import VerilatorCore, VerilatorCores, build_harness
 
 
 def _median_us(fn, ticks, repeats):
@@ -64,8 +68,8 @@ def _median_us(fn, ticks, repeats):
 
 
 MUJOCO_ROW = "MuJoCo substeps alone (the plant's own cost)"
-SINGLE_ROW = "RTL (harness, 2400 cycles/tick) + in-process plant"
-CORE_ROW = "verilated core alone (harness, no plant)"
+SINGLE_ROW = "RTL (harness, ticks strobed) + in-process plant"
+CORE_ROW = "verilated core alone (harness, ticks strobed, no plant)"
 PLANT_ROW = "Plant.step alone (in process)"
 
 
@@ -110,30 +114,39 @@ def main(argv=None):
     n = args.ticks
     maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=n, lead_ticks=50)[:1]
     plant_cfg = PlantConfig.for_controller(cfg, seed=0)
-    verilog, manifest = prepare_rtl(cfg, None, out / "bench_build")
+    # The bare core (tick in), its ticks strobed back to back as make cosim and the
+    # experiments run it; the standalone top at the true 2,400 cycles for one reference row.
+    verilog, manifest = prepare_rtl(cfg, None, out / "bench_build", bare=True)
     lib = build_harness(verilog, manifest, out / "bench_build", pgo=True)
+    timed_verilog, timed_manifest = prepare_rtl(cfg, None, out / "bench_build")
+    timed_lib = build_harness(timed_verilog, timed_manifest, out / "bench_build", pgo=True)
     scale = OutputScale.of_int(derive(cfg))
     rows = {}
 
-    def core_only():
-        with VerilatorCore(lib, manifest) as core:
-            ys = [CENTRE_COUNTS] * 3
-            for k in range(n):
-                if k == 50:
-                    core.request_start(list(maneuvers[0].targets_counts))
-                core.tick(ys)
-    rows["verilated core alone (harness, no plant)"] = _median_us(core_only, n, args.repeats)
+    def core_only(lib, manifest):
+        def run():
+            with VerilatorCore(lib, manifest) as core:
+                ys = [CENTRE_COUNTS] * 3
+                for k in range(n):
+                    if k == 50:
+                        core.request_start(list(maneuvers[0].targets_counts))
+                    core.tick(ys)
+        return run
+    rows[CORE_ROW] = _median_us(core_only(lib, manifest), n, args.repeats)
+    rows["verilated standalone top alone (harness, 2400 cycles/tick, no plant)"] = _median_us(
+        core_only(timed_lib, timed_manifest), n, args.repeats)
 
     def plant_only():
         p = Plant(plant_cfg)
         for _ in range(n):
             p.step([0.5, -0.5, 0.2])
-    rows["Plant.step alone (in process)"] = _median_us(plant_only, n, args.repeats)
+    rows[PLANT_ROW] = _median_us(plant_only, n, args.repeats)
 
     def plant_socket():
         with spawn_plant_server(plant_cfg) as p:
             for _ in range(n):
                 p.step([0.5, -0.5, 0.2])
+
     def mujoco_only():
         p = Plant(plant_cfg)
         p.data.ctrl[:] = [0.5, -0.5, 0.2]
@@ -157,50 +170,62 @@ def main(argv=None):
         run_loop(FloatModel(cfg), Plant(plant_cfg), maneuvers, n, cfg=cfg)
     rows["float ADRC + in-process plant"] = _median_us(float_loop, n, args.repeats)
 
-    def rtl_loop(overlap, transport):
+    def rtl_loop(transport):
         def run():
             with VerilatorCore(lib, manifest) as core:
                 if transport == "inproc":
-                    run_loop(core, Plant(plant_cfg), maneuvers, n, scale, cfg=cfg,
-                             overlap=overlap)
+                    run_loop(core, Plant(plant_cfg), maneuvers, n, scale, cfg=cfg)
                 else:
                     with spawn_plant_server(plant_cfg) as p:
-                        run_loop(core, p, maneuvers, n, scale, cfg=cfg, overlap=overlap)
+                        run_loop(core, p, maneuvers, n, scale, cfg=cfg)
         return run
-    rows["RTL (harness, 2400 cycles/tick) + in-process plant"] = _median_us(
-        rtl_loop(False, "inproc"), n, args.repeats)
-    rows["RTL + in-process plant, idle cycles overlapped with the plant"] = _median_us(
-        rtl_loop(True, "inproc"), n, args.repeats)
-    rows["RTL + socket plant"] = _median_us(rtl_loop(False, "socket"), n, args.repeats)
-    rows["RTL + socket plant, overlapped"] = _median_us(rtl_loop(True, "socket"), n,
-                                                        args.repeats)
+    rows[SINGLE_ROW] = _median_us(rtl_loop("inproc"), n, args.repeats)
+    rows["RTL (harness, ticks strobed) + socket plant"] = _median_us(rtl_loop("socket"), n,
+                                                                     args.repeats)
+
+    def rtl_timed_loop():
+        with VerilatorCore(timed_lib, timed_manifest) as core:
+            run_loop(core, Plant(plant_cfg), maneuvers, n, scale, cfg=cfg)
+    rows["RTL (harness, standalone top, 2400 cycles/tick) + in-process plant"] = _median_us(
+        rtl_timed_loop, n, args.repeats)
 
     splits = []
 
-    def rtl_batch_loop():
-        cores = [VerilatorCore(lib, manifest) for _ in range(nb)]
-        try:
+    def rtl_batch_loop(one_harness):
+        def run():
             bp = BatchPlant(batch_cfgs, nthread=1)
-            res = run_batch_loop(cores, bp, [maneuvers] * nb, n, scale, cfg=cfg)
-        finally:
-            for c in cores:
-                c.close()
-        splits.append({"rtl": sum(r["wall_controller_s"] for r in res),
-                       "plant": bp.wall_mujoco_s, "sensor model": bp.wall_sensor_s,
-                       "total": sum(r["wall_s"] for r in res)})
-    batch_row = f"batched loop: {nb} RTL instances + BatchPlant (1 thread), per trial-tick"
-    rows[batch_row] = _median_us(rtl_batch_loop, n * nb, args.repeats)
+            if one_harness:
+                with VerilatorCores(lib, manifest, nb) as cores:
+                    res = run_batch_loop(cores, bp, [maneuvers] * nb, n, scale, cfg=cfg)
+            else:
+                cores = [VerilatorCore(lib, manifest) for _ in range(nb)]
+                try:
+                    res = run_batch_loop(cores, bp, [maneuvers] * nb, n, scale, cfg=cfg)
+                finally:
+                    for c in cores:
+                        c.close()
+            if one_harness:
+                splits.append({"rtl": sum(r["wall_controller_s"] for r in res),
+                               "plant": bp.wall_mujoco_s, "sensor model": bp.wall_sensor_s,
+                               "total": sum(r["wall_s"] for r in res)})
+        return run
+    batch_row = (f"batched loop: {nb} cores in one harness (one call per tick) + BatchPlant "
+                 f"(1 thread), per trial-tick")
+    rows[batch_row] = _median_us(rtl_batch_loop(True), n * nb, args.repeats)
+    rows[f"batched loop: {nb} VerilatorCore objects (a call each) + BatchPlant (1 thread), "
+         f"per trial-tick"] = _median_us(rtl_batch_loop(False), n * nb, args.repeats)
 
     # The profile-optimised build is the one timed: check it against the IntModel once.
     with VerilatorCore(lib, manifest) as core:
         checked = run_loop(core, Plant(plant_cfg), maneuvers, min(n, 1500), scale, cfg=cfg,
                            shadow=IntModel(cfg), raise_mismatch=False)
-    core_us = rows["verilated core alone (harness, no plant)"][0]
+    core_us = rows[CORE_ROW][0]
     load = os.getloadavg()
     result = {
         "ticks_per_run": n, "repeats": args.repeats, "tick_us": T * 1e6,
         "cycles_per_tick": cfg.tick_cycles,
-        "verilated_cycles_per_s": cfg.tick_cycles / (core_us * 1e-6),
+        "cycles_per_strobed_tick": manifest["latency_cycles"] + 1,
+        "verilated_cycles_per_s": (manifest["latency_cycles"] + 1) / (core_us * 1e-6),
         "load_average_1_5_15": list(load),
         "cpu_count": os.cpu_count(),
         "harness_build": "profile-guided (gcc -fprofile-use), untraced",
@@ -214,7 +239,9 @@ def main(argv=None):
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     lines = ["# Closed-loop speed", "",
              f"Median of {args.repeats} runs of {n} ticks each; one tick = {T * 1e6:.0f} us of "
-             f"plant time = {cfg.tick_cycles} clock cycles. RTF = simulated s per wall s.",
+             f"plant time = {cfg.tick_cycles} clock cycles at 50 MHz (the bare core's ticks are "
+             f"strobed: {manifest['latency_cycles'] + 1} cycles each). RTF = simulated s per "
+             f"wall s.",
              f"Machine: {os.cpu_count()} cores, load average {load[0]:.2f} / {load[1]:.2f} / "
              f"{load[2]:.2f} at the end (shared with other jobs).", "",
              "Wall time is what a user waits; on a loaded machine it includes time the process "
@@ -227,8 +254,11 @@ def main(argv=None):
                      f"{T * 1e6 / v[2]:.3f} |")
     lines += ["", f"Harness build: profile-guided, untraced; checked against the IntModel over "
               f"{checked['ticks']} closed-loop ticks: {checked['mismatches']} mismatches.",
-              "", f"The verilated core alone runs {result['verilated_cycles_per_s'] / 1e6:.2f}M "
-              f"cycles/s.", "",
+              "", f"The verilated bare core alone runs {result['verilated_cycles_per_s'] / 1e6:.2f}"
+              f"M cycles/s ({result['cycles_per_strobed_tick']} cycles per strobed tick).",
+              "", f"Batched loop (one process, MuJoCo on 1 thread: one core): "
+              f"{T * 1e6 / rows[batch_row][0]:.2f} trial-seconds per wall second per core "
+              f"(RTF per core; CPU {T * 1e6 / rows[batch_row][2]:.2f}).", "",
               "## Per tick: where the loop's time goes", "",
               "Single loop: components timed alone (RTL = the core alone, plant = MuJoCo's "
               "substeps alone, sensor model = Plant.step minus MuJoCo alone, Python overhead = "

@@ -25,8 +25,11 @@ drive it between awaits; :func:`run_loop` drives it with any controller that has
 
 :func:`run_batch_loop` closes N such loops at once, one controller instance per trial, around
 a :class:`sim.plant.batch.BatchPlant`: per tick it ticks every controller, then steps all the
-plants in one call. Each trial's record is made by its own :class:`LockstepLoop` (the same
-code as the single loop's), and the batch plant is bit-identical to one plant per trial, so
+plants in one call; given :class:`sim.rtl.harness.VerilatorCores` (N verilated cores in one
+harness) instead of N controllers, one call ticks all the cores and the record is kept in
+arrays, with no per-trial Python in the tick. With N controllers each trial's record is made
+by its own :class:`LockstepLoop` (the same code as the single loop's); with the cores, by the
+same arithmetic on the arrays. The batch plant is bit-identical to one plant per trial, so
 trial ``i`` equals :func:`run_loop` on ``Plant(plant.configs[i])``: the same
 ``trace_sha256`` (tests/sim/test_loop.py). The single loop stays the reference.
 """
@@ -162,6 +165,24 @@ class OutputScale:
                    z2=2.0 ** f.z2.frac_bits, z3=2.0 ** f.z3.frac_bits)
 
 
+def _start_schedule(maneuvers, n_ticks) -> dict:
+    """``{start tick: targets}`` of ``maneuvers``; every start must lie in [1, n_ticks - 1]."""
+    starts = {m.start_tick: list(m.targets_counts) for m in maneuvers}
+    if any(not 0 < t < n_ticks for t in starts):
+        raise ValueError(f"maneuver start ticks {sorted(starts)} must lie in "
+                         f"[1, {n_ticks - 1}]")
+    return starts
+
+
+def _trace_digest(rows) -> str:
+    """sha256 over the ``repr`` of each tick's ``[u, ref, z1, z2, z3, moving]`` (lists of
+    Python ints per channel, ``moving`` an int): the one definition of ``trace_sha256``."""
+    sha = hashlib.sha256()
+    for row in rows:
+        sha.update(repr(row).encode())
+    return sha.hexdigest()
+
+
 class LoopMismatch(AssertionError):
     """The controller and its bit-exact shadow model disagreed."""
 
@@ -204,10 +225,7 @@ class LockstepLoop:
         self.progress_every = progress_every
         self.stop_on_mismatch = stop_on_mismatch
         self.raise_mismatch = raise_mismatch
-        self._starts = {m.start_tick: list(m.targets_counts) for m in self.maneuvers}
-        if any(not 0 < t < self.n_ticks for t in self._starts):
-            raise ValueError(f"maneuver start ticks {sorted(self._starts)} must lie in "
-                             f"[1, {self.n_ticks - 1}]")
+        self._starts = _start_schedule(self.maneuvers, self.n_ticks)
         n = plant.n_channels
         self.n = n
         # Plain lists per tick, converted to arrays once at the end: per-tick numpy stores cost
@@ -293,10 +311,7 @@ class LockstepLoop:
     @property
     def trace_sha256(self) -> str:
         """Digest of every output of every tick (equal digests: identical runs)."""
-        sha = hashlib.sha256()
-        for row in self._rows:
-            sha.update(repr(row[:len(OUTPUT_KEYS) + 1]).encode())
-        return sha.hexdigest()
+        return _trace_digest(row[:len(OUTPUT_KEYS) + 1] for row in self._rows)
 
     def results(self) -> dict:
         """Record (numpy arrays, real units) plus run facts."""
@@ -388,8 +403,11 @@ def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), 
 
     Parameters
     ----------
-    controllers : sequence
-        One controller per trial (``request_start`` / ``tick`` API), all of one kind.
+    controllers : sequence, or a batch of cores
+        One controller per trial (``request_start`` / ``tick`` API), all of one kind; or one
+        object that steps every trial's controller in one call
+        (:class:`sim.rtl.harness.VerilatorCores`: N verilated cores in one harness), whose
+        record is kept in arrays (:func:`_run_cores_batch`).
     plant : sim.plant.batch.BatchPlant
     maneuvers : sequence of list of Maneuver
         Per trial.
@@ -414,6 +432,10 @@ def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), 
     """
     n = plant.n_trials
     shadows = [None] * n if shadows is None else list(shadows)
+    if getattr(controllers, "n_cores", None) is not None:
+        return _run_cores_batch(controllers, plant, list(maneuvers), int(n_ticks), scale,
+                                cfg=cfg, shadows=shadows, progress=progress,
+                                progress_every=progress_every, raise_mismatch=raise_mismatch)
     controllers, maneuvers = list(controllers), list(maneuvers)
     for name, seq in (("controllers", controllers), ("maneuvers", maneuvers),
                       ("shadows", shadows)):
@@ -449,3 +471,79 @@ def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), 
                    batch_trials=n)
         out.append(res)
     return out
+
+
+def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, progress,
+                     progress_every, raise_mismatch) -> list[dict]:
+    """:func:`run_batch_loop` with one controller for all trials (``cores``: the
+    :class:`sim.rtl.harness.VerilatorCores` API: ``n_cores``, ``request_start(i, targets)``,
+    ``tick(sensors (N, n)) -> (N, 5 n + 1)`` int64, columns ``OUTPUT_KEYS`` x channels then
+    ``moving``).
+
+    The record is kept in arrays, one row per tick for all trials, and each trial's results
+    are built from them at the end exactly as :meth:`LockstepLoop.results` builds them from
+    its rows (the same divisions, dtypes and ``trace_sha256`` text), so nothing per trial runs
+    in Python per tick. A trial's ``shadow`` is checked after the loop by
+    :func:`replay_check` on its record (the same inputs a shadow in the loop is fed; its
+    ``first_mismatches`` are in real units).
+    """
+    n, ch = plant.n_trials, plant.n_channels
+    for name, size in (("cores.n_cores", cores.n_cores), ("maneuvers", len(maneuvers)),
+                       ("shadows", len(shadows))):
+        if size != n:
+            raise ValueError(f"{name} has {size} entries, must have one per trial ({n})")
+    for c in plant.configs:
+        c.check_controller(cfg)
+    starts = {}
+    for i, ms in enumerate(maneuvers):
+        for tick, targets in _start_schedule(ms, n_ticks).items():
+            starts.setdefault(tick, []).append((i, targets))
+    n_out = len(OUTPUT_KEYS) * ch + 1
+    outs = np.empty((n_ticks, n, n_out), dtype=np.int64)
+    meas = np.empty((n_ticks, n, ch), dtype=np.int64)
+    true = np.empty((n_ticks, n, ch))
+    u_cols = slice(OUTPUT_KEYS.index("u") * ch, (OUTPUT_KEYS.index("u") + 1) * ch)
+    clock = time.perf_counter
+    t_begin = time.monotonic()
+    wall_plant0 = plant.wall_mujoco_s + plant.wall_sensor_s
+    wall_ctl = 0.0
+    sensors = plant.reset()
+    for k in range(n_ticks):
+        for i, targets in starts.get(k, ()):
+            cores.request_start(i, targets)
+        t0 = clock()
+        out = cores.tick(sensors)
+        wall_ctl += clock() - t0
+        outs[k] = out
+        meas[k] = sensors
+        true[k] = plant.true_counts
+        # int64 / float is the per-trial loop's int / float: the same IEEE quotient.
+        sensors = plant.step(out[:, u_cols] / scale.u)
+        if progress is not None and ((k + 1) % progress_every == 0 or k + 1 == n_ticks):
+            progress(k + 1, n_ticks)
+    wall = time.monotonic() - t_begin
+    wall_plant = plant.wall_mujoco_s + plant.wall_sensor_s - wall_plant0
+    results = []
+    for i in range(n):
+        o = outs[:, i, :]
+        rec = {key: o[:, j * ch:(j + 1) * ch].astype(float) / getattr(scale, key)
+               for j, key in enumerate(OUTPUT_KEYS)}
+        rec["moving"] = o[:, -1].astype(np.int8)
+        rec["meas"] = meas[:, i, :].copy()
+        rec["true"] = true[:, i, :].copy()
+        rows = ([r[j * ch:(j + 1) * ch] for j in range(len(OUTPUT_KEYS))] + [r[-1]]
+                for r in o.tolist())
+        res = {**rec, "ticks": n_ticks, "start_ticks": [m.start_tick for m in maneuvers[i]],
+               "targets_counts": [list(m.targets_counts) for m in maneuvers[i]],
+               "mismatches": 0, "first_mismatches": [], "trace_sha256": _trace_digest(rows),
+               "wall_s": wall / n, "wall_plant_s": wall_plant / n,
+               "wall_controller_s": wall_ctl / n, "batch_trials": n}
+        if shadows[i] is not None:
+            check = replay_check(shadows[i], res, scale)
+            res.update(mismatches=check["mismatches"],
+                       first_mismatches=check["first_mismatches"])
+            if check["mismatches"] and raise_mismatch:
+                raise LoopMismatch(f"trial {i}: {check['mismatches']} outputs differ from the "
+                                   f"shadow model, first: {check['first_mismatches']}")
+        results.append(res)
+    return results

@@ -3,13 +3,13 @@
 ``python -m sim.experiments table4|table5|report [--n N] [--jobs J] [--variant ...]``
 
 Table IV (``table4``): a Monte-Carlo run of ``--n`` (200) arbitrary maneuvers of the MuJoCo
-manipulator with the generated RTL in the loop (native Verilator harness, true 2,400 cycles per
-48 us tick), Table III simulation tuning (``preset("simulation")``), +-8 counts of uniform
-sensor noise. Targets are drawn uniformly (seeded) within +-``--target-mm`` of the stroke centre
-for each actuator; each maneuver starts from where the last one ended; the core picks tf from
-its tf table by the largest displacement (``gen.tables.tf_table``, read back here for the
-report). Each maneuver is followed by ``--segment-ms`` (70 ms, start to start) of dwell before
-the next, so that
+manipulator with the generated RTL in the loop (native Verilator harness on the bare core, its
+ticks strobed back to back: the outputs do not depend on the tick spacing), Table III simulation
+tuning (``preset("simulation")``), +-8 counts of uniform sensor noise. Targets are drawn
+uniformly (seeded) within +-``--target-mm`` of the stroke centre for each actuator; each
+maneuver starts from where the last one ended; the core picks tf from its tf table by the
+largest displacement (``gen.tables.tf_table``, read back here for the report). Each maneuver is
+followed by ``--segment-ms`` (70 ms, start to start) of dwell before the next, so that
 the 200-sample moving variance finds steady state and the steady-state mean has data.
 
 Table V (``table5``): the single voice-coil rig (``PlantConfig(model="single")``) with the

@@ -71,7 +71,7 @@ from sim.loop import Maneuver, OutputScale, run_batch_loop, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.plant.batch import BatchPlant
 from sim.rtl.cache import REPO, prepare_rtl
-from sim.rtl.harness import VerilatorCore, build_harness
+from sim.rtl.harness import VerilatorCore, VerilatorCores, build_harness
 
 __all__ = ["ChunkSpec", "ExperimentSpec", "RtlBuild", "Pool", "source_hash", "chunk_specs",
            "compute_chunk", "compute_chunks", "batches", "store_chunk", "run_chunk",
@@ -134,7 +134,7 @@ class ExperimentSpec:
     seed : int
         Experiment seed; the chunk's noise seed derives from it and the chunk index.
     controller : str
-        ``"rtl"`` (native Verilator harness, true 2,400-cycle tick), ``"int"``
+        ``"rtl"`` (native Verilator harness, the bare core's ticks strobed), ``"int"``
         (:class:`gen.model.IntModel`) or ``"float"`` (:class:`gen.model.FloatModel`).
     check : bool
         With ``"rtl"``: shadow every tick with the bit-exact IntModel and count mismatches.
@@ -340,8 +340,17 @@ def compute_chunks(spec: ExperimentSpec, chunks, rtl=None, *, plant_threads=1) -
                        nthread=plant_threads)
     maneuvers = [[Maneuver(spec.lead_ticks + j * spec.segment_ticks, t)
                   for j, t in enumerate(c.targets_counts)] for c in chunks]
-    made = [_make_controller(spec, rtl) for _ in chunks]
-    scale = made[0][1]
+    if spec.controller == "rtl":
+        # N cores in one harness, all ticked in one call; the shadows (spec.check) are
+        # replayed on each record after the loop.
+        design = derive(spec.cfg)
+        controllers = VerilatorCores(rtl[0], rtl[1], len(chunks))
+        scale, closers = OutputScale.of_int(design), [controllers]
+        shadows = [IntModel(spec.cfg, design) if spec.check else None for _ in chunks]
+    else:
+        made = [_make_controller(spec, rtl) for _ in chunks]
+        controllers, scale = [m[0] for m in made], made[0][1]
+        shadows, closers = [m[2] for m in made], [m[3] for m in made if m[3] is not None]
     last = [0]
 
     def progress(k, n):
@@ -351,16 +360,14 @@ def compute_chunks(spec: ExperimentSpec, chunks, rtl=None, *, plant_threads=1) -
         last[0] = k
 
     try:
-        results = run_batch_loop([m[0] for m in made], plant, maneuvers, n_ticks.pop(), scale,
-                                 cfg=spec.cfg,
-                                 shadows=[m[2] for m in made], progress=progress,
+        results = run_batch_loop(controllers, plant, maneuvers, n_ticks.pop(), scale,
+                                 cfg=spec.cfg, shadows=shadows, progress=progress,
                                  raise_mismatch=False)
     finally:
-        for m in made:
-            if m[3] is not None:
-                m[3].close()
+        for closer in closers:
+            closer.close()
     violation = plant.loop_violation_m
-    return [_record_bytes(spec, c, res, violation[i], made[i][2] is not None)
+    return [_record_bytes(spec, c, res, violation[i], shadows[i] is not None)
             for i, (c, res) in enumerate(zip(chunks, results))]
 
 
@@ -454,7 +461,9 @@ def prepare_controller(spec: ExperimentSpec, build_root, log=print):
     """Emit and build the RTL harness for ``"rtl"`` specs; ``(lib_path, manifest)`` or None."""
     if spec.controller != "rtl":
         return None
-    verilog, manifest = prepare_rtl(spec.cfg, None, build_root)
+    # The bare core, its ticks strobed back to back: the outputs do not depend on the tick
+    # spacing (tests/sim/test_runs.py), and a tick costs latency + 1 cycles instead of 2,400.
+    verilog, manifest = prepare_rtl(spec.cfg, None, build_root, bare=True)
     lib = build_harness(verilog, manifest, build_root, log=log)
     return str(lib), manifest
 

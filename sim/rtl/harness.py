@@ -54,12 +54,14 @@ import pathlib
 import subprocess
 import time
 
+import numpy as np
+
+from gen.checks import check_int
 from gen.model import OUTPUT_KEYS
 from sim.rtl.cache import REPO, keyed_dir, lock
 from sim.rtl.hdlsim import WAIVERS, setup_toolchain
 
-__all__ = ["build_harness", "VerilatorCore", "strobed"]
-
+__all__ = ["build_harness", "VerilatorCore", "VerilatorCores", "strobed"]
 
 
 #: Cycles before a tick edge where the background idle run stops: a start pulse needs 3 (one
@@ -252,6 +254,21 @@ int64_t adrc_step(void* p, const uint32_t* sensors, int start, const uint32_t* t
 @PACK_OUTPUTS@
     out[@N_OUT@] = t->moving;
     return (int64_t)(h->cycles - begin);
+}
+
+// N instances (adrc_new handles), each stepped by one tick: adrc_step over `handles` in one
+// call, so that Python pays one ctypes call per tick of a whole batch. Trial i's inputs are
+// sensors[i*CHANNELS..], starts[i], targets[i*CHANNELS..], its outputs out[i*(N_OUT+1)..].
+// Returns 0, or -(i+1) if instance i raised no done within max_cycles.
+int64_t adrc_step_many(void* const* handles, int n, const uint32_t* sensors,
+                       const int32_t* starts, const uint32_t* targets, int64_t* out,
+                       int64_t max_cycles) {
+    for (int i = 0; i < n; ++i) {
+        if (adrc_step(handles[i], sensors + i * CHANNELS, starts[i], targets + i * CHANNELS,
+                      out + i * (@N_OUT@ + 1), max_cycles) < 0)
+            return -(i + 1);
+    }
+    return 0;
 }
 
 // Start clocking the idle stretch up to `margin` cycles before the next tick edge in a
@@ -627,6 +644,94 @@ class VerilatorCore:
             self.close()
         except Exception:
             pass
+
+
+class VerilatorCores:
+    """``n_cores`` verilated cores in one harness, all stepped by one tick in one call.
+
+    The batched loop's controller (:func:`sim.loop.run_batch_loop`): per tick one ctypes call
+    runs ``adrc_step`` for every instance in C++ (the loop a list of :class:`VerilatorCore`
+    would run in Python), with the inputs and outputs in NumPy arrays. Instance ``i`` is an
+    independent model (its own Verilator context), so its outputs are exactly those of a
+    :class:`VerilatorCore` fed the same inputs (tests/sim/rtl/test_harness.py).
+
+    Parameters
+    ----------
+    lib_path : path
+        Shared library from :func:`build_harness`.
+    manifest : dict
+        The core's manifest.
+    n_cores : int
+        Instances (trials), >= 1.
+    reset_cycles : int
+        Clock cycles with ``rst`` high before the first tick.
+
+    Members
+    -------
+    n : int
+        Channels per core.
+    n_cores : int
+    n_outputs : int
+        Output columns per core: ``OUTPUT_KEYS`` x channels (key-major), then ``moving``.
+    """
+
+    def __init__(self, lib_path, manifest: dict, n_cores: int, *, reset_cycles: int = 3):
+        check_int("n_cores", n_cores, 1, 1 << 16)
+        self._cores = []
+        self._handles = None
+        # The single-core class loads the library and sets its signatures; the instances share
+        # that library (ctypes loads it once per process).
+        self._cores = [VerilatorCore(lib_path, manifest, reset_cycles=reset_cycles)
+                       for _ in range(n_cores)]
+        lib = self._lib = self._cores[0]._lib
+        lib.adrc_step_many.restype = ctypes.c_int64
+        lib.adrc_step_many.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p,
+                                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                                       ctypes.c_int64]
+        self.n = n = self._cores[0].n
+        self.n_cores = n_cores
+        self.n_outputs = len(OUTPUT_KEYS) * n + 1
+        self._handles = (ctypes.c_void_p * n_cores)(*[c._handle.value for c in self._cores])
+        self._sensors = np.zeros((n_cores, n), dtype=np.uint32)
+        self._targets = np.zeros((n_cores, n), dtype=np.uint32)
+        self._starts = np.zeros(n_cores, dtype=np.int32)
+        self._out = np.zeros((n_cores, self.n_outputs), dtype=np.int64)
+        self._max_cycles = self._cores[0]._max_cycles
+        self._args = (self._handles, n_cores, self._sensors.ctypes.data,
+                      self._starts.ctypes.data, self._targets.ctypes.data,
+                      self._out.ctypes.data, self._max_cycles)
+
+    @property
+    def cycles(self) -> list[int]:
+        """Clock cycles simulated so far, per instance."""
+        return [c.cycles for c in self._cores]
+
+    def request_start(self, i: int, targets) -> None:
+        """Pulse instance ``i``'s ``start`` with ``targets`` before its next tick."""
+        self._targets[i] = targets
+        self._starts[i] = 1
+
+    def tick(self, sensors) -> np.ndarray:
+        """One tick of every instance with ``sensors`` ``(n_cores, n)``; returns the outputs,
+        ``(n_cores, n_outputs)`` int64 (a new array; columns as :attr:`n_outputs`)."""
+        self._sensors[:] = sensors
+        status = self._lib.adrc_step_many(*self._args)
+        self._starts[:] = 0
+        if status < 0:
+            raise RuntimeError(f"verilated core {-status - 1} raised no done within "
+                               f"{self._max_cycles} cycles of a tick")
+        return self._out.copy()
+
+    def close(self) -> None:
+        for c in self._cores:
+            c.close()
+        self._cores = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 if __name__ == "__main__":

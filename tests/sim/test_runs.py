@@ -18,12 +18,14 @@ from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
 from hdl.core import AdrcCore
-from sim.loop import Maneuver, OutputScale, run_loop
+from sim.loop import Maneuver, OutputScale, run_batch_loop, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+from sim.plant.batch import BatchPlant
 from sim.plant.bridge import PlantBridgeError, spawn_plant_server
 from sim.rtl.cache import prepare_rtl, rtl_dir
-from sim.rtl.harness import VerilatorCore, build_harness
+from sim.rtl.harness import VerilatorCore, VerilatorCores, build_harness
 from sim.runs import run_cocotb_loop, run_float, run_harness
+from tests.helpers.plant_trials import vary_seed_and_start
 
 CFG = preset("simulation")
 # ~1.6 mm moves, one actuator against the other two; first tf segment (248 ticks, 11.9 ms).
@@ -123,6 +125,42 @@ def test_harness_runs_exactly_one_divider_per_tick(harness_built):
             if k % 2 and k < 49:   # the idle run before tick k+1 (none after the last)
                 core.idle_async()
         assert core.cycles - c0 == 50 * 2400
+
+
+def test_n_cores_in_one_harness_equal_the_per_trial_loop(strobed_built):
+    """N cores stepped in one call (the batched loop's path) give each trial the trace of
+    the per-trial loop with one VerilatorCore, the reference; a shadow replays to 0."""
+    lib, manifest = strobed_built
+    configs = vary_seed_and_start(PLANT, 3)
+    rng = np.random.default_rng(11)
+    # Starts at different ticks per trial: one core's start pulse must not reach another.
+    maneuvers = [[Maneuver(int(rng.integers(10, 60)), tuple(
+        int(x) for x in CENTRE_COUNTS + rng.integers(-9000, 9000, size=3)))] for _ in configs]
+    scale = OutputScale.of_int(derive(CFG))
+    single = []
+    for c, m in zip(configs, maneuvers):
+        with VerilatorCore(lib, manifest) as core:
+            single.append(run_loop(core, Plant(c), m, TICKS, scale, cfg=CFG))
+    with VerilatorCores(lib, manifest, len(configs)) as cores:
+        batched = run_batch_loop(cores, BatchPlant(configs), maneuvers, TICKS, scale, cfg=CFG,
+                                 shadows=[IntModel(CFG), None, IntModel(CFG)])
+        # every core ran its reset, its start pulse and TICKS strobed ticks, no more
+        reset = inspect.signature(VerilatorCore).parameters["reset_cycles"].default
+        lat = AdrcCore.latency_for(CFG)
+        assert cores.cycles == [reset + TICKS * (lat + 1) + len(m) for m in maneuvers]
+    assert len({r["trace_sha256"] for r in single}) == 3
+    for b, s in zip(batched, single):
+        assert b["trace_sha256"] == s["trace_sha256"]
+        for key in ("meas", "true", "u", "z1", "moving"):
+            np.testing.assert_array_equal(b[key], s[key])
+        assert b["start_ticks"] == s["start_ticks"] and b["ticks"] == s["ticks"]
+    assert [b["mismatches"] for b in batched] == [0, 0, 0]
+    with pytest.raises(ValueError, match=r"n_cores = 0 is out of range"):
+        VerilatorCores(lib, manifest, 0)
+    with VerilatorCores(lib, manifest, 2) as cores:
+        with pytest.raises(ValueError, match="cores.n_cores has 2 entries, must have one per "
+                                             "trial \\(3\\)"):
+            run_batch_loop(cores, BatchPlant(configs), maneuvers, TICKS, scale, cfg=CFG)
 
 
 def test_harness_in_process_plant(build, reference):

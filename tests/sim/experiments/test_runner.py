@@ -170,3 +170,17 @@ def test_workers_build_the_rtl_of_a_sweep_and_it_equals_the_intmodel(tmp_path):
     for wo in (1700.0, 850.0):
         assert _shas(runs[(wo, "rtl")]) == _shas(runs[(wo, "int")])
     assert _shas(runs[(1700.0, "rtl")]) != _shas(runs[(850.0, "rtl")])
+
+
+def test_rtl_chunks_batched_in_one_harness_equal_the_per_trial_loop(tmp_path):
+    # Three one-maneuver chunks of the RTL (IntModel check on): each in the per-trial loop
+    # (the reference), then all three at once, N cores in one harness; the same hashes.
+    spec = dataclasses.replace(
+        table5_specs(3, controllers=("rtl",), chunk_size=1, check=True)[("nominal", "rtl")],
+        segment_ticks=400)
+    logs = []
+    single = run_experiment(spec, tmp_path / "single", jobs=1, log=logs.append)
+    batched = run_experiment(spec, tmp_path / "batched", jobs=1, batch=3, log=logs.append)
+    assert _shas(batched) == _shas(single) and len(set(_shas(single))) == 3
+    for run in (single, batched):
+        assert [r["info"]["mismatches"] for r in run["chunks"]] == [0, 0, 0]
