@@ -27,8 +27,9 @@ JOBS ?= 2
 FRAMES ?= 1000000
 SEED ?= 1
 # The experiments' executor: EXECUTOR=dask (a LocalCluster), SCHEDULER=tcp://host:8786 (a cluster).
+# BATCH=1 runs each chunk in the per-trial loop (the reference) instead of 10 at once.
 EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECUTOR),dask)) \
-	$(if $(SCHEDULER),--scheduler $(SCHEDULER))
+	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
 	formal fuzz board-sim clean

@@ -308,8 +308,12 @@ def main(argv=None):
                     help="targets lie within +- this of the stroke centre (stroke +-6 mm)")
     ap.add_argument("--chunk-size", type=int, default=10, help="maneuvers per chunk")
     ap.add_argument("--impulse", action="store_true", help="table5: impulse noise on the sensor")
-    ap.add_argument("--batch", type=int, default=1,
-                    help="chunks per task in the batched loop (results do not depend on it)")
+    # 10 chunks per task: Table IV's 20 chunks per controller make one task per core of
+    # this 2-core machine; the batched loop and the per-trial loop (--batch 1, the
+    # reference) give the same trace hashes (tests/sim/experiments/test_runner.py).
+    ap.add_argument("--batch", type=int, default=10,
+                    help="chunks per task, run at once in the batched loop (default 10; 1: "
+                         "the per-trial loop; results do not depend on it)")
     rob = ap.add_argument_group("robustness")
     rob.add_argument("--frictions", type=float, nargs="+", default=list(FRICTIONS_N),
                      help="Coulomb friction values (N)")
