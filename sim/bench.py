@@ -48,8 +48,8 @@ import numpy as np
 from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import OutputScale, fig9_maneuvers, run_batch_loop, run_loop
-from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+from sim.loop import OutputScale, fig9_maneuvers, loop_plant_config, run_batch_loop, run_loop
+from sim.plant import CENTRE_COUNTS, Plant
 from sim.plant.batch import BatchPlant
 from sim.plant.bridge import spawn_plant_server
 from sim.rtl.cache import prepare_rtl
@@ -113,7 +113,7 @@ def main(argv=None):
     T = cfg.period_s
     n = args.ticks
     maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=n, lead_ticks=50)[:1]
-    plant_cfg = PlantConfig.for_controller(cfg, seed=0)
+    plant_cfg = loop_plant_config(cfg, seed=0)
     # The bare core (tick in), its ticks strobed back to back as make cosim and the
     # experiments run it; the standalone top at the true 2,400 cycles for one reference row.
     verilog, manifest = prepare_rtl(cfg, None, out / "bench_build", bare=True)

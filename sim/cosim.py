@@ -56,8 +56,8 @@ from gen.design import derive
 from gen.model import OUTPUT_KEYS
 from hdl.core import AdrcCore
 from sim.experiments import metrics
-from sim.loop import fig9_maneuvers, read_maneuvers
-from sim.plant import CENTRE_COUNTS, PlantConfig
+from sim.loop import fig9_maneuvers, loop_plant_config, read_maneuvers
+from sim.plant import CENTRE_COUNTS
 from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
 from sim.rtl.waves import CORE_HARNESS_SCOPE, core_groups, write_gtkw
 from sim.runs import make_plant, replay_intmodel, run_cocotb_loop, run_float, run_harness
@@ -268,7 +268,7 @@ def main(argv=None):
         else:
             maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=per, lead_ticks=lead)
         plant_cfg = apply_plant_options(
-            PlantConfig.for_controller(cfg, model="manipulator", seed=args.seed),
+            loop_plant_config(cfg, model="manipulator", seed=args.seed),
             plant_options(args))
     except (TypeError, ValueError) as exc:
         ap.error(str(exc))

@@ -11,9 +11,15 @@ and the reading at ``(k + 1) T`` goes back to the controller before tick ``k + 1
 HDL time, tick ``k`` is the rising clock edge where the core's ``tick`` strobe latches the
 sensors, ``k * tick_divider`` clock cycles after the first tick (``tick_divider`` = 2,400 at
 50 MHz: 48 us, the same clock as the plant's; a shorter divider in tests only compresses the HDL
-time, the outputs do not depend on it). One simplification: the core presents ``u(k)``
-``latency_cycles`` (99 for 3 channels: 1.98 us) after the tick, but the plant applies it from
-``k T``, i.e. the loop ignores the controller's computation delay (4 % of T).
+time, the outputs do not depend on it).
+
+The core presents ``u(k)`` ``latency_cycles`` after the tick (the manifest's figure; 99 cycles
+= 1.98 us for 3 channels): the coils hold ``u(k - 1)`` over ``[kT, kT + latency)`` and ``u(k)``
+for the rest of the tick. The plant does this (``PlantConfig.input_delay_s``, see
+:func:`sim.plant.plant.input_delay_substeps`); :func:`loop_plant_config` builds the loop's
+plant with the controller's latency (:func:`controller_latency_s`) by default, and with
+``latency=False`` (``--no-latency`` on the command lines) the old loop, which applied ``u(k)``
+from ``kT``. The RTL runs check that the plant's delay is the manifest's latency.
 
 A maneuver requested for tick ``k`` is signalled before that tick (``request_start`` / the
 ``start`` pulse), so the profile's first step is at tick ``k``; ``start_ticks`` in the results
@@ -47,10 +53,37 @@ import numpy as np
 
 from gen.checks import check_int, check_real
 from gen.model import OUTPUT_KEYS
-from sim.plant import CENTRE_COUNTS, STROKE_HALF_M
+from hdl.core import AdrcCore
+from sim.plant import CENTRE_COUNTS, STROKE_HALF_M, PlantConfig
 
-__all__ = ["Maneuver", "fig9_maneuvers", "read_maneuvers", "OutputScale", "LockstepLoop",
-           "run_loop", "replay_check", "run_batch_loop", "LoopMismatch"]
+__all__ = ["controller_latency_s", "loop_plant_config", "check_plant_latency", "Maneuver",
+           "fig9_maneuvers", "read_maneuvers", "OutputScale", "LockstepLoop", "run_loop",
+           "replay_check", "run_batch_loop", "LoopMismatch"]
+
+
+def controller_latency_s(cfg, latency_cycles=None) -> float:
+    """Seconds from a tick to the core's outputs: ``latency_cycles`` (a manifest's; default
+    the core's schedule for ``cfg``, :meth:`hdl.core.AdrcCore.latency_for`, where the
+    manifest's figure comes from) at ``cfg.clock_hz``."""
+    cycles = AdrcCore.latency_for(cfg) if latency_cycles is None else latency_cycles
+    return cycles / cfg.clock_hz
+
+
+def loop_plant_config(cfg, *, latency=True, **fields) -> PlantConfig:
+    """The plant of a closed loop with the controller ``cfg``:
+    ``PlantConfig.for_controller(cfg, **fields)`` with ``input_delay_s`` the controller's
+    latency (:func:`controller_latency_s`), or 0 with ``latency=False`` (u(k) from kT)."""
+    return PlantConfig.for_controller(
+        cfg, input_delay_s=controller_latency_s(cfg) if latency else 0.0, **fields)
+
+
+def check_plant_latency(plant_config, cfg, latency_cycles) -> None:
+    """Refuse a plant whose input delay is neither 0 nor the core's ``latency_cycles`` (the
+    manifest's) at ``cfg.clock_hz``: the RTL's own figure rules."""
+    delay, expected = plant_config.input_delay_s, controller_latency_s(cfg, latency_cycles)
+    if delay not in (0.0, expected):
+        raise ValueError(f"plant input_delay_s = {delay} is neither 0 nor the core's latency, "
+                         f"{latency_cycles} cycles = {expected} s (the manifest's)")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -10,7 +10,7 @@ import pathlib
 
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import OutputScale, replay_check, run_loop
+from sim.loop import OutputScale, check_plant_latency, replay_check, run_loop
 from sim.plant import Plant, PlantConfig
 from sim.plant.bridge import spawn_plant_server
 from sim.rtl.cache import prepare_rtl
@@ -79,6 +79,7 @@ def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_p
     verilog, manifest = prepare_rtl(cfg, tick_divider, build_root, bare=bare)
     lib = build_harness(verilog, manifest, build_root, trace=fst_path is not None,
                         pgo=pgo and fst_path is None, log=log)
+    check_plant_latency(plant.config, cfg, manifest["latency_cycles"])
     design = derive(cfg)
     with VerilatorCore(lib, manifest) as core:
         ctl = _TracedCore(core, fst_path, *fst_ticks)
@@ -113,6 +114,7 @@ def run_cocotb_loop(sim, cfg, plant_cfg, transport, maneuvers, n_ticks, build_di
     plant_cfg.check_controller(cfg)   # before the build; the loop in cocotb checks it again
     build_dir = pathlib.Path(build_dir)
     verilog, manifest = prepare_rtl(cfg, tick_divider, build_dir.parent)
+    check_plant_latency(plant_cfg, cfg, manifest["latency_cycles"])
     top = build_dir / "adrc_core_tb.v"
     build_dir.mkdir(parents=True, exist_ok=True)
     # Rewrite the wrapper only when it changes: a fresh timestamp would force a rebuild.

@@ -67,7 +67,7 @@ from dask.distributed import Client
 
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import Maneuver, OutputScale, run_batch_loop, run_loop
+from sim.loop import Maneuver, OutputScale, check_plant_latency, run_batch_loop, run_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.plant.batch import BatchPlant
 from sim.rtl.cache import REPO, prepare_rtl
@@ -286,6 +286,7 @@ def _make_controller(spec, lib_manifest):
     if spec.controller == "int":
         return IntModel(spec.cfg, design), scale, None, None
     lib, manifest = lib_manifest
+    check_plant_latency(spec.plant, spec.cfg, manifest["latency_cycles"])
     core = VerilatorCore(lib, manifest)
     shadow = IntModel(spec.cfg, design) if spec.check else None
     return core, scale, shadow, core
@@ -344,6 +345,7 @@ def compute_chunks(spec: ExperimentSpec, chunks, rtl=None, *, plant_threads=1) -
         # N cores in one harness, all ticked in one call; the shadows (spec.check) are
         # replayed on each record after the loop.
         design = derive(spec.cfg)
+        check_plant_latency(spec.plant, spec.cfg, rtl[1]["latency_cycles"])
         controllers = VerilatorCores(rtl[0], rtl[1], len(chunks))
         scale, closers = OutputScale.of_int(design), [controllers]
         shadows = [IntModel(spec.cfg, design) if spec.check else None for _ in chunks]

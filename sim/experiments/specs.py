@@ -4,7 +4,8 @@ from gen.config import preset
 from gen.stimulus import draw_targets
 from sim.experiments.paper import NOMINAL_MASS_KG, PERTURBED_MASS_KG, TABLE5_LOG_TICKS
 from sim.experiments.runner import ExperimentSpec
-from sim.plant import CENTRE_COUNTS, PlantConfig
+from sim.loop import loop_plant_config
+from sim.plant import CENTRE_COUNTS
 
 __all__ = ["VARIANTS", "IMPULSE", "table4_specs", "table5_specs"]
 
@@ -24,7 +25,8 @@ def table4_specs(n=200, *, variant="baseline", seed=4, segment_ms=70.0, target_h
                  chunk_size=10, controllers=("rtl", "float"), check=False):
     """The Table IV runs: one :class:`ExperimentSpec` per controller."""
     cfg = preset("simulation", **VARIANTS[variant])
-    plant = PlantConfig.for_controller(cfg, model="manipulator", noise_counts=8.0)
+    # The loop's plant: the core's outputs reach the coils after its latency.
+    plant = loop_plant_config(cfg, model="manipulator", noise_counts=8.0)
     targets = draw_targets(n, 3, seed, target_half_mm, cfg.sensor_gain_counts_per_um,
                            CENTRE_COUNTS)
     seg = int(round(segment_ms * 1e-3 / cfg.period_s))
@@ -42,8 +44,8 @@ def table5_specs(n=200, *, variant="baseline", seed=5, impulse=False, target_hal
                            CENTRE_COUNTS)
     out = {}
     for which, mass in (("nominal", NOMINAL_MASS_KG), ("perturbed", PERTURBED_MASS_KG)):
-        plant = PlantConfig.for_controller(cfg, model="single", noise_counts=8.0,
-                                           moving_mass_kg=mass, **(IMPULSE if impulse else {}))
+        plant = loop_plant_config(cfg, model="single", noise_counts=8.0,
+                                  moving_mass_kg=mass, **(IMPULSE if impulse else {}))
         tag = f"{variant}{'_impulse' if impulse else ''}"
         for c in controllers:
             # The same seed for both plants: the same targets and the same noise sequence, so

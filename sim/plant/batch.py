@@ -31,7 +31,9 @@ from sim.plant.plant import (
     NOISE_BLOCK_TICKS,
     ManipulatorGeometry,
     PlantConfig,
+    coil_time_constant_s,
     initial_qpos,
+    input_delay_substeps,
     load_model,
     noise_block,
     sensor_lag_coefficients,
@@ -96,6 +98,8 @@ class BatchPlant:
         self._lag_a, self._lag_c1 = a, c1
         self._lag_y_per_m = c1 * self._counts_per_m
         self._lag_r_per_m = (a * c1 + c0) * self._counts_per_m
+        self._delay_groups = input_delay_substeps(config, coil_time_constant_s(self.model))
+        self._supply_volts = config.supply_volts
         self.wall_mujoco_s = 0.0
         self.wall_sensor_s = 0.0
         self.reset()
@@ -137,6 +141,7 @@ class BatchPlant:
             initial_qpos(config, self.model, self.geometry, qpos[i])
         self._qpos[:] = qpos
         self._ctrl[:] = 0.0
+        self._held = np.zeros((self.n_trials, self.n_channels))
         self.batch.forward()
         self._worst_violation_sq = self._violation_sq()
         self._rngs = [np.random.default_rng(c.seed) for c in self.configs]
@@ -161,8 +166,16 @@ class BatchPlant:
             raise ValueError(f"volts of trials {bad.tolist()} = {volts[bad].tolist()} must be "
                              f"finite (magnitudes below 1e10)")
         t0 = time.perf_counter()
-        self._ctrl[:] = volts
-        self.batch.step(nstep=self.configs[0].substeps)
+        if self._delay_groups is None:
+            self._ctrl[:] = volts
+            self.batch.step(nstep=self.configs[0].substeps)
+        else:
+            # The per-trial plant's input delay, the same float operations on arrays.
+            new = np.clip(volts, -self._supply_volts, self._supply_volts)
+            for nstep, w in self._delay_groups:
+                self._ctrl[:] = w * self._held + (1.0 - w) * new
+                self.batch.step(nstep=nstep)
+            self._held = new
         t1 = time.perf_counter()
         if self.geometry is not None:
             np.maximum(self._worst_violation_sq, self._violation_sq(),

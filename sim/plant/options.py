@@ -33,6 +33,11 @@ PLANT_OPTIONS = {
                             "viscous friction of every slider, N s/m"),
     "--noise-counts": ("noise_counts", float, "half-width of the uniform sensor noise, counts"),
     "--gravity-m-s2": ("gravity_m_s2", float, "gravity along the actuator axes, m/s^2"),
+    "--input-delay-us": ("input_delay_s", lambda us: float(f"{float(us)!r}e-6"),
+                         "time from each tick until its voltages reach the coils, us "
+                         "(default: the core's latency from its schedule, as the manifest "
+                         "gives it; 0: u(k) from the tick on, the loop before the latency "
+                         "was modelled)"),
 }
 
 

@@ -50,6 +50,8 @@ __all__ = [
     "sensor_lag_coefficients",
     "noise_block",
     "initial_qpos",
+    "input_delay_substeps",
+    "coil_time_constant_s",
 ]
 
 MODELS_DIR = pathlib.Path(__file__).resolve().parent / "models"
@@ -134,6 +136,12 @@ class PlantConfig:
         orientation these slider positions define (forward kinematics), the sensor lag settled.
     gravity_m_s2 : float
         Gravity along -z, the actuator axes' direction (0 = horizontal rig / weightless).
+    input_delay_s : float
+        Time from the start of each tick until that tick's voltages reach the coils: the
+        controller's tick-to-outputs latency (:func:`sim.loop.controller_latency_s`, which
+        :func:`sim.loop.loop_plant_config` sets by default). Over ``[kT, kT + delay)`` the
+        coils keep the previous tick's voltages. 0 = the voltages apply from ``kT`` (the
+        loop ignores the controller's computation time). See :func:`input_delay_substeps`.
     payload_mass_kg : float or None
         Manipulator only: the payload on the platform. ``None`` keeps Table II's platform
         (58.46 g with a 50 g payload). The payload is taken as distributed like Table II's
@@ -157,6 +165,7 @@ class PlantConfig:
     initial_counts: float | tuple[float, ...] = float(CENTRE_COUNTS)
     gravity_m_s2: float = 9.81
     payload_mass_kg: float | None = None
+    input_delay_s: float = 0.0
 
     def __post_init__(self):
         check_one_of("model", self.model, MODEL_PATHS)
@@ -177,6 +186,8 @@ class PlantConfig:
         if self.viscous_n_s_per_m is not None:
             check_real("viscous_n_s_per_m", self.viscous_n_s_per_m, 0.0, 1000.0)
         check_real("gravity_m_s2", self.gravity_m_s2, 0.0, 100.0)
+        check_real("input_delay_s", self.input_delay_s, 0.0, self.tick_s, high_open=True,
+                   note="within one tick")
         if self.payload_mass_kg is not None:
             if self.model != "manipulator":
                 raise ValueError(f"payload_mass_kg = {self.payload_mass_kg!r} applies to model "
@@ -405,6 +416,7 @@ class Plant:
         # costs more than the arithmetic it does.
         self._lag_r = [0.0] * config.n_channels
         self._lagged = [0.0] * config.n_channels  # counts from the centre, before noise
+        self._delay_groups = input_delay_substeps(config, coil_time_constant_s(self.model))
         self.reset()
 
     # --- state -----------------------------------------------------------------------------------
@@ -469,6 +481,9 @@ class Plant:
         """
         config = self.config
         mujoco.mj_resetData(self.model, self.data)
+        # The coils' voltages before the first tick (what they hold over the first tick's
+        # input delay): none.
+        self._held = [0.0] * config.n_channels
         initial_qpos(config, self.model, self.geometry, self.data.qpos)
         mujoco.mj_forward(self.model, self.data)
         self._worst_violation_sq = self._violation_sq()
@@ -494,7 +509,19 @@ class Plant:
             bad = ctrl.copy()
             ctrl[:] = 0.0
             raise ValueError(f"volts = {bad.tolist()} must be finite (magnitudes below 1e10)")
-        mujoco.mj_step(self.model, self.data, self.config.substeps)
+        groups = self._delay_groups
+        if groups is None:
+            mujoco.mj_step(self.model, self.data, self.config.substeps)
+        else:
+            # The previous tick's voltages over the input delay (see input_delay_substeps),
+            # clamped to the supply first, as MuJoCo clamps ctrl.
+            lim = self.config.supply_volts
+            new = [-lim if v < -lim else lim if v > lim else v for v in ctrl.tolist()]
+            held = self._held
+            for nstep, w in groups:
+                ctrl[:] = [w * h + (1.0 - w) * v for h, v in zip(held, new)]
+                mujoco.mj_step(self.model, self.data, nstep)
+            self._held = new
         if self._tip_rows:
             violation_sq = self._violation_sq()
             if violation_sq > self._worst_violation_sq:
@@ -541,6 +568,52 @@ class Plant:
     def _draw_noise_block(self):
         self._noise = noise_block(self._rng, self.config).tolist()
         self._noise_row = 0
+
+
+def input_delay_substeps(config: PlantConfig, coil_tau_s: float):
+    """How a tick's substeps see the input delay: ``[(substeps, w), ...]`` in order, or
+    ``None`` without a delay.
+
+    Over a substep the coil voltage is ``w * previous + (1 - w) * new``: ``w = 1`` for the
+    substeps wholly inside ``input_delay_s``, 0 after it. For the one substep of length
+    ``dt`` that the delay ends in, ``d`` into it, ``w`` makes the coil current at the end of
+    the substep that of the exact switch at ``d``: the coil (``<dcmotor>``, integrated
+    exactly over a step with its voltage held) is a first-order lag of time constant
+    ``coil_tau_s`` = L/R, whose response to ``previous`` over ``[0, d)`` then ``new`` over
+    ``[d, dt)`` ends where a constant ``w * previous + (1 - w) * new`` ends for
+    ``1 - w = (1 - exp(-(dt - d) / tau)) / (1 - exp(-dt / tau))`` (for the back-EMF, as the
+    dcmotor takes it, constant over the substep). The timestep stays MuJoCo's: a split
+    substep (one of ``d``) would cost a sixth MuJoCo step per tick, and it would stiffen
+    every constraint for that step (MuJoCo clamps their time constants to twice the
+    timestep).
+    """
+    delay = config.input_delay_s
+    if delay == 0.0:
+        return None
+    dt = config.tick_s / config.substeps
+    groups = []
+    for j in range(config.substeps):
+        into = delay - j * dt
+        if into >= dt:
+            w = 1.0
+        elif into <= 0.0:
+            w = 0.0
+        else:
+            w = 1.0 - math.expm1(-(dt - into) / coil_tau_s) / math.expm1(-dt / coil_tau_s)
+        if groups and groups[-1][1] == w:
+            groups[-1][0] += 1
+        else:
+            groups.append([1, w])
+    return [tuple(g) for g in groups]
+
+
+def coil_time_constant_s(model: mujoco.MjModel) -> float:
+    """L/R of the coils (``<dcmotor>`` keeps it as ``dynprm[0]``); one value for all."""
+    taus = set(model.actuator_dynprm[:, 0].tolist())
+    if len(taus) != 1:
+        raise ValueError(f"coil time constants {sorted(taus)} differ: the input delay "
+                         f"assumes one coil type")
+    return taus.pop()
 
 
 def sensor_lag_coefficients(config: PlantConfig) -> tuple[float, float, float]:

@@ -6,6 +6,7 @@ plant and noise seed, a bit-exact controller gives a bit-identical closed loop, 
 it (cocotb on Icarus or Verilator, the native harness, in-process or socket plant).
 """
 
+import dataclasses
 import inspect
 import os
 import signal
@@ -18,8 +19,8 @@ from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
 from hdl.core import AdrcCore
-from sim.loop import Maneuver, OutputScale, run_batch_loop, run_loop
-from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+from sim.loop import Maneuver, OutputScale, loop_plant_config, run_batch_loop, run_loop
+from sim.plant import CENTRE_COUNTS, Plant
 from sim.plant.batch import BatchPlant
 from sim.plant.bridge import PlantBridgeError, spawn_plant_server
 from sim.rtl.cache import prepare_rtl, rtl_dir
@@ -32,7 +33,8 @@ CFG = preset("simulation")
 MANEUVERS = [Maneuver(20, (CENTRE_COUNTS + 9000, CENTRE_COUNTS + 9000, CENTRE_COUNTS - 9000))]
 # The maneuver ends at tick 268; its settling takes ~220 ticks from the start (make cosim).
 TICKS = 400
-PLANT = PlantConfig.for_controller(CFG, seed=7)
+# The loop's plant: the core's outputs reach the coils after its latency (the default).
+PLANT = loop_plant_config(CFG, seed=7)
 # Short HDL tick for the cocotb runs (outputs do not depend on it; AdrcCore refuses less than
 # its latency + 2 cycles). Icarus runs this core at only ~2-5k cycles/s.
 COCOTB_DIVIDER = AdrcCore.latency_for(CFG) + 4
@@ -161,6 +163,27 @@ def test_n_cores_in_one_harness_equal_the_per_trial_loop(strobed_built):
         with pytest.raises(ValueError, match="cores.n_cores has 2 entries, must have one per "
                                              "trial \\(3\\)"):
             run_batch_loop(cores, BatchPlant(configs), maneuvers, TICKS, scale, cfg=CFG)
+
+
+def test_rtl_runs_refuse_a_plant_delay_other_than_the_manifest_latency(build, strobed_built):
+    lat = strobed_built[1]["latency_cycles"]
+    assert PLANT.input_delay_s == lat / CFG.clock_hz > 0.0
+    plant = Plant(dataclasses.replace(PLANT, input_delay_s=(lat + 1) / CFG.clock_hz))
+    with pytest.raises(ValueError, match=rf"plant input_delay_s = .* is neither 0 nor the "
+                                         rf"core's latency, {lat} cycles"):
+        run_harness(CFG, plant, MANEUVERS, TICKS, build, log=lambda *a: None)
+
+
+def test_latency_changes_the_loop_and_off_is_the_old_loop(build, strobed_built, reference):
+    # Without the delay the RTL closes the IntModel's old loop (u(k) from kT); the delay
+    # changes the trajectory (a different digest), and the RTL equals the IntModel in both.
+    old = dataclasses.replace(PLANT, input_delay_s=0.0)
+    d = derive(CFG)
+    ref_old = run_loop(IntModel(CFG, d), Plant(old), MANEUVERS, TICKS, OutputScale.of_int(d),
+                       cfg=CFG)
+    res = run_harness(CFG, Plant(old), MANEUVERS, TICKS, build, log=lambda *a: None)
+    assert res["mismatches"] == 0 and res["trace_sha256"] == ref_old["trace_sha256"]
+    assert ref_old["trace_sha256"] != reference["trace_sha256"]
 
 
 def test_harness_in_process_plant(build, reference):

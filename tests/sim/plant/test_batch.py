@@ -16,9 +16,12 @@ def _configs(model, n, **kwargs):
     return vary_seed_and_start(PlantConfig(model=model, **kwargs), n)
 
 
-@pytest.mark.parametrize("model", ["manipulator", "single"])
-def test_batch_plant_equals_one_plant_per_trial(model):
-    configs = _configs(model, 4, impulse_noise_prob=0.01, impulse_noise_counts=120.0)
+@pytest.mark.parametrize("model, delay_s", [("manipulator", 0.0), ("single", 0.0),
+                                            ("manipulator", 2e-6), ("single", 20e-6)])
+def test_batch_plant_equals_one_plant_per_trial(model, delay_s):
+    # With an input delay too: 2 us ends inside the first substep, 20 us inside the third.
+    configs = _configs(model, 4, impulse_noise_prob=0.01, impulse_noise_counts=120.0,
+                       input_delay_s=delay_s)
     batch = BatchPlant(configs, nthread=2)
     plants = [Plant(c) for c in configs]
     np.testing.assert_array_equal(batch.reset(), [p.reset() for p in plants])

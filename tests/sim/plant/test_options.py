@@ -43,6 +43,9 @@ def test_plant_options_reach_the_configuration():
                                r"allowed 0.0 < moving_mass_kg <= 10.0"),
     (["--noise-counts", "-2"], r"noise_counts = -2.0 is out of range"),
     (["--gravity-m-s2", "nan"], r"--gravity-m-s2 nan: gravity_m_s2 = nan is not finite"),
+    (["--input-delay-us", "48"], r"--input-delay-us 48: input_delay_s = 4.8e-05 is out of "
+                                 r"range: allowed 0.0 <= input_delay_s < 4.8e-05 \(within "
+                                 r"one tick\)"),
 ])
 def test_bad_plant_options_name_option_parameter_and_range(argv, message):
     with pytest.raises(ValueError, match=message):

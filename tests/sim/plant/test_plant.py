@@ -222,6 +222,27 @@ def test_supply_clamps_the_voltage():
     assert plant.coil_current_a[0] == pytest.approx(12.0 / R_OHM, rel=1e-4)
 
 
+@pytest.mark.parametrize("delay_s", [1.98e-6, 20e-6, 47e-6])
+def test_input_delay_holds_the_previous_voltage_then_switches(delay_s):
+    # Held against the top stop (no motion, no back-EMF) the coil is an RL circuit: from 0 A,
+    # V applied from delay_s on, the current one tick later is V/R (1 - exp(-(T - d) / tau)).
+    # 2 us ends inside the first substep, 20 us inside the third, 47 us inside the last.
+    volts, tau = 10.0, L_H / R_OHM
+    plant = Plant(quiet(model="single", initial_counts=counts_at(STROKE_HALF_M),
+                        input_delay_s=delay_s))
+    plant.step(volts)
+    exact = volts / R_OHM * -math.expm1(-(TICK_S - delay_s) / tau)
+    undelayed = volts / R_OHM * -math.expm1(-TICK_S / tau)
+    assert abs(plant.coil_current_a[0] - exact) < 1e-3 * (undelayed - exact)
+    # The next tick holds the first tick's voltage for the delay, then the new one (still
+    # pushing up into the stop: a pull would move the slider and add back-EMF).
+    plant.step(2 * volts)
+    i_switch = volts / R_OHM + (exact - volts / R_OHM) * math.exp(-delay_s / tau)
+    exact2 = (2 * volts / R_OHM
+              + (i_switch - 2 * volts / R_OHM) * math.exp(-(TICK_S - delay_s) / tau))
+    assert plant.coil_current_a[0] == pytest.approx(exact2, abs=1e-3 * (undelayed - exact))
+
+
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_non_finite_volts_are_refused(bad):
     plant = Plant(quiet())
@@ -419,6 +440,8 @@ def test_substep_convergence_supports_the_default():
      r"impulse_noise_prob = 1.5 is out of range: allowed 0.0 <= impulse_noise_prob <= 1.0"),
     ({"impulse_noise_counts": -1.0}, ValueError, r"impulse_noise_counts = -1.0 is out of range"),
     ({"seed": -1}, ValueError, r"seed = -1 is out of range"),
+    ({"input_delay_s": -1e-6}, ValueError, r"input_delay_s = -1e-06 is out of range: allowed "
+                                           r"0.0 <= input_delay_s < 4.8e-05 \(within one tick\)"),
     ({"seed": "x"}, TypeError, r"seed must be an integer, not 'x'"),
     ({"model": "single", "moving_mass_kg": 0.0}, ValueError,
      r"moving_mass_kg = 0.0 is out of range"),
