@@ -3,13 +3,13 @@
 ``python -m sim.experiments table4|table5|report [--n N] [--jobs J] [--variant ...]``
 
 Table IV (``table4``): a Monte-Carlo run of ``--n`` (200) arbitrary maneuvers of the MuJoCo
-manipulator with the generated RTL in the loop (native Verilator harness, true 2,400 cycles per
-48 us tick), Table III simulation tuning (``preset("simulation")``), +-8 counts of uniform
-sensor noise. Targets are drawn uniformly (seeded) within +-``--target-mm`` of the stroke centre
-for each actuator; each maneuver starts from where the last one ended; the core picks tf from
-its tf table by the largest displacement (``gen.tables.tf_table``, read back here for the
-report). Each maneuver is followed by ``--segment-ms`` (70 ms, start to start) of dwell before
-the next, so that
+manipulator with the generated RTL in the loop (native Verilator harness on the bare core, its
+ticks strobed back to back: the outputs do not depend on the tick spacing), Table III simulation
+tuning (``preset("simulation")``), +-8 counts of uniform sensor noise. Targets are drawn
+uniformly (seeded) within +-``--target-mm`` of the stroke centre for each actuator; each
+maneuver starts from where the last one ended; the core picks tf from its tf table by the
+largest displacement (``gen.tables.tf_table``, read back here for the report). Each maneuver is
+followed by ``--segment-ms`` (70 ms, start to start) of dwell before the next, so that
 the 200-sample moving variance finds steady state and the steady-state mean has data.
 
 Table V (``table5``): the single voice-coil rig (``PlantConfig(model="single")``) with the
@@ -308,8 +308,12 @@ def main(argv=None):
                     help="targets lie within +- this of the stroke centre (stroke +-6 mm)")
     ap.add_argument("--chunk-size", type=int, default=10, help="maneuvers per chunk")
     ap.add_argument("--impulse", action="store_true", help="table5: impulse noise on the sensor")
-    ap.add_argument("--batch", type=int, default=1,
-                    help="chunks per task in the batched loop (results do not depend on it)")
+    # 10 chunks per task: Table IV's 20 chunks per controller make one task per core of
+    # this 2-core machine; the batched loop and the per-trial loop (--batch 1, the
+    # reference) give the same trace hashes (tests/sim/experiments/test_runner.py).
+    ap.add_argument("--batch", type=int, default=10,
+                    help="chunks per task, run at once in the batched loop (default 10; 1: "
+                         "the per-trial loop; results do not depend on it)")
     rob = ap.add_argument_group("robustness")
     rob.add_argument("--frictions", type=float, nargs="+", default=list(FRICTIONS_N),
                      help="Coulomb friction values (N)")
