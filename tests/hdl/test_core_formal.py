@@ -1,0 +1,130 @@
+"""Formal properties of the core (hdl.core_formal), beyond the registry entries that
+``tests/hdl/test_formal.py`` runs: deliberately broken cores, built here, that the properties
+must catch (the proofs are not vacuous), a short timing check, and the facts about the formats
+that the write-back proof's induction argument rests on."""
+
+import dataclasses
+from unittest import mock
+
+import pytest
+
+from gen.config import preset
+from gen.design import derive
+from gen.model import default_schedule
+from hdl import core as core_module
+from hdl import formal
+from hdl._validating import silence_unused
+from hdl.core import GAIN_NAMES, AdrcCore
+from hdl.core_formal import CHANNELS, PRESET, SBY_SCRIPT, TIMING_MARGIN_CYCLES, CoreSpec
+
+
+class NoSaturationCore(AdrcCore):
+    """A write-back without saturation: the clamp passes the sum through (and the register
+    keeps its low bits: it wraps)."""
+
+    def elaborate(self, platform):
+        with mock.patch.object(core_module, "clamp", lambda value, lo, hi: value):
+            return super().elaborate(platform)
+
+
+class EarlyDoneCore(AdrcCore):
+    """``done`` one cycle early: the core counts one cycle fewer than its schedule, while it
+    still reports the schedule's latency."""
+
+    def elaborate(self, platform):
+        real = self._sched
+        self._sched = dataclasses.replace(real, cycles=real.cycles - 1)
+        try:
+            return super().elaborate(platform)
+        finally:
+            self._sched = real
+
+
+class MidTickGainCore(AdrcCore):
+    """A gain write applied at once, inside a tick, instead of at the next accepted tick."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        # the gain registers are internal: found among the signals the module drives (a
+        # private member of Amaranth's Module, acceptable for a mutant made in a test)
+        driven = {sig.name: sig for sig in m._driving.keys()}
+        for g in GAIN_NAMES:
+            # a later assignment in the same domain takes priority over the one at the tick
+            m.d.sync += driven[f"gain_{g}"].eq(driven[f"gain_{g}_next"])
+        return m
+
+
+def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
+    # A real trace, not an induction counterexample: a bounded check from a state the proof
+    # covers, the register file's words free (assumed inside their formats where read, as in
+    # the proof) and the first tick not the initialising one. Then t3 = b T^2 u + z3 passes
+    # its bound 13 cycles after the tick (the register names are the core's internals: this
+    # test's business only).
+    spec = CoreSpec(check="writeback", channels=1, core_cls=NoSaturationCore)
+    spec.sby_script = (*SBY_SCRIPT, "memory_map top.spec.core/rf", "opt_clean",
+                       "setattr -unset init top.spec.core/w:rf?*",
+                       "setattr -unset init top.spec.core/w:init_done")
+    result = formal.run(spec, name="no_saturation", mode="bmc", depth=16, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert any(name.startswith("writeback: ") and name.endswith("stores the sum, or the bound "
+                                                                  "it passed")
+               for name in result.failed), result.failed
+    assert not any("accumulator" in name for name in result.failed), result.failed
+
+
+def test_timing_property_catches_done_one_cycle_early(tmp_path):
+    spec = CoreSpec(check="timing", channels=1, core_cls=EarlyDoneCore)
+    depth = spec.core.latency_cycles + 2
+    result = formal.run(spec, name="early_done", mode="bmc", depth=depth, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert "timing: done exactly latency cycles after each accepted tick" in result.failed
+
+
+def test_timing_property_catches_a_gain_applied_inside_a_tick(tmp_path):
+    spec = CoreSpec(check="timing", channels=1, core_cls=MidTickGainCore)
+    # the first gain operation (bu) writes back 8 cycles after the tick
+    result = formal.run(spec, name="mid_tick_gain", mode="bmc", depth=12, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert any(name.startswith("timing: ") and "of its tick's accepting edge" in name
+               for name in result.failed), result.failed
+
+
+def test_timing_one_tick(tmp_path):
+    """The timing properties over one tick from reset, refused ticks and the idle cycles after
+    done (``make formal``'s ``core_timing`` covers two ticks back to back)."""
+    spec = CoreSpec(check="timing", channels=1)
+    depth = spec.core.latency_cycles + TIMING_MARGIN_CYCLES
+    result = formal.run(spec, name="timing_one_tick", mode="bmc", depth=depth,
+                        work_dir=tmp_path)
+    assert result.status == "PASS", f"{result.detail} (log {result.log_path})"
+
+
+def test_formats_hold_the_reset_state_and_fit_the_data_port():
+    """The induction over ticks starts from the reset state: every register word 0, which
+    must lie inside every slot's format; a fal() word keeps its data below its flag bit."""
+    prog = default_schedule(derive(preset(PRESET, channels=CHANNELS))).program
+    for slot, fmt in prog.slots.items():
+        assert fmt.min_raw <= 0 <= fmt.max_raw, slot
+    flagged = {op.dst for op in prog.channel_ops if op.flag_out}
+    assert flagged
+    for slot in flagged:
+        assert prog.slots[slot].width <= prog.data_bits < prog.word_bits, slot
+    for op in prog.channel_ops:
+        if op.kind == "mac" and op.b[0] == "rf":
+            assert prog.slots[op.b[1]].width <= prog.data_bits, op.name
+
+
+def test_spec_rejects_bad_parameters():
+    with pytest.raises(ValueError, match=r"check = 'speed' must be one of 'writeback', "
+                                         r"'timing'"):
+        CoreSpec(check="speed")
+
+
+def test_registry_has_the_core_properties():
+    checks = {check.name: check for check in formal.CHECKS}
+    assert checks["core_writeback"].mode == "prove"
+    assert checks["core_timing"].mode == "bmc"
+    assert checks["core_cover"].mode == "cover"
+    spec = CoreSpec(check="timing")
+    assert checks["core_timing"].depth == spec.depth >= 2 * spec.core.latency_cycles
+    silence_unused(spec, spec.core)
