@@ -52,25 +52,33 @@ their bounds and never wrap (the accumulator was sized for any port value); with
 the same statement. Without run-time gains (``runtime_gains=False``) the same proof holds for
 the designed constants, whose accumulators are narrower (:data:`hdl.formal.CHECKS` runs both).
 
-**Timing** (``check="timing"``, a bounded check from reset over two ticks and a half): with
-``latency = core.latency_cycles`` (from the schedule),
+**Timing** (``check="timing"``, a bounded check from reset over two ticks back to back and a
+margin, :func:`timing_depth`): with ``latency = core.latency_cycles`` (from the schedule),
 
 * ``done`` is high exactly ``latency`` cycles after each accepted tick (``tick & ~busy``), and
   ``busy`` exactly in between;
 * a tick while ``busy`` is refused: it moves neither ``done`` nor ``busy`` (the first
   property) and ``overrun`` is high from the next cycle on; ``overrun`` is sticky and never
-  rises without one;
-* between ``done`` and the next accepted tick the register file is not written (its write
-  enable is low, as is every write-back) and no output port nor ``moving`` changes;
-* a gain write never takes effect inside a tick: the coefficient every gain operation uses is
-  the value the spec's own copy of the gain port held at the tick's accepting edge.
+  rises without one.
 
-The depth is two whole ticks back to back plus margin (:func:`timing_depth`), so the trace
-contains a tick in the cycle right after ``done``, refused ticks, a start, gain writes at any
-cycle. It is a bounded check, not k-induction: the spec counts cycles from an accepting edge
-and keeps its own copies of the gains, which only a trace from reset ties to the core's
-program counter and gain registers (the hook exposes neither, so that the core's internals
-can change). The multiplier is cut there too (its value matters to no timing property).
+Bounded, not k-induction: the spec counts cycles from an accepting edge, which only a trace
+from reset ties to the core's program counter (the hook does not expose it, so that the core's
+internals can change). The trace contains a tick in the cycle right after ``done`` and refused
+ticks at every offset.
+
+**Idle** (``check="idle"``, k-induction): between ``done`` and the next accepted tick the
+register file is not written (its write enable is low, as is every write-back) and no output
+port nor ``moving`` changes: tick spacing cannot change the results. It closes because every
+write-back is a pipeline-depth delay of an issue, and no operation issues while not busy.
+
+**Gains** (``check="gains"``, a bounded check from reset over one whole tick and a margin,
+:func:`cover_depth`): the coefficient every gain operation uses is the value the spec's own
+copy of the gain port held at the tick's accepting edge, with gain writes at any cycle: a gain
+write never takes effect inside a tick. Bounded for the reason of the timing check (the spec's
+copies are tied to the core's gain registers only by a trace from reset).
+
+All checks cut the multiplier (:data:`SBY_SCRIPT`); its value matters to none but the
+write-back check, which assumes its range.
 
 Parameters: the simulation preset, ``channels = 2`` (:data:`CHANNELS`): the smallest count that
 exercises the channel interleaving of the pipeline, the register-file addressing by channel and
@@ -90,15 +98,15 @@ from hdl._validating import validating
 
 from .core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
 
-__all__ = ["CHANNELS", "PRESET", "CHECKS", "WRITEBACK_DEPTH", "TIMING_MARGIN_CYCLES",
+__all__ = ["CHANNELS", "PRESET", "CHECKS", "PROVE_DEPTH", "TIMING_MARGIN_CYCLES",
            "SBY_SCRIPT", "core_latency", "timing_depth", "cover_depth", "CoreSpec", "CoreCover"]
 
 PRESET = "simulation"
 CHANNELS = 2
-CHECKS = ("writeback", "timing")
-#: k of the write-back k-induction: closes at 10 (measured, 1 and 2 channels); the pipeline
-#: is 8 stages deep, so a change of one more stage still closes.
-WRITEBACK_DEPTH = 12
+CHECKS = ("writeback", "timing", "idle", "gains")
+#: k of the write-back and idle k-inductions: the write-back closes at 10 (measured, 1 and 2
+#: channels), the pipeline being 8 stages deep; 12 so that one more stage still closes.
+PROVE_DEPTH = 12
 #: Margin of the timing check beyond two ticks back to back.
 TIMING_MARGIN_CYCLES = 6
 #: The core's module in the spec's hierarchy (``hdl.formal`` puts the spec in ``top``).
@@ -200,17 +208,20 @@ class CoreSpec(Elaboratable):
     def __init__(self, *, check, channels=CHANNELS, runtime_gains=True, core_cls=AdrcCore):
         with validating(self):
             check_one_of("check", check, CHECKS)
+            if check == "gains" and not runtime_gains:
+                raise ValueError("check = 'gains' needs runtime_gains = True, not False")
             self.check = check
             self.core = core_cls(preset(PRESET, channels=channels), runtime_gains=runtime_gains)
-        self.depth = (WRITEBACK_DEPTH if check == "writeback"
-                      else timing_depth(self.core.latency_cycles))
+        lat = self.core.latency_cycles
+        self.depth = {"timing": timing_depth(lat), "gains": cover_depth(lat)}.get(check,
+                                                                               PROVE_DEPTH)
 
     sby_script = SBY_SCRIPT
 
     def elaborate(self, platform):
         m = Module()
         h = _Harness(m, self.core, platform)
-        (self._writeback if self.check == "writeback" else self._timing)(m, h)
+        getattr(self, f"_{self.check}")(m, h)
         return m
 
     def _writeback(self, m, h):
@@ -275,7 +286,7 @@ class CoreSpec(Elaboratable):
             m.d.comb += Assert(ok, f"writeback: {op.name} value inside its slot's format")
 
     def _timing(self, m, h):
-        core, probe = self.core, h.probe
+        core = self.core
         lat = core.latency_cycles
         cnt = Signal(range(lat + 2), name="since_accept")
         ran = Signal(name="accepted_once")
@@ -299,17 +310,20 @@ class CoreSpec(Elaboratable):
             Assert(~(started & core.overrun) | refused | was_overrun,
                    "timing: overrun rises only after a tick while busy"),
         ]
-        # idle: from done until the next accepted tick
+
+    def _idle(self, m, h):
+        core, probe = self.core, h.probe
+        past = _Past(m)
+        started = past(Signal(init=1), "started", init=0)
+        # from done until the next accepted tick (busy low; the accepting cycle included)
         m.d.comb += Assert(core.busy | ~(probe.valid | probe.rf_write),
-                           "timing: nothing written between done and the next tick")
+                           "idle: nothing written between done and the next tick")
         idle_before = past(~core.busy & ~h.accept, "idle_before")
         watched = [core.moving] + [getattr(core, f"{k}_{i}") for k in OUTPUT_KEYS
                                    for i in range(core.cfg.channels)]
         for sig in watched:
             m.d.comb += Assert(~(started & idle_before) | (sig == past(sig, f"past_{sig.name}")),
-                               f"timing: {sig.name} holds between done and the next tick")
-        if core.runtime_gains:
-            self._gains(m, h)
+                               f"idle: {sig.name} holds between done and the next tick")
 
     def _gains(self, m, h):
         core, probe = self.core, h.probe
@@ -332,7 +346,7 @@ class CoreSpec(Elaboratable):
                         with m.Case(index):
                             m.d.comb += Assert(
                                 probe.coef == applied[op.coef[1]],
-                                f"timing: {op.name} uses the {op.coef[1]} of its tick's "
+                                f"gains: {op.name} uses the {op.coef[1]} of its tick's "
                                 f"accepting edge")
 
 

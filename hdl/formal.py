@@ -409,23 +409,30 @@ def _registry():
               "clear releases it; a fault latches again after a clear; a bad sample in the "
               "cycle of a clear is latched"),
         Check("core_writeback", lambda: cf.CoreSpec(check="writeback"), "prove",
-              cf.WRITEBACK_DEPTH,
+              cf.PROVE_DEPTH,
               core_shows + f" (run-time gains, any port value; {cf.CHANNELS} channels)"),
         Check("core_writeback_fixed_gains",
               lambda: cf.CoreSpec(check="writeback", runtime_gains=False), "prove",
-              cf.WRITEBACK_DEPTH,
+              cf.PROVE_DEPTH,
               "the same for the fixed-gain build (the designed constants, narrower "
               "accumulators)"),
         Check("core_writeback_board_channels",
               lambda: cf.CoreSpec(check="writeback", channels=3), "prove",
-              cf.WRITEBACK_DEPTH, "the same with the board's 3 channels", quick=False),
+              cf.PROVE_DEPTH, "the same with the board's 3 channels", quick=False),
         Check("core_timing", lambda: cf.CoreSpec(check="timing"), "bmc", core_timing_depth,
               "done exactly latency_cycles (the schedule's) after each accepted tick, busy in "
-              "between; a tick while busy is refused and sets the sticky overrun; nothing "
-              "written and no output or moving changed between done and the next tick; every "
-              "gain operation uses the gain latched at its tick's accepting edge; depth: two "
-              "ticks back to back and a margin (the spec's cycle count and gain copies are "
-              "tied to the core only by a trace from reset)", quick=False),
+              "between; a tick while busy is refused and sets the sticky overrun; depth: two "
+              "ticks back to back and a margin (the spec's cycle count is tied to the core's "
+              "program counter only by a trace from reset)", quick=False),
+        Check("core_gains", lambda: cf.CoreSpec(check="gains"), "bmc", core_cover_depth,
+              "every gain operation of a tick uses the gain value the port held at the tick's "
+              "accepting edge (gain writes in any cycle, busy or not): a write never takes "
+              "effect inside a tick; depth: one whole tick and a margin (the spec's copies of "
+              "the gains are tied to the core's only by a trace from reset)", quick=False),
+        Check("core_idle", lambda: cf.CoreSpec(check="idle"), "prove", cf.PROVE_DEPTH,
+              "between done and the next accepted tick nothing is written (register file "
+              "write enable and every write-back low) and no output nor moving changes: "
+              "tick spacing cannot change the results"),
         Check("core_cover", lambda: cf.CoreCover(), "cover", core_cover_depth,
               "reachable: done, a refused tick setting overrun, a write-back inside its "
               "bounds and ones saturating at each bound, an idle cycle after done, a gain "

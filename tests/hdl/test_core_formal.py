@@ -15,7 +15,11 @@ from hdl import core as core_module
 from hdl import formal
 from hdl._validating import silence_unused
 from hdl.core import GAIN_NAMES, AdrcCore
-from hdl.core_formal import CHANNELS, PRESET, SBY_SCRIPT, TIMING_MARGIN_CYCLES, CoreSpec
+from hdl.core_formal import CHANNELS, PRESET, SBY_SCRIPT, CoreSpec
+
+#: Steps of the short gains check: the tick and the first multiplies by a gain (bu, z1, z2,
+#: z3 write back by step 36 with one channel).
+GAINS_SHORT_DEPTH = 36
 
 
 class NoSaturationCore(AdrcCore):
@@ -72,6 +76,7 @@ def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
     assert not any("accumulator" in name for name in result.failed), result.failed
 
 
+@pytest.mark.slow       # a whole tick of steps: about 3 minutes on a loaded machine
 def test_timing_property_catches_done_one_cycle_early(tmp_path):
     spec = CoreSpec(check="timing", channels=1, core_cls=EarlyDoneCore)
     depth = spec.core.latency_cycles + 2
@@ -80,21 +85,20 @@ def test_timing_property_catches_done_one_cycle_early(tmp_path):
     assert "timing: done exactly latency cycles after each accepted tick" in result.failed
 
 
-def test_timing_property_catches_a_gain_applied_inside_a_tick(tmp_path):
-    spec = CoreSpec(check="timing", channels=1, core_cls=MidTickGainCore)
+def test_gains_property_catches_a_gain_applied_inside_a_tick(tmp_path):
+    spec = CoreSpec(check="gains", channels=1, core_cls=MidTickGainCore)
     # the first gain operation (bu) writes back 8 cycles after the tick
     result = formal.run(spec, name="mid_tick_gain", mode="bmc", depth=12, work_dir=tmp_path)
     assert result.status == "FAIL", result.detail
-    assert any(name.startswith("timing: ") and "of its tick's accepting edge" in name
+    assert any(name.startswith("gains: ") and "of its tick's accepting edge" in name
                for name in result.failed), result.failed
 
 
-def test_timing_one_tick(tmp_path):
-    """The timing properties over one tick from reset, refused ticks and the idle cycles after
-    done (``make formal``'s ``core_timing`` covers two ticks back to back)."""
-    spec = CoreSpec(check="timing", channels=1)
-    depth = spec.core.latency_cycles + TIMING_MARGIN_CYCLES
-    result = formal.run(spec, name="timing_one_tick", mode="bmc", depth=depth,
+def test_gains_first_operations(tmp_path):
+    """The gains property over the first operations of a tick from reset, gain writes in
+    every cycle (``make formal``'s ``core_gains`` covers a whole tick)."""
+    spec = CoreSpec(check="gains", channels=1)
+    result = formal.run(spec, name="gains_short", mode="bmc", depth=GAINS_SHORT_DEPTH,
                         work_dir=tmp_path)
     assert result.status == "PASS", f"{result.detail} (log {result.log_path})"
 
@@ -116,8 +120,10 @@ def test_formats_hold_the_reset_state_and_fit_the_data_port():
 
 def test_spec_rejects_bad_parameters():
     with pytest.raises(ValueError, match=r"check = 'speed' must be one of 'writeback', "
-                                         r"'timing'"):
+                                         r"'timing', 'idle', 'gains'"):
         CoreSpec(check="speed")
+    with pytest.raises(ValueError, match=r"check = 'gains' needs runtime_gains = True"):
+        CoreSpec(check="gains", runtime_gains=False)
 
 
 def test_registry_has_the_core_properties():
