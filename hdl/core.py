@@ -557,8 +557,7 @@ class AdrcCore(wiring.Component):
                          probe.a.eq(later(a_val, K_W - K_S, "a")),
                          probe.r_on.eq(later(r_on, K_W - K_S, "r_on")),
                          probe.sum.eq(later(s, K_W - K_S - 1, "sum"))]
-            probe.state.update(init_done=init_done, start_req=start_req, moving=moving,
-                               phase=phase, inv_tf=inv_tf, rf=rf)
+            probe.state.update(inv_tf=inv_tf)
         return m
 
     def observe(self):
@@ -647,9 +646,8 @@ class CoreProbe:
     r_on : R = rescale(X) is added (not for an initial value, nor when off)
     sum : S = A + R, the accumulator before the clamp
     value : Y, the value written (before a fal() word's flag is attached) and output
-    state : dict of the registers that carry a tick's state besides the register file
-        (``init_done, start_req, moving, phase, inv_tf``) and the register file ``rf``, by
-        name, for a spec that starts from a free state
+    state : dict of registers a spec states invariants about, by name: ``inv_tf`` (the
+        1/tf coefficient, loaded only from the tf table)
     """
 
     def __init__(self, core):
