@@ -71,11 +71,14 @@ register file is not written (its write enable is low, as is every write-back) a
 port nor ``moving`` changes: tick spacing cannot change the results. It closes because every
 write-back is a pipeline-depth delay of an issue, and no operation issues while not busy.
 
-**Gains** (``check="gains"``, a bounded check from reset over one whole tick and a margin,
+**Inputs** (``check="inputs"``, a bounded check from reset over one whole tick and a margin,
 :func:`cover_depth`): the coefficient every gain operation uses is the value the spec's own
-copy of the gain port held at the tick's accepting edge, with gain writes at any cycle: a gain
-write never takes effect inside a tick. Bounded for the reason of the timing check (the spec's
-copies are tied to the core's gain registers only by a trace from reset).
+copy of the gain port held at the tick's accepting edge, with gain writes at any cycle (a gain
+write never takes effect inside a tick); and every operation that reads a sensor sample uses
+the one on the port at the accepting edge (a refused tick latches nothing). Bounded for the
+reason of the timing check (the spec's copies are tied to the core's registers only by a trace
+from reset). Targets are not covered here (they latch at a start, applied at the next tick;
+the bit-exact tests check them).
 
 All checks cut the multiplier (:data:`SBY_SCRIPT`); its value matters to none but the
 write-back check, which assumes its range.
@@ -88,7 +91,7 @@ board's option that widens the accumulator for any port value); the fixed-gain b
 (:data:`FIXED_GAINS`) is checked too.
 """
 
-from amaranth import Elaboratable, Fragment, Module, Mux, Signal, signed
+from amaranth import Array, Elaboratable, Fragment, Module, Mux, Signal, signed
 from amaranth.asserts import AnySeq
 from amaranth.hdl import Assert, Assume, Cover
 
@@ -103,7 +106,7 @@ __all__ = ["CHANNELS", "PRESET", "CHECKS", "PROVE_DEPTH", "TIMING_MARGIN_CYCLES"
 
 PRESET = "simulation"
 CHANNELS = 2
-CHECKS = ("writeback", "timing", "idle", "gains")
+CHECKS = ("writeback", "timing", "idle", "inputs")
 #: k of the write-back and idle k-inductions: the write-back closes at 10 (measured, 1 and 2
 #: channels), the pipeline being 8 stages deep; 12 so that one more stage still closes.
 PROVE_DEPTH = 12
@@ -208,12 +211,12 @@ class CoreSpec(Elaboratable):
     def __init__(self, *, check, channels=CHANNELS, runtime_gains=True, core_cls=AdrcCore):
         with validating(self):
             check_one_of("check", check, CHECKS)
-            if check == "gains" and not runtime_gains:
-                raise ValueError("check = 'gains' needs runtime_gains = True, not False")
+            if check == "inputs" and not runtime_gains:
+                raise ValueError("check = 'inputs' needs runtime_gains = True, not False")
             self.check = check
             self.core = core_cls(preset(PRESET, channels=channels), runtime_gains=runtime_gains)
         lat = self.core.latency_cycles
-        self.depth = {"timing": timing_depth(lat), "gains": cover_depth(lat)}.get(check,
+        self.depth = {"timing": timing_depth(lat), "inputs": cover_depth(lat)}.get(check,
                                                                                PROVE_DEPTH)
 
     sby_script = SBY_SCRIPT
@@ -325,7 +328,7 @@ class CoreSpec(Elaboratable):
             m.d.comb += Assert(~(started & idle_before) | (sig == past(sig, f"past_{sig.name}")),
                                f"idle: {sig.name} holds between done and the next tick")
 
-    def _gains(self, m, h):
+    def _inputs(self, m, h):
         core, probe = self.core, h.probe
         d = core.design
         pending = {g: Signal(core.cfg.coef_bits, name=f"spec_pending_{g}",
@@ -339,15 +342,31 @@ class CoreSpec(Elaboratable):
                         m.d.sync += pending[g].eq(core.gain_value)
         with m.If(h.accept):
             m.d.sync += [applied[g].eq(pending[g]) for g in GAIN_NAMES]
+        # the sensor samples the spec saw at the last accepting edge
+        n = core.cfg.channels
+        ys = [Signal(core.cfg.sensor_bits, name=f"spec_y_{i}") for i in range(n)]
+        with m.If(h.accept):
+            m.d.sync += [ys[i].eq(getattr(core, f"sensor_{i}")) for i in range(n)]
+        y_ch = Array(ys)[probe.ch]
         with m.If(probe.valid):
             with m.Switch(probe.op):
                 for index, op in enumerate(h.ops):
+                    checks = []
                     if op.coef and op.coef[0] == "gain":
+                        checks.append(Assert(probe.coef == applied[op.coef[1]],
+                                             f"inputs: {op.name} uses the {op.coef[1]} of its "
+                                             f"tick's accepting edge"))
+                    if op.b and op.b[:2] == ("ext", "y"):
+                        checks.append(Assert(probe.b == (y_ch << op.b[2]),
+                                             f"inputs: {op.name} uses the sample of its "
+                                             f"tick's accepting edge"))
+                    if op.a and op.a[:2] == ("ext", "y"):
+                        checks.append(Assert(~probe.r_on | (probe.a == (y_ch << op.a[2])),
+                                             f"inputs: {op.name} uses the sample of its "
+                                             f"tick's accepting edge"))
+                    if checks:
                         with m.Case(index):
-                            m.d.comb += Assert(
-                                probe.coef == applied[op.coef[1]],
-                                f"gains: {op.name} uses the {op.coef[1]} of its tick's "
-                                f"accepting edge")
+                            m.d.comb += checks
 
 
 class _Past:

@@ -415,7 +415,7 @@ def _registry():
               lambda: cf.CoreSpec(check="writeback", runtime_gains=False), "prove",
               cf.PROVE_DEPTH,
               "the same for the fixed-gain build (the designed constants, narrower "
-              "accumulators)"),
+              "accumulators)", quick=False),
         Check("core_writeback_board_channels",
               lambda: cf.CoreSpec(check="writeback", channels=3), "prove",
               cf.PROVE_DEPTH, "the same with the board's 3 channels", quick=False),
@@ -424,11 +424,13 @@ def _registry():
               "between; a tick while busy is refused and sets the sticky overrun; depth: two "
               "ticks back to back and a margin (the spec's cycle count is tied to the core's "
               "program counter only by a trace from reset)", quick=False),
-        Check("core_gains", lambda: cf.CoreSpec(check="gains"), "bmc", core_cover_depth,
+        Check("core_inputs", lambda: cf.CoreSpec(check="inputs"), "bmc", core_cover_depth,
               "every gain operation of a tick uses the gain value the port held at the tick's "
               "accepting edge (gain writes in any cycle, busy or not): a write never takes "
-              "effect inside a tick; depth: one whole tick and a margin (the spec's copies of "
-              "the gains are tied to the core's only by a trace from reset)", quick=False),
+              "effect inside a tick; every operation reading a sensor uses the sample of the "
+              "accepting edge (a refused tick latches nothing); depth: one whole tick and a "
+              "margin (the spec's copies are tied to the core's registers only by a trace "
+              "from reset)", quick=False),
         Check("core_idle", lambda: cf.CoreSpec(check="idle"), "prove", cf.PROVE_DEPTH,
               "between done and the next accepted tick nothing is written (register file "
               "write enable and every write-back low) and no output nor moving changes: "

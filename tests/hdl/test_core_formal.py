@@ -17,9 +17,9 @@ from hdl._validating import silence_unused
 from hdl.core import GAIN_NAMES, AdrcCore
 from hdl.core_formal import CHANNELS, PRESET, SBY_SCRIPT, CoreSpec
 
-#: Steps of the short gains check: the tick and the first multiplies by a gain (bu, z1, z2,
-#: z3 write back by step 36 with one channel).
-GAINS_SHORT_DEPTH = 36
+#: Steps of the short inputs check: the tick and its first operations (bu, the sample in e, z1,
+#: z2, z3 write back by step 36 with one channel).
+INPUTS_SHORT_DEPTH = 36
 
 
 class NoSaturationCore(AdrcCore):
@@ -58,6 +58,18 @@ class MidTickGainCore(AdrcCore):
         return m
 
 
+class RefusedTickLatchesCore(AdrcCore):
+    """A refused tick (while busy) latches the sensors all the same."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        driven = {sig.name: sig for sig in m._driving.keys()}     # as in MidTickGainCore
+        with m.If(self.tick):
+            m.d.sync += [driven[f"y_{i}"].eq(getattr(self, f"sensor_{i}"))
+                         for i in range(self.cfg.channels)]
+        return m
+
+
 def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
     # A real trace, not an induction counterexample: a bounded check from a state the proof
     # covers, the register file's words free (assumed inside their formats where read, as in
@@ -85,20 +97,28 @@ def test_timing_property_catches_done_one_cycle_early(tmp_path):
     assert "timing: done exactly latency cycles after each accepted tick" in result.failed
 
 
-def test_gains_property_catches_a_gain_applied_inside_a_tick(tmp_path):
-    spec = CoreSpec(check="gains", channels=1, core_cls=MidTickGainCore)
+def test_inputs_property_catches_a_gain_applied_inside_a_tick(tmp_path):
+    spec = CoreSpec(check="inputs", channels=1, core_cls=MidTickGainCore)
     # the first gain operation (bu) writes back 8 cycles after the tick
     result = formal.run(spec, name="mid_tick_gain", mode="bmc", depth=12, work_dir=tmp_path)
     assert result.status == "FAIL", result.detail
-    assert any(name.startswith("gains: ") and "of its tick's accepting edge" in name
+    assert any(name.startswith("inputs: ") and "of its tick's accepting edge" in name
                for name in result.failed), result.failed
 
 
-def test_gains_first_operations(tmp_path):
-    """The gains property over the first operations of a tick from reset, gain writes in
-    every cycle (``make formal``'s ``core_gains`` covers a whole tick)."""
-    spec = CoreSpec(check="gains", channels=1)
-    result = formal.run(spec, name="gains_short", mode="bmc", depth=GAINS_SHORT_DEPTH,
+def test_inputs_property_catches_a_refused_tick_that_latches_the_sensors(tmp_path):
+    spec = CoreSpec(check="inputs", channels=1, core_cls=RefusedTickLatchesCore)
+    # the innovation e reads the sample 24 cycles after the tick (one channel)
+    result = formal.run(spec, name="refused_latches", mode="bmc", depth=28, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert "inputs: e uses the sample of its tick's accepting edge" in result.failed
+
+
+def test_inputs_first_operations(tmp_path):
+    """The inputs property over the first operations of a tick from reset, gain writes and
+    ticks in every cycle (``make formal``'s ``core_inputs`` covers a whole tick)."""
+    spec = CoreSpec(check="inputs", channels=1)
+    result = formal.run(spec, name="inputs_short", mode="bmc", depth=INPUTS_SHORT_DEPTH,
                         work_dir=tmp_path)
     assert result.status == "PASS", f"{result.detail} (log {result.log_path})"
 
@@ -120,10 +140,10 @@ def test_formats_hold_the_reset_state_and_fit_the_data_port():
 
 def test_spec_rejects_bad_parameters():
     with pytest.raises(ValueError, match=r"check = 'speed' must be one of 'writeback', "
-                                         r"'timing', 'idle', 'gains'"):
+                                         r"'timing', 'idle', 'inputs'"):
         CoreSpec(check="speed")
-    with pytest.raises(ValueError, match=r"check = 'gains' needs runtime_gains = True"):
-        CoreSpec(check="gains", runtime_gains=False)
+    with pytest.raises(ValueError, match=r"check = 'inputs' needs runtime_gains = True"):
+        CoreSpec(check="inputs", runtime_gains=False)
 
 
 def test_registry_has_the_core_properties():
