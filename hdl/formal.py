@@ -127,6 +127,9 @@ class Check:
     quick : bool
         Run by the test suite too (``tests/hdl/test_formal.py``); False for checks that take
         minutes, which only ``make formal`` runs.
+    slow : bool
+        A quick check that takes over a minute: ``make test`` runs it, ``make check`` (the
+        tests not marked slow) does not.
     """
 
     name: str
@@ -135,6 +138,7 @@ class Check:
     depth: int
     shows: str
     quick: bool = True
+    slow: bool = False
 
 
 class _Top(Elaboratable):
@@ -438,7 +442,7 @@ def _registry():
         Check("core_cover", lambda: cf.CoreCover(), "cover", core_cover_depth,
               "reachable: done, a refused tick setting overrun, a write-back inside its "
               "bounds and ones saturating at each bound, an idle cycle after done, a gain "
-              "written inside a tick; depth: one tick and a margin"),
+              "written inside a tick; depth: one tick and a margin", slow=True),
     )
 
 

@@ -114,6 +114,7 @@ def test_inputs_property_catches_a_refused_tick_that_latches_the_sensors(tmp_pat
     assert "inputs: e uses the sample of its tick's accepting edge" in result.failed
 
 
+@pytest.mark.slow       # about 40 s on a loaded machine
 def test_inputs_first_operations(tmp_path):
     """The inputs property over the first operations of a tick from reset, gain writes and
     ticks in every cycle (``make formal``'s ``core_inputs`` covers a whole tick)."""

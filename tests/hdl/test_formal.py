@@ -22,10 +22,12 @@ from hdl.io.watchdog import Watchdog
 from hdl.io.watchdog_formal import WatchdogSpec
 from tests.helpers.link_mutants import DropInCheckParser
 
-QUICK = [check for check in formal.CHECKS if check.quick]
+QUICK = [pytest.param(check, marks=pytest.mark.slow) if check.slow else check
+         for check in formal.CHECKS if check.quick]
 
 
-@pytest.mark.parametrize("check", QUICK, ids=[check.name for check in QUICK])
+@pytest.mark.parametrize("check", QUICK, ids=[check.name for check in formal.CHECKS
+                                              if check.quick])
 def test_property_holds(check, tmp_path):
     result = formal.run_check(check, work_dir=tmp_path)
     assert result.status == "PASS", f"{result.detail} (log {result.log_path})"
