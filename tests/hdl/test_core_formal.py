@@ -1,0 +1,157 @@
+"""Formal properties of the core (hdl.core_formal), beyond the registry entries that
+``tests/hdl/test_formal.py`` runs: deliberately broken cores, built here, that the properties
+must catch (the proofs are not vacuous), a short timing check, and the facts about the formats
+that the write-back proof's induction argument rests on."""
+
+import dataclasses
+from unittest import mock
+
+import pytest
+
+from gen.config import preset
+from gen.design import derive
+from gen.model import default_schedule
+from hdl import core as core_module
+from hdl import formal
+from hdl._validating import silence_unused
+from hdl.core import GAIN_NAMES, AdrcCore
+from hdl.core_formal import CHANNELS, PRESET, SBY_SCRIPT, CoreSpec
+
+#: Steps of the short inputs check: the tick and its first operations (bu, the sample in e, z1,
+#: z2, z3 write back by step 36 with one channel).
+INPUTS_SHORT_DEPTH = 36
+
+
+class NoSaturationCore(AdrcCore):
+    """A write-back without saturation: the clamp passes the sum through (and the register
+    keeps its low bits: it wraps)."""
+
+    def elaborate(self, platform):
+        with mock.patch.object(core_module, "clamp", lambda value, lo, hi: value):
+            return super().elaborate(platform)
+
+
+class EarlyDoneCore(AdrcCore):
+    """``done`` one cycle early: the core counts one cycle fewer than its schedule, while it
+    still reports the schedule's latency."""
+
+    def elaborate(self, platform):
+        real = self._sched
+        self._sched = dataclasses.replace(real, cycles=real.cycles - 1)
+        try:
+            return super().elaborate(platform)
+        finally:
+            self._sched = real
+
+
+class MidTickGainCore(AdrcCore):
+    """A gain write applied at once, inside a tick, instead of at the next accepted tick."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        # the gain registers are internal: found among the signals the module drives (a
+        # private member of Amaranth's Module, acceptable for a mutant made in a test)
+        driven = {sig.name: sig for sig in m._driving.keys()}
+        for g in GAIN_NAMES:
+            # a later assignment in the same domain takes priority over the one at the tick
+            m.d.sync += driven[f"gain_{g}"].eq(driven[f"gain_{g}_next"])
+        return m
+
+
+class RefusedTickLatchesCore(AdrcCore):
+    """A refused tick (while busy) latches the sensors all the same."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        driven = {sig.name: sig for sig in m._driving.keys()}     # as in MidTickGainCore
+        with m.If(self.tick):
+            m.d.sync += [driven[f"y_{i}"].eq(getattr(self, f"sensor_{i}"))
+                         for i in range(self.cfg.channels)]
+        return m
+
+
+def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
+    # A real trace, not an induction counterexample: a bounded check from a state the proof
+    # covers, the register file's words free (assumed inside their formats where read, as in
+    # the proof) and the first tick not the initialising one. Then t3 = b T^2 u + z3 passes
+    # its bound 13 cycles after the tick (the register names are the core's internals: this
+    # test's business only).
+    spec = CoreSpec(check="writeback", channels=1, core_cls=NoSaturationCore)
+    spec.sby_script = (*SBY_SCRIPT, "memory_map top.spec.core/rf", "opt_clean",
+                       "setattr -unset init top.spec.core/w:rf?*",
+                       "setattr -unset init top.spec.core/w:init_done")
+    result = formal.run(spec, name="no_saturation", mode="bmc", depth=16, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert any(name.startswith("writeback: ") and name.endswith("stores the sum, or the bound "
+                                                                  "it passed")
+               for name in result.failed), result.failed
+    assert not any("accumulator" in name for name in result.failed), result.failed
+
+
+@pytest.mark.slow       # a whole tick of steps: about 3 minutes on a loaded machine
+def test_timing_property_catches_done_one_cycle_early(tmp_path):
+    spec = CoreSpec(check="timing", channels=1, core_cls=EarlyDoneCore)
+    depth = spec.core.latency_cycles + 2
+    result = formal.run(spec, name="early_done", mode="bmc", depth=depth, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert "timing: done exactly latency cycles after each accepted tick" in result.failed
+
+
+def test_inputs_property_catches_a_gain_applied_inside_a_tick(tmp_path):
+    spec = CoreSpec(check="inputs", channels=1, core_cls=MidTickGainCore)
+    # the first gain operation (bu) writes back 8 cycles after the tick
+    result = formal.run(spec, name="mid_tick_gain", mode="bmc", depth=12, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert any(name.startswith("inputs: ") and "of its tick's accepting edge" in name
+               for name in result.failed), result.failed
+
+
+def test_inputs_property_catches_a_refused_tick_that_latches_the_sensors(tmp_path):
+    spec = CoreSpec(check="inputs", channels=1, core_cls=RefusedTickLatchesCore)
+    # the innovation e reads the sample 24 cycles after the tick (one channel)
+    result = formal.run(spec, name="refused_latches", mode="bmc", depth=28, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert "inputs: e uses the sample of its tick's accepting edge" in result.failed
+
+
+@pytest.mark.slow       # about 40 s on a loaded machine
+def test_inputs_first_operations(tmp_path):
+    """The inputs property over the first operations of a tick from reset, gain writes and
+    ticks in every cycle (``make formal``'s ``core_inputs`` covers a whole tick)."""
+    spec = CoreSpec(check="inputs", channels=1)
+    result = formal.run(spec, name="inputs_short", mode="bmc", depth=INPUTS_SHORT_DEPTH,
+                        work_dir=tmp_path)
+    assert result.status == "PASS", f"{result.detail} (log {result.log_path})"
+
+
+def test_formats_hold_the_reset_state_and_fit_the_data_port():
+    """The induction over ticks starts from the reset state: every register word 0, which
+    must lie inside every slot's format; a fal() word keeps its data below its flag bit."""
+    prog = default_schedule(derive(preset(PRESET, channels=CHANNELS))).program
+    for slot, fmt in prog.slots.items():
+        assert fmt.min_raw <= 0 <= fmt.max_raw, slot
+    flagged = {op.dst for op in prog.channel_ops if op.flag_out}
+    assert flagged
+    for slot in flagged:
+        assert prog.slots[slot].width <= prog.data_bits < prog.word_bits, slot
+    for op in prog.channel_ops:
+        if op.kind == "mac" and op.b[0] == "rf":
+            assert prog.slots[op.b[1]].width <= prog.data_bits, op.name
+
+
+def test_spec_rejects_bad_parameters():
+    with pytest.raises(ValueError, match=r"check = 'speed' must be one of 'writeback', "
+                                         r"'timing', 'idle', 'inputs'"):
+        CoreSpec(check="speed")
+    with pytest.raises(ValueError, match=r"check = 'inputs' needs runtime_gains = True"):
+        CoreSpec(check="inputs", runtime_gains=False)
+
+
+def test_registry_has_the_core_properties():
+    checks = {check.name: check for check in formal.CHECKS}
+    assert checks["core_writeback"].mode == "prove"
+    assert checks["core_timing"].mode == "bmc"
+    assert checks["core_cover"].mode == "cover"
+    spec = CoreSpec(check="timing")
+    assert checks["core_timing"].depth == spec.depth >= 2 * spec.core.latency_cycles
+    silence_unused(spec, spec.core)
