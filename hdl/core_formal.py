@@ -102,7 +102,8 @@ from hdl._validating import validating
 from .core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
 
 __all__ = ["CHANNELS", "PRESET", "CHECKS", "PROVE_DEPTH", "TIMING_MARGIN_CYCLES",
-           "SBY_SCRIPT", "core_latency", "timing_depth", "cover_depth", "CoreSpec", "CoreCover"]
+           "CORE_PATH", "SBY_SCRIPT", "core_latency", "timing_depth", "cover_depth", "CoreSpec",
+           "CoreCover"]
 
 PRESET = "simulation"
 CHANNELS = 2
@@ -112,15 +113,16 @@ CHECKS = ("writeback", "timing", "idle", "inputs")
 PROVE_DEPTH = 12
 #: Margin of the timing check beyond two ticks back to back.
 TIMING_MARGIN_CYCLES = 6
-#: The core's module in the spec's hierarchy (``hdl.formal`` puts the spec in ``top``).
-_CORE_PATH = "top.spec.core"
+#: The engine's module in the spec's hierarchy (``hdl.formal`` puts the spec in ``top``, the
+#: core holds the engine: the multiplier, the register file and the sequencer live there).
+CORE_PATH = "top.spec.core.engine"
 
 
 #: Yosys commands after ``prep`` (:func:`hdl.formal.run`): the multiplier's product is cut
 #: free (a new value each cycle; the specs assume it inside the range the operands and the
 #: coefficient port allow, see the module docstring), and the ROMs become constant logic (an
 #: unwritten memory is still state to smtbmc, so free at the start of an induction step).
-SBY_SCRIPT = (f"cutpoint {_CORE_PATH}/t:$mul", "memory_map -rom-only", "opt_clean")
+SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul", "memory_map -rom-only", "opt_clean")
 
 
 def core_latency(channels=CHANNELS):

@@ -14,15 +14,29 @@ from gen.model import default_schedule
 from hdl import core as core_module
 from hdl import formal
 from hdl._validating import silence_unused
-from hdl.core import GAIN_NAMES, AdrcCore
-from hdl.core_formal import CHANNELS, PRESET, SBY_SCRIPT, CoreSpec
+from hdl.core import GAIN_NAMES, AdrcCore, AdrcEngine
+from hdl.core_formal import CHANNELS, CORE_PATH, PRESET, SBY_SCRIPT, CoreSpec
 
 #: Steps of the short inputs check: the tick and its first operations (bu, the sample in e, z1,
 #: z2, z3 write back by step 36 with one channel).
 INPUTS_SHORT_DEPTH = 36
 
 
-class NoSaturationCore(AdrcCore):
+def mutant(engine_cls):
+    """An :class:`AdrcCore` around a deliberately broken engine (the datapath, the sequencer
+    and the probe live in :class:`AdrcEngine`; the core only adds the output registers)."""
+
+    class MutantCore(AdrcCore):
+        def __init__(self, cfg, **kwargs):
+            super().__init__(cfg, **kwargs)
+            self._engine = engine_cls(cfg, **kwargs)
+            silence_unused(self._engine)
+
+    MutantCore.__name__ = engine_cls.__name__.replace("Engine", "Core")
+    return MutantCore
+
+
+class NoSaturationEngine(AdrcEngine):
     """A write-back without saturation: the clamp passes the sum through (and the register
     keeps its low bits: it wraps)."""
 
@@ -31,8 +45,8 @@ class NoSaturationCore(AdrcCore):
             return super().elaborate(platform)
 
 
-class EarlyDoneCore(AdrcCore):
-    """``done`` one cycle early: the core counts one cycle fewer than its schedule, while it
+class EarlyDoneEngine(AdrcEngine):
+    """``done`` one cycle early: the engine counts one cycle fewer than its schedule, while it
     still reports the schedule's latency."""
 
     def elaborate(self, platform):
@@ -44,7 +58,7 @@ class EarlyDoneCore(AdrcCore):
             self._sched = real
 
 
-class MidTickGainCore(AdrcCore):
+class MidTickGainEngine(AdrcEngine):
     """A gain write applied at once, inside a tick, instead of at the next accepted tick."""
 
     def elaborate(self, platform):
@@ -58,16 +72,22 @@ class MidTickGainCore(AdrcCore):
         return m
 
 
-class RefusedTickLatchesCore(AdrcCore):
+class RefusedTickLatchesEngine(AdrcEngine):
     """A refused tick (while busy) latches the sensors all the same."""
 
     def elaborate(self, platform):
         m = super().elaborate(platform)
-        driven = {sig.name: sig for sig in m._driving.keys()}     # as in MidTickGainCore
+        driven = {sig.name: sig for sig in m._driving.keys()}     # as in MidTickGainEngine
         with m.If(self.tick):
             m.d.sync += [driven[f"y_{i}"].eq(getattr(self, f"sensor_{i}"))
                          for i in range(self.cfg.channels)]
         return m
+
+
+NoSaturationCore = mutant(NoSaturationEngine)
+EarlyDoneCore = mutant(EarlyDoneEngine)
+MidTickGainCore = mutant(MidTickGainEngine)
+RefusedTickLatchesCore = mutant(RefusedTickLatchesEngine)
 
 
 def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
@@ -77,9 +97,9 @@ def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
     # its bound 13 cycles after the tick (the register names are the core's internals: this
     # test's business only).
     spec = CoreSpec(check="writeback", channels=1, core_cls=NoSaturationCore)
-    spec.sby_script = (*SBY_SCRIPT, "memory_map top.spec.core/rf", "opt_clean",
-                       "setattr -unset init top.spec.core/w:rf?*",
-                       "setattr -unset init top.spec.core/w:init_done")
+    spec.sby_script = (*SBY_SCRIPT, f"memory_map {CORE_PATH}/rf", "opt_clean",
+                       f"setattr -unset init {CORE_PATH}/w:rf?*",
+                       f"setattr -unset init {CORE_PATH}/w:init_done")
     result = formal.run(spec, name="no_saturation", mode="bmc", depth=16, work_dir=tmp_path)
     assert result.status == "FAIL", result.detail
     assert any(name.startswith("writeback: ") and name.endswith("stores the sum, or the bound "
