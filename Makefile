@@ -7,6 +7,7 @@
 #   make lint    ruff over the tree
 #   make soak    long equality runs (10^6 ticks per simulator)
 #   make formal  every formal property (SymbiYosys from PyPI): build/reports/formal.md
+#   make faults  fault injection in closed loop on the board simulation: build/reports/faults.md
 #   make fuzz    link fuzz: 10^6 random and mutated frames into the parser on Verilator (FRAMES=,
 #                SEED=), judged by a reference from the link format: build/reports/fuzz.json
 #   make report  accuracy report (build/reports/accuracy.md)
@@ -31,7 +32,7 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal fuzz board-sim clean
+	formal fuzz faults board-sim clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -85,6 +86,9 @@ formal: $(STAMP)
 
 fuzz: $(STAMP)
 	$(RUN) python -m sim.rtl.link_fuzz --frames $(FRAMES) --seed $(SEED) --out build/reports
+
+faults: $(STAMP)
+	$(RUN) python -m sim.faults --out build/reports
 
 bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports

@@ -22,12 +22,18 @@ real position (it starts from the sensor reading of its first tick); the board s
 is held in reset until 4 cycles after the core's first ``done``, which aligns its periods with
 the core's updates.
 
+Faults: while the watchdog has a fault latched the PWM codes are 0 (0 V) and the core is held
+in reset again; after the host's CLEAR_FAULTS it restarts exactly as at power-up, from the first
+good sample (its first tick after the release initialises the observer and reference on that
+sample), so the bridge goes from the 0 V of the fault to the controller's voltage without a
+step from stale states. Run-time gains survive that reset (:meth:`BoardTop._gain_shadow`).
+
 PWM code: u (volts * 2**u_frac_bits, saturated at ``u_limit_raw`` = supply) is scaled to the PWM
 full scale (code ``2**15 - 1`` = supply volts) with one constant multiply and round-half-up.
 """
 
 
-from amaranth import Cat, Module, Mux, Signal
+from amaranth import Array, Cat, Module, Mux, Signal
 from amaranth.hdl import ResetInserter
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
@@ -217,6 +223,38 @@ class BoardTop(wiring.Component):
                 "supply_volts": self._cfg.supply_volts, "log": self._layout.describe(),
                 "u_limit_raw": self._design.u_limit_raw, "u_frac_bits": self._cfg.u_frac_bits}
 
+    def _gain_shadow(self, m, core, disp, hold):
+        """Run-time gains that survive the core's reset by a fault.
+
+        Every LOAD_GAINS goes to the core at once (it applies at the next tick, as the core's
+        port promises) and to a shadow register here. The reset that restarts the observer
+        after a fault also resets the core's gain registers to the built-in values, so in the
+        cycles after the release (the first tick is a period later) the board writes every
+        shadow value back through the same port, one per cycle; a host write in such a cycle
+        goes first and the replay waits a cycle.
+        """
+        bits = self._cfg.coef_bits
+        shadow = [Signal(bits, name=f"gain_shadow_{g}", init=getattr(self._design.coefs, g).raw)
+                  for g in GAIN_NAMES]
+        with m.If(disp.gain_write):
+            with m.Switch(disp.gain_index):
+                for idx in range(len(GAIN_NAMES)):
+                    with m.Case(idx):
+                        m.d.sync += shadow[idx].eq(disp.gain_value)
+        replay = Signal(range(len(GAIN_NAMES) + 1), init=len(GAIN_NAMES))
+        with m.If(hold):
+            m.d.sync += replay.eq(0)
+        with m.Elif((replay != len(GAIN_NAMES)) & ~disp.gain_write):
+            m.d.sync += replay.eq(replay + 1)
+        replaying = ~hold & (replay != len(GAIN_NAMES)) & ~disp.gain_write
+        with m.If(replaying):
+            m.d.comb += [core.gain_write.eq(1), core.gain_index.eq(replay),
+                         core.gain_value.eq(Array(shadow)[replay])]
+        with m.Else():
+            m.d.comb += [core.gain_write.eq(disp.gain_write),
+                         core.gain_index.eq(disp.gain_index),
+                         core.gain_value.eq(disp.gain_value)]
+
     def elaborate(self, platform):
         m = Module()
         cfg, d, n = self._cfg, self._design, self._cfg.channels
@@ -257,20 +295,28 @@ class BoardTop(wiring.Component):
             m.d.comb += wd.samples[i].eq(raw)   # looked at only with its sample_valid bit
         m.d.comb += [wd.sample_valid.eq(sample_valid), wd.tick.eq(period_start)]
 
-        # --- core, held until the first good sample --------------------------------------------
+        # --- core, held until the first good sample and while a fault is latched --------------
         hold = Signal(init=1)
         have_sample = Signal()
         # The ADC128S022 delivers the channels of a scan in consecutive frames, one sample_valid
         # bit at a time: remember which channels have delivered.
         seen = Signal(n)
-        m.d.sync += seen.eq(seen | sample_valid)
-        with m.If(sample_valid.any() & (seen | sample_valid).all() & ~wd.safe):
-            m.d.sync += have_sample.eq(1)
         # Released at phase conv + 3: its first tick is T - 1 cycles later, at phase conv + 2.
         tick_phase = self._conversion_cycles + 2
         release_phase = tick_phase + 1
-        with m.If(hold & have_sample & (phase == release_phase - 1)):
-            m.d.sync += hold.eq(0)
+        with m.If(wd.safe):
+            # A latched fault holds the core in reset: its observer, reference and profile
+            # restart from the first good sample after the host's clear, through the same
+            # initialisation as at power-up (z1 = p = y, z2 = z3 = v = 0, so u starts at 0 V,
+            # the voltage the bridge held while faulted), instead of resuming from states that
+            # integrated the bad samples.
+            m.d.sync += [hold.eq(1), have_sample.eq(0), seen.eq(0)]
+        with m.Else():
+            m.d.sync += seen.eq(seen | sample_valid)
+            with m.If(sample_valid.any() & (seen | sample_valid).all()):
+                m.d.sync += have_sample.eq(1)
+            with m.If(hold & have_sample & (phase == release_phase - 1)):
+                m.d.sync += hold.eq(0)
         core_tick = Signal()
         m.d.comb += core_tick.eq(~hold & (phase == tick_phase))
         m.submodules.core = ResetInserter(hold)(core)
@@ -290,9 +336,7 @@ class BoardTop(wiring.Component):
             channels=n, layout=self._layout, gain_count=len(GAIN_NAMES) if gains else 0,
             gain_bits=self._cfg.coef_bits)
         if gains:
-            m.d.comb += [core.gain_write.eq(disp.gain_write),
-                         core.gain_index.eq(disp.gain_index),
-                         core.gain_value.eq(disp.gain_value)]
+            self._gain_shadow(m, core, disp, hold)
         m.d.comb += [urx.rx.eq(self.uart_rx), self.uart_tx.eq(utx.tx)]
         wiring.connect(m, urx.data, parser.rx)
         wiring.connect(m, parser.request, disp.request)

@@ -52,6 +52,8 @@ import numpy as np
 from boards.host import protocol
 from boards.host.tool import Link
 from gen.config import PRESETS, preset
+from gen.design import derive
+from gen.model import IntModel
 from hdl.board import BoardTop
 from hdl.io.link_format import Command
 from sim.plant import Plant, PlantConfig
@@ -59,8 +61,8 @@ from sim.rtl.board_harness import VerilatorBoard, build_board_harness, wave_grou
 from sim.rtl.cache import REPO
 from sim.rtl.waves import write_gtkw
 
-__all__ = ["BoardSimulation", "BoardLink", "PtyEndpoint", "SocketEndpoint", "suggested_slack",
-           "main"]
+__all__ = ["BoardSimulation", "BoardLink", "replay_log", "find_start", "restart_matches",
+           "PtyEndpoint", "SocketEndpoint", "suggested_slack", "main"]
 
 #: Wall seconds between the progress lines (board time, RTF, bytes moved).
 REPORT_EVERY_S = 5.0
@@ -123,6 +125,7 @@ class BoardSimulation:
         self.coil_hook = None
         self._record = record
         self._words, self._volts, self._true = [], [], []
+        self._bridge, self._leds, self._current = [], [], []
         # The window from reset to conversion 0; conversion 0 reads the plant at rest.
         self.hw.run_period()
         self._convert(self.plant.reset())
@@ -142,12 +145,15 @@ class BoardSimulation:
         board sent meanwhile."""
         cycles, on_a, on_b = self.hw.run_period()
         supply = self.cfg.supply_volts
-        volts = [supply * (a - b) / cycles for a, b in zip(on_a, on_b)]
-        if self.coil_hook is not None:
-            volts = list(self.coil_hook(self.periods, volts))
+        bridge = [supply * (a - b) / cycles for a, b in zip(on_a, on_b)]
+        volts = bridge if self.coil_hook is None else list(self.coil_hook(self.periods, bridge))
         if self._record:
+            self._bridge.append(bridge)
             self._volts.append(volts)
+            self._leds.append(self.hw.leds)
         self._convert(self.plant.step(volts))
+        if self._record:
+            self._current.append(self.plant.coil_current_a.tolist())
         self.periods += 1
         return self.hw.receive()
 
@@ -176,13 +182,101 @@ class BoardSimulation:
 
     def records(self):
         """``{"adc_words": (conversions, channels), "volts": (periods, channels),
-        "true_counts": (conversions, channels)}`` as arrays (``record=True``)."""
+        "bridge_volts": (periods, channels), "leds": (periods,), "coil_current_a": (periods,
+        channels), "true_counts": (conversions, channels)}`` as arrays (``record=True``).
+
+        Window ``k`` (``volts[k]``, ``leds[k]`` at its end) follows conversion ``k``;
+        ``bridge_volts`` is the bridge's mean voltage, ``volts`` what the plant got (they differ
+        only under a ``coil_hook``)."""
         return {"adc_words": np.array(self._words, dtype=np.int64),
                 "volts": np.array(self._volts, dtype=float),
+                "bridge_volts": np.array(self._bridge, dtype=float),
+                "leds": np.array(self._leds, dtype=np.int64),
+                "coil_current_a": np.array(self._current, dtype=float),
                 "true_counts": np.array(self._true, dtype=float)}
 
     def close(self):
         self.hw.close()
+
+
+def replay_log(cfg, layout, words, *, start, targets, gain_loads=(), design=None):
+    """The log entries the :class:`gen.model.IntModel` predicts for the samples a core read.
+
+    Parameters
+    ----------
+    cfg : AdrcConfig
+    layout : LogLayout
+        The board's logger layout (channel, fields, stored formats).
+    words : sequence of sequences of int
+        The samples of the core's ticks from its first one (after a reset) on: one row per
+        tick, one value per channel.
+    start : int
+        Tick (index into ``words``) that takes the START: the log's first entry.
+    targets : sequence of int
+    gain_loads : sequence of (tick, name, raw)
+        Run-time gains: ``IntModel.load_gain(name, raw)`` before tick ``tick`` (the core's
+        gain port applies a write at the next accepted tick).
+
+    Returns
+    -------
+    list of dict
+        One entry per tick from ``start`` to the end of ``words``, real values as the host
+        decodes them (:meth:`LogLayout.decode`).
+    """
+    model = IntModel(cfg, derive(cfg) if design is None else design)
+    loads = {}
+    for tick, name, raw in gain_loads:
+        loads.setdefault(tick, []).append((name, raw))
+    expected = []
+    for k, w in enumerate(words):
+        for name, raw in loads.get(k, ()):
+            model.load_gain(name, raw)
+        if k == start:
+            model.request_start(list(targets))
+        out = model.tick(list(w))
+        if k >= start:
+            raw_values = {"y": w[layout.channel]}
+            raw_values.update({name: out[name][layout.channel] for name in layout.names
+                               if name != "y"})
+            stored = layout.quantise(raw_values)
+            expected.append({f.name: f.stored.to_real(stored[f.name]) for f in layout.fields})
+    return expected
+
+
+def find_start(layout, words, entries):
+    """The tick (index into ``words``, one row per core tick) whose sample is the log's first
+    y: the logged y sequence must occur exactly once in the samples (else ``ValueError``)."""
+    ys = [int(e["y"]) for e in entries]
+    ch = [int(w[layout.channel]) for w in words]
+    hits = [k for k in range(len(ch) - len(ys) + 1) if ch[k:k + len(ys)] == ys]
+    if len(hits) != 1:
+        raise ValueError(f"the logged y occurs {len(hits)} times in the core's samples")
+    return hits[0]
+
+
+def restart_matches(cfg, layout, words, clear_at, entries, target, gain_loads=()):
+    """The offsets ``r`` (conversions after the clear's period, 0 to 3) for which the
+    post-recovery log equals the IntModel reset and started on conversion ``clear_at + r``.
+
+    The board (:mod:`hdl.board`) restarts the core on the first good sample after the clear,
+    so the restart's conversion depends on where in its period the clear fell: with the
+    CLEAR_FAULTS frame sent at the start of period ``clear_at`` it arrives after that period's
+    sample, the next sample (``clear_at + 1``) releases the core and its first tick reads
+    ``clear_at + 2``. Equal samples in a row make neighbouring offsets match too (the initial
+    state is the sample). ``gain_loads``: as :func:`replay_log` (ticks from the restart)."""
+    matches = []
+    got = [{n: e[n] for n in layout.names} for e in entries]
+    for offset in range(4):
+        core = words[clear_at + offset:]
+        try:
+            start = find_start(layout, core, entries)
+        except ValueError:
+            continue
+        core = core[:start + len(entries)]
+        if replay_log(cfg, layout, core, start=start, targets=[target],
+                      gain_loads=gain_loads) == got:
+            matches.append(offset)
+    return matches
 
 
 class BoardLink(Link):
@@ -365,6 +459,8 @@ def _parser():
     ap.add_argument("--log-variables", default="y,z2,z3,u")
     ap.add_argument("--log-bits", type=int, default=18)
     ap.add_argument("--log-depth", type=int, default=2047)
+    ap.add_argument("--runtime-gains", action="store_true",
+                    help="build the board with run-time gains (LOAD_GAINS)")
     ap.add_argument("--port-kind", choices=("pty", "socket", "both"), default="pty")
     ap.add_argument("--bind", default="127.0.0.1",
                     help="socket: interface to listen on (default loopback only)")
@@ -456,6 +552,8 @@ def main(argv=None):
         board_args = dict(sensor=sensor, baud=args.baud,
                           log_variables=tuple(args.log_variables.split(",")),
                           log_bits=args.log_bits, log_depth=args.log_depth)
+        if args.runtime_gains:      # only then: the build cache is keyed by these arguments
+            board_args["runtime_gains"] = True
         plant_cfg = PlantConfig.for_controller(
             cfg, model="single" if args.channels == 1 else "manipulator",
             noise_counts=args.noise_counts, seed=args.seed, moving_mass_kg=args.moving_mass_kg,

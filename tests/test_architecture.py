@@ -42,6 +42,7 @@ LAYERS = {
     "sim.experiments": 5,
     "sim.cosim": 5,
     "sim.bench": 5,
+    "sim.faults": 5,
 }
 #: Keys of LAYERS that are packages whose submodules inherit the layer (the rest are modules,
 #: or packages listed for themselves only).

@@ -31,11 +31,11 @@ from boards.host import protocol
 from boards.host.tool import Board, run_experiment
 from gen.config import preset
 from gen.design import derive
-from gen.model import IntModel
-from hdl.io.link_format import Fault, Flag
+from hdl.core import GAIN_NAMES
+from hdl.io.link_format import Fault, Flag, Result
 from hdl.io.logger import log_layout
 from sim import board_sim
-from sim.board_sim import BoardLink, BoardSimulation
+from sim.board_sim import BoardLink, BoardSimulation, find_start, replay_log, restart_matches
 from sim.plant import PlantConfig
 from sim.rtl.cache import REPO
 
@@ -130,32 +130,12 @@ def read_log_csv(path):
 
 
 def replay(cfg, layout, words, first, entries, targets):
-    """The log the IntModel predicts for the board's sensor words, aligned on the logged y.
-
-    ``words``: what the core read at every conversion, ``first`` the one its first tick read
-    (:meth:`BoardSimulation.first_core_conversion`); ``entries``: the board's log (dicts of
-    real values). The maneuver starts at the tick whose sample is the log's first y (the logged
-    y sequence must occur exactly once in the core's samples). Returns ``(expected entries,
-    start tick)``.
-    """
+    """The log the IntModel predicts for the board's sensor words (``first``: the conversion
+    the core's first tick read), aligned on the logged y; returns ``(entries, start tick)``."""
     core = words[first:]
-    ys = [tuple([int(e["y"])]) for e in entries]
-    ch = [(w[layout.channel],) for w in core]
-    hits = [k for k in range(len(ch) - len(ys) + 1) if ch[k:k + len(ys)] == ys]
-    assert len(hits) == 1, f"the logged y occurs {len(hits)} times in the core's samples"
-    start = hits[0]
-    model = IntModel(cfg, derive(cfg))
-    expected = []
-    for k, w in enumerate(core[:start + len(entries)]):
-        if k == start:
-            model.request_start(list(targets))
-        out = model.tick(list(w))
-        if k >= start:
-            raw = {"y": w[layout.channel]}
-            raw.update({name: out[name][layout.channel] for name in layout.names if name != "y"})
-            stored = layout.quantise(raw)
-            expected.append({f.name: f.stored.to_real(stored[f.name]) for f in layout.fields})
-    return expected, start
+    start = find_start(layout, core, entries)
+    core = core[:start + len(entries)]
+    return replay_log(cfg, layout, core, start=start, targets=targets), start
 
 
 @pytest.fixture(scope="module")
@@ -379,3 +359,78 @@ def test_bad_options_are_refused_before_any_build(argv, message, capsys):
         board_sim.main(argv)
     assert exc.value.code == 2
     assert re.search(message, capsys.readouterr().err)
+
+
+def test_load_gains_over_the_uart_is_bit_exact_from_the_next_tick_and_survives_a_fault(
+        monkeypatch):
+    """Run-time gains end to end: LOAD_GAINS over the simulated UART, in the middle of a logged
+    maneuver of the closed loop, changes the response exactly as ``IntModel.load_gain``
+    predicts from the next tick on (every logged value of every tick; the same load one tick
+    earlier or later, or none, does not match); after a watchdog fault and the host's clear
+    the restarted core still runs with the loaded gain (the board's shadow replay)."""
+    cfg = preset("experiment", channels=1)
+    plant = PlantConfig.for_controller(cfg, model="single", seed=6)
+    board_args = dict(sensor="ext_adc", baud=BAUD, log_depth=LOG_DEPTH, runtime_gains=True)
+    sim = BoardSimulation(cfg, board_args, plant, BUILD, record=True)
+    name = "kp_t"
+    index = GAIN_NAMES.index(name)
+    raw = getattr(sim.board.design.coefs, name).raw // 2
+    try:
+        board = Board(BoardLink(sim), baud=BAUD)
+        layout = log_layout(sim.board.design, depth=LOG_DEPTH)
+        board.link.sleep(0.002)
+        target = board.status()["sensor_0"] + 3000
+        assert board.set_targets([target]) == Result.OK
+        assert board.start() == Result.OK
+        board.link.sleep(100 * cfg.period_s)
+        # The frame goes out from the start of period `sent`; the gain write lands after the
+        # frame's last bit, inside that period and after its tick, so the first tick with the
+        # new gain is the next period's, which reads conversion sent + 1.
+        sent = sim.periods
+        frame_cycles = len(protocol.load_gains(index, raw)) * 10 * sim.board.uart_divider
+        assert sim.board.conversion_cycles + 2 < frame_cycles < sim.board.tick_divider - 50
+        assert board.load_gain(index, raw) == Result.OK
+        board.link.sleep(LOG_DEPTH * cfg.period_s)
+        entries = board.read_log(layout)
+        words = sim.records()["adc_words"].tolist()
+        first = sim.first_core_conversion()
+
+        # A fault, the clear, a maneuver on the restarted core.
+        sim.sensor_hook = lambda period, counts: [0] * len(counts)
+        board.link.sleep(0.001)
+        sim.sensor_hook = None
+        clear_at = sim.periods
+        assert board.clear_faults() == Result.OK
+        board.link.sleep(0.002)
+        assert board.status()["faults"] == 0
+        back = board.status()["sensor_0"] - 2000
+        assert board.set_targets([back]) == Result.OK
+        assert board.start() == Result.OK
+        board.link.sleep(LOG_DEPTH * cfg.period_s + 0.001)
+        after = board.read_log(layout)
+        words_after = sim.records()["adc_words"].tolist()
+    finally:
+        sim.close()
+    monkeypatch.setattr(UnusedElaboratable, "_MustUse__silence", False)
+    del sim, board
+    gc.collect()
+
+    core = words[first:]
+    start = find_start(layout, core, entries)
+    core = core[:start + len(entries)]
+    load_tick = sent + 1 - first
+    assert start < load_tick < start + len(entries)
+    got = [{n: e[n] for n in layout.names} for e in entries]
+
+    def predicted(tick):
+        loads = [] if tick is None else [(tick, name, raw)]
+        return replay_log(cfg, layout, core, start=start, targets=[target], gain_loads=loads)
+
+    assert got == predicted(load_tick)
+    for other in (load_tick - 1, load_tick + 1, None):
+        assert got != predicted(other), other
+    # The restarted core: the IntModel reset on the restart's samples, with the loaded gain.
+    matches = restart_matches(cfg, layout, words_after, clear_at, after, back,
+                              gain_loads=[(0, name, raw)])
+    assert 2 in matches, matches
+    assert restart_matches(cfg, layout, words_after, clear_at, after, back) == []

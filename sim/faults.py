@@ -1,0 +1,348 @@
+"""Fault injection in closed loop on the simulated board (``make faults``).
+
+Every fault runs on the one board simulation (:class:`sim.board_sim.BoardSimulation`: the board
+design on Verilator, the single voice coil in MuJoCo on its pins) and is seen by the host only
+through the real protocol (:class:`boards.host.tool.Board` over :class:`sim.board_sim.BoardLink`).
+One scenario per fault, in board time (``T`` = one control period, 48 us):
+
+1. the board starts and holds the slider where it rests (``SETTLE_S``);
+2. an ordinary maneuver (``MOVE_COUNTS`` up) gives the reference: the largest step of the bridge
+   voltage between consecutive periods that a new target causes (``new_target_step_v``);
+3. the fault is injected for ``FAULT_S`` while the slider holds at that target;
+   ``START_AFTER_S`` into it the host commands the move back (START), as an operator would, so
+   that a fault the board does not detect shows its consequence on a maneuver; the host polls
+   READ_STATUS every ``POLL_S``;
+4. the fault ends; the host reads the status, clears (CLEAR_FAULTS) and the board restarts;
+   ``recovery_step_v`` is the largest period-to-period bridge step over ``RECOVERY_S`` after
+   the clear, to be compared with ``new_target_step_v``;
+5. a last maneuver after the recovery: its log is compared with the IntModel restarted on the
+   samples of the restart (every logged value of every tick; ``recovery_bit_exact``). Only a
+   latched fault restarts the core; after an undetected one there is nothing to recover from
+   (the table says n/a).
+
+Times come from the per-period records (:meth:`BoardSimulation.records`): window ``k`` of the
+bridge follows conversion ``k``; ``detect_periods`` is the number of windows from the first bad
+conversion to the one whose LEDs show the fault latched (0: the fault is latched in the window
+of the bad sample), ``zero_v_periods`` to the first window whose mean bridge voltage is 0 and
+stays 0 until the clear. The cycle-level bound (``safe`` one cycle after a bad sample) is the
+watchdog's proof (``make formal``); the bridge can follow only at its PWM period boundary.
+
+Faults (:data:`FAULTS`): the sensor stuck at its last reading, a dropout of the ADC (its data
+line floating high: every word 0xFFFF), out of range (the beam blocked: 0 counts), an impulse
+noise burst in range (and one that reaches a rail), the coil open (no force: the actuator's
+gear set to 0 in the plant), a supply sag to half (the coil gets half the bridge's voltage).
+The board senses neither coil current nor supply: the table says which faults go undetected
+and what they do (largest true position error, time at the voltage limit, coil current).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import pathlib
+import time
+
+import numpy as np
+
+from boards.host.tool import Board
+from gen.config import preset
+from gen.design import derive
+from hdl.board import LED_BITS
+from hdl.io.link_format import Fault, Result
+from hdl.io.logger import log_layout
+from sim.board_sim import BoardLink, BoardSimulation, restart_matches
+from sim.plant import PlantConfig
+from sim.rtl.cache import REPO
+
+__all__ = ["FaultCase", "FAULTS", "HEALTHY", "run_case", "run_all", "write_report", "main"]
+
+BAUD = 3_125_000
+LOG_DEPTH = 512
+SETTLE_S = 0.010
+MOVE_COUNTS = 3000          # 0.55 mm at 5.46 counts/um
+MOVE_S = 0.030
+FAULT_S = 0.030
+#: The host commands the move back this long after the fault began.
+START_AFTER_S = 0.005
+POLL_S = 0.0005
+RECOVERY_S = 0.020
+#: Impulse noise: a burst of this many samples, each this far off the true reading.
+BURST_SAMPLES = 5
+BURST_COUNTS = 2000
+SAG_FRACTION = 0.5
+FAULT_LEDS = (1 << LED_BITS.index("fault_stale")) | (1 << LED_BITS.index("fault_range"))
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultCase:
+    """One fault: what the ADC converts and what the coil gets while it lasts.
+
+    ``sensor(k, counts, held) -> counts`` (``k``: conversions since the fault began, ``held``:
+    the last reading before it), ``coil(volts) -> volts``; ``open_coil``: the plant's actuator
+    gear is 0 while the fault lasts (no force, no back-EMF)."""
+    name: str
+    description: str
+    sensor: object = None
+    coil: object = None
+    open_coil: bool = False
+
+
+def _burst(k, counts, held, rail=False):
+    if k >= BURST_SAMPLES:
+        return counts
+    sign = 1 if k % 2 == 0 else -1
+    off = [c + sign * (70000 if rail else BURST_COUNTS) for c in counts]
+    return [min(65535, max(0, c)) for c in off]
+
+
+#: The scenario without a fault: the reference of ``deviation_um``.
+HEALTHY = FaultCase("none", "no fault (the reference run)")
+
+FAULTS = {f.name: f for f in (
+    FaultCase("stuck", "sensor stuck at its last reading (in range)",
+              sensor=lambda k, counts, held: held),
+    FaultCase("dropout", "ADC dropout: its data line floats high, every word 0xFFFF",
+              sensor=lambda k, counts, held: [0xFFFF] * len(counts)),
+    FaultCase("out_of_range", "sensor out of range: beam blocked, 0 counts",
+              sensor=lambda k, counts, held: [0] * len(counts)),
+    FaultCase("burst", f"impulse noise burst in range: {BURST_SAMPLES} samples of "
+                       f"+-{BURST_COUNTS} counts",
+              sensor=_burst),
+    FaultCase("burst_rail", f"impulse noise burst to the rails: {BURST_SAMPLES} samples",
+              sensor=lambda k, counts, held: _burst(k, counts, held, rail=True)),
+    FaultCase("coil_open", "coil open: no force (plant actuator gear 0)", open_coil=True),
+    FaultCase("supply_sag", f"supply sag to {SAG_FRACTION:.0%}: the coil gets "
+                            f"{SAG_FRACTION:.0%} of the bridge voltage",
+              coil=lambda volts: [SAG_FRACTION * v for v in volts]),
+)}
+
+
+def _make_sim(build_root, seed):
+    cfg = preset("experiment", channels=1)
+    plant = PlantConfig.for_controller(cfg, model="single", seed=seed)
+    board_args = dict(sensor="ext_adc", baud=BAUD, log_depth=LOG_DEPTH)
+    return cfg, BoardSimulation(cfg, board_args, plant, build_root, record=True,
+                                log=lambda *a: None)
+
+
+def _max_step(volts):
+    return float(np.max(np.abs(np.diff(volts)))) if len(volts) > 1 else 0.0
+
+
+def run_case(case, build_root, *, seed=7):
+    """Run ``case``'s scenario (module docstring); returns ``(row, records)``: its row of the
+    fault table and the simulation's records."""
+    cfg, sim = _make_sim(build_root, seed)
+    try:
+        return _scenario(case, cfg, sim)
+    finally:
+        sim.close()
+
+
+def _scenario(case, cfg, sim):
+    T = cfg.period_s
+    board = Board(BoardLink(sim), baud=BAUD)
+    layout = log_layout(derive(cfg), depth=LOG_DEPTH)
+    link = board.link
+    link.sleep(SETTLE_S)
+    rest = board.status()["sensor_0"]
+    up, down = rest + MOVE_COUNTS, rest
+
+    # 2. the ordinary new target: its largest period-to-period voltage step
+    board.set_targets([up])
+    move_at = sim.periods
+    assert board.start() == Result.OK
+    link.sleep(MOVE_S)
+    new_target_step = _max_step(sim.records()["bridge_volts"][move_at:, 0])
+
+    # 3. the fault
+    gear = float(sim.plant.model.actuator_gear[0, 0])
+    fault_conv = sim.periods + 1          # the conversion the hook changes first
+    held = [int(c) for c in sim.records()["adc_words"][-1]]
+    if case.sensor is not None:
+        sim.sensor_hook = lambda period, counts: case.sensor(period + 1 - fault_conv, counts, held)
+    if case.coil is not None:
+        sim.coil_hook = lambda period, volts: case.coil(volts)
+    if case.open_coil:
+        sim.plant.model.actuator_gear[0, 0] = 0.0
+    polls, start_result = [], None
+    fault_end = sim.periods + round(FAULT_S / T)
+    board.set_targets([down])
+    while sim.periods < fault_end:
+        link.sleep(POLL_S)
+        status = board.status()
+        polls.append((sim.periods, status["faults"]))
+        if start_result is None and sim.periods >= fault_conv + round(START_AFTER_S / T):
+            start_result = Result(board.start())
+    sim.sensor_hook = sim.coil_hook = None
+    sim.plant.model.actuator_gear[0, 0] = gear
+    link.sleep(0.001)
+    latched = board.status()
+    # The log of the START during the fault (or, if it was refused, of the first move): the
+    # observer's z3 as a disturbance voltage z3 / (b T^2), for a detector's threshold.
+    during = board.read_log(layout)
+    z3_volts = max(abs(e["z3"]) for e in during) / derive(cfg).coefs.bt2.value
+
+    # 4. clear and recover
+    clear_at = sim.periods
+    assert board.clear_faults() == Result.OK
+    cleared = board.status()
+    link.sleep(RECOVERY_S)
+    rec = sim.records()
+    recovery_step = _max_step(rec["bridge_volts"][clear_at:, 0])
+
+    # 5. a maneuver after the recovery, against the IntModel restarted on the restart's samples
+    board.set_targets([up])
+    after = board.status()
+    exact = None
+    if latched["faults"] and after["faults"] == 0 and board.start() == Result.OK:
+        link.sleep(LOG_DEPTH * T + 0.002)
+        entries = board.read_log(layout)
+        rec = sim.records()
+        exact = restart_matches(cfg, layout, rec["adc_words"].tolist(), clear_at, entries, up)
+    rec = sim.records()
+    row = _row(case, cfg, rec, fault_conv, fault_end, clear_at, polls, start_result, latched,
+               cleared, new_target_step, recovery_step, exact, move_at)
+    row["max_z3_volts"] = z3_volts
+    if case.open_coil:
+        row["max_abs_coil_current_a"] = None    # an open coil carries none (the plant's model
+        # of the coil still integrates V/R with the gear at 0)
+    return row, rec
+
+
+def _row(case, cfg, rec, fault_conv, fault_end, clear_at, polls, start_result, latched, cleared,
+         new_target_step, recovery_step, exact, move_at):
+    T = cfg.period_s
+    leds = rec["leds"]
+    bridge = rec["bridge_volts"][:, 0]
+    fault_windows = range(fault_conv, clear_at)
+    detect = next((k for k in fault_windows if leds[k] & FAULT_LEDS), None)
+    zero = None
+    if detect is not None:
+        zero = next((k for k in range(detect, clear_at) if np.all(bridge[k:clear_at] == 0.0)),
+                    None)
+    host_seen = next((p for p, f in polls if f), None)
+    saturated = np.abs(bridge[fault_conv:clear_at]) >= 0.99 * cfg.supply_volts
+    current = rec["coil_current_a"][:, 0]
+    return {
+        "fault": case.name, "description": case.description,
+        "detected": detect is not None,
+        "fault_flags": latched["faults"],
+        "detect_periods": None if detect is None else detect - fault_conv,
+        "zero_v_periods": None if zero is None else zero - fault_conv,
+        "zero_v_after_detect_periods": None if zero is None else zero - detect,
+        "host_seen_ms": None if host_seen is None else (host_seen - fault_conv) * T * 1e3,
+        "start_during_fault": None if start_result is None else start_result.name,
+        "status_latched": latched, "status_cleared": cleared,
+        "frames_ok": latched["frames_ok"],
+        "link_errors": sum(latched[k] for k in ("crc_errors", "length_errors",
+                                                "unknown_commands", "timeouts",
+                                                "garbage_bytes", "overruns")),
+        "saturated_ms": float(np.sum(saturated) * T * 1e3),
+        "max_abs_bridge_v_during": float(np.max(np.abs(bridge[fault_conv:clear_at]))),
+        "max_abs_coil_current_a": float(np.max(np.abs(current[fault_conv:clear_at]))),
+        "new_target_step_v": new_target_step,
+        "recovery_step_v": recovery_step,
+        "recovery_within_bound": recovery_step <= new_target_step,
+        "recovery_restart_offsets": exact,
+        "recovery_bit_exact": None if exact is None else bool(exact),
+        "periods": {"move": move_at, "fault": fault_conv, "fault_end": fault_end,
+                    "clear": clear_at},
+    }
+
+
+def run_all(build_root, names=None, *, seed=7, log=print):
+    """The rows of ``names`` (default all :data:`FAULTS`), each with ``deviation_um``: the
+    largest distance of the true slider from where the healthy board (:data:`HEALTHY`, same
+    seed: identical up to the fault) had it, from the fault to its detection, or, undetected,
+    to the end of the recovery window (what the fault did before the board went safe)."""
+    t0 = time.perf_counter()
+    reference, healthy = run_case(HEALTHY, build_root, seed=seed)
+    reference["deviation_um"] = 0.0
+    log(f"faults: reference run: {time.perf_counter() - t0:.1f} s")
+    rows = [reference]
+    gain_counts_per_um = preset("experiment").sensor_gain_counts_per_um
+    for name in names or FAULTS:
+        t0 = time.perf_counter()
+        row, rec = run_case(FAULTS[name], build_root, seed=seed)
+        p = row["periods"]
+        end = (p["fault"] + row["detect_periods"] + 1 if row["detected"]
+               else p["clear"] + round(RECOVERY_S / preset("experiment").period_s))
+        n = min(end, len(rec["true_counts"]), len(healthy["true_counts"]))
+        dev = np.abs(rec["true_counts"][p["fault"]:n, 0] - healthy["true_counts"][p["fault"]:n, 0])
+        row["deviation_um"] = float(np.max(dev)) / gain_counts_per_um
+        rows.append(row)
+        log(f"faults: {name}: {time.perf_counter() - t0:.1f} s")
+    return rows
+
+
+def _fmt(value, spec="{}"):
+    return "-" if value is None else spec.format(value)
+
+
+def _yes_no(flag):
+    return "n/a" if flag is None else "yes" if flag else "**no**"
+
+
+def write_report(rows, out_dir):
+    """``faults.md`` and ``faults.json`` in ``out_dir``."""
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    load = os.getloadavg()
+    (out / "faults.json").write_text(json.dumps({"rows": rows, "load_average": load},
+                                                indent=1, default=str))
+    lines = [
+        "# Fault injection in closed loop", "",
+        "The simulated board (`sim.board_sim`: BoardTop on Verilator, the single voice coil in "
+        "MuJoCo), experiment preset, 1 channel, external 16-bit ADC, UART at "
+        f"{BAUD:,} baud; the host's view through the real protocol (READ_STATUS every "
+        f"{POLL_S * 1e3:g} ms). Scenario: `sim/faults.py`. A fault lasts {FAULT_S * 1e3:g} ms "
+        f"while the slider holds {MOVE_COUNTS} counts above its rest; "
+        f"{START_AFTER_S * 1e3:g} ms into it the host commands the move back (START). "
+        "Periods are control periods (48 us); "
+        "detection and 0 V are counted from the window of the first bad conversion "
+        "(0 = the same window).", "",
+        "| fault | detected (flags) | detect / 0 V (periods) | host sees (ms) | START during "
+        "fault | deviation (um) | max V / at limit (ms) / max I (A) | max z3/b (V) | "
+        "recovery step (V) | new-target step (V) | recovery bit-exact (restart offsets) |",
+        "|---|---|---|---|---|---:|---|---:|---:|---:|---|"]
+    for r in rows:
+        flags = str(Fault(r["fault_flags"] & 0xFF)) if r["fault_flags"] else "-"
+        lines.append(
+            f"| {r['description']} | {'yes' if r['detected'] else '**no**'} "
+            f"({flags}, {r['fault_flags']:#06x}) | {_fmt(r['detect_periods'])} / "
+            f"{_fmt(r['zero_v_periods'])} | {_fmt(r['host_seen_ms'], '{:.2f}')} | "
+            f"{r['start_during_fault']} | {r['deviation_um']:.0f} | "
+            f"{r['max_abs_bridge_v_during']:.1f} / {r['saturated_ms']:.2f} / "
+            f"{_fmt(r['max_abs_coil_current_a'], '{:.2f}')} | {r['max_z3_volts']:.1f} | "
+            f"{r['recovery_step_v']:.2f} | "
+            f"{r['new_target_step_v']:.2f} | "
+            f"{_yes_no(r['recovery_bit_exact'])} {_fmt(r['recovery_restart_offsets'])} |")
+    lines += ["", f"Machine load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} at the "
+              "end (2 cores, shared)."]
+    (out / "faults.md").write_text("\n".join(lines) + "\n")
+    return out / "faults.md"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(REPO / "build" / "reports"))
+    ap.add_argument("--build", default=str(REPO / "build" / "board_sim"))
+    ap.add_argument("--faults", default=",".join(FAULTS),
+                    help=f"comma-separated subset of {','.join(FAULTS)}")
+    ap.add_argument("--seed", type=int, default=7, help="sensor noise seed")
+    args = ap.parse_args(argv)
+    names = [n for n in args.faults.split(",") if n]
+    for n in names:
+        if n not in FAULTS:
+            ap.error(f"--faults: {n!r} is not one of {', '.join(FAULTS)}")
+    rows = run_all(args.build, names, seed=args.seed)
+    path = write_report(rows, args.out)
+    print(path.read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
