@@ -122,10 +122,11 @@ def test_verilator_lint_clean(build_root, name):
 
 
 @pytest.mark.soak
-@pytest.mark.parametrize("sim", ["icarus", "verilator"])
+@pytest.mark.parametrize("sim", ["verilator"])
 @pytest.mark.parametrize("mode", ["random", "loop", "corner"])
 def test_soak(build_root, sim, mode):
-    """10^6 ticks per simulator in total (make soak)."""
+    """10^6 Verilator ticks in total (make soak). Icarus's half, 10^5 ticks without Python in
+    the loop, is ``tests/sim/rtl/test_icarus_soak.py``."""
     ticks = {"random": 300_000, "loop": 400_000, "corner": 300_000}[mode]
     res = run_equality(build_root, sim, preset("simulation"), mode, ticks, seed=101,
                        tag="_soak")
