@@ -54,12 +54,33 @@ from hdl.io.spi_adc import Adc128s022, SpiAdc16Reader
 from hdl.io.uart import UARTRx, UARTTx, baud_divider
 from hdl.io.watchdog import Watchdog
 
-__all__ = ["BoardTop", "SENSORS", "PWM_CODE_WIDTH", "LED_BITS", "pwm_code", "pwm_scale"]
+__all__ = ["BoardTop", "SENSORS", "PWM_CODE_WIDTH", "LED_BITS", "pwm_code", "pwm_scale",
+           "default_disturbance_limit_volts"]
 
 SENSORS = ("ext_adc", "onboard")
 #: Meaning of the eight LEDs, LED0 first.
-LED_BITS = ("heartbeat", "moving", "logging", "log_full", "fault_stale", "fault_range",
+#: ``fault``: any fault latched (the bridge at 0 V); ``fault_disturbance``: one of them is the
+#: disturbance limit (the host's READ_STATUS tells which).
+LED_BITS = ("heartbeat", "moving", "logging", "log_full", "fault", "fault_disturbance",
             "link_activity", "link_error")
+
+
+def default_disturbance_limit_volts(cfg):
+    """The watchdog's default disturbance limit, volts: halfway between the largest disturbance
+    the design lets a planned maneuver meet and the one a dead loop converges to.
+
+    The observer's z3 estimates the total disturbance f of ``y'' = f + b u``; ``-f / b`` is the
+    voltage that cancels it. On the plant the controller is designed for, f is friction,
+    back-EMF and gravity, and the tf table (:mod:`gen.tables`) makes every maneuver need at
+    most ``tf_supply_fraction * supply`` in all (inertia included), so ``|z3| / b`` stays below
+    it. When the coil stops acting on the sensed position (an open coil, a stuck sensor, a
+    jammed slider) the observer attributes the whole missing response to f: z3 tends to
+    ``-b u``, and with the controller's u at the limit to ``b * supply``. The limit is the
+    midpoint, ``(1 + tf_supply_fraction) / 2 * supply`` (18 V at +-24 V and 1/2). Measured on
+    the board simulation (``make faults``): healthy maneuvers up to 4 V, 12.9 V with the Table
+    V rig's doubled mass on a 5.5 mm move; a stuck sensor or an open coil reach 24 V.
+    """
+    return (1 + cfg.tf_supply_fraction) / 2 * cfg.supply_volts
 
 
 def conversion_cycles(sensor, sclk_div, frames):
@@ -101,6 +122,10 @@ class BoardTop(wiring.Component):
         0; 2047 entries).
     valid_min_counts, valid_max_counts, max_missed_ticks
         The watchdog's limits (:class:`~hdl.io.watchdog.Watchdog`).
+    disturbance_limit_volts : float or None
+        The watchdog's limit on the observer's disturbance estimate, as the voltage that would
+        cancel it (``|z3| / (b T^2)``); default :func:`disturbance_limit_volts`; 0 turns the
+        check off.
     link_timeout_bits : int
         Inter-byte timeout of the frame parser in bit times (16 to 1000; default 30 = 3 bytes).
     runtime_gains : bool
@@ -123,7 +148,8 @@ class BoardTop(wiring.Component):
                  pwm_freq_hz=None, dead_cycles=10, tick_divider=None,
                  log_variables=("y", "z2", "z3", "u"), log_bits=18, log_channel=0,
                  log_depth=2047, valid_min_counts=1, valid_max_counts=65534,
-                 max_missed_ticks=2, link_timeout_bits=30, runtime_gains=False):
+                 max_missed_ticks=2, link_timeout_bits=30, runtime_gains=False,
+                 disturbance_limit_volts=None):
         built = []   # the sub-components, silenced with the board if a later check fails
         with validating(self, built):
             if not isinstance(cfg, AdrcConfig):
@@ -163,10 +189,19 @@ class BoardTop(wiring.Component):
             # Sub-components last: each one built before a later one rejects its parameters
             # is silenced with the board, so a rejected BoardTop leaves no "never elaborated"
             # warnings.
+            if disturbance_limit_volts is None:
+                disturbance_limit_volts = default_disturbance_limit_volts(cfg)
+            check_real("disturbance_limit_volts", disturbance_limit_volts, 0.0,
+                       cfg.supply_volts)
+            z3_fmt = design.fmt.z3
+            limit_raw = round(disturbance_limit_volts * design.coefs.bt2.value
+                              * 2 ** z3_fmt.frac_bits)
             built.append(AdrcCore(cfg, design=design, runtime_gains=runtime_gains))
             built.append(Watchdog(channels=cfg.channels, sample_bits=16,
                                   min_counts=valid_min_counts, max_counts=valid_max_counts,
-                                  max_missed_ticks=max_missed_ticks))
+                                  max_missed_ticks=max_missed_ticks,
+                                  disturbance_bits=z3_fmt.width if limit_raw else 0,
+                                  disturbance_limit=max(1, limit_raw)))
             built.append(HBridgePwm(channels=cfg.channels, code_width=PWM_CODE_WIDTH,
                                     clk_freq_hz=cfg.clock_hz, pwm_freq_hz=pwm_freq_hz,
                                     dead_cycles=dead_cycles))
@@ -294,6 +329,11 @@ class BoardTop(wiring.Component):
         for i in range(n):
             m.d.comb += wd.samples[i].eq(raw)   # looked at only with its sample_valid bit
         m.d.comb += [wd.sample_valid.eq(sample_valid), wd.tick.eq(period_start)]
+        if wd.disturbance_bits:
+            # checked when the core's outputs are valid (done); the core holds no tick in reset
+            m.d.comb += wd.disturbance_valid.eq(self._core.done)
+            for i in range(n):
+                m.d.comb += wd.disturbance[i].eq(getattr(self._core, f"z3_{i}"))
 
         # --- core, held until the first good sample and while a fault is latched --------------
         hold = Signal(init=1)
@@ -401,6 +441,5 @@ class BoardTop(wiring.Component):
                                    if c != "frames_ok")).any())
         m.d.comb += self.leds.eq(Cat(
             ticks[-1], core.moving, logger.recording, logger.full,
-            (wd.faults & fmt.Fault.SENSOR_STALE) != 0, (wd.faults & fmt.Fault.SENSOR_RANGE) != 0,
-            activity, errors))
+            wd.safe, (wd.faults & fmt.Fault.DISTURBANCE) != 0, activity, errors))
         return m

@@ -31,8 +31,17 @@ Faults (:data:`FAULTS`): the sensor stuck at its last reading, a dropout of the 
 line floating high: every word 0xFFFF), out of range (the beam blocked: 0 counts), an impulse
 noise burst in range (and one that reaches a rail), the coil open (no force: the actuator's
 gear set to 0 in the plant), a supply sag to half (the coil gets half the bridge's voltage).
-The board senses neither coil current nor supply: the table says which faults go undetected
-and what they do (largest true position error, time at the voltage limit, coil current).
+The board senses neither coil current nor supply. It watches the observer instead: the
+watchdog's disturbance limit (:func:`hdl.board.default_disturbance_limit_volts`: ``|z3| / b``
+above 18 V, halfway between the most a planned maneuver may meet and the ``b * supply`` a dead
+loop converges to) catches the faults that cut the coil's effect on the sensed position (an
+open coil, a stuck sensor) once the loop tries to move. The table says which faults still go
+undetected and what they do (``deviation_um``: the largest distance of the true slider from
+the healthy run's, before detection; the largest bridge voltage, the time at the voltage limit,
+the largest coil current). The stale check (no sample in ``max_missed_ticks`` periods) cannot
+be reached from the pins: the board's SPI master clocks every frame itself, so a silent ADC
+delivers a word at a rail (the dropout row), never no word; the stale check guards the board's
+own reader, and its proof is the watchdog's.
 """
 
 from __future__ import annotations
@@ -72,7 +81,7 @@ RECOVERY_S = 0.020
 BURST_SAMPLES = 5
 BURST_COUNTS = 2000
 SAG_FRACTION = 0.5
-FAULT_LEDS = (1 << LED_BITS.index("fault_stale")) | (1 << LED_BITS.index("fault_range"))
+FAULT_LEDS = 1 << LED_BITS.index("fault")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,6 +184,7 @@ def _scenario(case, cfg, sim):
         status = board.status()
         polls.append((sim.periods, status["faults"]))
         if start_result is None and sim.periods >= fault_conv + round(START_AFTER_S / T):
+            start_period = sim.periods
             start_result = Result(board.start())
     sim.sensor_hook = sim.coil_hook = None
     sim.plant.model.actuator_gear[0, 0] = gear
@@ -206,6 +216,10 @@ def _scenario(case, cfg, sim):
     row = _row(case, cfg, rec, fault_conv, fault_end, clear_at, polls, start_result, latched,
                cleared, new_target_step, recovery_step, exact, move_at)
     row["max_z3_volts"] = z3_volts
+    # A fault that shows only when the loop moves: detection counted from the START too.
+    row["detect_after_start_ms"] = (None if not row["detected"] or start_result != Result.OK
+                                    else (fault_conv + row["detect_periods"] - start_period)
+                                    * T * 1e3)
     if case.open_coil:
         row["max_abs_coil_current_a"] = None    # an open coil carries none (the plant's model
         # of the coil still integrates V/R with the gear at 0)
@@ -303,18 +317,23 @@ def write_report(rows, out_dir):
         f"{START_AFTER_S * 1e3:g} ms into it the host commands the move back (START). "
         "Periods are control periods (48 us); "
         "detection and 0 V are counted from the window of the first bad conversion "
-        "(0 = the same window).", "",
-        "| fault | detected (flags) | detect / 0 V (periods) | host sees (ms) | START during "
-        "fault | deviation (um) | max V / at limit (ms) / max I (A) | max z3/b (V) | "
+        "(0 = the same window). Frames ok / link errors: the parser's counters in the status "
+        "read after the fault (every request of the run answered, none lost).", "",
+        "| fault | detected (flags) | detect / 0 V (periods) | detect after START (ms) | "
+        "host sees (ms) | START during fault | frames ok / link errors | deviation (um) | "
+        "max V / at limit (ms) / max I (A) | max z3/b (V) | "
         "recovery step (V) | new-target step (V) | recovery bit-exact (restart offsets) |",
-        "|---|---|---|---|---|---:|---|---:|---:|---:|---|"]
+        "|---|---|---|---:|---|---|---|---:|---|---:|---:|---:|---|"]
     for r in rows:
-        flags = str(Fault(r["fault_flags"] & 0xFF)) if r["fault_flags"] else "-"
+        flags = Fault(r["fault_flags"] & 0xFF).name if r["fault_flags"] else "-"
         lines.append(
-            f"| {r['description']} | {'yes' if r['detected'] else '**no**'} "
+            f"| {r['description']} | "
+            f"{'yes' if r['detected'] else 'no' if r['fault'] == HEALTHY.name else '**no**'} "
             f"({flags}, {r['fault_flags']:#06x}) | {_fmt(r['detect_periods'])} / "
-            f"{_fmt(r['zero_v_periods'])} | {_fmt(r['host_seen_ms'], '{:.2f}')} | "
-            f"{r['start_during_fault']} | {r['deviation_um']:.0f} | "
+            f"{_fmt(r['zero_v_periods'])} | {_fmt(r['detect_after_start_ms'], '{:.2f}')} | "
+            f"{_fmt(r['host_seen_ms'], '{:.2f}')} | "
+            f"{r['start_during_fault']} | {r['frames_ok']} / {r['link_errors']} | "
+            f"{r['deviation_um']:.0f} | "
             f"{r['max_abs_bridge_v_during']:.1f} / {r['saturated_ms']:.2f} / "
             f"{_fmt(r['max_abs_coil_current_a'], '{:.2f}')} | {r['max_z3_volts']:.1f} | "
             f"{r['recovery_step_v']:.2f} | "

@@ -53,6 +53,9 @@ class Fault(enum.IntFlag):
     bits 8..15 flag the channels involved (bit 8 + channel)."""
     SENSOR_STALE = 1 << 0   #: no sensor sample arrived for ``max_missed_ticks`` ticks
     SENSOR_RANGE = 1 << 1   #: a sample was outside the valid range
+    #: the observer's disturbance estimate z3 beyond its limit: the coil does not move the
+    #: slider as the controller expects (open coil, stuck sensor, jammed slider)
+    DISTURBANCE = 1 << 2
 
 
 class Flag(enum.IntFlag):

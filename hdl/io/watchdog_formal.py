@@ -5,7 +5,10 @@ Samples, ``sample_valid``, ``tick`` and ``clear`` are all free (``AnySeq``): any
 any spacing of ticks and samples, clears at any time. The spec restates the two fault
 conditions from the watchdog's docstring in its own terms, per channel ``i``:
 
-* **range**: ``sample_valid[i]`` with a sample outside ``[min_counts, max_counts]``;
+* **range**: ``sample_valid[i]`` with a sample outside ``[min_counts, max_counts]``, or
+  ``disturbance_valid`` with ``|disturbance[i]| > disturbance_limit`` (the disturbance check,
+  an instantaneous check like the range one: its own fault bit DISTURBANCE, the same channel
+  bits, the same latching and clear rules);
 * **stale**: ``ticks_since[i] == max_missed_ticks + 1``, where ``ticks_since`` counts the
   ``tick`` strobes since the channel's last sample (a sample in a tick's cycle belongs to the
   period that tick ends, so it restarts the count at 1; ``clear`` restarts it at 1 too, as if a
@@ -36,10 +39,12 @@ The induction needs invariants tying the watchdog's per-channel ``seen_i``/``mis
 counter sits at its limit after a newer sample has its stale fault latched.
 
 Parameters: the board's (:class:`hdl.board.BoardTop`): 3 channels, 16-bit samples, valid range
-1..65 534, ``max_missed_ticks = 2``. The channels are copies of one loop body combined by OR,
-and the limits are constants compared with, so other values change no structure; the registry
-of :mod:`hdl.formal` repeats the proof at the largest parameters the watchdog accepts
-(``watchdog_limits``: 8 channels, 24-bit samples, ``max_missed_ticks = 255``).
+1..65 534, ``max_missed_ticks = 2``, a 33-bit disturbance (the width of the simulation preset's
+z3) with a limit of 2**20. The channels are copies of one loop body combined by OR, and the
+limits are constants compared with, so other values change no structure; the registry of
+:mod:`hdl.formal` repeats the proof at the largest parameters the watchdog accepts
+(``watchdog_limits``: 8 channels, 24-bit samples, ``max_missed_ticks = 255``; the disturbance
+as above).
 """
 
 from amaranth import Cat, Elaboratable, Fragment, Module, Mux, Signal
@@ -52,6 +57,7 @@ from .link_format import Fault
 from .watchdog import CHANNEL_BITS_OFFSET, Watchdog
 
 __all__ = ["CHANNELS", "SAMPLE_BITS", "MIN_COUNTS", "MAX_COUNTS", "MAX_MISSED_TICKS",
+           "DISTURBANCE_BITS", "DISTURBANCE_LIMIT",
            "REACTION_CYCLES", "PROVE_DEPTH", "COVER_DEPTH", "watchdog_internals",
            "WatchdogSpec", "WatchdogCover"]
 
@@ -60,6 +66,8 @@ SAMPLE_BITS = 16
 MIN_COUNTS = 1
 MAX_COUNTS = 65534
 MAX_MISSED_TICKS = 2
+DISTURBANCE_BITS = 33
+DISTURBANCE_LIMIT = 1 << 20
 #: N: cycles from a fault condition to ``safe`` and its fault bits (the spec's one-cycle-delayed
 #: copies state it).
 REACTION_CYCLES = 1
@@ -95,6 +103,15 @@ class _Harness:
         m.d.comb += [dut.samples.eq(AnySeq(len(dut.samples.as_value()))),
                      dut.sample_valid.eq(AnySeq(n)), dut.tick.eq(AnySeq(1)),
                      dut.clear.eq(AnySeq(1))]
+        self.dist_bad = Signal(n)
+        if dut.disturbance_bits:
+            m.d.comb += [dut.disturbance.eq(AnySeq(len(dut.disturbance.as_value()))),
+                         dut.disturbance_valid.eq(AnySeq(1))]
+            for i in range(n):
+                z = dut.disturbance[i]
+                m.d.comb += self.dist_bad[i].eq(dut.disturbance_valid
+                                                & ((z > dut.disturbance_limit)
+                                                   | (z < -dut.disturbance_limit)))
 
         self.range_bad = Signal(n)
         self.stale = Signal(n)
@@ -135,7 +152,8 @@ class _Harness:
         self.due = Signal(16)
         m.d.comb += [
             self.expected_range.eq((self.range_bad.any() * int(Fault.SENSOR_RANGE))
-                                   | (self.range_bad << CHANNEL_BITS_OFFSET)),
+                                   | (self.dist_bad.any() * int(Fault.DISTURBANCE))
+                                   | ((self.range_bad | self.dist_bad) << CHANNEL_BITS_OFFSET)),
             self.expected.eq(self.expected_range
                              | (self.stale.any() * int(Fault.SENSOR_STALE))
                              | (self.stale << CHANNEL_BITS_OFFSET)),
@@ -168,11 +186,14 @@ class WatchdogSpec(Elaboratable):
 
     def __init__(self, *, watchdog_cls=Watchdog, channels=CHANNELS, sample_bits=SAMPLE_BITS,
                  min_counts=MIN_COUNTS, max_counts=MAX_COUNTS,
-                 max_missed_ticks=MAX_MISSED_TICKS):
+                 max_missed_ticks=MAX_MISSED_TICKS, disturbance_bits=DISTURBANCE_BITS,
+                 disturbance_limit=DISTURBANCE_LIMIT):
         with validating(self):
             self.dut = watchdog_cls(channels=channels, sample_bits=sample_bits,
                                     min_counts=min_counts, max_counts=max_counts,
-                                    max_missed_ticks=max_missed_ticks)
+                                    max_missed_ticks=max_missed_ticks,
+                                    disturbance_bits=disturbance_bits,
+                                    disturbance_limit=disturbance_limit)
 
     def elaborate(self, platform):
         m = Module()
@@ -196,15 +217,17 @@ class WatchdogSpec(Elaboratable):
 
 
 class WatchdogCover(Elaboratable):
-    """Covers: a range and a stale fault latch ``safe``, ``clear`` releases it, a fault
-    latches again after a clear, and a bad sample in the cycle of a clear is latched (the
-    properties of :class:`WatchdogSpec` are not vacuous)."""
+    """Covers: a range, a stale and a disturbance fault latch ``safe``, ``clear`` releases it,
+    a fault latches again after a clear, and a bad sample in the cycle of a clear is latched
+    (the properties of :class:`WatchdogSpec` are not vacuous)."""
 
     def __init__(self, **params):
         with validating(self):
             self.dut = Watchdog(**{"channels": CHANNELS, "sample_bits": SAMPLE_BITS,
                                    "min_counts": MIN_COUNTS, "max_counts": MAX_COUNTS,
-                                   "max_missed_ticks": MAX_MISSED_TICKS, **params})
+                                   "max_missed_ticks": MAX_MISSED_TICKS,
+                                   "disturbance_bits": DISTURBANCE_BITS,
+                                   "disturbance_limit": DISTURBANCE_LIMIT, **params})
 
     def elaborate(self, platform):
         m = Module()
@@ -217,6 +240,7 @@ class WatchdogCover(Elaboratable):
         m.d.comb += [
             Cover(rose & ((faults & int(Fault.SENSOR_RANGE)) != 0), "cover: range fault"),
             Cover(rose & ((faults & int(Fault.SENSOR_STALE)) != 0), "cover: stale fault"),
+            Cover(rose & ((faults & int(Fault.DISTURBANCE)) != 0), "cover: disturbance fault"),
             Cover(rose & Cat(*(faults[CHANNEL_BITS_OFFSET + i]
                                for i in range(self.dut.channels))).all(),
                   "cover: every channel flagged at once"),

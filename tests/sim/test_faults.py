@@ -1,10 +1,13 @@
-"""The fault table's short version (``make faults`` runs every fault): one sensor fault on the
-board simulation in closed loop, judged on what the issue asks of every detected fault."""
+"""The fault table's short version (``make faults`` runs every fault): a sensor fault and an open
+coil on the board simulation in closed loop, judged on what the issue asks of every detected
+fault."""
 
 import gc
 
 from amaranth.hdl import UnusedElaboratable
 
+from gen.config import preset
+from hdl.board import default_disturbance_limit_volts
 from hdl.io.link_format import Fault
 from sim import faults
 from sim.rtl.cache import REPO
@@ -39,3 +42,19 @@ def test_out_of_range_is_latched_at_0_v_refused_cleared_and_restarts_bumplessly(
     row["deviation_um"] = 0.0
     text = faults.write_report([row], tmp_path).read_text()
     assert row["description"] in text
+
+
+def test_open_coil_is_caught_by_the_disturbance_limit_and_restarts_bit_exact(monkeypatch):
+    """The board senses no coil current: an open coil shows only as the observer's z3 running
+    to ``-b u`` once the loop tries to move, and the disturbance limit latches it (flag and
+    channel bit, 0 V in the same period); the restart after the clear is the IntModel's."""
+    row, rec = faults.run_case(faults.FAULTS["coil_open"], BUILD, seed=3)
+    monkeypatch.setattr(UnusedElaboratable, "_MustUse__silence", False)
+    gc.collect()
+    assert row["fault_flags"] == Fault.DISTURBANCE | (1 << 8)
+    assert row["start_during_fault"] == "OK" and row["detect_after_start_ms"] > 0
+    assert row["zero_v_after_detect_periods"] <= 1
+    limit_v = default_disturbance_limit_volts(preset("experiment"))
+    assert row["max_z3_volts"] >= limit_v
+    assert 2 in row["recovery_restart_offsets"]
+    assert row["recovery_step_v"] <= row["new_target_step_v"]

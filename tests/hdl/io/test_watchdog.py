@@ -1,13 +1,15 @@
-"""Watchdog (stale and range faults, latching, clear); expected values come from the
-stimulus itself."""
+"""Watchdog (stale, range and disturbance faults, latching, clear); expected values come from
+the stimulus itself."""
 
 import random
 
 import pytest
 from amaranth.sim import Simulator
 
+from hdl import formal
 from hdl.io.link_format import Fault
 from hdl.io.watchdog import Watchdog
+from hdl.io.watchdog_formal import WatchdogSpec
 
 
 def run_watchdog(schedule, **params):
@@ -149,3 +151,54 @@ def test_watchdog_bad_parameters():
         Watchdog(max_missed_ticks=0)
     with pytest.raises(TypeError, match=r"channels must be an integer, not 1.0"):
         Watchdog(channels=1.0)
+    with pytest.raises(ValueError, match=r"disturbance_limit = 128 is out of range: allowed "
+                                         r"1 <= disturbance_limit <= 127"):
+        Watchdog(disturbance_bits=8, disturbance_limit=128)
+    with pytest.raises(ValueError, match=r"disturbance_bits = 49 is out of range: allowed "
+                                         r"0 <= disturbance_bits <= 48"):
+        Watchdog(disturbance_bits=49)
+
+
+LIMIT = 1000
+
+
+@pytest.mark.parametrize("value,bad", [(LIMIT, False), (LIMIT + 1, True), (-LIMIT, False),
+                                       (-LIMIT - 1, True), (0, False)])
+def test_watchdog_disturbance_limit(value, bad):
+    """|disturbance| beyond the limit at a ``disturbance_valid`` strobe latches DISTURBANCE and
+    the channel's bit (channel 1 here); the same value without the strobe does nothing."""
+    dut = Watchdog(channels=2, disturbance_bits=16, disturbance_limit=LIMIT)
+    got = []
+
+    async def tb(ctx):
+        ctx.set(dut.disturbance[1], value)
+        await ctx.tick().repeat(2)
+        got.append(ctx.get(dut.faults))
+        ctx.set(dut.disturbance_valid, 1)
+        await ctx.tick()
+        ctx.set(dut.disturbance_valid, 0)
+        got.append((ctx.get(dut.faults), ctx.get(dut.safe)))
+
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    sim.run()
+    expected = int(Fault.DISTURBANCE) | (1 << 9) if bad else 0
+    assert got == [0, (expected, int(bad))]
+
+
+class LateDisturbanceWatchdog(Watchdog):
+    """A watchdog whose disturbance check lets one value past the limit it reports pass."""
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        self._dist_limit += 1
+
+    disturbance_limit = property(lambda self: self._dist_limit - 1)
+
+
+def test_reaction_property_catches_a_disturbance_check_off_by_one(tmp_path):
+    result = formal.run(WatchdogSpec(watchdog_cls=LateDisturbanceWatchdog), name="late_dist",
+                        mode="bmc", depth=3, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert "reaction: expected fault bits set 1 cycle after the condition" in result.failed
