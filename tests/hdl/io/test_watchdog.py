@@ -12,6 +12,14 @@ from hdl.io.watchdog import Watchdog
 from hdl.io.watchdog_formal import WatchdogSpec
 
 
+def simulate(dut, testbench):
+    """Run ``testbench`` against ``dut`` on a 1 MHz clock."""
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+
+
 def run_watchdog(schedule, **params):
     """``schedule``: per tick period, a sample (int) or None (no sample); ("clear",) clears.
     Returns (faults, safe) after each period."""
@@ -39,10 +47,7 @@ def run_watchdog(schedule, **params):
             await ctx.tick()
             out.append((ctx.get(dut.faults), ctx.get(dut.safe)))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.run()
+    simulate(dut, tb)
     return out
 
 
@@ -109,10 +114,7 @@ def test_watchdog_clear_keeps_a_bad_sample_of_its_own_cycle():
         ctx.set(dut.clear, 0)
         got.append((ctx.get(dut.faults), ctx.get(dut.safe)))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.run()
+    simulate(dut, tb)
     channel = [1 << 8, 1 << 9]
     assert got[0] == Fault.SENSOR_RANGE | Fault.SENSOR_STALE | channel[0] | channel[1]
     assert got[1] == (Fault.SENSOR_RANGE | channel[1], 1)
@@ -132,10 +134,7 @@ def test_watchdog_channel_bits():
         await ctx.tick()
         got["faults"] = ctx.get(dut.faults)
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.run()
+    simulate(dut, tb)
     assert got["faults"] == Fault.SENSOR_RANGE | (1 << (8 + 2))
 
 
@@ -179,10 +178,7 @@ def test_watchdog_disturbance_limit(value, bad):
         ctx.set(dut.disturbance_valid, 0)
         got.append((ctx.get(dut.faults), ctx.get(dut.safe)))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.run()
+    simulate(dut, tb)
     expected = int(Fault.DISTURBANCE) | (1 << 9) if bad else 0
     assert got == [0, (expected, int(bad))]
 
