@@ -54,6 +54,7 @@ import pathlib
 import time
 
 import numpy as np
+import pywellen
 
 from boards.host.tool import Board
 from gen.config import preset
@@ -296,16 +297,65 @@ def _fmt(value, spec="{}"):
     return "-" if value is None else spec.format(value)
 
 
+def zero_volt_cycles(build_root, fst_path, *, seed=7):
+    """Cycle-level timing of a range fault from an FST of the board (the trace build).
+
+    The slider holds ``MOVE_COUNTS`` up (the bridge at its holding voltage), then the ADC
+    reads 0 counts. Returns the cycles from the clock edge that registers the bad sample
+    (the watchdog's ``sample_valid``) to ``safe`` and to the PWM's first period with the 0 V
+    on-time (its ``on_0`` register at half the period), and the PWM period.
+    """
+    cfg = preset("experiment", channels=1)
+    plant = PlantConfig.for_controller(cfg, model="single", seed=seed)
+    sim = BoardSimulation(cfg, dict(sensor="ext_adc", baud=BAUD, log_depth=LOG_DEPTH), plant,
+                          build_root, trace=True, record=True, log=lambda *a: None)
+    try:
+        board = Board(BoardLink(sim), baud=BAUD)
+        board.link.sleep(SETTLE_S)
+        board.set_targets([board.status()["sensor_0"] + MOVE_COUNTS])
+        board.start()
+        board.link.sleep(MOVE_S)
+        sim.hw.trace(fst_path)
+        sim.sensor_hook = lambda period, counts: [0] * len(counts)
+        for _ in range(4):
+            sim.step()
+        sim.hw.trace(None)
+        period = sim.board.pwm.period
+    finally:
+        sim.close()
+    wave = pywellen.Waveform(str(fst_path))
+    vars_ = {v.full_name: v for v in wave.all_vars()}
+
+    def one(suffix):
+        hits = [name for name in vars_ if name.endswith(suffix)]
+        if len(hits) != 1:
+            raise ValueError(f"{len(hits)} signals end in {suffix!r}: {hits[:4]}")
+        return [(int(t), int(v)) for t, v in vars_[hits[0]].tv]
+
+    safe = one(".watchdog.safe")
+    t_safe = next(t for t, v in safe if v == 1)
+    valid = [t for t, v in one(".watchdog.sample_valid") if v and t < t_safe]
+    t_sample = valid[-1]
+    on = one(".pwm.on_0")
+    t_zero = next(t for t, v in on if t > t_safe and v == period // 2)
+    clock_ps = 1e12 / cfg.clock_hz
+    return {"sample_to_safe_cycles": round((t_safe - t_sample) / clock_ps),
+            "sample_to_zero_v_cycles": round((t_zero - t_sample) / clock_ps),
+            "pwm_period_cycles": period}
+
+
 def _yes_no(flag):
     return "n/a" if flag is None else "yes" if flag else "**no**"
 
 
-def write_report(rows, out_dir):
-    """``faults.md`` and ``faults.json`` in ``out_dir``."""
+def write_report(rows, out_dir, cycles=None):
+    """``faults.md`` and ``faults.json`` in ``out_dir``; ``cycles``: :func:`zero_volt_cycles`'s
+    result, or None."""
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     load = os.getloadavg()
-    (out / "faults.json").write_text(json.dumps({"rows": rows, "load_average": load},
+    (out / "faults.json").write_text(json.dumps({"rows": rows, "cycles": cycles,
+                                                 "load_average": load},
                                                 indent=1, default=str))
     lines = [
         "# Fault injection in closed loop", "",
@@ -339,6 +389,13 @@ def write_report(rows, out_dir):
             f"{r['recovery_step_v']:.2f} | "
             f"{r['new_target_step_v']:.2f} | "
             f"{_yes_no(r['recovery_bit_exact'])} {_fmt(r['recovery_restart_offsets'])} |")
+    if cycles is not None:
+        lines += ["", f"Cycle level (an FST of the range fault, `zero_volt_cycles`): `safe` "
+                  f"{cycles['sample_to_safe_cycles']} cycle(s) after the clock edge that "
+                  f"registers the bad sample; the bridge's 0 V on-time from the PWM period "
+                  f"that begins {cycles['sample_to_zero_v_cycles']} cycles after it (the PWM "
+                  f"period, {cycles['pwm_period_cycles']} cycles, is never cut short: within "
+                  "one control period of detection by construction)."]
     lines += ["", f"Machine load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} at the "
               "end (2 cores, shared)."]
     (out / "faults.md").write_text("\n".join(lines) + "\n")
@@ -352,13 +409,19 @@ def main(argv=None):
     ap.add_argument("--faults", default=",".join(FAULTS),
                     help=f"comma-separated subset of {','.join(FAULTS)}")
     ap.add_argument("--seed", type=int, default=7, help="sensor noise seed")
+    ap.add_argument("--no-cycles", action="store_true",
+                    help="skip the cycle-level FST measurement (it needs the trace build)")
     args = ap.parse_args(argv)
     names = [n for n in args.faults.split(",") if n]
     for n in names:
         if n not in FAULTS:
             ap.error(f"--faults: {n!r} is not one of {', '.join(FAULTS)}")
     rows = run_all(args.build, names, seed=args.seed)
-    path = write_report(rows, args.out)
+    cycles = None
+    if not args.no_cycles:
+        cycles = zero_volt_cycles(args.build, pathlib.Path(args.out) / "faults_range.fst",
+                                  seed=args.seed)
+    path = write_report(rows, args.out, cycles)
     print(path.read_text())
     return 0
 

@@ -361,6 +361,7 @@ def test_bad_options_are_refused_before_any_build(argv, message, capsys):
     assert re.search(message, capsys.readouterr().err)
 
 
+@pytest.mark.slow
 def test_load_gains_over_the_uart_is_bit_exact_from_the_next_tick_and_survives_a_fault(
         monkeypatch):
     """Run-time gains end to end: LOAD_GAINS over the simulated UART, in the middle of a logged

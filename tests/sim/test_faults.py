@@ -4,6 +4,7 @@ fault."""
 
 import gc
 
+import pytest
 from amaranth.hdl import UnusedElaboratable
 
 from gen.config import preset
@@ -44,6 +45,7 @@ def test_out_of_range_is_latched_at_0_v_refused_cleared_and_restarts_bumplessly(
     assert row["description"] in text
 
 
+@pytest.mark.slow
 def test_open_coil_is_caught_by_the_disturbance_limit_and_restarts_bit_exact(monkeypatch):
     """The board senses no coil current: an open coil shows only as the observer's z3 running
     to ``-b u`` once the loop tries to move, and the disturbance limit latches it (flag and

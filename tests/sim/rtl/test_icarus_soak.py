@@ -13,6 +13,7 @@ from sim.rtl.icarus_soak import run_icarus_soak
 SOAK_RUNS = [("random", 30_000, 201), ("loop", 40_000, 202), ("corner", 30_000, 203)]
 
 
+@pytest.mark.slow
 def test_short_run_equals_the_model_and_a_wrong_expectation_is_caught(build_root):
     """Every output of 200 closed-loop ticks equal; one expected bit flipped in a second run is
     exactly one mismatching tick, reported at its tick (the comparison is not vacuous)."""
