@@ -70,6 +70,9 @@ __all__ = ["FaultCase", "FAULTS", "HEALTHY", "run_case", "run_all", "write_repor
 
 BAUD = 3_125_000
 LOG_DEPTH = 512
+#: The board: spelled as ``python -m sim.board_sim`` spells it, so that both share one build.
+BOARD_ARGS = dict(sensor="ext_adc", baud=BAUD, log_variables=("y", "z2", "z3", "u"),
+                  log_bits=18, log_depth=LOG_DEPTH)
 SETTLE_S = 0.010
 MOVE_COUNTS = 3000          # 0.55 mm at 5.46 counts/um
 MOVE_S = 0.030
@@ -132,7 +135,7 @@ FAULTS = {f.name: f for f in (
 def _make_sim(build_root, seed):
     cfg = preset("experiment", channels=1)
     plant = PlantConfig.for_controller(cfg, model="single", seed=seed)
-    board_args = dict(sensor="ext_adc", baud=BAUD, log_depth=LOG_DEPTH)
+    board_args = BOARD_ARGS
     return cfg, BoardSimulation(cfg, board_args, plant, build_root, record=True,
                                 log=lambda *a: None)
 
@@ -307,7 +310,7 @@ def zero_volt_cycles(build_root, fst_path, *, seed=7):
     """
     cfg = preset("experiment", channels=1)
     plant = PlantConfig.for_controller(cfg, model="single", seed=seed)
-    sim = BoardSimulation(cfg, dict(sensor="ext_adc", baud=BAUD, log_depth=LOG_DEPTH), plant,
+    sim = BoardSimulation(cfg, BOARD_ARGS, plant,
                           build_root, trace=True, record=True, log=lambda *a: None)
     try:
         board = Board(BoardLink(sim), baud=BAUD)
