@@ -22,12 +22,18 @@ real position (it starts from the sensor reading of its first tick); the board s
 is held in reset until 4 cycles after the core's first ``done``, which aligns its periods with
 the core's updates.
 
+Faults: while the watchdog has a fault latched the PWM codes are 0 (0 V) and the core is held
+in reset again; after the host's CLEAR_FAULTS it restarts exactly as at power-up, from the first
+good sample (its first tick after the release initialises the observer and reference on that
+sample), so the bridge goes from the 0 V of the fault to the controller's voltage without a
+step from stale states. Run-time gains survive that reset (:meth:`BoardTop._gain_shadow`).
+
 PWM code: u (volts * 2**u_frac_bits, saturated at ``u_limit_raw`` = supply) is scaled to the PWM
 full scale (code ``2**15 - 1`` = supply volts) with one constant multiply and round-half-up.
 """
 
 
-from amaranth import Cat, Module, Mux, Signal
+from amaranth import Array, Cat, Module, Mux, Signal
 from amaranth.hdl import ResetInserter
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
@@ -48,12 +54,33 @@ from hdl.io.spi_adc import Adc128s022, SpiAdc16Reader
 from hdl.io.uart import UARTRx, UARTTx, baud_divider
 from hdl.io.watchdog import Watchdog
 
-__all__ = ["BoardTop", "SENSORS", "PWM_CODE_WIDTH", "LED_BITS", "pwm_code", "pwm_scale"]
+__all__ = ["BoardTop", "SENSORS", "PWM_CODE_WIDTH", "LED_BITS", "pwm_code", "pwm_scale",
+           "default_disturbance_limit_volts"]
 
 SENSORS = ("ext_adc", "onboard")
 #: Meaning of the eight LEDs, LED0 first.
-LED_BITS = ("heartbeat", "moving", "logging", "log_full", "fault_stale", "fault_range",
+#: ``fault``: any fault latched (the bridge at 0 V); ``fault_disturbance``: one of them is the
+#: disturbance limit (the host's READ_STATUS tells which).
+LED_BITS = ("heartbeat", "moving", "logging", "log_full", "fault", "fault_disturbance",
             "link_activity", "link_error")
+
+
+def default_disturbance_limit_volts(cfg):
+    """The watchdog's default disturbance limit, volts: halfway between the largest disturbance
+    the design lets a planned maneuver meet and the one a dead loop converges to.
+
+    The observer's z3 estimates the total disturbance f of ``y'' = f + b u``; ``-f / b`` is the
+    voltage that cancels it. On the plant the controller is designed for, f is friction,
+    back-EMF and gravity, and the tf table (:mod:`gen.tables`) makes every maneuver need at
+    most ``tf_supply_fraction * supply`` in all (inertia included), so ``|z3| / b`` stays below
+    it. When the coil stops acting on the sensed position (an open coil, a stuck sensor, a
+    jammed slider) the observer attributes the whole missing response to f: z3 tends to
+    ``-b u``, and with the controller's u at the limit to ``b * supply``. The limit is the
+    midpoint, ``(1 + tf_supply_fraction) / 2 * supply`` (18 V at +-24 V and 1/2). Measured on
+    the board simulation (``make faults``): healthy maneuvers up to 4 V, 12.9 V with the Table
+    V rig's doubled mass on a 5.5 mm move; a stuck sensor or an open coil reach 24 V.
+    """
+    return (1 + cfg.tf_supply_fraction) / 2 * cfg.supply_volts
 
 
 def conversion_cycles(sensor, sclk_div, frames):
@@ -95,6 +122,10 @@ class BoardTop(wiring.Component):
         0; 2047 entries).
     valid_min_counts, valid_max_counts, max_missed_ticks
         The watchdog's limits (:class:`~hdl.io.watchdog.Watchdog`).
+    disturbance_limit_volts : float or None
+        The watchdog's limit on the observer's disturbance estimate, as the voltage that would
+        cancel it (``|z3| / (b T^2)``); default :func:`disturbance_limit_volts`; 0 turns the
+        check off.
     link_timeout_bits : int
         Inter-byte timeout of the frame parser in bit times (16 to 1000; default 30 = 3 bytes).
     runtime_gains : bool
@@ -117,7 +148,8 @@ class BoardTop(wiring.Component):
                  pwm_freq_hz=None, dead_cycles=10, tick_divider=None,
                  log_variables=("y", "z2", "z3", "u"), log_bits=18, log_channel=0,
                  log_depth=2047, valid_min_counts=1, valid_max_counts=65534,
-                 max_missed_ticks=2, link_timeout_bits=30, runtime_gains=False):
+                 max_missed_ticks=2, link_timeout_bits=30, runtime_gains=False,
+                 disturbance_limit_volts=None):
         built = []   # the sub-components, silenced with the board if a later check fails
         with validating(self, built):
             if not isinstance(cfg, AdrcConfig):
@@ -157,10 +189,19 @@ class BoardTop(wiring.Component):
             # Sub-components last: each one built before a later one rejects its parameters
             # is silenced with the board, so a rejected BoardTop leaves no "never elaborated"
             # warnings.
+            if disturbance_limit_volts is None:
+                disturbance_limit_volts = default_disturbance_limit_volts(cfg)
+            check_real("disturbance_limit_volts", disturbance_limit_volts, 0.0,
+                       cfg.supply_volts)
+            z3_fmt = design.fmt.z3
+            limit_raw = round(disturbance_limit_volts * design.coefs.bt2.value
+                              * 2 ** z3_fmt.frac_bits)
             built.append(AdrcCore(cfg, design=design, runtime_gains=runtime_gains))
             built.append(Watchdog(channels=cfg.channels, sample_bits=16,
                                   min_counts=valid_min_counts, max_counts=valid_max_counts,
-                                  max_missed_ticks=max_missed_ticks))
+                                  max_missed_ticks=max_missed_ticks,
+                                  disturbance_bits=z3_fmt.width if limit_raw else 0,
+                                  disturbance_limit=max(1, limit_raw)))
             built.append(HBridgePwm(channels=cfg.channels, code_width=PWM_CODE_WIDTH,
                                     clk_freq_hz=cfg.clock_hz, pwm_freq_hz=pwm_freq_hz,
                                     dead_cycles=dead_cycles))
@@ -217,6 +258,38 @@ class BoardTop(wiring.Component):
                 "supply_volts": self._cfg.supply_volts, "log": self._layout.describe(),
                 "u_limit_raw": self._design.u_limit_raw, "u_frac_bits": self._cfg.u_frac_bits}
 
+    def _gain_shadow(self, m, core, disp, hold):
+        """Run-time gains that survive the core's reset by a fault.
+
+        Every LOAD_GAINS goes to the core at once (it applies at the next tick, as the core's
+        port promises) and to a shadow register here. The reset that restarts the observer
+        after a fault also resets the core's gain registers to the built-in values, so in the
+        cycles after the release (the first tick is a period later) the board writes every
+        shadow value back through the same port, one per cycle; a host write in such a cycle
+        goes first and the replay waits a cycle.
+        """
+        bits = self._cfg.coef_bits
+        shadow = [Signal(bits, name=f"gain_shadow_{g}", init=getattr(self._design.coefs, g).raw)
+                  for g in GAIN_NAMES]
+        with m.If(disp.gain_write):
+            with m.Switch(disp.gain_index):
+                for idx in range(len(GAIN_NAMES)):
+                    with m.Case(idx):
+                        m.d.sync += shadow[idx].eq(disp.gain_value)
+        replay = Signal(range(len(GAIN_NAMES) + 1), init=len(GAIN_NAMES))
+        with m.If(hold):
+            m.d.sync += replay.eq(0)
+        with m.Elif((replay != len(GAIN_NAMES)) & ~disp.gain_write):
+            m.d.sync += replay.eq(replay + 1)
+        replaying = ~hold & (replay != len(GAIN_NAMES)) & ~disp.gain_write
+        with m.If(replaying):
+            m.d.comb += [core.gain_write.eq(1), core.gain_index.eq(replay),
+                         core.gain_value.eq(Array(shadow)[replay])]
+        with m.Else():
+            m.d.comb += [core.gain_write.eq(disp.gain_write),
+                         core.gain_index.eq(disp.gain_index),
+                         core.gain_value.eq(disp.gain_value)]
+
     def elaborate(self, platform):
         m = Module()
         cfg, d, n = self._cfg, self._design, self._cfg.channels
@@ -256,21 +329,34 @@ class BoardTop(wiring.Component):
         for i in range(n):
             m.d.comb += wd.samples[i].eq(raw)   # looked at only with its sample_valid bit
         m.d.comb += [wd.sample_valid.eq(sample_valid), wd.tick.eq(period_start)]
+        if wd.disturbance_bits:
+            # checked when the core's outputs are valid (done); the core holds no tick in reset
+            m.d.comb += wd.disturbance_valid.eq(self._core.done)
+            for i in range(n):
+                m.d.comb += wd.disturbance[i].eq(getattr(self._core, f"z3_{i}"))
 
-        # --- core, held until the first good sample --------------------------------------------
+        # --- core, held until the first good sample and while a fault is latched --------------
         hold = Signal(init=1)
         have_sample = Signal()
         # The ADC128S022 delivers the channels of a scan in consecutive frames, one sample_valid
         # bit at a time: remember which channels have delivered.
         seen = Signal(n)
-        m.d.sync += seen.eq(seen | sample_valid)
-        with m.If(sample_valid.any() & (seen | sample_valid).all() & ~wd.safe):
-            m.d.sync += have_sample.eq(1)
         # Released at phase conv + 3: its first tick is T - 1 cycles later, at phase conv + 2.
         tick_phase = self._conversion_cycles + 2
         release_phase = tick_phase + 1
-        with m.If(hold & have_sample & (phase == release_phase - 1)):
-            m.d.sync += hold.eq(0)
+        with m.If(wd.safe):
+            # A latched fault holds the core in reset: its observer, reference and profile
+            # restart from the first good sample after the host's clear, through the same
+            # initialisation as at power-up (z1 = p = y, z2 = z3 = v = 0, so u starts at 0 V,
+            # the voltage the bridge held while faulted), instead of resuming from states that
+            # integrated the bad samples.
+            m.d.sync += [hold.eq(1), have_sample.eq(0), seen.eq(0)]
+        with m.Else():
+            m.d.sync += seen.eq(seen | sample_valid)
+            with m.If(sample_valid.any() & (seen | sample_valid).all()):
+                m.d.sync += have_sample.eq(1)
+            with m.If(hold & have_sample & (phase == release_phase - 1)):
+                m.d.sync += hold.eq(0)
         core_tick = Signal()
         m.d.comb += core_tick.eq(~hold & (phase == tick_phase))
         m.submodules.core = ResetInserter(hold)(core)
@@ -290,9 +376,7 @@ class BoardTop(wiring.Component):
             channels=n, layout=self._layout, gain_count=len(GAIN_NAMES) if gains else 0,
             gain_bits=self._cfg.coef_bits)
         if gains:
-            m.d.comb += [core.gain_write.eq(disp.gain_write),
-                         core.gain_index.eq(disp.gain_index),
-                         core.gain_value.eq(disp.gain_value)]
+            self._gain_shadow(m, core, disp, hold)
         m.d.comb += [urx.rx.eq(self.uart_rx), self.uart_tx.eq(utx.tx)]
         wiring.connect(m, urx.data, parser.rx)
         wiring.connect(m, parser.request, disp.request)
@@ -357,6 +441,5 @@ class BoardTop(wiring.Component):
                                    if c != "frames_ok")).any())
         m.d.comb += self.leds.eq(Cat(
             ticks[-1], core.moving, logger.recording, logger.full,
-            (wd.faults & fmt.Fault.SENSOR_STALE) != 0, (wd.faults & fmt.Fault.SENSOR_RANGE) != 0,
-            activity, errors))
+            wd.safe, (wd.faults & fmt.Fault.DISTURBANCE) != 0, activity, errors))
         return m
