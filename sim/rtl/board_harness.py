@@ -46,7 +46,13 @@ from amaranth.lib.wiring import Flow
 from hdl.board import BoardTop
 from sim.rtl import waves
 from sim.rtl.cache import keyed_dir, lock
-from sim.rtl.harness import _MAKE_OPT, _build, _generate_wrapper, _verilator_version
+from sim.rtl.harness import (
+    _MAKE_OPT,
+    NativeHandle,
+    _build,
+    _generate_wrapper,
+    _verilator_version,
+)
 from sim.rtl.hdlsim import WAIVERS, setup_toolchain
 
 __all__ = ["SENSOR_KINDS", "board_ports", "build_board_harness", "VerilatorBoard",
@@ -430,7 +436,7 @@ def build_board_harness(board: BoardTop, board_args: dict, build_root, *, trace:
     return lib
 
 
-class VerilatorBoard:
+class VerilatorBoard(NativeHandle):
     """The verilated board with its pin models, stepped one control period at a time.
 
     Parameters
@@ -569,19 +575,5 @@ class VerilatorBoard:
             raise RuntimeError("this board harness was built without FST tracing (trace=True)")
         self._lib.board_trace(self._handle, str(path).encode() if path else b"")
 
-    def close(self) -> None:
-        if self._handle:
-            self._lib.board_free(self._handle)
-            self._handle = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
+    def _free(self, handle) -> None:
+        self._lib.board_free(handle)

@@ -61,7 +61,7 @@ from gen.model import OUTPUT_KEYS
 from sim.rtl.cache import REPO, keyed_dir, lock
 from sim.rtl.hdlsim import WAIVERS, setup_toolchain
 
-__all__ = ["build_harness", "VerilatorCore", "VerilatorCores", "strobed"]
+__all__ = ["build_harness", "NativeHandle", "VerilatorCore", "VerilatorCores", "strobed"]
 
 
 #: Cycles before a tick edge where the background idle run stops: a start pulse needs 3 (one
@@ -540,7 +540,35 @@ def main(argv=None):
     _train(args.train[0], json.loads(pathlib.Path(args.train[1]).read_text()))
 
 
-class VerilatorCore:
+class NativeHandle:
+    """A verilated model behind a ctypes handle (``self._handle``), freed exactly once: by
+    :meth:`close`, on leaving a ``with`` block, or when the object is collected. Subclasses
+    say how to free it (:meth:`_free`)."""
+
+    _handle = None      # also when __init__ failed before the model was made
+
+    def _free(self, handle) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        if self._handle:
+            self._free(self._handle)
+            self._handle = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+class VerilatorCore(NativeHandle):
     """The verilated core behind the :class:`gen.model.IntModel` stepping API.
 
     Parameters
@@ -628,22 +656,8 @@ class VerilatorCore:
             raise RuntimeError("this harness was built without --trace-fst (trace=True)")
         self._lib.adrc_trace(self._handle, str(path).encode() if path else b"")
 
-    def close(self) -> None:
-        if self._handle:
-            self._lib.adrc_free(self._handle)
-            self._handle = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
+    def _free(self, handle) -> None:
+        self._lib.adrc_free(handle)
 
 
 class VerilatorCores:
