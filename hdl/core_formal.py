@@ -81,7 +81,10 @@ from reset). Targets are not covered here (they latch at a start, applied at the
 the bit-exact tests check them).
 
 All checks cut the multiplier (:data:`SBY_SCRIPT`); its value matters to none but the
-write-back check, which assumes its range.
+write-back check, which assumes its range. The timing check also cuts every memory (the
+register file and the ROMs, :data:`TIMING_SBY_SCRIPT`): the sequencer's timing never depends
+on data, so free data only adds behaviours (the check stays sound) and the solver carries no
+datapath state; this made the early-``done`` mutant's BMC 8x faster (81 -> 10 s).
 
 Parameters: the simulation preset, ``channels = 2`` (:data:`CHANNELS`): the smallest count that
 exercises the channel interleaving of the pipeline, the register-file addressing by channel and
@@ -102,8 +105,8 @@ from hdl._validating import validating
 from .core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
 
 __all__ = ["CHANNELS", "PRESET", "CHECKS", "PROVE_DEPTH", "TIMING_MARGIN_CYCLES",
-           "CORE_PATH", "SBY_SCRIPT", "core_latency", "timing_depth", "cover_depth", "CoreSpec",
-           "CoreCover"]
+           "CORE_PATH", "SBY_SCRIPT", "TIMING_SBY_SCRIPT", "core_latency", "timing_depth",
+           "cover_depth", "CoreSpec", "CoreCover"]
 
 PRESET = "simulation"
 CHANNELS = 2
@@ -123,6 +126,10 @@ CORE_PATH = "top.spec.core.engine"
 #: coefficient port allow, see the module docstring), and the ROMs become constant logic (an
 #: unwritten memory is still state to smtbmc, so free at the start of an induction step).
 SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul", "memory_map -rom-only", "opt_clean")
+#: The timing check's commands: the multiplier and every memory's read data cut free (see the
+#: module docstring).
+TIMING_SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul", f"cutpoint {CORE_PATH}/t:$mem_v2",
+                     "opt_clean")
 
 
 def core_latency(channels=CHANNELS):
@@ -220,8 +227,7 @@ class CoreSpec(Elaboratable):
         lat = self.core.latency_cycles
         self.depth = {"timing": timing_depth(lat), "inputs": cover_depth(lat)}.get(check,
                                                                                PROVE_DEPTH)
-
-    sby_script = SBY_SCRIPT
+        self.sby_script = TIMING_SBY_SCRIPT if check == "timing" else SBY_SCRIPT
 
     def elaborate(self, platform):
         m = Module()

@@ -108,8 +108,8 @@ def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
     assert not any("accumulator" in name for name in result.failed), result.failed
 
 
-@pytest.mark.slow       # a whole tick of steps: about 3 minutes on a loaded machine
 def test_timing_property_catches_done_one_cycle_early(tmp_path):
+    # a whole tick of steps; ~10 s with the timing check's data path cut (TIMING_SBY_SCRIPT)
     spec = CoreSpec(check="timing", channels=1, core_cls=EarlyDoneCore)
     depth = spec.core.latency_cycles + 2
     result = formal.run(spec, name="early_done", mode="bmc", depth=depth, work_dir=tmp_path)
