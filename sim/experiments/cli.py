@@ -129,20 +129,29 @@ def _run_specs(specs, out, args, log):
     return runs
 
 
+def _variant_runs(args, log, make_specs):
+    """Run the specs of each ``--variant`` (``make_specs(variant, controllers)``, customised by
+    the command line); yields ``(variant, specs, custom tag, runs, main controller, t0)``, the
+    main controller being the one the table reports (the RTL unless ``--controller``)."""
+    out = pathlib.Path(args.out)
+    if args.controller:
+        controllers = (args.controller,)
+    else:
+        controllers = ("rtl",) if args.no_float else ("rtl", "float")
+    for variant in args.variant:
+        specs, custom = _customise(make_specs(variant, controllers), args)
+        tv = time.monotonic()
+        yield variant, specs, custom, _run_specs(specs, out, args, log), controllers[0], tv
+
+
 def cmd_table4(args, argv, log=print):
     out = pathlib.Path(args.out)
     t0 = time.monotonic()
-    for variant in args.variant:
-        controllers = ("rtl",) if args.no_float else ("rtl", "float")
-        if args.controller:
-            controllers = (args.controller,)
-        specs, custom = _customise(table4_specs(
-            args.n, variant=variant, seed=args.seed, segment_ms=args.segment_ms,
-            target_half_mm=args.target_mm, chunk_size=args.chunk_size,
-            controllers=controllers, check=args.check), args)
-        tv = time.monotonic()
-        runs = _run_specs(specs, out, args, log)
-        main_c = controllers[0]
+    runs_of = _variant_runs(args, log, lambda variant, controllers: table4_specs(
+        args.n, variant=variant, seed=args.seed, segment_ms=args.segment_ms,
+        target_half_mm=args.target_mm, chunk_size=args.chunk_size, controllers=controllers,
+        check=args.check))
+    for variant, specs, custom, runs, main_c, tv in runs_of:
         res = analyse(specs[main_c], runs[main_c], runs.get("float") if main_c != "float"
                       else None)
         res.update({"table": "table4", "variant": variant, "config": specs[main_c].cfg.to_dict(),
@@ -170,17 +179,11 @@ def cmd_table4(args, argv, log=print):
 def cmd_table5(args, argv, log=print):
     out = pathlib.Path(args.out)
     t0 = time.monotonic()
-    for variant in args.variant:
-        controllers = ("rtl",) if args.no_float else ("rtl", "float")
-        if args.controller:
-            controllers = (args.controller,)
-        specs, custom = _customise(table5_specs(
-            args.n, variant=variant, seed=args.seed, impulse=args.impulse,
-            target_half_mm=args.target_mm, chunk_size=args.chunk_size,
-            controllers=controllers, check=args.check), args)
-        tv = time.monotonic()
-        runs = _run_specs(specs, out, args, log)
-        main_c = controllers[0]
+    runs_of = _variant_runs(args, log, lambda variant, controllers: table5_specs(
+        args.n, variant=variant, seed=args.seed, impulse=args.impulse,
+        target_half_mm=args.target_mm, chunk_size=args.chunk_size, controllers=controllers,
+        check=args.check))
+    for variant, specs, custom, runs, main_c, tv in runs_of:
         res = {"table": "table5", "variant": variant, "impulse": args.impulse,
                "impulse_noise": IMPULSE if args.impulse else None}
         for which in ("nominal", "perturbed"):
