@@ -57,6 +57,7 @@ from gen.model import IntModel
 from hdl.board import BoardTop
 from hdl.io.link_format import Command
 from sim.plant import Plant, PlantConfig
+from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
 from sim.rtl.board_harness import VerilatorBoard, build_board_harness, wave_groups
 from sim.rtl.cache import REPO
 from sim.rtl.waves import write_gtkw
@@ -448,12 +449,9 @@ def _parser():
                     help="1: the single voice coil (Table V rig); 3: the manipulator")
     ap.add_argument("--sensor", choices=("ext_adc", "onboard"), default=None,
                     help="the board's ADC (default ext_adc for 1 channel, onboard for 3)")
-    ap.add_argument("--moving-mass-kg", type=float, default=None,
-                    help="slider mass (default: the model's, 24.55 g for the single coil)")
-    ap.add_argument("--coulomb-n", type=float, default=None, help="Coulomb friction, N")
-    ap.add_argument("--viscous-n-s-per-m", type=float, default=None,
-                    help="viscous friction, N s/m")
-    ap.add_argument("--noise-counts", type=float, default=8.0, help="sensor noise half-width")
+    # The plant options of make cosim and the experiments, with their validation; not the
+    # input delay: here the coils see the board's PWM, whose timing is the board's own.
+    add_plant_arguments(ap, exclude=("--input-delay-us",))
     ap.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     ap.add_argument("--baud", type=float, default=115200)
     ap.add_argument("--log-variables", default="y,z2,z3,u")
@@ -554,10 +552,9 @@ def main(argv=None):
                           log_bits=args.log_bits, log_depth=args.log_depth)
         if args.runtime_gains:      # only then: the build cache is keyed by these arguments
             board_args["runtime_gains"] = True
-        plant_cfg = PlantConfig.for_controller(
-            cfg, model="single" if args.channels == 1 else "manipulator",
-            noise_counts=args.noise_counts, seed=args.seed, moving_mass_kg=args.moving_mass_kg,
-            coulomb_n=args.coulomb_n, viscous_n_s_per_m=args.viscous_n_s_per_m)
+        plant_cfg = apply_plant_options(PlantConfig.for_controller(
+            cfg, model="single" if args.channels == 1 else "manipulator", seed=args.seed),
+            plant_options(args))
         sim = BoardSimulation(cfg, board_args, plant_cfg, args.build,
                               trace=args.fst is not None, record=args.record is not None,
                               log=lambda *a: print(*a, file=sys.stderr, flush=True))

@@ -353,6 +353,9 @@ def test_fst_window_from_the_first_start(tmp_path):
     (["--fst", "x.fst"], r"exactly one of --fst-periods FIRST:LAST or --fst-on-start N"),
     (["--fst-on-start", "4"], r"need --fst PATH"),
     (["--coulomb-n", "-1"], r"coulomb_n = -1.0 is out of range"),
+    (["--moving-mass-g", "0"], r"--moving-mass-g 0: moving_mass_kg = 0.0 is out of range: "
+                               r"allowed 0.0 < moving_mass_kg"),
+    (["--channels", "1", "--payload-g", "50"], r"applies to model 'manipulator' only"),
 ])
 def test_bad_options_are_refused_before_any_build(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
