@@ -51,14 +51,16 @@ import time
 
 import numpy as np
 
+from gen import tables as _tables
 from gen.checks import check_int, check_real
+from gen.design import derive
 from gen.model import OUTPUT_KEYS
 from hdl.core import AdrcCore
 from sim.plant import CENTRE_COUNTS, STROKE_HALF_M, PlantConfig
 
 __all__ = ["controller_latency_s", "loop_plant_config", "check_plant_latency", "Maneuver",
            "fig9_maneuvers", "read_maneuvers", "OutputScale", "LockstepLoop", "run_loop",
-           "replay_check", "run_batch_loop", "LoopMismatch"]
+           "replay_check", "run_batch_loop", "FloatModels", "LoopMismatch"]
 
 
 def controller_latency_s(cfg, latency_cycles=None) -> float:
@@ -510,8 +512,8 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
                      progress_every, raise_mismatch) -> list[dict]:
     """:func:`run_batch_loop` with one controller for all trials (``cores``: the
     :class:`sim.rtl.harness.VerilatorCores` API: ``n_cores``, ``request_start(i, targets)``,
-    ``tick(sensors (N, n)) -> (N, 5 n + 1)`` int64, columns ``OUTPUT_KEYS`` x channels then
-    ``moving``).
+    ``tick(sensors (N, n)) -> (N, 5 n + 1)``, columns ``OUTPUT_KEYS`` x channels then
+    ``moving``; int64 for the cores, float64 for :class:`FloatModels`).
 
     The record is kept in arrays, one row per tick for all trials, and each trial's results
     are built from them at the end exactly as :meth:`LockstepLoop.results` builds them from
@@ -532,7 +534,7 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
         for tick, targets in _start_schedule(ms, n_ticks).items():
             starts.setdefault(tick, []).append((i, targets))
     n_out = len(OUTPUT_KEYS) * ch + 1
-    outs = np.empty((n_ticks, n, n_out), dtype=np.int64)
+    outs = None
     meas = np.empty((n_ticks, n, ch), dtype=np.int64)
     true = np.empty((n_ticks, n, ch))
     u_cols = slice(OUTPUT_KEYS.index("u") * ch, (OUTPUT_KEYS.index("u") + 1) * ch)
@@ -547,6 +549,9 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
         t0 = clock()
         out = cores.tick(sensors)
         wall_ctl += clock() - t0
+        if outs is None:
+            # The controller's own type: int64 (raw integers) or float64 (the float twin).
+            outs = np.empty((n_ticks, n, n_out), dtype=out.dtype)
         outs[k] = out
         meas[k] = sensors
         true[k] = plant.true_counts
@@ -564,7 +569,9 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
         rec["moving"] = o[:, -1].astype(np.int8)
         rec["meas"] = meas[:, i, :].copy()
         rec["true"] = true[:, i, :].copy()
-        rows = ([r[j * ch:(j + 1) * ch] for j in range(len(OUTPUT_KEYS))] + [r[-1]]
+        # ``moving`` as an int, as the per-trial controllers give it (the float twin's column
+        # holds 0.0 / 1.0, whose repr would change the digest).
+        rows = ([r[j * ch:(j + 1) * ch] for j in range(len(OUTPUT_KEYS))] + [int(r[-1])]
                 for r in o.tolist())
         res = {**rec, "ticks": n_ticks, "start_ticks": [m.start_tick for m in maneuvers[i]],
                "targets_counts": [list(m.targets_counts) for m in maneuvers[i]],
@@ -580,3 +587,134 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
                                    f"shadow model, first: {check['first_mismatches']}")
         results.append(res)
     return results
+
+
+class FloatModels:
+    """``n_cores`` :class:`gen.model.FloatModel` controllers stepped as one, on
+    ``(n_cores, channels)`` arrays: the batched loop's float twin (the API of
+    :class:`sim.rtl.harness.VerilatorCores`, so :func:`run_batch_loop` keeps its record in
+    arrays as for the cores).
+
+    Instance ``i`` gives exactly the outputs of a ``FloatModel`` fed the same inputs: every
+    line below is the per-trial model's arithmetic, operand for operand and in its order, on
+    arrays with one more axis (tests/sim/test_loop.py compares the trace hashes). Elementwise
+    ``+ - * /``, ``floor``, ``abs``, ``sign``, ``minimum``, ``clip`` are exact whatever the
+    array length; the two transcendental calls (``cos`` in the cycloid, ``power`` in fal())
+    go through the same NumPy functions on longer arrays, which gave the same bits as the
+    per-trial calls here (NumPy 2.4, AVX2; a build whose SIMD loops round differently by
+    length fails the hash tests rather than changing a record unseen).
+
+    Parameters
+    ----------
+    cfg : gen.config.AdrcConfig
+    design : gen.design.Design, optional
+    n_cores : int
+        Trials, >= 1.
+
+    Members
+    -------
+    n, n_cores, n_outputs : int
+        Channels, trials, output columns (``OUTPUT_KEYS`` x channels, key-major, then
+        ``moving``; float64, ``moving`` as 0.0 / 1.0).
+    """
+
+    def __init__(self, cfg, design=None, n_cores=1):
+        check_int("n_cores", n_cores, 1, 1 << 16)
+        self.cfg = cfg
+        self.d = derive(cfg) if design is None else design
+        self.n = n = cfg.channels
+        self.n_cores = n_cores
+        self.n_outputs = len(OUTPUT_KEYS) * n + 1
+        tg = self.d.tick_gains
+        # FloatModel multiplies by the elements of np.array([l1, l2, l3]): float64 scalars
+        # of the same values.
+        self._l1, self._l2, self._l3 = np.array([tg.l1, tg.l2, tg.l3])
+        shape = (n_cores, n)
+        self.init_done = False
+        self.z1, self.z2, self.z3 = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self.p, self.v, self.v_prev = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self.k, self.target = np.zeros(shape), np.zeros(shape)
+        self.u, self.y_prev = np.zeros(shape), np.zeros(shape)
+        self.phase = np.zeros(n_cores)
+        self.tf_ticks = np.ones(n_cores, dtype=np.int64)
+        self.moving = np.zeros(n_cores, dtype=bool)
+        self._pending = {}
+        self._out = np.empty((n_cores, self.n_outputs))
+
+    def request_start(self, i: int, targets) -> None:
+        """Start a maneuver of instance ``i`` towards ``targets`` at its next tick."""
+        self._pending[i] = np.asarray(targets, dtype=float)
+
+    def tick(self, sensors) -> np.ndarray:
+        """One tick of every instance with ``sensors`` ``(n_cores, n)``; returns the outputs,
+        ``(n_cores, n_outputs)`` float64 (a new array)."""
+        cfg, tg = self.cfg, self.d.tick_gains
+        y = np.array(sensors, dtype=float)
+        if not self.init_done:
+            self.z1[:], self.z2[:], self.z3[:] = y, 0.0, 0.0
+            self.p[:], self.target[:] = y, y
+            self.v[:], self.v_prev[:], self.u[:] = 0.0, 0.0, 0.0
+            self.y_prev = y
+            self.init_done = True
+            return self._outputs()
+        z1, z2, z3 = self.z1, self.z2, self.z3
+        bu = tg.bt2 * self.u
+        if cfg.observer_form == "current":
+            z1p = z1 + z2 + (z3 + bu) / 2
+            z2p = z2 + z3 + bu
+            e = y - z1p
+            self.z1 = z1p + self._l1 * e
+            self.z2 = z2p + self._l2 * e
+            self.z3 = z3 + self._l3 * e
+        else:
+            e = z1 - self.y_prev
+            self.z1 = z1 + z2 - self._l1 * e
+            self.z2 = z2 + z3 + bu - self._l2 * e
+            self.z3 = z3 - self._l3 * e
+            self.y_prev = y
+
+        # Starts are rare: per instance, as FloatModel does them.
+        for i, targets in self._pending.items():
+            starts = np.floor(self.p[i] + 0.5)
+            disp = targets - starts
+            tf = self.d.tf_segment(int(np.max(np.abs(disp)))).tf_ticks
+            self.tf_ticks[i] = tf
+            self.target[i] = targets
+            self.k[i] = disp / tf
+            self.p[i] = starts
+            self.phase[i] = 0.5 / tf
+            self.moving[i] = True
+        self._pending.clear()
+        self.v_prev = self.v
+        # FloatModel's v[:] = 0: +0.0 for the instances at rest and those that stop.
+        self.v = np.zeros_like(self.v_prev)
+        if self.moving.any():
+            stop = self.moving & (self.phase >= 1.0)
+            if stop.any():
+                self.moving[stop] = False
+                self.p[stop] = self.target[stop]
+            run = np.flatnonzero(self.moving & ~stop)
+            if run.size:
+                v = self.k[run] * _tables.gamma(self.phase[run])[:, None]
+                self.v[run] = v
+                self.p[run] = self.p[run] + v
+                self.phase[run] += 1.0 / self.tf_ticks[run]
+
+        ep = self.p - self.z1
+        ev = self.v - self.z2
+        fp = np.sign(ep) * _tables.fal(np.minimum(np.abs(ep), cfg.fal_p_xmax_counts),
+                                       cfg.alpha_p, cfg.delta_p)
+        fv = np.sign(ev) * _tables.fal(np.minimum(np.abs(ev), cfg.fal_v_xmax_counts_per_tick),
+                                       cfg.alpha_v, cfg.delta_v)
+        u0 = tg.kp_t * fp + tg.kd_t * fv
+        if cfg.feedforward:
+            u0 = u0 + (self.v - self.v_prev)
+        self.u = np.clip((u0 - self.z3) * tg.inv_bt2, -cfg.supply_volts, cfg.supply_volts)
+        return self._outputs()
+
+    def _outputs(self) -> np.ndarray:
+        n, out = self.n, self._out
+        for j, value in enumerate((self.u, self.p, self.z1, self.z2, self.z3)):
+            out[:, j * n:(j + 1) * n] = value
+        out[:, -1] = self.moving
+        return out.copy()

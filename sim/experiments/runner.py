@@ -67,7 +67,14 @@ from dask.distributed import Client
 
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import Maneuver, OutputScale, check_plant_latency, run_batch_loop, run_loop
+from sim.loop import (
+    FloatModels,
+    Maneuver,
+    OutputScale,
+    check_plant_latency,
+    run_batch_loop,
+    run_loop,
+)
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.plant.batch import BatchPlant
 from sim.rtl.cache import REPO, prepare_rtl
@@ -349,6 +356,11 @@ def compute_chunks(spec: ExperimentSpec, chunks, rtl=None, *, plant_threads=1) -
         controllers = VerilatorCores(rtl[0], rtl[1], len(chunks))
         scale, closers = OutputScale.of_int(design), [controllers]
         shadows = [IntModel(spec.cfg, design) if spec.check else None for _ in chunks]
+    elif spec.controller == "float":
+        # The float twins of all the chunks as one model on arrays (its instances are
+        # FloatModel's arithmetic, bit for bit): no per-trial Python in the tick.
+        controllers = FloatModels(spec.cfg, derive(spec.cfg), len(chunks))
+        scale, closers, shadows = OutputScale(), [], [None] * len(chunks)
     else:
         made = [_make_controller(spec, rtl) for _ in chunks]
         controllers, scale = [m[0] for m in made], made[0][1]
