@@ -1,5 +1,6 @@
 """The lockstep loop (``sim.loop``): it refuses a plant and a controller that disagree; the
-batched loop equals the single loop, trace hash for hash; maneuvers files."""
+batched loop equals the single loop, trace hash for hash (with N controllers, and with the
+float twins as one model on arrays); maneuvers files."""
 
 import dataclasses
 import json
@@ -11,6 +12,7 @@ from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
 from sim.loop import (
+    FloatModels,
     LockstepLoop,
     Maneuver,
     OutputScale,
@@ -74,6 +76,37 @@ def test_batched_loop_equals_the_single_loop(controller):
     with pytest.raises(ValueError, match="controllers has 2 entries, must have one per trial"):
         run_batch_loop([make(), make()], BatchPlant(configs), maneuvers, n_ticks, scale,
                        cfg=cfg)
+
+
+@pytest.mark.parametrize("observer_form, feedforward", [
+    ("current", False), ("current", True), ("printed", False)])
+def test_float_models_on_arrays_equal_the_per_trial_float_loop(observer_form, feedforward):
+    # Three channels (fal() and the cycloid on (trials, channels) arrays), starts at different
+    # ticks per trial, each move ending before the next starts (the stop branch).
+    cfg = preset("experiment", observer_form=observer_form, feedforward=feedforward)
+    configs = vary_seed_and_start(PlantConfig.for_controller(cfg), 3)
+    rng = np.random.default_rng(9)
+    maneuvers = [[Maneuver(40 + 7 * i, tuple(int(x) for x in rng.integers(12000, 53000, 3))),
+                  Maneuver(560 + 3 * i, tuple(int(x) for x in rng.integers(12000, 53000, 3)))]
+                 for i in range(3)]
+    design = derive(cfg)
+    n_ticks = 1000
+    batched = run_batch_loop(FloatModels(cfg, design, 3), BatchPlant(configs), maneuvers,
+                             n_ticks, cfg=cfg)
+    single = [run_loop(FloatModel(cfg, design), Plant(c), m, n_ticks, cfg=cfg)
+              for c, m in zip(configs, maneuvers)]
+    assert len({r["trace_sha256"] for r in single}) == 3
+    for b, s in zip(batched, single):
+        assert b["trace_sha256"] == s["trace_sha256"]
+        assert 0 < b["moving"].sum() < n_ticks
+        for key in ("meas", "true", "u", "ref", "z1", "z2", "z3", "moving"):
+            np.testing.assert_array_equal(b[key], s[key])
+            assert b[key].dtype == s[key].dtype
+
+
+def test_float_models_refuse_a_bad_count():
+    with pytest.raises(ValueError, match=r"n_cores = 0 .*1"):
+        FloatModels(CFG, n_cores=0)
 
 
 def _file(tmp_path, data, name="m.json"):

@@ -184,3 +184,18 @@ def test_rtl_chunks_batched_in_one_harness_equal_the_per_trial_loop(tmp_path):
     assert _shas(batched) == _shas(single) and len(set(_shas(single))) == 3
     for run in (single, batched):
         assert [r["info"]["mismatches"] for r in run["chunks"]] == [0, 0, 0]
+
+
+def test_float_chunks_batched_on_arrays_equal_the_per_trial_loop(tmp_path):
+    # The float twin's chunks: each in the per-trial loop (one FloatModel, the reference),
+    # then all three at once as one FloatModels; the same hashes.
+    spec = dataclasses.replace(
+        table5_specs(3, controllers=("float",), chunk_size=1)[("nominal", "float")],
+        segment_ticks=400)
+    logs = []
+    single = run_experiment(spec, tmp_path / "single", jobs=1, log=logs.append)
+    batched = run_experiment(spec, tmp_path / "batched", jobs=1, batch=3, log=logs.append)
+    assert _shas(batched) == _shas(single) and len(set(_shas(single))) == 3
+    for a, b in zip(single["chunks"], batched["chunks"]):
+        for key in ("meas", "true", "u", "z3"):
+            np.testing.assert_array_equal(a[key], b[key])
