@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import math
 import pathlib
@@ -213,9 +214,42 @@ def _trace_digest(rows) -> str:
     """sha256 over the ``repr`` of each tick's ``[u, ref, z1, z2, z3, moving]`` (lists of
     Python ints per channel, ``moving`` an int): the one definition of ``trace_sha256``."""
     sha = hashlib.sha256()
-    for row in rows:
-        sha.update(repr(row).encode())
+    # The same bytes in blocks of rows (one join and one update per block instead of per
+    # row; blocks bound the text of a long run).
+    rows = iter(rows)
+    while block := "".join(map(repr, itertools.islice(rows, _DIGEST_BLOCK_ROWS))):
+        sha.update(block.encode())
     return sha.hexdigest()
+
+
+_DIGEST_BLOCK_ROWS = 4096
+
+
+def _array_trace_digest(outputs, channels) -> str:
+    """:func:`_trace_digest` of the ticks in ``outputs`` (ticks, ``len(OUTPUT_KEYS) *
+    channels + 1``: the keys' columns per channel, then ``moving``), the same bytes.
+
+    A row's ``repr``, ``[[u_0, ...], [ref_0, ...], ..., moving]``, is a ``%`` format with the
+    ``repr`` of every number (``%r``; ``%d`` gives ``moving`` as the int the per-trial
+    controllers return, 0.0 / 1.0 included), so a block of rows is one format call on a flat
+    tuple: ~3x faster than ``repr`` per row for the cores' ints (measured 11 -> 4 us a row),
+    as Python builds no list per row and ``repr`` no nested lists.
+    """
+    one = ("[" + ", ".join("[" + ", ".join(["%r"] * channels) + "]" for _ in OUTPUT_KEYS)
+           + ", %d]")
+    sha = hashlib.sha256()
+    for first in range(0, len(outputs), _DIGEST_BLOCK_ROWS):
+        block = outputs[first:first + _DIGEST_BLOCK_ROWS]
+        sha.update(((one * len(block)) % tuple(block.ravel().tolist())).encode())
+    return sha.hexdigest()
+
+
+def _ints(readings) -> list:
+    """Sensor readings as a list of Python ints (what the controllers are fed)."""
+    # ndarray.tolist() is ~20x faster than int() per NumPy element.
+    if isinstance(readings, np.ndarray):
+        return readings.astype(np.int64, copy=False).tolist()
+    return [int(c) for c in readings]
 
 
 class LoopMismatch(AssertionError):
@@ -265,7 +299,9 @@ class LockstepLoop:
         self.n = n
         # Plain lists per tick, converted to arrays once at the end: per-tick numpy stores cost
         # more than the loop's own arithmetic (~100 us per tick measured with numpy rows).
-        self._rows = []
+        # ``_trace`` holds each tick's row of the digest as it is hashed, [u, ref, z1, z2, z3,
+        # moving] (no slicing at the end); ``_meas``, ``_true`` the plant's side.
+        self._trace, self._meas, self._true = [], [], []
         self.mismatches = 0
         self.first_mismatches = []
         self.k = 0
@@ -281,7 +317,7 @@ class LockstepLoop:
         """
         self.t_begin = time.monotonic()
         readings = self.plant.reset() if sensors is None else sensors
-        self._sensors = [int(c) for c in readings]
+        self._sensors = _ints(readings)
         self.k = 0
         return self._inputs()
 
@@ -308,20 +344,21 @@ class LockstepLoop:
     def record(self, outputs, true_counts):
         """First half of :meth:`advance`: check and record tick ``k``'s outputs (with the
         plant's ``true_counts`` at ``kT``); returns the voltages to hold over the tick."""
-        k, sc = self.k, self.scale
         if self.shadow is not None:
             expected = self.shadow.tick(self._sensors)
-            self._compare(k, outputs, expected)
-        row = [outputs[key] for key in OUTPUT_KEYS] + [outputs["moving"]]
-        row.append(self._sensors)
-        row.append(true_counts)
-        self._rows.append(row)
-        return [u / sc.u for u in outputs["u"]]
+            self._compare(self.k, outputs, expected)
+        u = outputs["u"]
+        self._trace.append([u, outputs["ref"], outputs["z1"], outputs["z2"], outputs["z3"],
+                            outputs["moving"]])
+        self._meas.append(self._sensors)
+        self._true.append(true_counts)
+        scale_u = self.scale.u
+        return [x / scale_u for x in u]
 
     def receive(self, sensors):
         """Second half of :meth:`advance`: take the readings at ``(k+1)T``; returns the inputs
         of tick ``k + 1``, or ``None`` after the last tick."""
-        self._sensors = [int(c) for c in sensors]
+        self._sensors = _ints(sensors)
         self.k += 1
         if self.progress is not None and (self.k % self.progress_every == 0
                                           or self.k == self.n_ticks):
@@ -346,17 +383,17 @@ class LockstepLoop:
     @property
     def trace_sha256(self) -> str:
         """Digest of every output of every tick (equal digests: identical runs)."""
-        return _trace_digest(row[:len(OUTPUT_KEYS) + 1] for row in self._rows)
+        return _trace_digest(self._trace)
 
     def results(self) -> dict:
         """Record (numpy arrays, real units) plus run facts."""
         wall = time.monotonic() - self.t_begin
-        rows, rec = self._rows, {}
+        rows, rec = self._trace, {}
         for j, key in enumerate(OUTPUT_KEYS):
             rec[key] = np.array([r[j] for r in rows], dtype=float) / getattr(self.scale, key)
         rec["moving"] = np.array([r[len(OUTPUT_KEYS)] for r in rows], dtype=np.int8)
-        rec["meas"] = np.array([r[len(OUTPUT_KEYS) + 1] for r in rows], dtype=np.int64)
-        rec["true"] = np.array([np.asarray(r[len(OUTPUT_KEYS) + 2], dtype=float) for r in rows])
+        rec["meas"] = np.array(self._meas, dtype=np.int64)
+        rec["true"] = np.array(self._true, dtype=float)
         return {**rec, "ticks": self.k, "start_ticks": [m.start_tick for m in self.maneuvers],
                 "targets_counts": [list(m.targets_counts) for m in self.maneuvers],
                 "mismatches": self.mismatches, "first_mismatches": self.first_mismatches,
@@ -569,13 +606,10 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
         rec["moving"] = o[:, -1].astype(np.int8)
         rec["meas"] = meas[:, i, :].copy()
         rec["true"] = true[:, i, :].copy()
-        # ``moving`` as an int, as the per-trial controllers give it (the float twin's column
-        # holds 0.0 / 1.0, whose repr would change the digest).
-        rows = ([r[j * ch:(j + 1) * ch] for j in range(len(OUTPUT_KEYS))] + [int(r[-1])]
-                for r in o.tolist())
         res = {**rec, "ticks": n_ticks, "start_ticks": [m.start_tick for m in maneuvers[i]],
                "targets_counts": [list(m.targets_counts) for m in maneuvers[i]],
-               "mismatches": 0, "first_mismatches": [], "trace_sha256": _trace_digest(rows),
+               "mismatches": 0, "first_mismatches": [],
+               "trace_sha256": _array_trace_digest(o, ch),
                "wall_s": wall / n, "wall_plant_s": wall_plant / n,
                "wall_controller_s": wall_ctl / n, "batch_trials": n}
         if shadows[i] is not None:

@@ -417,6 +417,7 @@ class Plant:
         self._lag_r = [0.0] * config.n_channels
         self._lagged = [0.0] * config.n_channels  # counts from the centre, before noise
         self._delay_groups = input_delay_substeps(config, coil_time_constant_s(self.model))
+        self._supply_volts = config.supply_volts
         self.reset()
 
     # --- state -----------------------------------------------------------------------------------
@@ -432,7 +433,10 @@ class Plant:
     @property
     def true_counts(self) -> np.ndarray:
         """True slider positions in counts (float; no lag, no noise, no rounding or clamping)."""
-        return CENTRE_COUNTS + self._counts_per_m * self._qpos
+        # On Python floats: the same two IEEE operations per channel as on the array, without
+        # the two temporary arrays (~4 us of the loop's tick; read once per tick).
+        cpm = self._counts_per_m
+        return np.array([CENTRE_COUNTS + cpm * q for q in self._qpos.tolist()])
 
     @property
     def slider_position_m(self) -> np.ndarray:
@@ -503,23 +507,32 @@ class Plant:
         """
         ctrl = self._ctrl
         ctrl[:] = volts
+        values = ctrl.tolist()
         # MuJoCo would only warn (mjWARN_BADCTRL) and zero the controls: refuse instead. A sum of
         # magnitudes catches NaN and infinity in one pass over Python floats (<1 us).
-        if not sum(map(abs, ctrl.tolist())) < 1e10:
-            bad = ctrl.copy()
+        if not sum(map(abs, values)) < 1e10:
             ctrl[:] = 0.0
-            raise ValueError(f"volts = {bad.tolist()} must be finite (magnitudes below 1e10)")
+            raise ValueError(f"volts = {values} must be finite (magnitudes below 1e10)")
         groups = self._delay_groups
         if groups is None:
             mujoco.mj_step(self.model, self.data, self.config.substeps)
         else:
             # The previous tick's voltages over the input delay (see input_delay_substeps),
             # clamped to the supply first, as MuJoCo clamps ctrl.
-            lim = self.config.supply_volts
-            new = [-lim if v < -lim else lim if v > lim else v for v in ctrl.tolist()]
+            lim = self._supply_volts
+            new = [-lim if v < -lim else lim if v > lim else v for v in values]
             held = self._held
             for nstep, w in groups:
-                ctrl[:] = [w * h + (1.0 - w) * v for h, v in zip(held, new)]
+                # The substeps wholly after (w = 0) or inside (w = 1) the delay take the new
+                # or the held voltages as they are, without the mix: w h + (1 - w) v is then
+                # v + (+-0) (or h + (+-0)), exactly v unless v is a zero, whose sign the sum
+                # can flip (-0 + +0 = +0): with a zero among them, mix as the other substeps.
+                if w == 0.0 and 0.0 not in new:
+                    ctrl[:] = new
+                elif w == 1.0 and 0.0 not in held:
+                    ctrl[:] = held
+                else:
+                    ctrl[:] = [w * h + (1.0 - w) * v for h, v in zip(held, new)]
                 mujoco.mj_step(self.model, self.data, nstep)
             self._held = new
         if self._tip_rows:
@@ -533,8 +546,12 @@ class Plant:
         if not self._tip_rows:
             return 0.0
         x = self._site_xyz.tolist()
-        return max((x[t] - x[p]) ** 2 + (x[t + 1] - x[p + 1]) ** 2 + (x[t + 2] - x[p + 2]) ** 2
-                   for t, p in self._loop_offsets)
+        (t0, p0), (t1, p1), (t2, p2) = self._loop_offsets
+        # The three loops written out (a generator costs ~1 us a tick here).
+        return max(
+            (x[t0] - x[p0]) ** 2 + (x[t0 + 1] - x[p0 + 1]) ** 2 + (x[t0 + 2] - x[p0 + 2]) ** 2,
+            (x[t1] - x[p1]) ** 2 + (x[t1 + 1] - x[p1 + 1]) ** 2 + (x[t1 + 2] - x[p1 + 2]) ** 2,
+            (x[t2] - x[p2]) ** 2 + (x[t2 + 1] - x[p2 + 1]) ** 2 + (x[t2 + 2] - x[p2 + 2]) ** 2)
 
     def _sense(self) -> np.ndarray:
         """Advance the sensor lag to the new slider positions and read it (noise, round, clamp)."""
@@ -543,15 +560,10 @@ class Plant:
         noise = self._noise[self._noise_row]
         self._noise_row += 1
         a, to_y, to_r = self._lag_a, self._lag_y_per_m, self._lag_r_per_m
-        lagged, lag_r, counts = [], [], []
-        for q, r, n in zip(self._qpos.tolist(), self._lag_r, noise):
-            y = r + to_y * q
-            lagged.append(y)
-            lag_r.append(a * r + to_r * q)
-            c = round(y + n)  # round half to even, like np.rint
-            counts.append(0 if c < 0 else COUNTS_MAX if c > COUNTS_MAX else c)
-        self._lagged, self._lag_r = lagged, lag_r
-        return np.array(counts, dtype=np.int64)
+        q, r = self._qpos.tolist(), self._lag_r
+        self._lagged = lagged = [ri + to_y * qi for qi, ri in zip(q, r)]
+        self._lag_r = [a * ri + to_r * qi for qi, ri in zip(q, r)]
+        return _quantise([y + n for y, n in zip(lagged, noise)])
 
     def _read_sensor(self) -> np.ndarray:
         """Read the sensor without advancing its lag (at reset)."""
@@ -559,15 +571,20 @@ class Plant:
             self._draw_noise_block()
         noise = self._noise[self._noise_row]
         self._noise_row += 1
-        counts = []
-        for y, n in zip(self._lagged, noise):
-            c = round(y + n)
-            counts.append(0 if c < 0 else COUNTS_MAX if c > COUNTS_MAX else c)
-        return np.array(counts, dtype=np.int64)
+        return _quantise([y + n for y, n in zip(self._lagged, noise)])
 
     def _draw_noise_block(self):
         self._noise = noise_block(self._rng, self.config).tolist()
         self._noise_row = 0
+
+
+def _quantise(counts: list[float]) -> np.ndarray:
+    """Sensor readings: ``counts`` rounded half to even (Python's round(), as np.rint) and
+    clamped to the 16-bit ADC range."""
+    c = [round(x) for x in counts]
+    if min(c) < 0 or max(c) > COUNTS_MAX:
+        c = [0 if x < 0 else COUNTS_MAX if x > COUNTS_MAX else x for x in c]
+    return np.array(c, dtype=np.int64)
 
 
 def input_delay_substeps(config: PlantConfig, coil_tau_s: float):
