@@ -225,23 +225,32 @@ def _trace_digest(rows) -> str:
 _DIGEST_BLOCK_ROWS = 4096
 
 
-def _array_trace_digest(outputs, channels) -> str:
-    """:func:`_trace_digest` of the ticks in ``outputs`` (ticks, ``len(OUTPUT_KEYS) *
-    channels + 1``: the keys' columns per channel, then ``moving``), the same bytes.
+def _flat_trace_digest(blocks, channels, moving="%r") -> str:
+    """:func:`_trace_digest` of ticks given flat: each of ``blocks`` a sequence of whole
+    ticks' numbers, ``[u_0, ..., ref_0, ..., z3_last, moving]`` per tick; the same bytes.
 
-    A row's ``repr``, ``[[u_0, ...], [ref_0, ...], ..., moving]``, is a ``%`` format with the
-    ``repr`` of every number (``%r``; ``%d`` gives ``moving`` as the int the per-trial
-    controllers return, 0.0 / 1.0 included), so a block of rows is one format call on a flat
-    tuple: ~3x faster than ``repr`` per row for the cores' ints (measured 11 -> 4 us a row),
-    as Python builds no list per row and ``repr`` no nested lists.
+    A tick's row ``[[u_0, ...], [ref_0, ...], ..., moving]`` of lists of ``channels`` numbers
+    has for ``repr`` a ``%`` format with the ``repr`` of every number (``%r``), so a block of
+    ticks is one format call on a flat tuple: ~3x faster than ``repr`` per row for ints
+    (measured 11 -> 4 us a row), as Python builds no list per row and ``repr`` no nested
+    lists. ``moving="%d"`` writes ``moving`` as the int the controllers return when the
+    record holds it as a float (0.0 / 1.0 in a float array).
     """
     one = ("[" + ", ".join("[" + ", ".join(["%r"] * channels) + "]" for _ in OUTPUT_KEYS)
-           + ", %d]")
+           + ", " + moving + "]")
+    width = len(OUTPUT_KEYS) * channels + 1
     sha = hashlib.sha256()
-    for first in range(0, len(outputs), _DIGEST_BLOCK_ROWS):
-        block = outputs[first:first + _DIGEST_BLOCK_ROWS]
-        sha.update(((one * len(block)) % tuple(block.ravel().tolist())).encode())
+    for block in blocks:
+        sha.update(((one * (len(block) // width)) % tuple(block)).encode())
     return sha.hexdigest()
+
+
+def _array_trace_digest(outputs, channels) -> str:
+    """:func:`_trace_digest` of the ticks in ``outputs`` (ticks, ``len(OUTPUT_KEYS) *
+    channels + 1``: the keys' columns per channel, then ``moving``), the same bytes."""
+    return _flat_trace_digest(
+        (outputs[i:i + _DIGEST_BLOCK_ROWS].ravel().tolist()
+         for i in range(0, len(outputs), _DIGEST_BLOCK_ROWS)), channels, moving="%d")
 
 
 def _ints(readings) -> list:
@@ -299,9 +308,12 @@ class LockstepLoop:
         self.n = n
         # Plain lists per tick, converted to arrays once at the end: per-tick numpy stores cost
         # more than the loop's own arithmetic (~100 us per tick measured with numpy rows).
-        # ``_trace`` holds each tick's row of the digest as it is hashed, [u, ref, z1, z2, z3,
-        # moving] (no slicing at the end); ``_meas``, ``_true`` the plant's side.
-        self._trace, self._meas, self._true = [], [], []
+        # ``_flat`` holds every tick's outputs in one list, [u_0, ..., z3_last, moving] per
+        # tick, while each output is a list of n numbers (the record and the digest are then
+        # made from it in C-level calls: :func:`_flat_trace_digest`); from the first tick with
+        # another shape (a tuple, say: its repr differs) the rows are kept as they come, in
+        # ``_rows``. ``_meas``, ``_true``: the plant's side.
+        self._flat, self._rows, self._meas, self._true = [], None, [], []
         self.mismatches = 0
         self.first_mismatches = []
         self.k = 0
@@ -347,9 +359,19 @@ class LockstepLoop:
         if self.shadow is not None:
             expected = self.shadow.tick(self._sensors)
             self._compare(self.k, outputs, expected)
-        u = outputs["u"]
-        self._trace.append([u, outputs["ref"], outputs["z1"], outputs["z2"], outputs["z3"],
-                            outputs["moving"]])
+        u, ref, z1, z2, z3 = (outputs["u"], outputs["ref"], outputs["z1"], outputs["z2"],
+                              outputs["z3"])
+        flat, n = self._flat, self.n
+        if (flat is not None and type(u) is type(ref) is type(z1) is type(z2) is type(z3)
+                is list and len(u) == len(ref) == len(z1) == len(z2) == len(z3) == n):
+            flat += u
+            flat += ref
+            flat += z1
+            flat += z2
+            flat += z3
+            flat.append(outputs["moving"])
+        else:
+            self._rows_from_flat().append([u, ref, z1, z2, z3, outputs["moving"]])
         self._meas.append(self._sensors)
         self._true.append(true_counts)
         scale_u = self.scale.u
@@ -383,15 +405,40 @@ class LockstepLoop:
     @property
     def trace_sha256(self) -> str:
         """Digest of every output of every tick (equal digests: identical runs)."""
-        return _trace_digest(self._trace)
+        if self._flat is not None:
+            width = len(OUTPUT_KEYS) * self.n + 1
+            step = width * _DIGEST_BLOCK_ROWS
+            flat = self._flat
+            return _flat_trace_digest((flat[i:i + step] for i in range(0, len(flat), step)),
+                                      self.n)
+        return _trace_digest(self._rows)
+
+    def _rows_from_flat(self) -> list:
+        """The record as rows (``_rows``), the ticks so far rebuilt from ``_flat``."""
+        if self._flat is not None:
+            n, width = self.n, len(OUTPUT_KEYS) * self.n + 1
+            flat = self._flat
+            self._rows = [[flat[t + j * n:t + (j + 1) * n] for j in range(len(OUTPUT_KEYS))]
+                          + [flat[t + width - 1]] for t in range(0, len(flat), width)]
+            self._flat = None
+        return self._rows
 
     def results(self) -> dict:
         """Record (numpy arrays, real units) plus run facts."""
         wall = time.monotonic() - self.t_begin
-        rows, rec = self._trace, {}
-        for j, key in enumerate(OUTPUT_KEYS):
-            rec[key] = np.array([r[j] for r in rows], dtype=float) / getattr(self.scale, key)
-        rec["moving"] = np.array([r[len(OUTPUT_KEYS)] for r in rows], dtype=np.int8)
+        rec, n = {}, self.n
+        if self._flat:
+            # The same float conversions as from the rows, on one array.
+            table = np.array(self._flat, dtype=float).reshape(-1, len(OUTPUT_KEYS) * n + 1)
+            for j, key in enumerate(OUTPUT_KEYS):
+                rec[key] = table[:, j * n:(j + 1) * n] / getattr(self.scale, key)
+            rec["moving"] = np.array(table[:, -1], dtype=np.int8)
+        else:
+            rows = self._rows or []
+            for j, key in enumerate(OUTPUT_KEYS):
+                rec[key] = (np.array([r[j] for r in rows], dtype=float)
+                            / getattr(self.scale, key))
+            rec["moving"] = np.array([r[len(OUTPUT_KEYS)] for r in rows], dtype=np.int8)
         rec["meas"] = np.array(self._meas, dtype=np.int64)
         rec["true"] = np.array(self._true, dtype=float)
         return {**rec, "ticks": self.k, "start_ticks": [m.start_tick for m in self.maneuvers],

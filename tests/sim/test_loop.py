@@ -10,12 +10,13 @@ import pytest
 
 from gen.config import preset
 from gen.design import derive
-from gen.model import FloatModel, IntModel
+from gen.model import OUTPUT_KEYS, FloatModel, IntModel
 from sim.loop import (
     FloatModels,
     LockstepLoop,
     Maneuver,
     OutputScale,
+    _trace_digest,
     read_maneuvers,
     replay_check,
     run_batch_loop,
@@ -107,6 +108,34 @@ def test_float_models_on_arrays_equal_the_per_trial_float_loop(observer_form, fe
 def test_float_models_refuse_a_bad_count():
     with pytest.raises(ValueError, match=r"n_cores = 0 .*1"):
         FloatModels(CFG, n_cores=0)
+
+
+class _Reshaping:
+    """An IntModel whose outputs turn into tuples from tick ``at`` on; keeps what it gave."""
+
+    def __init__(self, at):
+        self.model, self.at, self.given = IntModel(CFG), at, []
+
+    def request_start(self, targets):
+        self.model.request_start(targets)
+
+    def tick(self, sensors):
+        out = self.model.tick(sensors)
+        if len(self.given) >= self.at:
+            out = {k: tuple(v) if isinstance(v, list) else v for k, v in out.items()}
+        self.given.append([out[k] for k in OUTPUT_KEYS] + [out["moving"]])
+        return out
+
+
+@pytest.mark.parametrize("at", [0, 150, 400])
+def test_trace_digest_is_the_repr_of_the_outputs_as_given(at):
+    # The loop keeps list outputs flat and digests them in one format call; a controller
+    # whose outputs change shape (tuples: another repr) falls back to the rows as given.
+    ctl = _Reshaping(at)
+    res = run_loop(ctl, Plant(PlantConfig.for_controller(CFG, model="single")), MANEUVERS,
+                   300, OutputScale.of_int(derive(CFG)), cfg=CFG)
+    assert res["trace_sha256"] == _trace_digest(ctl.given)
+    assert res["u"].shape == (300, 1) and res["moving"].sum() > 0
 
 
 def _file(tmp_path, data, name="m.json"):
