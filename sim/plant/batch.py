@@ -88,11 +88,11 @@ class BatchPlant:
         self.batch = Batch(self.model, nsim=self.n_trials, nthread=nthread)
         self._qpos = self.batch.bind("qpos")
         self._ctrl = self.batch.bind("ctrl")
-        self._slider_qpos, _ = slider_joints(self.model, config)
+        self._slider_qpos = _index(slider_joints(self.model, config)[0])
         if self.geometry is not None:
             self._site_xpos = self.batch.bind("site_xpos")
-            self._tips = [self.model.site(f"link_{leg}_tip").id for leg in _LEGS]
-            self._platforms = [self.model.site(f"platform_{leg}").id for leg in _LEGS]
+            self._tips = _index([self.model.site(f"link_{leg}_tip").id for leg in _LEGS])
+            self._platforms = _index([self.model.site(f"platform_{leg}").id for leg in _LEGS])
         a, c0, c1 = sensor_lag_coefficients(config)
         self._counts_per_m = config.counts_per_m
         self._lag_a, self._lag_c1 = a, c1
@@ -161,8 +161,9 @@ class BatchPlant:
         if volts.shape != (self.n_trials, self.n_channels):
             raise ValueError(f"volts has shape {volts.shape}, must be "
                              f"({self.n_trials}, {self.n_channels})")
-        if not np.all(np.abs(volts).sum(axis=1) < 1e10):
-            bad = np.flatnonzero(~(np.abs(volts).sum(axis=1) < 1e10))
+        magnitude = np.abs(volts).sum(axis=1)
+        if not (magnitude < 1e10).all():
+            bad = np.flatnonzero(~(magnitude < 1e10))
             raise ValueError(f"volts of trials {bad.tolist()} = {volts[bad].tolist()} must be "
                              f"finite (magnitudes below 1e10)")
         t0 = time.perf_counter()
@@ -170,10 +171,20 @@ class BatchPlant:
             self._ctrl[:] = volts
             self.batch.step(nstep=self.configs[0].substeps)
         else:
-            # The per-trial plant's input delay, the same float operations on arrays.
-            new = np.clip(volts, -self._supply_volts, self._supply_volts)
+            # The per-trial plant's input delay, the same float operations on arrays (its
+            # clamp too: max then min keeps a -0.0 and every other value as its comparisons
+            # do), and its shortcut of the substeps wholly after (w = 0) or inside (w = 1) the
+            # delay when no voltage is a zero (see sim.plant.Plant.step).
+            lim = self._supply_volts
+            new = np.minimum(np.maximum(volts, -lim), lim)
+            held = self._held
             for nstep, w in self._delay_groups:
-                self._ctrl[:] = w * self._held + (1.0 - w) * new
+                if w == 0.0 and new.all():
+                    self._ctrl[:] = new
+                elif w == 1.0 and held.all():
+                    self._ctrl[:] = held
+                else:
+                    self._ctrl[:] = w * held + (1.0 - w) * new
                 self.batch.step(nstep=nstep)
             self._held = new
         t1 = time.perf_counter()
@@ -204,5 +215,18 @@ class BatchPlant:
 
     @staticmethod
     def _quantise(x: np.ndarray) -> np.ndarray:
-        # np.rint rounds half to even, as Python's round() in the per-trial plant.
-        return np.clip(np.rint(x), 0, COUNTS_MAX).astype(np.int64)
+        # np.rint rounds half to even, as Python's round() in the per-trial plant; the
+        # clamp as two ufuncs in place (np.clip's Python wrapper costs more than both).
+        c = np.rint(x)
+        np.maximum(c, 0.0, out=c)
+        np.minimum(c, COUNTS_MAX, out=c)
+        return c.astype(np.int64)
+
+
+def _index(indices: list[int]):
+    """``indices`` as a slice when evenly spaced (a view of the bound arrays, no gather),
+    else the list itself."""
+    stride = indices[1] - indices[0] if len(indices) > 1 else 1
+    if stride > 0 and all(b - a == stride for a, b in zip(indices, indices[1:])):
+        return slice(indices[0], indices[-1] + 1, stride)
+    return indices
