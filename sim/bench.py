@@ -16,7 +16,9 @@ runs of ``--ticks`` ticks of the Fig. 9 scenario's first maneuver:
 - the batched loop (:func:`sim.loop.run_batch_loop`) per trial-tick: ``--batch`` strobed cores
   in one harness stepped in one call (:class:`sim.rtl.harness.VerilatorCores`) + the batched
   plant on one thread, and the same with one :class:`~sim.rtl.harness.VerilatorCore` per
-  trial (a ctypes call each).
+  trial (a ctypes call each); the float twins the same two ways, as one model on arrays
+  (:class:`sim.loop.FloatModels`, what the experiments run) and one
+  :class:`~gen.model.FloatModel` per trial.
 
 The per-tick split (RTL, plant, sensor model, Python overhead) of the single loop comes from
 the components timed alone (RTL = the core alone; plant = MuJoCo alone; sensor model =
@@ -48,7 +50,14 @@ import numpy as np
 from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import OutputScale, fig9_maneuvers, loop_plant_config, run_batch_loop, run_loop
+from sim.loop import (
+    FloatModels,
+    OutputScale,
+    fig9_maneuvers,
+    loop_plant_config,
+    run_batch_loop,
+    run_loop,
+)
 from sim.plant import CENTRE_COUNTS, Plant
 from sim.plant.batch import BatchPlant
 from sim.plant.bridge import spawn_plant_server
@@ -214,6 +223,19 @@ def main(argv=None):
     rows[batch_row] = _median_us(rtl_batch_loop(True), n * nb, args.repeats)
     rows[f"batched loop: {nb} VerilatorCore objects (a call each) + BatchPlant (1 thread), "
          f"per trial-tick"] = _median_us(rtl_batch_loop(False), n * nb, args.repeats)
+
+    def float_batch_loop(on_arrays):
+        def run():
+            controllers = (FloatModels(cfg, n_cores=nb) if on_arrays
+                           else [FloatModel(cfg) for _ in range(nb)])
+            run_batch_loop(controllers, BatchPlant(batch_cfgs, nthread=1), [maneuvers] * nb,
+                           n, cfg=cfg)
+        return run
+    rows[f"batched loop: {nb} float twins as one model on arrays (FloatModels) + BatchPlant "
+         f"(1 thread), per trial-tick"] = _median_us(float_batch_loop(True), n * nb,
+                                                     args.repeats)
+    rows[f"batched loop: {nb} FloatModel objects + BatchPlant (1 thread), per trial-tick"] = \
+        _median_us(float_batch_loop(False), n * nb, args.repeats)
 
     # The profile-optimised build is the one timed: check it against the IntModel once.
     with VerilatorCore(lib, manifest) as core:
