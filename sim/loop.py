@@ -32,12 +32,14 @@ drive it between awaits; :func:`run_loop` drives it with any controller that has
 :func:`run_batch_loop` closes N such loops at once, one controller instance per trial, around
 a :class:`sim.plant.batch.BatchPlant`: per tick it ticks every controller, then steps all the
 plants in one call; given :class:`sim.rtl.harness.VerilatorCores` (N verilated cores in one
-harness) instead of N controllers, one call ticks all the cores and the record is kept in
-arrays, with no per-trial Python in the tick. With N controllers each trial's record is made
-by its own :class:`LockstepLoop` (the same code as the single loop's); with the cores, by the
-same arithmetic on the arrays. The batch plant is bit-identical to one plant per trial, so
-trial ``i`` equals :func:`run_loop` on ``Plant(plant.configs[i])``: the same
-``trace_sha256`` (tests/sim/test_loop.py). The single loop stays the reference.
+harness) or :class:`FloatModels` (N float twins on arrays) instead of N controllers, one call
+ticks all the controllers and the record is kept in arrays, with no per-trial Python in the
+tick. With N controllers each trial's record is made by its own :class:`LockstepLoop` (the
+same code as the single loop's); with the cores or the float twins, by the same arithmetic
+on the arrays. The batch plant is bit-identical to one plant per trial, and the float twins
+to one :class:`gen.model.FloatModel` each, so trial ``i`` equals :func:`run_loop` on
+``Plant(plant.configs[i])``: the same ``trace_sha256`` (tests/sim/test_loop.py). The single
+loop stays the reference.
 """
 
 from __future__ import annotations
@@ -525,8 +527,9 @@ def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), 
     controllers : sequence, or a batch of cores
         One controller per trial (``request_start`` / ``tick`` API), all of one kind; or one
         object that steps every trial's controller in one call
-        (:class:`sim.rtl.harness.VerilatorCores`: N verilated cores in one harness), whose
-        record is kept in arrays (:func:`_run_cores_batch`).
+        (:class:`sim.rtl.harness.VerilatorCores`: N verilated cores in one harness;
+        :class:`FloatModels`: N float twins), whose record is kept in arrays
+        (:func:`_run_cores_batch`).
     plant : sim.plant.batch.BatchPlant
     maneuvers : sequence of list of Maneuver
         Per trial.

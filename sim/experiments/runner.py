@@ -333,7 +333,9 @@ def compute_chunks(spec: ExperimentSpec, chunks, rtl=None, *, plant_threads=1) -
     """Run ``chunks`` (of equal length) at once in the batched loop; their records, in order.
 
     Each record equals :func:`compute_chunk`'s for the same chunk (same ``trace_sha256``): the
-    batched loop and plant are bit-identical to the per-trial ones (:mod:`sim.loop`).
+    batched loop and plant are bit-identical to the per-trial ones (:mod:`sim.loop`), and so
+    are the RTL's N cores in one harness and the float twins as one model on arrays
+    (:class:`sim.loop.FloatModels`).
     ``plant_threads`` are MuJoCo's batch threads (results do not depend on them).
     """
     chunks = list(chunks)
