@@ -32,18 +32,21 @@ drive it between awaits; :func:`run_loop` drives it with any controller that has
 :func:`run_batch_loop` closes N such loops at once, one controller instance per trial, around
 a :class:`sim.plant.batch.BatchPlant`: per tick it ticks every controller, then steps all the
 plants in one call; given :class:`sim.rtl.harness.VerilatorCores` (N verilated cores in one
-harness) instead of N controllers, one call ticks all the cores and the record is kept in
-arrays, with no per-trial Python in the tick. With N controllers each trial's record is made
-by its own :class:`LockstepLoop` (the same code as the single loop's); with the cores, by the
-same arithmetic on the arrays. The batch plant is bit-identical to one plant per trial, so
-trial ``i`` equals :func:`run_loop` on ``Plant(plant.configs[i])``: the same
-``trace_sha256`` (tests/sim/test_loop.py). The single loop stays the reference.
+harness) or :class:`FloatModels` (N float twins on arrays) instead of N controllers, one call
+ticks all the controllers and the record is kept in arrays, with no per-trial Python in the
+tick. With N controllers each trial's record is made by its own :class:`LockstepLoop` (the
+same code as the single loop's); with the cores or the float twins, by the same arithmetic
+on the arrays. The batch plant is bit-identical to one plant per trial, and the float twins
+to one :class:`gen.model.FloatModel` each, so trial ``i`` equals :func:`run_loop` on
+``Plant(plant.configs[i])``: the same ``trace_sha256`` (tests/sim/test_loop.py). The single
+loop stays the reference.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import math
 import pathlib
@@ -51,14 +54,16 @@ import time
 
 import numpy as np
 
+from gen import tables as _tables
 from gen.checks import check_int, check_real
+from gen.design import derive
 from gen.model import OUTPUT_KEYS
 from hdl.core import AdrcCore
 from sim.plant import CENTRE_COUNTS, STROKE_HALF_M, PlantConfig
 
 __all__ = ["controller_latency_s", "loop_plant_config", "check_plant_latency", "Maneuver",
            "fig9_maneuvers", "read_maneuvers", "OutputScale", "LockstepLoop", "run_loop",
-           "replay_check", "run_batch_loop", "LoopMismatch"]
+           "replay_check", "run_batch_loop", "FloatModels", "LoopMismatch"]
 
 
 def controller_latency_s(cfg, latency_cycles=None) -> float:
@@ -211,9 +216,51 @@ def _trace_digest(rows) -> str:
     """sha256 over the ``repr`` of each tick's ``[u, ref, z1, z2, z3, moving]`` (lists of
     Python ints per channel, ``moving`` an int): the one definition of ``trace_sha256``."""
     sha = hashlib.sha256()
-    for row in rows:
-        sha.update(repr(row).encode())
+    # The same bytes in blocks of rows (one join and one update per block instead of per
+    # row; blocks bound the text of a long run).
+    rows = iter(rows)
+    while block := "".join(map(repr, itertools.islice(rows, _DIGEST_BLOCK_ROWS))):
+        sha.update(block.encode())
     return sha.hexdigest()
+
+
+_DIGEST_BLOCK_ROWS = 4096
+
+
+def _flat_trace_digest(blocks, channels, moving="%r") -> str:
+    """:func:`_trace_digest` of ticks given flat: each of ``blocks`` a sequence of whole
+    ticks' numbers, ``[u_0, ..., ref_0, ..., z3_last, moving]`` per tick; the same bytes.
+
+    A tick's row ``[[u_0, ...], [ref_0, ...], ..., moving]`` of lists of ``channels`` numbers
+    has for ``repr`` a ``%`` format with the ``repr`` of every number (``%r``), so a block of
+    ticks is one format call on a flat tuple: ~3x faster than ``repr`` per row for ints
+    (measured 11 -> 4 us a row), as Python builds no list per row and ``repr`` no nested
+    lists. ``moving="%d"`` writes ``moving`` as the int the controllers return when the
+    record holds it as a float (0.0 / 1.0 in a float array).
+    """
+    one = ("[" + ", ".join("[" + ", ".join(["%r"] * channels) + "]" for _ in OUTPUT_KEYS)
+           + ", " + moving + "]")
+    width = len(OUTPUT_KEYS) * channels + 1
+    sha = hashlib.sha256()
+    for block in blocks:
+        sha.update(((one * (len(block) // width)) % tuple(block)).encode())
+    return sha.hexdigest()
+
+
+def _array_trace_digest(outputs, channels) -> str:
+    """:func:`_trace_digest` of the ticks in ``outputs`` (ticks, ``len(OUTPUT_KEYS) *
+    channels + 1``: the keys' columns per channel, then ``moving``), the same bytes."""
+    return _flat_trace_digest(
+        (outputs[i:i + _DIGEST_BLOCK_ROWS].ravel().tolist()
+         for i in range(0, len(outputs), _DIGEST_BLOCK_ROWS)), channels, moving="%d")
+
+
+def _ints(readings) -> list:
+    """Sensor readings as a list of Python ints (what the controllers are fed)."""
+    # ndarray.tolist() is ~20x faster than int() per NumPy element.
+    if isinstance(readings, np.ndarray):
+        return readings.astype(np.int64, copy=False).tolist()
+    return [int(c) for c in readings]
 
 
 class LoopMismatch(AssertionError):
@@ -263,7 +310,12 @@ class LockstepLoop:
         self.n = n
         # Plain lists per tick, converted to arrays once at the end: per-tick numpy stores cost
         # more than the loop's own arithmetic (~100 us per tick measured with numpy rows).
-        self._rows = []
+        # ``_flat`` holds every tick's outputs in one list, [u_0, ..., z3_last, moving] per
+        # tick, while each output is a list of n numbers (the record and the digest are then
+        # made from it in C-level calls: :func:`_flat_trace_digest`); from the first tick with
+        # another shape (a tuple, say: its repr differs) the rows are kept as they come, in
+        # ``_rows``. ``_meas``, ``_true``: the plant's side.
+        self._flat, self._rows, self._meas, self._true = [], None, [], []
         self.mismatches = 0
         self.first_mismatches = []
         self.k = 0
@@ -279,7 +331,7 @@ class LockstepLoop:
         """
         self.t_begin = time.monotonic()
         readings = self.plant.reset() if sensors is None else sensors
-        self._sensors = [int(c) for c in readings]
+        self._sensors = _ints(readings)
         self.k = 0
         return self._inputs()
 
@@ -306,20 +358,31 @@ class LockstepLoop:
     def record(self, outputs, true_counts):
         """First half of :meth:`advance`: check and record tick ``k``'s outputs (with the
         plant's ``true_counts`` at ``kT``); returns the voltages to hold over the tick."""
-        k, sc = self.k, self.scale
         if self.shadow is not None:
             expected = self.shadow.tick(self._sensors)
-            self._compare(k, outputs, expected)
-        row = [outputs[key] for key in OUTPUT_KEYS] + [outputs["moving"]]
-        row.append(self._sensors)
-        row.append(true_counts)
-        self._rows.append(row)
-        return [u / sc.u for u in outputs["u"]]
+            self._compare(self.k, outputs, expected)
+        u, ref, z1, z2, z3 = (outputs["u"], outputs["ref"], outputs["z1"], outputs["z2"],
+                              outputs["z3"])
+        flat, n = self._flat, self.n
+        if (flat is not None and type(u) is type(ref) is type(z1) is type(z2) is type(z3)
+                is list and len(u) == len(ref) == len(z1) == len(z2) == len(z3) == n):
+            flat += u
+            flat += ref
+            flat += z1
+            flat += z2
+            flat += z3
+            flat.append(outputs["moving"])
+        else:
+            self._rows_from_flat().append([u, ref, z1, z2, z3, outputs["moving"]])
+        self._meas.append(self._sensors)
+        self._true.append(true_counts)
+        scale_u = self.scale.u
+        return [x / scale_u for x in u]
 
     def receive(self, sensors):
         """Second half of :meth:`advance`: take the readings at ``(k+1)T``; returns the inputs
         of tick ``k + 1``, or ``None`` after the last tick."""
-        self._sensors = [int(c) for c in sensors]
+        self._sensors = _ints(sensors)
         self.k += 1
         if self.progress is not None and (self.k % self.progress_every == 0
                                           or self.k == self.n_ticks):
@@ -344,17 +407,42 @@ class LockstepLoop:
     @property
     def trace_sha256(self) -> str:
         """Digest of every output of every tick (equal digests: identical runs)."""
-        return _trace_digest(row[:len(OUTPUT_KEYS) + 1] for row in self._rows)
+        if self._flat is not None:
+            width = len(OUTPUT_KEYS) * self.n + 1
+            step = width * _DIGEST_BLOCK_ROWS
+            flat = self._flat
+            return _flat_trace_digest((flat[i:i + step] for i in range(0, len(flat), step)),
+                                      self.n)
+        return _trace_digest(self._rows)
+
+    def _rows_from_flat(self) -> list:
+        """The record as rows (``_rows``), the ticks so far rebuilt from ``_flat``."""
+        if self._flat is not None:
+            n, width = self.n, len(OUTPUT_KEYS) * self.n + 1
+            flat = self._flat
+            self._rows = [[flat[t + j * n:t + (j + 1) * n] for j in range(len(OUTPUT_KEYS))]
+                          + [flat[t + width - 1]] for t in range(0, len(flat), width)]
+            self._flat = None
+        return self._rows
 
     def results(self) -> dict:
         """Record (numpy arrays, real units) plus run facts."""
         wall = time.monotonic() - self.t_begin
-        rows, rec = self._rows, {}
-        for j, key in enumerate(OUTPUT_KEYS):
-            rec[key] = np.array([r[j] for r in rows], dtype=float) / getattr(self.scale, key)
-        rec["moving"] = np.array([r[len(OUTPUT_KEYS)] for r in rows], dtype=np.int8)
-        rec["meas"] = np.array([r[len(OUTPUT_KEYS) + 1] for r in rows], dtype=np.int64)
-        rec["true"] = np.array([np.asarray(r[len(OUTPUT_KEYS) + 2], dtype=float) for r in rows])
+        rec, n = {}, self.n
+        if self._flat:
+            # The same float conversions as from the rows, on one array.
+            table = np.array(self._flat, dtype=float).reshape(-1, len(OUTPUT_KEYS) * n + 1)
+            for j, key in enumerate(OUTPUT_KEYS):
+                rec[key] = table[:, j * n:(j + 1) * n] / getattr(self.scale, key)
+            rec["moving"] = np.array(table[:, -1], dtype=np.int8)
+        else:
+            rows = self._rows or []
+            for j, key in enumerate(OUTPUT_KEYS):
+                rec[key] = (np.array([r[j] for r in rows], dtype=float)
+                            / getattr(self.scale, key))
+            rec["moving"] = np.array([r[len(OUTPUT_KEYS)] for r in rows], dtype=np.int8)
+        rec["meas"] = np.array(self._meas, dtype=np.int64)
+        rec["true"] = np.array(self._true, dtype=float)
         return {**rec, "ticks": self.k, "start_ticks": [m.start_tick for m in self.maneuvers],
                 "targets_counts": [list(m.targets_counts) for m in self.maneuvers],
                 "mismatches": self.mismatches, "first_mismatches": self.first_mismatches,
@@ -439,8 +527,9 @@ def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), 
     controllers : sequence, or a batch of cores
         One controller per trial (``request_start`` / ``tick`` API), all of one kind; or one
         object that steps every trial's controller in one call
-        (:class:`sim.rtl.harness.VerilatorCores`: N verilated cores in one harness), whose
-        record is kept in arrays (:func:`_run_cores_batch`).
+        (:class:`sim.rtl.harness.VerilatorCores`: N verilated cores in one harness;
+        :class:`FloatModels`: N float twins), whose record is kept in arrays
+        (:func:`_run_cores_batch`).
     plant : sim.plant.batch.BatchPlant
     maneuvers : sequence of list of Maneuver
         Per trial.
@@ -510,8 +599,8 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
                      progress_every, raise_mismatch) -> list[dict]:
     """:func:`run_batch_loop` with one controller for all trials (``cores``: the
     :class:`sim.rtl.harness.VerilatorCores` API: ``n_cores``, ``request_start(i, targets)``,
-    ``tick(sensors (N, n)) -> (N, 5 n + 1)`` int64, columns ``OUTPUT_KEYS`` x channels then
-    ``moving``).
+    ``tick(sensors (N, n)) -> (N, 5 n + 1)``, columns ``OUTPUT_KEYS`` x channels then
+    ``moving``; int64 for the cores, float64 for :class:`FloatModels`).
 
     The record is kept in arrays, one row per tick for all trials, and each trial's results
     are built from them at the end exactly as :meth:`LockstepLoop.results` builds them from
@@ -532,7 +621,7 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
         for tick, targets in _start_schedule(ms, n_ticks).items():
             starts.setdefault(tick, []).append((i, targets))
     n_out = len(OUTPUT_KEYS) * ch + 1
-    outs = np.empty((n_ticks, n, n_out), dtype=np.int64)
+    outs = None
     meas = np.empty((n_ticks, n, ch), dtype=np.int64)
     true = np.empty((n_ticks, n, ch))
     u_cols = slice(OUTPUT_KEYS.index("u") * ch, (OUTPUT_KEYS.index("u") + 1) * ch)
@@ -547,6 +636,9 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
         t0 = clock()
         out = cores.tick(sensors)
         wall_ctl += clock() - t0
+        if outs is None:
+            # The controller's own type: int64 (raw integers) or float64 (the float twin).
+            outs = np.empty((n_ticks, n, n_out), dtype=out.dtype)
         outs[k] = out
         meas[k] = sensors
         true[k] = plant.true_counts
@@ -564,11 +656,10 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
         rec["moving"] = o[:, -1].astype(np.int8)
         rec["meas"] = meas[:, i, :].copy()
         rec["true"] = true[:, i, :].copy()
-        rows = ([r[j * ch:(j + 1) * ch] for j in range(len(OUTPUT_KEYS))] + [r[-1]]
-                for r in o.tolist())
         res = {**rec, "ticks": n_ticks, "start_ticks": [m.start_tick for m in maneuvers[i]],
                "targets_counts": [list(m.targets_counts) for m in maneuvers[i]],
-               "mismatches": 0, "first_mismatches": [], "trace_sha256": _trace_digest(rows),
+               "mismatches": 0, "first_mismatches": [],
+               "trace_sha256": _array_trace_digest(o, ch),
                "wall_s": wall / n, "wall_plant_s": wall_plant / n,
                "wall_controller_s": wall_ctl / n, "batch_trials": n}
         if shadows[i] is not None:
@@ -580,3 +671,134 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
                                    f"shadow model, first: {check['first_mismatches']}")
         results.append(res)
     return results
+
+
+class FloatModels:
+    """``n_cores`` :class:`gen.model.FloatModel` controllers stepped as one, on
+    ``(n_cores, channels)`` arrays: the batched loop's float twin (the API of
+    :class:`sim.rtl.harness.VerilatorCores`, so :func:`run_batch_loop` keeps its record in
+    arrays as for the cores).
+
+    Instance ``i`` gives exactly the outputs of a ``FloatModel`` fed the same inputs: every
+    line below is the per-trial model's arithmetic, operand for operand and in its order, on
+    arrays with one more axis (tests/sim/test_loop.py compares the trace hashes). Elementwise
+    ``+ - * /``, ``floor``, ``abs``, ``sign``, ``minimum``, ``clip`` are exact whatever the
+    array length; the two transcendental calls (``cos`` in the cycloid, ``power`` in fal())
+    go through the same NumPy functions on longer arrays, which gave the same bits as the
+    per-trial calls here (NumPy 2.4, AVX2; a build whose SIMD loops round differently by
+    length fails the hash tests rather than changing a record unseen).
+
+    Parameters
+    ----------
+    cfg : gen.config.AdrcConfig
+    design : gen.design.Design, optional
+    n_cores : int
+        Trials, >= 1.
+
+    Members
+    -------
+    n, n_cores, n_outputs : int
+        Channels, trials, output columns (``OUTPUT_KEYS`` x channels, key-major, then
+        ``moving``; float64, ``moving`` as 0.0 / 1.0).
+    """
+
+    def __init__(self, cfg, design=None, n_cores=1):
+        check_int("n_cores", n_cores, 1, 1 << 16)
+        self.cfg = cfg
+        self.d = derive(cfg) if design is None else design
+        self.n = n = cfg.channels
+        self.n_cores = n_cores
+        self.n_outputs = len(OUTPUT_KEYS) * n + 1
+        tg = self.d.tick_gains
+        # FloatModel multiplies by the elements of np.array([l1, l2, l3]): float64 scalars
+        # of the same values.
+        self._l1, self._l2, self._l3 = np.array([tg.l1, tg.l2, tg.l3])
+        shape = (n_cores, n)
+        self.init_done = False
+        self.z1, self.z2, self.z3 = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self.p, self.v, self.v_prev = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self.k, self.target = np.zeros(shape), np.zeros(shape)
+        self.u, self.y_prev = np.zeros(shape), np.zeros(shape)
+        self.phase = np.zeros(n_cores)
+        self.tf_ticks = np.ones(n_cores, dtype=np.int64)
+        self.moving = np.zeros(n_cores, dtype=bool)
+        self._pending = {}
+        self._out = np.empty((n_cores, self.n_outputs))
+
+    def request_start(self, i: int, targets) -> None:
+        """Start a maneuver of instance ``i`` towards ``targets`` at its next tick."""
+        self._pending[i] = np.asarray(targets, dtype=float)
+
+    def tick(self, sensors) -> np.ndarray:
+        """One tick of every instance with ``sensors`` ``(n_cores, n)``; returns the outputs,
+        ``(n_cores, n_outputs)`` float64 (a new array)."""
+        cfg, tg = self.cfg, self.d.tick_gains
+        y = np.array(sensors, dtype=float)
+        if not self.init_done:
+            self.z1[:], self.z2[:], self.z3[:] = y, 0.0, 0.0
+            self.p[:], self.target[:] = y, y
+            self.v[:], self.v_prev[:], self.u[:] = 0.0, 0.0, 0.0
+            self.y_prev = y
+            self.init_done = True
+            return self._outputs()
+        z1, z2, z3 = self.z1, self.z2, self.z3
+        bu = tg.bt2 * self.u
+        if cfg.observer_form == "current":
+            z1p = z1 + z2 + (z3 + bu) / 2
+            z2p = z2 + z3 + bu
+            e = y - z1p
+            self.z1 = z1p + self._l1 * e
+            self.z2 = z2p + self._l2 * e
+            self.z3 = z3 + self._l3 * e
+        else:
+            e = z1 - self.y_prev
+            self.z1 = z1 + z2 - self._l1 * e
+            self.z2 = z2 + z3 + bu - self._l2 * e
+            self.z3 = z3 - self._l3 * e
+            self.y_prev = y
+
+        # Starts are rare: per instance, as FloatModel does them.
+        for i, targets in self._pending.items():
+            starts = np.floor(self.p[i] + 0.5)
+            disp = targets - starts
+            tf = self.d.tf_segment(int(np.max(np.abs(disp)))).tf_ticks
+            self.tf_ticks[i] = tf
+            self.target[i] = targets
+            self.k[i] = disp / tf
+            self.p[i] = starts
+            self.phase[i] = 0.5 / tf
+            self.moving[i] = True
+        self._pending.clear()
+        self.v_prev = self.v
+        # FloatModel's v[:] = 0: +0.0 for the instances at rest and those that stop.
+        self.v = np.zeros_like(self.v_prev)
+        if self.moving.any():
+            stop = self.moving & (self.phase >= 1.0)
+            if stop.any():
+                self.moving[stop] = False
+                self.p[stop] = self.target[stop]
+            run = np.flatnonzero(self.moving & ~stop)
+            if run.size:
+                v = self.k[run] * _tables.gamma(self.phase[run])[:, None]
+                self.v[run] = v
+                self.p[run] = self.p[run] + v
+                self.phase[run] += 1.0 / self.tf_ticks[run]
+
+        ep = self.p - self.z1
+        ev = self.v - self.z2
+        fp = np.sign(ep) * _tables.fal(np.minimum(np.abs(ep), cfg.fal_p_xmax_counts),
+                                       cfg.alpha_p, cfg.delta_p)
+        fv = np.sign(ev) * _tables.fal(np.minimum(np.abs(ev), cfg.fal_v_xmax_counts_per_tick),
+                                       cfg.alpha_v, cfg.delta_v)
+        u0 = tg.kp_t * fp + tg.kd_t * fv
+        if cfg.feedforward:
+            u0 = u0 + (self.v - self.v_prev)
+        self.u = np.clip((u0 - self.z3) * tg.inv_bt2, -cfg.supply_volts, cfg.supply_volts)
+        return self._outputs()
+
+    def _outputs(self) -> np.ndarray:
+        n, out = self.n, self._out
+        for j, value in enumerate((self.u, self.p, self.z1, self.z2, self.z3)):
+            out[:, j * n:(j + 1) * n] = value
+        out[:, -1] = self.moving
+        return out.copy()
