@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -50,3 +51,35 @@ def test_batch_plant_errors_name_the_parameter():
         batch.step([1.0, 2.0])
     with pytest.raises(ValueError, match=r"volts of trials \[1\] .* must be finite"):
         batch.step([[1.0], [float("nan")]])
+
+
+def test_batch_substeps_get_the_per_trial_plants_voltages_bit_for_bit(monkeypatch):
+    # The delay's substeps (held, mixed, new) with signed zeros among the voltages: every
+    # substep of every trial sees exactly the ctrl bytes of its per-trial Plant.
+    configs = _configs("manipulator", 3, input_delay_s=20e-6)
+    batch, plants = BatchPlant(configs, nthread=1), [Plant(c) for c in configs]
+    batch_step, plant_step = batch.batch.step, mujoco.mj_step
+    seen = []
+
+    def batch_spy(nstep):
+        seen.append([(nstep, row.tobytes()) for row in np.array(batch._ctrl)])
+        batch_step(nstep=nstep)
+
+    def plant_spy(model, data, nstep=1):
+        seen.append((nstep, data.ctrl.tobytes()))
+        plant_step(model, data, nstep)
+    monkeypatch.setattr(batch.batch, "step", batch_spy)
+    monkeypatch.setattr(mujoco, "mj_step", plant_spy)
+    for volts in ([[-0.0, 0.0, 1.5], [0.0, -0.0, -2.5], [3.0, -1.0, 30.0]],
+                  [[0.0, -0.0, -2.5], [-0.0, -0.0, -0.0], [1e-300, -5.0, 2.0]],
+                  [[3.0, -1.0, 2.0], [0.25, 0.0, -0.75], [-0.0, 4.0, -30.0]]):
+        seen.clear()
+        batch.step(volts)
+        per_trial = list(zip(*seen))          # per trial, its (nstep, ctrl) per substep group
+        seen.clear()
+        for p, v in zip(plants, volts):
+            p.step(v)
+        groups = len(per_trial[0])            # the plants step one after the other
+        assert groups == 3
+        assert [list(t) for t in per_trial] == [seen[i * groups:(i + 1) * groups]
+                                                for i in range(3)]

@@ -243,6 +243,34 @@ def test_input_delay_holds_the_previous_voltage_then_switches(delay_s):
     assert plant.coil_current_a[0] == pytest.approx(exact2, abs=1e-3 * (undelayed - exact))
 
 
+@pytest.mark.parametrize("model", ["manipulator", "single"])
+def test_input_delay_substeps_get_the_mixed_voltages_bit_for_bit(model, monkeypatch):
+    # Plant.step sets the substeps wholly inside (w = 1) or after (w = 0) the delay to the
+    # held or new voltages without the mix w h + (1 - w) v when that is exact; every substep
+    # must see exactly the mix, signed zeros included (-0 + +0 = +0: the shortcut must not
+    # take a zero), which the BatchPlant reproduces (tests/sim/plant/test_batch.py).
+    plant = Plant(quiet(model=model, input_delay_s=20e-6))   # groups w = 1, mixed, w = 0
+    n, lim = plant.n_channels, plant.config.supply_volts
+    seen, step = [], mujoco.mj_step
+
+    def spy(m, d, nstep=1):
+        seen.append((nstep, d.ctrl.tobytes()))
+        step(m, d, nstep)
+    monkeypatch.setattr(mujoco, "mj_step", spy)
+    ticks = [[-0.0, 0.0, 1.5], [0.0, -0.0, -2.5], [3.0, -1.0, 2.0], [1e-300, -5.0, 30.0],
+             [-0.0, -0.0, -0.0], [0.25, 0.5, -0.75]]
+    held, expected = [0.0] * n, []
+    for volts in ticks:
+        new = [max(-lim, min(lim, v)) for v in volts[:n]]
+        for nstep, w in plant._delay_groups:
+            expected.append((nstep, np.array([w * h + (1.0 - w) * v
+                                              for h, v in zip(held, new)]).tobytes()))
+        held = new
+        plant.step(volts[:n])
+    assert {w for _, w in plant._delay_groups} >= {0.0, 1.0}
+    assert seen == expected
+
+
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_non_finite_volts_are_refused(bad):
     plant = Plant(quiet())
