@@ -391,15 +391,17 @@ class BoardTop(wiring.Component):
         # --- logger ------------------------------------------------------------------------------
         lay = self._layout
         ch = lay.channel
-        y_latched = Signal(16)
-        with m.If(core_tick):
-            m.d.sync += y_latched.eq(sensors[ch])
+        # y is the sample the core latched at its tick: the sensor register still holds it at
+        # done, because the next conversion starts only at the next period (phase 0) and done
+        # comes before it (tick_divider >= conversion + latency + 10 is checked above), so no
+        # copy of it is needed.
         m.submodules.logger = logger = Logger(lay)
         for f in lay.fields:
-            src = y_latched if f.name == "y" else getattr(core, f"{f.name}_{ch}")
+            src = sensors[ch] if f.name == "y" else getattr(core, f"{f.name}_{ch}")
             m.d.comb += logger.values[f.name].eq(src)
         m.d.comb += [logger.strobe.eq(core.done), logger.arm.eq(disp.start),
-                     logger.read_addr.eq(disp.log_addr), disp.log_data.eq(logger.read_data)]
+                     logger.read_addr.eq(disp.log_addr), logger.read_en.eq(disp.log_read),
+                     disp.log_data.eq(logger.read_data)]
 
         # --- status ------------------------------------------------------------------------------
         m.d.comb += [
@@ -436,9 +438,14 @@ class BoardTop(wiring.Component):
         activity = Signal()
         with m.If(parser.request.valid & parser.request.ready):
             m.d.sync += activity.eq(~activity)
-        errors = Signal()
-        m.d.comb += errors.eq(Cat(*(getattr(parser, c) != 0 for c in COUNTERS
-                                   if c != "frames_ok")).any())
+        # "any error counter above 0", without comparing 96 counter bits: the counters only
+        # count up (saturating, cleared by reset alone), and a counter's first step sets its
+        # bit 0, so a sticky OR of the bits 0 is high from the same cycle on.
+        first_bits = Cat(*(getattr(parser, c)[0] for c in COUNTERS if c != "frames_ok")).any()
+        errors_seen = Signal()
+        with m.If(first_bits):
+            m.d.sync += errors_seen.eq(1)
+        errors = errors_seen | first_bits
         m.d.comb += self.leds.eq(Cat(
             ticks[-1], core.moving, logger.recording, logger.full,
             wd.safe, (wd.faults & fmt.Fault.DISTURBANCE) != 0, activity, errors))

@@ -21,7 +21,7 @@ response has been handed to the framer, so a host that waits for each response n
 the parser; one that does not gets ``overruns`` counted by the parser.
 """
 
-from amaranth import Cat, Module, Signal
+from amaranth import Cat, Const, Module, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -63,8 +63,11 @@ class Dispatcher(wiring.Component):
         Watchdog fault latched: START is refused.
     faults, flags, log_count, sensor_0, <parser counters> : In(16)
         Status sources, sampled when READ_STATUS is taken.
-    log_addr : Out(range(depth)); log_data : In(layout.width)
-        The logger's read port (one cycle of latency).
+    log_addr : Out(range(depth)); log_read : Out(1); log_data : In(layout.width)
+        The logger's read port: ``log_data`` is the entry at ``log_addr`` one cycle after a
+        cycle with ``log_read`` high, and holds it until the next such cycle (a block RAM's
+        read enable: the dispatcher sends an entry's bytes straight from the RAM's output
+        register, so a logger write in the meantime cannot change an entry half sent).
     gain_write : Out(1); gain_index : Out(8); gain_value : Out(32)
         Run-time gain write strobe and its operands.
     """
@@ -94,6 +97,7 @@ class Dispatcher(wiring.Component):
             "safe": In(1),
             **status_inputs,
             "log_addr": Out(range(layout.depth)),
+            "log_read": Out(1),
             "log_data": In(layout.width),
             "gain_write": Out(1),
             "gain_index": Out(8),
@@ -114,12 +118,25 @@ class Dispatcher(wiring.Component):
         command = Signal(8)
         length = Signal(8)
         result = Signal(8)
-        status = Signal(data.ArrayLayout(8, fmt.STATUS_LENGTH))
-        sent = Signal(8)
-        entry = Signal(range(lay.depth + 1))      # next log entry to read
-        last_entry = Signal(range(lay.depth + 1))  # one past the block's last entry
-        word = Signal(lay.entry_bytes * 8)
-        byte_in_entry = Signal(range(lay.entry_bytes + 1))
+        # The READ_STATUS snapshot: loaded once, then sent byte by byte through a multiplexer
+        # (a shift register would need a load-or-shift choice in front of every bit). No reset:
+        # it is written before it is read.
+        snapshot = [Signal(16, name=f"status_{name}", reset_less=True)
+                    for name in fmt.STATUS_FIELDS]
+        status_bytes = Cat(*(Cat(v[8:16], v[0:8]) for v in snapshot))   # byte k at k * 8
+        sent = Signal(range(fmt.STATUS_LENGTH))
+        entry = Signal(range(lay.depth + 1))      # log entry being read
+        left = Signal(range(lay.block_entries + 1))   # entries of the block still to send
+        # Byte k of an entry (big-endian) is bits (entry_bytes - 1 - k) * 8 of the padded word;
+        # counted down, the index is that bit position / 8.
+        log_word = Cat(self.log_data, Const(0, lay.entry_bytes * 8 - lay.width))
+        byte_index = Signal(range(lay.entry_bytes))
+        # READ_LOG block n starts at entry n * E; only n < blocks has entries, so the product
+        # needs the bits of blocks - 1, not the request's 16. The last block is short unless E
+        # divides the depth; every figure here is a constant of the layout.
+        E = lay.block_entries
+        block_bits = max(1, (lay.blocks - 1).bit_length())
+        tail = lay.depth - (lay.blocks - 1) * E      # entries in the last block
 
         def u16(i):
             return Cat(body[i + 1], body[i])
@@ -161,24 +178,18 @@ class Dispatcher(wiring.Component):
                                                                         body[2], body[1]))]
                         with m.Case(C.READ_STATUS):
                             m.d.sync += length.eq(fmt.STATUS_LENGTH)
-                            for k, name in enumerate(fmt.STATUS_FIELDS):
-                                value = getattr(self, name)
-                                m.d.sync += [status[2 * k].eq(value[8:16]),
-                                             status[2 * k + 1].eq(value[0:8])]
+                            m.d.sync += [reg.eq(getattr(self, name))
+                                         for reg, name in zip(snapshot, fmt.STATUS_FIELDS)]
                         with m.Case(C.READ_LOG):
                             block = u16(0)
-                            first = Signal(range(lay.block_entries * 65536))
-                            m.d.comb += first.eq(block * lay.block_entries)
-                            with m.If(first >= lay.depth):
-                                m.d.sync += [length.eq(0), entry.eq(lay.depth),
-                                             last_entry.eq(lay.depth)]
-                            with m.Elif(first + lay.block_entries > lay.depth):
-                                m.d.sync += [length.eq((lay.depth - first) * lay.entry_bytes),
-                                             entry.eq(first), last_entry.eq(lay.depth)]
+                            with m.If(block >= lay.blocks):
+                                m.d.sync += [length.eq(0), left.eq(0)]
+                            with m.Elif(block == lay.blocks - 1):
+                                m.d.sync += [length.eq(tail * lay.entry_bytes), left.eq(tail),
+                                             entry.eq((lay.blocks - 1) * E)]
                             with m.Else():
-                                m.d.sync += [length.eq(lay.block_entries * lay.entry_bytes),
-                                             entry.eq(first),
-                                             last_entry.eq(first + lay.block_entries)]
+                                m.d.sync += [length.eq(E * lay.entry_bytes), left.eq(E),
+                                             entry.eq(block[:block_bits] * E)]
             with m.State("HEADER"):
                 m.d.comb += self.header.valid.eq(1)
                 with m.If(self.header.ready):
@@ -193,30 +204,27 @@ class Dispatcher(wiring.Component):
                 with m.If(self.payload.ready):
                     m.next = "IDLE"
             with m.State("STATUS"):
-                m.d.comb += [self.payload.payload.eq(status[0]), self.payload.valid.eq(1)]
+                m.d.comb += [self.payload.payload.eq(status_bytes.word_select(sent, 8)),
+                             self.payload.valid.eq(1)]
                 with m.If(self.payload.ready):
-                    # shift the snapshot so that the next byte is always element 0
-                    for k in range(fmt.STATUS_LENGTH - 1):
-                        m.d.sync += status[k].eq(status[k + 1])
                     m.d.sync += sent.eq(sent + 1)
                     with m.If(sent == fmt.STATUS_LENGTH - 1):
                         m.next = "IDLE"
             with m.State("LOG_ADDR"):
-                m.d.comb += self.log_addr.eq(entry)
-                with m.If(entry == last_entry):
+                m.d.comb += [self.log_addr.eq(entry), self.log_read.eq(left != 0)]
+                with m.If(left == 0):
                     m.next = "IDLE"
                 with m.Else():
-                    m.next = "LOG_READ"
-            with m.State("LOG_READ"):
-                # read data of the address presented in LOG_ADDR
-                m.d.sync += [word.eq(self.log_data), byte_in_entry.eq(0),
-                             entry.eq(entry + 1)]
-                m.next = "LOG_SEND"
+                    m.d.sync += [byte_index.eq(lay.entry_bytes - 1), entry.eq(entry + 1),
+                                 left.eq(left - 1)]
+                    m.next = "LOG_SEND"
             with m.State("LOG_SEND"):
-                m.d.comb += [self.payload.payload.eq(word[-8:]), self.payload.valid.eq(1)]
+                # the RAM's output register holds the entry read in LOG_ADDR
+                m.d.comb += [self.payload.payload.eq(log_word.word_select(byte_index, 8)),
+                             self.payload.valid.eq(1)]
                 with m.If(self.payload.ready):
-                    m.d.sync += [word.eq(word << 8), byte_in_entry.eq(byte_in_entry + 1)]
-                    with m.If(byte_in_entry == lay.entry_bytes - 1):
+                    m.d.sync += byte_index.eq(byte_index - 1)
+                    with m.If(byte_index == 0):
                         m.next = "LOG_ADDR"
         # Outside the FSM on purpose: a combinational signal set only inside an FSM state is
         # emitted in an ``always @*`` block whose only input is the state register, and Icarus

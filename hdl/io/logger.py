@@ -217,8 +217,10 @@ class Logger(wiring.Component):
         Entries recorded since the last ``arm``.
     recording, full : Out(1)
         Armed and not yet full; a complete record is held.
-    read_addr : In(range(depth))
-        Entry to read; ``read_data`` holds it one cycle later.
+    read_addr : In(range(depth)); read_en : In(1, init=1)
+        Entry to read; ``read_data`` holds it one cycle after a cycle with ``read_en`` high,
+        and keeps it while ``read_en`` is low (the block RAM's read enable: a reader can take
+        the entry's bytes from the RAM's output register instead of a copy of its own).
     read_data : Out(layout.width)
         The packed entry (``layout.struct`` bits).
     """
@@ -236,6 +238,7 @@ class Logger(wiring.Component):
             "recording": Out(1),
             "full": Out(1),
             "read_addr": In(range(layout.depth)),
+            "read_en": In(1, init=1),
             "read_data": Out(layout.width),
         })
 
@@ -257,7 +260,8 @@ class Logger(wiring.Component):
 
         m.d.comb += [wr.addr.eq(self.count), wr.data.eq(entry),
                      wr.en.eq(self.strobe & self.recording & ~self.arm),
-                     rd.addr.eq(self.read_addr), self.read_data.eq(rd.data),
+                     rd.addr.eq(self.read_addr), rd.en.eq(self.read_en),
+                     self.read_data.eq(rd.data),
                      self.full.eq(self.count == lay.depth)]
         with m.If(self.arm):
             m.d.sync += [self.count.eq(0), self.recording.eq(1)]

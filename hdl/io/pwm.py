@@ -169,15 +169,19 @@ class HBridgePwm(wiring.Component):
             raw_b = ~raw_a
 
             # Rising edges delayed by ``dead`` cycles: a gate turns on only after its raw command
-            # has been on for ``dead`` cycles; it turns off at once.
-            run_a = Signal(range(dead + 1), name=f"run_a_{i}")
-            run_b = Signal(range(dead + 1), name=f"run_b_{i}")
-            m.d.sync += [
-                run_a.eq(Mux(raw_a, Mux(run_a == dead, dead, run_a + 1), 0)),
-                run_b.eq(Mux(raw_b, Mux(run_b == dead, dead, run_b + 1), 0)),
-            ]
-            gate_a = raw_a & ((run_a == dead) | (dead == 0))
-            gate_b = raw_b & ((run_b == dead) | (dead == 0))
+            # has been on for ``dead`` cycles; it turns off at once. raw_a and raw_b are
+            # complementary, so one counter serves both: the cycles since raw_a last changed
+            # (saturating at ``dead``), which is the on-time so far of whichever of the two
+            # was on in the previous cycle (``prev_a`` tells which).
+            if dead:
+                prev_a = Signal(name=f"prev_a_{i}")
+                run = Signal(range(dead + 1), name=f"run_{i}")
+                m.d.sync += [prev_a.eq(raw_a),
+                             run.eq(Mux(raw_a != prev_a, 1, Mux(run == dead, dead, run + 1)))]
+                gate_a = raw_a & prev_a & (run == dead)
+                gate_b = raw_b & ~prev_a & (run == dead)
+            else:
+                gate_a, gate_b = raw_a, raw_b
             m.d.sync += [
                 self.a[i].eq(gate_a & self.enable),
                 self.b[i].eq(gate_b & self.enable),

@@ -57,10 +57,11 @@ def dispatch_run(frames, *, gain_count=0, gain_bits=32, safe=False, status_value
 
     async def sink(ctx):
         ctx.set(framer.tx.ready, 1)
-        async for _, _, valid, byte, start, clear, gw, gi, gv, target, addr in ctx.tick().sample(
+        async for (_, _, valid, byte, start, clear, gw, gi, gv, target, addr,
+                   read) in ctx.tick().sample(
                 framer.tx.valid, framer.tx.payload, disp.start, disp.clear_faults,
                 disp.gain_write, disp.gain_index, disp.gain_value, disp.targets[0],
-                disp.log_addr):
+                disp.log_addr, disp.log_read):
             if valid:
                 out.append(byte)
             if start:
@@ -69,8 +70,9 @@ def dispatch_run(frames, *, gain_count=0, gain_bits=32, safe=False, status_value
                 actions.append(("clear",))
             if gw:
                 actions.append(("gain", gi, gv))
-            # the logger's read port: one cycle of latency
-            ctx.set(disp.log_data, log_words.get(addr, 0))
+            # the logger's read port: one cycle of latency, held while the read enable is low
+            if read:
+                ctx.set(disp.log_data, log_words.get(addr, 0))
 
     sim = Simulator(m)
     sim.add_clock(1e-6)

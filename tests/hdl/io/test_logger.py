@@ -5,11 +5,11 @@ come from the software model of the format (:func:`gen.fixed.requant`,
 import random
 
 import pytest
-from amaranth.sim import Simulator
 
 from gen.config import preset
 from gen.design import derive
 from hdl.io.logger import M9K_BITS, Logger, log_layout, m9k_blocks
+from tests.helpers.amaranth_run import run
 
 DESIGN = derive(preset("experiment", channels=1))
 
@@ -52,10 +52,7 @@ def record_and_read(layout, entries, *, strobes_before_arm=3, extra_strobes=5, r
             await ctx.tick()
             words.append(ctx.get(dut.read_data))
 
-    sim = Simulator(dut)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.run()
+    run(dut, tb)
     return words, state
 
 
@@ -144,3 +141,41 @@ def test_log_layout_bad_parameters():
         log_layout(DESIGN, channel=1)
     with pytest.raises(TypeError, match=r"layout must be a LogLayout, not 5"):
         Logger(5)
+
+
+def test_logger_read_data_held_while_read_enable_low():
+    """With ``read_en`` low the read data keeps the entry read last (the dispatcher sends an
+    entry's bytes from it) while the address moves on."""
+    layout = log_layout(DESIGN, depth=4)
+    rng = random.Random(7)
+    entries = [random_source(rng, layout) for _ in range(2)]
+    dut = Logger(layout)
+    seen = []
+
+    async def tb(ctx):
+        ctx.set(dut.arm, 1)
+        await ctx.tick()
+        ctx.set(dut.arm, 0)
+        for raw in entries:
+            for name, value in raw.items():
+                ctx.set(dut.values[name], value)
+            ctx.set(dut.strobe, 1)
+            await ctx.tick()
+            ctx.set(dut.strobe, 0)
+        ctx.set(dut.read_addr, 0)
+        await ctx.tick()
+        first = ctx.get(dut.read_data)
+        ctx.set(dut.read_en, 0)
+        ctx.set(dut.read_addr, 1)
+        await ctx.tick().repeat(3)
+        seen.append((first, ctx.get(dut.read_data)))
+        ctx.set(dut.read_en, 1)
+        await ctx.tick()
+        seen.append(ctx.get(dut.read_data))
+
+    run(dut, tb)
+    words = [layout.pack(layout.quantise(e)) for e in entries]
+    (first, held), second = seen
+    assert first.to_bytes(layout.entry_bytes, "big") == words[0]
+    assert held == first
+    assert second.to_bytes(layout.entry_bytes, "big") == words[1]

@@ -63,6 +63,14 @@ def min_dead_gap(trace):
     return min(gaps) if gaps else None
 
 
+def gate_trace(P, D, on):
+    """The exact gates of a period in the linear range: ``a`` on from count ``D`` to the raw
+    on-time ``on``, ``b`` from ``on + D`` to the period's end (each rising edge delayed by the
+    dead band, each falling edge at once). :func:`record_pwm`'s sample ``t`` holds the gates
+    of count ``t + 1`` (the testbench reads them after the clock edge)."""
+    return [(int(D <= (t + 1) % P < on), int(on + D <= (t + 1) % P)) for t in range(P)]
+
+
 def test_pwm_duty_and_dead_band():
     dut = HBridgePwm(channels=3, code_width=16, clk_freq_hz=PWM_CLK_HZ, pwm_freq_hz=25e3,
                      dead_cycles=5)
@@ -88,6 +96,7 @@ def test_pwm_duty_and_dead_band():
                 # ... so the mean voltage (t_a - t_b)/P is the code within two counts of P.
                 assert abs((t_a - t_b) - P * code / FS) <= 2
                 assert min_dead_gap(trace) >= D
+                assert trace[:P] == gate_trace(P, D, dut.on_cycles(code)), code
                 checked += 1
     assert checked == sum(len(c) for c in code_sets)  # every code was in the linear range
 
