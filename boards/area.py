@@ -23,15 +23,60 @@ record do not fit the HX8K's 32 (that is the only change).
 import argparse
 import json
 import pathlib
+import re
 import time
 
 from amaranth.back import verilog
 
-from boards.area_flow import EP4CE22, estimate_intel, ice40_fmax
+from boards.area_core import blocks_of
+from boards.area_flow import EP4CE22, estimate_intel, ice40_fmax, le_breakdown
 from gen.config import PRESETS, preset
 from hdl.board import BoardTop
 
-__all__ = ["main", "board_resources"]
+__all__ = ["main", "board_resources", "BOARD_BLOCKS", "memories_in_logic"]
+
+#: The board's blocks, by the register groups of :func:`boards.area_flow.le_breakdown` (a
+#: regular expression on the group name each, the first match wins; the rest is the board
+#: top). A group is a register and the logic in front of it, so the logic that selects a
+#: response byte shows where that byte goes (the framer's CRC and the UART transmitter).
+BOARD_BLOCKS = (
+    ("core: datapath and sequencer (`AdrcEngine`)", r"core\.engine\..*|mem core"),
+    ("core: output registers the board reads (u, z2, z3)", r"core\.\w+_<i>"),
+    ("multiplier inputs (core, u -> PWM code, PWM on-time)", r"mult"),
+    ("link: frame parser (CRC check, 7 counters, request buffer)", r"parser\..*"),
+    ("link: dispatcher (status snapshot, log readout, targets)", r"dispatch\..*"),
+    ("link: response framer (CRC, byte select)", r"framer\..*"),
+    ("link: UART transmitter and receiver", r"uart_(tx|rx).*"),
+    ("PWM (u -> code -> on-time, dead band)", r"pwm\..*|(port )?pwm_.*"),
+    ("logger (requantisation, write address; RAM in M9K)", r"logger\..*|mem logger"),
+    ("sensor ADC interface", r"adc\..*|(port )?adc_.*"),
+    ("watchdog", r"watchdog\..*"),
+)
+BOARD_REST = "board top (period phase, release, PWM alignment, LEDs)"
+
+
+def memories_in_logic(path):
+    """The memories of a ``mem_in_logic.json`` dump (:func:`boards.area_flow.estimate_intel`'s
+    max10 run) by the module that holds them: module -> ``{"count", "bits", "tables"}``
+    (``tables``: how many are Yosys ``proc_rom`` tables, i.e. constants looked up by a signal,
+    read without a clock)."""
+    modules = json.loads(pathlib.Path(path).read_text())["modules"]
+    out = {}
+    for mod in modules.values():
+        for name, cell in mod.get("cells", {}).items():
+            if cell["type"] != "$mem_v2":
+                continue
+            # "$flatten\\core.\\engine.$auto$proc_rom..." -> "core.engine"
+            path_parts = re.findall(r"\\([A-Za-z_][\w]*)\.", name)
+            owner = ".".join(path_parts) or "(top)"
+            p_ = cell["parameters"]
+            width, depth = (int(p_[k], 2) if isinstance(p_[k], str) else p_[k]
+                            for k in ("WIDTH", "SIZE"))
+            entry = out.setdefault(owner, {"count": 0, "bits": 0, "tables": 0})
+            entry["count"] += 1
+            entry["bits"] += width * depth
+            entry["tables"] += "proc_rom" in name
+    return out
 
 
 def _emit(cfg, path, **kwargs):
@@ -50,6 +95,11 @@ def board_resources(cfg, work_dir, *, include_cycloneive=False, ice40=True, **kw
     res = estimate_intel([v], "adrc_board", work_dir / "intel",
                          include_cycloneive=include_cycloneive)
     res["estimate_seconds"] = round(time.time() - t0, 1)
+    groups = le_breakdown(res["runs"]["max10"]["netlist"], "adrc_board")
+    res["blocks"] = {name: {k: v[k] for k in ("registers", "luts")}
+                     for name, v in blocks_of(groups, BOARD_BLOCKS, BOARD_REST).items()}
+    res["memories_in_logic"] = memories_in_logic(work_dir / "intel" / "max10"
+                                                 / "mem_in_logic.json")
     lay = board.layout
     res["logger"] = {**lay.describe(), "m9k_blocks_analytic": lay.m9k_blocks,
                      "m9k_bits_per_block": EP4CE22["m9k_bits_per_block"]}
@@ -89,8 +139,32 @@ def write_report(res, out_dir):
              _row("M9K blocks", res["m9k_blocks"]), "",
              f"Logger: {lg['depth']} entries x {lg['width_bits']} bits = {lg['memory_bits']:,} "
              f"bits; fewest M9K by the block's modes: {lg['m9k_blocks_analytic']} "
-             f"({lg['m9k_blocks_analytic'] * lg['m9k_bits_per_block']:,} bits of capacity).", "",
-             "## Caveats", ""] + [f"- {c}" for c in res["caveats"]] + [
+             f"({lg['m9k_blocks_analytic'] * lg['m9k_bits_per_block']:,} bits of capacity).", ""]
+    if "blocks" in res:
+        d = res["les_detail"]
+        unpaired = d["registers"] - d["registers_paired_with_their_lut"]
+        lines += ["## Where the logic goes", "",
+                  f"LUTs and registers by block (`boards.area_flow.le_breakdown`: a LUT shared "
+                  f"by the logic of several register groups is split among them). LEs = "
+                  f"{d['lut_cells']:,} LUTs + {unpaired:,} registers not packed with the LUT "
+                  f"that drives them.", "",
+                  "| block | LUTs | registers |", "|---|---:|---:|"]
+        for name, v in sorted(res["blocks"].items(), key=lambda kv: -kv[1]["luts"]):
+            if v["luts"] or v["registers"]:
+                lines.append(f"| {name} | {v['luts']:,.0f} | {v['registers']:,} |")
+        lines.append("")
+    if res.get("memories_in_logic"):
+        lines += ["## Memory in logic", "",
+                  "Memories Yosys's M9K rules did not take, by the module that holds them. A "
+                  "`proc_rom` table is a constant table looked up by a signal without a clock "
+                  "(an `Array` of constants): an M9K reads only on a clock edge, so Quartus too "
+                  "builds these in LUTs; they are logic, not block RAM lost.", "",
+                  "| module | memories | of them constant tables | bits |",
+                  "|---|---:|---:|---:|"]
+        lines += [f"| `{mod}` | {v['count']} | {v['tables']} | {v['bits']:,} |"
+                  for mod, v in sorted(res["memories_in_logic"].items())]
+        lines.append("")
+    lines += ["## Caveats", ""] + [f"- {c}" for c in res["caveats"]] + [
              "- Not in the count: the platform's reset synchroniser (2 registers).",
              "- Quartus may pack the logger RAM differently from Yosys's M9K rules."]
     if res["notes"]:

@@ -109,13 +109,14 @@ BLOCKS = (
 )
 
 
-def blocks_of(groups):
-    """Sum :func:`boards.area_flow.le_breakdown` groups into :data:`BLOCKS`: block ->
-    ``{"registers", "luts", "groups"}``."""
-    out = {name: {"registers": 0, "luts": 0.0, "groups": []} for name, _ in BLOCKS}
-    out["control (the rest)"] = {"registers": 0, "luts": 0.0, "groups": []}
+def blocks_of(groups, blocks=BLOCKS, rest="control (the rest)"):
+    """Sum :func:`boards.area_flow.le_breakdown` groups into ``blocks`` (default
+    :data:`BLOCKS`; (name, regular expression) pairs, the first match wins, the rest goes to
+    ``rest``): block -> ``{"registers", "luts", "groups"}``."""
+    out = {name: {"registers": 0, "luts": 0.0, "groups": []} for name, _ in blocks}
+    out[rest] = {"registers": 0, "luts": 0.0, "groups": []}
     for g, v in sorted(groups.items()):
-        name = next((n for n, rx in BLOCKS if re.fullmatch(rx, g)), "control (the rest)")
+        name = next((n for n, rx in blocks if re.fullmatch(rx, g)), rest)
         out[name]["registers"] += v["registers"]
         out[name]["luts"] += v["luts"]
         out[name]["groups"].append(g)

@@ -118,12 +118,13 @@ class Dispatcher(wiring.Component):
         command = Signal(8)
         length = Signal(8)
         result = Signal(8)
-        # The READ_STATUS snapshot: loaded once, then sent byte by byte through a multiplexer
-        # (a shift register would need a load-or-shift choice in front of every bit). No reset:
-        # it is written before it is read.
-        snapshot = [Signal(16, name=f"status_{name}", reset_less=True)
-                    for name in fmt.STATUS_FIELDS]
-        status_bytes = Cat(*(Cat(v[8:16], v[0:8]) for v in snapshot))   # byte k at k * 8
+        # The READ_STATUS snapshot, a shift register of bytes: the byte to send is always byte
+        # 0. (Sending from a held copy through a multiplexer costs a 22-to-1 multiplexer per
+        # bit on top of the copy, where the shift register costs one 2-to-1 choice per bit;
+        # the load and shift strobes are single signals so that the choice is one LUT.) No
+        # reset: it is written before it is read.
+        status = Signal(8 * fmt.STATUS_LENGTH, reset_less=True)          # byte k at k * 8
+        status_load, status_shift = Signal(), Signal()
         sent = Signal(range(fmt.STATUS_LENGTH))
         entry = Signal(range(lay.depth + 1))      # log entry being read
         left = Signal(range(lay.block_entries + 1))   # entries of the block still to send
@@ -178,8 +179,6 @@ class Dispatcher(wiring.Component):
                                                                         body[2], body[1]))]
                         with m.Case(C.READ_STATUS):
                             m.d.sync += length.eq(fmt.STATUS_LENGTH)
-                            m.d.sync += [reg.eq(getattr(self, name))
-                                         for reg, name in zip(snapshot, fmt.STATUS_FIELDS)]
                         with m.Case(C.READ_LOG):
                             block = u16(0)
                             with m.If(block >= lay.blocks):
@@ -204,8 +203,7 @@ class Dispatcher(wiring.Component):
                 with m.If(self.payload.ready):
                     m.next = "IDLE"
             with m.State("STATUS"):
-                m.d.comb += [self.payload.payload.eq(status_bytes.word_select(sent, 8)),
-                             self.payload.valid.eq(1)]
+                m.d.comb += [self.payload.payload.eq(status[:8]), self.payload.valid.eq(1)]
                 with m.If(self.payload.ready):
                     m.d.sync += sent.eq(sent + 1)
                     with m.If(sent == fmt.STATUS_LENGTH - 1):
@@ -226,6 +224,15 @@ class Dispatcher(wiring.Component):
                     m.d.sync += byte_index.eq(byte_index - 1)
                     with m.If(byte_index == 0):
                         m.next = "LOG_ADDR"
+        # (as expressions of the state outside the FSM, for the reason given below)
+        m.d.comb += [status_load.eq(fsm.ongoing("IDLE") & self.request.valid
+                                    & (req.command == C.READ_STATUS)),
+                     status_shift.eq(fsm.ongoing("STATUS") & self.payload.ready)]
+        with m.If(status_load):
+            m.d.sync += status.eq(Cat(*(Cat(getattr(self, name)[8:16], getattr(self, name)[0:8])
+                                        for name in fmt.STATUS_FIELDS)))
+        with m.Elif(status_shift):
+            m.d.sync += status.eq(status >> 8)
         # Outside the FSM on purpose: a combinational signal set only inside an FSM state is
         # emitted in an ``always @*`` block whose only input is the state register, and Icarus
         # 11 does not run such a block at time 0, so ``ready`` stayed X until the first state
