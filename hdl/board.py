@@ -29,11 +29,18 @@ sample), so the bridge goes from the 0 V of the fault to the controller's voltag
 step from stale states. Run-time gains survive that reset (:meth:`BoardTop._gain_shadow`).
 
 PWM code: u (volts * 2**u_frac_bits, saturated at ``u_limit_raw`` = supply) is scaled to the PWM
-full scale (code ``2**15 - 1`` = supply volts) with one constant multiply and round-half-up.
+full scale (code ``2**15 - 1`` = supply volts) with one constant multiply and round-half-up
+(:func:`gen.board.pwm_code`); with several channels one scaler serves them all on the engine's
+write-back stream.
+
+The board reads the core's outputs where it needs them: u (PWM, logger) from the core's
+register, the logged z2/z3 requantised as the engine writes them back, and for the watchdog only
+whether |z3| passed its limit (:meth:`BoardTop._write_back`); the core's other output registers
+are read by nothing on the board and synthesis drops them (simulations still show them).
 """
 
 
-from amaranth import Array, Cat, Module, Mux, Signal
+from amaranth import Array, Cat, Module, Mux, Signal, signed
 from amaranth.hdl import ResetInserter
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
@@ -43,8 +50,8 @@ from gen.checks import check_bool, check_int, check_one_of, check_real
 from gen.config import AdrcConfig
 from gen.design import derive
 from hdl._validating import validating
-from hdl.core import GAIN_NAMES, AdrcCore
-from hdl.fixedpoint import rescale
+from hdl.core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
+from hdl.fixedpoint import requant, rescale, shape_of
 from hdl.io import link_format as fmt
 from hdl.io.dispatch import Dispatcher
 from hdl.io.link import COUNTERS, FrameParser, ResponseFramer
@@ -290,6 +297,17 @@ class BoardTop(wiring.Component):
                          core.gain_index.eq(disp.gain_index),
                          core.gain_value.eq(disp.gain_value)]
 
+    def _write_back(self, m, key, channel):
+        """The core engine's write-back of output ``key`` of ``channel``: the strobe of the
+        cycle it is written (once per tick, before ``done``) and its value in the output's
+        format (:class:`hdl.core.AdrcEngine`'s stream; :class:`~hdl.core.AdrcCore`'s
+        registers latch the same)."""
+        e = self._core.engine
+        value = Signal(shape_of(getattr(self._design.fmt, key)), name=f"wb_{key}_{channel}")
+        m.d.comb += value.eq(e.out_data)
+        return (e.out_valid & (e.out_key == OUTPUT_KEYS.index(key))
+                & (e.out_channel == channel)), value
+
     def elaborate(self, platform):
         m = Module()
         cfg, d, n = self._cfg, self._design, self._cfg.channels
@@ -330,10 +348,19 @@ class BoardTop(wiring.Component):
             m.d.comb += wd.samples[i].eq(raw)   # looked at only with its sample_valid bit
         m.d.comb += [wd.sample_valid.eq(sample_valid), wd.tick.eq(period_start)]
         if wd.disturbance_bits:
-            # checked when the core's outputs are valid (done); the core holds no tick in reset
-            m.d.comb += wd.disturbance_valid.eq(self._core.done)
+            # Checked when the core's outputs are valid (done); the core holds no tick in reset.
+            # The board decides |z3| > limit when the engine writes z3 back (it stays until
+            # done) and hands the watchdog a value with that verdict, the limit + 1 or 0: one
+            # register bit per channel instead of a copy of z3, the watchdog (and its proof)
+            # unchanged.
+            m.d.comb += wd.disturbance_valid.eq(core.done)
+            limit = wd.disturbance_limit
             for i in range(n):
-                m.d.comb += wd.disturbance[i].eq(getattr(self._core, f"z3_{i}"))
+                written, z3 = self._write_back(m, "z3", i)
+                over = Signal(name=f"z3_over_limit_{i}", reset_less=True)
+                with m.If(written):
+                    m.d.sync += over.eq((z3 > limit) | (z3 < -limit))
+                m.d.comb += wd.disturbance[i].eq(Mux(over, limit + 1, 0))
 
         # --- core, held until the first good sample and while a fault is latched --------------
         hold = Signal(init=1)
@@ -391,14 +418,27 @@ class BoardTop(wiring.Component):
         # --- logger ------------------------------------------------------------------------------
         lay = self._layout
         ch = lay.channel
-        # y is the sample the core latched at its tick: the sensor register still holds it at
-        # done, because the next conversion starts only at the next period (phase 0) and done
-        # comes before it (tick_divider >= conversion + latency + 10 is checked above), so no
-        # copy of it is needed.
-        m.submodules.logger = logger = Logger(lay)
+        # The logger takes its fields requantised to the stored formats. y is the sample the
+        # core latched at its tick: the sensor register still holds it at done, because the
+        # next conversion starts only at the next period (phase 0) and done comes before it
+        # (tick_divider >= conversion + latency + 10 is checked above). u is the core's u
+        # register, which the PWM reads too. The other outputs are requantised as the engine
+        # writes them back and held in registers of the stored width (the core's own output
+        # registers of them are then read by nothing, and synthesis drops them).
+        m.submodules.logger = logger = Logger(lay, requantise=False)
         for f in lay.fields:
-            src = sensors[ch] if f.name == "y" else getattr(core, f"{f.name}_{ch}")
-            m.d.comb += logger.values[f.name].eq(src)
+            if f.name in ("y", "u"):
+                # in the field's source format first, as the core's own port has it
+                src = Signal(shape_of(f.source), name=f"log_{f.name}_source")
+                m.d.comb += [
+                    src.eq(sensors[ch] if f.name == "y" else getattr(core, f"u_{ch}")),
+                    logger.values[f.name].eq(requant(src, f.source.frac_bits, f.stored))]
+                continue
+            written, value = self._write_back(m, f.name, ch)
+            held = Signal(shape_of(f.stored), name=f"log_{f.name}", reset_less=True)
+            with m.If(written):
+                m.d.sync += held.eq(requant(value, f.source.frac_bits, f.stored))
+            m.d.comb += logger.values[f.name].eq(held)
         m.d.comb += [logger.strobe.eq(core.done), logger.arm.eq(disp.start),
                      logger.read_addr.eq(disp.log_addr), logger.read_en.eq(disp.log_read),
                      disp.log_data.eq(logger.read_data)]
@@ -424,10 +464,24 @@ class BoardTop(wiring.Component):
                 m.d.sync += pwm_hold.eq(0)
         m.submodules.pwm = ResetInserter(pwm_hold)(pwm)
         scale = pwm_scale(d.u_limit_raw)
+        if n == 1:
+            codes = [rescale(core.u_0 * scale, SCALE_SHIFT, 0)]
+        else:
+            # One scaler for every channel, on the engine's write-back stream (the u of each
+            # channel comes in a cycle of its own): each channel holds its 16-bit code, latched
+            # with u, instead of a scaler of its own (a multiplier and a wide rounding adder).
+            u_written = Signal(shape_of(d.fmt.u))
+            m.d.comb += u_written.eq(core.engine.out_data)
+            scaled = rescale(u_written * scale, SCALE_SHIFT, 0)
+            codes = []
+            for i in range(n):
+                written, _ = self._write_back(m, "u", i)
+                code = Signal(signed(PWM_CODE_WIDTH), name=f"pwm_code_{i}", reset_less=True)
+                with m.If(written):
+                    m.d.sync += code.eq(scaled)
+                codes.append(code)
         for i in range(n):
-            u = getattr(core, f"u_{i}")
-            code = rescale(u * scale, SCALE_SHIFT, 0)
-            m.d.comb += pwm.code[i].eq(Mux(wd.safe, 0, code))
+            m.d.comb += pwm.code[i].eq(Mux(wd.safe, 0, codes[i]))
         m.d.comb += [pwm.strobe.eq(core.done | wd.safe), pwm.enable.eq(1),
                      self.pwm_a.eq(pwm.a), self.pwm_b.eq(pwm.b), self.pwm_en.eq(pwm.en)]
 

@@ -32,7 +32,7 @@ from amaranth.lib import data, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
-from gen.checks import check_int
+from gen.checks import check_bool, check_int
 from gen.fixed import Q, requant
 from hdl._validating import validating
 from hdl.fixedpoint import requant as hw_requant
@@ -204,11 +204,16 @@ class Logger(wiring.Component):
     Parameters
     ----------
     layout : LogLayout
+    requantise : bool
+        Requantise ``values`` from the fields' source formats (default). ``False``: ``values``
+        are already in the stored formats (``field.stored``; the caller requantised them, e.g.
+        before a register of its own, which then holds the stored bits only).
 
     Members
     -------
     values : In(data.StructLayout)
-        Source values, one member per field in its core format (``field.source``).
+        Source values, one member per field in its core format (``field.source``), or in its
+        stored format without ``requantise``.
     strobe : In(1)
         One entry per strobe (the core's ``valid``) while recording.
     arm : In(1)
@@ -225,13 +230,16 @@ class Logger(wiring.Component):
         The packed entry (``layout.struct`` bits).
     """
 
-    def __init__(self, layout):
+    def __init__(self, layout, *, requantise=True):
         with validating(self):
             if not isinstance(layout, LogLayout):
                 raise TypeError(f"layout must be a LogLayout, not {layout!r}")
+            check_bool("requantise", requantise)
         self._layout = layout
+        self._requantise = requantise
         super().__init__({
-            "values": In(data.StructLayout({f.name: shape_of(f.source) for f in layout.fields})),
+            "values": In(layout.struct if not requantise else data.StructLayout(
+                {f.name: shape_of(f.source) for f in layout.fields})),
             "strobe": In(1),
             "arm": In(1),
             "count": Out(range(layout.depth + 1)),
@@ -255,8 +263,9 @@ class Logger(wiring.Component):
 
         entry = Signal(lay.struct)
         for f in lay.fields:
+            value = self.values[f.name]
             m.d.comb += entry[f.name].eq(
-                hw_requant(self.values[f.name], f.source.frac_bits, f.stored))
+                hw_requant(value, f.source.frac_bits, f.stored) if self._requantise else value)
 
         m.d.comb += [wr.addr.eq(self.count), wr.data.eq(entry),
                      wr.en.eq(self.strobe & self.recording & ~self.arm),

@@ -151,12 +151,17 @@ class HBridgePwm(wiring.Component):
 
         for i in range(self._channels):
             code = self.code[i]
-            latched = Signal(unsigned(self._code_width), name=f"offset_{i}")  # FS + code, saturated
+            # FS + code + 1 (code saturated at -FS): the code with its sign bit flipped (offset
+            # binary, code + 2**(w - 1)) needs no adder; the + 1 moves into the constant of the
+            # product, (FS + code) * K + 2**(S-1) == latched * K + (2**(S-1) - K), so on_a is
+            # exactly :meth:`on_cycles`.
+            latched = Signal(unsigned(self._code_width), name=f"offset_{i}", init=1)
             pending = Signal(range(P + 1), name=f"pending_on_{i}")
             on = Signal(range(P + 1), name=f"on_{i}", init=P // 2)
             with m.If(self.strobe):
-                m.d.sync += latched.eq(Mux(code < -FS, 0, FS + code))
-            product = latched * self._scale + (1 << (self._shift - 1))
+                m.d.sync += latched.eq(Mux(code < -FS, 1, code.as_unsigned()
+                                           ^ (1 << (self._code_width - 1))))
+            product = latched * self._scale + ((1 << (self._shift - 1)) - self._scale)
             m.d.sync += pending.eq(product >> self._shift)
             with m.If(last):
                 m.d.sync += on.eq(pending)

@@ -18,10 +18,12 @@ def random_source(rng, layout):
     return {f.name: rng.randint(f.source.min_raw, f.source.max_raw) for f in layout.fields}
 
 
-def record_and_read(layout, entries, *, strobes_before_arm=3, extra_strobes=5, rearm_at=None):
-    """Strobe ``entries`` (list of source dicts) into a Logger after an arm; read everything
-    back. Returns (read words, count, full, recording) after the run."""
-    dut = Logger(layout)
+def record_and_read(layout, entries, *, strobes_before_arm=3, extra_strobes=5, rearm_at=None,
+                    requantise=True):
+    """Strobe ``entries`` (list of source dicts, stored ones without ``requantise``) into a
+    Logger after an arm; read everything back. Returns (read words, count, full, recording)
+    after the run."""
+    dut = Logger(layout, requantise=requantise)
     words = []
     state = {}
 
@@ -72,6 +74,19 @@ def test_logger_records_depth_entries_and_reads_back():
     payload = b"".join(w.to_bytes(layout.entry_bytes, "big") for w in words)
     decoded = layout.decode(payload, raw=True)
     assert decoded == [layout.quantise(v) for v in entries]
+
+
+def test_logger_without_requantise_stores_values_as_given():
+    """``requantise=False``: the values come in the stored formats (the board requantises them
+    before its own registers) and are packed unchanged."""
+    layout = log_layout(DESIGN, depth=9)
+    rng = random.Random(4)
+    stored = [{f.name: rng.randint(f.stored.min_raw, f.stored.max_raw) for f in layout.fields}
+              for _ in range(layout.depth)]
+    stored[0] = {f.name: f.stored.min_raw for f in layout.fields}
+    words, _ = record_and_read(layout, stored, requantise=False)
+    assert [w.to_bytes(layout.entry_bytes, "big") for w in words] == [
+        layout.pack(v) for v in stored]
 
 
 def test_logger_rearm_restarts_at_entry_zero():
@@ -141,6 +156,8 @@ def test_log_layout_bad_parameters():
         log_layout(DESIGN, channel=1)
     with pytest.raises(TypeError, match=r"layout must be a LogLayout, not 5"):
         Logger(5)
+    with pytest.raises(TypeError, match=r"requantise must be a bool, not 0"):
+        Logger(log_layout(DESIGN), requantise=0)
 
 
 def test_logger_read_data_held_while_read_enable_low():

@@ -175,3 +175,18 @@ def test_pwm_on_cycles_model_matches_formula():
 def test_pwm_bad_parameters(kwargs, exc, match):
     with pytest.raises(exc, match=match):
         HBridgePwm(**kwargs)
+
+
+def test_pwm_on_time_is_the_model_for_every_code():
+    """Every code of a narrow PWM, the saturated -2**(w-1) included: with no dead band the on
+    time of ``a`` is exactly :meth:`HBridgePwm.on_cycles`, and ``b`` has the rest. (At 6 bits
+    and 100 cycles the on-time product's constant K = 1,652 exceeds its rounding half 2**9,
+    so the offset-binary form's constant 2**9 - K is negative: the case it must get right.)"""
+    dut = HBridgePwm(channels=1, code_width=6, clk_freq_hz=PWM_CLK_HZ, pwm_freq_hz=100e3,
+                     dead_cycles=0)
+    P = dut.period
+    codes = list(range(-(1 << 5), 1 << 5))
+    for code, samples in zip(codes, record_pwm(dut, [[c] for c in codes], periods=1)):
+        trace = channel_trace(samples, 0)
+        assert sum(a for a, _ in trace) == dut.on_cycles(code), code
+        assert sum(b for _, b in trace) == P - dut.on_cycles(code), code
