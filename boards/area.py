@@ -41,16 +41,19 @@ __all__ = ["main", "board_resources", "BOARD_BLOCKS", "memories_in_logic"]
 #: response byte shows where that byte goes (the framer's CRC and the UART transmitter).
 BOARD_BLOCKS = (
     ("core: datapath and sequencer (`AdrcEngine`)", r"core\.engine\..*|mem core"),
-    ("core: output registers the board reads (u, z2, z3)", r"core\.\w+_<i>"),
+    ("core: output registers the board reads (u; synthesis drops the rest)",
+     r"core\.\w+_<i>"),
     ("multiplier inputs (core, u -> PWM code, PWM on-time)", r"mult"),
     ("link: frame parser (CRC check, 7 counters, request buffer)", r"parser\..*"),
     ("link: dispatcher (status snapshot, log readout, targets)", r"dispatch\..*"),
     ("link: response framer (CRC, byte select)", r"framer\..*"),
     ("link: UART transmitter and receiver", r"uart_(tx|rx).*"),
     ("PWM (u -> code -> on-time, dead band)", r"pwm\..*|(port )?pwm_.*"),
-    ("logger (requantisation, write address; RAM in M9K)", r"logger\..*|mem logger"),
+    ("logger (z2, z3 requantised from the write-back, write address; RAM in M9K)",
+     r"logger\..*|mem logger|log_.*"),
     ("sensor ADC interface", r"adc\..*|(port )?adc_.*"),
-    ("watchdog", r"watchdog\..*"),
+    ("watchdog (and the bit per channel of z3 beyond its limit)",
+     r"watchdog\..*|z3_over_limit_<i>"),
 )
 BOARD_REST = "board top (period phase, release, PWM alignment, LEDs)"
 

@@ -11,7 +11,8 @@ def test_board_blocks_sort_groups_by_submodule():
     groups = {name: {"registers": 1, "luts": 2.0} for name in (
         "core.engine.s", "mem core", "core.z3_<i>", "parser.frames_ok", "dispatch.status",
         "framer.crc", "uart_tx", "uart_rx", "pwm.offset_<i>", "pwm_a", "logger.wr__addr",
-        "mem logger", "adc.frame.rx", "adc_cs", "watchdog.faults", "phase", "port leds")}
+        "mem logger", "log_z3", "adc.frame.rx", "adc_cs", "watchdog.faults",
+        "z3_over_limit_<i>", "pwm_code_<i>", "phase", "port leds")}
     blocks = blocks_of(groups, BOARD_BLOCKS, BOARD_REST)
     by_group = {g: name for name, b in blocks.items() for g in b["groups"]}
     names = dict(BOARD_BLOCKS)
@@ -19,8 +20,9 @@ def test_board_blocks_sort_groups_by_submodule():
     expected = {
         "core.engine.s": 0, "mem core": 0, "core.z3_<i>": 1, "parser.frames_ok": 3,
         "dispatch.status": 4, "framer.crc": 5, "uart_tx": 6, "uart_rx": 6,
-        "pwm.offset_<i>": 7, "pwm_a": 7, "logger.wr__addr": 8, "mem logger": 8,
-        "adc.frame.rx": 9, "adc_cs": 9, "watchdog.faults": 10}
+        "pwm.offset_<i>": 7, "pwm_a": 7, "pwm_code_<i>": 7, "logger.wr__addr": 8,
+        "mem logger": 8, "log_z3": 8, "adc.frame.rx": 9, "adc_cs": 9, "watchdog.faults": 10,
+        "z3_over_limit_<i>": 10}
     assert {g: by_group[g] for g in expected} == {
         g: BOARD_BLOCKS[k][0] for g, k in expected.items()}
     assert by_group["phase"] == by_group["port leds"] == BOARD_REST
