@@ -151,12 +151,17 @@ class HBridgePwm(wiring.Component):
 
         for i in range(self._channels):
             code = self.code[i]
-            latched = Signal(unsigned(self._code_width), name=f"offset_{i}")  # FS + code, saturated
+            # FS + code + 1 (code saturated at -FS): the code with its sign bit flipped (offset
+            # binary, code + 2**(w - 1)) needs no adder; the + 1 moves into the constant of the
+            # product, (FS + code) * K + 2**(S-1) == latched * K + (2**(S-1) - K), so on_a is
+            # exactly :meth:`on_cycles`.
+            latched = Signal(unsigned(self._code_width), name=f"offset_{i}", init=1)
             pending = Signal(range(P + 1), name=f"pending_on_{i}")
             on = Signal(range(P + 1), name=f"on_{i}", init=P // 2)
             with m.If(self.strobe):
-                m.d.sync += latched.eq(Mux(code < -FS, 0, FS + code))
-            product = latched * self._scale + (1 << (self._shift - 1))
+                m.d.sync += latched.eq(Mux(code < -FS, 1, code.as_unsigned()
+                                           ^ (1 << (self._code_width - 1))))
+            product = latched * self._scale + ((1 << (self._shift - 1)) - self._scale)
             m.d.sync += pending.eq(product >> self._shift)
             with m.If(last):
                 m.d.sync += on.eq(pending)
@@ -169,15 +174,19 @@ class HBridgePwm(wiring.Component):
             raw_b = ~raw_a
 
             # Rising edges delayed by ``dead`` cycles: a gate turns on only after its raw command
-            # has been on for ``dead`` cycles; it turns off at once.
-            run_a = Signal(range(dead + 1), name=f"run_a_{i}")
-            run_b = Signal(range(dead + 1), name=f"run_b_{i}")
-            m.d.sync += [
-                run_a.eq(Mux(raw_a, Mux(run_a == dead, dead, run_a + 1), 0)),
-                run_b.eq(Mux(raw_b, Mux(run_b == dead, dead, run_b + 1), 0)),
-            ]
-            gate_a = raw_a & ((run_a == dead) | (dead == 0))
-            gate_b = raw_b & ((run_b == dead) | (dead == 0))
+            # has been on for ``dead`` cycles; it turns off at once. raw_a and raw_b are
+            # complementary, so one counter serves both: the cycles since raw_a last changed
+            # (saturating at ``dead``), which is the on-time so far of whichever of the two
+            # was on in the previous cycle (``prev_a`` tells which).
+            if dead:
+                prev_a = Signal(name=f"prev_a_{i}")
+                run = Signal(range(dead + 1), name=f"run_{i}")
+                m.d.sync += [prev_a.eq(raw_a),
+                             run.eq(Mux(raw_a != prev_a, 1, Mux(run == dead, dead, run + 1)))]
+                gate_a = raw_a & prev_a & (run == dead)
+                gate_b = raw_b & ~prev_a & (run == dead)
+            else:
+                gate_a, gate_b = raw_a, raw_b
             m.d.sync += [
                 self.a[i].eq(gate_a & self.enable),
                 self.b[i].eq(gate_b & self.enable),

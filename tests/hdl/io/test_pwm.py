@@ -63,6 +63,14 @@ def min_dead_gap(trace):
     return min(gaps) if gaps else None
 
 
+def gate_trace(P, D, on):
+    """The exact gates of a period in the linear range: ``a`` on from count ``D`` to the raw
+    on-time ``on``, ``b`` from ``on + D`` to the period's end (each rising edge delayed by the
+    dead band, each falling edge at once). :func:`record_pwm`'s sample ``t`` holds the gates
+    of count ``t + 1`` (the testbench reads them after the clock edge)."""
+    return [(int(D <= (t + 1) % P < on), int(on + D <= (t + 1) % P)) for t in range(P)]
+
+
 def test_pwm_duty_and_dead_band():
     dut = HBridgePwm(channels=3, code_width=16, clk_freq_hz=PWM_CLK_HZ, pwm_freq_hz=25e3,
                      dead_cycles=5)
@@ -88,6 +96,7 @@ def test_pwm_duty_and_dead_band():
                 # ... so the mean voltage (t_a - t_b)/P is the code within two counts of P.
                 assert abs((t_a - t_b) - P * code / FS) <= 2
                 assert min_dead_gap(trace) >= D
+                assert trace[:P] == gate_trace(P, D, dut.on_cycles(code)), code
                 checked += 1
     assert checked == sum(len(c) for c in code_sets)  # every code was in the linear range
 
@@ -166,3 +175,18 @@ def test_pwm_on_cycles_model_matches_formula():
 def test_pwm_bad_parameters(kwargs, exc, match):
     with pytest.raises(exc, match=match):
         HBridgePwm(**kwargs)
+
+
+def test_pwm_on_time_is_the_model_for_every_code():
+    """Every code of a narrow PWM, the saturated -2**(w-1) included: with no dead band the on
+    time of ``a`` is exactly :meth:`HBridgePwm.on_cycles`, and ``b`` has the rest. (At 6 bits
+    and 100 cycles the on-time product's constant K = 1,652 exceeds its rounding half 2**9,
+    so the offset-binary form's constant 2**9 - K is negative: the case it must get right.)"""
+    dut = HBridgePwm(channels=1, code_width=6, clk_freq_hz=PWM_CLK_HZ, pwm_freq_hz=100e3,
+                     dead_cycles=0)
+    P = dut.period
+    codes = list(range(-(1 << 5), 1 << 5))
+    for code, samples in zip(codes, record_pwm(dut, [[c] for c in codes], periods=1)):
+        trace = channel_trace(samples, 0)
+        assert sum(a for a, _ in trace) == dut.on_cycles(code), code
+        assert sum(b for _, b in trace) == P - dut.on_cycles(code), code
