@@ -190,7 +190,10 @@ class AdrcConfig:
 #: The paper's Table III, "simulation" and "experiment" columns.
 PRESETS = {
     "simulation": AdrcConfig(name="simulation", wc=450.0, wo=6500.0, b=0.75e8, period_s=48e-6,
-                             alpha_p=0.50, delta_p=50.0, alpha_v=2.00, delta_v=5.0),
+                             alpha_p=0.50, delta_p=50.0, alpha_v=2.00, delta_v=5.0,
+                             # 17: the widest register-file slot (p - z1, z1 + z2) is then 36
+                             # bits, one block RAM word (M9K 256 x 36) instead of two
+                             state_frac_bits=17),
     "experiment": AdrcConfig(name="experiment", wc=525.0, wo=1700.0, b=0.75e8, period_s=48e-6,
                              alpha_p=0.75, delta_p=30.0, alpha_v=1.25, delta_v=5.0),
 }

@@ -177,6 +177,9 @@ class FalRom:
     slope_fmt, icpt_fmt : Q
         Formats of the ROM words; ``slope_raw`` and ``icpt_raw`` are their contents.
     slope_raw, icpt_raw : tuple of int
+    icpt_step_bits : int
+        Every ``icpt_raw`` is a multiple of ``2**icpt_step_bits``: the intercept ROM stores
+        ``icpt_raw >> icpt_step_bits`` in :data:`FAL_ICPT_ROM_BITS` bits (one block RAM).
     f_max : float
         fal(x_max), the largest output.
     """
@@ -192,7 +195,13 @@ class FalRom:
     slope_raw: tuple
     icpt_fmt: Q
     icpt_raw: tuple
+    icpt_step_bits: int
     f_max: float
+
+    @property
+    def icpt_stored(self):
+        """The intercept ROM's words: ``icpt_raw`` without its zero low bits."""
+        return tuple(c >> self.icpt_step_bits for c in self.icpt_raw)
 
 
 @dataclass(frozen=True)
@@ -299,6 +308,13 @@ class Design:
         }
 
 
+#: Width of the fal() intercept ROM's words: a block RAM of the target families (M9K, iCE40
+#: EBR) is 512 x 18, which holds both tables (2 x 2**fal_addr_bits words, fal_addr_bits = 8).
+#: An intercept keeps this many significant bits, a relative step of 2**-17 of the largest,
+#: as fine as the 18-bit slopes (a wider word would take a second block RAM).
+FAL_ICPT_ROM_BITS = 18
+
+
 def _fal_rom(cfg, which):
     alpha, delta, x_max = ((cfg.alpha_p, cfg.delta_p, cfg.fal_p_xmax_counts) if which == "p" else
                            (cfg.alpha_v, cfg.delta_v, cfg.fal_v_xmax_counts_per_tick))
@@ -318,11 +334,19 @@ def _fal_rom(cfg, which):
     slope_raw = [int(math.floor(s * 2.0 ** slope_fmt.frac_bits + 0.5)) for s in slope]
     icpt_max = float(np.abs(icpt).max())
     icpt_fmt = Q(True, bits_for_signed(icpt_max), out_fmt.frac_bits)
-    icpt_raw = [int(math.floor(c * 2.0 ** icpt_fmt.frac_bits + 0.5)) for c in icpt]
+    # The intercepts are rounded to FAL_ICPT_ROM_BITS significant bits (the low bits of the
+    # output format are kept for the product): one block RAM word, whatever the output's range.
+    step = max(0, icpt_fmt.width - FAL_ICPT_ROM_BITS)
+    while True:
+        stored = [int(math.floor(c * 2.0 ** (icpt_fmt.frac_bits - step) + 0.5)) for c in icpt]
+        if all(-1 << (FAL_ICPT_ROM_BITS - 1) <= c < 1 << (FAL_ICPT_ROM_BITS - 1)
+               for c in stored):
+            break
+        step += 1                       # rounding carried into one more bit
     return FalRom(alpha=alpha, delta=delta, x_max=x_max, x_fmt=x_fmt,
                   x_max_raw=x_max << x_fmt.frac_bits, seg_shift=seg_shift, out_fmt=out_fmt,
                   slope_fmt=slope_fmt, slope_raw=tuple(slope_raw), icpt_fmt=icpt_fmt,
-                  icpt_raw=tuple(icpt_raw), f_max=f_max)
+                  icpt_raw=tuple(c << step for c in stored), icpt_step_bits=step, f_max=f_max)
 
 
 def derive(cfg):

@@ -22,7 +22,7 @@ import numpy as np
 from . import tables
 from .config import PRESETS, preset
 from .design import derive
-from .model import FloatModel, IntModel
+from .model import EquationModel, FloatModel, IntModel
 from .stimulus import make_stimulus
 
 __all__ = ["profile_errors", "fal_errors", "u_errors", "main"]
@@ -61,7 +61,7 @@ def fal_errors(cfg, alpha, delta, x_max, points=4000):
     c = cfg.replace(alpha_p=alpha, delta_p=delta, fal_p_xmax_counts=x_max)
     d = derive(c)
     rom = d.fal_p
-    m = IntModel(c, d)
+    m = EquationModel(c, d)         # its _fal() is the core's fal(), one function
     F = c.state_frac_bits
     e = np.linspace(0, 1.05 * x_max, points)
     fx = np.array([m._fal(rom, int(round(x * 2 ** F))) / 2 ** rom.out_fmt.frac_bits

@@ -374,10 +374,11 @@ class AdrcEngine(wiring.Component):
         m.submodules.fal_slope = slope_mem = Memory(
             shape=unsigned(cfg.coef_bits), depth=2 << fab,
             init=list(roms["p"].slope_raw + roms["v"].slope_raw))
-        icpt_w = max(roms[w].icpt_fmt.width for w in "pv")
+        # the intercepts without their zero low bits (FAL_ICPT_ROM_BITS: one block RAM)
+        icpt_w = max(bits_for_signed(max(map(abs, roms[w].icpt_stored)) + 1) for w in "pv")
         m.submodules.fal_icpt = icpt_mem = Memory(
             shape=signed(icpt_w), depth=2 << fab,
-            init=list(roms["p"].icpt_raw + roms["v"].icpt_raw))
+            init=list(roms["p"].icpt_stored + roms["v"].icpt_stored))
         slope_rd, icpt_rd = slope_mem.read_port(), icpt_mem.read_port()
         fal_tbl = flag_of(lambda op: (op.coef == ("slope", "v")) or (op.a == ("icpt", "v")))
         gamma = self._cycloid(m, phase)
@@ -501,6 +502,10 @@ class AdrcEngine(wiring.Component):
         ext_4 = self._ext(m, "s", o4, chk[K_S - 1], ys, tgt, ops, init=init4)
         ext_s = Signal(ext_4.shape(), name="ext_s", reset_less=True)
         m.d.sync += ext_s.eq(ext_4)
+        # the intercept back at its scale (a shift per table, by wiring when they agree)
+        ip, iv = roms["p"].icpt_step_bits, roms["v"].icpt_step_bits
+        icpt_a = (icpt_rd.data << ip if ip == iv else
+                  Mux(fal_tbl(o), icpt_rd.data << iv, icpt_rd.data << ip))
         a_val = Signal(signed(W + 1))
         with m.If(use_init):
             m.d.comb += a_val.eq(ext_s)
@@ -509,7 +514,7 @@ class AdrcEngine(wiring.Component):
                 with m.Case(1):
                     m.d.comb += a_val.eq(rdata_a)
                 with m.Case(2):
-                    m.d.comb += a_val.eq(icpt_rd.data)
+                    m.d.comb += a_val.eq(icpt_a)
                 with m.Case(3):
                     m.d.comb += a_val.eq(ext_s)
         sw = max(W, tw) + 2

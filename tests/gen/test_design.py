@@ -69,7 +69,7 @@ PARTS = {
     TickGains: ("l1", "l2", "l3", "kp_t", "kd_t", "bt2", "inv_bt2"),
     PaperGains: ("kp", "kd", "beta", "beta01", "beta02", "beta03"),
     FalRom: ("alpha", "delta", "x_max", "x_fmt", "x_max_raw", "seg_shift", "out_fmt",
-             "slope_fmt", "slope_raw", "icpt_fmt", "icpt_raw", "f_max"),
+             "slope_fmt", "slope_raw", "icpt_fmt", "icpt_raw", "icpt_step_bits", "f_max"),
     TfSegment: ("d_max_counts", "tf_ticks", "tf_s", "peak_volts", "moving_mass_kg"),
     Bounds: ("z1", "z2", "z3", "e", "k", "v", "ep", "ev", "u0", "w_limit"),
     Poles: ("current", "printed"),
