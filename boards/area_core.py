@@ -94,13 +94,13 @@ VARIANTS = {"1 read port, microcode in LUTs": {"read_ports": 1, "ucode": "logic"
 #: Each group is the register and the logic in front of it, so a block is the stage's logic.
 BLOCKS = (
     ("output registers (u, ref, z1..z3 per channel)", r"(port )?(u|ref|z[123])_<i>"),
-    ("adder stage: A select, S = A + R", r"s|ext_s|a_kind|on|use_init|r_on"),
-    ("rounding shift", r"t|h|shift\d+"),
+    ("adder stage: A select, S = A + R", r"s|ext_s|a_rf|a_icpt|on|use_init|r_on"),
+    ("rounding shift", r"t|t_c|h|shift\d+|x_negate\d*|x_low0(_\d+)?"),
     ("product / add operand X (negate, abs, select)", r"xp|flag\d+"),
     ("clamp and write-back (register-file data, address)",
      r"y|wdata|bid|mem rf|wen\d+|(port )?out_.*"),
     ("data and coefficient ports, fal() and cycloid ROMs", r"dr|data_r|coef_r|const_coef|"
-     r"coef_kind|gain_.*|gamma|hi|seg\d+|mult|mem (fal_.*|cycloid_lut)"),
+     r"coef_(gamma|inv_tf|slope)|gain_.*|gamma|hi|seg\d+|mult|mem (fal_.*|cycloid_lut)"),
     ("profile state (phase, 1/tf, tf segment of the largest displacement)",
      r"phase|inv_tf|dseg|cand|cand_v|moving"),
     ("sensors and targets (latched per channel)", r"(y|tgt|tgt_latch)_<i>"),

@@ -16,7 +16,8 @@ last reader read it; the pipeline's cycle offsets (:class:`Pipeline`) and the nu
 file read ports are the resources. From the schedule follow:
 
 * the core's microcode (:meth:`Schedule.microcode`): one word per cycle, the issued operation and
-  channel, and the one global step (the tf lookup);
+  channel, and the one global step (the tf lookup); beside it the cycle's register-file
+  addresses (:meth:`Schedule.rf_access`), which the core keeps in the same ROM word;
 * the tick-to-done latency (:attr:`Schedule.latency_cycles`, the manifest's ``latency_cycles``);
 * the integer model's order of operations: :class:`gen.model.IntModel` runs
   :func:`run_tick`, which executes the scheduled operations one by one in issue order with
@@ -33,8 +34,8 @@ from dataclasses import dataclass, field, replace
 from . import tables as _tables
 from .fixed import Q, bits_for_signed, rescale
 
-__all__ = ["Pipeline", "Op", "Program", "Schedule", "build_program", "schedule", "run_tick",
-           "execute", "TickState", "result_range", "needs_clamp"]
+__all__ = ["Pipeline", "Op", "Program", "Schedule", "RfAccess", "build_program", "schedule",
+           "run_tick", "execute", "TickState", "result_range", "needs_clamp"]
 
 
 def _rom(d, which):
@@ -64,6 +65,12 @@ class Pipeline:
                                  f"1 <= {name} <= {hi}")
 
     mac_read = 0
+
+    def read_offset(self, op, kind):
+        """Offset of ``op``'s register-file read of kind ``"a"`` or ``"b"`` (:attr:`Op.reads`)."""
+        if kind == "a":
+            return self.a_read
+        return self.mac_read if op.kind == "mac" else self.alu_read
 
     @property
     def alu_read(self):
@@ -424,6 +431,39 @@ class Schedule:
         words[self.tf_cycle][3] = 1
         return [tuple(w) for w in words]
 
+    def rf_access(self):
+        """The register-file accesses of each cycle, as the pipeline makes them (so the
+        hardware can take its addresses from the microcode instead of decoding them): one
+        :class:`RfAccess` per cycle. (An access after the last cycle, which only a schedule
+        with its ``cycles`` cut short has, never happens, and is left out.)"""
+        acc = [RfAccess() for _ in range(self.cycles)]
+        ops, pipe = self.program.channel_ops, self.pipeline
+        for i in self.issues:
+            op = ops[i.op]
+            for slot, kind in op.reads:
+                c = i.cycle + pipe.read_offset(op, kind)
+                if slot == op.a_fin or c >= self.cycles:
+                    continue                # a_fin: the alternative of the A read, same cycle
+                if getattr(acc[c], kind) is not None:
+                    raise AssertionError(f"cycle {c}: two {kind} reads")
+                setattr(acc[c], kind, (slot, i.ch))
+                if kind == "a" and op.a_fin:
+                    acc[c].a_fin = op.a_fin
+            if op.dst is not None and i.cycle + pipe.write < self.cycles:
+                acc[i.cycle + pipe.write].w = (op.dst, i.ch)
+        return acc
+
+
+@dataclass
+class RfAccess:
+    """One cycle's register-file accesses: ``b``/``a`` the (slot, channel) read on the B/A
+    port (``None``: none), ``a_fin`` the slot A reads instead while the profile finishes, ``w``
+    the (slot, channel) written back (when the operation writes)."""
+    b: tuple = None
+    a: tuple = None
+    a_fin: str = None
+    w: tuple = None
+
 
 def schedule(program, channels, pipeline=None, read_ports=2):
     """List-schedule every (operation, channel): cycle by cycle, issue the ready instance with
@@ -454,9 +494,7 @@ def schedule(program, channels, pipeline=None, read_ports=2):
             inst.extend(("op", op, ch) for ch in range(channels))
 
     def read_offset(op, kind):
-        if kind == "a":
-            return pipe.a_read
-        return pipe.mac_read if op.kind == "mac" else pipe.alu_read
+        return pipe.read_offset(op, kind)
 
     # Dependencies: deps[j] = [(i, delta)]: t_j >= t_i + delta.
     deps = [[] for _ in inst]

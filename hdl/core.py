@@ -9,7 +9,8 @@ FPGA). Everything the datapath does is data (:mod:`gen.schedule`):
 * the *program*: each operation is one multiply-or-add, rounding shift, add, clamp and
   write-back, with its operands named by register-file slot;
 * the *schedule*: the cycle at which each (operation, channel) issues, from which the
-  *microcode* ROM (one word per cycle: operation, channel, tf step) and the latency follow.
+  *microcode* ROM (one word per cycle: operation, channel, tf step, and the cycle's
+  register-file read and write addresses) and the latency follow.
 
 The channel state (observer, reference, temporaries) lives in a register file in block RAM
 (``Memory``: one write port and one or two read ports, addressed by (channel, slot)); the
@@ -21,8 +22,10 @@ the microcode) are ``Memory`` ROMs. The pipeline, per operation (offsets in
     +1      data port register (a fal() output's sign applied); fal() ROM address from it
     +2      coefficient (constant, gain, gamma, 1/tf, fal() slope) and data registered; read
             B of an add
-    +3      product = coefficient x data  |  X = B, -B or |B| (an add)       -> register
-    +4      rounding shift (and the sign of R); read A; fal() intercept address -> register
+    +3      product = coefficient x data  |  X = B (an add)                  -> register
+    +4      rounding shift; the sign of R and the add's -B or |B| as an inversion of the
+            shifted word (their +1 becomes the carry-in of S); R zeroed when not added; read
+            A; fal() intercept address                                       -> register
     +5      S = A + R  (R rounded half up through the carry-in)              -> register
     +6      Y = clamp(S, lo, hi)                                             -> register
     +7      write back Y (with a fal() word's sign flag), outputs, tf segment of max |d|
@@ -306,9 +309,39 @@ class AdrcEngine(wiring.Component):
         # --- microcode -----------------------------------------------------------------------
         OB = max(1, (len(ops) - 1).bit_length())
         CB = max(1, (n - 1).bit_length())
-        words = [v | (o << 1) | (c << (1 + OB)) | (t << (1 + OB + CB))
-                 for v, o, c, t in sched.microcode()]
-        word = Signal(2 + OB + CB)
+        slot_index = {s: i for i, s in enumerate(prog.slots)}
+        # Beside (valid, op, channel, tf), each word holds that cycle's register-file
+        # addresses (from the schedule): the read and write ports take them straight from the
+        # ROM instead of decoding the operations in flight (fewer LUTs, and the op decode
+        # leaves the path to the register file). The fields, low to high:
+        fields = [("valid", 1), ("op", OB), ("ch", CB), ("tf", 1)]
+        fields += [(f"r{k}", SB + CB) for k in range(sched.read_ports)]
+        fields += [("fin", 1), ("fin_slot", SB), ("w", SB + CB)]
+
+        def rf_addr(loc):
+            return 0 if loc is None else slot_index[loc[0]] | (loc[1] << SB)
+
+        words = []
+        for (valid, o, c, t), acc in zip(sched.microcode(), sched.rf_access()):
+            val = {"valid": valid, "op": o, "ch": c, "tf": t, "w": rf_addr(acc.w),
+                   "fin": int(acc.a_fin is not None),
+                   "fin_slot": slot_index[acc.a_fin] if acc.a_fin else 0}
+            if sched.read_ports == 2:
+                val.update(r0=rf_addr(acc.b), r1=rf_addr(acc.a))
+            else:                   # the schedule never reads A and B in one cycle then
+                if acc.a is not None and acc.b is not None:
+                    raise AssertionError("one read port, and an A and a B read in one cycle")
+                val["r0"] = rf_addr(acc.a if acc.a is not None else acc.b)
+            word_val, pos = 0, 0
+            for name, width in fields:
+                word_val |= val[name] << pos
+                pos += width
+            words.append(word_val)
+        word = Signal(sum(w for _, w in fields))
+        wf, pos = {}, 0
+        for name, width in fields:
+            wf[name] = word[pos:pos + width]
+            pos += width
         if self._ucode == "memory":
             # one word beyond the last, so that the look-ahead address never leaves the ROM
             m.submodules.ucode = rom = Memory(shape=unsigned(len(word)), depth=len(words) + 1,
@@ -322,12 +355,11 @@ class AdrcEngine(wiring.Component):
         opk = [Signal(range(max(2, len(ops))), name=f"op{k}", reset_less=True)
                for k in range(depth)]
         chk = [Signal(range(max(2, n)), name=f"ch{k}", reset_less=True) for k in range(depth)]
-        m.d.comb += [v[0].eq(busy & word[0]), opk[0].eq(word[1:1 + OB]),
-                     chk[0].eq(word[1 + OB:1 + OB + CB])]
+        m.d.comb += [v[0].eq(busy & wf["valid"]), opk[0].eq(wf["op"]), chk[0].eq(wf["ch"])]
         for k in range(1, depth):
             m.d.sync += [v[k].eq(v[k - 1]), opk[k].eq(opk[k - 1]), chk[k].eq(chk[k - 1])]
         tf_step = Signal()
-        m.d.comb += tf_step.eq(busy & word[1 + OB + CB])
+        m.d.comb += tf_step.eq(busy & wf["tf"])
         with m.If(tf_step & starting):
             inv = _const_mux([Const(r, cfg.coef_bits) for r in d.inv_tf_raw], dseg)
             m.d.sync += [inv_tf.eq(inv), phase.eq(inv >> 1), moving.eq(1)]
@@ -336,37 +368,17 @@ class AdrcEngine(wiring.Component):
         m.submodules.rf = rf = Memory(shape=signed(W), depth=n << SB, init=[])
         wp = rf.write_port()
         ports = [rf.read_port() for _ in range(sched.read_ports)]
-        slot_index = {s: i for i, s in enumerate(prog.slots)}
-
-        def addr(slot_sig, ch_sig):
-            return Cat(slot_sig[:SB], ch_sig)
-
-        def rf_slot(field):
-            """Slot index of an operation's ("rf", slot) source ``field`` (0 if none)."""
-            def fn(op):
-                src = getattr(op, field)
-                return slot_index[src[1]] if src and src[0] == "rf" else 0
-            return table(fn, SB)
-
-        b_slot, a_slot = rf_slot("b"), rf_slot("a")
-        fin_slot = table(lambda op: slot_index[op.a_fin] if op.a_fin else 0, SB)
-        has_fin = flag_of(lambda op: op.a_fin)
-        rf_b = flag_of(lambda op: op.b and op.b[0] == "rf")
-        rf_a = flag_of(lambda op: op.a and op.a[0] == "rf")
         is_mac = flag_of(lambda op: op.kind == "mac")
-        K_ALU, K_A = pipe.alu_read, pipe.a_read
-        b_mac_rd = v[0] & is_mac(opk[0]) & rf_b(opk[0])
-        a_slot_now = Mux(has_fin(opk[K_A]) & finishing, fin_slot(opk[K_A]), a_slot(opk[K_A]))
-        a_rd = v[K_A] & rf_a(opk[K_A])
-        b_addr = Mux(b_mac_rd, addr(b_slot(opk[0]), chk[0]),
-                     addr(b_slot(opk[K_ALU]), chk[K_ALU]))
-        a_addr = addr(a_slot_now, chk[K_A])
-        if len(ports) == 2:
-            m.d.comb += [ports[0].addr.eq(b_addr), ports[1].addr.eq(a_addr)]
-            rdata_b, rdata_a = ports[0].data, ports[1].data
-        else:
-            m.d.comb += ports[0].addr.eq(Mux(a_rd, a_addr, b_addr))
-            rdata_b = rdata_a = ports[0].data
+        K_A = pipe.a_read
+        # the A read takes a_fin's slot (same channel) while the profile finishes
+        a_port = ports[-1]
+        a_ch = wf[f"r{len(ports) - 1}"][SB:]
+        fin_now = wf["fin"] & finishing
+        for k, port in enumerate(ports):
+            r = wf[f"r{k}"]
+            m.d.comb += port.addr.eq(Mux(fin_now, Cat(wf["fin_slot"], a_ch), r)
+                                     if port is a_port else r)
+        rdata_b, rdata_a = ports[0].data, a_port.data
 
         # --- tables ----------------------------------------------------------------------------
         roms = {"p": d.fal_p, "v": d.fal_v}
@@ -383,13 +395,12 @@ class AdrcEngine(wiring.Component):
         fal_tbl = flag_of(lambda op: (op.coef == ("slope", "v")) or (op.a == ("icpt", "v")))
         gamma = self._cycloid(m, phase)
 
-        # stage 1: the data port (a fal() output's sign applied here, off the product's path:
-        # c * (-m) == -(c * m) exactly), the fal() segment of the data (ROM address)
-        dr = Signal(signed(DB + 1), reset_less=True)
+        # stage 1: the data port (a fal() output's magnitude: its sign negates X, in the
+        # rounding stage, like an add's -B), the fal() segment of the data (ROM address)
+        dr = Signal(signed(DB), reset_less=True)
         flag1 = Signal(reset_less=True)
         data1 = rdata_b[:DB].as_signed()
-        x_flag1 = flag_of(lambda op: op.x == "flag")(opk[1])
-        m.d.sync += [dr.eq(Mux(x_flag1 & rdata_b[FB], -data1, data1)), flag1.eq(rdata_b[FB])]
+        m.d.sync += [dr.eq(data1), flag1.eq(rdata_b[FB])]
         sp, sv = roms["p"].seg_shift, roms["v"].seg_shift
         seg_raw = Mux(fal_tbl(opk[1]), data1 >> sv, data1 >> sp)
         top = (1 << fab) - 1
@@ -406,8 +417,11 @@ class AdrcEngine(wiring.Component):
         # stage 2: the coefficient (ROM, LUT, registers); the product (and the add's X) at the
         # end of stage K_P: 2, or 3 with the coefficient and data registered first
         K_C, K_P = 2, pipe.product
-        coef_kind = {"gain": 0, "const": 0, "gamma": 1, "inv_tf": 2, "slope": 3}
-        kind = early(lambda op: coef_kind[op.coef[0]] if op.coef else 0, 2, K_C, "coef_kind")
+        # an AND-OR of the sources by one-hot selects decoded a stage early (c0, the constant or
+        # gain, is 0 for the other kinds already)
+        kind = {k: early(lambda op, k=k: int(bool(op.coef) and op.coef[0] == k), 1, K_C,
+                         f"coef_{k}")
+                for k in ("gamma", "inv_tf", "slope")}
         if self._runtime_gains:
             gidx = early(lambda op: GAIN_NAMES.index(op.coef[1]) if op.coef and
                          op.coef[0] == "gain" else 0, 3, K_C, "gain_idx")
@@ -419,15 +433,8 @@ class AdrcEngine(wiring.Component):
         else:
             c0 = early(lambda op: _const_coef(op, d), cfg.coef_bits, K_C, "const_coef")
         coef = Signal(cfg.coef_bits)
-        with m.Switch(kind):
-            with m.Case(0):
-                m.d.comb += coef.eq(c0)
-            with m.Case(1):
-                m.d.comb += coef.eq(gamma)
-            with m.Case(2):
-                m.d.comb += coef.eq(inv_tf)
-            with m.Case(3):
-                m.d.comb += coef.eq(slope_rd.data)
+        m.d.comb += coef.eq(c0 | Mux(kind["gamma"], gamma, 0) | Mux(kind["inv_tf"], inv_tf, 0)
+                            | Mux(kind["slope"], slope_rd.data, 0))
         b_ext = flag_of(lambda op: op.b and op.b[0] == "ext")(opk[K_P])
         ext_b = self._ext(m, "b", opk[K_P], chk[K_P], ys, tgt, ops)
         xb = Mux(b_ext, ext_b, rdata_b)
@@ -439,20 +446,31 @@ class AdrcEngine(wiring.Component):
             c_m, d_m, flag_m = coef, dr, flag1
         else:
             c_m = Signal(cfg.coef_bits, name="coef_r", reset_less=True)
-            d_m = Signal(signed(DB + 1), name="data_r", reset_less=True)
+            d_m = Signal(signed(DB), name="data_r", reset_less=True)
             flag_m = Signal(name="flag2", reset_less=True)
             m.d.sync += [c_m.eq(coef), d_m.eq(dr), flag_m.eq(flag1)]
         # the sign flag: a multiply's comes with its data word, an |B|'s is B's sign
         flag_now = Mux(mac_p, flag_m, x_abs & xb[-1])
-        neg_now = x_neg | (x_abs & xb[-1])
         prod = Cat(c_m, Const(0, 1)).as_signed() * d_m
         xb_in = Mux(has_b, xb, 0)
-        # an add's negation runs beside the multiplier, not after it
-        x_add = Mux(neg_now, -xb_in, xb_in)
+        # X = -B (an add's, or |B| of a negative B) and X = -(C D) (a multiply by a fal()
+        # output of negative sign) are not negated here: an adder as wide as the word. X stays
+        # B or C D, and the rounding stage inverts the shifted word instead, with the +1 of the
+        # negation folded into the carry-in of S (see there).
+        x_flag_p = flag_of(lambda op: op.x == "flag")(opk[K_P])
+        x_negate = Signal(name="x_negate", reset_less=True)
         xw = max(len(prod), W) + 1
         xp = Signal(signed(xw), reset_less=True)
         flagk = {K_P + 1: Signal(name=f"flag{K_P + 1}", reset_less=True)}
-        m.d.sync += [xp.eq(Mux(mac_p, prod, x_add)), flagk[K_P + 1].eq(flag_now)]
+        m.d.sync += [xp.eq(Mux(mac_p, prod, xb_in)), flagk[K_P + 1].eq(flag_now),
+                     x_negate.eq(Mux(mac_p, x_flag_p & flag_m, x_neg | (x_abs & xb[-1])))]
+        # ... which needs only whether X's bits below the rounding point are all zero
+        negating = [op for op in ops if op.x in ("neg", "abs", "flag")]
+        ZB = max([1] + [op.shift - 1 for op in negating])
+        if ZB > xw:
+            raise AssertionError(f"a negated operand's shift exceeds X ({ZB} > {xw} bits)")
+        low_mask = table(lambda op: (1 << max(0, op.shift - 1)) - 1 if op in negating else 0,
+                         ZB)
         for k in range(K_P + 2, depth):
             flagk[k] = Signal(name=f"flag{k}", reset_less=True)
             m.d.sync += flagk[k].eq(flagk[k - 1])
@@ -478,28 +496,49 @@ class AdrcEngine(wiring.Component):
             tshift = h >> amt(pipe.fine)[:3]
         else:
             tshift = xl >> amt(pipe.fine)
-        # -floor((t + 1)/2) == floor((~t + 1)/2): the sign of R goes into t, the +1 into S
-        m.d.sync += t.eq(Mux(r_neg, ~tshift, tshift))
+        # R = floor((t0 + 1)/2) for t0 = floor(X / 2**(s-1)) (the half bit kept in t0): S adds
+        # t >> 1 with the carry-in t_c, t = t0 or ~t0 (t0 >> 1 + t0[0] == (t0 + 1) >> 1):
+        # * -R: -floor((t0 + 1)/2) == floor((~t0 + 1)/2): t = ~t0, t_c = t[0];
+        # * X = -B: t0(-B) = -ceil(B / q) = ~t0(B) + z (z: B's bits below q all zero), so
+        #   R = floor((~t0 + z + 1)/2): t = ~t0, t_c = t[0] | z;
+        # * both: -floor((~t0 + z + 1)/2) == floor((t0 - z + 1)/2): t = t0, t_c = t[0] & ~z.
+        xneg, xz = x_negate, (xp[:ZB] & low_mask(opk[pipe.coarse])) == 0
+        for k in range(pipe.coarse, pipe.fine):
+            xneg, xz = (later_reg(m, xneg, f"x_negate{k + 1}"),
+                        later_reg(m, xz, f"x_low0_{k + 1}"))
+        t_inv = Mux(r_neg ^ xneg, ~tshift, tshift)
+        t_c = Signal(name="t_c", reset_less=True)
+        t_c_now = Mux(xneg & ~r_neg, t_inv[0] | xz,
+                      Mux(xneg & r_neg, t_inv[0] & ~xz, t_inv[0]))
 
         # stage 5: S = A + R (or the initial value, or 0 when the operation is off)
         K_S = pipe.add
         o = opk[K_S]
         # the stage's controls decoded one stage earlier (run and starting are stable by then:
         # the operations that use run issue after the tf step)
-        a_kind = early(lambda op: {None: 0, "rf": 1, "icpt": 2, "ext": 3}[op.a[0] if op.a
-                                                                       else None], 2, K_S,
-                       "a_kind")
         o4 = opk[K_S - 1]
+        a_kind4 = table(lambda op: {None: 0, "rf": 1, "icpt": 2, "ext": 3}[op.a[0] if op.a
+                                                                         else None], 2)(o4)
         pred4 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o4)
         init4 = init & flag_of(lambda op: op.init is not None)(o4)
         on4 = Array([Const(1), starting, run, Const(0)])[pred4]
         on, use_init, r_on = (Signal(name=n_, reset_less=True)
                               for n_ in ("on", "use_init", "r_on"))
-        m.d.sync += [on.eq(on4), use_init.eq(init4), r_on.eq(on4 & ~init4)]
+        r_on4 = on4 & ~init4
+        m.d.sync += [on.eq(on4), use_init.eq(init4), r_on.eq(r_on4)]
+        # R is zeroed here when it is not added (off, or an initial value): the clear rides in
+        # the shift's last LUT instead of a gate of its own before the adder
+        m.d.sync += [t.eq(Mux(r_on4, t_inv, 0)), t_c.eq(r_on4 & t_c_now)]
+        # A by one-hot selects decoded here, and the input path zeroed unless it is A: A is
+        # then an AND-OR of its three sources (0 when the operation is off)
+        a_rf, a_icpt = Signal(name="a_rf", reset_less=True), Signal(name="a_icpt",
+                                                                    reset_less=True)
+        a_ext4 = init4 | (on4 & (a_kind4 == 3))
+        m.d.sync += [a_rf.eq(r_on4 & (a_kind4 == 1)), a_icpt.eq(r_on4 & (a_kind4 == 2))]
         zero_off = flag_of(lambda op: op.zero_when_off)(o)
         # one input path for A's ("ext", ...) and the initial values
         # (selected a stage early too, by channel, and registered)
-        ext_4 = self._ext(m, "s", o4, chk[K_S - 1], ys, tgt, ops, init=init4)
+        ext_4 = self._ext(m, "s", o4, chk[K_S - 1], ys, tgt, ops, init=init4, en=a_ext4)
         ext_s = Signal(ext_4.shape(), name="ext_s", reset_less=True)
         m.d.sync += ext_s.eq(ext_4)
         # the intercept back at its scale (a shift per table, by wiring when they agree)
@@ -507,23 +546,13 @@ class AdrcEngine(wiring.Component):
         icpt_a = (icpt_rd.data << ip if ip == iv else
                   Mux(fal_tbl(o), icpt_rd.data << iv, icpt_rd.data << ip))
         a_val = Signal(signed(W + 1))
-        with m.If(use_init):
-            m.d.comb += a_val.eq(ext_s)
-        with m.Elif(on):
-            with m.Switch(a_kind):
-                with m.Case(1):
-                    m.d.comb += a_val.eq(rdata_a)
-                with m.Case(2):
-                    m.d.comb += a_val.eq(icpt_a)
-                with m.Case(3):
-                    m.d.comb += a_val.eq(ext_s)
+        m.d.comb += a_val.eq(Mux(a_rf, rdata_a, 0) | Mux(a_icpt, icpt_a, 0) | ext_s)
         sw = max(W, tw) + 2
         s = Signal(signed(sw), reset_less=True)
-        # A + floor(t/2) + t[0] as one adder with t[0] as its carry-in: (2A + c) + (2B + c)
+        # A + floor(t/2) + t_c as one adder with t_c as its carry-in: (2A + c) + (2B + c)
         # = 2(A + B + c), so the sum's bits above the lowest are A + B + c (an incrementer
         # before the adder would cost as many LUTs as the adder itself without carry chains)
-        rr = Mux(r_on, t, 0)
-        wide = (Cat(rr[0], a_val).as_signed() + Cat(rr[0], rr >> 1).as_signed())
+        wide = (Cat(t_c, a_val).as_signed() + Cat(t_c, t >> 1).as_signed())
         m.d.sync += s.eq(wide[1:].as_signed())
         wen = {K_S + 1: Signal(name=f"wen{K_S + 1}", reset_less=True)}
         m.d.sync += wen[K_S + 1].eq(use_init | on | zero_off)
@@ -551,12 +580,11 @@ class AdrcEngine(wiring.Component):
         o, c, fl = opk[K_W], chk[K_W], flagk[K_W]
         flag_out = flag_of(lambda op: op.flag_out)(o)
         has_dst = flag_of(lambda op: op.dst is not None)(o)
-        dst = table(lambda op: slot_index[op.dst] if op.dst else 0, SB)(o)
         wval = y
         wdata = Signal(signed(W))
         m.d.comb += wdata.eq(Mux(flag_out, Cat(y[:DB], fl), y))
         active = v[K_W] & wen[K_W]
-        m.d.comb += [wp.addr.eq(addr(dst, c)), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
+        m.d.comb += [wp.addr.eq(wf["w"]), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
         has_out = flag_of(lambda op: op.out)(o)
         out_key = table(lambda op: OUTPUT_KEYS.index(op.out) if op.out else 0,
                         range(len(OUTPUT_KEYS)))(o)
@@ -589,7 +617,8 @@ class AdrcEngine(wiring.Component):
             m.d.comb += [probe.valid.eq(active), probe.rf_write.eq(wp.en),
                          probe.op.eq(o), probe.ch.eq(c), probe.value.eq(y),
                          probe.coef.eq(later(c_m, K_W - K_P, "coef")),
-                         probe.x.eq(later(xp, K_W - K_P - 1, "x")),
+                         # X as the operation defines it: -B where the hardware keeps B
+                         probe.x.eq(later(Mux(x_negate, -xp, xp), K_W - K_P - 1, "x")),
                          probe.b.eq(later(b_kp, K_W - K_P, "b")),
                          probe.a.eq(later(a_val, K_W - K_S, "a")),
                          probe.r_on.eq(later(r_on, K_W - K_S, "r_on")),
@@ -632,10 +661,10 @@ class AdrcEngine(wiring.Component):
             m.d.sync += gamma.eq(rd.data)
         return gamma
 
-    def _ext(self, m, which, op_sig, ch_sig, ys, tgt, ops, init=None):
+    def _ext(self, m, which, op_sig, ch_sig, ys, tgt, ops, init=None, en=None):
         """The channel's latched sample or target, shifted, for operation ``op_sig``: its B
         source (``which="b"``), or (``"s"``) its A source, or its initial value while ``init``;
-        0 where it has none."""
+        0 where it has none, or unless ``en`` (if given: it gates the select, not the word)."""
         def srcs(op):
             if which == "b":
                 return [op.b], [None]
@@ -656,6 +685,8 @@ class AdrcEngine(wiring.Component):
             sel = Mux(init, sel_i, sel_a)
         else:
             sel = sel_a
+        if en is not None:
+            sel = Mux(en, sel, 0)
         val = Signal(signed(self._cfg.sensor_bits + 2 + max(c[1] for c in cases)),
                      name=f"ext_{which}")
         y_ch, t_ch = Array(ys)[ch_sig], Array(tgt)[ch_sig]
@@ -767,6 +798,13 @@ class CoreProbe:
         self.sum = Signal(signed(wide), name="probe_sum")
         self.value = Signal(signed(prog.word_bits), name="probe_value")
         self.state = {}
+
+
+def later_reg(m, value, name):
+    """``value`` one cycle later (a register named ``name``)."""
+    reg = Signal(value.shape(), name=name, reset_less=True)
+    m.d.sync += reg.eq(value)
+    return reg
 
 
 def _const_mux(values, index):

@@ -90,6 +90,31 @@ def test_schedule_respects_the_pipeline(name, ports):
     assert sched.latency_cycles == sched.cycles + 1
 
 
+@pytest.mark.parametrize("ports", [1, 2])
+def test_rf_access_holds_each_read_and_write_at_its_cycle(ports):
+    """The register-file addresses the microcode carries (``Schedule.rf_access``) are the
+    reads and write-backs of the issued operations at their pipeline offsets, nothing else;
+    with one read port no cycle reads A and B (the port's one address field holds either)."""
+    sched = default_schedule(derive(preset("simulation")), read_ports=ports)
+    pipe, ops = sched.pipeline, sched.program.channel_ops
+    acc = sched.rf_access()
+    expected = {}
+    for i in sched.issues:
+        op = ops[i.op]
+        for slot, kind in op.reads:
+            if slot != op.a_fin:
+                expected[(i.cycle + pipe.read_offset(op, kind), kind)] = (slot, i.ch)
+        if op.a_fin:
+            expected[(i.cycle + pipe.a_read, "a_fin")] = op.a_fin
+        if op.dst:
+            expected[(i.cycle + pipe.write, "w")] = (op.dst, i.ch)
+    got = {(c, kind): getattr(a, kind) for c, a in enumerate(acc)
+           for kind in ("a", "b", "a_fin", "w") if getattr(a, kind) is not None}
+    assert got == expected
+    if ports == 1:
+        assert not [c for c, a in enumerate(acc) if a.a is not None and a.b is not None]
+
+
 def test_a_broken_schedule_is_caught():
     """The replay above finds a read moved before its producer's write-back."""
     sched = default_schedule(derive(preset("simulation")))
