@@ -74,7 +74,7 @@ lint: $(STAMP)
 	$(RUN) ruff check .
 
 test: lint
-	$(RUN) python -m pytest -n $(JOBS) -q
+	$(RUN) python -m pytest -n $(JOBS) -q --durations=25
 
 check: lint
 	$(RUN) python -m pytest -n $(JOBS) -q -m "not soak and not slow"
