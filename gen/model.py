@@ -30,8 +30,8 @@ from . import tables as _tables
 from .design import derive
 from .fixed import requant, rescale, saturate
 
-__all__ = ["IntModel", "EquationModel", "FloatModel", "TickOutputs", "OUTPUT_KEYS",
-           "default_schedule", "DEFAULT_PIPELINE"]
+__all__ = ["IntModel", "EquationModel", "FloatModel", "float_control_law", "TickOutputs",
+           "OUTPUT_KEYS", "default_schedule", "DEFAULT_PIPELINE"]
 
 #: The per-channel outputs of the core, in the order every consumer records them (the core's
 #: ``<key>_<i>`` ports, the models' :class:`TickOutputs`, the loop records, the harness).
@@ -298,6 +298,24 @@ class EquationModel(_Inputs):
                            moving=int(self.moving))
 
 
+def float_control_law(cfg, tick_gains, p, v, v_prev, z1, z2, z3):
+    """u of the double-precision model: n-PD on fal() of the errors, feed-forward if
+    configured, disturbance cancelled, saturated to the supply. Element-wise on arrays of any
+    one shape (a channel vector in :class:`FloatModel`, trials x channels in the batched float
+    twins of :mod:`sim.loop`), so both compute the same doubles operand for operand."""
+    tg = tick_gains
+    ep = p - z1
+    ev = v - z2
+    fp = np.sign(ep) * _tables.fal(np.minimum(np.abs(ep), cfg.fal_p_xmax_counts),
+                                   cfg.alpha_p, cfg.delta_p)
+    fv = np.sign(ev) * _tables.fal(np.minimum(np.abs(ev), cfg.fal_v_xmax_counts_per_tick),
+                                   cfg.alpha_v, cfg.delta_v)
+    u0 = tg.kp_t * fp + tg.kd_t * fv
+    if cfg.feedforward:
+        u0 = u0 + (v - v_prev)
+    return np.clip((u0 - z3) * tg.inv_bt2, -cfg.supply_volts, cfg.supply_volts)
+
+
 class FloatModel:
     """Double-precision model of the same equations (see the module docstring)."""
 
@@ -381,16 +399,8 @@ class FloatModel:
             self.v[:] = 0
 
         fz = self.z
-        ep = self.p - fz[:, 0]
-        ev = self.v - fz[:, 1]
-        fp = np.sign(ep) * _tables.fal(np.minimum(np.abs(ep), cfg.fal_p_xmax_counts),
-                                       cfg.alpha_p, cfg.delta_p)
-        fv = np.sign(ev) * _tables.fal(np.minimum(np.abs(ev), cfg.fal_v_xmax_counts_per_tick),
-                                       cfg.alpha_v, cfg.delta_v)
-        u0 = tg.kp_t * fp + tg.kd_t * fv
-        if cfg.feedforward:
-            u0 = u0 + (self.v - self.v_prev)
-        self.u = np.clip((u0 - fz[:, 2]) * tg.inv_bt2, -cfg.supply_volts, cfg.supply_volts)
+        self.u = float_control_law(cfg, tg, self.p, self.v, self.v_prev, fz[:, 0], fz[:, 1],
+                                   fz[:, 2])
         return self._outputs()
 
     def _outputs(self):

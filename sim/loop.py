@@ -57,7 +57,7 @@ import numpy as np
 from gen import tables as _tables
 from gen.checks import check_int, check_real
 from gen.design import derive
-from gen.model import OUTPUT_KEYS
+from gen.model import OUTPUT_KEYS, float_control_law
 from hdl.core import AdrcCore
 from sim.plant import CENTRE_COUNTS, STROKE_HALF_M, PlantConfig
 
@@ -784,16 +784,8 @@ class FloatModels:
                 self.p[run] = self.p[run] + v
                 self.phase[run] += 1.0 / self.tf_ticks[run]
 
-        ep = self.p - self.z1
-        ev = self.v - self.z2
-        fp = np.sign(ep) * _tables.fal(np.minimum(np.abs(ep), cfg.fal_p_xmax_counts),
-                                       cfg.alpha_p, cfg.delta_p)
-        fv = np.sign(ev) * _tables.fal(np.minimum(np.abs(ev), cfg.fal_v_xmax_counts_per_tick),
-                                       cfg.alpha_v, cfg.delta_v)
-        u0 = tg.kp_t * fp + tg.kd_t * fv
-        if cfg.feedforward:
-            u0 = u0 + (self.v - self.v_prev)
-        self.u = np.clip((u0 - self.z3) * tg.inv_bt2, -cfg.supply_volts, cfg.supply_volts)
+        self.u = float_control_law(cfg, tg, self.p, self.v, self.v_prev, self.z1, self.z2,
+                                   self.z3)
         return self._outputs()
 
     def _outputs(self) -> np.ndarray:
