@@ -34,6 +34,7 @@ from boards.area_flow import (
     le_breakdown,
 )
 from gen.config import PRESETS, preset
+from gen.model import SLOW_FABRIC_PIPELINE
 from hdl.core import AdrcEngine
 from hdl.emit import emit
 
@@ -84,9 +85,15 @@ GOALS = {"les": 1500, "multipliers_18x18": 2, "m9k_blocks": 6, "latency_cycles":
          "fmax_mhz": 50.0}
 
 
-#: Variants of the 3-channel core in the report besides the default: fewer block RAMs (one
-#: register-file read port, the microcode in LUTs) for more latency.
-VARIANTS = {"1 read port, microcode in LUTs": {"read_ports": 1, "ucode": "logic"}}
+#: Variants of the 3-channel core in the report besides the default, each with its work
+#: directory's name: fewer block RAMs (one register-file read port, the microcode in LUTs) for
+#: more latency; the pipeline for a slow fabric (placed and routed on the UP5K as well).
+VARIANTS = {"1 read port, microcode in LUTs": ("1port", {"read_ports": 1, "ucode": "logic"}),
+            "slow-fabric pipeline (`gen.model.SLOW_FABRIC_PIPELINE`)":
+                ("slow_fabric", {"pipeline": SLOW_FABRIC_PIPELINE})}
+
+#: The variant placed and routed on the UP5K beside the default engine.
+UP5K_VARIANT = "slow-fabric pipeline (`gen.model.SLOW_FABRIC_PIPELINE`)"
 
 
 #: The core's blocks, by the register groups of :func:`boards.area_flow.le_breakdown` (a
@@ -162,15 +169,16 @@ FABRICS = (("hx8k", ice40_fmax, "hx8k"), ("up5k", ice40_fmax, "up5k"),
            ("ecp5_25k", ecp5_fmax, "25k"))
 
 
-def core_pnr(cfg, work, fabric, **core_args):
+def core_pnr(cfg, work, fabric, tag=None, **core_args):
     """Place and route the engine behind :class:`PadWrapper` at 50 MHz on ``fabric`` (a name
-    of :data:`FABRICS`)."""
+    of :data:`FABRICS`); ``tag`` names the run's files (default: the fabric)."""
     _, flow, device = next(f for f in FABRICS if f[0] == fabric)
-    pv = work / f"adrc_core_pads_{fabric}.v"
+    tag = tag or fabric
+    pv = work / f"adrc_core_pads_{tag}.v"
     work.mkdir(parents=True, exist_ok=True)
     pv.write_text(verilog.convert(PadWrapper(cfg, **core_args), name="adrc_core_pads",
                                   emit_src=False))
-    res = flow([pv], "adrc_core_pads", work / fabric, device=device,
+    res = flow([pv], "adrc_core_pads", work / tag, device=device,
                clock_mhz=GOALS["fmax_mhz"])
     res["note"] = ("engine behind a serial pad wrapper (one register per port bit added); "
                    f"{res['device']}, nextpnr --freq 50, seed {res['seed']}")
@@ -295,10 +303,8 @@ def main(argv=None):
         print(f"{n} channels: {rows[n]['les']['used']} LE ({time.time() - t0:.0f} s)")
     variants = {"with parallel output registers (`AdrcCore`)": core_area(
         preset(args.preset, channels=3), work / "core_3ch_parallel", parallel_outputs=True)}
-    for name, core_args in VARIANTS.items():
-        variants[name] = core_area(preset(args.preset, channels=3),
-                                   work / ("core_3ch_" + "_".join(f"{k}{v}" for k, v in
-                                                                   core_args.items())),
+    for name, (slug, core_args) in VARIANTS.items():
+        variants[name] = core_area(preset(args.preset, channels=3), work / f"core_3ch_{slug}",
                                    **core_args)
         print(f"3 channels, {name}: {variants[name]['les']['used']} LE")
     pnr = {}
@@ -307,6 +313,12 @@ def main(argv=None):
             t0 = time.time()
             pnr[fabric] = core_pnr(preset(args.preset, channels=3), work / "pnr", fabric)
             print(f"{fabric}: {pnr[fabric]['fmax_mhz']} MHz ({time.time() - t0:.0f} s)")
+        slug, core_args = VARIANTS[UP5K_VARIANT]
+        r = core_pnr(preset(args.preset, channels=3), work / "pnr", "up5k", tag=f"up5k_{slug}",
+                     **core_args)
+        r["device"] += f", {UP5K_VARIANT}, latency {variants[UP5K_VARIANT]['latency_cycles']}"
+        pnr[f"up5k_{slug}"] = r
+        print(f"up5k, {UP5K_VARIANT}: {r['fmax_mhz']} MHz")
     command = "python -m boards.area_core " + " ".join(argv if argv is not None else sys.argv[1:])
     md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip(), variants)
     print(f"wrote {md} and {js}")

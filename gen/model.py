@@ -31,7 +31,7 @@ from .design import derive
 from .fixed import requant, rescale, saturate
 
 __all__ = ["IntModel", "EquationModel", "FloatModel", "float_control_law", "TickOutputs",
-           "OUTPUT_KEYS", "default_schedule", "DEFAULT_PIPELINE"]
+           "OUTPUT_KEYS", "default_schedule", "DEFAULT_PIPELINE", "SLOW_FABRIC_PIPELINE"]
 
 #: The per-channel outputs of the core, in the order every consumer records them (the core's
 #: ``<key>_<i>`` ports, the models' :class:`TickOutputs`, the loop records, the harness).
@@ -145,6 +145,12 @@ class IntModel(_Inputs):
 #: rounding shift in one stage (measured: 54.8 MHz on the iCE40 HX8K, whose multiplier is soft,
 #: against 45.2 MHz with the product in one stage after the coefficient ROM; same depth).
 DEFAULT_PIPELINE = _schedule.Pipeline(mul_stages=2, shift_stages=1)
+
+#: The pipeline for a slow fabric (the iCE40 UP5K): the same arithmetic with the rounding
+#: shift in two stages, A registered before the adder, the clamp's compare and select in two
+#: stages and the controls registered; more latency and area (``make area``).
+SLOW_FABRIC_PIPELINE = _schedule.Pipeline(mul_stages=2, shift_stages=2, a_stages=2,
+                                          clamp_stages=2, early_controls=True)
 
 
 def default_schedule(design, read_ports=2, pipeline=None):

@@ -53,16 +53,36 @@ class Pipeline:
     has a cycle before the coefficient is needed); an add reads B later, at the cycle its value
     is needed beside the product; the addend A is read just before the adder; the result is
     written back at ``write`` (the end of that cycle) and can be read from the next.
+
+    Two options take logic off the adder's and the clamp's paths for a slow fabric (the iCE40
+    UP5K, where a 40-bit carry chain alone takes most of a 20 ns cycle):
+
+    * ``a_stages`` 2: A is read one cycle earlier and its select (register file, intercept
+      ROM, input) is registered, so the adder adds two registers (the A dependencies get one
+      cycle longer);
+    * ``clamp_stages`` 2: the clamp stage only compares S with the bounds; the write stage
+      selects the bound or S and writes it (no added latency: the write-back already has its
+      own stage);
+    * ``early_controls``: the per-operation controls of the product, shift and adder stages
+      are decoded a stage early and registered (a few registers more, a few LUT levels
+      less after the pipeline registers).
     """
     mul_stages: int = 1
     shift_stages: int = 2
+    a_stages: int = 1
+    clamp_stages: int = 1
+    early_controls: bool = False
 
     def __post_init__(self):
         for name, value, hi in (("mul_stages", self.mul_stages, 2),
-                                ("shift_stages", self.shift_stages, 2)):
+                                ("shift_stages", self.shift_stages, 2),
+                                ("a_stages", self.a_stages, 2),
+                                ("clamp_stages", self.clamp_stages, 2)):
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= hi:
                 raise ValueError(f"{name} = {value!r} is out of range: allowed integers "
                                  f"1 <= {name} <= {hi}")
+        if not isinstance(self.early_controls, bool):
+            raise ValueError(f"early_controls = {self.early_controls!r} must be a bool")
 
     mac_read = 0
 
@@ -92,7 +112,7 @@ class Pipeline:
 
     @property
     def a_read(self):
-        return self.fine
+        return self.fine + 1 - self.a_stages
 
     @property
     def add(self):
@@ -105,6 +125,12 @@ class Pipeline:
     @property
     def write(self):
         return self.add + 2
+
+    @property
+    def dmax_fold(self):
+        """Offset after which the largest displacement holds a written-back result (the
+        tf step waits for it): registered, and once more after a two-stage clamp."""
+        return self.write + 1 + self.clamp_stages
 
 
 @dataclass(frozen=True)
@@ -504,8 +530,8 @@ def schedule(program, channels, pipeline=None, read_ports=2):
         if barrier is not None:
             deps[j].append((barrier, op_cycles(inst[barrier][1], channels)))
         if kind == "tf":
-            # the tf segment of max |d| is registered one cycle after the write-back
-            deps[j] += [(i, pipe.write + 2) for i in dmax_writers]
+            # the tf segment of max |d| is folded in after the write-back
+            deps[j] += [(i, pipe.dmax_fold) for i in dmax_writers]
             tf_index = j
             continue
         if kind == "nop":

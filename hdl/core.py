@@ -68,7 +68,7 @@ from gen.schedule import needs_clamp, result_range
 from gen.tables import tf_segment_shift
 from hdl._validating import silence_unused, validating
 
-from .fixedpoint import clamp, shape_of
+from .fixedpoint import clamp, gt_const, lt_const, shape_of
 
 __all__ = ["AdrcCore", "AdrcEngine", "CoreProbe", "core_signature", "engine_signature",
            "GAIN_NAMES", "OUTPUT_KEYS"]
@@ -368,7 +368,6 @@ class AdrcEngine(wiring.Component):
         m.submodules.rf = rf = Memory(shape=signed(W), depth=n << SB, init=[])
         wp = rf.write_port()
         ports = [rf.read_port() for _ in range(sched.read_ports)]
-        is_mac = flag_of(lambda op: op.kind == "mac")
         K_A = pipe.a_read
         # the A read takes a_fin's slot (same channel) while the profile finishes
         a_port = ports[-1]
@@ -402,17 +401,21 @@ class AdrcEngine(wiring.Component):
         data1 = rdata_b[:DB].as_signed()
         m.d.sync += [dr.eq(data1), flag1.eq(rdata_b[FB])]
         sp, sv = roms["p"].seg_shift, roms["v"].seg_shift
-        seg_raw = Mux(fal_tbl(opk[1]), data1 >> sv, data1 >> sp)
+        E = pipe.early_controls
+        is_v = {k: early(lambda op: int((op.coef == ("slope", "v")) or
+                                        (op.a == ("icpt", "v"))), 1, k, f"fal_v{k}")
+                if E else fal_tbl(opk[k]) for k in (1, K_A)}
+        seg_raw = Mux(is_v[1], data1 >> sv, data1 >> sp)
         top = (1 << fab) - 1
         seg = Signal(fab)
         m.d.comb += [seg.eq(Mux(seg_raw > top, top, seg_raw)),
-                     slope_rd.addr.eq(Cat(seg, fal_tbl(opk[1])))]
+                     slope_rd.addr.eq(Cat(seg, is_v[1]))]
         segk = {2: Signal(fab, name="seg2", reset_less=True)}
         m.d.sync += segk[2].eq(seg)
         for k in range(3, K_A + 1):
             segk[k] = Signal(fab, name=f"seg{k}", reset_less=True)
             m.d.sync += segk[k].eq(segk[k - 1])
-        m.d.comb += icpt_rd.addr.eq(Cat(segk[K_A], fal_tbl(opk[K_A])))
+        m.d.comb += icpt_rd.addr.eq(Cat(segk[K_A], is_v[K_A]))
 
         # stage 2: the coefficient (ROM, LUT, registers); the product (and the add's X) at the
         # end of stage K_P: 2, or 3 with the coefficient and data registered first
@@ -435,13 +438,17 @@ class AdrcEngine(wiring.Component):
         coef = Signal(cfg.coef_bits)
         m.d.comb += coef.eq(c0 | Mux(kind["gamma"], gamma, 0) | Mux(kind["inv_tf"], inv_tf, 0)
                             | Mux(kind["slope"], slope_rd.data, 0))
-        b_ext = flag_of(lambda op: op.b and op.b[0] == "ext")(opk[K_P])
+        def early_p(fn, name):
+            if not E:
+                return flag_of(fn)(opk[K_P])
+            return early(lambda op: int(bool(fn(op))), 1, K_P, name)
+        b_ext = early_p(lambda op: op.b and op.b[0] == "ext", "b_ext")
         ext_b = self._ext(m, "b", opk[K_P], chk[K_P], ys, tgt, ops)
         xb = Mux(b_ext, ext_b, rdata_b)
-        x_neg = flag_of(lambda op: op.x == "neg")(opk[K_P])
-        x_abs = flag_of(lambda op: op.x == "abs")(opk[K_P])
-        has_b = flag_of(lambda op: op.b is not None)(opk[K_P])
-        mac_p = is_mac(opk[K_P])
+        x_neg = early_p(lambda op: op.x == "neg", "x_neg")
+        x_abs = early_p(lambda op: op.x == "abs", "x_abs")
+        has_b = early_p(lambda op: op.b is not None, "has_b")
+        mac_p = early_p(lambda op: op.kind == "mac", "mac_p")
         if pipe.mul_stages == 1:
             c_m, d_m, flag_m = coef, dr, flag1
         else:
@@ -457,7 +464,7 @@ class AdrcEngine(wiring.Component):
         # output of negative sign) are not negated here: an adder as wide as the word. X stays
         # B or C D, and the rounding stage inverts the shifted word instead, with the +1 of the
         # negation folded into the carry-in of S (see there).
-        x_flag_p = flag_of(lambda op: op.x == "flag")(opk[K_P])
+        x_flag_p = early_p(lambda op: op.x == "flag", "x_flag")
         x_negate = Signal(name="x_negate", reset_less=True)
         xw = max(len(prod), W) + 1
         xp = Signal(signed(xw), reset_less=True)
@@ -489,7 +496,8 @@ class AdrcEngine(wiring.Component):
         def amt(k):
             return early(lambda op: op.shift + L, range(amt_max + 1), k, f"shift{k}")
         t = Signal(signed(tw), reset_less=True)
-        r_neg = flag_of(lambda op: op.r_neg)(opk[pipe.fine])
+        r_neg = (early(lambda op: int(bool(op.r_neg)), 1, pipe.fine, "r_neg") if E else
+                 flag_of(lambda op: op.r_neg)(opk[pipe.fine]))
         if pipe.shift_stages == 2:
             h = Signal(signed(tw + 7), reset_less=True)
             m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(pipe.coarse)[3:]))
@@ -516,37 +524,66 @@ class AdrcEngine(wiring.Component):
         o = opk[K_S]
         # the stage's controls decoded one stage earlier (run and starting are stable by then:
         # the operations that use run issue after the tf step)
-        o4 = opk[K_S - 1]
-        a_kind4 = table(lambda op: {None: 0, "rf": 1, "icpt": 2, "ext": 3}[op.a[0] if op.a
-                                                                         else None], 2)(o4)
-        pred4 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o4)
-        init4 = init & flag_of(lambda op: op.init is not None)(o4)
-        on4 = Array([Const(1), starting, run, Const(0)])[pred4]
-        on, use_init, r_on = (Signal(name=n_, reset_less=True)
-                              for n_ in ("on", "use_init", "r_on"))
-        r_on4 = on4 & ~init4
-        m.d.sync += [on.eq(on4), use_init.eq(init4), r_on.eq(r_on4)]
+        o4, o3 = opk[K_S - 1], opk[K_S - 2]
+        q = pipe.a_stages - 1
+
+        def a_kind(k):
+            return {None: 0, "rf": 1, "icpt": 2, "ext": 3}[k.a[0] if k.a else None]
+        if E or q:
+            # (decoded two stages early: with early_controls registered, the enables fan out
+            # to every bit of R; with a_stages == 2, A's select is a stage earlier)
+            pred3 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o3)
+            init3 = init & flag_of(lambda op: op.init is not None)(o3)
+            # run a cycle late: it changes only at the tf step and at the end step, and an
+            # operation on run issues after the tf step, so by this stage run_d == run
+            run_d = later_reg(m, run, "run_d")
+            on3 = Array([Const(1), starting, run_d, Const(0)])[pred3]
+        if E:
+            on4, init4, r_on4 = (later_reg(m, v_, n_) for v_, n_ in
+                                 ((on3, "on4"), (init3, "init4"), (on3 & ~init3, "r_on4")))
+            on, use_init, r_on = (later_reg(m, v_, n_) for v_, n_ in
+                                  ((on4, "on"), (init4, "use_init"), (r_on4, "r_on")))
+        else:
+            pred4 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o4)
+            init4 = init & flag_of(lambda op: op.init is not None)(o4)
+            on4 = Array([Const(1), starting, run, Const(0)])[pred4]
+            on, use_init, r_on = (Signal(name=n_, reset_less=True)
+                                  for n_ in ("on", "use_init", "r_on"))
+            r_on4 = on4 & ~init4
+            m.d.sync += [on.eq(on4), use_init.eq(init4), r_on.eq(r_on4)]
         # R is zeroed here when it is not added (off, or an initial value): the clear rides in
         # the shift's last LUT instead of a gate of its own before the adder
         m.d.sync += [t.eq(Mux(r_on4, t_inv, 0)), t_c.eq(r_on4 & t_c_now)]
         # A by one-hot selects decoded here, and the input path zeroed unless it is A: A is
-        # then an AND-OR of its three sources (0 when the operation is off)
+        # then an AND-OR of its three sources (0 when the operation is off). With
+        # pipe.a_stages == 2 all of it happens a stage earlier and A is registered.
+        if q:
+            on_a, init_a, o_a, ch_a = on3, init3, o3, chk[K_S - 2]
+            kind_a = early(a_kind, 2, K_S - 2, "a_kind3")
+        else:
+            on_a, init_a, o_a, ch_a = on4, init4, o4, chk[K_S - 1]
+            kind_a = early(a_kind, 2, K_S - 1, "a_kind4") if E else table(a_kind, 2)(o4)
+        r_on_a = on_a & ~init_a
         a_rf, a_icpt = Signal(name="a_rf", reset_less=True), Signal(name="a_icpt",
                                                                     reset_less=True)
-        a_ext4 = init4 | (on4 & (a_kind4 == 3))
-        m.d.sync += [a_rf.eq(r_on4 & (a_kind4 == 1)), a_icpt.eq(r_on4 & (a_kind4 == 2))]
+        a_ext = init_a | (on_a & (kind_a == 3))
+        m.d.sync += [a_rf.eq(r_on_a & (kind_a == 1)), a_icpt.eq(r_on_a & (kind_a == 2))]
         zero_off = flag_of(lambda op: op.zero_when_off)(o)
         # one input path for A's ("ext", ...) and the initial values
         # (selected a stage early too, by channel, and registered)
-        ext_4 = self._ext(m, "s", o4, chk[K_S - 1], ys, tgt, ops, init=init4, en=a_ext4)
-        ext_s = Signal(ext_4.shape(), name="ext_s", reset_less=True)
-        m.d.sync += ext_s.eq(ext_4)
+        ext_a = self._ext(m, "s", o_a, ch_a, ys, tgt, ops, init=init_a, en=a_ext)
+        ext_s = Signal(ext_a.shape(), name="ext_s", reset_less=True)
+        m.d.sync += ext_s.eq(ext_a)
         # the intercept back at its scale (a shift per table, by wiring when they agree)
         ip, iv = roms["p"].icpt_step_bits, roms["v"].icpt_step_bits
         icpt_a = (icpt_rd.data << ip if ip == iv else
-                  Mux(fal_tbl(o), icpt_rd.data << iv, icpt_rd.data << ip))
-        a_val = Signal(signed(W + 1))
-        m.d.comb += a_val.eq(Mux(a_rf, rdata_a, 0) | Mux(a_icpt, icpt_a, 0) | ext_s)
+                  Mux(fal_tbl(opk[K_S - q]), icpt_rd.data << iv, icpt_rd.data << ip))
+        a_sel = Mux(a_rf, rdata_a, 0) | Mux(a_icpt, icpt_a, 0) | ext_s
+        a_val = Signal(signed(W + 1), name="a_val", reset_less=bool(q))
+        if q:
+            m.d.sync += a_val.eq(a_sel)
+        else:
+            m.d.comb += a_val.eq(a_sel)
         sw = max(W, tw) + 2
         s = Signal(signed(sw), reset_less=True)
         # A + floor(t/2) + t_c as one adder with t_c as its carry-in: (2A + c) + (2B + c)
@@ -565,15 +602,37 @@ class AdrcEngine(wiring.Component):
             if needs_clamp(op, prog, d, rg) and (op.lo, op.hi) not in bounds:
                 bounds.append((op.lo, op.hi))
         bid = Signal(range(len(bounds)), reset_less=True)
-        m.d.sync += bid.eq(table(lambda op: bounds.index((op.lo, op.hi))
-                                 if needs_clamp(op, prog, d, rg) else 0,
-                                 range(len(bounds)))(o))
+        bid_o = table(lambda op: bounds.index((op.lo, op.hi)) if needs_clamp(op, prog, d, rg)
+                      else 0, range(len(bounds)))(o)
+        m.d.sync += bid.eq(bid_o)
 
         # stage 6: clamp
-        lo = Array(Const(b[0] if b else 0, signed(sw)) for b in bounds)[bid]
-        hi = Array(Const(b[1] if b else 0, signed(sw)) for b in bounds)[bid]
-        y = Signal(signed(W), reset_less=True)
-        m.d.sync += y.eq(Mux(bid == 0, s, clamp(s, lo, hi)))
+        if pipe.clamp_stages == 1:
+            lo = Array(Const(b[0] if b else 0, signed(sw)) for b in bounds)[bid]
+            hi = Array(Const(b[1] if b else 0, signed(sw)) for b in bounds)[bid]
+            y = Signal(signed(W), reset_less=True)
+            m.d.sync += y.eq(Mux(bid == 0, s, clamp(s, lo, hi)))
+        else:
+            # the clamp spans this stage and the write stage, so it costs no latency: here S
+            # is compared with the operation's bounds (bound 0, none: S's own range, which
+            # cannot bind), the write stage selects the bound or S and writes it
+            # Each bound's comparison is a tree of LUTs (constants), registered per bound and
+            # ORed in the write stage; the bound by a one-hot select decoded a stage early.
+            # The side that binds is S's sign (every lo <= 0 <= hi), so the bound's value is
+            # selected here too.
+            bsel = [Signal(name=f"bound{j}", reset_less=True) for j in range(1, len(bounds))]
+            m.d.sync += [b_.eq(bid_o == j) for j, b_ in enumerate(bsel, 1)]
+            if any(not b[0] <= 0 <= b[1] for b in bounds[1:]):
+                raise AssertionError("a clamp's bounds do not enclose 0")
+            binds = _any(later_reg(m, b_ & (gt_const(s, bd[1]) | lt_const(s, bd[0])),
+                                   f"binds{j}")
+                         for j, (b_, bd) in enumerate(zip(bsel, bounds[1:]), 1))
+            lo = Array(Const(b[0] if b else 0, signed(W)) for b in bounds)[bid]
+            hi = Array(Const(b[1] if b else 0, signed(W)) for b in bounds)[bid]
+            bval = later_reg(m, Mux(s[-1], lo, hi), "bound_value")
+            s_c = later_reg(m, s[:W].as_signed(), "s_c")
+            y = Signal(signed(W))
+            m.d.comb += y.eq(Mux(binds, bval, s_c))
 
         # stage 7: write back
         K_W = pipe.write
@@ -592,14 +651,19 @@ class AdrcEngine(wiring.Component):
                      self.out_channel.eq(c), self.out_data.eq(wval)]
         # tf segment of |d|: floor(-d / 2**s) = (~d >> s) + (d has no bits below s), for d < 0
         is_dmax = flag_of(lambda op: op.dmax)(o)
+        # (with pipe.clamp_stages == 2 from y registered: y is then the clamp's select, and
+        # the segment after it would not fit the cycle; the fold comes a cycle later)
         dw = y[:cfg.sensor_bits + 1].as_signed()
+        dmax_v = active & is_dmax
+        if pipe.clamp_stages == 2:
+            dw, dmax_v = later_reg(m, dw, "y_dmax"), later_reg(m, dmax_v, "dmax_v")
         mag_seg = Mux(dw < 0, (~dw >> seg_shift) + (dw[:seg_shift] == 0), dw >> seg_shift)
         top_seg = cfg.tf_segments - 1
         # registered, then folded in a cycle later (the schedule leaves the tf step that cycle)
         cand = Signal(range(cfg.tf_segments), reset_less=True)
         cand_v = Signal()
         m.d.sync += [cand.eq(Mux(mag_seg > top_seg, top_seg, mag_seg)),
-                     cand_v.eq(active & is_dmax)]
+                     cand_v.eq(dmax_v)]
         with m.If(cand_v & (cand > dseg)):
             m.d.sync += dseg.eq(cand)
 
@@ -805,6 +869,15 @@ def later_reg(m, value, name):
     reg = Signal(value.shape(), name=name, reset_less=True)
     m.d.sync += reg.eq(value)
     return reg
+
+
+def _any(terms):
+    """OR of ``terms`` as a balanced tree (a chain of ORs would stay a chain of LUTs)."""
+    level = list(terms) or [Const(0, 1)]
+    while len(level) > 1:
+        level = [level[k] | level[k + 1] if k + 1 < len(level) else level[k]
+                 for k in range(0, len(level), 2)]
+    return level[0]
 
 
 def _const_mux(values, index):

@@ -14,7 +14,13 @@ import pytest
 
 from gen.config import preset
 from gen.design import derive
-from gen.model import EquationModel, IntModel, default_schedule
+from gen.model import (
+    DEFAULT_PIPELINE,
+    SLOW_FABRIC_PIPELINE,
+    EquationModel,
+    IntModel,
+    default_schedule,
+)
 from gen.schedule import TF, Pipeline, build_program, schedule
 from gen.stimulus import make_stimulus
 from tests.helpers.amaranth_core import run_core_amaranth
@@ -84,8 +90,10 @@ def _timing_violations(sched):
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 @pytest.mark.parametrize("ports", [1, 2])
-def test_schedule_respects_the_pipeline(name, ports):
-    sched = default_schedule(derive(CONFIGS[name]), read_ports=ports)
+@pytest.mark.parametrize("pipeline", [DEFAULT_PIPELINE, SLOW_FABRIC_PIPELINE],
+                         ids=["default", "slow_fabric"])
+def test_schedule_respects_the_pipeline(name, ports, pipeline):
+    sched = default_schedule(derive(CONFIGS[name]), read_ports=ports, pipeline=pipeline)
     assert _timing_violations(sched) == []
     assert sched.latency_cycles == sched.cycles + 1
 
@@ -181,3 +189,10 @@ def test_bad_schedule_parameters_rejected():
         Pipeline(mul_stages=0)
     with pytest.raises(ValueError, match=r"shift_stages = 3 is out of range"):
         Pipeline(shift_stages=3)
+    with pytest.raises(ValueError, match=r"a_stages = 3 is out of range: allowed integers "
+                                         r"1 <= a_stages <= 2"):
+        Pipeline(a_stages=3)
+    with pytest.raises(ValueError, match=r"clamp_stages = 0 is out of range"):
+        Pipeline(clamp_stages=0)
+    with pytest.raises(ValueError, match=r"early_controls = 1 must be a bool"):
+        Pipeline(early_controls=1)

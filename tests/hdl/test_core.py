@@ -6,7 +6,7 @@ from amaranth.sim import Simulator
 
 from gen.config import ConfigError, preset
 from gen.design import derive
-from gen.model import OUTPUT_KEYS, IntModel
+from gen.model import OUTPUT_KEYS, SLOW_FABRIC_PIPELINE, IntModel, default_schedule
 from gen.stimulus import make_stimulus
 from hdl.core import AdrcCore, AdrcEngine, output_shapes
 from hdl.standalone import AdrcStandalone
@@ -29,6 +29,19 @@ def test_core_amaranth_sim_equals_model(mode, ticks):
     r = run_core_amaranth(cfg, make_stimulus(mode, cfg, 21), ticks)
     assert r["mismatches"] == 0, r["first"]
     assert len(r["trace"]) == ticks
+
+
+@pytest.mark.parametrize("mode,ticks", [pytest.param("corner", 300, marks=pytest.mark.slow),
+                                        ("random", 120)])
+def test_slow_fabric_pipeline_equals_model(mode, ticks):
+    """The pipeline for a slow fabric (A registered, the clamp over two stages, the controls
+    registered) computes what the default one does, on every output of every tick."""
+    cfg = preset("simulation")
+    r = run_core_amaranth(cfg, make_stimulus(mode, cfg, 22), ticks,
+                          pipeline=SLOW_FABRIC_PIPELINE)
+    assert r["mismatches"] == 0, r["first"]
+    sched = default_schedule(derive(cfg), pipeline=SLOW_FABRIC_PIPELINE)
+    assert set(r["latencies"]) == {sched.latency_cycles} != {AdrcCore.latency_for(cfg)}
 
 
 def test_core_latency_is_constant():
