@@ -68,7 +68,7 @@ from gen.schedule import needs_clamp, result_range
 from gen.tables import tf_segment_shift
 from hdl._validating import silence_unused, validating
 
-from .fixedpoint import clamp, gt_const, lt_const, shape_of
+from .fixedpoint import clamp, const_compare_low_bit, gt_const, shape_of
 
 __all__ = ["AdrcCore", "AdrcEngine", "CoreProbe", "core_signature", "engine_signature",
            "GAIN_NAMES", "OUTPUT_KEYS"]
@@ -532,12 +532,21 @@ class AdrcEngine(wiring.Component):
         if E or q:
             # (decoded two stages early: with early_controls registered, the enables fan out
             # to every bit of R; with a_stages == 2, A's select is a stage earlier)
-            pred3 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o3)
-            init3 = init & flag_of(lambda op: op.init is not None)(o3)
             # run a cycle late: it changes only at the tf step and at the end step, and an
             # operation on run issues after the tf step, so by this stage run_d == run
             run_d = later_reg(m, run, "run_d")
-            on3 = Array([Const(1), starting, run_d, Const(0)])[pred3]
+            if E and q:                 # registered too: A's select comes right after them
+                o2 = opk[K_S - 3]
+                pred2 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred],
+                              2)(o2)
+                init3 = later_reg(m, init & flag_of(lambda op: op.init is not None)(o2),
+                                  "init3")
+                on3 = later_reg(m, Array([Const(1), starting, run_d, Const(0)])[pred2], "on3")
+            else:
+                pred3 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred],
+                              2)(o3)
+                init3 = init & flag_of(lambda op: op.init is not None)(o3)
+                on3 = Array([Const(1), starting, run_d, Const(0)])[pred3]
         if E:
             on4, init4, r_on4 = (later_reg(m, v_, n_) for v_, n_ in
                                  ((on3, "on4"), (init3, "init4"), (on3 & ~init3, "r_on4")))
@@ -571,7 +580,10 @@ class AdrcEngine(wiring.Component):
         zero_off = flag_of(lambda op: op.zero_when_off)(o)
         # one input path for A's ("ext", ...) and the initial values
         # (selected a stage early too, by channel, and registered)
-        ext_a = self._ext(m, "s", o_a, ch_a, ys, tgt, ops, init=init_a, en=a_ext)
+        k_a = K_S - 1 - q
+        ext_a = self._ext(m, "s", o_a, ch_a, ys, tgt, ops, init=init_a, en=a_ext,
+                          decode=(lambda fn, shape, name: early(fn, shape, k_a, name))
+                          if E else None)
         ext_s = Signal(ext_a.shape(), name="ext_s", reset_less=True)
         m.d.sync += ext_s.eq(ext_a)
         # the intercept back at its scale (a shift per table, by wiring when they agree)
@@ -624,8 +636,48 @@ class AdrcEngine(wiring.Component):
             m.d.sync += [b_.eq(bid_o == j) for j, b_ in enumerate(bsel, 1)]
             if any(not b[0] <= 0 <= b[1] for b in bounds[1:]):
                 raise AssertionError("a clamp's bounds do not enclose 0")
-            binds = _any(later_reg(m, b_ & (gt_const(s, bd[1]) | lt_const(s, bd[0])),
-                                   f"binds{j}")
+            # (each bound's comparisons kept apart: synthesis would otherwise share their
+            # terms and chain them, deeper than each tree)
+            def kept(value, name):
+                sig = Signal(name=name, attrs={"keep": 1})
+                m.d.comb += sig.eq(value)
+                return sig
+            # the ORs and ANDs of S's bits by aligned groups of 4 and of 16 bits, kept and
+            # shared by the bounds (unkept, synthesis shares the bounds' overlapping ranges
+            # by chaining them)
+            groups = {}
+
+            def combine(terms, kind):
+                return _any(terms) if kind == "any" else ~_any(~t_ for t_ in terms)
+
+            def group(g0, size, kind):
+                if (g0, size, kind) not in groups:
+                    parts = ([s[i] for i in range(g0, g0 + 4)] if size == 4 else
+                             [group(g, 4, kind) for g in range(g0, g0 + 16, 4)])
+                    groups[(g0, size, kind)] = kept(combine(parts, kind),
+                                                    f"s_{kind}{size}_{g0}")
+                return groups[(g0, size, kind)]
+
+            def reduce(lo, hi, kind):
+                terms, i = [], lo
+                while i < hi:
+                    size = next((z for z in (16, 4) if i % z == 0 and i + z <= hi), 1)
+                    terms.append(s[i] if size == 1 else group(i, size, kind))
+                    i += size
+                return combine(terms, kind)
+            # (each bound's flag registered on its own and gated by the bound's select in the
+            # write stage: the gate after the comparison would not fit this stage)
+            # S > hi or S >= hi (and S < lo or S <= lo), whichever needs the fewer low bits
+            # of S: at the bound itself the clamp's result is S either way
+            def above(hi_):
+                c_ = max((hi_, hi_ - 1), key=lambda c: const_compare_low_bit(c, sw, True))
+                return gt_const(s, c_, reduce)
+
+            def below(lo_):
+                c_ = max((lo_ - 1, lo_), key=lambda c: const_compare_low_bit(c, sw, True))
+                return ~gt_const(s, c_, reduce)
+            binds = _any(later_reg(m, b_, f"bound{j}_w") &
+                         later_reg(m, above(bd[1]) | below(bd[0]), f"binds{j}")
                          for j, (b_, bd) in enumerate(zip(bsel, bounds[1:]), 1))
             lo = Array(Const(b[0] if b else 0, signed(W)) for b in bounds)[bid]
             hi = Array(Const(b[1] if b else 0, signed(W)) for b in bounds)[bid]
@@ -637,20 +689,23 @@ class AdrcEngine(wiring.Component):
         # stage 7: write back
         K_W = pipe.write
         o, c, fl = opk[K_W], chk[K_W], flagk[K_W]
-        flag_out = flag_of(lambda op: op.flag_out)(o)
-        has_dst = flag_of(lambda op: op.dst is not None)(o)
+
+        def decode_w(fn, shape, name):
+            return early(fn, shape, K_W, name) if E else table(fn, shape)(o)
+        flag_out = decode_w(lambda op: int(bool(op.flag_out)), 1, "flag_out")
+        has_dst = decode_w(lambda op: int(op.dst is not None), 1, "has_dst")
         wval = y
         wdata = Signal(signed(W))
         m.d.comb += wdata.eq(Mux(flag_out, Cat(y[:DB], fl), y))
         active = v[K_W] & wen[K_W]
         m.d.comb += [wp.addr.eq(wf["w"]), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
-        has_out = flag_of(lambda op: op.out)(o)
-        out_key = table(lambda op: OUTPUT_KEYS.index(op.out) if op.out else 0,
-                        range(len(OUTPUT_KEYS)))(o)
+        has_out = decode_w(lambda op: int(bool(op.out)), 1, "has_out")
+        out_key = decode_w(lambda op: OUTPUT_KEYS.index(op.out) if op.out else 0,
+                           range(len(OUTPUT_KEYS)), "out_key")
         m.d.comb += [self.out_valid.eq(active & has_out), self.out_key.eq(out_key),
                      self.out_channel.eq(c), self.out_data.eq(wval)]
         # tf segment of |d|: floor(-d / 2**s) = (~d >> s) + (d has no bits below s), for d < 0
-        is_dmax = flag_of(lambda op: op.dmax)(o)
+        is_dmax = decode_w(lambda op: int(bool(op.dmax)), 1, "is_dmax")
         # (with pipe.clamp_stages == 2 from y registered: y is then the clamp's select, and
         # the segment after it would not fit the cycle; the fold comes a cycle later)
         dw = y[:cfg.sensor_bits + 1].as_signed()
@@ -725,10 +780,12 @@ class AdrcEngine(wiring.Component):
             m.d.sync += gamma.eq(rd.data)
         return gamma
 
-    def _ext(self, m, which, op_sig, ch_sig, ys, tgt, ops, init=None, en=None):
+    def _ext(self, m, which, op_sig, ch_sig, ys, tgt, ops, init=None, en=None, decode=None):
         """The channel's latched sample or target, shifted, for operation ``op_sig``: its B
         source (``which="b"``), or (``"s"``) its A source, or its initial value while ``init``;
-        0 where it has none, or unless ``en`` (if given: it gates the select, not the word)."""
+        0 where it has none, or unless ``en`` (if given: it gates the select, not the word).
+        ``decode(fn, shape, name)``, if given, decodes the per-operation selects instead of a
+        table on ``op_sig`` (a registered decode, a stage early)."""
         def srcs(op):
             if which == "b":
                 return [op.b], [None]
@@ -743,9 +800,12 @@ class AdrcEngine(wiring.Component):
         def sel_of(op, k):
             x = ext(srcs(op)[k][0])
             return 1 + cases.index(x) if x else 0
-        sel_a = Array(Const(sel_of(op, 0), range(len(cases) + 1)) for op in ops)[op_sig]
+        if decode is None:
+            def decode(fn, shape, name):
+                return Array(Const(fn(op), shape) for op in ops)[op_sig]
+        sel_a = decode(lambda op: sel_of(op, 0), range(len(cases) + 1), f"ext_{which}_sel")
         if which == "s":
-            sel_i = Array(Const(sel_of(op, 1), range(len(cases) + 1)) for op in ops)[op_sig]
+            sel_i = decode(lambda op: sel_of(op, 1), range(len(cases) + 1), "ext_init_sel")
             sel = Mux(init, sel_i, sel_a)
         else:
             sel = sel_a

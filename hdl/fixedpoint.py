@@ -10,7 +10,8 @@ integers, so the integer model and the RTL agree bit for bit:
 
 from amaranth.hdl import Const, Mux, signed, unsigned
 
-__all__ = ["shape_of", "rescale", "saturate", "requant", "clamp", "gt_const", "lt_const"]
+__all__ = ["shape_of", "rescale", "saturate", "requant", "clamp", "gt_const", "lt_const",
+           "const_compare_low_bit"]
 
 
 def shape_of(fmt):
@@ -29,10 +30,14 @@ def clamp(value, lo, hi):
     return Mux(value > hi, hi, Mux(value < lo, lo, value))
 
 
-def gt_const(value, c):
-    """``value > c`` for a constant ``c``, as a balanced tree of bit comparisons (depth
-    log2 of the width) instead of a subtractor: its carry chain is the critical path of a
-    clamp on a slow fabric (iCE40 UP5K)."""
+def gt_const(value, c, reduce=None):
+    """``value > c`` for a constant ``c``, without a subtractor (its carry chain is the
+    critical path of a clamp on a slow fabric, the iCE40 UP5K): from the top bit down, over the
+    runs of equal bits of ``c`` (as unsigned: the sign bit flipped), ``value`` is greater where
+    it has a one in a run of zeros below a prefix equal to ``c``'s. A clamp's bounds are mostly
+    powers of two, whose runs are few, so this is a few ORs and ANDs of bit ranges.
+    ``reduce(lo, hi, kind)``, if given, makes the OR (``kind="any"``) or AND (``"all"``) of
+    ``value[lo:hi]`` (e.g. from shared groups); it is never asked for the sign bit."""
     n = len(value)
     signed_ = value.shape().signed
     lo_v, hi_v = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if signed_ else (0, (1 << n) - 1)
@@ -41,31 +46,51 @@ def gt_const(value, c):
     if c < lo_v:
         return Const(1, 1)
     bits = value.as_unsigned()
-    # the common bounds, by the bits above a power of two (an OR tree: no comparison needed)
-    k = (c + 1).bit_length() - 1
-    if c >= 0 and c + 1 == 1 << k:              # value >= 2**k
-        return ~bits[n - 1] & bits[k:n - 1].any() if signed_ else bits[k:].any()
-    k = (-c - 1).bit_length() - 1
-    if signed_ and c < -1 and -c - 1 == 1 << k:  # value > -2**k - 1, i.e. >= -2**k
-        return ~bits[n - 1] | bits[k:n - 1].all()
-    # as unsigned: flip the sign bit of both
-    u = bits ^ (1 << (n - 1)) if signed_ else bits
+    if reduce is None:
+        def reduce(lo, hi, kind):
+            return getattr(bits[lo:hi], kind)()
+    cu = c - lo_v                          # as unsigned (the sign bit flipped)
+    top = ~bits[n - 1] if signed_ else bits[n - 1]
+    if (cu >> (n - 1)) & 1:
+        gt, eq = Const(0, 1), top
+    else:
+        gt, eq = top, ~top
+    i = n - 1
+    while i > 0:                           # the run [j, i) of equal bits of cu
+        bit, j = (cu >> (i - 1)) & 1, i - 1
+        while j > 0 and (cu >> (j - 1)) & 1 == bit:
+            j -= 1
+        if bit:
+            eq = eq & reduce(j, i, "all")
+        else:
+            anyone = reduce(j, i, "any")
+            gt, eq = gt | (eq & anyone), eq & ~anyone
+        i = j
+    return gt
+
+
+def const_compare_low_bit(c, width, is_signed):
+    """The lowest bit of a ``width``-bit value that :func:`gt_const` reads for ``c`` (the
+    bottom of the lowest run of zeros of ``c`` as unsigned; ``width`` when none): the higher,
+    the fewer bits in the comparison."""
+    lo_v = -(1 << (width - 1)) if is_signed else 0
     cu = c - lo_v
+    if not 0 <= cu < (1 << width) - 1:
+        return width
+    low, i = width, width - 1
+    while i > 0:
+        bit, j = (cu >> (i - 1)) & 1, i - 1
+        while j > 0 and (cu >> (j - 1)) & 1 == bit:
+            j -= 1
+        if not bit:
+            low = j
+        i = j
+    return low
 
-    def cmp(lo, hi):                       # (value[lo:hi] > cu[lo:hi], ... ==) as expressions
-        if hi - lo == 1:
-            bit = (cu >> lo) & 1
-            return (Const(0, 1) if bit else u[lo]), (u[lo] if bit else ~u[lo])
-        mid = (lo + hi) // 2
-        g_l, e_l = cmp(lo, mid)
-        g_h, e_h = cmp(mid, hi)
-        return g_h | (e_h & g_l), e_h & e_l
-    return cmp(0, n)[0]
 
-
-def lt_const(value, c):
+def lt_const(value, c, reduce=None):
     """``value < c`` for a constant ``c`` (see :func:`gt_const`)."""
-    return ~gt_const(value, c - 1)
+    return ~gt_const(value, c - 1, reduce)
 
 
 def saturate(value, fmt):
