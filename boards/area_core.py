@@ -271,6 +271,17 @@ def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
                          f"({lc['percent']:.1f} %) | {f['dsp']['used']} / {f['dsp']['total']} | "
                          f"{f['bram']['used']} / {f['bram']['total']} | {f['fmax_mhz']} | "
                          f"{'met' if f['met'] else 'not met'} | {path} |")
+        slow = (variants or {}).get(UP5K_VARIANT)
+        key = f"up5k_{VARIANTS[UP5K_VARIANT][0]}"
+        if slow and key in pnr and "up5k" in pnr and 3 in rows:
+            f0, f1 = pnr["up5k"], pnr[key]
+            lines += ["", f"The UP5K goal (50 MHz with the 3-channel configuration): the default "
+                      f"pipeline {f0['fmax_mhz']} MHz, {'met' if f0['met'] else 'missed'}; "
+                      f"the {UP5K_VARIANT} {f1['fmax_mhz']} MHz, "
+                      f"{'met' if f1['met'] else 'missed'}, with LEs {slow['les']['used']:,} "
+                      f"{_goal(slow['les']['used'], GOALS['les'])} and latency "
+                      f"{slow['latency_cycles']} cycles "
+                      f"{_goal(slow['latency_cycles'], GOALS['latency_cycles'])}."]
         lines += ["", "The pad wrapper adds one register per port bit (inputs shifted in "
                   "serially, outputs captured on each write-back word and on done): the logic "
                   "cells include them."]
