@@ -114,21 +114,22 @@ def lock(directory):
                 held.handle = None
 
 
-def emit_core(cfg, tick_divider, out_dir, bare=False):
+def emit_core(cfg, tick_divider, out_dir, bare=False, **core_args):
     """Emit ``adrc_core.v`` + ``adrc_core.json`` into ``out_dir`` unless they are there: the
     standalone top (its own ``tick_divider``-cycle timer), or with ``bare`` the core itself
-    (``tick`` in; ``tick_divider`` must be None).
+    (``tick`` in; ``tick_divider`` must be None); ``core_args`` go to the core (e.g.
+    ``pipeline``).
 
     Under ``out_dir``'s lock; the caller names ``out_dir`` by a key that covers ``cfg``,
-    ``tick_divider``, ``bare`` and the generator (:func:`rtl_dir`, or a :func:`keyed_dir` of
-    its own). Returns (Verilog path, manifest).
+    ``tick_divider``, ``bare``, ``core_args`` and the generator (:func:`rtl_dir`, or a
+    :func:`keyed_dir` of its own). Returns (Verilog path, manifest).
     """
     out_dir = pathlib.Path(out_dir)
     v = out_dir / "adrc_core.v"
     j = out_dir / "adrc_core.json"
     with lock(out_dir):
         if not (v.exists() and j.exists()):
-            emit(cfg, out_dir, tick_divider=tick_divider, bare=bare)
+            emit(cfg, out_dir, tick_divider=tick_divider, bare=bare, **core_args)
         return v, json.loads(j.read_text())
 
 
