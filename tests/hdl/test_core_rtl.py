@@ -13,6 +13,7 @@ import subprocess
 import pytest
 
 from gen.config import preset
+from gen.stimulus import make_stimulus
 from hdl.core import AdrcCore
 from sim.rtl.cache import REPO, content_key, emit_core, keyed_dir
 from sim.rtl.hdlsim import WAIVERS, run_cocotb, setup_toolchain
@@ -54,15 +55,21 @@ def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag=""):
     return res
 
 
-# 22,000 ticks per simulator for the simulation preset (the issue asks for >= 20,000).
+#: The full-length runs of the simulation preset: 22,000 ticks (the issue asks for >= 20,000).
+#: Verilator runs them in make test; Icarus (~60 ticks/s under cocotb, against Verilator's
+#: ~500) runs them in make soak (``test_equality_icarus_full``).
 MAIN_RUNS = [("random", 7000, 11), ("loop", 9000, 12), ("corner", 6000, 13)]
+#: One pass of gen.stimulus's corner script (then it repeats): every scripted corner once.
+CORNER_PASS_TICKS = 3686
+#: Icarus's ticks of each main run in make test: the same stimuli and seeds, so each Icarus run
+#: is a prefix of the Verilator run above (a quarter of random and loop, the whole corner
+#: script once), every output of every one of those ticks compared.
+ICARUS_TICKS = {"random": 1750, "loop": 2250, "corner": CORNER_PASS_TICKS}
+EQUALITY_RUNS = [(sim, mode, ICARUS_TICKS[mode] if sim == "icarus" else ticks, seed)
+                 for mode, ticks, seed in MAIN_RUNS for sim in ("icarus", "verilator")]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("sim", ["icarus", "verilator"])
-@pytest.mark.parametrize("mode,ticks,seed", MAIN_RUNS)
-def test_equality_simulation_preset(build_root, sim, mode, ticks, seed):
-    res = run_equality(build_root, sim, preset("simulation"), mode, ticks, seed)
+def _check_equality(res, mode, ticks):
     assert res["ticks"] == ticks
     assert res["mismatches"] == 0, res["first_mismatches"]
     if mode == "loop":
@@ -71,6 +78,36 @@ def test_equality_simulation_preset(build_root, sim, mode, ticks, seed):
         # velocity error (0.07 % of peak) times the steep alpha_v = 2 fal(). A wrong format or
         # gain gives volts to tens of volts.
         assert res["max_u_diff_volts"] < 1.0, res["max_u_diff_volts"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sim,mode,ticks,seed", EQUALITY_RUNS)
+def test_equality_simulation_preset(build_root, sim, mode, ticks, seed):
+    res = run_equality(build_root, sim, preset("simulation"), mode, ticks, seed)
+    _check_equality(res, mode, ticks)
+
+
+@pytest.mark.soak
+@pytest.mark.parametrize("mode,ticks,seed", MAIN_RUNS)
+def test_equality_icarus_full(build_root, mode, ticks, seed):
+    """The main runs at full length on Icarus too (make soak): both simulators then compare
+    the same 22,000 ticks, every output of every tick."""
+    res = run_equality(build_root, "icarus", preset("simulation"), mode, ticks, seed,
+                       tag="_full")
+    _check_equality(res, mode, ticks)
+
+
+def test_icarus_runs_are_prefixes_of_the_main_runs():
+    """Icarus's shortened runs keep every stimulus kind; the corner run covers its script once
+    (CORNER_PASS_TICKS is the script's period)."""
+    assert set(ICARUS_TICKS) == {mode for mode, _, _ in MAIN_RUNS}
+    assert all(0 < ICARUS_TICKS[mode] <= ticks for mode, ticks, _ in MAIN_RUNS)
+    stim = make_stimulus("corner", preset("simulation"), 13)
+    next(stim)
+    items = [stim.send(None) for _ in range(2 * CORNER_PASS_TICKS)]
+    assert items[:CORNER_PASS_TICKS] == items[CORNER_PASS_TICKS:]
+    assert all(items[:CORNER_PASS_TICKS - p] != items[p:CORNER_PASS_TICKS]
+               for p in range(1, CORNER_PASS_TICKS))
 
 
 @pytest.mark.parametrize("sim", ["icarus", "verilator"])
