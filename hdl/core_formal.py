@@ -106,7 +106,7 @@ from .core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
 
 __all__ = ["CHANNELS", "PRESET", "CHECKS", "PROVE_DEPTH", "TIMING_MARGIN_CYCLES",
            "CORE_PATH", "SBY_SCRIPT", "TIMING_SBY_SCRIPT", "core_latency", "timing_depth",
-           "cover_depth", "CoreSpec", "CoreCover"]
+           "cover_depth", "COVER_PARTS", "DATAPATH_COVER_DEPTH", "CoreSpec", "CoreCover"]
 
 PRESET = "simulation"
 CHANNELS = 2
@@ -114,6 +114,11 @@ CHECKS = ("writeback", "timing", "idle", "inputs")
 #: k of the write-back and idle k-inductions: the write-back closes at 10 (measured, 1 and 2
 #: channels), the pipeline being 8 stages deep; 12 so that one more stage still closes.
 PROVE_DEPTH = 12
+#: The parts of :class:`CoreCover`.
+COVER_PARTS = ("all", "datapath", "sequencer")
+#: Steps of the write-back covers (``CoreCover(part="datapath")``): the first write-backs of
+#: a tick from reset come 8 cycles after it; measured, the covers are reached at steps 8 and 12.
+DATAPATH_COVER_DEPTH = 16
 #: Margin of the timing check beyond two ticks back to back.
 TIMING_MARGIN_CYCLES = 6
 #: The engine's module in the spec's hierarchy (``hdl.formal`` puts the spec in ``top``, the
@@ -430,35 +435,53 @@ class CoreCover(Elaboratable):
     not vacuous. Reached: ``done``; a refused tick setting ``overrun``; a write-back whose sum
     lies inside its bounds and one above and one below them (stored as the bound); an idle
     cycle after ``done`` (outputs held); a gain written while busy, used by no operation of
-    that tick, and the tick done."""
+    that tick, and the tick done.
 
-    def __init__(self, *, channels=CHANNELS, runtime_gains=True):
+    ``part`` (one of :data:`COVER_PARTS`) selects them: ``"all"`` (``make formal``'s
+    ``core_cover``, every cover in one run at :func:`cover_depth`, ~2 min, the datapath
+    carried through all its steps); ``"datapath"``, the three write-back covers, at
+    :data:`DATAPATH_COVER_DEPTH` steps with the same script as ``"all"``; ``"sequencer"``, the
+    others, at :func:`cover_depth` with the timing check's cuts (:data:`TIMING_SBY_SCRIPT`).
+    The cuts free only the multiplier's and the memories' read data, and those covers watch
+    ``done``, ``busy``, ``overrun`` and the inputs, which the core drives from its program
+    counter, the tick and constants alone: no cut value reaches them, so each is reached under
+    the cuts exactly when it is reached without them (and ``done`` is still not reached before
+    ``latency_cycles``: ``tests/hdl/test_core_formal.py``).
+    """
+
+    def __init__(self, *, channels=CHANNELS, runtime_gains=True, part="all", core_cls=AdrcCore):
         with validating(self):
-            self.core = AdrcCore(preset(PRESET, channels=channels), runtime_gains=runtime_gains)
-        self.depth = cover_depth(self.core.latency_cycles)
-
-    sby_script = SBY_SCRIPT
+            check_one_of("part", part, COVER_PARTS)
+            self.part = part
+            self.core = core_cls(preset(PRESET, channels=channels), runtime_gains=runtime_gains)
+        self.depth = (DATAPATH_COVER_DEPTH if part == "datapath"
+                      else cover_depth(self.core.latency_cycles))
+        self.sby_script = TIMING_SBY_SCRIPT if part == "sequencer" else SBY_SCRIPT
 
     def elaborate(self, platform):
         m = Module()
         h = _Harness(m, self.core, platform)
         core, probe = self.core, h.probe
         past = _Past(m)
-        m.d.comb += [
-            Cover(core.done, "cover: done"),
-            Cover(core.overrun, "cover: a refused tick sets overrun"),
-            Cover(probe.valid & (h.exact >= h.lo) & (h.exact <= h.hi) & (h.exact != 0),
-                  "cover: a write-back of a non-zero sum inside its bounds"),
-            Cover(probe.valid & (h.exact > h.hi) & (probe.value == h.hi),
-                  "cover: a write-back saturates at its upper bound"),
-            Cover(probe.valid & (h.exact < h.lo) & (probe.value == h.lo),
-                  "cover: a write-back saturates at its lower bound"),
-            Cover(past(core.done, "done") & ~core.busy & ~core.tick,
-                  "cover: an idle cycle after done"),
-        ]
-        if core.runtime_gains:
-            written = Signal(name="gain_written_while_busy")
-            with m.If(core.gain_write & core.busy):
-                m.d.sync += written.eq(1)
-            m.d.comb += Cover(written & core.done, "cover: a gain written inside a tick")
+        if self.part != "sequencer":
+            m.d.comb += [
+                Cover(probe.valid & (h.exact >= h.lo) & (h.exact <= h.hi) & (h.exact != 0),
+                      "cover: a write-back of a non-zero sum inside its bounds"),
+                Cover(probe.valid & (h.exact > h.hi) & (probe.value == h.hi),
+                      "cover: a write-back saturates at its upper bound"),
+                Cover(probe.valid & (h.exact < h.lo) & (probe.value == h.lo),
+                      "cover: a write-back saturates at its lower bound"),
+            ]
+        if self.part != "datapath":
+            m.d.comb += [
+                Cover(core.done, "cover: done"),
+                Cover(core.overrun, "cover: a refused tick sets overrun"),
+                Cover(past(core.done, "done") & ~core.busy & ~core.tick,
+                      "cover: an idle cycle after done"),
+            ]
+            if core.runtime_gains:
+                written = Signal(name="gain_written_while_busy")
+                with m.If(core.gain_write & core.busy):
+                    m.d.sync += written.eq(1)
+                m.d.comb += Cover(written & core.done, "cover: a gain written inside a tick")
         return m

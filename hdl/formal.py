@@ -442,7 +442,16 @@ def _registry():
         Check("core_cover", lambda: cf.CoreCover(), "cover", core_cover_depth,
               "reachable: done, a refused tick setting overrun, a write-back inside its "
               "bounds and ones saturating at each bound, an idle cycle after done, a gain "
-              "written inside a tick; depth: one tick and a margin", slow=True),
+              "written inside a tick; depth: one tick and a margin", quick=False),
+        Check("core_cover_datapath", lambda: cf.CoreCover(part="datapath"), "cover",
+              cf.DATAPATH_COVER_DEPTH,
+              "core_cover's write-back covers alone (inside its bounds, saturating at each "
+              "bound); depth: the first write-backs of a tick and a margin"),
+        Check("core_cover_sequencer", lambda: cf.CoreCover(part="sequencer"), "cover",
+              core_cover_depth,
+              "core_cover's other covers (done, overrun, idle after done, a gain written "
+              "inside a tick) with the timing check's cuts, which no signal they watch "
+              "depends on; depth: one tick and a margin"),
     )
 
 

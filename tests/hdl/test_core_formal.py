@@ -15,7 +15,8 @@ from hdl import core as core_module
 from hdl import formal
 from hdl._validating import silence_unused
 from hdl.core import GAIN_NAMES, AdrcCore, AdrcEngine
-from hdl.core_formal import CHANNELS, CORE_PATH, PRESET, SBY_SCRIPT, CoreSpec
+from hdl.core_formal import CHANNELS, CORE_PATH, PRESET, SBY_SCRIPT, CoreCover, CoreSpec
+from hdl.fixedpoint import clamp
 
 #: Steps of the short inputs check: the tick and its first operations (bu, the sample in e, z1,
 #: z2, z3 write back by step 36 with one channel).
@@ -84,7 +85,17 @@ class RefusedTickLatchesEngine(AdrcEngine):
         return m
 
 
+class NarrowClampEngine(AdrcEngine):
+    """A write-back that saturates one step inside its bounds (at ``lo + 1`` and ``hi - 1``)."""
+
+    def elaborate(self, platform):
+        with mock.patch.object(core_module, "clamp",
+                               lambda value, lo, hi: clamp(value, lo + 1, hi - 1)):
+            return super().elaborate(platform)
+
+
 NoSaturationCore = mutant(NoSaturationEngine)
+NarrowClampCore = mutant(NarrowClampEngine)
 EarlyDoneCore = mutant(EarlyDoneEngine)
 MidTickGainCore = mutant(MidTickGainEngine)
 RefusedTickLatchesCore = mutant(RefusedTickLatchesEngine)
@@ -134,6 +145,28 @@ def test_inputs_property_catches_a_refused_tick_that_latches_the_sensors(tmp_pat
     assert "inputs: e uses the sample of its tick's accepting edge" in result.failed
 
 
+def test_datapath_covers_miss_a_writeback_that_saturates_inside_its_bounds(tmp_path):
+    """``core_cover_datapath`` (make test's share of ``core_cover``) can fail: with the clamp
+    one step inside the bounds no write-back stores a bound it passed."""
+    spec = CoreCover(part="datapath", core_cls=NarrowClampCore)
+    result = formal.run(spec, name="narrow_clamp", mode="cover", depth=spec.depth,
+                        work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert set(result.failed) == {"cover: a write-back saturates at its upper bound",
+                                  "cover: a write-back saturates at its lower bound"}
+
+
+def test_sequencer_covers_need_a_whole_tick_under_the_cuts(tmp_path):
+    """``core_cover_sequencer`` can fail, and the timing cuts leave the sequencer alone: one
+    step short of a whole tick, ``done`` and the covers after it are not reached."""
+    spec = CoreCover(part="sequencer")
+    result = formal.run(spec, name="sequencer_short", mode="cover",
+                        depth=spec.core.latency_cycles, work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert set(result.failed) == {"cover: done", "cover: an idle cycle after done",
+                                  "cover: a gain written inside a tick"}
+
+
 @pytest.mark.slow       # about 40 s on a loaded machine
 def test_inputs_first_operations(tmp_path):
     """The inputs property over the first operations of a tick from reset, gain writes and
@@ -171,7 +204,14 @@ def test_registry_has_the_core_properties():
     checks = {check.name: check for check in formal.CHECKS}
     assert checks["core_writeback"].mode == "prove"
     assert checks["core_timing"].mode == "bmc"
-    assert checks["core_cover"].mode == "cover"
+    assert checks["core_cover"].mode == "cover" and not checks["core_cover"].quick
+    for part in ("datapath", "sequencer"):
+        check = checks[f"core_cover_{part}"]
+        assert check.mode == "cover" and check.quick
+        spec = CoreCover(part=part)
+        assert check.depth == spec.depth
+        silence_unused(spec, spec.core)
+    assert checks["core_cover"].depth == checks["core_cover_sequencer"].depth
     spec = CoreSpec(check="timing")
     assert checks["core_timing"].depth == spec.depth >= 2 * spec.core.latency_cycles
     silence_unused(spec, spec.core)
