@@ -5,7 +5,8 @@
 #   make check   the quick tier: lint, then the tests not marked slow (unit tests and one short
 #                equality run per simulator); minutes only once the RTL builds are cached
 #   make lint    ruff over the tree
-#   make soak    long equality runs (10^6 ticks per simulator)
+#   make soak    long equality runs (10^6 Verilator, 10^5 Icarus ticks) and the full-length
+#                Icarus runs of the simulation preset (make test runs shortened prefixes)
 #   make formal  every formal property (SymbiYosys from PyPI): build/reports/formal.md
 #   make faults  fault injection in closed loop on the board simulation: build/reports/faults.md
 #   make fuzz    link fuzz: 10^6 random and mutated frames into the parser on Verilator (FRAMES=,
