@@ -443,15 +443,17 @@ def _registry():
               "reachable: done, a refused tick setting overrun, a write-back inside its "
               "bounds and ones saturating at each bound, an idle cycle after done, a gain "
               "written inside a tick; depth: one tick and a margin", quick=False),
+        # core_cover's two parts run by make test, slow as core_cover was (~25 and ~35 s):
+        # make check stays as it was
         Check("core_cover_datapath", lambda: cf.CoreCover(part="datapath"), "cover",
               cf.DATAPATH_COVER_DEPTH,
               "core_cover's write-back covers alone (inside its bounds, saturating at each "
-              "bound); depth: the first write-backs of a tick and a margin"),
+              "bound); depth: the first write-backs of a tick and a margin", slow=True),
         Check("core_cover_sequencer", lambda: cf.CoreCover(part="sequencer"), "cover",
               core_cover_depth,
               "core_cover's other covers (done, overrun, idle after done, a gain written "
               "inside a tick) with the timing check's cuts, which no signal they watch "
-              "depends on; depth: one tick and a margin"),
+              "depends on; depth: one tick and a margin", slow=True),
     )
 
 

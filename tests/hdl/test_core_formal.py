@@ -145,6 +145,7 @@ def test_inputs_property_catches_a_refused_tick_that_latches_the_sensors(tmp_pat
     assert "inputs: e uses the sample of its tick's accepting edge" in result.failed
 
 
+@pytest.mark.slow       # with core_cover's parts (make test, not make check)
 def test_datapath_covers_miss_a_writeback_that_saturates_inside_its_bounds(tmp_path):
     """``core_cover_datapath`` (make test's share of ``core_cover``) can fail: with the clamp
     one step inside the bounds no write-back stores a bound it passed."""
@@ -156,6 +157,7 @@ def test_datapath_covers_miss_a_writeback_that_saturates_inside_its_bounds(tmp_p
                                   "cover: a write-back saturates at its lower bound"}
 
 
+@pytest.mark.slow       # with core_cover's parts (make test, not make check)
 def test_sequencer_covers_need_a_whole_tick_under_the_cuts(tmp_path):
     """``core_cover_sequencer`` can fail, and the timing cuts leave the sequencer alone: one
     step short of a whole tick, ``done`` and the covers after it are not reached."""
