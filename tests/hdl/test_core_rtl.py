@@ -13,6 +13,8 @@ import subprocess
 import pytest
 
 from gen.config import preset
+from gen.design import derive
+from gen.model import SLOW_FABRIC_PIPELINE, default_schedule
 from gen.stimulus import make_stimulus
 from hdl.core import AdrcCore
 from sim.rtl.cache import REPO, content_key, emit_core, keyed_dir
@@ -27,22 +29,27 @@ def fast_divider(cfg):
     return AdrcCore.latency_for(cfg) + 2
 
 
-def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag=""):
-    """One equality run of ``tests/tb/core_tb.py``, its build cached under ``root``."""
-    divider = fast_divider(cfg) if divider is None else divider
-    key = content_key(cfg, tick_divider=divider)
+def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag="", pipeline=None):
+    """One equality run of ``tests/tb/core_tb.py``, its build cached under ``root``; the core
+    with ``pipeline`` (default :data:`gen.model.DEFAULT_PIPELINE`)."""
+    core_args = {} if pipeline is None else {"pipeline": pipeline}
+    if divider is None:
+        divider = (fast_divider(cfg) if pipeline is None else
+                   default_schedule(derive(cfg), pipeline=pipeline).latency_cycles + 2)
+    key = (content_key(cfg, tick_divider=divider) if pipeline is None else
+           content_key(cfg, tick_divider=divider, pipeline=repr(pipeline)))
     if sim == "icarus":
         # Icarus: the clock in the HDL saves a Python round trip per edge. Verilator would need
         # --timing for the wrapper's delay; cocotb's clock costs it little. Icarus compiles in
         # a second, so each run gets its own build.
         bd = root / f"core_{sim}_{key}_{mode}{tag}"
-        v, man = emit_core(cfg, divider, bd)
+        v, man = emit_core(cfg, divider, bd, **core_args)
         w = write_clock_wrapper(man["ports"], "adrc_core", bd / "adrc_core_tb.v")
         sources, top, hdl_clock, td = [v, w], "adrc_core_tb", True, None
     else:
         # Verilator builds take ~30 s: one build per design, shared (under a lock) by its runs
         bd = root / f"core_{sim}_{key}"
-        v, man = emit_core(cfg, divider, bd)
+        v, man = emit_core(cfg, divider, bd, **core_args)
         sources, top, hdl_clock, td = [v], "adrc_core", False, bd / f"run_{mode}{tag}"
     res = run_cocotb(sim, sources, top, "tests.tb.core_tb", bd,
                      {"cfg": cfg.to_dict(), "mode": mode, "seed": seed, "ticks": ticks,
@@ -121,6 +128,20 @@ def test_equality_short(build_root, sim):
                        tag="_short")
     assert res["ticks"] == 300
     assert res["mismatches"] == 0, res["first_mismatches"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode,ticks,seed", [("random", 2000, 41), ("corner", CORNER_PASS_TICKS,
+                                                                   42)])
+def test_equality_slow_fabric_pipeline(build_root, mode, ticks, seed):
+    """The slow-fabric pipeline (gen.model.SLOW_FABRIC_PIPELINE: A registered, the clamp over
+    two stages) on Verilator, every output of every tick; the corner script binds the clamps."""
+    res = run_equality(build_root, "verilator", preset("simulation"), mode, ticks, seed,
+                       tag="_slow_fabric", pipeline=SLOW_FABRIC_PIPELINE)
+    assert res["ticks"] == ticks
+    assert res["mismatches"] == 0, res["first_mismatches"]
+    assert res["latency_cycles"] == default_schedule(
+        derive(preset("simulation")), pipeline=SLOW_FABRIC_PIPELINE).latency_cycles
 
 
 @pytest.mark.slow
