@@ -227,9 +227,19 @@ class AdrcEngine(wiring.Component):
         PF = cfg.phase_frac_bits
         m = Module()
 
+        # With early_controls the tables cover every value of an operation index, the ones
+        # past the program decoding to 0 (no effect): the same stage's controls then come from
+        # different decodes (early and late), and they must agree on every index, reachable or
+        # not (the write-back proof's induction starts from any state).
+        n_idx = (1 << max(1, (len(ops) - 1).bit_length())) if pipe.early_controls else len(ops)
+
+        def values(fn, shape):
+            return ([Const(fn(op), shape) for op in ops] +
+                    [Const(0, shape)] * (n_idx - len(ops)))
+
         def table(fn, shape):
             """Per-operation constant, selected by an operation index."""
-            return lambda op_sig: Array(Const(fn(op), shape) for op in ops)[op_sig]
+            return lambda op_sig: Array(values(fn, shape))[op_sig]
 
         def flag_of(fn):
             return table(lambda op: int(bool(fn(op))), 1)
@@ -239,7 +249,7 @@ class AdrcEngine(wiring.Component):
             registered: the decode leaves the stage's path (timing). A tree of ``Mux``, not an
             ``Array``: Yosys would turn a registered constant table into a block-RAM ROM."""
             reg = Signal(shape, name=name, reset_less=True)
-            m.d.sync += reg.eq(_const_mux([Const(fn(op), shape) for op in ops], opk[k - 1]))
+            m.d.sync += reg.eq(_const_mux(values(fn, shape), opk[k - 1]))
             return reg
 
         # --- control: tick, start, sensors ---------------------------------------------------
@@ -510,7 +520,16 @@ class AdrcEngine(wiring.Component):
         # * X = -B: t0(-B) = -ceil(B / q) = ~t0(B) + z (z: B's bits below q all zero), so
         #   R = floor((~t0 + z + 1)/2): t = ~t0, t_c = t[0] | z;
         # * both: -floor((~t0 + z + 1)/2) == floor((t0 - z + 1)/2): t = t0, t_c = t[0] & ~z.
-        xneg, xz = x_negate, (xp[:ZB] & low_mask(opk[pipe.coarse])) == 0
+        if E:
+            # by the few distinct widths, each a zero test of X's low bits, the width by a
+            # one-hot select registered a stage early (not a mask table after the X register)
+            widths = sorted({max(0, op.shift - 1) for op in negating} - {0})
+            zsel = {w_: early(lambda op, w_=w_: int(op in negating and op.shift - 1 == w_), 1,
+                              pipe.coarse, f"x_low_w{w_}") for w_ in widths}
+            xz = ~_any(zsel[w_] & xp[:w_].any() for w_ in widths)
+        else:
+            xz = (xp[:ZB] & low_mask(opk[pipe.coarse])) == 0
+        xneg = x_negate
         for k in range(pipe.coarse, pipe.fine):
             xneg, xz = (later_reg(m, xneg, f"x_negate{k + 1}"),
                         later_reg(m, xz, f"x_low0_{k + 1}"))

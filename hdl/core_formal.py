@@ -100,13 +100,16 @@ from amaranth.hdl import Assert, Assume, Cover
 
 from gen.checks import check_one_of
 from gen.config import preset
+from gen.design import derive
+from gen.model import SLOW_FABRIC_PIPELINE, default_schedule
 from hdl._validating import validating
 
 from .core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
 
 __all__ = ["CHANNELS", "PRESET", "CHECKS", "PROVE_DEPTH", "TIMING_MARGIN_CYCLES",
            "CORE_PATH", "SBY_SCRIPT", "TIMING_SBY_SCRIPT", "core_latency", "timing_depth",
-           "cover_depth", "COVER_PARTS", "DATAPATH_COVER_DEPTH", "CoreSpec", "CoreCover"]
+           "cover_depth", "COVER_PARTS", "DATAPATH_COVER_DEPTH", "CoreSpec", "CoreCover",
+           "slow_fabric_core", "SLOW_FABRIC_PIPELINE"]
 
 PRESET = "simulation"
 CHANNELS = 2
@@ -137,9 +140,17 @@ TIMING_SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul", f"cutpoint {CORE_PATH}/t:$m
                      "opt_clean")
 
 
-def core_latency(channels=CHANNELS):
+def core_latency(channels=CHANNELS, pipeline=None):
     """``latency_cycles`` of the specs' core (from its schedule), without building one."""
-    return AdrcCore.latency_for(preset(PRESET, channels=channels))
+    cfg = preset(PRESET, channels=channels)
+    if pipeline is None:
+        return AdrcCore.latency_for(cfg)
+    return default_schedule(derive(cfg), pipeline=pipeline).latency_cycles
+
+
+def slow_fabric_core(cfg, **core_args):
+    """The core with the slow-fabric pipeline (a ``core_cls`` for :class:`CoreSpec`)."""
+    return AdrcCore(cfg, pipeline=SLOW_FABRIC_PIPELINE, **core_args)
 
 
 def timing_depth(latency):

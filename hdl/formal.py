@@ -435,6 +435,16 @@ def _registry():
               "accepting edge (a refused tick latches nothing); depth: one whole tick and a "
               "margin (the spec's copies are tied to the core's registers only by a trace "
               "from reset)", quick=False),
+        Check("core_writeback_slow_fabric",
+              lambda: cf.CoreSpec(check="writeback", core_cls=cf.slow_fabric_core),
+              "prove", cf.PROVE_DEPTH,
+              "the same for the slow-fabric pipeline (gen.model.SLOW_FABRIC_PIPELINE: A "
+              "registered, the clamp's compare and select in two stages)"),
+        Check("core_timing_slow_fabric",
+              lambda: cf.CoreSpec(check="timing", core_cls=cf.slow_fabric_core), "bmc",
+              cf.timing_depth(cf.core_latency(pipeline=cf.SLOW_FABRIC_PIPELINE)),
+              "core_timing for the slow-fabric pipeline (its own latency_cycles)",
+              quick=False),
         Check("core_idle", lambda: cf.CoreSpec(check="idle"), "prove", cf.PROVE_DEPTH,
               "between done and the next accepted tick nothing is written (register file "
               "write enable and every write-back low) and no output nor moving changes: "
