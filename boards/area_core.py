@@ -92,8 +92,10 @@ VARIANTS = {"1 read port, microcode in LUTs": ("1port", {"read_ports": 1, "ucode
             "slow-fabric pipeline (`gen.model.SLOW_FABRIC_PIPELINE`)":
                 ("slow_fabric", {"pipeline": SLOW_FABRIC_PIPELINE})}
 
-#: The variant placed and routed on the UP5K beside the default engine.
+#: The variant placed and routed on the UP5K beside the default engine, and its run's key in
+#: the report's place-and-route results.
 UP5K_VARIANT = "slow-fabric pipeline (`gen.model.SLOW_FABRIC_PIPELINE`)"
+UP5K_VARIANT_RUN = f"up5k_{VARIANTS[UP5K_VARIANT][0]}"
 
 
 #: The core's blocks, by the register groups of :func:`boards.area_flow.le_breakdown` (a
@@ -272,9 +274,8 @@ def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
                          f"{f['bram']['used']} / {f['bram']['total']} | {f['fmax_mhz']} | "
                          f"{'met' if f['met'] else 'not met'} | {path} |")
         slow = (variants or {}).get(UP5K_VARIANT)
-        key = f"up5k_{VARIANTS[UP5K_VARIANT][0]}"
-        if slow and key in pnr and "up5k" in pnr and 3 in rows:
-            f0, f1 = pnr["up5k"], pnr[key]
+        if slow and UP5K_VARIANT_RUN in pnr and "up5k" in pnr and 3 in rows:
+            f0, f1 = pnr["up5k"], pnr[UP5K_VARIANT_RUN]
             lines += ["", f"The UP5K goal (50 MHz with the 3-channel configuration): the default "
                       f"pipeline {f0['fmax_mhz']} MHz, {'met' if f0['met'] else 'missed'}; "
                       f"the {UP5K_VARIANT} {f1['fmax_mhz']} MHz, "
@@ -324,11 +325,10 @@ def main(argv=None):
             t0 = time.time()
             pnr[fabric] = core_pnr(preset(args.preset, channels=3), work / "pnr", fabric)
             print(f"{fabric}: {pnr[fabric]['fmax_mhz']} MHz ({time.time() - t0:.0f} s)")
-        slug, core_args = VARIANTS[UP5K_VARIANT]
-        r = core_pnr(preset(args.preset, channels=3), work / "pnr", "up5k", tag=f"up5k_{slug}",
-                     **core_args)
+        r = core_pnr(preset(args.preset, channels=3), work / "pnr", "up5k",
+                     tag=UP5K_VARIANT_RUN, **VARIANTS[UP5K_VARIANT][1])
         r["device"] += f", {UP5K_VARIANT}, latency {variants[UP5K_VARIANT]['latency_cycles']}"
-        pnr[f"up5k_{slug}"] = r
+        pnr[UP5K_VARIANT_RUN] = r
         print(f"up5k, {UP5K_VARIANT}: {r['fmax_mhz']} MHz")
     command = "python -m boards.area_core " + " ".join(argv if argv is not None else sys.argv[1:])
     md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip(), variants)

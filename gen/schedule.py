@@ -54,8 +54,8 @@ class Pipeline:
     is needed beside the product; the addend A is read just before the adder; the result is
     written back at ``write`` (the end of that cycle) and can be read from the next.
 
-    Two options take logic off the adder's and the clamp's paths for a slow fabric (the iCE40
-    UP5K, where a 40-bit carry chain alone takes most of a 20 ns cycle):
+    Three options take logic off the adder's, the clamp's and the controls' paths for a slow
+    fabric (the iCE40 UP5K, where a 40-bit carry chain alone takes most of a 20 ns cycle):
 
     * ``a_stages`` 2: A is read one cycle earlier and its select (register file, intercept
       ROM, input) is registered, so the adder adds two registers (the A dependencies get one
@@ -63,8 +63,8 @@ class Pipeline:
     * ``clamp_stages`` 2: the clamp stage only compares S with the bounds; the write stage
       selects the bound or S and writes it (no added latency: the write-back already has its
       own stage);
-    * ``early_controls``: the per-operation controls of the product, shift and adder stages
-      are decoded a stage early and registered (a few registers more, a few LUT levels
+    * ``early_controls``: the per-operation controls of the product, shift, adder and write
+      stages are decoded a stage early and registered (a few registers more, a few LUT levels
       less after the pipeline registers).
     """
     mul_stages: int = 1

@@ -252,6 +252,13 @@ class AdrcEngine(wiring.Component):
             m.d.sync += reg.eq(_const_mux(values(fn, shape), opk[k - 1]))
             return reg
 
+        E = pipe.early_controls
+
+        def control(fn, shape, k, name):
+            """``fn(op)`` of the operation in stage ``k``: registered a stage early with
+            ``early_controls``, else decoded in the stage."""
+            return early(fn, shape, k, name) if E else table(fn, shape)(opk[k])
+
         # --- control: tick, start, sensors ---------------------------------------------------
         busy = Signal()
         pc = Signal(range(sched.cycles + 1))
@@ -411,10 +418,9 @@ class AdrcEngine(wiring.Component):
         data1 = rdata_b[:DB].as_signed()
         m.d.sync += [dr.eq(data1), flag1.eq(rdata_b[FB])]
         sp, sv = roms["p"].seg_shift, roms["v"].seg_shift
-        E = pipe.early_controls
-        is_v = {k: early(lambda op: int((op.coef == ("slope", "v")) or
-                                        (op.a == ("icpt", "v"))), 1, k, f"fal_v{k}")
-                if E else fal_tbl(opk[k]) for k in (1, K_A)}
+        is_v = {k: control(lambda op: int((op.coef == ("slope", "v")) or
+                                          (op.a == ("icpt", "v"))), 1, k, f"fal_v{k}")
+                for k in (1, K_A)}
         seg_raw = Mux(is_v[1], data1 >> sv, data1 >> sp)
         top = (1 << fab) - 1
         seg = Signal(fab)
@@ -448,17 +454,15 @@ class AdrcEngine(wiring.Component):
         coef = Signal(cfg.coef_bits)
         m.d.comb += coef.eq(c0 | Mux(kind["gamma"], gamma, 0) | Mux(kind["inv_tf"], inv_tf, 0)
                             | Mux(kind["slope"], slope_rd.data, 0))
-        def early_p(fn, name):
-            if not E:
-                return flag_of(fn)(opk[K_P])
-            return early(lambda op: int(bool(fn(op))), 1, K_P, name)
-        b_ext = early_p(lambda op: op.b and op.b[0] == "ext", "b_ext")
+        def flag_p(fn, name):
+            return control(lambda op: int(bool(fn(op))), 1, K_P, name)
+        b_ext = flag_p(lambda op: op.b and op.b[0] == "ext", "b_ext")
         ext_b = self._ext(m, "b", opk[K_P], chk[K_P], ys, tgt, ops)
         xb = Mux(b_ext, ext_b, rdata_b)
-        x_neg = early_p(lambda op: op.x == "neg", "x_neg")
-        x_abs = early_p(lambda op: op.x == "abs", "x_abs")
-        has_b = early_p(lambda op: op.b is not None, "has_b")
-        mac_p = early_p(lambda op: op.kind == "mac", "mac_p")
+        x_neg = flag_p(lambda op: op.x == "neg", "x_neg")
+        x_abs = flag_p(lambda op: op.x == "abs", "x_abs")
+        has_b = flag_p(lambda op: op.b is not None, "has_b")
+        mac_p = flag_p(lambda op: op.kind == "mac", "mac_p")
         if pipe.mul_stages == 1:
             c_m, d_m, flag_m = coef, dr, flag1
         else:
@@ -474,7 +478,7 @@ class AdrcEngine(wiring.Component):
         # output of negative sign) are not negated here: an adder as wide as the word. X stays
         # B or C D, and the rounding stage inverts the shifted word instead, with the +1 of the
         # negation folded into the carry-in of S (see there).
-        x_flag_p = early_p(lambda op: op.x == "flag", "x_flag")
+        x_flag_p = flag_p(lambda op: op.x == "flag", "x_flag")
         x_negate = Signal(name="x_negate", reset_less=True)
         xw = max(len(prod), W) + 1
         xp = Signal(signed(xw), reset_less=True)
@@ -506,8 +510,7 @@ class AdrcEngine(wiring.Component):
         def amt(k):
             return early(lambda op: op.shift + L, range(amt_max + 1), k, f"shift{k}")
         t = Signal(signed(tw), reset_less=True)
-        r_neg = (early(lambda op: int(bool(op.r_neg)), 1, pipe.fine, "r_neg") if E else
-                 flag_of(lambda op: op.r_neg)(opk[pipe.fine]))
+        r_neg = control(lambda op: int(bool(op.r_neg)), 1, pipe.fine, "r_neg")
         if pipe.shift_stages == 2:
             h = Signal(signed(tw + 7), reset_less=True)
             m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(pipe.coarse)[3:]))
@@ -590,7 +593,7 @@ class AdrcEngine(wiring.Component):
             kind_a = early(a_kind, 2, K_S - 2, "a_kind3")
         else:
             on_a, init_a, o_a, ch_a = on4, init4, o4, chk[K_S - 1]
-            kind_a = early(a_kind, 2, K_S - 1, "a_kind4") if E else table(a_kind, 2)(o4)
+            kind_a = control(a_kind, 2, K_S - 1, "a_kind4")
         r_on_a = on_a & ~init_a
         a_rf, a_icpt = Signal(name="a_rf", reset_less=True), Signal(name="a_icpt",
                                                                     reset_less=True)
@@ -601,7 +604,7 @@ class AdrcEngine(wiring.Component):
         # (selected a stage early too, by channel, and registered)
         k_a = K_S - 1 - q
         ext_a = self._ext(m, "s", o_a, ch_a, ys, tgt, ops, init=init_a, en=a_ext,
-                          decode=(lambda fn, shape, name: early(fn, shape, k_a, name))
+                          decode=(lambda fn, shape, name: control(fn, shape, k_a, name))
                           if E else None)
         ext_s = Signal(ext_a.shape(), name="ext_s", reset_less=True)
         m.d.sync += ext_s.eq(ext_a)
@@ -644,19 +647,16 @@ class AdrcEngine(wiring.Component):
             y = Signal(signed(W), reset_less=True)
             m.d.sync += y.eq(Mux(bid == 0, s, clamp(s, lo, hi)))
         else:
-            # the clamp spans this stage and the write stage, so it costs no latency: here S
-            # is compared with the operation's bounds (bound 0, none: S's own range, which
-            # cannot bind), the write stage selects the bound or S and writes it
-            # Each bound's comparison is a tree of LUTs (constants), registered per bound and
-            # ORed in the write stage; the bound by a one-hot select decoded a stage early.
-            # The side that binds is S's sign (every lo <= 0 <= hi), so the bound's value is
-            # selected here too.
+            # The clamp spans this stage and the write stage, so it costs no latency: here S
+            # is compared with each bound (constants: trees of ORs and ANDs of S's bits, no
+            # subtractor), the flags registered per bound and gated by the operation's bound,
+            # a one-hot select decoded a stage early, in the write stage, which selects the
+            # bound or S and writes it. The side that binds is S's sign (every lo <= 0 <= hi),
+            # so the bound's value is selected here too.
             bsel = [Signal(name=f"bound{j}", reset_less=True) for j in range(1, len(bounds))]
             m.d.sync += [b_.eq(bid_o == j) for j, b_ in enumerate(bsel, 1)]
             if any(not b[0] <= 0 <= b[1] for b in bounds[1:]):
                 raise AssertionError("a clamp's bounds do not enclose 0")
-            # (each bound's comparisons kept apart: synthesis would otherwise share their
-            # terms and chain them, deeper than each tree)
             def kept(value, name):
                 sig = Signal(name=name, attrs={"keep": 1})
                 m.d.comb += sig.eq(value)
@@ -684,8 +684,6 @@ class AdrcEngine(wiring.Component):
                     terms.append(s[i] if size == 1 else group(i, size, kind))
                     i += size
                 return combine(terms, kind)
-            # (each bound's flag registered on its own and gated by the bound's select in the
-            # write stage: the gate after the comparison would not fit this stage)
             # S > hi or S >= hi (and S < lo or S <= lo), whichever needs the fewer low bits
             # of S: at the bound itself the clamp's result is S either way
             def above(hi_):
@@ -695,6 +693,7 @@ class AdrcEngine(wiring.Component):
             def below(lo_):
                 c_ = max((lo_ - 1, lo_), key=lambda c: const_compare_low_bit(c, sw, True))
                 return ~gt_const(s, c_, reduce)
+            # (the gate by the bound's select after the comparison would not fit this stage)
             binds = _any(later_reg(m, b_, f"bound{j}_w") &
                          later_reg(m, above(bd[1]) | below(bd[0]), f"binds{j}")
                          for j, (b_, bd) in enumerate(zip(bsel, bounds[1:]), 1))
@@ -708,23 +707,20 @@ class AdrcEngine(wiring.Component):
         # stage 7: write back
         K_W = pipe.write
         o, c, fl = opk[K_W], chk[K_W], flagk[K_W]
-
-        def decode_w(fn, shape, name):
-            return early(fn, shape, K_W, name) if E else table(fn, shape)(o)
-        flag_out = decode_w(lambda op: int(bool(op.flag_out)), 1, "flag_out")
-        has_dst = decode_w(lambda op: int(op.dst is not None), 1, "has_dst")
+        flag_out = control(lambda op: int(bool(op.flag_out)), 1, K_W, "flag_out")
+        has_dst = control(lambda op: int(op.dst is not None), 1, K_W, "has_dst")
         wval = y
         wdata = Signal(signed(W))
         m.d.comb += wdata.eq(Mux(flag_out, Cat(y[:DB], fl), y))
         active = v[K_W] & wen[K_W]
         m.d.comb += [wp.addr.eq(wf["w"]), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
-        has_out = decode_w(lambda op: int(bool(op.out)), 1, "has_out")
-        out_key = decode_w(lambda op: OUTPUT_KEYS.index(op.out) if op.out else 0,
-                           range(len(OUTPUT_KEYS)), "out_key")
+        has_out = control(lambda op: int(bool(op.out)), 1, K_W, "has_out")
+        out_key = control(lambda op: OUTPUT_KEYS.index(op.out) if op.out else 0,
+                          range(len(OUTPUT_KEYS)), K_W, "out_key")
         m.d.comb += [self.out_valid.eq(active & has_out), self.out_key.eq(out_key),
                      self.out_channel.eq(c), self.out_data.eq(wval)]
         # tf segment of |d|: floor(-d / 2**s) = (~d >> s) + (d has no bits below s), for d < 0
-        is_dmax = decode_w(lambda op: int(bool(op.dmax)), 1, "is_dmax")
+        is_dmax = control(lambda op: int(bool(op.dmax)), 1, K_W, "is_dmax")
         # (with pipe.clamp_stages == 2 from y registered: y is then the clamp's select, and
         # the segment after it would not fit the cycle; the fold comes a cycle later)
         dw = y[:cfg.sensor_bits + 1].as_signed()

@@ -30,6 +30,18 @@ def clamp(value, lo, hi):
     return Mux(value > hi, hi, Mux(value < lo, lo, value))
 
 
+def _runs(cu, n):
+    """The runs of equal bits of the ``n``-bit ``cu`` below its top bit, from the top down:
+    ``(j, i, bit)`` for the run ``[j, i)``."""
+    i = n - 1
+    while i > 0:
+        bit, j = (cu >> (i - 1)) & 1, i - 1
+        while j > 0 and (cu >> (j - 1)) & 1 == bit:
+            j -= 1
+        yield j, i, bit
+        i = j
+
+
 def gt_const(value, c, reduce=None):
     """``value > c`` for a constant ``c``, without a subtractor (its carry chain is the
     critical path of a clamp on a slow fabric, the iCE40 UP5K): from the top bit down, over the
@@ -55,17 +67,12 @@ def gt_const(value, c, reduce=None):
         gt, eq = Const(0, 1), top
     else:
         gt, eq = top, ~top
-    i = n - 1
-    while i > 0:                           # the run [j, i) of equal bits of cu
-        bit, j = (cu >> (i - 1)) & 1, i - 1
-        while j > 0 and (cu >> (j - 1)) & 1 == bit:
-            j -= 1
+    for j, i, bit in _runs(cu, n):
         if bit:
             eq = eq & reduce(j, i, "all")
         else:
             anyone = reduce(j, i, "any")
             gt, eq = gt | (eq & anyone), eq & ~anyone
-        i = j
     return gt
 
 
@@ -77,14 +84,10 @@ def const_compare_low_bit(c, width, is_signed):
     cu = c - lo_v
     if not 0 <= cu < (1 << width) - 1:
         return width
-    low, i = width, width - 1
-    while i > 0:
-        bit, j = (cu >> (i - 1)) & 1, i - 1
-        while j > 0 and (cu >> (j - 1)) & 1 == bit:
-            j -= 1
+    low = width
+    for j, _, bit in _runs(cu, width):
         if not bit:
             low = j
-        i = j
     return low
 
 
