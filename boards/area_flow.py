@@ -609,8 +609,9 @@ def ice40_fmax(verilog_paths, top, work_dir, device="up5k", clock_mhz=50.0, *,
     """
     package, work_dir, reads = _pnr_setup(verilog_paths, top, work_dir, device, ICE40_DEVICES,
                                           clock_mhz, package)
-    # -dsp maps multipliers to the UP5K's SB_MAC16; the HX8K has none.
-    dsp = " -dsp" if device == "up5k" else ""
+    # -dsp maps multipliers to the UP5K's SB_MAC16 (the HX8K has none); -device u gives ABC
+    # the UP5K's (slower) cell delays, the HX's are the default
+    dsp = " -dsp -device u" if device == "up5k" else ""
     report, stat, seconds = _synth_pnr("ice40", f"synth_ice40 -top {top}{dsp}", reads,
                                        work_dir, device, package, clock_mhz, seed)
     cells = stat["design"].get("num_cells_by_type", {})

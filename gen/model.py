@@ -148,17 +148,26 @@ DEFAULT_PIPELINE = _schedule.Pipeline(mul_stages=2, shift_stages=1)
 
 #: The pipeline for a slow fabric (the iCE40 UP5K): the same arithmetic with the rounding
 #: shift in two stages, A registered before the adder, the clamp's compare and select in two
-#: stages and the controls registered; more latency and area (``make area``).
+#: stages and the controls registered; the A and add-B reads bypassed from the write-back
+#: (which wins back the cycles the deeper stages add to the dependencies); more area
+#: (``make area``).
 SLOW_FABRIC_PIPELINE = _schedule.Pipeline(mul_stages=2, shift_stages=2, a_stages=2,
-                                          clamp_stages=2, early_controls=True)
+                                          clamp_stages=2, early_controls=True, rf_bypass=True)
+
+#: Tries of the scheduler's search (:func:`gen.schedule.schedule`) per pipeline. The default
+#: keeps its plain list schedule (and so its cosim and experiment digests; a search would
+#: take 98 cycles to 96 at 3 channels); the slow pipeline is searched (101 -> 99 cycles at 3
+#: channels).
+SCHEDULE_TRIES = {DEFAULT_PIPELINE: 1, SLOW_FABRIC_PIPELINE: 100}
 
 
 def default_schedule(design, read_ports=2, pipeline=None):
     """The schedule the core uses by default for ``design`` (``pipeline`` default
-    :data:`DEFAULT_PIPELINE`)."""
+    :data:`DEFAULT_PIPELINE`; searched with :data:`SCHEDULE_TRIES`)."""
+    pipe = DEFAULT_PIPELINE if pipeline is None else pipeline
     return _schedule.schedule(_schedule.build_program(design), design.cfg.channels,
-                              pipeline=DEFAULT_PIPELINE if pipeline is None else pipeline,
-                              read_ports=read_ports)
+                              pipeline=pipe, read_ports=read_ports,
+                              tries=SCHEDULE_TRIES.get(pipe, 1))
 
 
 class EquationModel(_Inputs):

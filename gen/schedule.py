@@ -29,6 +29,7 @@ the latency and the model's order move together; the outputs do not change
 (``tests/test_schedule.py``).
 """
 
+import random
 from dataclasses import dataclass, field, replace
 
 from . import tables as _tables
@@ -66,12 +67,22 @@ class Pipeline:
     * ``early_controls``: the per-operation controls of the product, shift, adder and write
       stages are decoded a stage early and registered (a few registers more, a few LUT levels
       less after the pipeline registers).
+
+    One option shortens the dependencies instead, which the deeper stages lengthen:
+
+    * ``rf_bypass``: an A read or an add's B read may happen in the cycle of its producer's
+      write-back; the value comes from a register of the written word instead of the block RAM
+      (which returns the old word then). The microcode says which reads do
+      (:meth:`Schedule.rf_access`, ``bypass``). A multiply's B read does not: it feeds the
+      fal() ROM address, the slow fabric's other long path. A write-back then comes strictly
+      after the reads of the value it replaces.
     """
     mul_stages: int = 1
     shift_stages: int = 2
     a_stages: int = 1
     clamp_stages: int = 1
     early_controls: bool = False
+    rf_bypass: bool = False
 
     def __post_init__(self):
         for name, value, hi in (("mul_stages", self.mul_stages, 2),
@@ -81,8 +92,9 @@ class Pipeline:
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= hi:
                 raise ValueError(f"{name} = {value!r} is out of range: allowed integers "
                                  f"1 <= {name} <= {hi}")
-        if not isinstance(self.early_controls, bool):
-            raise ValueError(f"early_controls = {self.early_controls!r} must be a bool")
+        for name in ("early_controls", "rf_bypass"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} = {getattr(self, name)!r} must be a bool")
 
     mac_read = 0
 
@@ -91,6 +103,22 @@ class Pipeline:
         if kind == "a":
             return self.a_read
         return self.mac_read if op.kind == "mac" else self.alu_read
+
+    def bypassable(self, op, kind):
+        """Whether ``op``'s read of kind ``kind`` may take its value in the producer's
+        write-back cycle (``rf_bypass``; not an A read that ``a_fin`` may redirect)."""
+        return self.rf_bypass and ((kind == "a" and not op.a_fin) or
+                                   (kind == "b" and op.kind == "alu"))
+
+    def read_after_write(self, op, kind):
+        """Cycles from a producer's issue to the earliest issue of ``op`` reading its result."""
+        return max(1, self.write + 1 - self.read_offset(op, kind)
+                   - int(self.bypassable(op, kind)))
+
+    def write_after_read(self, read_offset):
+        """Cycles from a reader's issue to the earliest issue of an operation that overwrites
+        what it reads at ``read_offset``."""
+        return max(1, read_offset + int(self.rf_bypass) - self.write)
 
     @property
     def alu_read(self):
@@ -477,6 +505,16 @@ class Schedule:
                     acc[c].a_fin = op.a_fin
             if op.dst is not None and i.cycle + pipe.write < self.cycles:
                 acc[i.cycle + pipe.write].w = (op.dst, i.ch)
+        if pipe.rf_bypass:
+            # a read of the location written back in its own cycle is a bypass read (a
+            # write-back comes strictly after the reads of the old value, so no other read
+            # meets it); the scheduler allows it only where the pipeline does
+            for c, a in enumerate(acc):
+                for kind in ("a", "b"):
+                    if a.w is not None and getattr(a, kind) == a.w:
+                        setattr(a, f"bypass_{kind}", True)
+                if a.bypass_a and a.a_fin:
+                    raise AssertionError(f"cycle {c}: a bypass read where a_fin redirects A")
         return acc
 
 
@@ -484,14 +522,17 @@ class Schedule:
 class RfAccess:
     """One cycle's register-file accesses: ``b``/``a`` the (slot, channel) read on the B/A
     port (``None``: none), ``a_fin`` the slot A reads instead while the profile finishes, ``w``
-    the (slot, channel) written back (when the operation writes)."""
+    the (slot, channel) written back (when the operation writes); ``bypass_a``/``bypass_b``:
+    the read takes the word written back in this cycle (``Pipeline.rf_bypass``)."""
     b: tuple = None
     a: tuple = None
     a_fin: str = None
     w: tuple = None
+    bypass_a: bool = False
+    bypass_b: bool = False
 
 
-def schedule(program, channels, pipeline=None, read_ports=2):
+def schedule(program, channels, pipeline=None, read_ports=2, tries=1):
     """List-schedule every (operation, channel): cycle by cycle, issue the ready instance with
     the longest dependency path to the end of the tick (ties: program order).
 
@@ -500,12 +541,38 @@ def schedule(program, channels, pipeline=None, read_ports=2):
     earlier instance (in program order) touching one of its registers is placed and the timing
     allows it: a read at least one cycle after the producer's write-back, a write-back no
     earlier than the cycle of an earlier read of the old value, and issue after the other
-    instance, so that issue order is a valid program order. An idle step waits for everything
-    before it and holds everything after it back.
+    instance, so that issue order is a valid program order (with ``Pipeline.rf_bypass`` a
+    bypassed read may be in the write-back's cycle, and a write-back comes strictly after the
+    old value's reads). An idle step waits for everything before it and holds everything after
+    it back.
+
+    ``tries`` > 1 searches: try k = 1, 2, ... adds to each instance's priority a perturbation
+    drawn from ``random.Random(k)`` (up to :data:`SEARCH_SPREAD` cycles either way), and the
+    shortest schedule wins (ties: the earliest try; try 0 is the plain list schedule). Greedy
+    list scheduling leaves cycles unused where the issue slot and the read ports are nearly
+    all taken, as at 3 channels; the search is deterministic, so the schedule is still a
+    function of its arguments.
     """
     pipe = Pipeline() if pipeline is None else pipeline
     if read_ports not in (1, 2):
         raise ValueError(f"read_ports = {read_ports!r} must be 1 or 2")
+    if isinstance(tries, bool) or not isinstance(tries, int) or not 1 <= tries <= 100000:
+        raise ValueError(f"tries = {tries!r} is out of range: allowed integers "
+                         f"1 <= tries <= 100000")
+    if tries == 1:
+        return _schedule(program, channels, pipe, read_ports, tries)
+    # a search takes a fraction of a second per call: kept per program and arguments
+    key = (program.ops, tuple(program.slots.items()), program.word_bits, program.flag_bit,
+           program.data_bits, channels, pipe, read_ports, tries)
+    if key not in _SEARCHED:
+        _SEARCHED[key] = _schedule(program, channels, pipe, read_ports, tries)
+    return _SEARCHED[key]
+
+
+_SEARCHED = {}
+
+
+def _schedule(program, channels, pipe, read_ports, tries):
     chops = program.channel_ops
     op_index = {id(op): k for k, op in enumerate(chops)}
 
@@ -541,11 +608,11 @@ def schedule(program, channels, pipeline=None, read_ports=2):
         for slot, rk in op.reads:
             loc = (slot, ch)
             if loc in last_w:
-                deps[j].append((last_w[loc], max(1, pipe.write + 1 - read_offset(op, rk))))
+                deps[j].append((last_w[loc], pipe.read_after_write(op, rk)))
         if op.dst is not None:
             loc = (op.dst, ch)
             for i, o in reads_since.get(loc, []):
-                deps[j].append((i, max(1, o - pipe.write)))
+                deps[j].append((i, pipe.write_after_read(o)))
             if loc in last_w:
                 deps[j].append((last_w[loc], 1))
         if op.uses_profile_state:
@@ -568,58 +635,75 @@ def schedule(program, channels, pipeline=None, read_ports=2):
         base = pipe.write if inst[i][0] == "op" else 0
         height[i] = max([base] + [delta + height[j] for j, delta in succ[i]])
 
-    placed = {}
-    port_use = set()
-    issued = set()
-    remaining = set(range(len(inst)))
-    t = 0
-    while remaining:
-        ready = []
-        for j in remaining:
-            if all(i in placed and placed[i] + delta <= t for i, delta in deps[j]):
-                ready.append(j)
-        # the global tf step and idle steps take no read port; an idle step takes the cycles
-        for j in sorted(ready):
-            kind, op, ch = inst[j]
-            if kind == "tf":
-                placed[j] = t
-                remaining.discard(j)
-            elif kind == "nop" and t not in issued:
-                n_cyc = op_cycles(op, channels)
-                for c in range(t, t + n_cyc):
-                    issued.add(c)
-                placed[j] = t
-                remaining.discard(j)
-        if t not in issued:
-            best = None
-            for j in ready:
+    def place(bias):
+        placed = {}
+        port_use = set()
+        issued = set()
+        remaining = set(range(len(inst)))
+        prio = [h + b for h, b in zip(height, bias)]
+        t = 0
+        while remaining:
+            ready = []
+            for j in remaining:
+                if all(i in placed and placed[i] + delta <= t for i, delta in deps[j]):
+                    ready.append(j)
+            # the global tf step and idle steps take no read port; an idle step takes the cycles
+            for j in sorted(ready):
                 kind, op, ch = inst[j]
-                if kind != "op" or j not in remaining:
-                    continue
-                ports = [((0 if read_ports == 1 or rk == "b" else 1), t + read_offset(op, rk))
-                         for _, rk in op.reads]
-                if any(p in port_use for p in ports) or len(set(ports)) < len(ports) \
-                        and not op.a_fin:
-                    continue
-                if best is None or (height[j], -j) > (height[best[0]], -best[0]):
-                    best = (j, ports)
-            if best is not None:
-                j, ports = best
-                placed[j] = t
-                issued.add(t)
-                port_use.update(ports)
-                remaining.discard(j)
-        t += 1
-        if t > 100000:
-            raise AssertionError("the scheduler made no progress")
+                if kind == "tf":
+                    placed[j] = t
+                    remaining.discard(j)
+                elif kind == "nop" and t not in issued:
+                    n_cyc = op_cycles(op, channels)
+                    for c in range(t, t + n_cyc):
+                        issued.add(c)
+                    placed[j] = t
+                    remaining.discard(j)
+            if t not in issued:
+                best = None
+                for j in ready:
+                    kind, op, ch = inst[j]
+                    if kind != "op" or j not in remaining:
+                        continue
+                    ports = [((0 if read_ports == 1 or rk == "b" else 1),
+                              t + read_offset(op, rk)) for _, rk in op.reads]
+                    if any(p in port_use for p in ports) or len(set(ports)) < len(ports) \
+                            and not op.a_fin:
+                        continue
+                    if best is None or (prio[j], -j) > (prio[best[0]], -best[0]):
+                        best = (j, ports)
+                if best is not None:
+                    j, ports = best
+                    placed[j] = t
+                    issued.add(t)
+                    port_use.update(ports)
+                    remaining.discard(j)
+            t += 1
+            if t > 100000:
+                raise AssertionError("the scheduler made no progress")
+        return placed
+
+    def length(placed):
+        ends = [placed[j] + pipe.write for j, x in enumerate(inst) if x[0] == "op"]
+        ends += [placed[j] + op_cycles(x[1], channels) - 1 for j, x in enumerate(inst)
+                 if x[0] == "nop"]
+        return max(ends + [placed[tf_index]]) + 1
+
+    placed = place([0] * len(inst))
+    cycles = length(placed)
+    for k in range(1, tries):
+        rng = random.Random(k)
+        trial = place([rng.uniform(-SEARCH_SPREAD, SEARCH_SPREAD) for _ in inst])
+        if length(trial) < cycles:
+            placed, cycles = trial, length(trial)
     issues = sorted((Issue(placed[j], op_index[id(op)], ch) for j, (kind, op, ch)
                      in enumerate(inst) if kind == "op"), key=lambda i: i.cycle)
-    tf_cycle = placed[tf_index]
-    ends = [placed[j] + pipe.write for j, x in enumerate(inst) if x[0] == "op"]
-    ends += [placed[j] + op_cycles(x[1], channels) - 1 for j, x in enumerate(inst)
-             if x[0] == "nop"]
     return Schedule(program=program, pipeline=pipe, channels=channels, read_ports=read_ports,
-                    issues=tuple(issues), tf_cycle=tf_cycle, cycles=max(ends + [tf_cycle]) + 1)
+                    issues=tuple(issues), tf_cycle=placed[tf_index], cycles=cycles)
+
+
+#: The largest perturbation (cycles of priority) of a search try (:func:`schedule`).
+SEARCH_SPREAD = 4.0
 
 
 def op_cycles(op, channels):

@@ -334,6 +334,8 @@ class AdrcEngine(wiring.Component):
         fields = [("valid", 1), ("op", OB), ("ch", CB), ("tf", 1)]
         fields += [(f"r{k}", SB + CB) for k in range(sched.read_ports)]
         fields += [("fin", 1), ("fin_slot", SB), ("w", SB + CB)]
+        if pipe.rf_bypass:
+            fields += [("byp_b", 1), ("byp_a", 1)]
 
         def rf_addr(loc):
             return 0 if loc is None else slot_index[loc[0]] | (loc[1] << SB)
@@ -342,7 +344,8 @@ class AdrcEngine(wiring.Component):
         for (valid, o, c, t), acc in zip(sched.microcode(), sched.rf_access()):
             val = {"valid": valid, "op": o, "ch": c, "tf": t, "w": rf_addr(acc.w),
                    "fin": int(acc.a_fin is not None),
-                   "fin_slot": slot_index[acc.a_fin] if acc.a_fin else 0}
+                   "fin_slot": slot_index[acc.a_fin] if acc.a_fin else 0,
+                   "byp_b": int(acc.bypass_b), "byp_a": int(acc.bypass_a)}
             if sched.read_ports == 2:
                 val.update(r0=rf_addr(acc.b), r1=rf_addr(acc.a))
             else:                   # the schedule never reads A and B in one cycle then
@@ -395,6 +398,16 @@ class AdrcEngine(wiring.Component):
             m.d.comb += port.addr.eq(Mux(fin_now, Cat(wf["fin_slot"], a_ch), r)
                                      if port is a_port else r)
         rdata_b, rdata_a = ports[0].data, a_port.data
+        # with pipe.rf_bypass, a read in its producer's write-back cycle (the block RAM returns
+        # the old word then) takes the written word, registered, instead: an add's B and A,
+        # by the microcode's bypass bits of the read's cycle, a cycle later with the data
+        if pipe.rf_bypass:
+            w_last = Signal(signed(W), name="rf_bypass_word", reset_less=True)
+            byp_b, byp_a = (later_reg(m, wf[f"byp_{k_}"], f"rf_bypass_{k_}") for k_ in "ba")
+            rdata_alu_b = Mux(byp_b, w_last, rdata_b)
+            rdata_a = Mux(byp_a, w_last, rdata_a)
+        else:
+            rdata_alu_b = rdata_b
 
         # --- tables ----------------------------------------------------------------------------
         roms = {"p": d.fal_p, "v": d.fal_v}
@@ -458,7 +471,7 @@ class AdrcEngine(wiring.Component):
             return control(lambda op: int(bool(fn(op))), 1, K_P, name)
         b_ext = flag_p(lambda op: op.b and op.b[0] == "ext", "b_ext")
         ext_b = self._ext(m, "b", opk[K_P], chk[K_P], ys, tgt, ops)
-        xb = Mux(b_ext, ext_b, rdata_b)
+        xb = Mux(b_ext, ext_b, rdata_alu_b)
         x_neg = flag_p(lambda op: op.x == "neg", "x_neg")
         x_abs = flag_p(lambda op: op.x == "abs", "x_abs")
         has_b = flag_p(lambda op: op.b is not None, "has_b")
@@ -712,6 +725,16 @@ class AdrcEngine(wiring.Component):
         wval = y
         wdata = Signal(signed(W))
         m.d.comb += wdata.eq(Mux(flag_out, Cat(y[:DB], fl), y))
+        if pipe.rf_bypass and pipe.clamp_stages == 2:
+            # the bypass word from the write stage's own registers, one cycle later: the
+            # register of the written word would put a second load on the write stage's
+            # select, already the longest path there
+            w_y = Mux(later_reg(m, binds, "binds_last"), later_reg(m, bval, "bound_last"),
+                      later_reg(m, s_c, "s_last"))
+            m.d.comb += w_last.eq(Mux(later_reg(m, flag_out, "flag_out_last"),
+                                      Cat(w_y[:DB], later_reg(m, fl, "flag_last")), w_y))
+        elif pipe.rf_bypass:
+            m.d.sync += w_last.eq(wdata)
         active = v[K_W] & wen[K_W]
         m.d.comb += [wp.addr.eq(wf["w"]), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
         has_out = control(lambda op: int(bool(op.out)), 1, K_W, "has_out")

@@ -439,11 +439,20 @@ def _registry():
               lambda: cf.CoreSpec(check="writeback", core_cls=cf.slow_fabric_core),
               "prove", cf.PROVE_DEPTH,
               "the same for the slow-fabric pipeline (gen.model.SLOW_FABRIC_PIPELINE: A "
-              "registered, the clamp's compare and select in two stages)"),
+              "registered, the clamp's compare and select in two stages, the A and add-B "
+              "reads bypassed from the write-back)"),
         Check("core_timing_slow_fabric",
               lambda: cf.CoreSpec(check="timing", core_cls=cf.slow_fabric_core), "bmc",
               cf.timing_depth(cf.core_latency(pipeline=cf.SLOW_FABRIC_PIPELINE)),
               "core_timing for the slow-fabric pipeline (its own latency_cycles)",
+              quick=False),
+        Check("core_idle_slow_fabric",
+              lambda: cf.CoreSpec(check="idle", core_cls=cf.slow_fabric_core), "prove",
+              cf.PROVE_DEPTH, "core_idle for the slow-fabric pipeline"),
+        Check("core_inputs_slow_fabric",
+              lambda: cf.CoreSpec(check="inputs", core_cls=cf.slow_fabric_core), "bmc",
+              cf.cover_depth(cf.core_latency(pipeline=cf.SLOW_FABRIC_PIPELINE)),
+              "core_inputs for the slow-fabric pipeline (its own latency_cycles)",
               quick=False),
         Check("core_idle", lambda: cf.CoreSpec(check="idle"), "prove", cf.PROVE_DEPTH,
               "between done and the next accepted tick nothing is written (register file "

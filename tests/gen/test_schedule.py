@@ -10,8 +10,11 @@
   schedule still equals the model, with the same outputs as before.
 """
 
+from dataclasses import replace
+
 import pytest
 
+import gen.schedule as _schedule_mod
 from gen.config import preset
 from gen.design import derive
 from gen.model import (
@@ -52,7 +55,9 @@ def test_program_equals_the_equations(name, mode):
 def _timing_violations(sched):
     """Replay the schedule cycle by cycle: every read after its producer's write-back, every
     write-back no earlier than the reads of the value it replaces (program order decides who
-    is the producer), one issue and one write per cycle, and the read ports' capacity."""
+    is the producer), one issue and one write per cycle, and the read ports' capacity. With
+    ``rf_bypass`` an add's B read and an A read (not one that ``a_fin`` redirects) may be in
+    the write-back's own cycle, and a write-back must come after the old value's reads."""
     pipe, prog = sched.pipeline, sched.program
     ops = prog.channel_ops
     rank = {}
@@ -65,23 +70,25 @@ def _timing_violations(sched):
         for slot, kind in op.reads:
             off = pipe.a_read if kind == "a" else (pipe.mac_read if op.kind == "mac"
                                                    else pipe.alu_read)
-            events.append((rank[op.name], i.ch, "r", slot, i.cycle + off))
+            byp = pipe.rf_bypass and (kind == "a" and not op.a_fin
+                                      or kind == "b" and op.kind == "alu")
+            events.append((rank[op.name], i.ch, "r", slot, i.cycle + off, byp))
             p = 0 if sched.read_ports == 1 or kind == "b" else 1
             port.setdefault((p, i.cycle + off), set()).add(op.name)
         if op.dst:
-            events.append((rank[op.name], i.ch, "w", op.dst, i.cycle + pipe.write))
+            events.append((rank[op.name], i.ch, "w", op.dst, i.cycle + pipe.write, False))
     bad = [k for k, users in port.items() if len(users) > 1]
     issue_cycles = [i.cycle for i in sched.issues]
     if len(set(issue_cycles)) != len(issue_cycles):
         bad.append("two issues in one cycle")
-    for r1, ch1, k1, loc1, c1 in events:
-        for r2, ch2, k2, loc2, c2 in events:
+    for r1, ch1, k1, loc1, c1, _ in events:
+        for r2, ch2, k2, loc2, c2, byp2 in events:
             if (ch1, loc1) != (ch2, loc2) or r1 >= r2 or "w" not in (k1, k2):
                 continue
             # r1 comes first in program order
-            if k1 == "w" and k2 == "r" and not c2 > c1:
+            if k1 == "w" and k2 == "r" and not (c2 > c1 or byp2 and c2 == c1):
                 bad.append(("read before write", loc1, ch1, r1, r2))
-            if k1 == "r" and k2 == "w" and not c2 >= c1:
+            if k1 == "r" and k2 == "w" and not (c2 > c1 if pipe.rf_bypass else c2 >= c1):
                 bad.append(("write before read", loc1, ch1, r1, r2))
             if k1 == "w" and k2 == "w" and not c2 > c1:
                 bad.append(("writes reordered", loc1, ch1, r1, r2))
@@ -196,3 +203,37 @@ def test_bad_schedule_parameters_rejected():
         Pipeline(clamp_stages=0)
     with pytest.raises(ValueError, match=r"early_controls = 1 must be a bool"):
         Pipeline(early_controls=1)
+    with pytest.raises(ValueError, match=r"rf_bypass = 'yes' must be a bool"):
+        Pipeline(rf_bypass="yes")
+    with pytest.raises(ValueError, match=r"tries = 0 is out of range: allowed integers "
+                                         r"1 <= tries <= 100000"):
+        schedule(build_program(d), 3, tries=0)
+
+
+def test_bypass_reads_are_what_the_slow_pipeline_schedule_relies_on():
+    """The slow pipeline's schedule reads in write-back cycles (the microcode's bypass bits
+    say which), and the same issue cycles without the bypass are caught by the replay."""
+    sched = default_schedule(derive(preset("simulation")), pipeline=SLOW_FABRIC_PIPELINE)
+    acc = sched.rf_access()
+    bypassed = [c for c, a in enumerate(acc) if a.bypass_a or a.bypass_b]
+    assert bypassed and all(acc[c].w in (acc[c].a, acc[c].b) for c in bypassed)
+    assert not [a for a in acc if a.bypass_b and a.b is None or a.bypass_a and a.a is None]
+    without = replace(sched, pipeline=replace(sched.pipeline, rf_bypass=False))
+    assert any(v[0] == "read before write" for v in _timing_violations(without)
+               if isinstance(v, tuple))
+    # and a pipeline without the bypass has no bypass bits
+    plain = default_schedule(derive(preset("simulation")))
+    assert not [a for a in plain.rf_access() if a.bypass_a or a.bypass_b]
+
+
+def test_the_search_is_deterministic_and_never_longer():
+    d = derive(preset("simulation"))
+    prog = build_program(d)
+    for pipe in (DEFAULT_PIPELINE, SLOW_FABRIC_PIPELINE):
+        plain = schedule(prog, 3, pipeline=pipe)
+        searched = schedule(prog, 3, pipeline=pipe, tries=60)
+        _schedule_mod._SEARCHED.clear()            # computed afresh, not from the cache
+        again = schedule(prog, 3, pipeline=pipe, tries=60)
+        assert searched.cycles <= plain.cycles
+        assert again.issues == searched.issues and again.tf_cycle == searched.tf_cycle
+        assert _timing_violations(searched) == []

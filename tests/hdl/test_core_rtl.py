@@ -131,12 +131,14 @@ def test_equality_short(build_root, sim):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mode,ticks,seed", [("random", 2000, 41), ("corner", CORNER_PASS_TICKS,
-                                                                   42)])
-def test_equality_slow_fabric_pipeline(build_root, mode, ticks, seed):
+@pytest.mark.parametrize("sim,mode,ticks,seed", [("verilator", "random", 2000, 41),
+                                                 ("verilator", "corner", CORNER_PASS_TICKS, 42),
+                                                 ("icarus", "random", 400, 43)])
+def test_equality_slow_fabric_pipeline(build_root, sim, mode, ticks, seed):
     """The slow-fabric pipeline (gen.model.SLOW_FABRIC_PIPELINE: A registered, the clamp over
-    two stages) on Verilator, every output of every tick; the corner script binds the clamps."""
-    res = run_equality(build_root, "verilator", preset("simulation"), mode, ticks, seed,
+    two stages, the A and add-B reads bypassed from the write-back) on Verilator and Icarus,
+    every output of every tick; the corner script binds the clamps."""
+    res = run_equality(build_root, sim, preset("simulation"), mode, ticks, seed,
                        tag="_slow_fabric", pipeline=SLOW_FABRIC_PIPELINE)
     assert res["ticks"] == ticks
     assert res["mismatches"] == 0, res["first_mismatches"]
@@ -188,4 +190,15 @@ def test_soak(build_root, sim, mode):
     ticks = {"random": 300_000, "loop": 400_000, "corner": 300_000}[mode]
     res = run_equality(build_root, sim, preset("simulation"), mode, ticks, seed=101,
                        tag="_soak")
+    assert res["mismatches"] == 0, res["first_mismatches"]
+
+
+@pytest.mark.soak
+@pytest.mark.parametrize("mode", ["random", "loop", "corner"])
+def test_soak_slow_fabric_pipeline(build_root, mode):
+    """The slow-fabric pipeline's 10^6 Verilator ticks (make soak)."""
+    ticks = {"random": 300_000, "loop": 400_000, "corner": 300_000}[mode]
+    res = run_equality(build_root, "verilator", preset("simulation"), mode, ticks, seed=111,
+                       tag="_soak_slow_fabric", pipeline=SLOW_FABRIC_PIPELINE)
+    assert res["ticks"] == ticks
     assert res["mismatches"] == 0, res["first_mismatches"]
