@@ -31,7 +31,10 @@ the microcode) are ``Memory`` ROMs. The pipeline, per operation (offsets in
     +7      write back Y (with a fal() word's sign flag), outputs, tf segment of max |d|
 
 (This is the default pipeline, :data:`gen.model.DEFAULT_PIPELINE`; ``Pipeline(1, 2)`` multiplies
-at +2 from the unregistered coefficient and shifts in two stages, the same depth.) Channels
+at +2 from the unregistered coefficient and shifts in two stages, the same depth. The slow-fabric
+pipeline, :data:`gen.model.SLOW_FABRIC_PIPELINE`, splits the shift, the A select and the clamp
+over more stages and bypasses the register file from the write stage: see
+:class:`gen.schedule.Pipeline`.) Channels
 interleave in the pipeline, so its depth is hidden; the schedule guarantees that every
 operand is read after its producer wrote it. :class:`gen.model.IntModel` executes the same
 program in the same order with the same arithmetic, which is the bit-exact contract.
