@@ -784,6 +784,11 @@ class AdrcEngine(wiring.Component):
                          probe.r_on.eq(later(r_on, K_W - K_S, "r_on")),
                          probe.sum.eq(later(s, K_W - K_S - 1, "sum"))]
             probe.state.update(inv_tf=inv_tf)
+            if pipe.rf_bypass:
+                # the bypass word (read in the cycle after a write-back) against the word
+                # written back, a cycle later
+                probe.state.update(bypass_word=w_last,
+                                   written_before=later(wdata, 1, "written"))
         return m
 
     def observe(self):
@@ -946,7 +951,9 @@ class CoreProbe:
     sum : S = A + R, the accumulator before the clamp
     value : Y, the value written (before a fal() word's flag is attached) and output
     state : dict of registers a spec states invariants about, by name: ``inv_tf`` (the
-        1/tf coefficient, loaded only from the tf table)
+        1/tf coefficient, loaded only from the tf table); with ``Pipeline.rf_bypass`` also
+        ``bypass_word`` (what a bypassed read takes) and ``written_before`` (the word written
+        back in the cycle before)
     """
 
     def __init__(self, core):

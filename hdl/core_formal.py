@@ -261,6 +261,12 @@ class CoreSpec(Elaboratable):
         # register loaded only from the tf table (it starts at 0)
         m.d.comb += Assert(probe.state["inv_tf"] <= max(d.inv_tf_raw),
                            "invariant: 1/tf inside the tf table's range")
+        if "bypass_word" in probe.state:
+            # what a bypassed read takes is the word the block RAM was written with in the
+            # read's cycle (which reads take it is the schedule's: its replay test)
+            m.d.comb += Assert(probe.state["bypass_word"] == probe.state["written_before"],
+                               "writeback: the bypass word is the word written back a cycle "
+                               "before")
         # operands read from the register file lie inside their slots' formats
         with m.If(probe.valid):
             with m.Switch(probe.op):

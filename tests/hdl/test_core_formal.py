@@ -7,15 +7,24 @@ import dataclasses
 from unittest import mock
 
 import pytest
+from amaranth.hdl import Const
 
 from gen.config import preset
 from gen.design import derive
-from gen.model import default_schedule
+from gen.model import SLOW_FABRIC_PIPELINE, default_schedule
 from hdl import core as core_module
 from hdl import formal
 from hdl._validating import silence_unused
 from hdl.core import GAIN_NAMES, AdrcCore, AdrcEngine
-from hdl.core_formal import CHANNELS, CORE_PATH, PRESET, SBY_SCRIPT, CoreCover, CoreSpec
+from hdl.core_formal import (
+    CHANNELS,
+    CORE_PATH,
+    PRESET,
+    PROVE_DEPTH,
+    SBY_SCRIPT,
+    CoreCover,
+    CoreSpec,
+)
 from hdl.fixedpoint import clamp
 
 #: Steps of the short inputs check: the tick and its first operations (bu, the sample in e, z1,
@@ -94,6 +103,18 @@ class NarrowClampEngine(AdrcEngine):
             return super().elaborate(platform)
 
 
+class BypassWordEngine(AdrcEngine):
+    """The slow-fabric pipeline's bypass word rebuilt without a fal() word's sign flag."""
+
+    def elaborate(self, platform):
+        real = core_module.later_reg
+
+        def later_reg(m, value, name):
+            return Const(0, 1) if name == "flag_out_last" else real(m, value, name)
+        with mock.patch.object(core_module, "later_reg", later_reg):
+            return super().elaborate(platform)
+
+
 NoSaturationCore = mutant(NoSaturationEngine)
 NarrowClampCore = mutant(NarrowClampEngine)
 EarlyDoneCore = mutant(EarlyDoneEngine)
@@ -117,6 +138,20 @@ def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
                                                                   "it passed")
                for name in result.failed), result.failed
     assert not any("accumulator" in name for name in result.failed), result.failed
+
+
+def test_writeback_property_catches_a_wrong_bypass_word(tmp_path):
+    """The slow-fabric pipeline's write-back proof checks the bypass word too: rebuilt without
+    the sign flag of a fal() word, the induction finds it."""
+    core_cls = mutant(BypassWordEngine)
+    spec = CoreSpec(check="writeback",
+                    core_cls=lambda cfg, **kw: core_cls(cfg, pipeline=SLOW_FABRIC_PIPELINE,
+                                                        **kw))
+    result = formal.run(spec, name="bypass_word", mode="prove", depth=PROVE_DEPTH,
+                        work_dir=tmp_path)
+    assert result.status == "FAIL", result.detail
+    assert ("writeback: the bypass word is the word written back a cycle before"
+            in result.failed), result.failed
 
 
 def test_timing_property_catches_done_one_cycle_early(tmp_path):
