@@ -217,9 +217,11 @@ class AdrcEngine(wiring.Component):
         return self._sched.latency_cycles
 
     @classmethod
-    def latency_for(cls, cfg, read_ports=2):
-        """Tick-to-done latency in cycles for ``cfg`` (from the default schedule)."""
-        return default_schedule(derive(cfg), read_ports=read_ports).latency_cycles
+    def latency_for(cls, cfg, read_ports=2, pipeline=None):
+        """Tick-to-done latency in cycles for ``cfg`` (from the default schedule of
+        ``pipeline``, default :data:`gen.model.DEFAULT_PIPELINE`)."""
+        return default_schedule(derive(cfg), read_ports=read_ports,
+                                pipeline=pipeline).latency_cycles
 
     def elaborate(self, platform):
         cfg, d, sched = self._cfg, self._design, self._sched
@@ -424,7 +426,9 @@ class AdrcEngine(wiring.Component):
             shape=signed(icpt_w), depth=2 << fab,
             init=list(roms["p"].icpt_stored + roms["v"].icpt_stored))
         slope_rd, icpt_rd = slope_mem.read_port(), icpt_mem.read_port()
-        fal_tbl = flag_of(lambda op: (op.coef == ("slope", "v")) or (op.a == ("icpt", "v")))
+        def uses_fal_v(op):
+            return int((op.coef == ("slope", "v")) or (op.a == ("icpt", "v")))
+        fal_tbl = flag_of(uses_fal_v)
         gamma = self._cycloid(m, phase)
 
         # stage 1: the data port (a fal() output's magnitude: its sign negates X, in the
@@ -434,9 +438,7 @@ class AdrcEngine(wiring.Component):
         data1 = rdata_b[:DB].as_signed()
         m.d.sync += [dr.eq(data1), flag1.eq(rdata_b[FB])]
         sp, sv = roms["p"].seg_shift, roms["v"].seg_shift
-        is_v = {k: control(lambda op: int((op.coef == ("slope", "v")) or
-                                          (op.a == ("icpt", "v"))), 1, k, f"fal_v{k}")
-                for k in (1, K_A)}
+        is_v = {k: control(uses_fal_v, 1, k, f"fal_v{k}") for k in (1, K_A)}
         seg_raw = Mux(is_v[1], data1 >> sv, data1 >> sp)
         top = (1 << fab) - 1
         seg = Signal(fab)
@@ -567,6 +569,12 @@ class AdrcEngine(wiring.Component):
 
         def a_kind(k):
             return {None: 0, "rf": 1, "icpt": 2, "ext": 3}[k.a[0] if k.a else None]
+
+        def pred_of(o_):
+            return table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o_)
+
+        def init_of(o_):
+            return init & flag_of(lambda op: op.init is not None)(o_)
         if E or q:
             # (decoded two stages early: with early_controls registered, the enables fan out
             # to every bit of R; with a_stages == 2, A's select is a stage earlier)
@@ -575,25 +583,20 @@ class AdrcEngine(wiring.Component):
             run_d = later_reg(m, run, "run_d")
             if E and q:                 # registered too: A's select comes right after them
                 o2 = opk[K_S - 3]
-                pred2 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred],
-                              2)(o2)
-                init3 = later_reg(m, init & flag_of(lambda op: op.init is not None)(o2),
-                                  "init3")
-                on3 = later_reg(m, Array([Const(1), starting, run_d, Const(0)])[pred2], "on3")
+                init3 = later_reg(m, init_of(o2), "init3")
+                on3 = later_reg(m, Array([Const(1), starting, run_d, Const(0)])[pred_of(o2)],
+                                "on3")
             else:
-                pred3 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred],
-                              2)(o3)
-                init3 = init & flag_of(lambda op: op.init is not None)(o3)
-                on3 = Array([Const(1), starting, run_d, Const(0)])[pred3]
+                init3 = init_of(o3)
+                on3 = Array([Const(1), starting, run_d, Const(0)])[pred_of(o3)]
         if E:
             on4, init4, r_on4 = (later_reg(m, v_, n_) for v_, n_ in
                                  ((on3, "on4"), (init3, "init4"), (on3 & ~init3, "r_on4")))
             on, use_init, r_on = (later_reg(m, v_, n_) for v_, n_ in
                                   ((on4, "on"), (init4, "use_init"), (r_on4, "r_on")))
         else:
-            pred4 = table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o4)
-            init4 = init & flag_of(lambda op: op.init is not None)(o4)
-            on4 = Array([Const(1), starting, run, Const(0)])[pred4]
+            init4 = init_of(o4)
+            on4 = Array([Const(1), starting, run, Const(0)])[pred_of(o4)]
             on, use_init, r_on = (Signal(name=n_, reset_less=True)
                                   for n_ in ("on", "use_init", "r_on"))
             r_on4 = on4 & ~init4
@@ -726,16 +729,20 @@ class AdrcEngine(wiring.Component):
         flag_out = control(lambda op: int(bool(op.flag_out)), 1, K_W, "flag_out")
         has_dst = control(lambda op: int(op.dst is not None), 1, K_W, "has_dst")
         wval = y
+
+        def with_flag(word, flagged, flag):
+            """The written word: a fal() word's data bits with its sign flag above them."""
+            return Mux(flagged, Cat(word[:DB], flag), word)
         wdata = Signal(signed(W))
-        m.d.comb += wdata.eq(Mux(flag_out, Cat(y[:DB], fl), y))
+        m.d.comb += wdata.eq(with_flag(y, flag_out, fl))
         if pipe.rf_bypass and pipe.clamp_stages == 2:
             # the bypass word from the write stage's own registers, one cycle later: the
             # register of the written word would put a second load on the write stage's
             # select, already the longest path there
             w_y = Mux(later_reg(m, binds, "binds_last"), later_reg(m, bval, "bound_last"),
                       later_reg(m, s_c, "s_last"))
-            m.d.comb += w_last.eq(Mux(later_reg(m, flag_out, "flag_out_last"),
-                                      Cat(w_y[:DB], later_reg(m, fl, "flag_last")), w_y))
+            m.d.comb += w_last.eq(with_flag(w_y, later_reg(m, flag_out, "flag_out_last"),
+                                            later_reg(m, fl, "flag_last")))
         elif pipe.rf_bypass:
             m.d.sync += w_last.eq(wdata)
         active = v[K_W] & wen[K_W]

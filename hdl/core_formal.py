@@ -100,8 +100,7 @@ from amaranth.hdl import Assert, Assume, Cover
 
 from gen.checks import check_one_of
 from gen.config import preset
-from gen.design import derive
-from gen.model import SLOW_FABRIC_PIPELINE, default_schedule
+from gen.model import SLOW_FABRIC_PIPELINE
 from hdl._validating import validating
 
 from .core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
@@ -142,10 +141,7 @@ TIMING_SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul", f"cutpoint {CORE_PATH}/t:$m
 
 def core_latency(channels=CHANNELS, pipeline=None):
     """``latency_cycles`` of the specs' core (from its schedule), without building one."""
-    cfg = preset(PRESET, channels=channels)
-    if pipeline is None:
-        return AdrcCore.latency_for(cfg)
-    return default_schedule(derive(cfg), pipeline=pipeline).latency_cycles
+    return AdrcCore.latency_for(preset(PRESET, channels=channels), pipeline=pipeline)
 
 
 def slow_fabric_core(cfg, **core_args):
