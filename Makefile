@@ -19,6 +19,8 @@
 #   make robustness  the Table V claim over friction x mass, the tuning search, the manipulator
 #                    (N=... trials per cell, default 200; EXECUTOR=dask, SCHEDULER=tcp://...)
 #   make board-sim  the board design + plant on a serial port (pty; ARGS="--port-kind socket" etc.)
+#   make digests  hashes of the core's Verilog (34 configurations), the cosim trace and the Table
+#                 IV/V N=20 chunks, compared with tests/fixtures/digests.json (a refactor's proof)
 SHELL := /bin/bash
 VENV ?= .venv
 RUN := scripts/run
@@ -34,7 +36,7 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal fuzz faults board-sim clean
+	formal fuzz faults board-sim digests clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -94,6 +96,9 @@ faults: $(STAMP)
 
 bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports
+
+digests: $(STAMP)
+	$(RUN) python -m sim.digests --out build/digests --compare tests/fixtures/digests.json
 
 clean:
 	rm -rf build
