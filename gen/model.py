@@ -30,8 +30,17 @@ from . import tables as _tables
 from .design import derive
 from .fixed import requant, rescale, saturate
 
+# The pipelines and the schedule policy live in gen.schedule; re-exported for callers that
+# import them from here.
+from .schedule import (  # noqa: F401
+    DEFAULT_PIPELINE,
+    SCHEDULE_TRIES,
+    SLOW_FABRIC_PIPELINE,
+    default_schedule,
+)
+
 __all__ = ["IntModel", "EquationModel", "FloatModel", "float_control_law", "TickOutputs",
-           "OUTPUT_KEYS", "default_schedule", "DEFAULT_PIPELINE", "SLOW_FABRIC_PIPELINE"]
+           "OUTPUT_KEYS"]
 
 #: The per-channel outputs of the core, in the order every consumer records them (the core's
 #: ``<key>_<i>`` ports, the models' :class:`TickOutputs`, the loop records, the harness).
@@ -96,7 +105,8 @@ class IntModel(_Inputs):
     cfg : AdrcConfig
     design : Design or None
     sched : gen.schedule.Schedule or None
-        The program and its schedule; default the core's (:func:`default_schedule`).
+        The program and its schedule; default the core's
+        (:func:`gen.schedule.default_schedule`).
     """
 
     def __init__(self, cfg, design=None, sched=None):
@@ -139,35 +149,6 @@ class IntModel(_Inputs):
         self.init_done = True
         return TickOutputs(**{k: list(st.outputs[k]) for k in OUTPUT_KEYS},
                            moving=int(st.moving))
-
-
-#: The core's default pipeline: the coefficient registered before the multiplier and the
-#: rounding shift in one stage (measured: 54.8 MHz on the iCE40 HX8K, whose multiplier is soft,
-#: against 45.2 MHz with the product in one stage after the coefficient ROM; same depth).
-DEFAULT_PIPELINE = _schedule.Pipeline(mul_stages=2, shift_stages=1)
-
-#: The pipeline for a slow fabric (the iCE40 UP5K): the same arithmetic with the rounding
-#: shift in two stages, A registered before the adder, the clamp's compare and select in two
-#: stages and the controls registered; the A and add-B reads bypassed from the write-back
-#: (which wins back the cycles the deeper stages add to the dependencies); more area
-#: (``make area``).
-SLOW_FABRIC_PIPELINE = _schedule.Pipeline(mul_stages=2, shift_stages=2, a_stages=2,
-                                          clamp_stages=2, early_controls=True, rf_bypass=True)
-
-#: Tries of the scheduler's search (:func:`gen.schedule.schedule`) per pipeline. The default
-#: keeps its plain list schedule (and so its cosim and experiment digests; a search would
-#: take 98 cycles to 96 at 3 channels); the slow pipeline is searched (101 -> 99 cycles at 3
-#: channels).
-SCHEDULE_TRIES = {DEFAULT_PIPELINE: 1, SLOW_FABRIC_PIPELINE: 100}
-
-
-def default_schedule(design, read_ports=2, pipeline=None):
-    """The schedule the core uses by default for ``design`` (``pipeline`` default
-    :data:`DEFAULT_PIPELINE`; searched with :data:`SCHEDULE_TRIES`)."""
-    pipe = DEFAULT_PIPELINE if pipeline is None else pipeline
-    return _schedule.schedule(_schedule.build_program(design), design.cfg.channels,
-                              pipeline=pipe, read_ports=read_ports,
-                              tries=SCHEDULE_TRIES.get(pipe, 1))
 
 
 class EquationModel(_Inputs):

@@ -31,16 +31,136 @@ the latency and the model's order move together; the outputs do not change
 
 import random
 from dataclasses import dataclass, field, replace
+from enum import StrEnum
 
 from . import tables as _tables
+from .design import derive
 from .fixed import Q, bits_for_signed, rescale
 
-__all__ = ["Pipeline", "Op", "Program", "Schedule", "RfAccess", "build_program", "schedule",
+__all__ = ["Pipeline", "DEFAULT_PIPELINE", "SLOW_FABRIC_PIPELINE", "SCHEDULE_TRIES",
+           "default_schedule", "latency_cycles_for",
+           "Kind", "XMode", "Pred", "Rf", "Ext", "Intercept", "Zero", "Gain", "Constant", "Gamma",
+           "InvTf", "Slope", "Op", "Program", "Schedule", "RfAccess", "build_program", "schedule",
            "run_tick", "execute", "TickState", "result_range", "needs_clamp"]
 
 
 def _rom(d, which):
     return d.fal_p if which == "p" else d.fal_v
+
+
+# --- the instruction set: what an operation is and where its operands come from ------------
+class Kind(StrEnum):
+    """What an operation does: a multiply (``MAC``: X = C * D), an add (``ALU``: X = B), or an
+    idle step (``NOP``) that every later operation waits for."""
+    MAC = "mac"
+    ALU = "alu"
+    NOP = "nop"
+
+
+class XMode(StrEnum):
+    """How X is formed from B: as it is; ``NEG`` -B or ``ABS`` |B| (an add); ``FLAG`` the
+    product negated when B carries the fal() sign flag (a multiply)."""
+    NONE = "none"
+    NEG = "neg"
+    ABS = "abs"
+    FLAG = "flag"
+
+
+class Pred(StrEnum):
+    """When an operation is on: always, on a starting maneuver's tick, or while the profile
+    runs (and does not finish this tick)."""
+    ALWAYS = "always"
+    STARTING = "starting"
+    RUN = "run"
+
+
+#: The fal() tables: of the position error and of the velocity error.
+FAL_TABLES = ("p", "v")
+#: The latched per-channel inputs an operand can take: the sensor sample and the target.
+EXT_SIGNALS = ("y", "tgt")
+
+
+def _check_in(owner, name, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"{owner}: {name} = {value!r} is not one of {', '.join(allowed)}")
+
+
+@dataclass(frozen=True)
+class Rf:
+    """A register-file slot of the operation's channel."""
+    slot: str
+
+
+@dataclass(frozen=True)
+class Ext:
+    """The channel's latched sensor sample (``"y"``) or target (``"tgt"``), shifted left by
+    ``shift`` bits."""
+    signal: str
+    shift: int
+
+    def __post_init__(self):
+        _check_in("Ext", "signal", self.signal, EXT_SIGNALS)
+
+
+@dataclass(frozen=True)
+class Intercept:
+    """The fal() intercept ROM word of ``table`` (``"p"`` or ``"v"``), addressed by B."""
+    table: str
+
+    def __post_init__(self):
+        _check_in("Intercept", "table", self.table, FAL_TABLES)
+
+
+@dataclass(frozen=True)
+class Zero:
+    """The initial value 0."""
+
+
+@dataclass(frozen=True)
+class Gain:
+    """A coefficient of :class:`gen.design.Coefs` by name (a run-time gain register with
+    ``runtime_gains``)."""
+    name: str
+
+
+@dataclass(frozen=True)
+class Constant:
+    """A constant on the coefficient port (raw)."""
+    raw: int
+
+
+@dataclass(frozen=True)
+class Gamma:
+    """The cycloid LUT's gamma of the current phase."""
+
+
+@dataclass(frozen=True)
+class InvTf:
+    """1/tf of the current maneuver."""
+
+
+@dataclass(frozen=True)
+class Slope:
+    """The fal() slope ROM word of ``table`` (``"p"`` or ``"v"``), addressed by the data."""
+    table: str
+
+    def __post_init__(self):
+        _check_in("Slope", "table", self.table, FAL_TABLES)
+
+
+#: The sources each operand of an :class:`Op` may take (``None``: none).
+B_SOURCES = (Rf, Ext)
+A_SOURCES = (Rf, Ext, Intercept)
+INIT_SOURCES = (Zero, Ext)
+COEF_SOURCES = (Gain, Constant, Gamma, InvTf, Slope)
+
+
+def source_tuple(src):
+    """An operand source as the manifest's list: its tag, then its fields (``("rf", "u")``,
+    ``("ext", "y", 8)``, ``("icpt", "p")``, ``("gamma",)`` ...)."""
+    tag = {Rf: "rf", Ext: "ext", Intercept: "icpt", Zero: "zero", Gain: "gain",
+           Constant: "const", Gamma: "gamma", InvTf: "inv_tf", Slope: "slope"}[type(src)]
+    return (tag,) + tuple(getattr(src, f) for f in src.__dataclass_fields__)
 
 
 @dataclass(frozen=True)
@@ -77,8 +197,8 @@ class Pipeline:
       fal() ROM address, the slow fabric's other long path. A write-back then comes strictly
       after the reads of the value it replaces.
     """
-    mul_stages: int = 1
-    shift_stages: int = 2
+    mul_stages: int = 2
+    shift_stages: int = 1
     a_stages: int = 1
     clamp_stages: int = 1
     early_controls: bool = False
@@ -102,13 +222,13 @@ class Pipeline:
         """Offset of ``op``'s register-file read of kind ``"a"`` or ``"b"`` (:attr:`Op.reads`)."""
         if kind == "a":
             return self.a_read
-        return self.mac_read if op.kind == "mac" else self.alu_read
+        return self.mac_read if op.kind is Kind.MAC else self.alu_read
 
     def bypassable(self, op, kind):
         """Whether ``op``'s read of kind ``kind`` may take its value in the producer's
         write-back cycle (``rf_bypass``; not an A read that ``a_fin`` may redirect)."""
         return self.rf_bypass and ((kind == "a" and not op.a_fin) or
-                                   (kind == "b" and op.kind == "alu"))
+                                   (kind == "b" and op.kind is Kind.ALU))
 
     def read_after_write(self, op, kind):
         """Cycles from a producer's issue to the earliest issue of ``op`` reading its result."""
@@ -161,58 +281,110 @@ class Pipeline:
         return self.write + 1 + self.clamp_stages
 
 
+#: The core's default pipeline (``Pipeline()``): the coefficient registered before the
+#: multiplier, off its path, and the rounding shift in one stage (the same depth as the
+#: product in one stage and a two-stage shift, at a higher Fmax on a soft multiplier:
+#: docs/measurements-engine.md).
+DEFAULT_PIPELINE = Pipeline()
+
+#: The pipeline for a slow fabric (the iCE40 UP5K): the same arithmetic with the rounding
+#: shift in two stages, A registered before the adder, the clamp's compare and select in two
+#: stages and the controls registered; the A and add-B reads bypassed from the write-back
+#: (which wins back the cycles the deeper stages add to the dependencies); more area
+#: (``make area``).
+SLOW_FABRIC_PIPELINE = Pipeline(mul_stages=2, shift_stages=2, a_stages=2, clamp_stages=2,
+                                early_controls=True, rf_bypass=True)
+
+#: Tries of the scheduler's search (:func:`schedule`) per pipeline, the schedule policy. The
+#: default keeps its plain list schedule (and so its cosim and experiment digests, although
+#: a search would shorten it); the slow pipeline is searched (the cycles each saves:
+#: docs/measurements-engine.md).
+SCHEDULE_TRIES = {DEFAULT_PIPELINE: 1, SLOW_FABRIC_PIPELINE: 100}
+
+
+def default_schedule(design, read_ports=2, pipeline=None):
+    """The schedule the core uses by default for ``design`` (``pipeline`` default
+    :data:`DEFAULT_PIPELINE`; searched with :data:`SCHEDULE_TRIES`)."""
+    pipe = DEFAULT_PIPELINE if pipeline is None else pipeline
+    return schedule(build_program(design), design.cfg.channels, pipeline=pipe,
+                    read_ports=read_ports, tries=SCHEDULE_TRIES.get(pipe, 1))
+
+
+def latency_cycles_for(cfg, read_ports=2, pipeline=None):
+    """Tick-to-done latency in cycles of the core for ``cfg`` (an :class:`AdrcConfig`): that of
+    its default schedule (:func:`default_schedule`) with ``read_ports`` and ``pipeline``."""
+    return default_schedule(derive(cfg), read_ports=read_ports,
+                            pipeline=pipeline).latency_cycles
+
+
 @dataclass(frozen=True)
 class Op:
     """One operation of the program, applied to each channel (see the module docstring).
 
-    Sources are tuples: ``("rf", slot)`` a register-file slot of the channel; ``("ext", "y" |
-    "tgt", shift)`` the channel's latched sensor sample or target shifted left; ``("icpt",
-    table)`` the fal() intercept ROM word addressed by the B operand; ``("gain", name)``,
-    ``("const", raw)``, ``("gamma",)``, ``("inv_tf",)``, ``("slope", table)`` on the
-    coefficient port.
+    Sources are typed: ``b`` one of :data:`B_SOURCES` (a register-file slot :class:`Rf` of
+    the channel, or its latched sensor sample or target :class:`Ext`), ``a`` one of
+    :data:`A_SOURCES` (also the fal() intercept ROM word :class:`Intercept` addressed by the B
+    operand), ``coef`` one of :data:`COEF_SOURCES` on the coefficient port (:class:`Gain`,
+    :class:`Constant`, :class:`Gamma`, :class:`InvTf`, the fal() slope :class:`Slope`),
+    ``init`` one of :data:`INIT_SOURCES`; each may be ``None``. Anything else is refused here,
+    when the program is built.
 
-    ``x``: for an add, X = ``"neg"`` -B or ``"abs"`` |B| (then B's sign is the flag); for a
-    multiply, ``"flag"`` negates the product when B carries the sign flag (the fal() outputs
-    keep their magnitude and sign apart: -(c m) is exact, so the sign goes into the product
-    that uses them).
+    ``x`` (:class:`XMode`): for an add, X = ``NEG`` -B or ``ABS`` |B| (then B's sign is the
+    flag); for a multiply, ``FLAG`` negates the product when B carries the sign flag (the fal()
+    outputs keep their magnitude and sign apart: -(c m) is exact, so the sign goes into the
+    product that uses them).
 
-    ``pred``: ``"always"``, ``"starting"`` (a maneuver starts this tick) or ``"run"`` (the
-    profile moves and does not finish this tick); when it is false the operation writes nothing,
-    or 0 with ``zero_when_off``. ``init``: on the first tick after reset the result is replaced
-    by ``("zero",)`` or an ``("ext", ...)`` value. ``a_fin``: a slot read as A instead of ``a``
-    while the profile finishes. ``flag_out``: store the flag (the sign of B for ``x="abs"``,
-    B's own flag for a multiply) above the data-port bits of the result (the fal() inputs and
-    outputs). ``dmax``: fold |result| into the largest displacement of the tick.
-    ``kind="nop"``: an idle step that every later operation waits for.
+    ``pred`` (:class:`Pred`): when it is false the operation writes nothing, or 0 with
+    ``zero_when_off``. ``init``: on the first tick after reset the result is replaced by the
+    ``init`` value. ``a_fin``: a slot read as A instead of ``a`` while the profile finishes.
+    ``flag_out``: store the flag (the sign of B for ``x=ABS``, B's own flag for a multiply)
+    above the data-port bits of the result (the fal() inputs and outputs). ``dmax``: fold
+    |result| into the largest displacement of the tick. ``kind=NOP``: an idle step that every
+    later operation waits for.
     """
     name: str
-    kind: str
+    kind: Kind
     dst: str = None
-    b: tuple = None
+    b: Rf | Ext = None
     shift: int = 0
     lo: int = 0
     hi: int = 0
-    coef: tuple = None
-    a: tuple = None
+    coef: Gain | Constant | Gamma | InvTf | Slope = None
+    a: Rf | Ext | Intercept = None
     a_fin: str = None
-    x: str = "none"
+    x: XMode = XMode.NONE
     r_neg: bool = False
-    pred: str = "always"
+    pred: Pred = Pred.ALWAYS
     zero_when_off: bool = False
-    init: tuple = None
+    init: Zero | Ext = None
     flag_out: bool = False
     dmax: bool = False
     out: str = None
     cycles: int = 1           # issue slots taken (idle steps)
 
+    def __post_init__(self):
+        for name, enum in (("kind", Kind), ("x", XMode), ("pred", Pred)):
+            if not isinstance(getattr(self, name), enum):
+                raise TypeError(f"operation {self.name}: {name} = {getattr(self, name)!r} is "
+                                f"not a {enum.__name__} (allowed: "
+                                f"{', '.join(e.name for e in enum)})")
+        for name, kinds in (("b", B_SOURCES), ("a", A_SOURCES), ("coef", COEF_SOURCES),
+                            ("init", INIT_SOURCES)):
+            value = getattr(self, name)
+            if value is not None and type(value) not in kinds:
+                raise TypeError(f"operation {self.name}: {name} = {value!r} is not one of "
+                                f"{', '.join(k.__name__ for k in kinds)} or None")
+        if self.kind is Kind.MAC and (self.coef is None or self.b is None):
+            raise TypeError(f"operation {self.name}: a multiply needs a coef and a b")
+
     @property
     def reads(self):
         """(slot, offset kind) of every register-file read: ``"b"`` or ``"a"``."""
         r = []
-        if self.b and self.b[0] == "rf":
-            r.append((self.b[1], "b"))
-        if self.a and self.a[0] == "rf":
-            r.append((self.a[1], "a"))
+        if isinstance(self.b, Rf):
+            r.append((self.b.slot, "b"))
+        if isinstance(self.a, Rf):
+            r.append((self.a.slot, "a"))
         if self.a_fin:
             r.append((self.a_fin, "a"))
         return r
@@ -220,7 +392,7 @@ class Op:
     @property
     def uses_profile_state(self):
         """Reads what the tf step writes (1/tf, the phase's gamma, run/finishing)."""
-        return (self.coef in (("gamma",), ("inv_tf",)) or self.pred == "run"
+        return (isinstance(self.coef, (Gamma, InvTf)) or self.pred is Pred.RUN
                 or self.a_fin is not None)
 
 
@@ -260,12 +432,8 @@ class Program:
         """The program with an idle step of ``cycles`` issue slots after operation ``after``."""
         names = [op if op == TF else op.name for op in self.ops]
         i = names.index(after)
-        idle = Op(name=f"idle_after_{after}", kind="nop", cycles=cycles)
+        idle = Op(name=f"idle_after_{after}", kind=Kind.NOP, cycles=cycles)
         return replace(self, ops=self.ops[:i + 1] + (idle,) + self.ops[i + 1:])
-
-
-def _range_fmt(fmt):
-    return fmt.min_raw, fmt.max_raw
 
 
 def build_program(design):
@@ -285,111 +453,108 @@ def build_program(design):
         slots.setdefault(name, fmt)
         return name
 
-    def rf(name):
-        return ("rf", name)
-
     for name in ("u", "z1", "z2", "z3", "p", "v", "k"):
         slot(name, f(name))
     slot("tgt_f", f("p"))           # target << F (fits p: both cover the sensor range)
     ops = []
     # --- observer ---------------------------------------------------------------------------
-    ops.append(Op("bu", "mac", dst=slot("bu", f("bu")), coef=("gain", "bt2"), b=rf("u"),
+    ops.append(Op("bu", Kind.MAC, dst=slot("bu", f("bu")), coef=Gain("bt2"), b=Rf("u"),
                   shift=cf("bt2") + f("u").frac_bits - f("bu").frac_bits,
                   lo=f("bu").min_raw, hi=f("bu").max_raw))
-    ops.append(Op("t3", "alu", dst=slot("t3", f("t3")), a=rf("bu"), b=rf("z3"),
+    ops.append(Op("t3", Kind.ALU, dst=slot("t3", f("t3")), a=Rf("bu"), b=Rf("z3"),
                   lo=f("t3").min_raw, hi=f("t3").max_raw))
-    ops.append(Op("z2p", "alu", dst=slot("z2p", f("z2p")), a=rf("t3"), b=rf("z2"),
+    ops.append(Op("z2p", Kind.ALU, dst=slot("z2p", f("z2p")), a=Rf("t3"), b=Rf("z2"),
                   lo=f("z2p").min_raw, hi=f("z2p").max_raw))
     z1, z2 = f("z1"), f("z2")
     if current:
         # z1 + z2 + t3/2, summed one fraction bit finer and rounded once: the sum z1 + z2 is
         # kept exact (no saturation) and t3/2 rounded half up onto it
         s12 = Q(True, max(z1.int_bits, z2.int_bits) + 1, F)
-        ops.append(Op("s12", "alu", dst=slot("s12", s12), a=rf("z1"), b=rf("z2"),
+        ops.append(Op("s12", Kind.ALU, dst=slot("s12", s12), a=Rf("z1"), b=Rf("z2"),
                       lo=s12.min_raw, hi=s12.max_raw))
-        ops.append(Op("z1p", "alu", dst=slot("z1p", f("z1p")), a=rf("s12"), b=rf("t3"),
+        ops.append(Op("z1p", Kind.ALU, dst=slot("z1p", f("z1p")), a=Rf("s12"), b=Rf("t3"),
                       shift=1, lo=f("z1p").min_raw, hi=f("z1p").max_raw))
         # e = requant((y << F) - z1p, F, e) = (y << ef) + rescale(-z1p, F - ef): y << F is a
         # multiple of the rounding step, so it passes the rounding unchanged
-        ops.append(Op("e", "alu", dst=slot("e", f("e")), a=("ext", "y", ef), b=rf("z1p"),
-                      x="neg", shift=F - ef, lo=f("e").min_raw, hi=f("e").max_raw))
+        ops.append(Op("e", Kind.ALU, dst=slot("e", f("e")), a=Ext("y", ef), b=Rf("z1p"),
+                      x=XMode.NEG, shift=F - ef, lo=f("e").min_raw, hi=f("e").max_raw))
         neg = False
     else:
-        ops.append(Op("z1p", "alu", dst=slot("z1p", f("z1p")), a=rf("z1"), b=rf("z2"),
+        ops.append(Op("z1p", Kind.ALU, dst=slot("z1p", f("z1p")), a=Rf("z1"), b=Rf("z2"),
                       lo=f("z1p").min_raw, hi=f("z1p").max_raw))
         # e = requant(z1 - (y_prev << F), F, e) = rescale(z1, F - ef) - (y_prev << ef)
-        ops.append(Op("e", "alu", dst=slot("e", f("e")), a=rf("y_prev_neg"), b=rf("z1"),
+        ops.append(Op("e", Kind.ALU, dst=slot("e", f("e")), a=Rf("y_prev_neg"), b=Rf("z1"),
                       shift=F - ef, lo=f("e").min_raw, hi=f("e").max_raw))
         slot("y_prev_neg", f("e"))
-        ops.append(Op("y_prev", "alu", dst="y_prev_neg", b=("ext", "y", ef), r_neg=True,
+        ops.append(Op("y_prev", Kind.ALU, dst="y_prev_neg", b=Ext("y", ef), r_neg=True,
                       lo=f("e").min_raw, hi=f("e").max_raw))
         neg = True
-    for i, (z, addend, init) in enumerate((("z1", "z1p", ("ext", "y", F)),
-                                           ("z2", "z2p", ("zero",)),
-                                           ("z3", "z3", ("zero",))), 1):
+    for i, (z, addend, init) in enumerate((("z1", "z1p", Ext("y", F)),
+                                           ("z2", "z2p", Zero()),
+                                           ("z3", "z3", Zero())), 1):
         g = f"l{i}"
-        ops.append(Op(z, "mac", dst=z, coef=("gain", g), b=rf("e"), a=rf(addend), r_neg=neg,
+        ops.append(Op(z, Kind.MAC, dst=z, coef=Gain(g), b=Rf("e"), a=Rf(addend), r_neg=neg,
                       shift=cf(g) + ef - F, lo=f(z).min_raw, hi=f(z).max_raw, init=init,
                       out=z))
     # --- profile: a starting maneuver -------------------------------------------------------
     st = Q(True, f("p").int_bits + 1, 0)
-    ops.append(Op("disp", "alu", dst=slot("disp", f("d")), a=("ext", "tgt", 0), b=rf("p"),
+    ops.append(Op("disp", Kind.ALU, dst=slot("disp", f("d")), a=Ext("tgt", 0), b=Rf("p"),
                   shift=F, r_neg=True, lo=f("d").min_raw, hi=f("d").max_raw,
-                  pred="starting", dmax=True))
-    ops.append(Op("start", "alu", dst=slot("start", st), b=rf("p"), shift=F,
-                  lo=st.min_raw, hi=st.max_raw, pred="starting"))
+                  pred=Pred.STARTING, dmax=True))
+    ops.append(Op("start", Kind.ALU, dst=slot("start", st), b=Rf("p"), shift=F,
+                  lo=st.min_raw, hi=st.max_raw, pred=Pred.STARTING))
     # p = saturate(start << F): on the multiplier with a power-of-two coefficient, whose
     # left shift is free (the rounding stage then only shifts by what the port cannot)
     one = cfg.coef_bits - 1
-    ops.append(Op("p_start", "mac", dst="p", coef=("const", 1 << one), b=rf("start"),
-                  shift=one - F, lo=f("p").min_raw, hi=f("p").max_raw, pred="starting"))
-    ops.append(Op("target", "alu", dst="tgt_f", a=("ext", "tgt", F), lo=f("p").min_raw,
-                  hi=f("p").max_raw, pred="starting", init=("ext", "y", F)))
+    ops.append(Op("p_start", Kind.MAC, dst="p", coef=Constant(1 << one), b=Rf("start"),
+                  shift=one - F, lo=f("p").min_raw, hi=f("p").max_raw, pred=Pred.STARTING))
+    ops.append(Op("target", Kind.ALU, dst="tgt_f", a=Ext("tgt", F), lo=f("p").min_raw,
+                  hi=f("p").max_raw, pred=Pred.STARTING, init=Ext("y", F)))
     ops.append(TF)
-    ops.append(Op("k", "mac", dst="k", coef=("inv_tf",), b=rf("disp"),
+    ops.append(Op("k", Kind.MAC, dst="k", coef=InvTf(), b=Rf("disp"),
                   shift=PF - f("k").frac_bits, lo=f("k").min_raw, hi=f("k").max_raw,
-                  pred="starting"))
+                  pred=Pred.STARTING))
     # --- profile: every tick ----------------------------------------------------------------
     if cfg.feedforward:
         slot("v_prev", f("v"))
-        ops.append(Op("v_prev", "alu", dst="v_prev", b=rf("v"), lo=f("v").min_raw,
-                      hi=f("v").max_raw, init=("zero",)))
-    ops.append(Op("v", "mac", dst="v", coef=("gamma",), b=rf("k"),
+        ops.append(Op("v_prev", Kind.ALU, dst="v_prev", b=Rf("v"), lo=f("v").min_raw,
+                      hi=f("v").max_raw, init=Zero()))
+    ops.append(Op("v", Kind.MAC, dst="v", coef=Gamma(), b=Rf("k"),
                   shift=f("gamma").frac_bits + f("k").frac_bits - f("v").frac_bits,
-                  lo=f("v").min_raw, hi=f("v").max_raw, pred="run", zero_when_off=True))
+                  lo=f("v").min_raw, hi=f("v").max_raw, pred=Pred.RUN, zero_when_off=True))
     # p = p + v while running (v = 0 otherwise); the target while finishing (v = 0 then)
-    ops.append(Op("p", "alu", dst="p", a=rf("p"), a_fin="tgt_f", b=rf("v"),
-                  lo=f("p").min_raw, hi=f("p").max_raw, init=("ext", "y", F)))
-    ops.append(Op("ref", "alu", b=rf("p"), shift=F - f("ref").frac_bits,
+    ops.append(Op("p", Kind.ALU, dst="p", a=Rf("p"), a_fin="tgt_f", b=Rf("v"),
+                  lo=f("p").min_raw, hi=f("p").max_raw, init=Ext("y", F)))
+    ops.append(Op("ref", Kind.ALU, b=Rf("p"), shift=F - f("ref").frac_bits,
                   lo=f("ref").min_raw, hi=f("ref").max_raw, out="ref"))
     # --- n-PD and control law ---------------------------------------------------------------
-    ops.append(Op("ep", "alu", dst=slot("ep", f("ep")), a=rf("p"), b=rf("z1"), r_neg=True,
+    ops.append(Op("ep", Kind.ALU, dst=slot("ep", f("ep")), a=Rf("p"), b=Rf("z1"), r_neg=True,
                   lo=f("ep").min_raw, hi=f("ep").max_raw))
-    ops.append(Op("ev", "alu", dst=slot("ev", f("ev")), a=rf("v"), b=rf("z2"), r_neg=True,
+    ops.append(Op("ev", Kind.ALU, dst=slot("ev", f("ev")), a=Rf("v"), b=Rf("z2"), r_neg=True,
                   lo=f("ev").min_raw, hi=f("ev").max_raw))
     for w in "pv":
         rom = _rom(d, w)
         x = rom.x_fmt
-        ops.append(Op(f"fal_{w}_x", "alu", dst=slot(f"x_{w}", x), b=rf(f"e{w}"), x="abs",
+        ops.append(Op(f"fal_{w}_x", Kind.ALU, dst=slot(f"x_{w}", x), b=Rf(f"e{w}"), x=XMode.ABS,
                       shift=F - x.frac_bits, lo=max(0, x.min_raw),
                       hi=min(rom.x_max_raw, x.max_raw), flag_out=True))
     for w in "pv":
         rom = _rom(d, w)
         out = rom.out_fmt
-        ops.append(Op(f"fal_{w}", "mac", dst=slot(f"fal_{w}", out), coef=("slope", w),
-                      b=rf(f"x_{w}"), a=("icpt", w),
+        ops.append(Op(f"fal_{w}", Kind.MAC, dst=slot(f"fal_{w}", out), coef=Slope(w),
+                      b=Rf(f"x_{w}"), a=Intercept(w),
                       shift=rom.slope_fmt.frac_bits + rom.x_fmt.frac_bits - out.frac_bits,
                       lo=out.min_raw, hi=out.max_raw, flag_out=True))
     if cfg.feedforward:
-        ops.append(Op("acc", "alu", dst=slot("acc", f("a")), a=rf("v"), b=rf("v_prev"),
+        ops.append(Op("acc", Kind.ALU, dst=slot("acc", f("a")), a=Rf("v"), b=Rf("v_prev"),
                       r_neg=True, lo=f("a").min_raw, hi=f("a").max_raw))
     slot("u0", f("u0"))
-    ops.append(Op("u0_p", "mac", dst="u0", coef=("gain", "kp_t"), b=rf("fal_p"), x="flag",
-                  a=rf("acc") if cfg.feedforward else None,
+    ops.append(Op("u0_p", Kind.MAC, dst="u0", coef=Gain("kp_t"), b=Rf("fal_p"), x=XMode.FLAG,
+                  a=Rf("acc") if cfg.feedforward else None,
                   shift=cf("kp_t") + d.fal_p.out_fmt.frac_bits - f("u0").frac_bits,
                   lo=f("u0").min_raw, hi=f("u0").max_raw))
-    ops.append(Op("u0_v", "mac", dst="u0", coef=("gain", "kd_t"), b=rf("fal_v"), a=rf("u0"),
-                  x="flag",
+    ops.append(Op("u0_v", Kind.MAC, dst="u0", coef=Gain("kd_t"), b=Rf("fal_v"), a=Rf("u0"),
+                  x=XMode.FLAG,
                   shift=cf("kd_t") + d.fal_v.out_fmt.frac_bits - f("u0").frac_bits,
                   lo=f("u0").min_raw, hi=f("u0").max_raw))
     # (u0 - z3) saturated to w_acc, then clamped to +-w_limit: one clamp to the intersection
@@ -397,7 +562,7 @@ def build_program(design):
     wa = f("w_acc")
     lo, hi = max(wa.min_raw, -d.w_limit_raw), min(wa.max_raw, d.w_limit_raw)
     wq = Q(True, bits_for_signed(max(-lo, hi) / 2 ** F), F)
-    ops.append(Op("w", "alu", dst=slot("w_acc", wq), a=rf("u0"), b=rf("z3"), r_neg=True,
+    ops.append(Op("w", Kind.ALU, dst=slot("w_acc", wq), a=Rf("u0"), b=Rf("z3"), r_neg=True,
                   lo=lo, hi=hi))
     wf = f("w").frac_bits
     if wf >= F:
@@ -405,21 +570,21 @@ def build_program(design):
         u_src, u_frac = "w_acc", F
     else:
         slot("w", f("w"))
-        ops.append(Op("w_round", "alu", dst="w", b=rf("w_acc"), shift=F - wf,
+        ops.append(Op("w_round", Kind.ALU, dst="w", b=Rf("w_acc"), shift=F - wf,
                       lo=f("w").min_raw, hi=f("w").max_raw))
         u_src, u_frac = "w", wf
     u = f("u")
-    ops.append(Op("u", "mac", dst="u", coef=("gain", "inv_bt2"), b=rf(u_src),
+    ops.append(Op("u", Kind.MAC, dst="u", coef=Gain("inv_bt2"), b=Rf(u_src),
                   shift=cf("inv_bt2") + u_frac - u.frac_bits,
                   lo=max(u.min_raw, -d.u_limit_raw), hi=min(u.max_raw, d.u_limit_raw),
-                  init=("zero",), out="u"))
+                  init=Zero(), out="u"))
 
     # Data-port operands must fit the port; the sign flag of a fal() input sits above it.
     for op in ops:
-        if op != TF and op.kind == "mac" and op.b[0] == "rf":
-            fm = slots[op.b[1]]
+        if op != TF and op.kind is Kind.MAC and isinstance(op.b, Rf):
+            fm = slots[op.b.slot]
             if fm.width > cfg.data_bits:
-                raise AssertionError(f"{op.name}: operand {op.b[1]} ({fm}) is wider than the "
+                raise AssertionError(f"{op.name}: operand {op.b.slot} ({fm}) is wider than the "
                                      f"data port ({cfg.data_bits} bits)")
     word = max(max(q.width for q in slots.values()), f("ref").width, cfg.data_bits + 2)
     return Program(ops=tuple(ops), slots=slots, word_bits=word, flag_bit=cfg.data_bits,
@@ -553,7 +718,7 @@ def schedule(program, channels, pipeline=None, read_ports=2, tries=1):
     all taken, as at 3 channels; the search is deterministic, so the schedule is still a
     function of its arguments.
     """
-    pipe = Pipeline() if pipeline is None else pipeline
+    pipe = DEFAULT_PIPELINE if pipeline is None else pipeline
     if read_ports not in (1, 2):
         raise ValueError(f"read_ports = {read_ports!r} must be 1 or 2")
     if isinstance(tries, bool) or not isinstance(tries, int) or not 1 <= tries <= 100000:
@@ -581,7 +746,7 @@ def _schedule(program, channels, pipe, read_ports, tries):
     for op in program.ops:
         if op == TF:
             inst.append(("tf", None, None))
-        elif op.kind == "nop":
+        elif op.kind is Kind.NOP:
             inst.append(("nop", op, None))
         else:
             inst.extend(("op", op, ch) for ch in range(channels))
@@ -742,11 +907,10 @@ def execute(op, ch, st, design, program):
     cfg = design.cfg
     PF = cfg.phase_frac_bits
     finishing = st.moving and (st.phase >> PF) != 0
-    on = (op.pred == "always" or (op.pred == "starting" and st.starting)
-          or (op.pred == "run" and st.moving and not finishing))
+    on = _pred_on(op.pred, st, finishing)
 
     def ext(src):
-        return (st.y[ch] if src[1] == "y" else st.tgt[ch]) << src[2]
+        return (st.y[ch] if src.signal == "y" else st.tgt[ch]) << src.shift
 
     def write(value):
         if op.dst is not None:
@@ -755,7 +919,7 @@ def execute(op, ch, st, design, program):
             st.outputs.setdefault(op.out, [0] * cfg.channels)[ch] = value
 
     if st.init and op.init is not None:
-        write(0 if op.init == ("zero",) else ext(op.init))
+        write(0 if isinstance(op.init, Zero) else ext(op.init))
         return
     if not on and not op.zero_when_off:
         return
@@ -763,33 +927,35 @@ def execute(op, ch, st, design, program):
     if op.b is None:
         x = 0
     else:
-        b = ext(op.b) if op.b[0] == "ext" else st.rf.get((op.b[1], ch), 0)
-        if op.kind == "mac":
+        b = ext(op.b) if isinstance(op.b, Ext) else st.rf.get((op.b.slot, ch), 0)
+        if op.kind is Kind.MAC:
             data = _signed(b, program.data_bits)
             flag = (b >> program.flag_bit) & 1
             x = _coef(op, st, design, data) * data
-            if op.x == "flag" and flag:
+            if op.x is XMode.FLAG and flag:
                 x = -x
         else:
             x = b
-            if op.x == "neg":
+            if op.x is XMode.NEG:
                 x = -x
-            elif op.x == "abs":
+            elif op.x is XMode.ABS:
                 flag = int(x < 0)
                 x = abs(x)
     r = rescale(x, op.shift, 0)
     if op.r_neg:
         r = -r
-    if op.a is None:
-        a = 0
-    elif op.a[0] == "rf":
-        slot = op.a_fin if (op.a_fin and finishing) else op.a[1]
-        a = st.rf.get((slot, ch), 0)
-    elif op.a[0] == "ext":
-        a = ext(op.a)
-    else:                                   # ("icpt", table)
-        rom = _rom(design, op.a[1])
-        a = rom.icpt_raw[_fal_seg(rom, _signed(b, program.data_bits))]
+    match op.a:
+        case None:
+            a = 0
+        case Rf(slot=slot):
+            a = st.rf.get((op.a_fin if (op.a_fin and finishing) else slot, ch), 0)
+        case Ext():
+            a = ext(op.a)
+        case Intercept(table=table):
+            rom = _rom(design, table)
+            a = rom.icpt_raw[_fal_seg(rom, _signed(b, program.data_bits))]
+        case _:
+            raise TypeError(f"operation {op.name}: a = {op.a!r} has no meaning")
     y = _clamp(a + r if on else 0, op.lo, op.hi)
     if op.dmax and on:
         st.dmax = max(st.dmax, abs(y))
@@ -800,31 +966,34 @@ def execute(op, ch, st, design, program):
 
 def _src_range(src, program, design):
     """(min, max) of an A or B source's raw values (a fal() word: of its data bits)."""
-    cfg = design.cfg
-    if src is None:
-        return 0, 0
-    if src[0] == "rf":
-        fmt = program.slots[src[1]]
-        return fmt.min_raw, fmt.max_raw
-    if src[0] == "ext":
-        return 0, ((1 << cfg.sensor_bits) - 1) << src[2]
-    icpt = _rom(design, src[1]).icpt_raw                        # ("icpt", table)
-    return min(icpt), max(icpt)
+    match src:
+        case None:
+            return 0, 0
+        case Rf(slot=slot):
+            fmt = program.slots[slot]
+            return fmt.min_raw, fmt.max_raw
+        case Ext(shift=shift):
+            return 0, ((1 << design.cfg.sensor_bits) - 1) << shift
+        case Intercept(table=table):
+            icpt = _rom(design, table).icpt_raw
+            return min(icpt), max(icpt)
+    raise TypeError(f"{src!r} is not an operand source")
 
 
 def _coef_max(op, design, runtime_gains):
-    cfg = design.cfg
-    kind = op.coef[0]
-    if kind == "gain":
-        return ((1 << cfg.coef_bits) - 1 if runtime_gains
-                else getattr(design.coefs, op.coef[1]).raw)
-    if kind == "const":
-        return op.coef[1]
-    if kind == "inv_tf":
-        return max(design.inv_tf_raw)
-    if kind == "gamma":
-        return max(design.cycloid_lut)
-    return max(_rom(design, op.coef[1]).slope_raw)
+    match op.coef:
+        case Gain(name=name):
+            return ((1 << design.cfg.coef_bits) - 1 if runtime_gains
+                    else getattr(design.coefs, name).raw)
+        case Constant(raw=raw):
+            return raw
+        case InvTf():
+            return max(design.inv_tf_raw)
+        case Gamma():
+            return max(design.cycloid_lut)
+        case Slope(table=table):
+            return max(_rom(design, table).slope_raw)
+    raise TypeError(f"operation {op.name}: coef = {op.coef!r} is not a coefficient source")
 
 
 def result_range(op, program, design, runtime_gains=False):
@@ -835,15 +1004,15 @@ def result_range(op, program, design, runtime_gains=False):
         xr = (0, 0)
     else:
         lo, hi = _src_range(op.b, program, design)
-        if op.kind == "mac":
+        if op.kind is Kind.MAC:
             c = _coef_max(op, design, runtime_gains)
             xr = (min(c * lo, 0), max(c * hi, 0))
-            if op.x == "flag":
+            if op.x is XMode.FLAG:
                 m = max(-xr[0], xr[1])
                 xr = (-m, m)
-        elif op.x == "neg":
+        elif op.x is XMode.NEG:
             xr = (-hi, -lo)
-        elif op.x == "abs":
+        elif op.x is XMode.ABS:
             xr = (0, max(-lo, hi))
         else:
             xr = (lo, hi)
@@ -852,7 +1021,7 @@ def result_range(op, program, design, runtime_gains=False):
         r = (-r[1], -r[0])
     alo, ahi = _src_range(op.a, program, design)
     if op.a_fin:
-        flo, fhi = _src_range(("rf", op.a_fin), program, design)
+        flo, fhi = _src_range(Rf(op.a_fin), program, design)
         alo, ahi = min(alo, flo), max(ahi, fhi)
     return r, (min(alo + r[0], 0), max(ahi + r[1], 0))
 
@@ -867,20 +1036,33 @@ def _fal_seg(rom, x):
     return min(x >> rom.seg_shift, len(rom.slope_raw) - 1)
 
 
+def _pred_on(pred, st, finishing):
+    match pred:
+        case Pred.ALWAYS:
+            return True
+        case Pred.STARTING:
+            return st.starting
+        case Pred.RUN:
+            return st.moving and not finishing
+    raise TypeError(f"pred = {pred!r} is not a Pred")
+
+
 def _coef(op, st, design, data):
-    kind = op.coef[0]
-    if kind == "gain":
-        return st.gains[op.coef[1]]
-    if kind == "const":
-        return op.coef[1]
-    if kind == "inv_tf":
-        return st.inv_tf
-    if kind == "gamma":
-        cfg = design.cfg
-        return design.cycloid_lut[_tables.cycloid_lut_index(st.phase, cfg.phase_frac_bits,
-                                                             cfg.cycloid_lut_bits)]
-    rom = _rom(design, op.coef[1])                      # ("slope", table)
-    return rom.slope_raw[_fal_seg(rom, data)]
+    match op.coef:
+        case Gain(name=name):
+            return st.gains[name]
+        case Constant(raw=raw):
+            return raw
+        case InvTf():
+            return st.inv_tf
+        case Gamma():
+            cfg = design.cfg
+            return design.cycloid_lut[_tables.cycloid_lut_index(st.phase, cfg.phase_frac_bits,
+                                                                 cfg.cycloid_lut_bits)]
+        case Slope(table=table):
+            rom = _rom(design, table)
+            return rom.slope_raw[_fal_seg(rom, data)]
+    raise TypeError(f"operation {op.name}: coef = {op.coef!r} is not a coefficient source")
 
 
 def tf_step(st, design):

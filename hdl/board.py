@@ -49,6 +49,7 @@ from gen.board import PWM_CODE_WIDTH, SCALE_SHIFT, pwm_code, pwm_scale
 from gen.checks import check_bool, check_int, check_one_of, check_real
 from gen.config import AdrcConfig
 from gen.design import derive
+from gen.schedule import latency_cycles_for
 from hdl._validating import validating
 from hdl.core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
 from hdl.fixedpoint import requant, rescale, shape_of
@@ -179,7 +180,7 @@ class BoardTop(wiring.Component):
             check_bool("runtime_gains", runtime_gains)
             design = derive(cfg)
             tick = cfg.tick_cycles if tick_divider is None else tick_divider
-            latency = AdrcCore.latency_for(cfg)
+            latency = latency_cycles_for(cfg)
             frames = 1 if sensor == "ext_adc" else len(adc_channels) + 1
             conv = conversion_cycles(sensor, sclk_div, frames)
             if conv + latency + 10 > tick:

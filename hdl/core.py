@@ -30,9 +30,9 @@ the microcode) are ``Memory`` ROMs. The pipeline, per operation (offsets in
     +6      Y = clamp(S, lo, hi)                                             -> register
     +7      write back Y (with a fal() word's sign flag), outputs, tf segment of max |d|
 
-(This is the default pipeline, :data:`gen.model.DEFAULT_PIPELINE`; ``Pipeline(1, 2)`` multiplies
+(This is the default pipeline, :data:`gen.schedule.DEFAULT_PIPELINE`; ``Pipeline(1, 2)`` multiplies
 at +2 from the unregistered coefficient and shifts in two stages, the same depth. The slow-fabric
-pipeline, :data:`gen.model.SLOW_FABRIC_PIPELINE`, splits the shift, the A select and the clamp
+pipeline, :data:`gen.schedule.SLOW_FABRIC_PIPELINE`, splits the shift, the A select and the clamp
 over more stages and bypasses the register file from the write stage: see
 :class:`gen.schedule.Pipeline`.) Channels
 interleave in the pipeline, so its depth is hidden; the schedule guarantees that every
@@ -66,8 +66,23 @@ from gen.checks import check_one_of
 from gen.config import AdrcConfig
 from gen.design import Coefs, derive
 from gen.fixed import bits_for_signed
-from gen.model import OUTPUT_KEYS, default_schedule
-from gen.schedule import needs_clamp, result_range
+from gen.model import OUTPUT_KEYS
+from gen.schedule import (
+    Constant,
+    Ext,
+    Gain,
+    Gamma,
+    Intercept,
+    InvTf,
+    Kind,
+    Pred,
+    Rf,
+    Slope,
+    XMode,
+    default_schedule,
+    needs_clamp,
+    result_range,
+)
 from gen.tables import tf_segment_shift
 from hdl._validating import silence_unused, validating
 
@@ -140,7 +155,7 @@ class AdrcEngine(wiring.Component):
         Replace the seven coefficients (:data:`GAIN_NAMES`) by registers loadable through
         ``gain_write/gain_index/gain_value``, applied at the next accepted tick.
     sched : gen.schedule.Schedule or None
-        The program and its schedule; default :func:`gen.model.default_schedule` with
+        The program and its schedule; default :func:`gen.schedule.default_schedule` with
         ``read_ports``. Give the same one to :class:`gen.model.IntModel`.
     read_ports : int
         Register-file read ports (1 or 2): two halve the latency, one saves the block RAM of
@@ -149,7 +164,7 @@ class AdrcEngine(wiring.Component):
         ``"memory"`` (the microcode in a ROM ``Memory``) or ``"logic"`` (a constant table in
         LUTs).
     pipeline : gen.schedule.Pipeline or None
-        The pipeline's stages; default :data:`gen.model.DEFAULT_PIPELINE` (the coefficient
+        The pipeline's stages; default :data:`gen.schedule.DEFAULT_PIPELINE` (the coefficient
         registered before the multiplier, a one-stage rounding shift). Ignored with ``sched``
         (its pipeline is used).
     lut_fold : bool
@@ -215,13 +230,6 @@ class AdrcEngine(wiring.Component):
     @property
     def latency_cycles(self):
         return self._sched.latency_cycles
-
-    @classmethod
-    def latency_for(cls, cfg, read_ports=2, pipeline=None):
-        """Tick-to-done latency in cycles for ``cfg`` (from the default schedule of
-        ``pipeline``, default :data:`gen.model.DEFAULT_PIPELINE`)."""
-        return default_schedule(derive(cfg), read_ports=read_ports,
-                                pipeline=pipeline).latency_cycles
 
     def elaborate(self, platform):
         cfg, d, sched = self._cfg, self._design, self._sched
@@ -427,7 +435,7 @@ class AdrcEngine(wiring.Component):
             init=list(roms["p"].icpt_stored + roms["v"].icpt_stored))
         slope_rd, icpt_rd = slope_mem.read_port(), icpt_mem.read_port()
         def uses_fal_v(op):
-            return int((op.coef == ("slope", "v")) or (op.a == ("icpt", "v")))
+            return int((op.coef == Slope("v")) or (op.a == Intercept("v")))
         fal_tbl = flag_of(uses_fal_v)
         gamma = self._cycloid(m, phase)
 
@@ -456,16 +464,15 @@ class AdrcEngine(wiring.Component):
         K_C, K_P = 2, pipe.product
         # an AND-OR of the sources by one-hot selects decoded a stage early (c0, the constant or
         # gain, is 0 for the other kinds already)
-        kind = {k: early(lambda op, k=k: int(bool(op.coef) and op.coef[0] == k), 1, K_C,
+        kind = {k: early(lambda op, src=src: int(isinstance(op.coef, src)), 1, K_C,
                          f"coef_{k}")
-                for k in ("gamma", "inv_tf", "slope")}
+                for k, src in (("gamma", Gamma), ("inv_tf", InvTf), ("slope", Slope))}
         if self._runtime_gains:
-            gidx = early(lambda op: GAIN_NAMES.index(op.coef[1]) if op.coef and
-                         op.coef[0] == "gain" else 0, 3, K_C, "gain_idx")
-            const_c = early(lambda op: op.coef[1] if op.coef and op.coef[0] == "const"
+            gidx = early(lambda op: GAIN_NAMES.index(op.coef.name)
+                         if isinstance(op.coef, Gain) else 0, 3, K_C, "gain_idx")
+            const_c = early(lambda op: op.coef.raw if isinstance(op.coef, Constant)
                             else 0, cfg.coef_bits, K_C, "const_coef")
-            is_gain = early(lambda op: int(bool(op.coef and op.coef[0] == "gain")), 1, K_C,
-                            "is_gain")
+            is_gain = early(lambda op: int(isinstance(op.coef, Gain)), 1, K_C, "is_gain")
             c0 = Mux(is_gain, Array(gains[g] for g in GAIN_NAMES)[gidx], const_c)
         else:
             c0 = early(lambda op: _const_coef(op, d), cfg.coef_bits, K_C, "const_coef")
@@ -474,13 +481,13 @@ class AdrcEngine(wiring.Component):
                             | Mux(kind["slope"], slope_rd.data, 0))
         def flag_p(fn, name):
             return control(lambda op: int(bool(fn(op))), 1, K_P, name)
-        b_ext = flag_p(lambda op: op.b and op.b[0] == "ext", "b_ext")
+        b_ext = flag_p(lambda op: isinstance(op.b, Ext), "b_ext")
         ext_b = self._ext(m, "b", opk[K_P], chk[K_P], ys, tgt, ops)
         xb = Mux(b_ext, ext_b, rdata_alu_b)
-        x_neg = flag_p(lambda op: op.x == "neg", "x_neg")
-        x_abs = flag_p(lambda op: op.x == "abs", "x_abs")
+        x_neg = flag_p(lambda op: op.x is XMode.NEG, "x_neg")
+        x_abs = flag_p(lambda op: op.x is XMode.ABS, "x_abs")
         has_b = flag_p(lambda op: op.b is not None, "has_b")
-        mac_p = flag_p(lambda op: op.kind == "mac", "mac_p")
+        mac_p = flag_p(lambda op: op.kind is Kind.MAC, "mac_p")
         if pipe.mul_stages == 1:
             c_m, d_m, flag_m = coef, dr, flag1
         else:
@@ -496,7 +503,7 @@ class AdrcEngine(wiring.Component):
         # output of negative sign) are not negated here: an adder as wide as the word. X stays
         # B or C D, and the rounding stage inverts the shifted word instead, with the +1 of the
         # negation folded into the carry-in of S (see there).
-        x_flag_p = flag_p(lambda op: op.x == "flag", "x_flag")
+        x_flag_p = flag_p(lambda op: op.x is XMode.FLAG, "x_flag")
         x_negate = Signal(name="x_negate", reset_less=True)
         xw = max(len(prod), W) + 1
         xp = Signal(signed(xw), reset_less=True)
@@ -504,7 +511,7 @@ class AdrcEngine(wiring.Component):
         m.d.sync += [xp.eq(Mux(mac_p, prod, xb_in)), flagk[K_P + 1].eq(flag_now),
                      x_negate.eq(Mux(mac_p, x_flag_p & flag_m, x_neg | (x_abs & xb[-1])))]
         # ... which needs only whether X's bits below the rounding point are all zero
-        negating = [op for op in ops if op.x in ("neg", "abs", "flag")]
+        negating = [op for op in ops if op.x in (XMode.NEG, XMode.ABS, XMode.FLAG)]
         ZB = max([1] + [op.shift - 1 for op in negating])
         if ZB > xw:
             raise AssertionError(f"a negated operand's shift exceeds X ({ZB} > {xw} bits)")
@@ -568,10 +575,11 @@ class AdrcEngine(wiring.Component):
         q = pipe.a_stages - 1
 
         def a_kind(k):
-            return {None: 0, "rf": 1, "icpt": 2, "ext": 3}[k.a[0] if k.a else None]
+            return {type(None): 0, Rf: 1, Intercept: 2, Ext: 3}[type(k.a)]
 
         def pred_of(o_):
-            return table(lambda op: {"always": 0, "starting": 1, "run": 2}[op.pred], 2)(o_)
+            return table(lambda op: {Pred.ALWAYS: 0, Pred.STARTING: 1, Pred.RUN: 2}[op.pred],
+                         2)(o_)
 
         def init_of(o_):
             return init & flag_of(lambda op: op.init is not None)(o_)
@@ -845,7 +853,7 @@ class AdrcEngine(wiring.Component):
             return [op.a], [op.init]
 
         def ext(s_):
-            return (s_[1], s_[2]) if s_ and s_[0] == "ext" else None
+            return (s_.signal, s_.shift) if isinstance(s_, Ext) else None
         cases = sorted({ext(x) for op in ops for part in srcs(op) for x in part} - {None})
         if not cases:
             return Const(0, 1)
@@ -914,7 +922,6 @@ class AdrcCore(wiring.Component):
     schedule = property(lambda self: self._engine.schedule)
     runtime_gains = property(lambda self: self._engine.runtime_gains)
     latency_cycles = property(lambda self: self._engine.latency_cycles)
-    latency_for = AdrcEngine.latency_for
 
     def observe(self):
         """The engine's observation hook (:meth:`AdrcEngine.observe`)."""
@@ -1008,13 +1015,16 @@ def _const_mux(values, index):
 
 
 def _const_coef(op, d):
-    if not op.coef:
-        return 0
-    if op.coef[0] == "gain":
-        return getattr(d.coefs, op.coef[1]).raw
-    if op.coef[0] == "const":
-        return op.coef[1]
-    return 0
+    """The constant part of ``op``'s coefficient: a fixed gain's or a constant's raw value, 0
+    for a table's (ORed in from its own source) or none."""
+    match op.coef:
+        case Gain(name=name):
+            return getattr(d.coefs, name).raw
+        case Constant(raw=raw):
+            return raw
+        case None | Gamma() | InvTf() | Slope():
+            return 0
+    raise TypeError(f"operation {op.name}: coef = {op.coef!r} is not a coefficient source")
 
 
 def _lut_symmetric(d):

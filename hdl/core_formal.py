@@ -100,7 +100,19 @@ from amaranth.hdl import Assert, Assume, Cover
 
 from gen.checks import check_one_of
 from gen.config import preset
-from gen.model import SLOW_FABRIC_PIPELINE
+from gen.schedule import (
+    SLOW_FABRIC_PIPELINE,
+    Constant,
+    Ext,
+    Gain,
+    Gamma,
+    InvTf,
+    Kind,
+    Rf,
+    Slope,
+    XMode,
+    latency_cycles_for,
+)
 from hdl._validating import validating
 
 from .core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
@@ -141,7 +153,7 @@ TIMING_SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul", f"cutpoint {CORE_PATH}/t:$m
 
 def core_latency(channels=CHANNELS, pipeline=None):
     """``latency_cycles`` of the specs' core (from its schedule), without building one."""
-    return AdrcCore.latency_for(preset(PRESET, channels=channels), pipeline=pipeline)
+    return latency_cycles_for(preset(PRESET, channels=channels), pipeline=pipeline)
 
 
 def slow_fabric_core(cfg, **core_args):
@@ -281,16 +293,16 @@ class CoreSpec(Elaboratable):
     def _operation(self, m, h, op, slots, DB):
         probe = h.probe
         fl = op.name
-        if op.b is not None and op.b[0] == "rf":
-            ok = _in_slot_format(m, probe.b, slots[op.b[1]], DB, op.b[1] in h.flags,
+        if isinstance(op.b, Rf):
+            ok = _in_slot_format(m, probe.b, slots[op.b.slot], DB, op.b.slot in h.flags,
                                  f"b_ok_{fl}")
             m.d.comb += Assume(ok)
-        if op.a is not None and op.a[0] == "rf":
-            for slot in {op.a[1], op.a_fin} - {None}:
+        if isinstance(op.a, Rf):
+            for slot in {op.a.slot, op.a_fin} - {None}:
                 fmt = slots[slot]
-                if fmt != slots[op.a[1]]:
+                if fmt != slots[op.a.slot]:
                     raise AssertionError(f"{op.name}: a and a_fin slots differ in format")
-            ok = _in_slot_format(m, probe.a, slots[op.a[1]], DB, op.a[1] in h.flags,
+            ok = _in_slot_format(m, probe.a, slots[op.a.slot], DB, op.a.slot in h.flags,
                                  f"a_ok_{fl}")
             with m.If(probe.r_on):
                 m.d.comb += Assume(ok)
@@ -300,7 +312,7 @@ class CoreSpec(Elaboratable):
             Assert(probe.value == h.exact_clamped,
                    f"writeback: {op.name} stores the sum, or the bound it passed"),
         ]
-        if op.kind == "mac":
+        if op.kind is Kind.MAC:
             lo, hi = _product_range(op, self.core, slots)
             m.d.comb += [
                 Assume((probe.x >= lo) & (probe.x <= hi)),
@@ -378,16 +390,16 @@ class CoreSpec(Elaboratable):
             with m.Switch(probe.op):
                 for index, op in enumerate(h.ops):
                     checks = []
-                    if op.coef and op.coef[0] == "gain":
-                        checks.append(Assert(probe.coef == applied[op.coef[1]],
-                                             f"inputs: {op.name} uses the {op.coef[1]} of its "
-                                             f"tick's accepting edge"))
-                    if op.b and op.b[:2] == ("ext", "y"):
-                        checks.append(Assert(probe.b == (y_ch << op.b[2]),
+                    if isinstance(op.coef, Gain):
+                        checks.append(Assert(probe.coef == applied[op.coef.name],
+                                             f"inputs: {op.name} uses the {op.coef.name} of "
+                                             f"its tick's accepting edge"))
+                    if isinstance(op.b, Ext) and op.b.signal == "y":
+                        checks.append(Assert(probe.b == (y_ch << op.b.shift),
                                              f"inputs: {op.name} uses the sample of its "
                                              f"tick's accepting edge"))
-                    if op.a and op.a[:2] == ("ext", "y"):
-                        checks.append(Assert(~probe.r_on | (probe.a == (y_ch << op.a[2])),
+                    if isinstance(op.a, Ext) and op.a.signal == "y":
+                        checks.append(Assert(~probe.r_on | (probe.a == (y_ch << op.a.shift)),
                                              f"inputs: {op.name} uses the sample of its "
                                              f"tick's accepting edge"))
                     if checks:
@@ -412,26 +424,29 @@ def _coef_max(op, core):
     gain, else the constant or the largest entry of its table. (Restated from the design, not
     imported from ``gen.schedule``, whose private twin sizes the accumulator: the spec's bound
     should not be the sizing's own.)"""
-    d, kind = core.design, op.coef[0]
-    if kind == "gain":
-        return ((1 << core.cfg.coef_bits) - 1 if core.runtime_gains
-                else getattr(d.coefs, op.coef[1]).raw)
-    if kind == "const":
-        return op.coef[1]
-    if kind == "inv_tf":
-        return max(d.inv_tf_raw)
-    if kind == "gamma":
-        return max(d.cycloid_lut)
-    return max((d.fal_p if op.coef[1] == "p" else d.fal_v).slope_raw)
+    d = core.design
+    match op.coef:
+        case Gain(name=name):
+            return ((1 << core.cfg.coef_bits) - 1 if core.runtime_gains
+                    else getattr(d.coefs, name).raw)
+        case Constant(raw=raw):
+            return raw
+        case InvTf():
+            return max(d.inv_tf_raw)
+        case Gamma():
+            return max(d.cycloid_lut)
+        case Slope(table=table):
+            return max((d.fal_p if table == "p" else d.fal_v).slope_raw)
+    raise TypeError(f"operation {op.name}: coef = {op.coef!r} is not a coefficient source")
 
 
 def _product_range(op, core, slots):
     """(min, max) of a multiply's X = c * D (negated by a fal() sign) for a coefficient in
     [0, c_max] and D inside the B slot's format: the range the product can take."""
     c_max = _coef_max(op, core)
-    fmt = slots[op.b[1]]
+    fmt = slots[op.b.slot]
     lo, hi = min(c_max * fmt.min_raw, 0), max(c_max * fmt.max_raw, 0)
-    if op.x == "flag":
+    if op.x is XMode.FLAG:
         lo, hi = -max(-lo, hi), max(-lo, hi)
     return lo, hi
 

@@ -19,6 +19,7 @@ from amaranth.hdl import Shape
 from amaranth.lib.wiring import Flow
 
 from gen.config import PRESETS, preset
+from gen.schedule import TF, source_tuple
 from hdl.core import GAIN_NAMES, AdrcCore
 from hdl.standalone import AdrcStandalone
 
@@ -30,15 +31,16 @@ def program_manifest(sched):
     prog = sched.program
     ops = []
     for op in prog.ops:
-        if not hasattr(op, "kind"):
+        if op == TF:
             ops.append({"name": op, "kind": "global"})
             continue
-        entry = {"name": op.name, "kind": op.kind}
+        entry = {"name": op.name, "kind": str(op.kind)}
         for key in ("dst", "b", "a", "a_fin", "coef", "shift", "lo", "hi", "x", "r_neg",
                     "pred", "zero_when_off", "init", "flag_out", "dmax", "out"):
             value = getattr(op, key)
             if value not in (None, False, "none") and not (key == "pred" and value == "always"):
-                entry[key] = list(value) if isinstance(value, tuple) else value
+                entry[key] = (list(source_tuple(value)) if key in ("b", "a", "coef", "init")
+                              else str(value) if key in ("x", "pred") else value)
         ops.append(entry)
     chops = prog.channel_ops
     return {

@@ -54,7 +54,7 @@ import numpy as np
 from gen.config import preset
 from gen.design import derive
 from gen.model import OUTPUT_KEYS
-from hdl.core import AdrcCore
+from gen.schedule import latency_cycles_for
 from sim.experiments import metrics
 from sim.loop import fig9_maneuvers, loop_plant_config, read_maneuvers
 from sim.plant import CENTRE_COUNTS
@@ -64,7 +64,7 @@ from sim.runs import make_plant, replay_intmodel, run_cocotb_loop, run_float, ru
 
 #: Icarus's default HDL tick: the core's latency + 4 cycles (AdrcCore needs >= + 2; the
 #: start pulse and sensor set-up take the other two after each valid).
-_ICARUS_DEFAULT_DIVIDER = AdrcCore.latency_for(preset("simulation")) + 4
+_ICARUS_DEFAULT_DIVIDER = latency_cycles_for(preset("simulation")) + 4
 
 __all__ = ["score", "write_trace_csv", "plot_fig9", "main"]
 

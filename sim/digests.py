@@ -26,7 +26,7 @@ import subprocess
 import sys
 
 from gen.config import preset
-from gen.model import SLOW_FABRIC_PIPELINE
+from gen.schedule import SLOW_FABRIC_PIPELINE
 from hdl.emit import emit
 
 __all__ = ["VERILOG_CONFIGS", "verilog_digests", "cosim_digest", "experiment_digests",

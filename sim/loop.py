@@ -58,7 +58,7 @@ from gen import tables as _tables
 from gen.checks import check_int, check_real
 from gen.design import derive
 from gen.model import OUTPUT_KEYS, float_control_law
-from hdl.core import AdrcCore
+from gen.schedule import latency_cycles_for
 from sim.plant import CENTRE_COUNTS, STROKE_HALF_M, PlantConfig
 
 __all__ = ["controller_latency_s", "loop_plant_config", "check_plant_latency", "Maneuver",
@@ -68,9 +68,9 @@ __all__ = ["controller_latency_s", "loop_plant_config", "check_plant_latency", "
 
 def controller_latency_s(cfg, latency_cycles=None) -> float:
     """Seconds from a tick to the core's outputs: ``latency_cycles`` (a manifest's; default
-    the core's schedule for ``cfg``, :meth:`hdl.core.AdrcCore.latency_for`, where the
+    the core's schedule for ``cfg``, :func:`gen.schedule.latency_cycles_for`, where the
     manifest's figure comes from) at ``cfg.clock_hz``."""
-    cycles = AdrcCore.latency_for(cfg) if latency_cycles is None else latency_cycles
+    cycles = latency_cycles_for(cfg) if latency_cycles is None else latency_cycles
     return cycles / cfg.clock_hz
 
 

@@ -17,14 +17,25 @@ import pytest
 import gen.schedule as _schedule_mod
 from gen.config import preset
 from gen.design import derive
-from gen.model import (
+from gen.model import EquationModel, IntModel
+from gen.schedule import (
     DEFAULT_PIPELINE,
     SLOW_FABRIC_PIPELINE,
-    EquationModel,
-    IntModel,
+    TF,
+    Ext,
+    Gain,
+    Intercept,
+    Kind,
+    Op,
+    Pipeline,
+    Pred,
+    Rf,
+    Slope,
+    XMode,
+    build_program,
     default_schedule,
+    schedule,
 )
-from gen.schedule import TF, Pipeline, build_program, schedule
 from gen.stimulus import make_stimulus
 from tests.helpers.amaranth_core import run_core_amaranth
 from tests.helpers.configs import SWEEP
@@ -161,9 +172,12 @@ def test_changing_the_schedule_moves_microcode_latency_and_model_together():
     cfg = preset("simulation")
     d = derive(cfg)
     prog = build_program(d)
-    base = schedule(prog, cfg.channels)
+    # the pipeline with the product in one stage and a two-stage shift (the default of the
+    # schedules this test was written for)
+    pipe = Pipeline(mul_stages=1, shift_stages=2)
+    base = schedule(prog, cfg.channels, pipeline=pipe)
     swapped, first, second = _first_legal_swap(base)
-    idle = schedule(prog.with_idle(after="z3", cycles=2), cfg.channels)
+    idle = schedule(prog.with_idle(after="z3", cycles=2), cfg.channels, pipeline=pipe)
     for changed in (swapped, idle):
         assert changed.microcode() != base.microcode()
         assert _order(changed) != _order(base)
@@ -173,7 +187,7 @@ def test_changing_the_schedule_moves_microcode_latency_and_model_together():
     assert _order(base).index(first) < _order(base).index(second)
     # a program reordered (two independent operations) is a different microcode for the
     # same arithmetic
-    reordered = schedule(prog.swapped("ep", "ev"), cfg.channels)
+    reordered = schedule(prog.swapped("ep", "ev"), cfg.channels, pipeline=pipe)
     assert reordered.microcode() != base.microcode()
     # the RTL of each schedule equals the model of the same schedule, and the outputs are
     # those of the default program
@@ -237,3 +251,40 @@ def test_the_search_is_deterministic_and_never_longer():
         assert searched.cycles <= plain.cycles
         assert again.issues == searched.issues and again.tf_cycle == searched.tf_cycle
         assert _timing_violations(searched) == []
+
+
+def test_an_unknown_source_or_kind_is_refused_when_the_program_is_built():
+    with pytest.raises(TypeError, match=r"operation bad: b = \('rf', 'u'\) is not one of Rf, "
+                                        r"Ext or None"):
+        Op("bad", Kind.ALU, b=("rf", "u"))
+    with pytest.raises(TypeError, match=r"operation bad: kind = 'mac' is not a Kind \(allowed: "
+                                        r"MAC, ALU, NOP\)"):
+        Op("bad", "mac", coef=Gain("l1"), b=Rf("e"))
+    with pytest.raises(TypeError, match=r"operation bad: a = Slope\(table='p'\) is not one of "
+                                        r"Rf, Ext, Intercept or None"):
+        Op("bad", Kind.ALU, a=Slope("p"))
+    with pytest.raises(TypeError, match=r"coef = Intercept\(table='v'\) is not one of Gain"):
+        Op("bad", Kind.MAC, coef=Intercept("v"), b=Rf("e"))
+    with pytest.raises(TypeError, match=r"init = Rf\(slot='u'\) is not one of Zero, Ext"):
+        Op("bad", Kind.ALU, init=Rf("u"))
+    with pytest.raises(TypeError, match=r"x = 'neg' is not a XMode"):
+        Op("bad", Kind.ALU, b=Rf("u"), x="neg")
+    with pytest.raises(TypeError, match=r"pred = 'run' is not a Pred"):
+        Op("bad", Kind.ALU, b=Rf("u"), pred="run")
+    with pytest.raises(TypeError, match=r"operation bad: a multiply needs a coef and a b"):
+        Op("bad", Kind.MAC, b=Rf("u"))
+    with pytest.raises(ValueError, match=r"Slope: table = 'w' is not one of p, v"):
+        Slope("w")
+    with pytest.raises(ValueError, match=r"Ext: signal = 'u' is not one of y, tgt"):
+        Ext("u", 0)
+    # the program itself is typed throughout
+    prog = build_program(derive(preset("simulation")))
+    ops = prog.channel_ops
+    assert {type(op.kind) for op in ops} == {Kind} and {type(op.x) for op in ops} == {XMode}
+    assert {type(op.pred) for op in ops} == {Pred}
+
+
+def test_the_default_pipeline_is_the_cores():
+    assert Pipeline() == DEFAULT_PIPELINE == Pipeline(mul_stages=2, shift_stages=1)
+    d = derive(preset("simulation"))
+    assert schedule(build_program(d), 3) == default_schedule(d)

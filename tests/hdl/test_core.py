@@ -6,7 +6,8 @@ from amaranth.sim import Simulator
 
 from gen.config import ConfigError, preset
 from gen.design import derive
-from gen.model import OUTPUT_KEYS, SLOW_FABRIC_PIPELINE, IntModel, default_schedule
+from gen.model import OUTPUT_KEYS, IntModel
+from gen.schedule import SLOW_FABRIC_PIPELINE, default_schedule, latency_cycles_for
 from gen.stimulus import make_stimulus
 from hdl.core import AdrcCore, AdrcEngine, output_shapes
 from hdl.standalone import AdrcStandalone
@@ -15,7 +16,7 @@ from tests.helpers.amaranth_core import run_core_amaranth, strobe_tick
 
 def test_tick_divider_must_leave_room():
     cfg = preset("simulation")
-    lat = AdrcCore.latency_for(cfg)
+    lat = latency_cycles_for(cfg)
     with pytest.raises(ConfigError, match=rf"tick_divider = {lat} is out of range: allowed "
                                           rf"{lat + 2} <= tick_divider"):
         AdrcStandalone(cfg, tick_divider=lat)
@@ -41,7 +42,7 @@ def test_slow_fabric_pipeline_equals_model(mode, ticks):
                           pipeline=SLOW_FABRIC_PIPELINE)
     assert r["mismatches"] == 0, r["first"]
     sched = default_schedule(derive(cfg), pipeline=SLOW_FABRIC_PIPELINE)
-    assert set(r["latencies"]) == {sched.latency_cycles} != {AdrcCore.latency_for(cfg)}
+    assert set(r["latencies"]) == {sched.latency_cycles} != {latency_cycles_for(cfg)}
 
 
 def test_core_latency_is_constant():
@@ -50,7 +51,7 @@ def test_core_latency_is_constant():
     cfg = preset("simulation", channels=2)
     r = run_core_amaranth(cfg, make_stimulus("random", cfg, 4), 40)
     assert r["mismatches"] == 0, r["first"]
-    lat = AdrcCore.latency_for(cfg)
+    lat = latency_cycles_for(cfg)
     assert set(r["latencies"]) == {lat}
     top = AdrcStandalone(cfg, tick_divider=lat + 5)
     stim = make_stimulus("random", cfg, 4)

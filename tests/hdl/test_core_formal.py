@@ -11,7 +11,7 @@ from amaranth.hdl import Const
 
 from gen.config import preset
 from gen.design import derive
-from gen.model import SLOW_FABRIC_PIPELINE, default_schedule
+from gen.schedule import SLOW_FABRIC_PIPELINE, Kind, Rf, default_schedule
 from hdl import core as core_module
 from hdl import formal
 from hdl._validating import silence_unused
@@ -225,8 +225,8 @@ def test_formats_hold_the_reset_state_and_fit_the_data_port():
     for slot in flagged:
         assert prog.slots[slot].width <= prog.data_bits < prog.word_bits, slot
     for op in prog.channel_ops:
-        if op.kind == "mac" and op.b[0] == "rf":
-            assert prog.slots[op.b[1]].width <= prog.data_bits, op.name
+        if op.kind is Kind.MAC and isinstance(op.b, Rf):
+            assert prog.slots[op.b.slot].width <= prog.data_bits, op.name
 
 
 def test_spec_rejects_bad_parameters():

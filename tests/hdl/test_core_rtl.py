@@ -14,9 +14,8 @@ import pytest
 
 from gen.config import preset
 from gen.design import derive
-from gen.model import SLOW_FABRIC_PIPELINE, default_schedule
+from gen.schedule import SLOW_FABRIC_PIPELINE, default_schedule, latency_cycles_for
 from gen.stimulus import make_stimulus
-from hdl.core import AdrcCore
 from sim.rtl.cache import REPO, content_key, emit_core, keyed_dir
 from sim.rtl.hdlsim import WAIVERS, run_cocotb, setup_toolchain
 from sim.rtl.wrapper import write_clock_wrapper
@@ -26,12 +25,12 @@ REPORT_DIR = REPO / "build" / "reports" / "equality"
 
 
 def fast_divider(cfg):
-    return AdrcCore.latency_for(cfg) + 2
+    return latency_cycles_for(cfg) + 2
 
 
 def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag="", pipeline=None):
     """One equality run of ``tests/tb/core_tb.py``, its build cached under ``root``; the core
-    with ``pipeline`` (default :data:`gen.model.DEFAULT_PIPELINE`)."""
+    with ``pipeline`` (default :data:`gen.schedule.DEFAULT_PIPELINE`)."""
     core_args = {} if pipeline is None else {"pipeline": pipeline}
     if divider is None:
         divider = (fast_divider(cfg) if pipeline is None else
@@ -135,7 +134,7 @@ def test_equality_short(build_root, sim):
                                                  ("verilator", "corner", CORNER_PASS_TICKS, 42),
                                                  ("icarus", "random", 400, 43)])
 def test_equality_slow_fabric_pipeline(build_root, sim, mode, ticks, seed):
-    """The slow-fabric pipeline (gen.model.SLOW_FABRIC_PIPELINE: A registered, the clamp over
+    """The slow-fabric pipeline (gen.schedule.SLOW_FABRIC_PIPELINE: A registered, the clamp over
     two stages, the A and add-B reads bypassed from the write-back) on Verilator and Icarus,
     every output of every tick; the corner script binds the clamps."""
     res = run_equality(build_root, sim, preset("simulation"), mode, ticks, seed,

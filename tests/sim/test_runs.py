@@ -18,7 +18,7 @@ import pytest
 from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from hdl.core import AdrcCore
+from gen.schedule import latency_cycles_for
 from sim.loop import Maneuver, OutputScale, loop_plant_config, run_batch_loop, run_loop
 from sim.plant import CENTRE_COUNTS, Plant
 from sim.plant.batch import BatchPlant
@@ -37,7 +37,7 @@ TICKS = 400
 PLANT = loop_plant_config(CFG, seed=7)
 # Short HDL tick for the cocotb runs (outputs do not depend on it; AdrcCore refuses less than
 # its latency + 2 cycles). Icarus runs this core at only ~2-5k cycles/s.
-COCOTB_DIVIDER = AdrcCore.latency_for(CFG) + 4
+COCOTB_DIVIDER = latency_cycles_for(CFG) + 4
 
 
 @pytest.fixture(scope="module")
@@ -111,7 +111,7 @@ def test_harness_strobed_ticks_same_loop(build, strobed_built, reference):
     # the harness's reset, one start pulse cycle per maneuver, then per tick the strobe and
     # the computation: nothing else is clocked
     reset = inspect.signature(VerilatorCore).parameters["reset_cycles"].default
-    lat = AdrcCore.latency_for(CFG)
+    lat = latency_cycles_for(CFG)
     assert res["cycles"] == reset + TICKS * (lat + 1) + len(MANEUVERS)
 
 
@@ -148,7 +148,7 @@ def test_n_cores_in_one_harness_equal_the_per_trial_loop(strobed_built):
                                  shadows=[IntModel(CFG), None, IntModel(CFG)])
         # every core ran its reset, its start pulse and TICKS strobed ticks, no more
         reset = inspect.signature(VerilatorCore).parameters["reset_cycles"].default
-        lat = AdrcCore.latency_for(CFG)
+        lat = latency_cycles_for(CFG)
         assert cores.cycles == [reset + TICKS * (lat + 1) + len(m) for m in maneuvers]
     assert len({r["trace_sha256"] for r in single}) == 3
     for b, s in zip(batched, single):
