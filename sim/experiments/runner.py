@@ -90,8 +90,7 @@ CONTROLLERS = ("rtl", "int", "float")
 #: What can run the chunks (:func:`open_executor`).
 EXECUTORS = ("process", "dask")
 #: The RTL build cache of the experiments; a worker without the client's harness builds here.
-#: Under the repository's build/ because the Verilator waivers (sim/rtl/verilator.vlt) match
-#: only files there.
+#: One place whatever an experiment's --out is, so that runs with different outputs share it.
 RTL_BUILD_ROOT = REPO / "build" / "experiments" / "rtl"
 
 # Everything a chunk's result depends on besides its parameters: the core's sources (the RTL,

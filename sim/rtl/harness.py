@@ -421,8 +421,8 @@ def build_harness(verilog_path, manifest: dict, build_root, *, trace: bool = Fal
     Parameters
     ----------
     verilog_path : path
-        The emitted core; it must live under a ``build/`` directory so that the project's
-        Verilator waivers (``sim/rtl/verilator.vlt``) apply to it.
+        The emitted core (``adrc_core.v``: the project's Verilator waivers,
+        ``sim/rtl/verilator.vlt``, match the emitted file names in any folder).
     manifest : dict
         The core's JSON manifest (ports, channels).
     build_root : path

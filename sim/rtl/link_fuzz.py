@@ -510,8 +510,7 @@ def build_fuzz_harness(build_root, *, timeout_cycles=DEFAULT_TIMEOUT_CYCLES,
     Parameters
     ----------
     build_root : path
-        Cache directory under a ``build/`` directory (the Verilator waivers apply to Verilog
-        there); the build goes to ``build_root/link_fuzz_<content key>/``.
+        Cache directory, anywhere; the build goes to ``build_root/link_fuzz_<content key>/``.
     timeout_cycles, max_payload : int
         The parser's parameters.
     parser_cls : type
