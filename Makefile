@@ -1,4 +1,7 @@
-# User commands. Every target sets up the environment itself (scripts/setup.sh) on first use.
+# User commands. Every target sets up what it runs itself (scripts/setup.sh) on first use: the
+# main job's environment ($(STAMP)), plus the test tools (dev), synthesis and place and route
+# (area) or the model checker (formal) for the targets that run them, each from its lock file
+# requirements/<job>.txt.
 #   make rtl     generate build/rtl/adrc_core.v and its JSON manifest
 #   make cosim   closed-loop RTL + MuJoCo run of the paper's Fig. 9 scenario (SIM=verilator|icarus)
 #   make test    lint, then the full test suite (both simulators): the README's and CI's suite
@@ -23,6 +26,9 @@ SHELL := /bin/bash
 VENV ?= .venv
 RUN := scripts/run
 STAMP := $(VENV)/.stamp
+STAMP_DEV := $(VENV)/.stamp-dev
+STAMP_AREA := $(VENV)/.stamp-area
+STAMP_FORMAL := $(VENV)/.stamp-formal
 PRESET ?= simulation
 SIM ?= verilator
 JOBS ?= 2
@@ -36,8 +42,11 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
 	formal fuzz faults board-sim clean
 
-$(STAMP): pyproject.toml scripts/setup.sh
-	VENV=$(VENV) scripts/setup.sh
+$(STAMP): pyproject.toml scripts/setup.sh requirements/build.txt requirements/main.txt
+	VENV=$(VENV) scripts/setup.sh main
+
+$(VENV)/.stamp-%: $(STAMP) requirements/%.txt
+	VENV=$(VENV) scripts/setup.sh $*
 
 setup: $(STAMP)
 
@@ -47,7 +56,7 @@ rtl: $(STAMP)
 report: $(STAMP)
 	$(RUN) python -m gen.report --preset $(PRESET) --out build/reports
 
-area: $(STAMP)
+area: $(STAMP_AREA)
 	$(RUN) python -m boards.area_core --preset $(PRESET) --out build/reports
 	$(RUN) python -m boards.area
 
@@ -71,19 +80,19 @@ board-sim: $(STAMP)
 cosim: $(STAMP)
 	$(RUN) python -m sim.cosim --sim $(SIM) --out build/cosim
 
-lint: $(STAMP)
+lint: $(STAMP_DEV)
 	$(RUN) ruff check .
 
-test: lint
+test: lint $(STAMP_AREA) $(STAMP_FORMAL)
 	$(RUN) python -m pytest -n $(JOBS) -q --durations=25
 
-check: lint
+check: lint $(STAMP_AREA) $(STAMP_FORMAL)
 	$(RUN) python -m pytest -n $(JOBS) -q -m "not soak and not slow"
 
-soak: $(STAMP)
+soak: $(STAMP_DEV)
 	$(RUN) python -m pytest -q -m soak
 
-formal: $(STAMP)
+formal: $(STAMP_FORMAL)
 	$(RUN) python -m hdl.formal --out build/reports
 
 fuzz: $(STAMP)
