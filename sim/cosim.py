@@ -9,7 +9,9 @@ on the same plant and noise seed, and writes to ``--out``:
   paper's section VI, on the measured and on the true slider position), RTL vs float
   differences, loop-closure violation, RTL vs IntModel mismatches, ``sim_s``, ``wall_s``, ``rtf``;
 - ``trace.csv``: one row per tick (see :func:`write_trace_csv` for the columns and units);
-- ``fig9_position.png``, ``fig9_velocity.png``, ``fig9_disturbance.png``, ``fig9_voltage.png``;
+- ``fig9.png``: Fig. 9 (a)-(d), the tracking error with the +-30 um band and RTL - float, and
+  each panel alone (``fig9_position.png``, ``fig9_error.png``, ``fig9_velocity.png``,
+  ``fig9_disturbance.png``, ``fig9_voltage.png``, ``fig9_rtl_minus_float.png``);
 - ``rtl_window.fst``: the RTL's internal signals over a window of ticks around the first
   maneuver's start (``--fst-ticks``; the whole run would be ~1 GB), and ``rtl_window.gtkw``,
   the GTKWave view of it: the controller per channel in its fixed-point scaling
@@ -137,50 +139,109 @@ def write_trace_csv(res, cfg, path):
             w.writerow([f"{x:.9g}" for x in row])
 
 
+def _fig9_panels(cfg, with_float):
+    """What each Fig. 9 panel draws: file stem, title, y label, the series of channel i of a run
+    (in the label's units) and the reference (or None); with the float run, a last panel of
+    RTL - float on the true position (the two overlap at the other panels' scales)."""
+    T = cfg.period_s
+    counts_per_mm = cfg.sensor_gain_counts_per_um * 1000.0
+    counts_per_um = cfg.sensor_gain_counts_per_um
+
+    def pos_mm(r, i):
+        return (r["true"][:, i] - CENTRE_COUNTS) / counts_per_mm
+
+    def ref_mm(r, i):
+        return (r["ref"][:, i] - CENTRE_COUNTS) / counts_per_mm
+
+    def error_um(r, i):
+        return (r["true"][:, i] - r["ref"][:, i]) / counts_per_um
+
+    panels = [
+        ("position", "Fig. 9(a) slider position: true (solid), profile reference (thin grey)",
+         "position (mm)", pos_mm, ref_mm),
+        ("error", f"Tracking error, true - reference, with the +-{metrics.DEFAULT_BAND_UM:g} um "
+                  "settling band", "error (um)", error_um, None),
+        ("velocity", "Fig. 9(b) estimated velocity z2", "z2 (mm/s)",
+         lambda r, i: r["z2"][:, i] / counts_per_mm / T, None),
+        ("disturbance", "Fig. 9(c) estimated disturbance z3", "z3 (m/s^2)",
+         lambda r, i: r["z3"][:, i] / counts_per_mm / T ** 2 / 1e3, None),
+        ("voltage", "Fig. 9(d) control voltage u", "u (V)", lambda r, i: r["u"][:, i], None),
+    ]
+    if with_float:
+        panels.append(("rtl_minus_float", "RTL - float ADRC, true slider position",
+                       "difference (um)", lambda pair, i: (pair[0]["true"][:, i]
+                                                           - pair[1]["true"][:, i]) / counts_per_um,
+                       None))
+    return panels
+
+
+def _draw_fig9_panel(ax, panel, res, float_res, t_ms, start_ms):
+    """One panel: RTL solid in each actuator's colour, float dashed black on top, the reference
+    thin grey; the tracking-error panel shades the settling band and clips to a few band widths
+    (the error during a move can reach millimetres, the band is tens of micrometres)."""
+    name, title, ylabel, series, reference = panel
+    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+    for i in range(res["meas"].shape[1]):
+        c = colors[i % len(colors)]
+        if name == "rtl_minus_float":
+            ax.plot(t_ms, series((res, float_res), i), color=c, lw=0.8, label=f"actuator {i + 1}")
+            continue
+        if reference is not None:
+            ax.plot(t_ms, reference(res, i), color="0.55", lw=0.6,
+                    label="reference" if i == 0 else None)
+        ax.plot(t_ms, series(res, i), color=c, lw=1.0, label=f"actuator {i + 1}, RTL")
+        if float_res is not None and name in ("position", "error"):
+            ax.plot(t_ms, series(float_res, i), color="k", lw=0.5, ls=(0, (4, 3)),
+                    label="float ADRC" if i == 0 else None)
+    if name == "error":
+        band = metrics.DEFAULT_BAND_UM
+        ax.axhspan(-band, band, color="tab:green", alpha=0.12, lw=0,
+                   label=f"+-{band:g} um band")
+        ax.set_ylim(-5 * band, 5 * band)
+        ylabel += f", clipped at +-{5 * band:g}"
+    for s in start_ms:
+        ax.axvline(s, color="grey", lw=0.5)
+    ax.set_title(title, fontsize=9)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=3, loc="best")
+
+
 def plot_fig9(res, cfg, out_dir, float_res=None):
-    """Fig. 9 (a)-(d): position, estimated velocity, estimated disturbance, control voltage."""
+    """Fig. 9 (a)-(d) and the tracking error, RTL against the float ADRC on the same plant.
+
+    Writes ``fig9.png`` (every panel on one time axis) and one file per panel
+    (``fig9_position.png``, ``fig9_error.png``, ``fig9_velocity.png``,
+    ``fig9_disturbance.png``, ``fig9_voltage.png`` and, with ``float_res``,
+    ``fig9_rtl_minus_float.png``); returns their paths. Vertical lines mark the maneuvers'
+    starts.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     T = cfg.period_s
-    counts_per_mm = cfg.sensor_gain_counts_per_um * 1000.0
     t_ms = np.arange(res["ticks"]) * T * 1e3
-
-    panels = {
-        "position": ("slider position (mm)",
-                     lambda r, i: (r["true"][:, i] - CENTRE_COUNTS) / counts_per_mm,
-                     lambda r, i: (r["ref"][:, i] - CENTRE_COUNTS) / counts_per_mm),
-        "velocity": ("estimated velocity z2 (mm/s)",
-                     lambda r, i: r["z2"][:, i] / counts_per_mm / T, None),
-        "disturbance": ("estimated disturbance z3 (m/s^2)",
-                        lambda r, i: r["z3"][:, i] / counts_per_mm / T ** 2 / 1e3, None),
-        "voltage": ("control voltage u (V)", lambda r, i: r["u"][:, i], None),
-    }
-    paths = []
-    colors = ("tab:blue", "tab:orange", "tab:green")
-    for name, (ylabel, f, fref) in panels.items():
+    start_ms = [s * T * 1e3 for s in res["start_ticks"]]
+    panels = _fig9_panels(cfg, float_res is not None)
+    out_dir = pathlib.Path(out_dir)
+    against = " against the float ADRC" if float_res is not None else ""
+    fig, axes = plt.subplots(len(panels), 1, figsize=(9, 2.5 * len(panels)), sharex=True)
+    for ax, panel in zip(axes, panels):
+        _draw_fig9_panel(ax, panel, res, float_res, t_ms, start_ms)
+    axes[-1].set_xlabel("time (ms)")
+    fig.suptitle(f"Fig. 9 scenario, RTL in the loop{against}")
+    fig.tight_layout(rect=(0, 0, 1, 0.99))
+    paths = [out_dir / "fig9.png"]
+    fig.savefig(paths[0], dpi=100)
+    plt.close(fig)
+    for panel in panels:
         fig, ax = plt.subplots(figsize=(9, 4))
-        for i in range(res["meas"].shape[1]):
-            ax.plot(t_ms, f(res, i), color=colors[i % 3], lw=0.8, label=f"actuator {i + 1} (RTL)")
-            if fref is not None:
-                ax.plot(t_ms, fref(res, i), color=colors[i % 3], lw=0.8, ls="--",
-                        label=f"reference {i + 1}")
-            if float_res is not None and name == "position":
-                ax.plot(t_ms, f(float_res, i), color="k", lw=0.5, ls=":",
-                        label="float ADRC" if i == 0 else None)
-        for s in res["start_ticks"]:
-            ax.axvline(s * T * 1e3, color="grey", lw=0.5)
+        _draw_fig9_panel(ax, panel, res, float_res, t_ms, start_ms)
         ax.set_xlabel("time (ms)")
-        ax.set_ylabel(ylabel)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=3)
-        if name == "position":
-            ax.set_title("true slider position (solid), profile reference (dashed)")
         fig.tight_layout()
-        p = pathlib.Path(out_dir) / f"fig9_{name}.png"
-        fig.savefig(p, dpi=110)
+        paths.append(out_dir / f"fig9_{panel[0]}.png")
+        fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
-        paths.append(p)
     return paths
 
 

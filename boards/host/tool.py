@@ -2,7 +2,8 @@
 
 ``python -m boards.host.tool --port /dev/ttyUSB0 --target 38228`` sets the target (sensor counts),
 starts the maneuver, waits for the logger's record (2,047 ticks), reads it over the link and
-writes ``log.csv`` and ``log.png`` (y and the reference, z2, z3, u against time) into ``--out``.
+writes ``log.csv`` and ``log.png`` (the logged variables against time, in mm, mm/s, m/s^2 and V
+with the counts on a second axis) into ``--out``.
 ``--status`` only prints the status; ``--clear`` clears latched watchdog faults first.
 ``--trials N`` runs the Table V protocol instead: N random targets (``--seed``; the same draw as
 ``make table5``'s, :func:`gen.stimulus.draw_targets`), one maneuver and log each, saved in
@@ -30,7 +31,7 @@ import time
 
 from boards.host import protocol
 from gen.checks import check_int, check_real
-from gen.config import PRESETS, preset
+from gen.config import PRESETS, AdrcConfig, preset
 from gen.design import derive
 from gen.stimulus import draw_targets
 from hdl.io.link_format import (
@@ -247,21 +248,59 @@ def write_csv(path, entries, layout, period_s):
     return path
 
 
-def plot_log(path, entries, layout, period_s):
+def _log_scales(cfg, period_s):
+    """Per logged variable: (label, physical unit, counts unit, counts -> physical, inverse),
+    the cosim's units (:func:`sim.cosim.plot_fig9`): positions in mm from the stroke centre,
+    velocity in mm/s, disturbance in m/s^2, voltage in V (no counts axis)."""
+    per_mm = cfg.sensor_gain_counts_per_um * 1000.0
+    centre = (cfg.sensor_max_counts + 1) // 2
+
+    def position(name):
+        return (name, "mm", "counts", lambda c: (c - centre) / per_mm,
+                lambda mm: mm * per_mm + centre)
+
+    return {
+        "y": position("y, measured position"),
+        "ref": position("ref, profile reference"),
+        "z1": position("z1, estimated position"),
+        "z2": ("z2, estimated velocity", "mm/s", "counts/tick",
+               lambda c: c / per_mm / period_s, lambda v: v * per_mm * period_s),
+        "z3": ("z3, estimated disturbance", "m/s^2", "counts/tick^2",
+               lambda c: c / per_mm / period_s ** 2 / 1e3,
+               lambda a: a * 1e3 * per_mm * period_s ** 2),
+        "u": ("u, control voltage", "V", None, None, None),
+    }
+
+
+def plot_log(path, entries, layout, period_s, *, cfg=None):
+    """Plot a board log: one panel per logged variable against time after START, in the
+    cosim's units on the left and the logged counts on a second axis on the right.
+
+    ``cfg`` (a :class:`gen.config.AdrcConfig`) gives the sensor gain and the stroke centre;
+    default :class:`~gen.config.AdrcConfig`'s defaults (every preset's values).
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
+    cfg = AdrcConfig() if cfg is None else cfg
+    scales = _log_scales(cfg, period_s)
     names = layout.names
-    t_ms = [k * period_s * 1e3 for k in range(len(entries))]
-    fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(7, 1.8 * len(names)))
+    t_ms = np.arange(len(entries)) * period_s * 1e3
+    fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 2.0 * len(names)))
     axes = axes if len(names) > 1 else [axes]
-    units = {"y": "counts", "ref": "counts", "z1": "counts", "z2": "counts/tick",
-             "z3": "counts/tick^2", "u": "V"}
     for ax, name in zip(axes, names):
-        ax.plot(t_ms, [e[name] for e in entries], lw=0.8)
-        ax.set_ylabel(f"{name} [{units[name]}]")
+        label, unit, counts_unit, to_unit, from_unit = scales[name]
+        counts = np.array([e[name] for e in entries], dtype=float)
+        ax.plot(t_ms, counts if to_unit is None else to_unit(counts), lw=0.8)
+        ax.set_title(label, fontsize=9)
+        ax.set_ylabel(unit)
         ax.grid(True, lw=0.3)
-    axes[-1].set_xlabel("time after START [ms]")
+        if to_unit is not None:
+            ax.secondary_yaxis("right", functions=(from_unit, to_unit)).set_ylabel(counts_unit)
+    axes[-1].set_xlabel("time after START (ms)")
+    fig.suptitle(f"Board log, channel {layout.channel}: {len(entries)} ticks of "
+                 f"{period_s * 1e6:g} us")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
