@@ -37,6 +37,7 @@ from gen.config import AdrcConfig
 __all__ = [
     "MODELS_DIR",
     "MODEL_PATHS",
+    "MANIPULATOR_MODELS",
     "CENTRE_COUNTS",
     "COUNTS_MAX",
     "STROKE_HALF_M",
@@ -58,8 +59,14 @@ MODELS_DIR = pathlib.Path(__file__).resolve().parent / "models"
 #: MJCF file of each ``PlantConfig.model`` value.
 MODEL_PATHS = {
     "manipulator": MODELS_DIR / "manipulator" / "manipulator.xml",
+    # The reduced model (sim.plant.reduced) takes every parameter from the full model's MJCF
+    # and steps its own three-coordinate dynamics: see models/manipulator_reduced.md.
+    "manipulator_reduced": MODELS_DIR / "manipulator" / "manipulator.xml",
     "single": MODELS_DIR / "voice_coil" / "voice_coil.xml",
 }
+#: The models of the three-legged manipulator: the full MuJoCo one (the reference of every
+#: published result) and the reduced one, checked against it (``make reduced-plant``).
+MANIPULATOR_MODELS = ("manipulator", "manipulator_reduced")
 #: Sensor reading with the slider at the stroke centre (0 mm).
 CENTRE_COUNTS = 32768
 #: Largest sensor reading (16-bit ADC word).
@@ -95,7 +102,10 @@ class PlantConfig:
     Parameters
     ----------
     model : str
-        ``"manipulator"`` (three legs) or ``"single"`` (one voice coil, the Table V rig).
+        ``"manipulator"`` (three legs), ``"manipulator_reduced"`` (the same manipulator, its
+        parameters from the same MJCF, stepped as three coordinates by :mod:`sim.plant.reduced`:
+        faster, checked against the full model) or ``"single"`` (one voice coil, the Table V
+        rig).
     tick_s : float
         Control period: voltages are held for one tick (zero-order hold). The controller's
         ``period_s`` (default: ``AdrcConfig().period_s``, the paper's 48 us).
@@ -189,9 +199,9 @@ class PlantConfig:
         check_real("input_delay_s", self.input_delay_s, 0.0, self.tick_s, high_open=True,
                    note="within one tick")
         if self.payload_mass_kg is not None:
-            if self.model != "manipulator":
-                raise ValueError(f"payload_mass_kg = {self.payload_mass_kg!r} applies to model "
-                                 f"'manipulator' only, not {self.model!r}")
+            if self.model not in MANIPULATOR_MODELS:
+                raise ValueError(f"payload_mass_kg = {self.payload_mass_kg!r} applies to the "
+                                 f"models {MANIPULATOR_MODELS} only, not {self.model!r}")
             check_real("payload_mass_kg", self.payload_mass_kg, 0.0, 10.0)
         n = self.n_channels
         initial = self.initial_counts
@@ -239,7 +249,7 @@ class PlantConfig:
     @property
     def n_channels(self) -> int:
         """Actuators (and sensor channels): 3 for the manipulator, 1 for the single coil."""
-        return 3 if self.model == "manipulator" else 1
+        return 3 if self.model in MANIPULATOR_MODELS else 1
 
     @property
     def counts_per_m(self) -> float:
@@ -364,7 +374,7 @@ def load_model(config: PlantConfig) -> mujoco.MjModel:
 
 def slider_joints(model: mujoco.MjModel, config: PlantConfig) -> tuple[list[int], list[int]]:
     """qpos and dof indices of the slider joints, in channel order."""
-    names = [f"slider_{leg}" for leg in _LEGS] if config.model == "manipulator" else ["slider"]
+    names = [f"slider_{leg}" for leg in _LEGS] if config.n_channels == 3 else ["slider"]
     joints = [model.joint(name) for name in names]
     return [int(j.qposadr[0]) for j in joints], [int(j.dofadr[0]) for j in joints]
 
@@ -389,7 +399,7 @@ class Plant:
         self.config = config = PlantConfig() if config is None else config
         self.model = load_model(config)
         self.data = mujoco.MjData(self.model)
-        self.geometry = ManipulatorGeometry(self.model) if config.model == "manipulator" else None
+        self.geometry = ManipulatorGeometry(self.model) if config.n_channels == 3 else None
         qpos_idx, dof_idx = slider_joints(self.model, config)
         # mjData's qpos/qvel/act/site_xpos are fixed buffers, so views into them stay valid and
         # cost nothing per tick (the efc_* arrays live in the arena and may move: not cached).
@@ -406,6 +416,19 @@ class Plant:
         else:
             self._tip_rows = self._platform_rows = self._loop_offsets = []
         self._site_xyz = self.data.site_xpos.reshape(-1)
+        self._setup_sensor(config)
+        self.reset()
+
+    def __new__(cls, config: PlantConfig | None = None):
+        # The reduced manipulator is a Plant with its own integrator: Plant(config) builds it,
+        # so every caller (loops, bridge, experiments) takes either model the same way.
+        if cls is Plant and config is not None and config.model == "manipulator_reduced":
+            from sim.plant.reduced import ReducedPlant
+            return super().__new__(ReducedPlant)
+        return super().__new__(cls)
+
+    def _setup_sensor(self, config: PlantConfig) -> None:
+        """The sensor lag's coefficients and state, the input delay's substep groups."""
         a, c0, c1 = sensor_lag_coefficients(config)
         self._counts_per_m = config.counts_per_m
         self._lag_a = a
@@ -418,7 +441,6 @@ class Plant:
         self._lagged = [0.0] * config.n_channels  # counts from the centre, before noise
         self._delay_groups = input_delay_substeps(config, coil_time_constant_s(self.model))
         self._supply_volts = config.supply_volts
-        self.reset()
 
     # --- state -----------------------------------------------------------------------------------
 
