@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import pytest
 
-import gen.schedule as _schedule_mod
+import gen.schedule.scheduler as _scheduler_mod
 from gen.config import preset
 from gen.design import derive
 from gen.model import EquationModel, IntModel
@@ -246,7 +246,7 @@ def test_the_search_is_deterministic_and_never_longer():
     for pipe in (DEFAULT_PIPELINE, SLOW_FABRIC_PIPELINE):
         plain = schedule(prog, 3, pipeline=pipe)
         searched = schedule(prog, 3, pipeline=pipe, tries=60)
-        _schedule_mod._SEARCHED.clear()            # computed afresh, not from the cache
+        _scheduler_mod._SEARCHED.clear()            # computed afresh, not from the cache
         again = schedule(prog, 3, pipeline=pipe, tries=60)
         assert searched.cycles <= plain.cycles
         assert again.issues == searched.issues and again.tf_cycle == searched.tf_cycle
