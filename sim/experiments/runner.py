@@ -99,7 +99,8 @@ RTL_BUILD_ROOT = REPO / "build" / "experiments" / "rtl"
 # Verilator harness is compiled (sim/rtl/harness.py, its flags) is left out on purpose: the harness
 # is checked bit-exact against the IntModel (``--check`` here, tests/sim/test_runs.py), so its
 # build does not change a record, and a faster build must not throw finished chunks away.
-_SOURCE_GLOBS = ("hdl/*.py", "gen/*.py", "gen/schedule/*.py", "sim/plant/*.py", "sim/loop.py",
+_SOURCE_GLOBS = ("hdl/*.py", "gen/*.py", "gen/schedule/*.py", "hdl/core/*.py", "sim/plant/*.py",
+                 "sim/loop.py",
                  "sim/plant/models/*/*.xml")
 #: Version of what :func:`run_chunk` records and how it sets a chunk up; part of every chunk's
 #: key. Bump it with any change of :func:`run_chunk` or :func:`chunk_specs` that changes a

@@ -12,10 +12,10 @@ from amaranth.hdl import Const
 from gen.config import preset
 from gen.design import derive
 from gen.schedule import SLOW_FABRIC_PIPELINE, Kind, Rf, default_schedule
-from hdl import core as core_module
 from hdl import formal
 from hdl._validating import silence_unused
 from hdl.core import GAIN_NAMES, AdrcCore, AdrcEngine
+from hdl.core import writeback as core_module  # the stages the mutants patch
 from hdl.core_formal import (
     CHANNELS,
     CORE_PATH,
