@@ -3,6 +3,7 @@ schedule policy (how hard the scheduler searches for each)."""
 
 from dataclasses import dataclass
 
+from ..checks import check_bool, check_int
 from .isa import Kind
 
 __all__ = ["Pipeline", "DEFAULT_PIPELINE", "SLOW_FABRIC_PIPELINE", "SCHEDULE_TRIES"]
@@ -50,16 +51,10 @@ class Pipeline:
     rf_bypass: bool = False
 
     def __post_init__(self):
-        for name, value, hi in (("mul_stages", self.mul_stages, 2),
-                                ("shift_stages", self.shift_stages, 2),
-                                ("a_stages", self.a_stages, 2),
-                                ("clamp_stages", self.clamp_stages, 2)):
-            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= hi:
-                raise ValueError(f"{name} = {value!r} is out of range: allowed integers "
-                                 f"1 <= {name} <= {hi}")
+        for name in ("mul_stages", "shift_stages", "a_stages", "clamp_stages"):
+            check_int(name, getattr(self, name), 1, 2)
         for name in ("early_controls", "rf_bypass"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} = {getattr(self, name)!r} must be a bool")
+            check_bool(name, getattr(self, name))
 
     mac_read = 0
 

@@ -5,6 +5,7 @@ schedule and latency."""
 import random
 from dataclasses import dataclass, replace
 
+from ..checks import check_int, check_one_of
 from ..design import derive
 from .isa import TF, Kind, Program
 from .pipeline import DEFAULT_PIPELINE, SCHEDULE_TRIES, Pipeline
@@ -141,11 +142,8 @@ def schedule(program, channels, pipeline=None, read_ports=2, tries=1):
     function of its arguments.
     """
     pipe = DEFAULT_PIPELINE if pipeline is None else pipeline
-    if read_ports not in (1, 2):
-        raise ValueError(f"read_ports = {read_ports!r} must be 1 or 2")
-    if isinstance(tries, bool) or not isinstance(tries, int) or not 1 <= tries <= 100000:
-        raise ValueError(f"tries = {tries!r} is out of range: allowed integers "
-                         f"1 <= tries <= 100000")
+    check_one_of("read_ports", read_ports, (1, 2))
+    check_int("tries", tries, 1, 100000)
     if tries == 1:
         return _schedule(program, channels, pipe, read_ports, tries)
     # a search takes a fraction of a second per call: kept per program and arguments

@@ -36,11 +36,10 @@ Choices the paper leaves open, made here:
   the spread of that population.
 """
 
-import math
-from numbers import Integral, Real
 
 import numpy as np
 
+from gen.checks import check_int, check_real
 from gen.config import AdrcConfig
 
 __all__ = [
@@ -76,18 +75,11 @@ _ENTRY_RULES = ("first", "last")
 
 
 def _check_window(window_samples):
-    if (isinstance(window_samples, bool) or not isinstance(window_samples, Integral)
-            or window_samples < 2):
-        raise ValueError(
-            f"window_samples must be an integer >= 2, got {window_samples!r}")
-    return int(window_samples)
+    return int(check_int("window_samples", window_samples, 2))
 
 
 def _check_positive(name, value):
-    if (isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value)
-            or value <= 0):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return float(value)
+    return float(check_real(name, value, 0, low_open=True))
 
 
 def _check_entry_rule(entry_rule):

@@ -65,6 +65,7 @@ import zipfile
 import numpy as np
 from dask.distributed import Client
 
+from gen.checks import check_int
 from gen.design import derive
 from gen.model import FloatModel, IntModel
 from sim.loop import (
@@ -166,9 +167,7 @@ class ExperimentSpec:
         if self.controller not in CONTROLLERS:
             raise ValueError(f"controller = {self.controller!r} must be one of {CONTROLLERS}")
         for name in ("segment_ticks", "lead_ticks", "chunk_size"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+            check_int(name, getattr(self, name), 1)
         if self.segment_ticks <= 200:
             raise ValueError(f"segment_ticks = {self.segment_ticks} must exceed the 200-sample "
                              f"steady-state window")
@@ -510,8 +509,8 @@ class Pool:
 
 
 def _check_jobs(jobs):
-    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
-        raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
+    if jobs is not None:
+        check_int("jobs", jobs, 1)
 
 
 @contextlib.contextmanager
@@ -605,9 +604,8 @@ def run_experiments(specs, out_dirs, *, jobs=None, build_root=None, log=print,
     if not isinstance(executor, Pool) and executor not in EXECUTORS:
         raise ValueError(f"executor = {executor!r} must be one of {EXECUTORS} or a Pool")
     _check_jobs(jobs)
-    for name, v in (("batch", batch), ("plant_threads", plant_threads)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ValueError(f"{name} = {v!r} must be an integer >= 1")
+    check_int("batch", batch, 1)
+    check_int("plant_threads", plant_threads, 1)
     src = source_hash()
     plans = {key: _plan(spec, pathlib.Path(out_dirs[key]), src, log)
              for key, spec in specs.items()}

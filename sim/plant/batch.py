@@ -25,6 +25,7 @@ import mujoco
 import numpy as np
 from mujoco.batch import Batch
 
+from gen.checks import check_int
 from sim.plant.plant import (
     CENTRE_COUNTS,
     COUNTS_MAX,
@@ -77,8 +78,7 @@ class BatchPlant:
             if _shared(c) != base:
                 raise ValueError(f"configs[{i}] = {c!r} differs from configs[0] in more than "
                                  f"seed and initial_counts: a batch runs one plant")
-        if isinstance(nthread, bool) or not isinstance(nthread, int) or nthread < 0:
-            raise ValueError(f"nthread = {nthread!r} must be an integer >= 0")
+        check_int("nthread", nthread, 0)
         config = self.configs[0]
         self.model = load_model(config)
         self.geometry = (ManipulatorGeometry(self.model) if config.model == "manipulator"

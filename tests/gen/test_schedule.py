@@ -203,25 +203,29 @@ def test_changing_the_schedule_moves_microcode_latency_and_model_together():
 
 def test_bad_schedule_parameters_rejected():
     d = derive(preset("simulation"))
-    with pytest.raises(ValueError, match=r"read_ports = 3 must be 1 or 2"):
+    with pytest.raises(ValueError, match=r"read_ports = 3 must be one of 1, 2"):
         schedule(build_program(d), 3, read_ports=3)
-    with pytest.raises(ValueError, match=r"mul_stages = 0 is out of range: allowed integers "
+    with pytest.raises(ValueError, match=r"mul_stages = 0 is out of range: allowed "
                                          r"1 <= mul_stages <= 2"):
         Pipeline(mul_stages=0)
     with pytest.raises(ValueError, match=r"shift_stages = 3 is out of range"):
         Pipeline(shift_stages=3)
-    with pytest.raises(ValueError, match=r"a_stages = 3 is out of range: allowed integers "
+    with pytest.raises(ValueError, match=r"a_stages = 3 is out of range: allowed "
                                          r"1 <= a_stages <= 2"):
         Pipeline(a_stages=3)
     with pytest.raises(ValueError, match=r"clamp_stages = 0 is out of range"):
         Pipeline(clamp_stages=0)
-    with pytest.raises(ValueError, match=r"early_controls = 1 must be a bool"):
+    with pytest.raises(TypeError, match=r"early_controls must be a bool, not 1"):
         Pipeline(early_controls=1)
-    with pytest.raises(ValueError, match=r"rf_bypass = 'yes' must be a bool"):
+    with pytest.raises(TypeError, match=r"rf_bypass must be a bool, not 'yes'"):
         Pipeline(rf_bypass="yes")
-    with pytest.raises(ValueError, match=r"tries = 0 is out of range: allowed integers "
+    with pytest.raises(TypeError, match=r"shift_stages must be an integer, not True"):
+        Pipeline(shift_stages=True)
+    with pytest.raises(ValueError, match=r"tries = 0 is out of range: allowed "
                                          r"1 <= tries <= 100000"):
         schedule(build_program(d), 3, tries=0)
+    with pytest.raises(TypeError, match=r"tries must be an integer, not 2.0"):
+        schedule(build_program(d), 3, tries=2.0)
 
 
 def test_bypass_reads_are_what_the_slow_pipeline_schedule_relies_on():

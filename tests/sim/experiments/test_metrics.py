@@ -250,14 +250,15 @@ TARGETS = [[0.0, 0.0, 0.0]]
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"window_samples": 1}, r"window_samples must be an integer >= 2, got 1"),
-    ({"window_samples": 20.5}, r"window_samples must be an integer >= 2, got 20.5"),
-    ({"band_um": -30.0}, r"band_um must be a positive finite number, got -30.0"),
-    ({"tick_us": 0}, r"tick_us must be a positive finite number, got 0"),
+    ({"window_samples": 1}, r"window_samples = 1 is out of range: allowed window_samples >= 2"),
+    ({"band_um": -30.0}, r"band_um = -30.0 is out of range: allowed band_um > 0"),
+    ({"tick_us": 0}, r"tick_us = 0 is out of range: allowed tick_us > 0"),
+    ({"tick_us": float("inf")}, r"tick_us = inf is not finite: allowed tick_us > 0"),
     ({"sensor_gain_counts_per_um": -5.46},
-     r"sensor_gain_counts_per_um must be a positive finite number, got -5.46"),
+     r"sensor_gain_counts_per_um = -5.46 is out of range: allowed "
+     r"sensor_gain_counts_per_um > 0"),
     ({"variance_threshold_counts2": 0},
-     r"variance_threshold_counts2 must be a positive finite number, got 0"),
+     r"variance_threshold_counts2 = 0 is out of range: allowed variance_threshold_counts2 > 0"),
     ({"entry_rule": "middle"}, r"entry_rule must be one of \('first', 'last'\), got 'middle'"),
     ({"targets_counts": [[0.0, 0.0]]},
      r"targets_counts must have shape \(1, 3\) \(maneuvers, channels\), got \(1, 2\)"),
@@ -279,10 +280,21 @@ def test_parameter_errors(kwargs, match):
                            args.pop("targets_counts"), **args)
 
 
+@pytest.mark.parametrize("kwargs, match", [
+    ({"window_samples": 20.5}, r"window_samples must be an integer, not 20.5"),
+    ({"band_um": "30"}, r"band_um must be a real number, not '30'"),
+])
+def test_parameter_type_errors(kwargs, match):
+    with pytest.raises(TypeError, match=match):
+        evaluate_maneuvers(RESPONSE, [0], TARGETS, **kwargs)
+
+
 def test_low_level_parameter_errors():
-    with pytest.raises(ValueError, match=r"window_samples must be an integer >= 2, got 0"):
+    with pytest.raises(ValueError, match=r"window_samples = 0 is out of range: allowed "
+                                         r"window_samples >= 2"):
         moving_variance(np.zeros(10), 0)
-    with pytest.raises(ValueError, match=r"band_counts must be a positive finite number"):
+    with pytest.raises(ValueError, match=r"band_counts = -1.0 is out of range: allowed "
+                                         r"band_counts > 0"):
         settling_index(np.zeros(10), 0.0, -1.0)
     with pytest.raises(ValueError, match=r"x_counts must be one-dimensional"):
         steady_state(np.zeros((10, 2)))

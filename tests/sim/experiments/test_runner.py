@@ -27,8 +27,11 @@ def test_spec_errors_name_the_parameter():
         ExperimentSpec("x", cfg, plant, ((1, 2, 3),), segment_ticks=300, controller="spice")
     with pytest.raises(ValueError, match="cfg.channels = 1 does not match"):
         ExperimentSpec("x", preset("experiment", channels=1), plant, ((1,),), segment_ticks=300)
-    with pytest.raises(ValueError, match="chunk_size must be a positive integer"):
+    with pytest.raises(ValueError, match="chunk_size = 0 is out of range: allowed "
+                                         "chunk_size >= 1"):
         ExperimentSpec("x", cfg, plant, ((1, 2, 3),), segment_ticks=300, chunk_size=0)
+    with pytest.raises(TypeError, match="chunk_size must be an integer, not 2.0"):
+        ExperimentSpec("x", cfg, plant, ((1, 2, 3),), segment_ticks=300, chunk_size=2.0)
     with pytest.raises(ValueError, match=r"plant supply_volts = 12.0 but controller "
                                          r"supply_volts = 24.0"):
         ExperimentSpec("x", cfg, dataclasses.replace(plant, supply_volts=12.0), ((1, 2, 3),),
@@ -137,10 +140,12 @@ def test_executor_errors_name_the_parameter(tmp_path):
     spec = _tiny_spec()
     with pytest.raises(ValueError, match="executor = 'ray' must be one of"):
         run_experiment(spec, tmp_path, executor="ray")
-    with pytest.raises(ValueError, match="jobs = 0 must be an integer >= 1"):
+    with pytest.raises(ValueError, match="jobs = 0 is out of range: allowed jobs >= 1"):
         run_experiment(spec, tmp_path, jobs=0)
-    with pytest.raises(ValueError, match="batch = 0 must be an integer >= 1"):
+    with pytest.raises(ValueError, match="batch = 0 is out of range: allowed batch >= 1"):
         run_experiment(spec, tmp_path, batch=0)
+    with pytest.raises(TypeError, match="plant_threads must be an integer, not True"):
+        run_experiment(spec, tmp_path, plant_threads=True)
     with pytest.raises(ValueError, match="scheduler = 'tcp://x:1' needs executor 'dask'"):
         with exp_runner.open_executor("process", scheduler="tcp://x:1"):
             pass

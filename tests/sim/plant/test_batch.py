@@ -44,7 +44,7 @@ def test_batch_plant_errors_name_the_parameter():
         BatchPlant([a, dataclasses.replace(b, noise_counts=3.0)])
     with pytest.raises(ValueError, match="configs must hold at least one"):
         BatchPlant([])
-    with pytest.raises(ValueError, match="nthread = -1 must be an integer >= 0"):
+    with pytest.raises(ValueError, match="nthread = -1 is out of range: allowed nthread >= 0"):
         BatchPlant([a], nthread=-1)
     batch = BatchPlant([a, b])
     with pytest.raises(ValueError, match=r"volts has shape \(2,\), must be \(2, 1\)"):
