@@ -39,7 +39,8 @@ from .schedule import (  # noqa: F401
     default_schedule,
 )
 
-__all__ = ["IntModel", "EquationModel", "FloatModel", "float_control_law", "TickOutputs",
+__all__ = ["IntModel", "EquationModel", "FloatModel", "float_control_law",
+           "float_observer_step", "float_observer_gains", "TickOutputs",
            "OUTPUT_KEYS"]
 
 #: The per-channel outputs of the core, in the order every consumer records them (the core's
@@ -294,6 +295,27 @@ class EquationModel(_Inputs):
                            moving=int(self.moving))
 
 
+def float_observer_gains(tick_gains):
+    """``(l1, l2, l3)`` as float64 scalars, the operands of :func:`float_observer_step`."""
+    return tuple(np.array([tick_gains.l1, tick_gains.l2, tick_gains.l3]))
+
+
+def float_observer_step(observer_form, gains, bu, y, y_prev, z1, z2, z3):
+    """One tick of the double-precision observer: the new ``(z1, z2, z3)`` from the sample
+    ``y`` (the current form) or the previous one ``y_prev`` (the printed form) and ``bu`` =
+    b T^2 u. Element-wise on arrays of any one shape, like :func:`float_control_law`, so
+    :class:`FloatModel` and the batched twin of :mod:`sim.loop` compute the same doubles;
+    ``gains`` from :func:`float_observer_gains`."""
+    l1, l2, l3 = gains
+    if observer_form == "current":
+        z1p = z1 + z2 + (z3 + bu) / 2
+        z2p = z2 + z3 + bu
+        e = y - z1p
+        return z1p + l1 * e, z2p + l2 * e, z3 + l3 * e
+    e = z1 - y_prev
+    return z1 + z2 - l1 * e, z2 + z3 + bu - l2 * e, z3 - l3 * e
+
+
 def float_control_law(cfg, tick_gains, p, v, v_prev, z1, z2, z3):
     """u of the double-precision model: n-PD on fal() of the errors, feed-forward if
     configured, disturbance cancelled, saturated to the supply. Element-wise on arrays of any
@@ -353,21 +375,11 @@ class FloatModel:
             self.y_prev[:] = y
             self.init_done = True
             return self._outputs()
-        L = np.array([tg.l1, tg.l2, tg.l3])
         bu = tg.bt2 * self.u
         z1, z2, z3 = self.z[:, 0].copy(), self.z[:, 1].copy(), self.z[:, 2].copy()
-        if cfg.observer_form == "current":
-            z1p = z1 + z2 + (z3 + bu) / 2
-            z2p = z2 + z3 + bu
-            e = y - z1p
-            self.z[:, 0] = z1p + L[0] * e
-            self.z[:, 1] = z2p + L[1] * e
-            self.z[:, 2] = z3 + L[2] * e
-        else:
-            e = z1 - self.y_prev
-            self.z[:, 0] = z1 + z2 - L[0] * e
-            self.z[:, 1] = z2 + z3 + bu - L[1] * e
-            self.z[:, 2] = z3 - L[2] * e
+        self.z[:, 0], self.z[:, 1], self.z[:, 2] = float_observer_step(
+            cfg.observer_form, float_observer_gains(tg), bu, y, self.y_prev, z1, z2, z3)
+        if cfg.observer_form != "current":
             self.y_prev = y.copy()
 
         if self.start_pending:

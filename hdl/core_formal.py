@@ -44,13 +44,14 @@ and all), but with two things cut so that it does not need a tick's worth of ste
    solver from a multiplier. The product's correctness is the bit-exact equality's business
    (IntModel against the RTL), not this proof's.
 
-With both, the write-back stage's state is a function of the last pipeline-depth cycles, so
-the induction closes at :data:`WRITEBACK_DEPTH` (measured: it closes at 10; the pipeline is 8
-stages). Inputs and gains are free as above, so the proof holds for every gain value the port
-can carry: for gains outside the ranges the formats were sized for, the values saturate at
-their bounds and never wrap (the accumulator was sized for any port value); within them it is
-the same statement. Without run-time gains (``runtime_gains=False``) the same proof holds for
-the designed constants, whose accumulators are narrower (:data:`hdl.formal.CHECKS` runs both).
+With both, the write-back stage's state is a function of the last pipeline-depth cycles, so the
+induction closes within :data:`PROVE_DEPTH` (where it closes: docs/measurements-engine.md; the
+pipeline is 8 stages). Inputs and gains are free as above, so the proof holds for every gain
+value the port can carry: for gains outside the ranges the formats were sized for, the values
+saturate at their bounds and never wrap (the accumulator was sized for any port value); within
+them it is the same statement. Without run-time gains (``runtime_gains=False``) the same proof
+holds for the designed constants, whose accumulators are narrower (:data:`hdl.formal.CHECKS`
+runs both).
 
 **Timing** (``check="timing"``, a bounded check from reset over two ticks back to back and a
 margin, :func:`timing_depth`): with ``latency = core.latency_cycles`` (from the schedule),
@@ -125,13 +126,15 @@ __all__ = ["CHANNELS", "PRESET", "CHECKS", "PROVE_DEPTH", "TIMING_MARGIN_CYCLES"
 PRESET = "simulation"
 CHANNELS = 2
 CHECKS = ("writeback", "timing", "idle", "inputs")
-#: k of the write-back and idle k-inductions: the write-back closes at 10 (measured, 1 and 2
-#: channels), the pipeline being 8 stages deep; 12 so that one more stage still closes.
+#: k of the write-back and idle k-inductions: the pipeline is 8 stages deep, and k leaves a
+#: margin over the depth at which the write-back closes (docs/measurements-engine.md), so
+#: that one more stage still closes.
 PROVE_DEPTH = 12
 #: The parts of :class:`CoreCover`.
 COVER_PARTS = ("all", "datapath", "sequencer")
 #: Steps of the write-back covers (``CoreCover(part="datapath")``): the first write-backs of
-#: a tick from reset come 8 cycles after it; measured, the covers are reached at steps 8 and 12.
+#: a tick from reset come 8 cycles after it (the steps at which the covers are reached:
+#: docs/measurements-engine.md).
 DATAPATH_COVER_DEPTH = 16
 #: Margin of the timing check beyond two ticks back to back.
 TIMING_MARGIN_CYCLES = 6

@@ -21,7 +21,7 @@ How the simulators run (time mapping in :mod:`sim.loop`):
   on the bare core, its ticks strobed back to back (latency + 1 cycles each; the outputs do not
   depend on the tick spacing), the plant in process or behind the socket bridge
   (``--transport socket``).
-- ``icarus``: cocotb with the HDL clock (:mod:`tests.tb.cosim_tb`). Icarus runs this core at
+- ``icarus``: cocotb with the HDL clock (:mod:`sim.cosim_tb`). Icarus runs this core at
   only ~2-5k cycles/s here (measured: ~42 ms per 100-cycle tick under load), so at the true
   2,400 cycles per tick the scenario would take hours. Its default tick is therefore the
   shortest the standalone top accepts plus two (latency + 4 cycles, about 5 min): the core's
@@ -254,7 +254,7 @@ def main(argv=None):
 
     check = "none" if args.no_check else args.check
     if args.sim == "icarus" and check == "process":
-        check = "inline"     # cocotb checks in its own loop (tests/tb/cosim_tb.py)
+        check = "inline"     # cocotb checks in its own loop (sim/cosim_tb.py)
     out = pathlib.Path(args.out)
     cfg = preset("simulation")
     T = cfg.period_s

@@ -57,7 +57,7 @@ import numpy as np
 from gen import tables as _tables
 from gen.checks import check_int, check_real
 from gen.design import derive
-from gen.model import OUTPUT_KEYS, float_control_law
+from gen.model import OUTPUT_KEYS, float_control_law, float_observer_gains, float_observer_step
 from gen.schedule import latency_cycles_for
 from sim.plant import CENTRE_COUNTS, STROKE_HALF_M, PlantConfig
 
@@ -679,9 +679,12 @@ class FloatModels:
     :class:`sim.rtl.harness.VerilatorCores`, so :func:`run_batch_loop` keeps its record in
     arrays as for the cores).
 
-    Instance ``i`` gives exactly the outputs of a ``FloatModel`` fed the same inputs: every
-    line below is the per-trial model's arithmetic, operand for operand and in its order, on
-    arrays with one more axis (tests/sim/test_loop.py compares the trace hashes). Elementwise
+    Instance ``i`` gives exactly the outputs of a ``FloatModel`` fed the same inputs: the
+    observer and the control law are the per-trial model's own functions
+    (:func:`gen.model.float_observer_step`, :func:`gen.model.float_control_law`), element-wise
+    on arrays with one more axis; the profile's starts and stops, per trial there, are masks
+    here, each line the per-trial arithmetic operand for operand and in its order
+    (tests/sim/test_loop.py compares the trace hashes). Elementwise
     ``+ - * /``, ``floor``, ``abs``, ``sign``, ``minimum``, ``clip`` are exact whatever the
     array length; the two transcendental calls (``cos`` in the cycloid, ``power`` in fal())
     go through the same NumPy functions on longer arrays, which gave the same bits as the
@@ -709,10 +712,7 @@ class FloatModels:
         self.n = n = cfg.channels
         self.n_cores = n_cores
         self.n_outputs = len(OUTPUT_KEYS) * n + 1
-        tg = self.d.tick_gains
-        # FloatModel multiplies by the elements of np.array([l1, l2, l3]): float64 scalars
-        # of the same values.
-        self._l1, self._l2, self._l3 = np.array([tg.l1, tg.l2, tg.l3])
+        self._observer_gains = float_observer_gains(self.d.tick_gains)
         shape = (n_cores, n)
         self.init_done = False
         self.z1, self.z2, self.z3 = np.zeros(shape), np.zeros(shape), np.zeros(shape)
@@ -741,20 +741,11 @@ class FloatModels:
             self.y_prev = y
             self.init_done = True
             return self._outputs()
-        z1, z2, z3 = self.z1, self.z2, self.z3
         bu = tg.bt2 * self.u
-        if cfg.observer_form == "current":
-            z1p = z1 + z2 + (z3 + bu) / 2
-            z2p = z2 + z3 + bu
-            e = y - z1p
-            self.z1 = z1p + self._l1 * e
-            self.z2 = z2p + self._l2 * e
-            self.z3 = z3 + self._l3 * e
-        else:
-            e = z1 - self.y_prev
-            self.z1 = z1 + z2 - self._l1 * e
-            self.z2 = z2 + z3 + bu - self._l2 * e
-            self.z3 = z3 - self._l3 * e
+        self.z1, self.z2, self.z3 = float_observer_step(
+            cfg.observer_form, self._observer_gains, bu, y, self.y_prev, self.z1, self.z2,
+            self.z3)
+        if cfg.observer_form != "current":
             self.y_prev = y
 
         # Starts are rare: per instance, as FloatModel does them.

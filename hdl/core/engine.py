@@ -64,7 +64,7 @@ def _status_members():
     return {"moving": Out(1), "done": Out(1), "busy": Out(1), "overrun": Out(1)}
 
 
-def engine_signature(cfg, design, word_bits, runtime_gains=False):
+def engine_signature(cfg, word_bits, runtime_gains=False):
     """Port list of :class:`AdrcEngine`: the core's inputs and status, the outputs as the
     write-back stream (``out_valid``, ``out_key``, ``out_channel``, ``out_data``)."""
     members = _input_members(cfg, runtime_gains)
@@ -165,7 +165,7 @@ class AdrcEngine(wiring.Component):
         self._runtime_gains = bool(runtime_gains)
         self._ucode = ucode
         self._lut_fold = lut_fold and _lut_symmetric(self._design)
-        super().__init__(engine_signature(cfg, self._design, self._sched.program.word_bits,
+        super().__init__(engine_signature(cfg, self._sched.program.word_bits,
                                           self._runtime_gains))
 
     cfg = property(lambda self: self._cfg)

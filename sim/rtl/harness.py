@@ -667,7 +667,7 @@ class VerilatorCores:
     runs ``adrc_step`` for every instance in C++ (the loop a list of :class:`VerilatorCore`
     would run in Python), with the inputs and outputs in NumPy arrays. Instance ``i`` is an
     independent model (its own Verilator context), so its outputs are exactly those of a
-    :class:`VerilatorCore` fed the same inputs (tests/sim/rtl/test_harness.py).
+    :class:`VerilatorCore` fed the same inputs (tests/sim/test_runs.py).
 
     Parameters
     ----------
