@@ -181,7 +181,7 @@ class _Product:
 def _multiply(b, seq, rf, tables, port):
     """Box "+3": the product C x D, or X = B for an add (the coefficient and data registered
     first with ``mul_stages`` 2), registered with the sign flag and X's negation."""
-    m, cfg, DB, W, K_P = b.m, b.cfg, b.data_bits, b.word_bits, b.pipe.product
+    m, W, K_P = b.m, b.word_bits, b.pipe.product
     coef = _coefficient(b, seq, tables)
 
     def flag_p(fn, name):
@@ -193,13 +193,7 @@ def _multiply(b, seq, rf, tables, port):
     x_abs = flag_p(lambda op: op.x is XMode.ABS, "x_abs")
     has_b = flag_p(lambda op: op.b is not None, "has_b")
     mac_p = flag_p(lambda op: op.kind is Kind.MAC, "mac_p")
-    if b.pipe.mul_stages == 1:
-        c_m, d_m, flag_m = coef, port.data, port.flag
-    else:
-        c_m = Signal(cfg.coef_bits, name="coef_r", reset_less=True)
-        d_m = Signal(signed(DB), name="data_r", reset_less=True)
-        flag_m = Signal(name="flag2", reset_less=True)
-        m.d.sync += [c_m.eq(coef), d_m.eq(port.data), flag_m.eq(port.flag)]
+    c_m, d_m, flag_m = b.multiplier_operands(b, coef, port)
     # the sign flag: a multiply's comes with its data word, an |B|'s is B's sign
     flag_now = Mux(mac_p, flag_m, x_abs & xb[-1])
     prod = Cat(c_m, Const(0, 1)).as_signed() * d_m
@@ -221,6 +215,22 @@ def _multiply(b, seq, rf, tables, port):
         m.d.sync += flagk[k].eq(flagk[k - 1])
     return _Product(x=xp, x_negate=x_negate, flag=flagk, mac=mac_p, b_operand=xb, coef=c_m,
                     negating=negating)
+
+
+def _operands_direct(b, coef, port):
+    """The multiplier's (coefficient, data, flag) with ``mul_stages`` 1: the coefficient port
+    and the data port register as they are."""
+    return coef, port.data, port.flag
+
+
+def _operands_registered(b, coef, port):
+    """With ``mul_stages`` 2: the coefficient and the data registered first, off the
+    multiplier's path."""
+    c_m = Signal(b.cfg.coef_bits, name="coef_r", reset_less=True)
+    d_m = Signal(signed(b.data_bits), name="data_r", reset_less=True)
+    flag_m = Signal(name="flag2", reset_less=True)
+    b.m.d.sync += [c_m.eq(coef), d_m.eq(port.data), flag_m.eq(port.flag)]
+    return c_m, d_m, flag_m
 
 
 @dataclass
@@ -257,12 +267,7 @@ def _shift_round(b, prod):
         return b.early(lambda op: op.shift + L, range(amt_max + 1), k, f"shift{k}")
     t = Signal(signed(tw), reset_less=True)
     r_neg = b.control(lambda op: int(bool(op.r_neg)), 1, pipe.fine, "r_neg")
-    if pipe.shift_stages == 2:
-        h = Signal(signed(tw + 7), reset_less=True)
-        m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(pipe.coarse)[3:]))
-        tshift = h >> amt(pipe.fine)[:3]
-    else:
-        tshift = xl >> amt(pipe.fine)
+    tshift = b.barrel_shift(b, xl, amt, tw)
     # R = floor((t0 + 1)/2) for t0 = floor(X / 2**(s-1)) (the half bit kept in t0): S adds
     # t >> 1 with the carry-in t_c, t = t0 or ~t0 (t0 >> 1 + t0[0] == (t0 + 1) >> 1):
     # * -R: -floor((t0 + 1)/2) == floor((~t0 + 1)/2): t = ~t0, t_c = t[0];
@@ -279,6 +284,19 @@ def _shift_round(b, prod):
     t_c_now = Mux(xneg & ~r_neg, t_inv[0] | xz,
                   Mux(xneg & r_neg, t_inv[0] & ~xz, t_inv[0]))
     return _Shifted(t_inv=t_inv, t_c_now=t_c_now, t=t, t_c=t_c, width=tw)
+
+
+def _shift_one_stage(b, xl, amt, tw):
+    """The rounding shift in one barrel shifter (``shift_stages`` 1)."""
+    return xl >> amt(b.pipe.fine)
+
+
+def _shift_two_stages(b, xl, amt, tw):
+    """The rounding shift coarse (by multiples of 8, registered) then fine (``shift_stages``
+    2)."""
+    h = Signal(signed(tw + 7), reset_less=True)
+    b.m.d.sync += h.eq(xl >> Cat(Const(0, 3), amt(b.pipe.coarse)[3:]))
+    return h >> amt(b.pipe.fine)[:3]
 
 
 def _low_zero_by_mask(b, prod):

@@ -27,10 +27,16 @@ from .datapath import (
     _low_zero_by_widths,
     _multiply,
     _operand_fetch,
+    _operands_direct,
+    _operands_registered,
+    _shift_one_stage,
     _shift_round,
+    _shift_two_stages,
     _tables,
 )
 from .writeback import (
+    _bypass_rebuilt,
+    _bypass_registered,
     _clamp_one_stage,
     _clamp_split,
     _dmax_fold,
@@ -330,9 +336,12 @@ class _Build:
     """The build context of one :meth:`AdrcEngine.elaborate`: the module, the engine's
     parameters, the per-operation decoders and the pipeline's choice of stage variants.
 
-    The pipeline's options are read here, once: :attr:`enables` and :attr:`clamp` are the
-    stage builders the pipeline takes, :meth:`control` decodes a stage's control early (and
-    registers it) only with ``early_controls``. ``opk``, ``chk`` and ``valid`` (the operation,
+    The pipeline's options are read here, once, as the variants of the stages that differ:
+    :attr:`multiplier_operands` (``mul_stages``), :attr:`barrel_shift` (``shift_stages``),
+    :attr:`low_zero` and :meth:`control` (``early_controls``: a stage's controls decoded a
+    stage early and registered), :attr:`enables` (``early_controls``, ``a_stages``),
+    :attr:`clamp` (``clamp_stages``) and :attr:`bypass_word` (``rf_bypass``, ``None``
+    without it). ``opk``, ``chk`` and ``valid`` (the operation,
     channel and valid bit of every stage) are set by :func:`_microcode`.
     """
 
@@ -357,6 +366,11 @@ class _Build:
                         else _enables_in_stage)
         self.clamp = _clamp_split if pipe.clamp_stages == 2 else _clamp_one_stage
         self.low_zero = _low_zero_by_widths if pipe.early_controls else _low_zero_by_mask
+        self.multiplier_operands = (_operands_registered if pipe.mul_stages == 2
+                                    else _operands_direct)
+        self.barrel_shift = _shift_two_stages if pipe.shift_stages == 2 else _shift_one_stage
+        self.bypass_word = (None if not pipe.rf_bypass else
+                            _bypass_rebuilt if pipe.clamp_stages == 2 else _bypass_registered)
         self.opk = self.chk = self.valid = None
 
     def values(self, fn, shape):

@@ -148,17 +148,28 @@ def _write_back(b, code, rf, prod, summed, clamped):
     has_dst = b.control(lambda op: int(op.dst is not None), 1, K_W, "has_dst")
     wdata = Signal(signed(b.word_bits))
     m.d.comb += wdata.eq(_with_flag(b, y, flag_out, fl))
-    if b.pipe.rf_bypass and clamped.binds is not None:
-        w_y = Mux(later_reg(m, clamped.binds, "binds_last"),
-                  later_reg(m, clamped.bound, "bound_last"), later_reg(m, clamped.s, "s_last"))
-        m.d.comb += rf.bypass_word.eq(_with_flag(b, w_y, later_reg(m, flag_out, "flag_out_last"),
-                                                 later_reg(m, fl, "flag_last")))
-    elif b.pipe.rf_bypass:
-        m.d.sync += rf.bypass_word.eq(wdata)
+    if b.bypass_word is not None:
+        b.bypass_word(b, rf, clamped, wdata, flag_out, fl)
     active = b.valid[K_W] & summed.wen[K_W]
     wp = rf.write_port
     m.d.comb += [wp.addr.eq(code.fields["w"]), wp.data.eq(wdata), wp.en.eq(active & has_dst)]
     return _WriteBack(active=active, op=o, ch=c, value=y, word=wdata)
+
+
+def _bypass_registered(b, rf, clamped, wdata, flag_out, flag):
+    """The bypass word: the written word, registered (``rf_bypass`` after a one-stage
+    clamp)."""
+    b.m.d.sync += rf.bypass_word.eq(wdata)
+
+
+def _bypass_rebuilt(b, rf, clamped, wdata, flag_out, flag):
+    """The bypass word after a two-stage clamp, rebuilt a cycle later from the write stage's
+    own registers (the clamp's parts, the flag select and the flag)."""
+    m = b.m
+    w_y = Mux(later_reg(m, clamped.binds, "binds_last"),
+              later_reg(m, clamped.bound, "bound_last"), later_reg(m, clamped.s, "s_last"))
+    m.d.comb += rf.bypass_word.eq(_with_flag(b, w_y, later_reg(m, flag_out, "flag_out_last"),
+                                             later_reg(m, flag, "flag_last")))
 
 
 def _output_stream(b, wb):
