@@ -28,6 +28,8 @@ import sys
 from gen.config import preset
 from gen.schedule import SLOW_FABRIC_PIPELINE
 from hdl.emit import emit
+from sim.experiments.runner import RTL_BUILD_ROOT, run_experiments
+from sim.experiments.specs import table4_specs, table5_specs
 
 __all__ = ["VERILOG_CONFIGS", "verilog_digests", "cosim_digest", "experiment_digests",
            "compute", "compare", "main"]
@@ -98,9 +100,6 @@ def cosim_digest(out_dir, log=print):
 def experiment_digests(out_dir, n=20, log=print):
     """Per-chunk ``trace_sha256`` of the Table IV and Table V runs (RTL and float) at ``n``
     maneuvers, from a fresh chunk folder."""
-    from sim.experiments.runner import RTL_BUILD_ROOT, run_experiments
-    from sim.experiments.specs import table4_specs, table5_specs
-
     chunks = pathlib.Path(out_dir) / "chunks"
     shutil.rmtree(chunks, ignore_errors=True)
     out = {}

@@ -43,6 +43,7 @@ LAYERS = {
     "sim.cosim": 5,
     "sim.bench": 5,
     "sim.faults": 5,
+    "sim.digests": 5,
 }
 #: Keys of LAYERS that are packages whose submodules inherit the layer (the rest are modules,
 #: or packages listed for themselves only).
@@ -234,7 +235,7 @@ def test_every_module_is_parsed(graph):
     for name in ("gen.model", "hdl.core", "boards.de0_nano", "sim.plant.plant", "sim.rtl.cache",
                  "sim.runs", "sim.experiments.runner", "sim.cosim"):
         assert name in modules, name
-    assert any(e.src == "hdl.core" and e.dst.startswith("gen.") for e in edges)
+    assert any(e.src.startswith("hdl.core.") and e.dst.startswith("gen.") for e in edges)
 
 
 def test_import_graph_points_down_without_cycles(graph):
