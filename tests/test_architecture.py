@@ -12,7 +12,10 @@ arrow from the importing module to the imported one. The test fails on
 4. an import of a first-party module inside a function with no comment saying why on its line
    or directly above its group of imports (an optional dependency, a build-time tool, a cheap
    import for the module's other users), unless :data:`ALLOWED_LOCAL_IMPORTS` lists it with the
-   reason.
+   reason;
+5. product code outside a room of :data:`DOORS` importing a module inside it instead of the
+   room's door (its ``__init__``, which lists the public names in ``__all__``); tests may reach
+   inside, as white-box tests do.
 
 Each failure prints the offending edge (importer -> imported, file:line).
 """
@@ -48,6 +51,11 @@ LAYERS = {
 #: Keys of LAYERS that are packages whose submodules inherit the layer (the rest are modules,
 #: or packages listed for themselves only).
 ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments")
+
+#: Rooms entered only through their door, the package's ``__init__`` (which declares the room's
+#: public names in ``__all__``). The other sub-packages (hdl.io, sim.plant, sim.rtl,
+#: sim.experiments, boards.host) are still entered around theirs and get doors in a later step.
+DOORS = ("gen.schedule", "hdl.core")
 
 #: ``(importer, imported): reason`` for imports inside functions that carry no comment.
 ALLOWED_LOCAL_IMPORTS: dict[tuple[str, str], str] = {}
@@ -202,9 +210,18 @@ def find_cycles(modules, edges) -> list[list[str]]:
     return cycles
 
 
-def problems(modules, edges, layer=layer_of) -> list[str]:
+def _inside(module: str, room: str) -> bool:
+    return module == room or module.startswith(room + ".")
+
+
+def problems(modules, edges, layer=layer_of, doors=DOORS) -> list[str]:
     """Every rule the graph breaks, one line each, naming the offending edge."""
     out = []
+    for e in edges:
+        for room in doors:
+            if (e.dst.startswith(room + ".") and not _inside(e.src, room)
+                    and not e.src.startswith("tests")):
+                out.append(f"import around the door of {room}: {e}")
     for m in sorted(modules):
         if not m.startswith("tests") and layer(m) is None:
             out.append(f"unplaced module: {m} (give it a layer in LAYERS)")
@@ -242,6 +259,39 @@ def test_import_graph_points_down_without_cycles(graph):
     modules, edges = graph
     found = problems(modules, edges)
     assert not found, "\n" + "\n".join(found)
+
+
+def test_every_door_declares_its_public_names():
+    for room in DOORS:
+        init = REPO / room.replace(".", "/") / "__init__.py"
+        tree = ast.parse(init.read_text())
+        names = [n for n in tree.body if isinstance(n, ast.Assign)
+                 and any(getattr(t, "id", None) == "__all__" for t in n.targets)]
+        assert names, f"{room}: its __init__ declares no __all__"
+
+
+def test_checker_reports_an_import_around_a_door(tmp_path):
+    """A fake tree with a room whose door is bypassed: the checker names that import only."""
+    files = {
+        "gen/__init__.py": "",
+        "gen/room/__init__.py": "from .inner import y\n\n__all__ = [\"y\"]\n",
+        "gen/room/inner.py": "y = 1\n",
+        "gen/room/other.py": "from gen.room.inner import y\n",      # inside: fine
+        "gen/user.py": "from gen.room import y\n",                  # through the door: fine
+        "gen/sneak.py": "from gen.room.inner import y\n",           # around the door
+        "hdl/__init__.py": "",
+        "hdl/sneak.py": "import gen.room.inner\n",                  # around the door
+    }
+    for rel, text in files.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text)
+    modules = {module_name(p, tmp_path): p for p in sorted(tmp_path.rglob("*.py"))}
+    edges = [e for m, p in modules.items() for e in imports_of(m, p, modules, tmp_path)]
+    found = problems(modules, edges, doors=("gen.room",))
+    report = "\n".join(found)
+    assert sorted(f.split(" (")[0] for f in found) == [
+        "import around the door of gen.room: gen.sneak -> gen.room.inner",
+        "import around the door of gen.room: hdl.sneak -> gen.room.inner"], report
 
 
 def test_allow_list_entries_are_still_needed(graph):
