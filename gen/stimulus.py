@@ -8,14 +8,19 @@ previous tick's outputs, so a closed-loop sequence can react to the controller. 
 ``loop``    a toy double-integrator plant in counts driven by the core's own u, with noise of
             +-8 counts: the states stay in their realistic ranges.
 ``corner``  scripted corners: full-scale steps, targets at both stroke ends, sensors stuck at 0 and
-            at full scale, reversed moves in mid-profile, zero-length moves, back-to-back starts.
+            at full scale, reversed moves in mid-profile, zero-length moves, back-to-back starts;
+            the seed draws the levels between the corners and which channels go which way
+            (the sections and their lengths are the same for every seed).
 """
 
 import random
 
 import numpy as np
 
-__all__ = ["make_stimulus", "draw_targets"]
+__all__ = ["make_stimulus", "draw_targets", "CORNER_PASS_TICKS"]
+
+#: Ticks of one pass of the ``corner`` script (it then repeats), the same for every seed.
+CORNER_PASS_TICKS = 3686
 
 
 def draw_targets(n, channels, seed, target_half_mm, gain_counts_per_um, centre_counts):
@@ -90,6 +95,11 @@ def _loop(cfg, rng, u_gain=0.8, damping=0.002):
 
 
 def _corner(cfg, rng):
+    """The corner script: the same sections of the same lengths for every seed (one pass is
+    :data:`CORNER_PASS_TICKS` ticks, then it repeats); the seed draws what lies between the
+    corners: the mid-scale and one-third levels of each channel, which channels move the other
+    way in the split and reversed moves, and each channel's phase in the 0 <-> full-scale
+    toggling. Full scale, 0 and the moves to both stroke ends are in every script."""
     n, top = cfg.channels, cfg.sensor_max_counts
     script = []
 
@@ -97,20 +107,31 @@ def _corner(cfg, rng):
         script.append((list(ys), start))
         script.extend((list(ys), None) for _ in range(ticks - 1))
 
-    mid = [top // 2] * n
+    def halves():
+        """A seeded split of the channels into two halves (as even and odd ones would be)."""
+        side = [i % 2 for i in range(n)]
+        rng.shuffle(side)
+        return side
+
+    mid = [rng.randint(top // 4, 3 * top // 4) for _ in range(n)]
+    third = [rng.randint(top // 8, top // 2) for _ in range(n)]
+    split, phase = halves(), halves()
     hold(mid, 10)
     hold(mid, 700, start=[top] * n)                       # full-scale-ish step up
     hold([top] * n, 700, start=[0] * n)                   # full-scale step down, sensor at top
     hold([0] * n, 300, start=[0] * n)                     # zero-length move, sensor at 0
-    hold([0] * n, 200, start=[top if i % 2 else 0 for i in range(n)])
-    hold([top] * n, 50, start=[0 if i % 2 else top for i in range(n)])   # reversed mid-move
-    hold([top // 3] * n, 5, start=[top] * n)
-    hold([top // 3] * n, 1, start=[0] * n)                # back-to-back starts
-    hold([top // 3] * n, 400)
+    hold([0] * n, 200, start=[top if split[i] else 0 for i in range(n)])
+    hold([top] * n, 50, start=[0 if split[i] else top for i in range(n)])   # reversed mid-move
+    hold(third, 5, start=[top] * n)
+    hold(third, 1, start=[0] * n)                         # back-to-back starts
+    hold(third, 400)
     for k in range(40):                                   # sensor toggling 0 <-> full scale
-        hold([0 if (k + i) % 2 else top for i in range(n)], 3)
+        hold([0 if (k + phase[i]) % 2 else top for i in range(n)], 3)
     hold([top] * n, 600, start=[top] * n)                 # target at the top end
     hold([0] * n, 600, start=[0] * n)                     # and at the bottom
+    if len(script) != CORNER_PASS_TICKS:
+        raise AssertionError(f"the corner script has {len(script)} ticks, not "
+                             f"CORNER_PASS_TICKS = {CORNER_PASS_TICKS}")
     yield
     k = 0
     while True:

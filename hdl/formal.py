@@ -48,7 +48,7 @@ __all__ = ["MODES", "STATUSES", "FormalResult", "Check", "CHECKS", "run", "run_c
            "parse_log", "property_messages", "write_reports", "main"]
 
 MODES = ("prove", "bmc", "cover")
-STATUSES = ("PASS", "FAIL", "ERROR")
+STATUSES = ("PASS", "FAIL", "UNKNOWN", "ERROR")
 #: Solver of the smtbmc engine. Yices rather than z3: the proofs take about the same time
 #: (Yosys dominates them), but the link cover at depth 24 took 13 s with yices and 170 s with
 #: z3 (measured here, 2 cores shared with other jobs).
@@ -74,9 +74,10 @@ class FormalResult:
     name, mode, depth
         What was run (``mode`` one of :data:`MODES`).
     status : str
-        ``"PASS"``; ``"FAIL"`` (a counterexample, an unreached cover, or a k-induction that did
-        not close at ``depth``: see ``detail``); ``"ERROR"`` (the tools did not finish: missing
-        tool, bad input, timeout).
+        ``"PASS"``; ``"FAIL"`` (a counterexample trace from the initial state, or an unreached
+        cover: see ``detail``); ``"UNKNOWN"`` (a k-induction whose base case passed but whose
+        step did not close at ``depth``: no trace shows the property false, none proves it);
+        ``"ERROR"`` (the tools did not finish: missing tool, bad input, timeout).
     seconds : float
         Wall time of the run, RTLIL generation included.
     log_path : pathlib.Path
@@ -199,6 +200,10 @@ _UNREACHED = re.compile(r"summary:\s+(\S+) at (\S+)$")
 def parse_log(text, messages=None):
     """Read SymbiYosys's output: ``(status, failed, detail)`` as in :class:`FormalResult`.
 
+    A FAIL names the properties its counterexample from the initial state breaks (a bounded
+    check's, or a k-induction's base case), not those of an induction-step trace that the same
+    run may print; an UNKNOWN names those of the induction step.
+
     Parameters
     ----------
     text : str
@@ -210,10 +215,14 @@ def parse_log(text, messages=None):
     messages = messages or {}
     done = _DONE.findall(text)
     found = []
+    from_induction = []     # failed in the induction step's trace, which may be unreachable
+    in_induction = False
     in_unreached = False
     for line in text.splitlines():
+        if "summary: counterexample trace" in line:
+            in_induction = "[induction]" in line
         if match := _FAILED.search(line):
-            found.append(match.groups())
+            (from_induction if in_induction else found).append(match.groups())
         if _UNREACHED_HEAD in line:
             in_unreached = True
             continue
@@ -223,12 +232,19 @@ def parse_log(text, messages=None):
                 found.append(match.groups())
                 continue
             in_unreached = False
-    failed = []
-    for witness, location in found:
-        names = messages.get(witness) or messages.get(location) or [f"{witness} at {location}"]
-        for name in names:
-            if name not in failed:
-                failed.append(name)
+    def named(pairs):
+        names = []
+        for witness, location in pairs:
+            for name in (messages.get(witness) or messages.get(location)
+                         or [f"{witness} at {location}"]):
+                if name not in names:
+                    names.append(name)
+        return names
+
+    failed = named(found)
+    if not done or done[-1][0] != "FAIL":
+        # no trace from the initial state: what the induction step broke is all there is
+        failed += [name for name in named(from_induction) if name not in failed]
     if not done:
         tail = [line for line in text.splitlines() if "ERROR" in line or "Error" in line]
         return "ERROR", tuple(failed), (tail[-1].strip() if tail else "SymbiYosys did not finish")
@@ -240,9 +256,11 @@ def parse_log(text, messages=None):
         what = "unreached cover" if _UNREACHED_HEAD in text else "counterexample"
         return "FAIL", tuple(failed), f"{what}: {', '.join(failed)}"
     if sby_status == "UNKNOWN":
-        # Basecase passed, induction found a path of unreachable states: not proved.
-        return "FAIL", tuple(failed), (f"not proved: the induction step fails for "
-                                       f"{', '.join(failed) or 'a property'}")
+        # The base case passed and the induction step found a path, maybe of unreachable
+        # states: neither proved nor refuted (a deliberately broken design must not count
+        # this as caught).
+        return "UNKNOWN", tuple(failed), (f"not proved: the induction step fails for "
+                                          f"{', '.join(failed) or 'a property'}")
     return "ERROR", tuple(failed), f"SymbiYosys status {sby_status}"
 
 
@@ -428,6 +446,14 @@ def _registry():
               "between; a tick while busy is refused and sets the sticky overrun; depth: two "
               "ticks back to back and a margin (the spec's cycle count is tied to the core's "
               "program counter only by a trace from reset)", quick=False),
+        # make test's passing timing check of the real core (core_timing itself, 2 channels
+        # over two ticks, is make formal's): one channel, a whole tick and the cycle after it
+        Check("core_timing_one_channel", lambda: cf.CoreSpec(check="timing", channels=1),
+              "bmc", cf.core_latency(channels=1) + 2,
+              "core_timing's properties with one channel over a whole tick and its done: done "
+              "exactly latency_cycles after the accepted tick, busy in between, every tick "
+              "while busy refused and setting overrun; depth: the tick and the cycle after "
+              "its done (the early-done mutant's depth)", slow=True),
         Check("core_inputs", lambda: cf.CoreSpec(check="inputs"), "bmc", core_cover_depth,
               "every gain operation of a tick uses the gain value the port held at the tick's "
               "accepting edge (gain writes in any cycle, busy or not): a write never takes "

@@ -255,29 +255,32 @@ def find_start(layout, words, entries):
     return hits[0]
 
 
-def restart_matches(cfg, layout, words, clear_at, entries, target, gain_loads=()):
-    """The offsets ``r`` (conversions after the clear's period, 0 to 3) for which the
-    post-recovery log equals the IntModel reset and started on conversion ``clear_at + r``.
+#: Conversions from the clear's period to the restarted core's first tick (see
+#: :func:`restart_matches`).
+RESTART_OFFSET = 2
 
-    The board (:mod:`hdl.board`) restarts the core on the first good sample after the clear,
-    so the restart's conversion depends on where in its period the clear fell: with the
-    CLEAR_FAULTS frame sent at the start of period ``clear_at`` it arrives after that period's
-    sample, the next sample (``clear_at + 1``) releases the core and its first tick reads
-    ``clear_at + 2``. Equal samples in a row make neighbouring offsets match too (the initial
-    state is the sample). ``gain_loads``: as :func:`replay_log` (ticks from the restart)."""
-    matches = []
+
+def restart_matches(cfg, layout, words, clear_at, entries, target, gain_loads=()):
+    """``[RESTART_OFFSET]`` if the post-recovery log equals the IntModel reset and started on
+    conversion ``clear_at + RESTART_OFFSET``, else ``[]``.
+
+    The board (:mod:`hdl.board`) restarts the core on the first good sample after the clear:
+    with the CLEAR_FAULTS frame sent at the start of period ``clear_at`` it arrives after that
+    period's sample, the next sample (``clear_at + 1``) releases the core and its first tick
+    reads ``clear_at + 2``. That tick is pinned, not searched for: a restart a conversion
+    early or late fails even where equal samples in a row would have matched there too.
+    ``gain_loads``: as :func:`replay_log` (ticks from the restart)."""
     got = [{n: e[n] for n in layout.names} for e in entries]
-    for offset in range(4):
-        core = words[clear_at + offset:]
-        try:
-            start = find_start(layout, core, entries)
-        except ValueError:
-            continue
-        core = core[:start + len(entries)]
-        if replay_log(cfg, layout, core, start=start, targets=[target],
-                      gain_loads=gain_loads) == got:
-            matches.append(offset)
-    return matches
+    core = words[clear_at + RESTART_OFFSET:]
+    try:
+        start = find_start(layout, core, entries)
+    except ValueError:
+        return []
+    core = core[:start + len(entries)]
+    if replay_log(cfg, layout, core, start=start, targets=[target],
+                  gain_loads=gain_loads) == got:
+        return [RESTART_OFFSET]
+    return []
 
 
 class BoardLink(Link):

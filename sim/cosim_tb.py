@@ -16,7 +16,14 @@ import traceback
 
 import cocotb
 import numpy as np
-from cocotb.triggers import ClockCycles, FallingEdge, ReadOnly, RisingEdge
+from cocotb.triggers import (
+    ClockCycles,
+    FallingEdge,
+    ReadOnly,
+    RisingEdge,
+    SimTimeoutError,
+    with_timeout,
+)
 from cocotb.utils import get_sim_time
 
 from gen.config import AdrcConfig
@@ -82,7 +89,14 @@ async def closed_loop(dut):
                 dut.start.value = 1
                 await FallingEdge(dut.clk)
                 dut.start.value = 0
-            await RisingEdge(dut.valid)
+            # a stalled core fails the run instead of hanging it: valid is due within one tick
+            # period (the divider, at most the true period cfg.tick_cycles here; the wrapper's
+            # clock is 20 ns); four true periods are a stall
+            try:
+                await with_timeout(RisingEdge(dut.valid), 4 * cfg.tick_cycles * 20, "ns")
+            except SimTimeoutError:
+                raise RuntimeError(f"no valid within {4 * cfg.tick_cycles} cycles at tick "
+                                   f"{loop.k}: the core stalled") from None
             await ReadOnly()
             if sim_t0 is None:
                 sim_t0 = get_sim_time(unit="ns")

@@ -66,10 +66,19 @@ def _slow_rank(nodeid):
     return len(SLOW_FIRST)
 
 
+#: Per-test cap of the soak runs (make soak), over pyproject's ``timeout`` for every other test:
+#: the longest soak, the Icarus one, took 51 min on a loaded machine (README).
+SOAK_TIMEOUT_S = 4 * 3600
+
+
 def pytest_collection_modifyitems(config, items):
     """The tests of :data:`SLOW_FIRST` first, in its order; the others after, in collection
-    order (a stable sort: every worker sorts its collection the same way)."""
+    order (a stable sort: every worker sorts its collection the same way). Soak tests get
+    :data:`SOAK_TIMEOUT_S` (pytest-timeout) unless they carry a timeout of their own."""
     items.sort(key=lambda item: _slow_rank(item.nodeid))
+    for item in items:
+        if item.get_closest_marker("soak") and not item.get_closest_marker("timeout"):
+            item.add_marker(pytest.mark.timeout(SOAK_TIMEOUT_S))
 
 
 def pytest_configure(config):

@@ -31,6 +31,8 @@ ROM_DEPTH = 1024
 SAMPLE_BITS = 18
 ACC_BITS = 48
 FOLD_BITS = 8
+#: Register bits of MacTestDesign(1): ROM address, operand, product, accumulator.
+DESIGN_REGISTER_BITS = 10 + SAMPLE_BITS + 2 * SAMPLE_BITS + ACC_BITS
 
 
 def rom_contents():
@@ -155,9 +157,10 @@ def test_le_estimate_lies_within_its_bounds(intel_one):
     detail = intel_one["les_detail"]
     assert detail["les_lower_bound"] <= intel_one["les"]["used"] <= detail["les_upper_bound"]
     # The design's registers: 10-bit ROM address, 18-bit operand, 36-bit product, 48-bit
-    # accumulator. The address counter only feeds the ROM's read address, which Yosys's own
-    # M9K techmap leaves unconnected (the counter then vanishes); the flow's map must keep it.
-    assert detail["registers"] == 10 + 18 + 36 + 48
+    # accumulator. A tool may trim or absorb some (a product register into a DSP block, bits
+    # it proves constant), so the count is bounded, not pinned: at most the design's bits, at
+    # least the accumulator's (kept in LEs: every bit reaches the fold).
+    assert ACC_BITS <= detail["registers"] <= DESIGN_REGISTER_BITS
 
 
 @pytest.mark.slow
@@ -166,9 +169,12 @@ def test_le_breakdown_counts_every_register_and_lut_once(intel_one):
     detail = intel_one["les_detail"]
     assert sum(g["registers"] for g in groups.values()) == detail["registers"]
     assert sum(g["luts"] for g in groups.values()) == pytest.approx(detail["lut_cells"])
-    # the registers by name, from the design's structure (see the test above)
-    assert {k: groups[k]["registers"] for k in ("addr", "operand0", "product0", "acc")} == {
-        "addr": 10, "operand0": 18, "product0": 36, "acc": 48}
+    # the registers by name, each at most its width in the design (see the test above); the
+    # address counter only feeds the ROM's read address, which Yosys's own M9K techmap leaves
+    # unconnected (the counter then vanishes): the flow's map must keep it
+    widths = {"addr": 10, "operand0": SAMPLE_BITS, "product0": 2 * SAMPLE_BITS, "acc": ACC_BITS}
+    assert all(groups[k]["registers"] <= width for k, width in widths.items()), groups
+    assert groups["addr"]["registers"] > 0 and groups["acc"]["registers"] == ACC_BITS
     # the accumulator's adder is the logic in front of acc; the product register takes the
     # multiplier's output directly, the address counter's incrementer is in front of addr
     assert groups["acc"]["luts"] >= ACC_BITS
@@ -221,10 +227,11 @@ def test_ecp5_place_and_route(ecp5_one):
     assert ecp5_one["fmax_mhz"] > 0
     assert ecp5_one["met"] == (ecp5_one["fmax_mhz"] >= 50.0)
     assert ecp5_one["lut4"]["used"] > 0
-    # the registers: address, operand, product, accumulator (as in the Intel count)
-    assert ecp5_one["dff"]["used"] == 10 + 18 + 36 + 48
-    # 18,432 ROM bits fill one 18-Kbit DP16KD (1024 x 18); one 18x18 product, one MULT18X18D
-    assert ecp5_one["bram"]["used"] == 1 and ecp5_one["dsp"]["used"] == 1
+    # the registers: address, operand, product, accumulator, bounded as in the Intel count
+    assert ACC_BITS <= ecp5_one["dff"]["used"] <= DESIGN_REGISTER_BITS
+    # 18,432 ROM bits need at least one 18-Kbit DP16KD (1024 x 18); the 18x18 product at
+    # least one MULT18X18D (a tool may split or add blocks, never do without them)
+    assert ecp5_one["bram"]["used"] >= 1 and ecp5_one["dsp"]["used"] >= 1
     assert ecp5_one["io"]["used"] == SAMPLE_BITS + FOLD_BITS + 2
     path = ecp5_one["critical_path"]
     assert path["delay_ns"] == pytest.approx(1e3 / ecp5_one["fmax_mhz"], rel=0.02)

@@ -10,7 +10,8 @@ from gen.model import OUTPUT_KEYS, SLOW_FABRIC_PIPELINE, IntModel, default_sched
 from gen.stimulus import make_stimulus
 from hdl.core import AdrcCore, AdrcEngine, output_shapes
 from hdl.standalone import AdrcStandalone
-from tests.helpers.amaranth_core import run_core_amaranth, strobe_tick
+from tests.helpers.amaranth_core import run_core_amaranth, strobe_tick, wait_cycles_cap
+from tests.helpers.tick_mutants import EveryOtherTickCore, StalledCore
 
 
 def test_tick_divider_must_leave_room():
@@ -42,6 +43,23 @@ def test_slow_fabric_pipeline_equals_model(mode, ticks):
     assert r["mismatches"] == 0, r["first"]
     sched = default_schedule(derive(cfg), pipeline=SLOW_FABRIC_PIPELINE)
     assert set(r["latencies"]) == {sched.latency_cycles} != {AdrcCore.latency_for(cfg)}
+
+
+def test_helper_catches_a_core_that_refuses_every_other_tick():
+    """A core whose engine ignores every other tick: the helper sees ``busy`` low after the
+    strobe and no ``done`` (a stall), and fails the run at the second tick."""
+    cfg = preset("simulation", channels=1)
+    r = run_core_amaranth(cfg, make_stimulus("random", cfg, 4), 6, core_cls=EveryOtherTickCore)
+    assert r["ticks"] == 1 and r["stalled"] == 1
+    assert [(m["tick"], m["key"]) for m in r["first"]] == [(1, "done")], r["first"]
+
+
+def test_helper_fails_a_stalled_core_within_its_cap():
+    """A core that stops after its first tick ends the run at its cap: one tick compared, the
+    stall counted as a mismatch (not a hang, not a pass)."""
+    cfg = preset("simulation", channels=1)
+    r = run_core_amaranth(cfg, make_stimulus("random", cfg, 4), 6, gap=3, core_cls=StalledCore)
+    assert r["ticks"] == 1 and r["stalled"] == 1 and r["mismatches"] == 1, r["first"]
 
 
 def test_core_latency_is_constant():
@@ -93,6 +111,7 @@ def test_tick_during_computation_is_refused_and_flagged():
             ctx.set(core.tick, 0)
             cycles = 1
             while not ctx.get(core.done):
+                assert cycles < wait_cycles_cap(core), f"tick {t}: no done"
                 if extra is not None and cycles == extra:
                     ctx.set(core.sensor_0, 1)      # a stray tick with another sample
                     ctx.set(core.tick, 1)
@@ -160,13 +179,15 @@ def test_engine_stream_brings_each_output_once_per_tick():
             sensors, start = stim.send(outputs)
             await strobe_tick(ctx, eng, model, sensors, start)
             words = []
-            while True:
+            for _ in range(wait_cycles_cap(eng)):
                 if ctx.get(eng.out_valid):
                     words.append((OUTPUT_KEYS[ctx.get(eng.out_key)], ctx.get(eng.out_channel),
                                   ctx.get(eng.out_data)))
                 if ctx.get(eng.done):
                     break
                 await ctx.tick()
+            else:
+                raise AssertionError("the engine's done did not come")
             exp = model.tick(sensors)
             ticks.append((words, exp))
             outputs = {k: [as_port(k, v) for key, ch, v in sorted(words) if key == k]

@@ -7,7 +7,7 @@ import dataclasses
 from unittest import mock
 
 import pytest
-from amaranth.hdl import Const
+from amaranth.hdl import Const, Signal
 
 from gen.config import preset
 from gen.design import derive
@@ -20,12 +20,12 @@ from hdl.core_formal import (
     CHANNELS,
     CORE_PATH,
     PRESET,
-    PROVE_DEPTH,
     SBY_SCRIPT,
     CoreCover,
     CoreSpec,
 )
 from hdl.fixedpoint import clamp
+from tests.helpers.formal_mutants import assert_counterexample, run_like
 
 #: Steps of the short inputs check: the tick and its first operations (bu, the sample in e, z1,
 #: z2, z3 write back by step 36 with one channel).
@@ -115,6 +115,20 @@ class BypassWordEngine(AdrcEngine):
             return super().elaborate(platform)
 
 
+class IdleWriteEngine(AdrcEngine):
+    """A register-file write while idle, once: in the first cycle not busy (at power-up)."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        write_port = m.submodules.rf.write_ports[0]
+        fired = Signal(name="mutant_fired")
+        with m.If(~self.busy & ~fired):
+            m.d.sync += fired.eq(1)
+            # a later assignment in the same domain takes priority over the schedule's enable
+            m.d.comb += write_port.en.eq(1)
+        return m
+
+
 NoSaturationCore = mutant(NoSaturationEngine)
 NarrowClampCore = mutant(NarrowClampEngine)
 EarlyDoneCore = mutant(EarlyDoneEngine)
@@ -122,36 +136,61 @@ MidTickGainCore = mutant(MidTickGainEngine)
 RefusedTickLatchesCore = mutant(RefusedTickLatchesEngine)
 
 
+def test_writeback_proof_cannot_pass_a_writeback_without_saturation(tmp_path):
+    """``core_writeback`` itself (its spec, script, mode and depth) on a core that wraps where
+    it should saturate: not a PASS. Not a counterexample either (UNKNOWN, the induction step
+    breaks on the saturation property): a trace from reset needs a second tick with a large
+    z3, some 95 steps (a bounded check from reset found none in 20); the trace is the next
+    test's."""
+    spec = CoreSpec(check="writeback", core_cls=NoSaturationCore)
+    result = run_like("core_writeback", spec, tmp_path, name="no_saturation_proof")
+    assert result.status == "UNKNOWN", f"{result.status}: {result.detail}"
+    assert any(name.endswith("stores the sum, or the bound it passed")
+               for name in result.failed), result.failed
+    assert all(name.startswith("writeback: ") and not name.endswith("exact sum")
+               for name in result.failed), result.failed
+
+
 def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
-    # A real trace, not an induction counterexample: a bounded check from a state the proof
-    # covers, the register file's words free (assumed inside their formats where read, as in
-    # the proof) and the first tick not the initialising one. Then t3 = b T^2 u + z3 passes
-    # its bound 13 cycles after the tick (the register names are the core's internals: this
-    # test's business only).
+    # A trace, from a set of initial states wider than reset: the register file's words free
+    # (assumed inside their formats where read, as in the proof: states its induction step
+    # covers, not shown reachable) and the first tick not the initialising one; the script
+    # is the proof's plus that. Then t3 = b T^2 u + z3 passes its bound 13 cycles after the
+    # tick (the register names are the core's internals: this test's business only).
     spec = CoreSpec(check="writeback", channels=1, core_cls=NoSaturationCore)
     spec.sby_script = (*SBY_SCRIPT, f"memory_map {CORE_PATH}/rf", "opt_clean",
                        f"setattr -unset init {CORE_PATH}/w:rf?*",
                        f"setattr -unset init {CORE_PATH}/w:init_done")
     result = formal.run(spec, name="no_saturation", mode="bmc", depth=16, work_dir=tmp_path)
-    assert result.status == "FAIL", result.detail
-    assert any(name.startswith("writeback: ") and name.endswith("stores the sum, or the bound "
-                                                                  "it passed")
-               for name in result.failed), result.failed
-    assert not any("accumulator" in name for name in result.failed), result.failed
+    caught = {name for name in result.failed if name.startswith("writeback: ")
+              and name.endswith("stores the sum, or the bound it passed")}
+    assert caught, f"{result.status}: {result.failed}"
+    assert_counterexample(result, caught, allowed={
+        name for name in result.failed if name.endswith("value inside its slot's format")})
 
 
 def test_writeback_property_catches_a_wrong_bypass_word(tmp_path):
     """The slow-fabric pipeline's write-back proof checks the bypass word too: rebuilt without
-    the sign flag of a fal() word, the induction finds it."""
+    the sign flag of a fal() word, the proof's base case finds a trace from reset."""
     core_cls = mutant(BypassWordEngine)
     spec = CoreSpec(check="writeback",
                     core_cls=lambda cfg, **kw: core_cls(cfg, pipeline=SLOW_FABRIC_PIPELINE,
                                                         **kw))
-    result = formal.run(spec, name="bypass_word", mode="prove", depth=PROVE_DEPTH,
-                        work_dir=tmp_path)
-    assert result.status == "FAIL", result.detail
-    assert ("writeback: the bypass word is the word written back a cycle before"
-            in result.failed), result.failed
+    result = run_like("core_writeback_slow_fabric", spec, tmp_path, name="bypass_word")
+    assert_counterexample(result, {
+        "writeback: the bypass word is the word written back a cycle before"})
+
+
+@pytest.mark.parametrize("check_name,core_cls", [
+    ("core_idle", mutant(IdleWriteEngine)),
+    ("core_idle_slow_fabric",
+     lambda cfg, **kw: mutant(IdleWriteEngine)(cfg, pipeline=SLOW_FABRIC_PIPELINE, **kw))])
+def test_idle_property_catches_a_write_while_idle(tmp_path, check_name, core_cls):
+    """The idle proofs, in their own mode and depth, on a core that writes its register file
+    once while idle: the base case finds it at the first step (were the probe's write enable
+    tied low, the proof would pass it)."""
+    result = run_like(check_name, CoreSpec(check="idle", core_cls=core_cls), tmp_path)
+    assert_counterexample(result, {"idle: nothing written between done and the next tick"})
 
 
 def test_timing_property_catches_done_one_cycle_early(tmp_path):

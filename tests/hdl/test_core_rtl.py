@@ -6,21 +6,26 @@ _tick_divider`` shows the per-tick outputs are identical at 2,400. Each run writ
 (ticks compared, speed, largest |u_int - u_float|) to ``build/reports/equality/``.
 """
 
+import contextlib
 import json
 import os
+import shutil
 import subprocess
+from unittest import mock
 
 import pytest
 
 from gen.config import preset
 from gen.design import derive
 from gen.model import SLOW_FABRIC_PIPELINE, default_schedule
-from gen.stimulus import make_stimulus
+from gen.stimulus import CORNER_PASS_TICKS, make_stimulus
+from hdl import emit as emit_module
 from hdl.core import AdrcCore
 from sim.rtl.cache import REPO, content_key, emit_core, keyed_dir
 from sim.rtl.hdlsim import WAIVERS, run_cocotb, setup_toolchain
 from sim.rtl.wrapper import write_clock_wrapper
 from tests.helpers.configs import SWEEP
+from tests.helpers.tick_mutants import RefusingStandalone
 
 REPORT_DIR = REPO / "build" / "reports" / "equality"
 
@@ -29,21 +34,37 @@ def fast_divider(cfg):
     return AdrcCore.latency_for(cfg) + 2
 
 
-def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag="", pipeline=None):
+def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag="", pipeline=None,
+                 top_cls=None, check=True):
     """One equality run of ``tests/tb/core_tb.py``, its build cached under ``root``; the core
-    with ``pipeline`` (default :data:`gen.model.DEFAULT_PIPELINE`)."""
+    with ``pipeline`` (default :data:`gen.model.DEFAULT_PIPELINE`).
+
+    ``top_cls`` replaces :class:`hdl.standalone.AdrcStandalone` as the emitted top (a
+    deliberately broken one, ``tests/helpers/tick_mutants.py``; give it its own ``tag``).
+    Unless ``check`` is False, a failed bench raises; else its results come back with
+    ``cocotb_failed``.
+    """
     core_args = {} if pipeline is None else {"pipeline": pipeline}
     if divider is None:
         divider = (fast_divider(cfg) if pipeline is None else
                    default_schedule(derive(cfg), pipeline=pipeline).latency_cycles + 2)
     key = (content_key(cfg, tick_divider=divider) if pipeline is None else
            content_key(cfg, tick_divider=divider, pipeline=repr(pipeline)))
+    if top_cls is not None:
+        if sim != "icarus" or not tag:
+            raise ValueError("a replaced top runs on icarus under a tag of its own")
+        key = f"{key}_{top_cls.__name__}"
     if sim == "icarus":
         # Icarus: the clock in the HDL saves a Python round trip per edge. Verilator would need
         # --timing for the wrapper's delay; cocotb's clock costs it little. Icarus compiles in
         # a second, so each run gets its own build.
         bd = root / f"core_{sim}_{key}_{mode}{tag}"
-        v, man = emit_core(cfg, divider, bd, **core_args)
+        if top_cls is not None:
+            # the key does not cover a test's own top: emitted afresh every time
+            shutil.rmtree(bd, ignore_errors=True)
+        with (mock.patch.object(emit_module, "AdrcStandalone", top_cls) if top_cls
+              else contextlib.nullcontext()):
+            v, man = emit_core(cfg, divider, bd, **core_args)
         w = write_clock_wrapper(man["ports"], "adrc_core", bd / "adrc_core_tb.v")
         sources, top, hdl_clock, td = [v, w], "adrc_core_tb", True, None
     else:
@@ -53,7 +74,9 @@ def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag="", pipe
         sources, top, hdl_clock, td = [v], "adrc_core", False, bd / f"run_{mode}{tag}"
     res = run_cocotb(sim, sources, top, "tests.tb.core_tb", bd,
                      {"cfg": cfg.to_dict(), "mode": mode, "seed": seed, "ticks": ticks,
-                      "hdl_clock": hdl_clock}, test_dir=td)
+                      "hdl_clock": hdl_clock, "tick_divider": divider,
+                      "latency_cycles": man["latency_cycles"]},
+                     test_dir=td, return_on_failure=not check)
     res.update(simulator=sim, mode=mode, config=cfg.name, tick_divider=divider,
                latency_cycles=man["latency_cycles"])
     REPORT_DIR.mkdir(parents=True, exist_ok=True)
@@ -66,8 +89,6 @@ def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag="", pipe
 #: Verilator runs them in make test; Icarus (~60 ticks/s under cocotb, against Verilator's
 #: ~500) runs them in make soak (``test_equality_icarus_full``).
 MAIN_RUNS = [("random", 7000, 11), ("loop", 9000, 12), ("corner", 6000, 13)]
-#: One pass of gen.stimulus's corner script (then it repeats): every scripted corner once.
-CORNER_PASS_TICKS = 3686
 #: Icarus's ticks of each main run in make test: the same stimuli and seeds, so each Icarus run
 #: is a prefix of the Verilator run above (a quarter of random and loop, the whole corner
 #: script once), every output of every one of those ticks compared.
@@ -76,9 +97,14 @@ EQUALITY_RUNS = [(sim, mode, ICARUS_TICKS[mode] if sim == "icarus" else ticks, s
                  for mode, ticks, seed in MAIN_RUNS for sim in ("icarus", "verilator")]
 
 
-def _check_equality(res, mode, ticks):
-    assert res["ticks"] == ticks
+def _check_compared(res, ticks):
+    """Every tick compared (none refused, no stall) and equal."""
+    assert res["ticks"] == ticks, res["first_mismatches"]
     assert res["mismatches"] == 0, res["first_mismatches"]
+
+
+def _check_equality(res, mode, ticks):
+    _check_compared(res, ticks)
     if mode == "loop":
         # In the realistic regime the fixed-point u follows the double model: the largest gap
         # (~0.6 V measured, median ~0.02 V, see make report) comes from the cycloid LUT's
@@ -126,8 +152,22 @@ def test_equality_short(build_root, sim):
     """
     res = run_equality(build_root, sim, preset("simulation"), "random", 300, seed=31,
                        tag="_short")
-    assert res["ticks"] == 300
-    assert res["mismatches"] == 0, res["first_mismatches"]
+    _check_compared(res, 300)
+
+
+def test_bench_catches_a_refused_tick_and_fails_a_stall_within_its_cap(build_root):
+    """A core that silently drops its second tick keeps its outputs equal to the model's at
+    each ``valid`` (stimulus and model advance per valid): the bench fails it on the spacing
+    (two periods instead of one). After its third tick it stops: the bench ends the run two
+    tick periods and the latency after the last valid, having compared two ticks."""
+    res = run_equality(build_root, "icarus", preset("simulation"), "random", 20, seed=3,
+                       tag="_refusing", top_cls=RefusingStandalone, check=False)
+    assert res["cocotb_failed"]
+    assert res["ticks"] == 2 and res["stalled"] == 2
+    T, cap_ns = res["tick_divider"], (2 * res["tick_divider"] + res["latency_cycles"] + 4) * 20
+    assert [(m["tick"], m["key"], m["rtl"]) for m in res["first_mismatches"]] == [
+        (1, "valid_spacing_cycles", 2 * T), (2, "valid", f"none within {cap_ns} ns")], (
+        res["first_mismatches"])
 
 
 @pytest.mark.slow
@@ -146,14 +186,33 @@ def test_equality_slow_fabric_pipeline(build_root, sim, mode, ticks, seed):
         derive(preset("simulation")), pipeline=SLOW_FABRIC_PIPELINE).latency_cycles
 
 
+#: Icarus's share of the corner script in the sweep: its opening, mid-scale and the full-scale
+#: step up with the sensor stuck at mid-scale (u saturates), then the step down from full scale.
+SWEEP_ICARUS_CORNER_TICKS = 1410
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SWEEP))
 def test_equality_sweep(build_root, name):
+    """Every swept configuration on Icarus: the loop, and the corner script's opening."""
     cfg = SWEEP[name]
     res = run_equality(build_root, "icarus", cfg, "loop", 900, seed=21)
-    assert res["mismatches"] == 0, res["first_mismatches"]
-    res2 = run_equality(build_root, "icarus", cfg, "random", 300, seed=22)
-    assert res2["mismatches"] == 0, res2["first_mismatches"]
+    _check_compared(res, 900)
+    res2 = run_equality(build_root, "icarus", cfg, "corner", SWEEP_ICARUS_CORNER_TICKS,
+                        seed=23)
+    _check_compared(res2, SWEEP_ICARUS_CORNER_TICKS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(SWEEP))
+def test_equality_sweep_verilator(build_root, name):
+    """Every swept configuration on Verilator: random stimulus and the whole corner script
+    (its seed's levels: another seed than Icarus's)."""
+    cfg = SWEEP[name]
+    res = run_equality(build_root, "verilator", cfg, "random", 300, seed=22)
+    _check_compared(res, 300)
+    res2 = run_equality(build_root, "verilator", cfg, "corner", CORNER_PASS_TICKS, seed=24)
+    _check_compared(res2, CORNER_PASS_TICKS)
 
 
 def test_outputs_do_not_depend_on_tick_divider(build_root):
@@ -163,7 +222,8 @@ def test_outputs_do_not_depend_on_tick_divider(build_root):
     slow = run_equality(build_root, "verilator", cfg, "random", 400, seed=5,
                         divider=cfg.tick_cycles, tag="_div2400")
     assert slow["tick_divider"] == 2400 and fast["tick_divider"] == fast_divider(cfg) < 2400
-    assert fast["mismatches"] == slow["mismatches"] == 0
+    _check_compared(fast, 400)
+    _check_compared(slow, 400)
     assert fast["trace_sha256"] == slow["trace_sha256"]
 
 
@@ -190,7 +250,7 @@ def test_soak(build_root, sim, mode):
     ticks = {"random": 300_000, "loop": 400_000, "corner": 300_000}[mode]
     res = run_equality(build_root, sim, preset("simulation"), mode, ticks, seed=101,
                        tag="_soak")
-    assert res["mismatches"] == 0, res["first_mismatches"]
+    _check_compared(res, ticks)
 
 
 @pytest.mark.soak

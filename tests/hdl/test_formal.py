@@ -17,9 +17,10 @@ from hdl import formal
 from hdl._validating import silence_unused
 from hdl.io import link_format
 from hdl.io.link import COUNTERS, FrameParser
-from hdl.io.link_formal import CRC_INIT, LinkSpec, crc16, crc16_value
+from hdl.io.link_formal import BOARD_TIMEOUT_CYCLES, CRC_INIT, LinkSpec, crc16, crc16_value
 from hdl.io.watchdog import Watchdog
 from hdl.io.watchdog_formal import WatchdogSpec
+from tests.helpers.formal_mutants import assert_counterexample, run_like
 from tests.helpers.link_mutants import DropInCheckParser
 
 QUICK = [pytest.param(check, marks=pytest.mark.slow) if check.slow else check
@@ -70,6 +71,27 @@ class CrcBlindParser(FrameParser):
             return super().elaborate(platform)
 
 
+class CrcBlindAt32Parser(CrcBlindParser):
+    """A parser that skips the CRC comparison only when built with the largest buffer (32
+    bytes): the board's proof cannot see it, ``link_crc_max_payload_32`` must."""
+
+    def elaborate(self, platform):
+        if self.max_payload == 32:
+            return super().elaborate(platform)
+        return FrameParser.elaborate(self, platform)
+
+
+class NeverTimesOutParser(FrameParser):
+    """A parser whose inter-byte timeout never fires: a frame cut short holds it forever."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        driven = {sig.name: sig for sig in m._driving.keys()}
+        # a later assignment in the same domain takes priority over the comparison
+        m.d.comb += driven["timed_out"].eq(0)
+        return m
+
+
 class WrappingParser(FrameParser):
     """Counters that wrap from 2**16 - 1 to 0."""
 
@@ -90,6 +112,20 @@ class ForgetfulWatchdog(Watchdog):
         m = super().elaborate(platform)
         with m.If(self.faults != 0):
             m.d.sync += self.faults.eq(0)
+        return m
+
+
+class NarrowCompareWatchdog(Watchdog):
+    """A range check on the low 16 bits of each sample only: right at the board's 16-bit
+    samples, a false alarm (or a missed fault) with wider ones."""
+
+    def elaborate(self, platform):
+        m = super().elaborate(platform)
+        bad = {sig.name: sig for sig in m._driving.keys()}["bad"]
+        for i in range(self.channels):
+            low = self.samples[i][:16]
+            m.d.comb += bad[i].eq(self.sample_valid[i]
+                                  & ((low < self.min_counts) | (low > self.max_counts)))
         return m
 
 
@@ -234,6 +270,16 @@ SBY 14:22:09 [t] summary:   failed assertion top.spec._witness_.check_12 at /x/l
 SBY 14:22:09 [t] DONE (UNKNOWN, rc=4)
 """
 
+BASECASE_LOG = """\
+SBY 14:23:01 [t] summary: engine_0 (smtbmc yices) returned FAIL for basecase
+SBY 14:23:01 [t] summary: counterexample trace [basecase]: t/engine_0/trace.vcd
+SBY 14:23:01 [t] summary:   failed assertion top.spec._witness_.check_15 at /x/link_formal.py:300 \
+step 1
+SBY 14:23:01 [t] summary: counterexample trace [induction]: t/engine_0/trace_induct.vcd
+SBY 14:23:01 [t] summary:   failed assertion top.spec._witness_.check_12 at /x/link_formal.py:300
+SBY 14:23:01 [t] DONE (FAIL, rc=2)
+"""
+
 COVER_LOG = """\
 SBY 14:22:10 [t] summary: engine_0 (smtbmc yices) returned FAIL
 SBY 14:22:10 [t] summary: cover trace: t/engine_0/trace0.vcd
@@ -254,8 +300,9 @@ def test_property_messages_by_witness_and_by_line():
 @pytest.mark.parametrize("log, status, failed, detail", [
     (PASS_LOG, "PASS", (), "successful proof by k-induction."),
     (FAIL_LOG, "FAIL", ("crc: READ_LOG crc ok",), "counterexample: crc: READ_LOG crc ok"),
-    (UNKNOWN_LOG, "FAIL", ("crc: START crc ok",),
+    (UNKNOWN_LOG, "UNKNOWN", ("crc: START crc ok",),
      "not proved: the induction step fails for crc: START crc ok"),
+    (BASECASE_LOG, "FAIL", ("crc: READ_LOG crc ok",), "counterexample: crc: READ_LOG crc ok"),
     (COVER_LOG, "FAIL", ("cover: START request",), "unreached cover: cover: START request"),
     ("SBY 1:00:00 [t] ERROR: Missing section [engines]\n", "ERROR", (),
      "SBY 1:00:00 [t] ERROR: Missing section [engines]"),
@@ -354,3 +401,48 @@ def test_main_prints_a_line_per_check_writes_reports_and_fails_on_any_failure(
     lines = capsys.readouterr().out.splitlines()
     assert lines[1].startswith(f"FAIL watchdog prove depth={depth['watchdog']} 1.5s  (canned; ")
     assert f"| `watchdog` | prove | {depth['watchdog']} | FAIL |" in (out / "formal.md").read_text()
+
+
+# --- a mutant for each proof that had none: caught by a trace, each by its own property -----
+
+def test_lockup_property_catches_a_parser_that_never_times_out(tmp_path):
+    # the proof is 2-inductive; a trace from reset needs a frame begun (SYNC at step 0) and
+    # timeout_cycles + 1 = 17 silent cycles after it (since reads 17 at step 18): the base
+    # case run 19 steps deep
+    spec = LinkSpec(check="lockup", parser_cls=NeverTimesOutParser)
+    result = run_like("link_lockup", spec, tmp_path, mode="bmc", depth=19)
+    assert_counterexample(result, {"lockup: hunting after timeout + 1 silent cycles"},
+                          allowed={"invariant: idle counter is the gap so far"})
+
+
+def test_crc_property_at_32_bytes_catches_a_crc_skipped_with_the_largest_buffer(tmp_path):
+    # the mutant is the real parser at the board's buffer (FrameParser's own elaborate, which
+    # link_crc proves) and skips the CRC at 32 bytes; the shortest frame, one byte a cycle:
+    # bytes at steps 0-4, CHECK at 5, the request at 6
+    spec = LinkSpec(check="crc", max_payload=32, parser_cls=CrcBlindAt32Parser)
+    result = run_like("link_crc_max_payload_32", spec, tmp_path, mode="bmc", depth=7)
+    caught = {name for name in result.failed if name.startswith("crc: ")
+              and name.endswith(" crc ok")}
+    assert caught, result.failed
+    assert_counterexample(result, caught)
+
+
+def test_limits_property_catches_a_range_check_narrower_than_the_samples(tmp_path):
+    # the proof's own mode and depth: the base case finds a 24-bit sample misjudged at once
+    spec = WatchdogSpec(watchdog_cls=NarrowCompareWatchdog, channels=8, sample_bits=24,
+                        min_counts=100, max_counts=2 ** 24 - 100, max_missed_ticks=255)
+    result = run_like("watchdog_limits", spec, tmp_path)
+    assert_counterexample(result, {"no false alarm: a fault bit rises only after its condition"})
+
+
+def test_lockup_proof_at_the_board_timeout_cannot_pass_a_parser_that_never_times_out(tmp_path):
+    """Not a counterexample: at the board's timeout a trace from reset needs 13,022 steps, out
+    of a bounded check's reach. What this shows is weaker, and said as such: the proof in its
+    own mode and depth does not pass the mutant (UNKNOWN: its induction step breaks on the
+    lock-up property), so ``link_lockup_board_timeout`` is not vacuous either; the counterexample
+    is ``test_lockup_property_catches_a_parser_that_never_times_out`` at the small timeout."""
+    spec = LinkSpec(check="lockup", timeout_cycles=BOARD_TIMEOUT_CYCLES,
+                    parser_cls=NeverTimesOutParser)
+    result = run_like("link_lockup_board_timeout", spec, tmp_path)
+    assert result.status == "UNKNOWN", f"{result.status}: {result.detail}"
+    assert "lockup: hunting after timeout + 1 silent cycles" in result.failed, result.failed

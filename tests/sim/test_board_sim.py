@@ -436,5 +436,5 @@ def test_load_gains_over_the_uart_is_bit_exact_from_the_next_tick_and_survives_a
     # The restarted core: the IntModel reset on the restart's samples, with the loaded gain.
     matches = restart_matches(cfg, layout, words_after, clear_at, after, back,
                               gain_loads=[(0, name, raw)])
-    assert 2 in matches, matches
+    assert matches == [2], matches
     assert restart_matches(cfg, layout, words_after, clear_at, after, back) == []

@@ -37,7 +37,7 @@ def test_out_of_range_is_latched_at_0_v_refused_cleared_and_restarts_bumplessly(
     assert row["link_errors"] == 0
     # Recovery: the IntModel reset on the restart's samples (first tick two conversions after
     # the clear's period, see sim.board_sim.restart_matches) predicts the next maneuver's log.
-    assert 2 in row["recovery_restart_offsets"]
+    assert row["recovery_restart_offsets"] == [2]
     assert row["recovery_step_v"] <= row["new_target_step_v"]
     assert (abs(rec["bridge_volts"][p["clear"] + 10:, 0]) > 0).any()   # it drives again
     row["deviation_um"] = 0.0
@@ -58,5 +58,5 @@ def test_open_coil_is_caught_by_the_disturbance_limit_and_restarts_bit_exact(mon
     assert row["zero_v_after_detect_periods"] <= 1
     limit_v = default_disturbance_limit_volts(preset("experiment"))
     assert row["max_z3_volts"] >= limit_v
-    assert 2 in row["recovery_restart_offsets"]
+    assert row["recovery_restart_offsets"] == [2]
     assert row["recovery_step_v"] <= row["new_target_step_v"]

@@ -10,7 +10,6 @@ import dataclasses
 import inspect
 import os
 import signal
-import time
 
 import numpy as np
 import pytest
@@ -199,40 +198,48 @@ def test_float_controller_closes_the_same_loop(reference):
     assert flt["trace_sha256"] != reference["trace_sha256"]
 
 
+# "Fast" is counted in ticks, not seconds (a wall-clock bound flakes on a loaded machine): the
+# loop fails at the first step after the plant dies or hangs, so no progress report comes
+# after the one that killed it, and by the error it names (a closed connection, not the
+# timeout; a hang: the bridge's timeout, not a wait without end, which pytest's per-test
+# timeout would end as a failure too).
+
+
 def test_dead_plant_fails_fast():
-    t0 = time.monotonic()
+    reported = []
     with pytest.raises(PlantBridgeError, match="closed the connection"):
         with spawn_plant_server(PLANT, timeout_s=2.0) as plant:
             def progress(k, n, loop):
+                reported.append(k)
                 if k == 100:
                     plant.server_process.kill()
             run_loop(FloatModel(CFG), plant, MANEUVERS, TICKS, cfg=CFG, progress=progress,
                      progress_every=50)
-    assert time.monotonic() - t0 < 10.0
+    assert reported[-1] == 100, reported
 
 
 def test_hung_plant_fails_fast():
-    t0 = time.monotonic()
+    reported = []
     with pytest.raises(PlantBridgeError, match="stopped answering"):
         with spawn_plant_server(PLANT, timeout_s=1.0) as plant:
             proc = plant.server_process
             try:
                 def progress(k, n, loop):
+                    reported.append(k)
                     if k == 100:
                         os.kill(proc.pid, signal.SIGSTOP)
                 run_loop(FloatModel(CFG), plant, MANEUVERS, TICKS, cfg=CFG, progress=progress,
                          progress_every=50)
             finally:
                 os.kill(proc.pid, signal.SIGCONT)
-    assert time.monotonic() - t0 < 12.0
+    assert reported[-1] == 100, reported
 
 
 def test_dead_plant_fails_the_cocotb_run_fast(build):
     dead_build = build / f"icarus_dead_{rtl_dir(CFG, COCOTB_DIVIDER, build).name}"
-    t0 = time.monotonic()
     info = run_cocotb_loop("icarus", CFG, PLANT, "socket", MANEUVERS, TICKS, dead_build,
                            tick_divider=COCOTB_DIVIDER, kill_plant_at_tick=30)
     assert not info["ok"]
-    assert "closed the connection" in info["error"]
-    assert info["wall_total_s"] < 15.0
-    assert time.monotonic() - t0 < 60.0
+    # the next step's error, not the plant timeout's (3 s), nor the bench's wait on a valid
+    assert "closed the connection" in info["error"], info["error"]
+    assert "stopped answering" not in info["error"] and "stalled" not in info["error"]

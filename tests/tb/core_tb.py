@@ -1,4 +1,12 @@
-"""cocotb test: the emitted core against the integer model, every output of every tick."""
+"""cocotb test: the emitted core against the integer model, every output of every tick.
+
+Besides the outputs, every tick must have been taken: ``valid`` exactly ``tick_divider`` cycles
+after the previous one (a refused tick would double the gap while stimulus and model, which
+advance once per ``valid``, stayed in step) and ``overrun`` low. The standalone top has no
+``busy`` port; its ``valid`` spacing is what shows the core was free at each tick. A ``valid``
+that does not come within two tick periods and the latency ends the run as stalled; the
+results report the ticks actually compared.
+"""
 
 import hashlib
 import json
@@ -6,7 +14,15 @@ import time
 
 import cocotb
 from cocotb.clock import Clock
-from cocotb.triggers import ClockCycles, FallingEdge, ReadOnly, RisingEdge
+from cocotb.triggers import (
+    ClockCycles,
+    FallingEdge,
+    ReadOnly,
+    RisingEdge,
+    SimTimeoutError,
+    with_timeout,
+)
+from cocotb.utils import get_sim_time
 
 from gen.config import AdrcConfig
 from gen.model import OUTPUT_KEYS, FloatModel, IntModel
@@ -20,7 +36,13 @@ def read_outputs(dut, n):
     return out
 
 
-@cocotb.test()
+#: Clock period of the bench (ns).
+CLOCK_NS = 20
+
+
+# a cap on simulated time, far above the longest run (the soak's 400,000 ticks at the fast
+# divider take ~0.7 s of simulated time); each wait on valid has its own cap below
+@cocotb.test(timeout_time=60, timeout_unit="sec")
 async def equality(dut):
     a = tb_args()
     cfg = AdrcConfig(**a["cfg"])
@@ -30,7 +52,7 @@ async def equality(dut):
     stim = make_stimulus(a["mode"], cfg, a["seed"])
     next(stim)
     if not a.get("hdl_clock"):
-        cocotb.start_soon(Clock(dut.clk, 20, unit="ns").start())
+        cocotb.start_soon(Clock(dut.clk, CLOCK_NS, unit="ns").start())
     dut.rst.value = 1
     dut.start.value = 0
     for i in range(n):
@@ -46,6 +68,19 @@ async def equality(dut):
     max_du = 0.0
     saturated = 0
     outputs = None
+    divider = a["tick_divider"]
+    # a valid is due within one tick period; two and the latency are a stall
+    wait_cap_ns = (2 * divider + a["latency_cycles"] + 4) * CLOCK_NS
+    last_valid_ns = None
+    compared = 0
+    stalled = None
+
+    def mismatch(t, key, rtl, exp):
+        nonlocal mismatches
+        mismatches += 1
+        if len(first) < 10:
+            first.append({"tick": t, "key": key, "rtl": rtl, "model": exp})
+
     t0 = time.time()
     for t in range(a["ticks"]):
         sensors, start = stim.send(outputs)
@@ -59,16 +94,26 @@ async def equality(dut):
             fmodel.request_start(start)
             await FallingEdge(dut.clk)
             dut.start.value = 0
-        await RisingEdge(dut.valid)
+        try:
+            await with_timeout(RisingEdge(dut.valid), wait_cap_ns, "ns")
+        except SimTimeoutError:
+            stalled = t
+            mismatch(t, "valid", f"none within {wait_cap_ns} ns", f"every {divider} cycles")
+            break
         await ReadOnly()
+        now_ns = get_sim_time(unit="ns")
+        if last_valid_ns is not None and now_ns - last_valid_ns != divider * CLOCK_NS:
+            mismatch(t, "valid_spacing_cycles", (now_ns - last_valid_ns) // CLOCK_NS, divider)
+        last_valid_ns = now_ns
+        if int(dut.overrun.value):
+            mismatch(t, "overrun", 1, 0)
         got = read_outputs(dut, n)
         exp = model.tick(sensors)
         fexp = fmodel.tick(sensors)
         for k in OUTPUT_KEYS + ("moving",):
             if got[k] != exp[k]:
-                mismatches += 1
-                if len(first) < 10:
-                    first.append({"tick": t, "key": k, "rtl": got[k], "model": exp[k]})
+                mismatch(t, k, got[k], exp[k])
+        compared += 1
         for i in range(n):
             max_du = max(max_du, abs(exp["u"][i] * u_scale - fexp["u"][i]))
             saturated += abs(exp["u"][i]) == model.d.u_limit_raw
@@ -76,9 +121,10 @@ async def equality(dut):
         outputs = got
         await FallingEdge(dut.clk)
     wall = time.time() - t0
-    res = {"ticks": a["ticks"], "mismatches": mismatches, "first_mismatches": first,
-           "max_u_diff_volts": max_du, "saturated_fraction": saturated / (a["ticks"] * n),
-           "trace_sha256": sha.hexdigest(), "wall_s": wall, "ticks_per_s": a["ticks"] / wall}
+    res = {"ticks": compared, "ticks_requested": a["ticks"], "stalled": stalled,
+           "mismatches": mismatches, "first_mismatches": first,
+           "max_u_diff_volts": max_du, "saturated_fraction": saturated / max(1, compared * n),
+           "trace_sha256": sha.hexdigest(), "wall_s": wall, "ticks_per_s": compared / wall}
     with open("results.json", "w") as fh:
         json.dump(res, fh, indent=2)
     assert mismatches == 0, f"{mismatches} mismatches, first: {first}"

@@ -54,10 +54,10 @@ def test_killed_server_fails_the_client_within_seconds():
             remote.step(1.0)
         remote.server_process.kill()
         remote.server_process.wait()
-        start = time.monotonic()
+        # at once, not after the 2 s timeout: the error is the closed connection's (a wait
+        # for the timeout would say "stopped answering"); no wall-clock bound to flake
         with pytest.raises(PlantBridgeError, match=r"closed the connection during STEP"):
             remote.step(1.0)
-        assert time.monotonic() - start < 3.0
         with pytest.raises(PlantBridgeError, match=r"closed connection"):
             remote.step(1.0)
 
@@ -76,7 +76,10 @@ def test_hung_server_fails_the_client_after_its_timeout():
         finally:
             process.send_signal(signal.SIGCONT)
             process.kill()
-    assert 0.9 < waited_s < 3.0
+    # it waited its timeout (a lower bound: load only lengthens a wait); the upper bound is
+    # generous on purpose, 30 times the timeout: it only has to tell "the timeout applied"
+    # from "waited without end", and a loaded 2-core machine delays a wake-up by seconds
+    assert 0.9 < waited_s < 30.0
 
 
 def _serve_in_thread(server):
