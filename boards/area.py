@@ -20,17 +20,19 @@ figure, with the log shortened to 511 entries because the core's 15 RAM40_4K blo
 record do not fit the HX8K's 32 (that is the only change).
 """
 
-import argparse
 import json
 import pathlib
 import re
+import sys
 import time
 
 from amaranth.back import verilog
 
 from boards.area_core import blocks_of
 from boards.area_flow import EP4CE22, estimate_intel, ice40_fmax, le_breakdown
-from gen.config import PRESETS, preset
+from boards.build import add_board_arguments, board_config
+from gen import cli
+from gen.progress import Progress
 from hdl.board import BoardTop
 
 __all__ = ["main", "board_resources", "BOARD_BLOCKS", "memories_in_logic"]
@@ -125,7 +127,9 @@ def _row(label, r):
     return f"| {label} | {r['used']:,} | {r['total']:,} | {pct} |"
 
 
-def write_report(res, out_dir):
+def write_report(res, out_dir, provenance=None):
+    """``resources.md`` and ``resources.json`` (with ``provenance``,
+    :func:`gen.cli.provenance`, when given); returns their paths."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     lg = res["logger"]
@@ -182,25 +186,32 @@ def write_report(res, out_dir):
     md = out_dir / "resources.md"
     js = out_dir / "resources.json"
     md.write_text("\n".join(lines) + "\n")
-    js.write_text(json.dumps(res, indent=2, sort_keys=True, default=str) + "\n")
+    js.write_text(json.dumps({**res, **({"provenance": provenance} if provenance else {})},
+                             indent=2, sort_keys=True, default=str) + "\n")
     return md, js
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default="experiment", choices=sorted(PRESETS))
-    ap.add_argument("--channels", type=int, default=1)
-    ap.add_argument("--sensor", default="ext_adc", choices=("ext_adc", "onboard"))
-    ap.add_argument("--out", default="build/de0_nano")
-    ap.add_argument("--no-ice40", action="store_true")
+def build_parser():
+    ap = cli.Parser(prog="python -m boards.area", description=__doc__.splitlines()[0])
+    add_board_arguments(ap, "build/de0_nano")
+    ap.add_argument("--no-ice40", action="store_true", help="skip the iCE40 place and route")
     ap.add_argument("--cycloneive", action="store_true",
                     help="also the slow all-soft-multiplier cycloneive run")
-    args = ap.parse_args(argv)
-    cfg = preset(args.preset, channels=args.channels)
-    res = board_resources(cfg, pathlib.Path("build/area_board"),
-                          include_cycloneive=args.cycloneive, ice40=not args.no_ice40,
-                          sensor=args.sensor)
-    md, js = write_report(res, args.out)
+    return ap
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+
+
+def _main(args, argv):
+    cfg = board_config(args)
+    with Progress("area (board)", unit="step", heartbeat=True, interval_s=15.0):
+        res = board_resources(cfg, pathlib.Path("build/area_board"),
+                              include_cycloneive=args.cycloneive, ice40=not args.no_ice40,
+                              sensor=args.sensor)
+    md, js = write_report(res, args.out, cli.provenance(argv, "python -m boards.area"))
     print(md.read_text())
     print(f"wrote {md} and {js}")
     return 0

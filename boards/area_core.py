@@ -14,7 +14,6 @@ optimised away, and the wrapper adds one register per port bit (reported separat
 not part of the core).
 """
 
-import argparse
 import json
 import pathlib
 import re
@@ -33,8 +32,10 @@ from boards.area_flow import (
     ice40_fmax,
     le_breakdown,
 )
-from gen.config import PRESETS, preset
+from gen import cli
+from gen.config import preset
 from gen.model import SLOW_FABRIC_PIPELINE
+from gen.progress import Progress
 from hdl.core import AdrcEngine
 from hdl.emit import emit
 
@@ -192,9 +193,10 @@ def _goal(value, goal, at_most=True):
     return f"{'met' if ok else 'missed'} ({'<=' if at_most else '>='} {goal:,})"
 
 
-def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
+def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None,
+                      provenance=None):
     """``area.md`` and ``area.json``: the core for each channel count and its place and route
-    runs."""
+    runs (``provenance``, :func:`gen.cli.provenance`, into ``area.json`` when given)."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     lines = [f"# Area and timing of the core (`hdl.core.AdrcEngine`, {preset_name} preset)",
@@ -289,52 +291,72 @@ def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None):
     md, js = out_dir / "area.md", out_dir / "area.json"
     md.write_text("\n".join(lines) + "\n")
     js.write_text(json.dumps({"preset": preset_name, "command": command, "goals": GOALS,
+                              **({"provenance": provenance} if provenance else {}),
                               "intel": {str(n): r for n, r in rows.items()},
                               "variants": variants or {}, "pnr": pnr},
                              indent=2, sort_keys=True) + "\n")
     return md, js
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default="simulation", choices=sorted(PRESETS))
-    ap.add_argument("--out", default="build/reports")
-    ap.add_argument("--channels", default="1,3,5",
-                    help="comma-separated channel counts to count (default 1,3,5)")
+def build_parser():
+    ap = cli.Parser(prog="python -m boards.area_core", description=__doc__.splitlines()[0])
+    cli.add_preset(ap, "simulation")
+    ap.add_argument("--out", default="build/reports", type=cli.output_dir())
+    ap.add_argument("--channels", default="1,3,5", type=cli.list_of(
+        cli.int_range(1, 8, note="gen.config"), max_items=8),
+                    help="comma-separated channel counts to count")
     ap.add_argument("--no-ice40", "--no-pnr", action="store_true",
                     help="skip the place and route runs (iCE40, ECP5)")
     ap.add_argument("--cycloneive", action="store_true",
                     help="also run the slow all-soft-multiplier cycloneive count")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+
+
+def _main(args, argv):
     work = pathlib.Path("build/area")
     rows = {}
-    for n in (int(x) for x in args.channels.split(",")):
-        t0 = time.time()
-        rows[n] = core_area(preset(args.preset, channels=n), work / f"core_{n}ch",
-                            include_cycloneive=args.cycloneive)
-        print(f"{n} channels: {rows[n]['les']['used']} LE ({time.time() - t0:.0f} s)")
-    variants = {"with parallel output registers (`AdrcCore`)": core_area(
-        preset(args.preset, channels=3), work / "core_3ch_parallel", parallel_outputs=True)}
-    for name, (slug, core_args) in VARIANTS.items():
-        variants[name] = core_area(preset(args.preset, channels=3), work / f"core_3ch_{slug}",
-                                   **core_args)
-        print(f"3 channels, {name}: {variants[name]['les']['used']} LE")
-    pnr = {}
-    if not args.no_ice40:
-        for fabric, _, _ in FABRICS:
+    steps = len(args.channels) + 1 + len(VARIANTS) + (0 if args.no_ice40 else len(FABRICS) + 1)
+    with Progress("area", steps, unit="step", heartbeat=True, interval_s=15.0) as bar:
+        for n in args.channels:
             t0 = time.time()
-            pnr[fabric] = core_pnr(preset(args.preset, channels=3), work / "pnr", fabric)
-            print(f"{fabric}: {pnr[fabric]['fmax_mhz']} MHz ({time.time() - t0:.0f} s)")
-        r = core_pnr(preset(args.preset, channels=3), work / "pnr", "up5k",
-                     tag=UP5K_VARIANT_RUN, **VARIANTS[UP5K_VARIANT][1])
-        r["device"] += f", {UP5K_VARIANT}, latency {variants[UP5K_VARIANT]['latency_cycles']}"
-        pnr[UP5K_VARIANT_RUN] = r
-        print(f"up5k, {UP5K_VARIANT}: {r['fmax_mhz']} MHz")
-    command = "python -m boards.area_core " + " ".join(argv if argv is not None else sys.argv[1:])
-    md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip(), variants)
+            rows[n] = core_area(preset(args.preset, channels=n), work / f"core_{n}ch",
+                                include_cycloneive=args.cycloneive)
+            bar.write(f"{n} channels: {rows[n]['les']['used']} LE ({time.time() - t0:.0f} s)")
+            bar.update()
+        variants = {"with parallel output registers (`AdrcCore`)": core_area(
+            preset(args.preset, channels=3), work / "core_3ch_parallel", parallel_outputs=True)}
+        bar.update()
+        for name, (slug, core_args) in VARIANTS.items():
+            variants[name] = core_area(preset(args.preset, channels=3),
+                                       work / f"core_3ch_{slug}", **core_args)
+            bar.write(f"3 channels, {name}: {variants[name]['les']['used']} LE")
+            bar.update()
+        pnr = {}
+        if not args.no_ice40:
+            for fabric, _, _ in FABRICS:
+                t0 = time.time()
+                pnr[fabric] = core_pnr(preset(args.preset, channels=3), work / "pnr", fabric)
+                bar.write(f"{fabric}: {pnr[fabric]['fmax_mhz']} MHz ({time.time() - t0:.0f} s)")
+                bar.update()
+            r = core_pnr(preset(args.preset, channels=3), work / "pnr", "up5k",
+                         tag=UP5K_VARIANT_RUN, **VARIANTS[UP5K_VARIANT][1])
+            r["device"] += (f", {UP5K_VARIANT}, latency "
+                            f"{variants[UP5K_VARIANT]['latency_cycles']}")
+            pnr[UP5K_VARIANT_RUN] = r
+            bar.write(f"up5k, {UP5K_VARIANT}: {r['fmax_mhz']} MHz")
+            bar.update()
+    command = "python -m boards.area_core " + " ".join(argv)
+    md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip(), variants,
+                               provenance=cli.provenance(argv, "python -m boards.area_core"))
     print(f"wrote {md} and {js}")
     print(md.read_text())
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

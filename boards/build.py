@@ -19,7 +19,6 @@ meaning). With Quartus, the flow reads the timing analyser's report (:func:`sta_
 prints Fmax and the worst setup slack, and fails (exit 1) on a negative slack.
 """
 
-import argparse
 import json
 import pathlib
 import re
@@ -27,7 +26,9 @@ import sys
 
 from boards.de0_nano import DE0NanoPlatform
 from boards.top import De0NanoTop
-from gen.config import PRESETS, preset
+from gen import cli
+from gen.config import preset
+from hdl._validating import check_only
 
 __all__ = ["NAME", "make_plan", "io_constraints", "sta_summary", "main"]
 
@@ -107,19 +108,39 @@ def sta_summary(report):
             "worst_setup_slack_ns": min(all_s) if all_s else None}
 
 
-def _parser():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default="experiment", choices=sorted(PRESETS))
-    ap.add_argument("--channels", type=int, default=1)
-    ap.add_argument("--sensor", default="ext_adc", choices=("ext_adc", "onboard"))
-    ap.add_argument("--out", default=DEFAULT_OUT)
+def add_board_arguments(ap, default_out):
+    """``--preset``, ``--channels``, ``--sensor`` and ``--out`` of the board programs
+    (``boards.build``, ``boards.area``)."""
+    cli.add_preset(ap, "experiment")
+    ap.add_argument("--channels", type=cli.int_range(1, 8, note="gen.config"), default=1)
+    ap.add_argument("--sensor", default="ext_adc", type=cli.choice("ext_adc", "onboard"),
+                    help="the board's ADC (ext_adc reads one channel)")
+    ap.add_argument("--out", default=default_out, type=cli.output_dir())
+
+
+def board_config(args):
+    """The configuration of :func:`add_board_arguments`' options, checked by the board's own
+    checks (the board is constructed, not built): :class:`gen.cli.UsageError` naming them."""
+    with cli.usage_errors(f"--preset {args.preset} --channels {args.channels} "
+                          f"--sensor {args.sensor}"):
+        cfg = preset(args.preset, channels=args.channels)
+        check_only(De0NanoTop, cfg, sensor=args.sensor)
+    return cfg
+
+
+def build_parser():
+    ap = cli.Parser(prog="python -m boards.build", description=__doc__.splitlines()[0])
+    add_board_arguments(ap, DEFAULT_OUT)
     ap.add_argument("--program", action="store_true", help="program the board after building")
     return ap
 
 
 def main(argv=None):
-    args = _parser().parse_args(argv)
-    cfg = preset(args.preset, channels=args.channels)
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
+    cfg = board_config(args)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     plan, top = make_plan(cfg, sensor=args.sensor)

@@ -13,19 +13,19 @@ Writes ``build/reports/accuracy.md``, ``accuracy.json`` and PNG plots:
   since the RTL equals the integer model bit for bit, this is the RTL's quantisation error.
 """
 
-import argparse
 import json
 import pathlib
+import sys
 
 import numpy as np
 
-from . import tables
-from .config import PRESETS, preset
+from . import cli, tables
+from .config import preset
 from .design import derive
 from .model import EquationModel, FloatModel, IntModel
 from .stimulus import make_stimulus
 
-__all__ = ["profile_errors", "fal_errors", "u_errors", "main"]
+__all__ = ["profile_errors", "fal_errors", "u_errors", "build_parser", "main"]
 
 
 def profile_errors(cfg, displacements):
@@ -99,12 +99,23 @@ def u_errors(cfg, ticks=20000):
     return out
 
 
+def build_parser():
+    ap = cli.Parser(prog="python -m gen.report", description=__doc__.splitlines()[0])
+    cli.add_preset(ap, "simulation")
+    ap.add_argument("--out", default="build/reports", type=cli.output_dir(),
+                    help="where accuracy.md, .json and the plots go")
+    ap.add_argument("--ticks", type=cli.int_range(1, 1_000_000, note=(
+        "per stimulus, both models in Python: a bound against a typo starting an hours-long "
+        "run")), default=20000, help="ticks of each control-output stimulus")
+    return ap
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default="simulation", choices=sorted(PRESETS))
-    ap.add_argument("--out", default="build/reports")
-    ap.add_argument("--ticks", type=int, default=20000)
-    args = ap.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+
+
+def _main(args, argv):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -157,6 +168,7 @@ def main(argv=None):
 
     uerr = u_errors(cfg, args.ticks)
     result = {"preset": args.preset, "profile": prof, "fal": fal_rows, "u": uerr,
+              "provenance": cli.provenance(argv, "python -m gen.report"),
               "summary": {
                   "max_pos_err_pct": max(r["pos_err_pct"] for r in prof),
                   "max_vel_err_pct": max(r["vel_err_pct"] for r in prof),
@@ -202,4 +214,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -10,7 +10,7 @@ error. Amaranth has no public switch for that; its ``MustUse`` mix-in reads the 
 
 import contextlib
 
-__all__ = ["validating", "silence_unused"]
+__all__ = ["validating", "silence_unused", "check_only"]
 
 
 def silence_unused(*components):
@@ -37,3 +37,29 @@ def validating(component, built=()):
     except Exception:
         silence_unused(component, *built)
         raise
+
+
+def check_only(cls, *args, **kwargs):
+    """Construct ``cls(*args, **kwargs)`` for its parameter checks alone, then silence it and
+    every component it holds (it is never elaborated); the checks' errors propagate.
+
+    A command line uses this to refuse bad options before it builds anything."""
+    seen = set()
+
+    def silence(obj):
+        if id(obj) in seen:
+            return
+        seen.add(id(obj))
+        if isinstance(obj, (list, tuple, set)):
+            items = obj
+        elif isinstance(obj, dict):
+            items = obj.values()
+        elif hasattr(obj, "_MustUse__silence") or hasattr(type(obj), "elaborate"):
+            silence_unused(obj)
+            items = vars(obj).values() if hasattr(obj, "__dict__") else ()
+        else:
+            return
+        for item in items:
+            silence(item)
+
+    silence(cls(*args, **kwargs))

@@ -9,20 +9,21 @@ The default top is :class:`hdl.standalone.AdrcStandalone` (the core with its own
 today's ports); ``--bare`` emits :class:`hdl.core.AdrcCore` itself (``tick`` in, ``done``).
 """
 
-import argparse
 import json
 import pathlib
 import re
+import sys
 
 from amaranth.back import verilog
 from amaranth.hdl import Shape
 from amaranth.lib.wiring import Flow
 
-from gen.config import PRESETS, preset
+from gen import cli
+from gen.config import preset
 from hdl.core import GAIN_NAMES, AdrcCore
 from hdl.standalone import AdrcStandalone
 
-__all__ = ["emit", "main"]
+__all__ = ["emit", "build_parser", "main"]
 
 
 def program_manifest(sched):
@@ -107,24 +108,46 @@ def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False,
     return vpath, jpath
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default="simulation", choices=sorted(PRESETS))
-    ap.add_argument("--out", default="build/rtl")
-    ap.add_argument("--channels", type=int)
-    ap.add_argument("--observer-form", choices=("current", "printed"))
-    ap.add_argument("--tick-divider", type=int)
+def build_parser():
+    ap = cli.Parser(prog="python -m hdl.emit", description=__doc__.splitlines()[0])
+    cli.add_preset(ap, "simulation")
+    ap.add_argument("--out", default="build/rtl", type=cli.output_dir())
+    ap.add_argument("--channels", type=cli.int_range(1, 8, note="gen.config"),
+                    help="channels of the core (default: the preset's)")
+    ap.add_argument("--observer-form", type=cli.choice("current", "printed"),
+                    help="the ESO's form (default: the preset's)")
+    ap.add_argument("--tick-divider", type=cli.int_range(2, 1 << 24, note=(
+        "the standalone top's timer; at least the core's latency + 2, checked with the "
+        "configuration")), help="clock cycles per tick (default: the preset's)")
     ap.add_argument("--runtime-gains", action="store_true",
                     help="gain registers loadable through gain_write/gain_index/gain_value")
     ap.add_argument("--bare", action="store_true",
                     help="the core without its timer (tick in, done out)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None):
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
     changes = {}
     if args.channels is not None:
         changes["channels"] = args.channels
     if args.observer_form is not None:
         changes["observer_form"] = args.observer_form
-    cfg = preset(args.preset, **changes)
+    with cli.usage_errors(" ".join(f"--{k.replace('_', '-')} {v}" for k, v in changes.items())
+                          or f"--preset {args.preset}"):
+        cfg = preset(args.preset, **changes)
+    if args.tick_divider is not None:
+        if args.bare:
+            raise cli.UsageError(f"--tick-divider {args.tick_divider}: the bare core (--bare) "
+                                 f"has no timer")
+        least = AdrcCore.latency_for(cfg) + 2
+        if args.tick_divider < least:
+            raise cli.UsageError(f"--tick-divider {args.tick_divider}: tick_divider = "
+                                 f"{args.tick_divider} is out of range: allowed tick_divider >= "
+                                 f"{least} (the core's latency + 2 for this configuration)")
     v, j = emit(cfg, args.out, tick_divider=args.tick_divider, runtime_gains=args.runtime_gains,
                 bare=args.bare)
     m = json.loads(j.read_text())
@@ -134,4 +157,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

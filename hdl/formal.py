@@ -23,7 +23,6 @@ The first call of a yowasp tool on a fresh machine compiles its WebAssembly (abo
 cached afterwards).
 """
 
-import argparse
 import dataclasses
 import json
 import os
@@ -39,13 +38,15 @@ from typing import Callable
 from amaranth import ClockDomain, Elaboratable, Module
 from amaranth.back import rtlil
 
+from gen import cli
 from gen.checks import check_int, check_one_of
+from gen.progress import Progress
 from hdl import core_formal as cf
 from hdl.io import link_formal as lf
 from hdl.io import watchdog_formal as wf
 
 __all__ = ["MODES", "STATUSES", "FormalResult", "Check", "CHECKS", "run", "run_check",
-           "parse_log", "property_messages", "write_reports", "main"]
+           "parse_log", "property_messages", "write_reports", "build_parser", "main"]
 
 MODES = ("prove", "bmc", "cover")
 STATUSES = ("PASS", "FAIL", "ERROR")
@@ -480,8 +481,10 @@ def _registry():
 CHECKS = _registry()
 
 
-def write_reports(results, out_dir, *, checks=CHECKS, solver=SOLVER):
-    """Write ``formal.md`` (a table) and ``formal.json`` into ``out_dir``; return their paths."""
+def write_reports(results, out_dir, *, checks=CHECKS, solver=SOLVER, provenance=None):
+    """Write ``formal.md`` (a table) and ``formal.json`` into ``out_dir``; return their paths.
+
+    ``provenance`` (:func:`gen.cli.provenance`) goes into ``formal.json`` when given."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     shows = {check.name: check.shows for check in checks}
@@ -520,41 +523,53 @@ def write_reports(results, out_dir, *, checks=CHECKS, solver=SOLVER):
     json_path = out_dir / "formal.json"
     md_path.write_text(md)
     json_path.write_text(json.dumps({"solver": solver,
-                                     "results": [r.to_json() for r in results]}, indent=2)
-                         + "\n")
+                                     "results": [r.to_json() for r in results],
+                                     **({"provenance": provenance} if provenance else {})},
+                                    indent=2) + "\n")
     return md_path, json_path
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m hdl.formal", description=__doc__.split(
-        "\n\n")[0])
-    parser.add_argument("--out", default="build/reports", help="where formal.md/.json go")
-    parser.add_argument("--work", default=str(WORK_DIR), help="SymbiYosys work directories")
-    parser.add_argument("--only", nargs="+", metavar="NAME", help="run only these properties")
-    parser.add_argument("--timeout", type=int, default=DEFAULT_TIMEOUT_S,
+def build_parser():
+    parser = cli.Parser(prog="python -m hdl.formal", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="build/reports", type=cli.output_dir(),
+                        help="where formal.md/.json go")
+    parser.add_argument("--work", default=str(WORK_DIR), type=cli.output_dir(),
+                        help="SymbiYosys work directories")
+    parser.add_argument("--only", nargs="+", metavar="NAME",
+                        type=cli.choice(*(check.name for check in CHECKS)),
+                        help="run only these properties (--list lists them)")
+    parser.add_argument("--timeout", type=cli.int_range(1, 24 * 3600, note=(
+        "a day per property at most: the slowest takes minutes")), default=DEFAULT_TIMEOUT_S,
                         help="seconds per property")
-    parser.add_argument("--solver", default=SOLVER, choices=tuple(SOLVER_EXECUTABLES),
-                        help=f"SMT solver (default {SOLVER})")
+    parser.add_argument("--solver", default=SOLVER, type=cli.choice(*SOLVER_EXECUTABLES),
+                        help="SMT solver")
     parser.add_argument("--list", action="store_true", help="list the properties and exit")
-    args = parser.parse_args(argv)
-    names = [check.name for check in CHECKS]
+    return parser
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+
+
+def _main(args, argv):
     if args.list:
         for check in CHECKS:
             print(f"{check.name} {check.mode} depth={check.depth}: {check.shows}")
         return 0
-    unknown = [name for name in args.only or () if name not in names]
-    if unknown:
-        parser.error(f"--only {' '.join(unknown)}: not a property; allowed: {', '.join(names)}")
     selected = [c for c in CHECKS if not args.only or c.name in args.only]
     results = []
-    for check in selected:
-        result = run_check(check, work_dir=args.work, timeout_s=args.timeout,
-                           solver=args.solver)
-        results.append(result)
-        print(result.line() + ("" if result.status == "PASS" else f"  ({result.detail}; "
-                                                                   f"log {result.log_path})"),
-              flush=True)
-    md_path, json_path = write_reports(results, args.out, solver=args.solver)
+    with Progress("formal", len(selected), unit="check", heartbeat=True) as bar:
+        for check in selected:
+            result = run_check(check, work_dir=args.work, timeout_s=args.timeout,
+                               solver=args.solver)
+            results.append(result)
+            print(result.line() + ("" if result.status == "PASS" else f"  ({result.detail}; "
+                                                                       f"log {result.log_path})"),
+                  flush=True)
+            bar.update()
+    md_path, json_path = write_reports(results, args.out, solver=args.solver,
+                                       provenance=cli.provenance(argv, "python -m hdl.formal"))
     print(f"wrote {md_path} and {json_path}")
     return 0 if all(r.status == "PASS" for r in results) else 1
 

@@ -36,7 +36,6 @@ No IntModel check and no FST in these runs (``make cosim`` does both).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -47,6 +46,7 @@ import time
 import mujoco
 import numpy as np
 
+from gen import cli
 from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
@@ -107,15 +107,24 @@ def _split(rows, splits, trial_ticks, batch_row):
             "plant_own_us": rows[MUJOCO_ROW][0], "plant_own_cpu_us": rows[MUJOCO_ROW][2]}
 
 
+def build_parser():
+    ap = cli.Parser(prog="python -m sim.bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="build/reports", type=cli.output_dir())
+    ap.add_argument("--ticks", type=cli.int_range(100, 1_000_000, note=(
+        "enough ticks for a maneuver; at most 48 s of plant time, a bound against a typo")),
+                    default=3000, help="ticks of each timed run")
+    ap.add_argument("--repeats", type=cli.int_range(1, 100), default=5,
+                    help="timed runs of each row (the median counts)")
+    ap.add_argument("--batch", type=cli.int_range(2, 256, note="a batch of one is no batch"),
+                    default=8, help="trials of the batched rows")
+    return ap
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="build/reports")
-    ap.add_argument("--ticks", type=int, default=3000)
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--batch", type=int, default=8, help="trials of the batched rows")
-    args = ap.parse_args(argv)
-    if args.batch < 2:
-        ap.error(f"--batch must be >= 2, got {args.batch}")
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = preset("simulation")

@@ -34,7 +34,6 @@ without a port (board-time timeouts), and its ``sensor_hook``/``coil_hook`` inje
 
 from __future__ import annotations
 
-import argparse
 import errno
 import ipaddress
 import json
@@ -51,11 +50,14 @@ import numpy as np
 
 from boards.host import protocol
 from boards.host.tool import Link
-from gen.config import PRESETS, preset
+from gen import cli
+from gen.config import preset
 from gen.design import derive
 from gen.model import IntModel
+from hdl._validating import check_only
 from hdl.board import BoardTop
 from hdl.io.link_format import Command
+from hdl.io.logger import LOG_VARIABLES
 from sim.plant import Plant, PlantConfig
 from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
 from sim.rtl.board_harness import VerilatorBoard, build_board_harness, wave_groups
@@ -63,7 +65,7 @@ from sim.rtl.cache import REPO
 from sim.rtl.waves import write_gtkw
 
 __all__ = ["BoardSimulation", "BoardLink", "replay_log", "find_start", "restart_matches",
-           "PtyEndpoint", "SocketEndpoint", "suggested_slack", "main"]
+           "PtyEndpoint", "SocketEndpoint", "suggested_slack", "build_parser", "main"]
 
 #: Wall seconds between the progress lines (board time, RTF, bytes moved).
 REPORT_EVERY_S = 5.0
@@ -442,40 +444,53 @@ class _StartWatch:
         return any(f.command == Command.START for f in self._decoder.feed(data))
 
 
-def _parser():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default="experiment", choices=sorted(PRESETS))
-    ap.add_argument("--channels", type=int, default=1, choices=(1, 3),
+def build_parser():
+    ap = cli.Parser(prog="python -m sim.board_sim", description=__doc__.splitlines()[0])
+    cli.add_preset(ap, "experiment")
+    ap.add_argument("--channels", type=cli.choice(1, 3), default=1,
                     help="1: the single voice coil (Table V rig); 3: the manipulator")
-    ap.add_argument("--sensor", choices=("ext_adc", "onboard"), default=None,
+    ap.add_argument("--sensor", type=cli.choice("ext_adc", "onboard"), default=None,
                     help="the board's ADC (default ext_adc for 1 channel, onboard for 3)")
     # The plant options of make cosim and the experiments, with their validation; not the
     # input delay: here the coils see the board's PWM, whose timing is the board's own.
     add_plant_arguments(ap, exclude=("--input-delay-us",))
-    ap.add_argument("--seed", type=int, default=0, help="sensor noise seed")
-    ap.add_argument("--baud", type=float, default=115200)
-    ap.add_argument("--log-variables", default="y,z2,z3,u")
-    ap.add_argument("--log-bits", type=int, default=18)
-    ap.add_argument("--log-depth", type=int, default=2047)
+    ap.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=0,
+                    help="sensor noise seed")
+    ap.add_argument("--baud", type=cli.real_range(300, 25e6, note=(
+        "the board's divider is checked against its clock as well")), default=115200)
+    ap.add_argument("--log-variables", default="y,z2,z3,u", type=cli.list_of(
+        cli.choice(*LOG_VARIABLES), max_items=len(LOG_VARIABLES)))
+    ap.add_argument("--log-bits", type=cli.int_range(8, 36, note="hdl.io.logger"), default=18)
+    ap.add_argument("--log-depth", type=cli.int_range(1, 16384, note="hdl.io.logger"),
+                    default=2047)
     ap.add_argument("--runtime-gains", action="store_true",
                     help="build the board with run-time gains (LOAD_GAINS)")
-    ap.add_argument("--port-kind", choices=("pty", "socket", "both"), default="pty")
-    ap.add_argument("--bind", default="127.0.0.1",
+    ap.add_argument("--port-kind", type=cli.choice("pty", "socket", "both"), default="pty",
+                    help="a pseudo-terminal, a TCP socket or both")
+    ap.add_argument("--bind", default="127.0.0.1", type=cli.pattern(
+        r"[\w.:\-\[\]]+", "a host name or IP address", "127.0.0.1", "localhost", "::1"),
                     help="socket: interface to listen on (default loopback only)")
-    ap.add_argument("--port", type=int, default=0, help="socket: TCP port (0: any free one)")
-    ap.add_argument("--record", default=None,
+    ap.add_argument("--port", type=cli.int_range(0, 65535), default=0,
+                    help="socket: TCP port (0: any free one)")
+    ap.add_argument("--record", default=None, type=cli.output_file(".npz"),
                     help="at exit, save per-conversion ADC words, coil voltages and true "
                          "positions to this .npz (and a .json summary beside it)")
-    ap.add_argument("--fst", default=None, help="write an FST of the board's internals")
+    ap.add_argument("--fst", default=None, type=cli.output_file(".fst"),
+                    help="write an FST of the board's internals")
     ap.add_argument("--fst-periods", default=None, metavar="FIRST:LAST",
+                    type=cli.int_span(0, 10**9),
                     help="FST window in control periods since reset")
-    ap.add_argument("--fst-on-start", type=int, default=None, metavar="N",
-                    help="FST of N periods from the first START request")
-    ap.add_argument("--max-board-s", type=float, default=None,
+    ap.add_argument("--fst-on-start", type=cli.int_range(1, 10**6, note=(
+        "about 48 s of board time; a waveform of it takes gigabytes")), default=None,
+                    metavar="N", help="FST of N periods from the first START request")
+    ap.add_argument("--max-board-s", type=cli.real_range(0.0, 86400.0, low_open=True, note=(
+        "a day of board time; without the option it runs until stopped")), default=None,
                     help="stop after this much board time (default: run until stopped)")
     ap.add_argument("--build", default=str(REPO / "build" / "board_sim"),
-                    help="harness build cache")
-    ap.add_argument("--bench", type=int, default=None, metavar="PERIODS",
+                    type=cli.output_dir(), help="harness build cache")
+    ap.add_argument("--bench", type=cli.int_range(1, 10**7, note=(
+        "a bound against a typo starting an hours-long run")), default=None,
+                    metavar="PERIODS",
                     help="measure the speed over this many periods (no serial port) into "
                          "build/reports/board_sim_bench.md, then exit")
     return ap
@@ -529,37 +544,31 @@ def _on_sigterm(signum, frame):
 
 
 def main(argv=None):
-    ap = _parser()
-    args = ap.parse_args(argv)
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
     sensor = args.sensor or ("ext_adc" if args.channels == 1 else "onboard")
     if args.fst is None and (args.fst_periods or args.fst_on_start):
-        ap.error("--fst-periods and --fst-on-start need --fst PATH")
+        raise cli.UsageError("--fst-periods and --fst-on-start need --fst PATH")
     if args.fst is not None and (args.fst_periods is None) == (args.fst_on_start is None):
-        ap.error("--fst needs exactly one of --fst-periods FIRST:LAST or --fst-on-start N")
-    fst_window = None
-    if args.fst_periods is not None:
-        try:
-            first, last = (int(x) for x in args.fst_periods.split(":"))
-        except ValueError:
-            ap.error(f"--fst-periods must be FIRST:LAST (integers), not {args.fst_periods!r}")
-        if not 0 <= first < last:
-            ap.error(f"--fst-periods {args.fst_periods!r}: allowed 0 <= FIRST < LAST")
-        fst_window = (first, last)
-    try:
+        raise cli.UsageError("--fst needs exactly one of --fst-periods FIRST:LAST or "
+                             "--fst-on-start N")
+    fst_window = args.fst_periods
+    with cli.usage_errors(None):
         cfg = preset(args.preset, channels=args.channels)
         board_args = dict(sensor=sensor, baud=args.baud,
-                          log_variables=tuple(args.log_variables.split(",")),
+                          log_variables=tuple(args.log_variables),
                           log_bits=args.log_bits, log_depth=args.log_depth)
         if args.runtime_gains:      # only then: the build cache is keyed by these arguments
             board_args["runtime_gains"] = True
         plant_cfg = apply_plant_options(PlantConfig.for_controller(
             cfg, model="single" if args.channels == 1 else "manipulator", seed=args.seed),
             plant_options(args))
-        sim = BoardSimulation(cfg, board_args, plant_cfg, args.build,
-                              trace=args.fst is not None, record=args.record is not None,
-                              log=lambda *a: print(*a, file=sys.stderr, flush=True))
-    except (TypeError, ValueError) as exc:
-        ap.error(str(exc))
+        check_only(BoardTop, cfg, **board_args)
+    sim = BoardSimulation(cfg, board_args, plant_cfg, args.build,
+                          trace=args.fst is not None, record=args.record is not None,
+                          log=lambda *a: print(*a, file=sys.stderr, flush=True))
     if args.bench is not None:
         try:
             bench(sim, args.bench, REPO / "build" / "reports")
@@ -575,14 +584,19 @@ def main(argv=None):
             print(f"board-sim: WARNING: listening on {args.bind}, not loopback: anyone who can "
                   f"reach this port can drive the simulated board (the link has no "
                   f"authentication)", flush=True)
-        endpoints.append(SocketEndpoint(args.bind, args.port))
+        try:
+            endpoints.append(SocketEndpoint(args.bind, args.port))
+        except OSError as exc:
+            sim.close()
+            raise cli.UserError(f"--bind {args.bind} --port {args.port}: cannot listen there "
+                                f"({exc}); choose another --port (0: any free one)") from exc
     sockets = [e for e in endpoints if e.kind == "socket"]
     info = sim.board.describe()
     for e in endpoints:
         print(f"board-sim: {e.kind} {e.url}", flush=True)
     print(f"board-sim: {args.preset} preset, {args.channels} channel(s), sensor {sensor}, "
           f"{args.baud:g} baud (divider {info['uart_divider']}), log "
-          f"{args.log_variables} x {args.log_depth}; Ctrl-C stops", flush=True)
+          f"{','.join(args.log_variables)} x {args.log_depth}; Ctrl-C stops", flush=True)
 
     # Installed explicitly: a shell starts background jobs with SIGINT ignored, and Python then
     # installs no KeyboardInterrupt handler of its own.

@@ -38,7 +38,6 @@ replayed on the recorded sensors and starts in a second process while the float 
 
 from __future__ import annotations
 
-import argparse
 import concurrent.futures
 import contextlib
 import csv
@@ -51,9 +50,11 @@ import time
 
 import numpy as np
 
+from gen import cli
 from gen.config import preset
 from gen.design import derive
 from gen.model import OUTPUT_KEYS
+from gen.progress import Progress
 from hdl.core import AdrcCore
 from sim.experiments import metrics
 from sim.loop import fig9_maneuvers, loop_plant_config, read_maneuvers
@@ -66,7 +67,11 @@ from sim.runs import make_plant, replay_intmodel, run_cocotb_loop, run_float, ru
 #: start pulse and sensor set-up take the other two after each valid).
 _ICARUS_DEFAULT_DIVIDER = AdrcCore.latency_for(preset("simulation")) + 4
 
-__all__ = ["score", "write_trace_csv", "plot_fig9", "main"]
+#: Longest run the command line takes, in ticks: 100 s of plant time (Fig. 9's run is 0.3 s),
+#: a bound against a typo starting a run of days; a longer one is a script of its own.
+MAX_RUN_TICKS = 2_100_000
+
+__all__ = ["score", "write_trace_csv", "plot_fig9", "build_parser", "main", "MAX_RUN_TICKS"]
 
 # --- scoring -------------------------------------------------------------------------------
 
@@ -185,12 +190,49 @@ def plot_fig9(res, cfg, out_dir, float_res=None):
 
 
 def _progress(label, tick_s):
-    def show(k, n, loop):
-        wall = time.monotonic() - loop.t_begin
-        sim_s = k * tick_s
-        print(f"\r  {label}: tick {k}/{n} ({100 * k / n:5.1f} %), {wall:6.1f} s wall, "
-              f"RTF {sim_s / max(wall, 1e-9):.3f}", end="" if k < n else "\n", flush=True)
+    """A loop's progress callback ``(k, n, loop)`` reporting through :class:`Progress`."""
+    box = {}
+
+    def show(k, n, loop=None):
+        bar = box.get("bar")
+        if bar is None:
+            bar = box["bar"] = Progress(f"  {label}", n, unit="tick", extra=lambda done, wall: (
+                f"RTF {done * tick_s / max(wall, 1e-9):.3f}"))
+        bar.set(k)
+        if k >= n:
+            bar.close()
     return show
+
+
+def _check_run(args, maneuvers, n_ticks, cfg):
+    """The checks across options, before anything is built: the maneuvers' timing, the run's
+    length, the FST window, the tick divider (:class:`gen.cli.UsageError` naming the options)."""
+    given = f"--maneuvers {args.maneuvers}" if args.maneuvers else (
+        f"--lead-ms {args.lead_ms:g} --maneuver-ms {args.maneuver_ms:g}")
+    starts = [m.start_tick for m in maneuvers]
+    if any(b <= a for a, b in zip(starts, starts[1:])):
+        raise cli.UsageError(f"{given}: the maneuvers start at ticks {starts}: allowed "
+                             f"increasing start ticks")
+    if not 0 < starts[0] or not starts[-1] < n_ticks:
+        raise cli.UsageError(f"{given}: the maneuvers start at ticks {starts}, allowed 1 <= "
+                             f"start < {n_ticks} (the run's length)")
+    if n_ticks > MAX_RUN_TICKS:
+        raise cli.UsageError(f"{given}: the run would take {n_ticks} ticks "
+                             f"({n_ticks * cfg.period_s:g} s of plant time): allowed ticks <= "
+                             f"{MAX_RUN_TICKS} (100 s; a longer run is a script of its own)")
+    fst_first = max(0, starts[0] - 20)
+    if args.sim == "verilator" and fst_first + args.fst_ticks > n_ticks:
+        raise cli.UsageError(f"--fst-ticks {args.fst_ticks}: the window from tick {fst_first} "
+                             f"would end after the run's {n_ticks} ticks: allowed fst_ticks <= "
+                             f"{n_ticks - fst_first}")
+    if args.sim == "verilator" and args.tick_divider not in (None, cfg.tick_cycles):
+        raise cli.UsageError(f"--tick-divider {args.tick_divider}: it is for --sim icarus; the "
+                             f"Verilator harness runs the true tick")
+    least = AdrcCore.latency_for(cfg) + 2
+    if args.tick_divider is not None and args.tick_divider < least:
+        raise cli.UsageError(f"--tick-divider {args.tick_divider}: tick_divider = "
+                             f"{args.tick_divider} is out of range: allowed tick_divider >= "
+                             f"{least} (the core's latency + 2)")
 
 
 def _run_with_progress(fn, progress_path, tick_s, poll_s=2.0):
@@ -211,47 +253,64 @@ def _run_with_progress(fn, progress_path, tick_s, poll_s=2.0):
             box["error"] = error
     thread = threading.Thread(target=target, daemon=True)
     thread.start()
+    show = _progress("RTL (cocotb)", tick_s)
     while thread.is_alive():
         thread.join(poll_s)
         try:
-            k, n, wall = progress_path.read_text().split()
-            print(f"\r  RTL (cocotb): tick {k}/{n}, {float(wall):6.1f} s wall, "
-                  f"RTF {int(k) * tick_s / max(float(wall), 1e-9):.4f}", end="", flush=True)
+            k, n, _ = progress_path.read_text().split()
+            show(int(k), int(n))
         except (OSError, ValueError):
             pass
-    print()
     if "error" in box:
         raise box["error"]
     return box["result"]
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sim", choices=("verilator", "icarus"), default="verilator")
-    ap.add_argument("--out", default="build/cosim")
-    ap.add_argument("--transport", choices=("inproc", "socket"), default="inproc")
-    ap.add_argument("--maneuver-ms", type=float, default=100.0,
+def build_parser():
+    tick_ms = preset("simulation").period_s * 1e3
+    ap = cli.Parser(prog="python -m sim.cosim", description=__doc__.splitlines()[0])
+    ap.add_argument("--sim", type=cli.choice("verilator", "icarus"), default="verilator",
+                    help="the RTL simulator")
+    ap.add_argument("--out", default="build/cosim", type=cli.output_dir())
+    ap.add_argument("--transport", type=cli.choice("inproc", "socket"), default="inproc",
+                    help="the plant in this process or behind the socket bridge")
+    ap.add_argument("--maneuver-ms", type=cli.real_range(tick_ms, 10e3, note=(
+        "at least one tick; at most 10 s, a bound against a typo (Fig. 9's are 100 ms; a "
+        "longer run takes a --maneuvers file)")), default=100.0,
                     help="time from one maneuver's start to the next")
-    ap.add_argument("--lead-ms", type=float, default=5.0, help="rest before the first maneuver")
-    ap.add_argument("--seed", type=int, default=0, help="sensor noise seed")
-    ap.add_argument("--fst-ticks", type=int, default=120,
+    ap.add_argument("--lead-ms", type=cli.real_range(tick_ms, 1e3, note=(
+        "the first maneuver starts at tick 1 or later")), default=5.0,
+                    help="rest before the first maneuver")
+    ap.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=0,
+                    help="sensor noise seed")
+    ap.add_argument("--fst-ticks", type=cli.int_range(0, 100_000, note=(
+        "a window of the run: the whole run's FST would be about 1 GB")), default=120,
                     help="ticks of FST waveform, from 20 ticks before the first start (0: none)")
-    ap.add_argument("--tick-divider", type=int, default=None,
+    ap.add_argument("--tick-divider", type=cli.int_range(2, 1 << 24, note=(
+        "at least the core's latency + 2")), default=None,
                     help="icarus only: HDL clock cycles per tick (default 84, the shortest the "
                          "core accepts; the Verilator harness always runs the true 2400)")
     ap.add_argument("--overlap", action="store_true",
                     help="verilator: clock the idle cycles while the plant steps (a thread)")
-    ap.add_argument("--check", choices=("process", "inline", "none"), default="process",
+    ap.add_argument("--check", type=cli.choice("process", "inline", "none"), default="process",
                     help="verilator: the RTL vs IntModel check on every tick, replayed on the "
                          "recorded sensors in a second process beside the float run "
                          "(default), in the loop on every tick, or none")
     ap.add_argument("--no-check", action="store_true", help="same as --check none")
     ap.add_argument("--maneuvers", default=None, metavar="FILE",
+                    type=cli.existing_file(".json", json_file=True),
                     help="maneuvers from a JSON file (sim.loop.read_maneuvers) instead of "
                          "Fig. 9's; entries without start_ms follow --maneuver-ms apart")
     add_plant_arguments(ap)
-    args = ap.parse_args(argv)
+    return ap
 
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+
+
+def _main(args, argv):
     check = "none" if args.no_check else args.check
     if args.sim == "icarus" and check == "process":
         check = "inline"     # cocotb checks in its own loop (tests/tb/cosim_tb.py)
@@ -260,22 +319,19 @@ def main(argv=None):
     T = cfg.period_s
     per = int(round(args.maneuver_ms * 1e-3 / T))
     lead = int(round(args.lead_ms * 1e-3 / T))
-    try:
-        if args.maneuvers:
+    if args.maneuvers:
+        with cli.usage_errors(f"--maneuvers {args.maneuvers}"):
             maneuvers = read_maneuvers(args.maneuvers, channels=cfg.channels,
                                        sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
                                        tick_s=T, lead_ticks=lead, spacing_ticks=per)
-        else:
-            maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=per, lead_ticks=lead)
-        plant_cfg = apply_plant_options(
-            loop_plant_config(cfg, model="manipulator", seed=args.seed),
-            plant_options(args))
-    except (TypeError, ValueError) as exc:
-        ap.error(str(exc))
+    else:
+        maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=per, lead_ticks=lead)
+    plant_cfg = loop_plant_config(cfg, model="manipulator", seed=args.seed)
+    with cli.usage_errors(" ".join(f"{k} {v:g}" for k, v in plant_options(args).items())):
+        plant_cfg = apply_plant_options(plant_cfg, plant_options(args))
     n_ticks = maneuvers[-1].start_tick + per
+    _check_run(args, maneuvers, n_ticks, cfg)
     out.mkdir(parents=True, exist_ok=True)
-    if args.sim == "verilator" and args.tick_divider not in (None, cfg.tick_cycles):
-        ap.error("--tick-divider is for icarus; the Verilator harness runs the true tick")
     print(f"cosim: {args.sim}, {len(maneuvers)} maneuvers, {n_ticks} ticks "
           f"({n_ticks * T:.3f} s of plant time), plant {args.transport}")
     for m in maneuvers:
@@ -383,6 +439,7 @@ def main(argv=None):
         "fst": str(fst_path) if fst_path else None,
         "fst_ticks": list(fst_span) if fst_path else None,
         "trace_sha256": rtl["trace_sha256"],
+        "provenance": cli.provenance(argv, "python -m sim.cosim"),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     write_trace_csv(rtl, cfg, out / "trace.csv")

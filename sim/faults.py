@@ -46,7 +46,6 @@ own reader, and its proof is the watchdog's.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -57,6 +56,7 @@ import numpy as np
 import pywellen
 
 from boards.host.tool import Board
+from gen import cli
 from gen.config import preset
 from gen.design import derive
 from hdl.board import LED_BITS
@@ -405,21 +405,26 @@ def write_report(rows, out_dir, cycles=None):
     return out / "faults.md"
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(REPO / "build" / "reports"))
-    ap.add_argument("--build", default=str(REPO / "build" / "board_sim"))
-    ap.add_argument("--faults", default=",".join(FAULTS),
-                    help=f"comma-separated subset of {','.join(FAULTS)}")
-    ap.add_argument("--seed", type=int, default=7, help="sensor noise seed")
+def build_parser():
+    ap = cli.Parser(prog="python -m sim.faults", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(REPO / "build" / "reports"), type=cli.output_dir())
+    ap.add_argument("--build", default=str(REPO / "build" / "board_sim"), type=cli.output_dir(),
+                    help="the board harness's build cache")
+    ap.add_argument("--faults", default=",".join(FAULTS), type=cli.list_of(
+        cli.choice(*FAULTS), max_items=len(FAULTS)), help="comma-separated faults to inject")
+    ap.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=7,
+                    help="sensor noise seed")
     ap.add_argument("--no-cycles", action="store_true",
                     help="skip the cycle-level FST measurement (it needs the trace build)")
-    args = ap.parse_args(argv)
-    names = [n for n in args.faults.split(",") if n]
-    for n in names:
-        if n not in FAULTS:
-            ap.error(f"--faults: {n!r} is not one of {', '.join(FAULTS)}")
-    rows = run_all(args.build, names, seed=args.seed)
+    return ap
+
+
+def main(argv=None):
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
+    rows = run_all(args.build, args.faults, seed=args.seed)
     cycles = None
     if not args.no_cycles:
         cycles = zero_volt_cycles(args.build, pathlib.Path(args.out) / "faults_range.fst",

@@ -23,15 +23,16 @@ The log format comes from the same configuration the bitstream was built from (`
 ``--channels`` and the logger options), through :func:`hdl.io.logger.log_layout`.
 """
 
-import argparse
 import csv
 import pathlib
 import time
 
 from boards.host import protocol
-from gen.checks import check_int, check_real
-from gen.config import PRESETS, preset
+from gen import cli
+from gen.checks import check_real
+from gen.config import preset
 from gen.design import derive
+from gen.progress import Progress
 from gen.stimulus import draw_targets
 from hdl.io.link_format import (
     MAX_RESPONSE_PAYLOAD,
@@ -42,10 +43,11 @@ from hdl.io.link_format import (
     Flag,
     Result,
 )
-from hdl.io.logger import log_layout
+from hdl.io.logger import LOG_VARIABLES, log_layout
+from hdl.io.uart import baud_divider
 
 __all__ = ["Link", "SerialLink", "Board", "LinkError", "run_experiment", "run_trials",
-           "write_csv", "plot_log", "main"]
+           "write_csv", "plot_log", "build_parser", "main"]
 
 
 class LinkError(RuntimeError):
@@ -168,24 +170,28 @@ class Board:
         return protocol.decode_status(self.request(protocol.read_status(), Command.READ_STATUS,
                                                    response_bytes=32))
 
-    def read_log(self, layout, count=None):
-        """The first ``count`` (default ``layout.depth``) entries, decoded."""
+    def read_log(self, layout, count=None, progress=None):
+        """The first ``count`` (default ``layout.depth``) entries, decoded; ``progress``
+        (:class:`gen.progress.Progress`-like, optional) is told of each block read."""
         count = layout.depth if count is None else count
         entries = []
         for block in range(-(-count // layout.block_entries)):
             frame = self.request(protocol.read_log(block), Command.READ_LOG,
                                  response_bytes=MAX_RESPONSE_PAYLOAD)
             entries += layout.decode(protocol.decode_log_block(frame))
+            if progress is not None:
+                progress.update()
         return entries[:count]
 
 
 def run_experiment(board, layout, targets_counts, *, poll_s=0.02, timeout_s=5.0,
-                   clear_faults=False):
+                   clear_faults=False, progress=False):
     """Set the targets, start, wait for the complete record and read it.
 
     ``poll_s`` and ``timeout_s`` are real-board times, scaled by ``board.timeout_scale``.
     Returns ``(entries, status)``: the decoded log and the status after the record was full.
     Raises :class:`LinkError` when the board refuses the start or the record does not fill.
+    ``progress``: report the log readout on stderr (:class:`gen.progress.Progress`).
     """
     poll_s *= board.timeout_scale
     timeout_s *= board.timeout_scale
@@ -206,12 +212,17 @@ def run_experiment(board, layout, targets_counts, *, poll_s=0.02, timeout_s=5.0,
             break
         if waited > timeout_s:
             raise LinkError(f"log not full after {timeout_s} s: {status}")
-    return board.read_log(layout), status
+    if not progress:
+        return board.read_log(layout), status
+    with Progress("log readout", -(-layout.depth // layout.block_entries), unit="block") as bar:
+        return board.read_log(layout, progress=bar), status
 
 
-def run_trials(board, layout, targets, out_dir, period_s, *, clear_faults=False, log=print):
+def run_trials(board, layout, targets, out_dir, period_s, *, clear_faults=False, log=print,
+               progress=None):
     """The Table V protocol: one :func:`run_experiment` per row of ``targets``, each log saved
     as ``out_dir/trial_NNN/log.csv`` and ``log.png``; ``out_dir/trials.csv`` lists the trials.
+    ``progress`` (:class:`gen.progress.Progress`-like, optional) is told of each trial.
 
     Returns the list of trial directories.
     """
@@ -229,6 +240,8 @@ def run_trials(board, layout, targets, out_dir, period_s, *, clear_faults=False,
         rows.append([k, *target, first, last, status["faults"], trial.name])
         dirs.append(trial)
         log(f"trial {k}: target {list(target)}, y {first} -> {last}: {trial}")
+        if progress is not None:
+            progress.update()
     with (out_dir / "trials.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["trial", *(f"target_{i}" for i in range(len(targets[0]))), "first_y",
@@ -268,49 +281,63 @@ def plot_log(path, entries, layout, period_s):
     return pathlib.Path(path)
 
 
-def _parser():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--port", required=True, help="serial port or pyserial URL")
-    ap.add_argument("--baud", type=float, default=115200)
-    ap.add_argument("--preset", default="experiment", choices=sorted(PRESETS))
-    ap.add_argument("--channels", type=int, default=1)
-    ap.add_argument("--log-variables", default="y,z2,z3,u")
-    ap.add_argument("--log-bits", type=int, default=18)
-    ap.add_argument("--log-depth", type=int, default=2047)
-    ap.add_argument("--target", type=int, action="append",
-                    help="target in sensor counts, once per channel")
+def build_parser():
+    ap = cli.Parser(prog="python -m boards.host.tool", description=__doc__.splitlines()[0])
+    ap.add_argument("--port", required=True, type=cli.pattern(
+        r"\S+", "a serial device or pyserial URL", "/dev/ttyUSB0", "socket://localhost:5000",
+        "loop://"), help="serial port or pyserial URL")
+    ap.add_argument("--baud", type=cli.real_range(300, 25e6, note=(
+        "the board's divider is checked against its clock as well")), default=115200)
+    cli.add_preset(ap, "experiment", help_text="the preset the bitstream was built from")
+    ap.add_argument("--channels", type=cli.int_range(1, TARGET_CHANNELS, note=(
+        "the link's target channels")), default=1)
+    ap.add_argument("--log-variables", default="y,z2,z3,u", type=cli.list_of(
+        cli.choice(*LOG_VARIABLES), max_items=len(LOG_VARIABLES)),
+                    help="the logger's variables, as the bitstream was built")
+    ap.add_argument("--log-bits", type=cli.int_range(8, 36, note="hdl.io.logger"), default=18)
+    ap.add_argument("--log-depth", type=cli.int_range(1, 16384, note="hdl.io.logger"),
+                    default=2047)
+    ap.add_argument("--target", type=cli.int_range(0, 65535, note="16-bit sensor counts"),
+                    action="append", help="target in sensor counts, once per channel")
     ap.add_argument("--status", action="store_true", help="print the status and exit")
     ap.add_argument("--clear", action="store_true", help="clear watchdog faults first")
-    ap.add_argument("--out", default="build/experiment")
-    ap.add_argument("--slack", type=float, default=1.0,
+    ap.add_argument("--out", default="build/experiment", type=cli.output_dir())
+    ap.add_argument("--slack", type=cli.real_range(1.0, 1e6), default=1.0,
                     help="multiply every timeout and wait by this (a simulated board slower "
                          "than real time; default 1: the real board)")
-    ap.add_argument("--trials", type=int, default=None,
+    ap.add_argument("--trials", type=cli.int_range(1, 100_000, note=(
+        "Table V has 200; a bound against a typo starting a days-long run")), default=None,
                     help="Table V protocol: this many random targets, one log each")
-    ap.add_argument("--seed", type=int, default=5, help="--trials: seed of the targets")
-    ap.add_argument("--target-half-mm", type=float, default=5.5,
+    ap.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=5,
+                    help="--trials: seed of the targets")
+    ap.add_argument("--target-half-mm", type=cli.real_range(0.0, 6.0, low_open=True, note=(
+        "the stroke is +-6 mm")), default=5.5,
                     help="--trials: targets within +-this of the stroke centre")
-    ap.add_argument("--centre-counts", type=int, default=None,
+    ap.add_argument("--centre-counts", type=cli.int_range(0, 65535, note="16-bit sensor counts"),
+                    default=None,
                     help="--trials: sensor reading at the stroke centre (default: mid-range)")
     return ap
 
 
 def main(argv=None):
-    ap = _parser()
-    args = ap.parse_args(argv)
-    try:
-        check_real("--slack", args.slack, 1.0, 1e6)
-        if args.trials is not None:
-            check_int("--trials", args.trials, 1, 100_000)
-    except ValueError as exc:
-        ap.error(str(exc))
-    if args.trials is not None:
-        if args.target:
-            ap.error("--trials draws its own targets: give no --target")
-    cfg = preset(args.preset, channels=args.channels)
-    layout = log_layout(derive(cfg), variables=args.log_variables.split(","),
-                        bits=args.log_bits, depth=args.log_depth)
-    link = SerialLink(args.port, args.baud)
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
+    if args.trials is not None and args.target:
+        raise cli.UsageError("--trials draws its own targets: give no --target")
+    with cli.usage_errors(f"--preset {args.preset} --channels {args.channels}"):
+        cfg = preset(args.preset, channels=args.channels)
+    with cli.usage_errors(f"--baud {args.baud:g}"):
+        baud_divider(cfg.clock_hz, args.baud)
+    with cli.usage_errors(f"--log-variables {','.join(args.log_variables)} --log-bits "
+                          f"{args.log_bits} --log-depth {args.log_depth}"):
+        layout = log_layout(derive(cfg), variables=args.log_variables, bits=args.log_bits,
+                            depth=args.log_depth)
+    if args.target and len(args.target) != cfg.channels:
+        raise cli.UsageError(f"--target: {len(args.target)} given, the design has "
+                             f"{cfg.channels} channel(s): give one --target per channel")
+    link = open_link(args.port, args.baud)
     board = Board(link, baud=args.baud, timeout_scale=args.slack)
     try:
         if args.trials is not None:
@@ -318,7 +345,9 @@ def main(argv=None):
                       else args.centre_counts)
             targets = draw_targets(args.trials, cfg.channels, args.seed, args.target_half_mm,
                                    cfg.sensor_gain_counts_per_um, centre)
-            run_trials(board, layout, targets, args.out, cfg.period_s, clear_faults=args.clear)
+            with Progress("trials", len(targets), unit="trial") as bar:
+                run_trials(board, layout, targets, args.out, cfg.period_s,
+                           clear_faults=args.clear, log=bar.write, progress=bar)
             print(pathlib.Path(args.out) / "trials.csv")
             return 0
         if args.status or not args.target:
@@ -327,7 +356,12 @@ def main(argv=None):
                 print(f"{key:>16}: {value}")
             print(f"{'fault bits':>16}: {Fault(status['faults'] & 0xFF)!r}")
             return 0
-        entries, status = run_experiment(board, layout, args.target, clear_faults=args.clear)
+        entries, status = run_experiment(board, layout, args.target, clear_faults=args.clear,
+                                         progress=True)
+    except LinkError as exc:
+        raise cli.UserError(f"--port {args.port}: {exc}: the board does not answer; check that "
+                            f"it is programmed, powered and on this port at {args.baud:g} baud "
+                            f"(a simulated board: give the --slack it prints)") from exc
     finally:
         link.close()
     out = pathlib.Path(args.out)
@@ -335,6 +369,18 @@ def main(argv=None):
     print(write_csv(out / "log.csv", entries, layout, cfg.period_s))
     print(plot_log(out / "log.png", entries, layout, cfg.period_s))
     return 0
+
+
+def open_link(port, baud):
+    """A :class:`SerialLink` on ``port``; :class:`gen.cli.UserError` saying what to check when
+    it cannot be opened (no such device, nothing listening at a socket URL)."""
+    import serial
+    try:
+        return SerialLink(port, baud)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise cli.UserError(f"--port {port}: cannot open it ({exc}); check the device name "
+                            f"(ls /dev/ttyUSB*), that you may use it (the dialout group), or for "
+                            f"a simulated board the URL python -m sim.board_sim printed") from exc
 
 
 if __name__ == "__main__":

@@ -39,16 +39,16 @@ Runs are split into chunks of ``--chunk-size`` maneuvers, one process per core, 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import json
 import os
 import pathlib
-import subprocess
+import socket
 import sys
 import time
 
+from gen import cli
 from sim.experiments.analysis import analyse, mean_settling_ratio
 from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
 from sim.experiments.report import write_report
@@ -56,6 +56,7 @@ from sim.experiments.robustness import FRICTIONS_N, MASSES_KG, PAYLOADS_KG, SEAR
 from sim.experiments.runner import EXECUTORS, RTL_BUILD_ROOT, open_executor, run_experiments
 from sim.experiments.specs import IMPULSE, VARIANTS, table4_specs, table5_specs
 from sim.loop import read_maneuvers
+from sim.plant import PlantConfig
 from sim.plant.options import (
     add_plant_arguments,
     apply_plant_options,
@@ -65,7 +66,9 @@ from sim.plant.options import (
 )
 from sim.rtl.cache import REPO
 
-__all__ = ["main", "DEFAULT_OUT", "RTL_BUILD_ROOT", "provenance"]
+__all__ = ["main", "build_parser", "DEFAULT_OUT", "RTL_BUILD_ROOT", "provenance", "PROG"]
+
+PROG = "python -m sim.experiments"
 
 DEFAULT_OUT = REPO / "build" / "experiments"
 
@@ -74,30 +77,8 @@ DEFAULT_OUT = REPO / "build" / "experiments"
 
 
 def provenance(argv):
-    def git(*args):
-        try:
-            return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
-                                  check=True).stdout.strip()
-        except (OSError, subprocess.CalledProcessError):
-            return None
-    paths = ["gen", "hdl", "sim"]
-    exported = os.environ.get("ADRC_SOURCE_COMMIT")
-    if exported and not (REPO / ".git").exists():
-        # Run from `git archive <commit>` (a clean tree, no .git): other engineers' edits in
-        # the shared checkout cannot reach the run. The launcher names the commit.
-        commit, dirty = exported, ""
-    else:
-        commit, dirty = git("rev-parse", "HEAD"), git("status", "--porcelain", "--", *paths)
-    return {"commit": commit,
-            "source_tree": "git archive export" if exported and not (REPO / ".git").exists()
-            else "working tree",
-            # `XY path` lines; git() strips the first line's leading blank, so split instead.
-            "dirty_paths": [ln.split(maxsplit=1)[1] for ln in dirty.splitlines()] if dirty
-            else [],
-            "command": "python -m sim.experiments " + " ".join(argv),
-            "cpu_count": os.cpu_count(),
-            "load_average": list(os.getloadavg()),
-            "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
+    """:func:`gen.cli.provenance` of this program's ``argv``."""
+    return cli.provenance(argv, PROG)
 
 
 def _stats_line(s):
@@ -144,13 +125,36 @@ def _variant_runs(args, log, make_specs):
         yield variant, specs, custom, _run_specs(specs, out, args, log), controllers[0], tv
 
 
+def _table4_specs(args):
+    return lambda variant, controllers: table4_specs(
+        args.n, variant=variant, seed=args.seed, segment_ms=args.segment_ms,
+        target_half_mm=args.target_mm, chunk_size=args.chunk_size, controllers=controllers,
+        check=args.check)
+
+
+def _table5_specs(args):
+    return lambda variant, controllers: table5_specs(
+        args.n, variant=variant, seed=args.seed, impulse=args.impulse,
+        target_half_mm=args.target_mm, chunk_size=args.chunk_size, controllers=controllers,
+        check=args.check)
+
+
+def _check_specs(args):
+    """Make every spec the command will run (nothing runs): the configurations check the plant
+    options and the maneuvers file, raising ``ValueError`` naming the option."""
+    if args.command == "robustness":
+        for model in ("single",) + (() if args.no_manipulator else ("manipulator",)):
+            apply_plant_options(PlantConfig(model=model), plant_options(args))
+        return
+    make = _table4_specs(args) if args.command == "table4" else _table5_specs(args)
+    for variant in args.variant:
+        _customise(make(variant, ("rtl",)), args)
+
+
 def cmd_table4(args, argv, log=print):
     out = pathlib.Path(args.out)
     t0 = time.monotonic()
-    runs_of = _variant_runs(args, log, lambda variant, controllers: table4_specs(
-        args.n, variant=variant, seed=args.seed, segment_ms=args.segment_ms,
-        target_half_mm=args.target_mm, chunk_size=args.chunk_size, controllers=controllers,
-        check=args.check))
+    runs_of = _variant_runs(args, log, _table4_specs(args))
     for variant, specs, custom, runs, main_c, tv in runs_of:
         res = analyse(specs[main_c], runs[main_c], runs.get("float") if main_c != "float"
                       else None)
@@ -179,10 +183,7 @@ def cmd_table4(args, argv, log=print):
 def cmd_table5(args, argv, log=print):
     out = pathlib.Path(args.out)
     t0 = time.monotonic()
-    runs_of = _variant_runs(args, log, lambda variant, controllers: table5_specs(
-        args.n, variant=variant, seed=args.seed, impulse=args.impulse,
-        target_half_mm=args.target_mm, chunk_size=args.chunk_size, controllers=controllers,
-        check=args.check))
+    runs_of = _variant_runs(args, log, _table5_specs(args))
     for variant, specs, custom, runs, main_c, tv in runs_of:
         res = {"table": "table5", "variant": variant, "impulse": args.impulse,
                "impulse_noise": IMPULSE if args.impulse else None}
@@ -285,94 +286,139 @@ def _write(path, obj):
     os.replace(tmp, path)
 
 
-def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("command", choices=("table4", "table5", "robustness", "report"))
-    ap.add_argument("--n", type=int, default=200, help="maneuvers (trials per plant)")
-    ap.add_argument("--jobs", type=int, default=None,
+def _add_run_options(ap, *, exclude_plant=()):
+    """The options of every command that runs experiments."""
+    ap.add_argument("--n", type=cli.int_range(1, 100_000, note=(
+        "the paper's tables have 200; a bound against a typo starting a days-long run")),
+                    default=200, help="maneuvers (trials per plant)")
+    ap.add_argument("--jobs", type=cli.int_range(1, 1024), default=None,
                     help="workers (default: one per core; with --executor dask and no "
                          "--scheduler, a LocalCluster Dask sizes to the machine)")
-    ap.add_argument("--executor", choices=EXECUTORS, default="process",
+    ap.add_argument("--executor", type=cli.choice(*EXECUTORS), default="process",
                     help="what runs the chunks: a local process pool or dask.distributed")
-    ap.add_argument("--scheduler", default=None,
-                    help="with --executor dask: address of an existing scheduler "
-                         "(tcp://host:8786)")
-    ap.add_argument("--variant", nargs="+", choices=tuple(VARIANTS), default=["baseline"])
-    ap.add_argument("--controller", choices=("rtl", "int", "float"), default=None,
+    ap.add_argument("--scheduler", default=None, type=cli.pattern(
+        r"((tcp|tls)://)?[^\s:/]+:\d{1,5}", "a Dask scheduler address",
+        "tcp://127.0.0.1:8786"), help="with --executor dask: address of an existing scheduler")
+    ap.add_argument("--connect-timeout-s", type=cli.real_range(0.1, 600.0), default=10.0,
+                    help="--scheduler: how long to try to reach it")
+    ap.add_argument("--controller", type=cli.choice("rtl", "int", "float"), default=None,
                     help="run only this controller (default: the RTL and the float twin)")
-    ap.add_argument("--no-float", action="store_true", help="skip the float twin")
     ap.add_argument("--check", action="store_true",
                     help="shadow the RTL with the bit-exact IntModel on every tick")
-    ap.add_argument("--seed", type=int, default=None, help="targets and noise seed")
-    ap.add_argument("--segment-ms", type=float, default=70.0,
-                    help="table4: time from one maneuver's start to the next")
-    ap.add_argument("--target-mm", type=float, default=5.5,
-                    help="targets lie within +- this of the stroke centre (stroke +-6 mm)")
-    ap.add_argument("--chunk-size", type=int, default=10, help="maneuvers per chunk")
-    ap.add_argument("--impulse", action="store_true", help="table5: impulse noise on the sensor")
+    ap.add_argument("--chunk-size", type=cli.int_range(1, 10_000), default=10,
+                    help="maneuvers per chunk")
     # 10 chunks per task: Table IV's 20 chunks per controller make one task per core of
     # this 2-core machine; the batched loop and the per-trial loop (--batch 1, the
     # reference) give the same trace hashes (tests/sim/experiments/test_runner.py).
-    ap.add_argument("--batch", type=int, default=10,
-                    help="chunks per task, run at once in the batched loop (default 10; 1: "
-                         "the per-trial loop; results do not depend on it)")
-    rob = ap.add_argument_group("robustness")
-    rob.add_argument("--frictions", type=float, nargs="+", default=list(FRICTIONS_N),
-                     help="Coulomb friction values (N)")
-    rob.add_argument("--masses-g", type=float, nargs="+",
+    ap.add_argument("--batch", type=cli.int_range(1, 1000), default=10,
+                    help="chunks per task, run at once in the batched loop (1: the per-trial "
+                         "loop; results do not depend on it)")
+    add_plant_arguments(ap, exclude=exclude_plant)
+    ap.add_argument("--out", default=str(DEFAULT_OUT), type=cli.output_dir())
+    ap.add_argument("--no-report", action="store_true", help="do not rewrite report.md")
+
+
+def _add_table_options(ap, table):
+    """The options of table4 and table5."""
+    ap.add_argument("--variant", nargs="+", type=cli.choice(*VARIANTS), default=["baseline"])
+    ap.add_argument("--no-float", action="store_true", help="skip the float twin")
+    ap.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=4 if table == 4 else 5,
+                    help="targets and noise seed")
+    ap.add_argument("--target-mm", type=cli.real_range(0.0, 6.0, low_open=True, note=(
+        "the stroke is +-6 mm")), default=5.5,
+                    help="targets lie within +- this of the stroke centre")
+    ap.add_argument("--maneuvers", default=None, metavar="FILE",
+                    type=cli.existing_file(".json", json_file=True),
+                    help="targets from a JSON file (sim.loop.read_maneuvers; no start_ms: "
+                         "the segments time them), instead of drawn ones")
+
+
+def build_parser():
+    tick_ms = 48e-3
+    ap = cli.Parser(prog=PROG, description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    t4 = sub.add_parser("table4", help="Table IV: the manipulator, --n maneuvers",
+                        description="Table IV: a Monte-Carlo run of --n maneuvers of the "
+                                    "MuJoCo manipulator with the RTL in the loop.")
+    _add_table_options(t4, 4)
+    t4.add_argument("--segment-ms", type=cli.real_range(10 * tick_ms, 10e3, note=(
+        "at least ten ticks; at most 10 s, a bound against a typo")), default=70.0,
+                    help="time from one maneuver's start to the next")
+    _add_run_options(t4)
+    t5 = sub.add_parser("table5", help="Table V: the single rig, nominal and heavy mass",
+                        description="Table V: the single voice-coil rig with the nominal and "
+                                    "the 52.45 g moving mass, without retuning.")
+    _add_table_options(t5, 5)
+    t5.add_argument("--impulse", action="store_true", help="impulse noise on the sensor")
+    # The two rigs' masses are the table's own.
+    _add_run_options(t5, exclude_plant=("--moving-mass-g",))
+    rob = sub.add_parser("robustness", help="the robustness map over friction and mass",
+                         description="The robustness map: the Table V rig over a grid of "
+                                     "Coulomb friction and moving mass, a tuning search and "
+                                     "the manipulator over payloads.")
+    real = cli.real_range
+    rob.add_argument("--frictions", type=real(0.0, 100.0), nargs="+",
+                     default=list(FRICTIONS_N), help="Coulomb friction values (N)")
+    rob.add_argument("--masses-g", type=real(0.0, 10e3, low_open=True), nargs="+",
                      default=[round(m * 1e3, 6) for m in MASSES_KG],
                      help="moving masses (g; the nominal 24.55 g is added)")
-    rob.add_argument("--payloads-g", type=float, nargs="+",
+    rob.add_argument("--payloads-g", type=real(0.0, 10e3), nargs="+",
                      default=[p * 1e3 for p in PAYLOADS_KG],
                      help="manipulator payloads (g; Table II's 50 g is added)")
-    rob.add_argument("--search-wo", type=float, nargs="+", default=list(SEARCH["wo"]))
-    rob.add_argument("--search-delta-p", type=float, nargs="+",
-                     default=list(SEARCH["delta_p"]))
-    rob.add_argument("--search-ff", choices=("off", "on"), nargs="+", default=["off", "on"])
+    rob.add_argument("--search-wo", type=real(0.0, 1e6, low_open=True, note="gen.config"),
+                     nargs="+", default=list(SEARCH["wo"]), help="observer bandwidths, rad/s")
+    rob.add_argument("--search-delta-p", type=real(0.0, 2**20, low_open=True,
+                                                   note="within the fal() table's range"),
+                     nargs="+", default=list(SEARCH["delta_p"]),
+                     help="position fal() deltas, counts")
+    rob.add_argument("--search-ff", type=cli.choice("off", "on"), nargs="+",
+                     default=["off", "on"], help="reference feed-forward in the search")
     rob.add_argument("--no-search", action="store_true", help="leave the tuning search out")
     rob.add_argument("--no-manipulator", action="store_true",
                      help="leave the manipulator grid out")
-    ap.add_argument("--maneuvers", default=None, metavar="FILE",
-                    help="table4/table5: targets from a JSON file (sim.loop.read_maneuvers; "
-                         "no start_ms: --segment-ms times them), instead of drawn ones")
-    add_plant_arguments(ap)
-    ap.add_argument("--out", default=str(DEFAULT_OUT))
-    ap.add_argument("--no-report", action="store_true", help="do not rewrite report.md")
-    args = ap.parse_args(argv)
-    if args.n < 1:
-        ap.error(f"--n must be >= 1, got {args.n}")
-    if args.jobs is not None and args.jobs < 1:
-        ap.error(f"--jobs must be >= 1, got {args.jobs}")
-    if args.batch < 1:
-        ap.error(f"--batch must be >= 1, got {args.batch}")
-    if args.scheduler is not None and args.executor != "dask":
-        ap.error(f"--scheduler {args.scheduler} needs --executor dask")
-    given = plant_options(args)
-    fixed = {"table5": ("--moving-mass-g",),
-             "robustness": ("--moving-mass-g", "--payload-g", "--coulomb-n")}
-    for flag in fixed.get(args.command, ()):
-        if flag in given:
-            ap.error(f"{flag}: {args.command} sets it itself (its grid or its two rigs)")
-    if args.maneuvers and args.command not in ("table4", "table5"):
-        ap.error(f"--maneuvers is for table4 and table5, not {args.command}")
+    # The grid sets these itself.
+    _add_run_options(rob, exclude_plant=("--moving-mass-g", "--payload-g", "--coulomb-n"))
+    rep = sub.add_parser("report", help="write report.md from the results there are",
+                         description="Write report.md with figures from whatever results exist.")
+    rep.add_argument("--out", default=str(DEFAULT_OUT), type=cli.output_dir())
+    return ap
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+
+
+def _probe_scheduler(address, timeout_s):
+    """:class:`gen.cli.UserError` unless something listens at the scheduler's address, so an
+    unreachable one fails in ``timeout_s``, before anything is built."""
+    host, _, port = address.split("://")[-1].rpartition(":")
     try:
-        if args.command == "table4":
-            args.seed = 4 if args.seed is None else args.seed
-            cmd_table4(args, argv)
-        elif args.command == "table5":
-            args.seed = 5 if args.seed is None else args.seed
-            cmd_table5(args, argv)
-        elif args.command == "robustness":
-            if args.seed is not None:
-                ap.error("robustness uses the Table IV / V seeds (4 and 5); --seed is not "
-                         "taken")
-            cmd_robustness(args, argv)
-    except (TypeError, ValueError) as exc:
-        if not str(exc).startswith(("--", "maneuvers")):
-            raise
-        ap.error(str(exc))     # a bad plant option or maneuvers file: usage error, exit 2
-    if args.command == "report" or not args.no_report:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise cli.UserError(f"--scheduler {address}: cannot reach it ({exc}); start one "
+                            f"(dask scheduler, then dask worker {address}) or check the "
+                            f"address, or drop --scheduler for a local cluster") from exc
+
+
+def _main(args, argv):
+    if args.command == "report":
+        print(f"wrote {write_report(pathlib.Path(args.out), argv=argv)}")
+        return 0
+    if args.scheduler is not None:
+        if args.executor != "dask":
+            raise cli.UsageError(f"--scheduler {args.scheduler}: it needs --executor dask")
+        _probe_scheduler(args.scheduler, args.connect_timeout_s)
+    # A plant option the configuration refuses, or a bad maneuvers file: exit 2 before any run.
+    with cli.usage_errors(None):
+        _check_specs(args)
+    if args.command == "table4":
+        cmd_table4(args, argv)
+    elif args.command == "table5":
+        cmd_table5(args, argv)
+    else:
+        cmd_robustness(args, argv)
+    if not args.no_report:
         path = write_report(pathlib.Path(args.out), argv=argv)
         print(f"wrote {path}")
     return 0

@@ -67,6 +67,7 @@ from dask.distributed import Client
 
 from gen.design import derive
 from gen.model import FloatModel, IntModel
+from gen.progress import Progress
 from sim.loop import (
     FloatModels,
     Maneuver,
@@ -468,11 +469,6 @@ def batches(spec: ExperimentSpec, chunks, size: int) -> list[list[ChunkSpec]]:
             for i in range(0, len(group), size)]
 
 
-def _fmt_s(s):
-    s = int(round(s))
-    return f"{s // 60}:{s % 60:02d}"
-
-
 def prepare_controller(spec: ExperimentSpec, build_root, log=print):
     """Emit and build the RTL harness for ``"rtl"`` specs; ``(lib_path, manifest)`` or None."""
     if spec.controller != "rtl":
@@ -638,19 +634,20 @@ def run_experiments(specs, out_dirs, *, jobs=None, build_root=None, log=print,
     label = "this process"
     if work and serial:
         finished_ticks, finished = 0, 0
-        for key, group in work:
-            spec, build = specs[key], builds[key]
-            rtl = None if build is None else (build.lib_path, build.manifest)
-            for c, payload in zip(group, compute_chunks(spec, group, rtl,
-                                                        plant_threads=plant_threads)):
-                store_chunk(plans[key]["out_dir"], c, payload)
-                finished_ticks += chunk_ticks(spec, c)
-            finished += len(group)
-            finish[key] = el = time.monotonic()
-            el -= t_run
-            eta = el / finished_ticks * (total_ticks - finished_ticks)
-            log(f"[{spec.name}] chunk {finished}/{sum(len(g) for _, g in work)} done, "
-                f"{el:.0f} s elapsed, ETA {_fmt_s(eta)}")
+        n_chunks = sum(len(g) for _, g in work)
+        with Progress(_progress_name(specs), total_ticks, unit="tick",
+                      interval_s=progress_every_s,
+                      extra=lambda *_: f"{finished}/{n_chunks} chunks") as bar:
+            for key, group in work:
+                spec, build = specs[key], builds[key]
+                rtl = None if build is None else (build.lib_path, build.manifest)
+                for c, payload in zip(group, compute_chunks(spec, group, rtl,
+                                                            plant_threads=plant_threads)):
+                    store_chunk(plans[key]["out_dir"], c, payload)
+                    finished_ticks += chunk_ticks(spec, c)
+                finished += len(group)
+                finish[key] = time.monotonic()
+                bar.set(finished_ticks)
     elif work:
         label = _run_on_executor(specs, plans, work, builds, executor, jobs, scheduler,
                                  total_ticks, t_run, progress_every_s, log, plant_threads,
@@ -699,38 +696,40 @@ def _run_on_executor(specs, plans, work, builds, executor, jobs, scheduler, tota
             jobs = min(os.cpu_count() or 1, len(work))
         opened = open_executor(executor, jobs=jobs, scheduler=scheduler)
     n_chunks = sum(len(g) for _, g in work)
-    name = next(iter(specs.values())).name if len(specs) == 1 else f"{len(specs)} specs"
+    name = _progress_name(specs)
     with opened as pool:
         label, counter = pool.label, pool.counter
-        log(f"[{name}] running on {label}")
+        log(f"{name} running on {label}")
         # The pool's counter is shared by every call the pool serves: count from here.
         ticks0 = counter.value if counter is not None else 0
         pending = {pool.executor.submit(_work, specs[key], group, builds[key],
                                         plant_threads): (key, group) for key, group in work}
-        finished_ticks, last_print, n_done = 0, 0.0, 0
-        while pending:
-            done, _ = concurrent.futures.wait(
-                pending, timeout=progress_every_s, return_when=concurrent.futures.FIRST_COMPLETED)
-            for fut in done:
-                key, group = pending.pop(fut)
-                by_index = {c.index: c for c in group}
-                for index, payload in fut.result():   # re-raises a worker's exception here
-                    store_chunk(plans[key]["out_dir"], by_index[index], payload)
-                    finished_ticks += chunk_ticks(specs[key], by_index[index])
-                    n_done += 1
-                finish[key] = time.monotonic()
-            now = time.monotonic()
-            if pending and now - last_print < progress_every_s:
-                continue
-            last_print = now
-            # The pool's counter sees ticks of unfinished chunks too; Dask reports whole chunks.
-            ticks = max(finished_ticks, counter.value - ticks0 if counter is not None else 0)
-            el = now - t_run
-            eta = (el / ticks * (total_ticks - ticks)) if ticks else float("nan")
-            log(f"[{name}] {n_done}/{n_chunks} chunks, "
-                f"{100 * ticks / total_ticks:5.1f} % of ticks, {el:.0f} s elapsed, "
-                f"ETA {_fmt_s(eta) if ticks else '?'}")
+        finished_ticks, n_done = 0, 0
+        with Progress(name, total_ticks, unit="tick", interval_s=progress_every_s,
+                      extra=lambda *_: f"{n_done}/{n_chunks} chunks") as bar:
+            while pending:
+                done, _ = concurrent.futures.wait(
+                    pending, timeout=progress_every_s,
+                    return_when=concurrent.futures.FIRST_COMPLETED)
+                for fut in done:
+                    key, group = pending.pop(fut)
+                    by_index = {c.index: c for c in group}
+                    for index, payload in fut.result():   # re-raises a worker's exception here
+                        store_chunk(plans[key]["out_dir"], by_index[index], payload)
+                        finished_ticks += chunk_ticks(specs[key], by_index[index])
+                        n_done += 1
+                    finish[key] = time.monotonic()
+                # The pool's counter sees ticks of unfinished chunks too; Dask reports whole
+                # chunks.
+                bar.set(max(finished_ticks,
+                            counter.value - ticks0 if counter is not None else 0))
     return label
+
+
+def _progress_name(specs):
+    """The progress line's label: the spec's name, or how many specs run together."""
+    return (f"[{next(iter(specs.values())).name}]" if len(specs) == 1
+            else f"[{len(specs)} specs]")
 
 
 if __name__ == "__main__":   # pragma: no cover

@@ -33,7 +33,6 @@ silent longer than ``--idle-timeout``. :func:`spawn_plant_server` does all this 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import json
@@ -48,6 +47,7 @@ import time
 
 import numpy as np
 
+from gen import cli
 from sim.plant.plant import Plant, PlantConfig
 
 __all__ = [
@@ -383,15 +383,30 @@ def _read_port(process: subprocess.Popen, timeout_s: float) -> int:
     return int(text.split()[1])
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description="Serve a MuJoCo plant to one RemotePlant client.")
+def build_parser():
+    parser = cli.Parser(prog="python -m sim.plant.bridge",
+                        description="Serve a MuJoCo plant to one RemotePlant client.")
     parser.add_argument("--serve", action="store_true", required=True)
-    parser.add_argument("--host", default="127.0.0.1")
-    parser.add_argument("--port", type=int, default=0, help="0: let the OS choose")
-    parser.add_argument("--idle-timeout", type=float, default=60.0,
+    parser.add_argument("--host", default="127.0.0.1", type=cli.pattern(
+        r"[\w.:\-\[\]]+", "a host name or IP address", "127.0.0.1", "localhost"))
+    parser.add_argument("--port", type=cli.int_range(0, 65535), default=0,
+                        help="0: let the OS choose")
+    parser.add_argument("--idle-timeout", type=cli.real_range(0.0, 86400.0, low_open=True),
+                        default=60.0,
                         help="exit after this many seconds without a client or a request")
-    args = parser.parse_args(argv)
-    server = PlantServer(args.host, args.port, idle_timeout_s=args.idle_timeout)
+    return parser
+
+
+def main(argv=None) -> int:
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args) -> int:
+    try:
+        server = PlantServer(args.host, args.port, idle_timeout_s=args.idle_timeout)
+    except OSError as exc:
+        raise cli.UserError(f"--host {args.host} --port {args.port}: cannot listen there "
+                            f"({exc}); choose another --port (0: any free one)") from exc
     print(f"PORT {server.port}", flush=True)
     try:
         server.serve_one()

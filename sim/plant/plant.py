@@ -20,7 +20,6 @@ Run ``python -m sim.plant --workspace`` for the workspace figures quoted in the 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import itertools
 import math
@@ -31,6 +30,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from gen import cli
 from gen.checks import check_int, check_one_of, check_real
 from gen.config import AdrcConfig
 
@@ -771,12 +771,19 @@ def bench(n_ticks: int = 5000, **config) -> float:
     return (time.perf_counter() - start) / n_ticks
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def build_parser():
+    parser = cli.Parser(prog="python -m sim.plant.plant", description=__doc__.splitlines()[0])
     parser.add_argument("--workspace", action="store_true", help="kinematic workspace figures")
     parser.add_argument("--convergence", action="store_true", help="substep convergence study")
     parser.add_argument("--bench", action="store_true", help="time per Plant.step")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None):
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
     if args.workspace:
         for key, value in workspace_report().items():
             print(f"{key}: {value}")
@@ -792,4 +799,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -56,6 +56,7 @@ import time
 
 import numpy as np
 
+from gen import cli
 from gen.checks import check_int
 from gen.model import OUTPUT_KEYS
 from sim.rtl.cache import REPO, keyed_dir, lock
@@ -532,12 +533,22 @@ def _build(*, cmd_dir, cpp, wrapper, manifest, flags, cflags, verilog_path, lib,
                      lib=lib, log=log, what="Verilator harness")
 
 
+def build_parser():
+    ap = cli.Parser(prog="python -m sim.rtl.harness",
+                    description="Profile-training run of a harness build.")
+    ap.add_argument("--train", nargs=2, metavar=("LIB", "MANIFEST"), required=True,
+                    type=cli.existing_file(), help="the harness library and its JSON manifest")
+    return ap
+
+
 def main(argv=None):
-    import argparse
-    ap = argparse.ArgumentParser(description="Profile-training run of a harness build.")
-    ap.add_argument("--train", nargs=2, metavar=("LIB", "MANIFEST"), required=True)
-    args = ap.parse_args(argv)
-    _train(args.train[0], json.loads(pathlib.Path(args.train[1]).read_text()))
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
+    with cli.usage_errors(f"--train {' '.join(args.train)}"):
+        manifest = json.loads(pathlib.Path(args.train[1]).read_text())
+    _train(args.train[0], manifest)
 
 
 class NativeHandle:
@@ -749,4 +760,4 @@ class VerilatorCores:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

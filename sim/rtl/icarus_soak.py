@@ -22,6 +22,7 @@ import subprocess
 import time
 
 from gen.model import OUTPUT_KEYS, IntModel
+from gen.progress import Progress
 from gen.stimulus import make_stimulus
 from sim.rtl.cache import emit_core, keyed_dir, lock
 
@@ -163,8 +164,12 @@ def run_icarus_soak(cfg, mode, seed, ticks, root, *, corrupt_tick=None):
         subprocess.run(["iverilog", "-g2012", "-o", str(run / "soak.vvp"), "-s", "soak_tb",
                         str(tb), str(v)], check=True, capture_output=True, text=True)
         t1 = time.perf_counter()
-        res = subprocess.run(["vvp", "-n", "soak.vvp"], cwd=run, capture_output=True,
-                             text=True)
+        # Icarus says nothing until it is done: a line every 30 s shows it is alive.
+        with Progress(f"icarus soak ({mode}, {ticks} ticks)", heartbeat=True, interval_s=30.0,
+                      unit="run") as bar:
+            res = subprocess.run(["vvp", "-n", "soak.vvp"], cwd=run, capture_output=True,
+                                 text=True)
+            bar.update()
         sim_s = time.perf_counter() - t1
         text = (run / "result.txt").read_text() if (run / "result.txt").exists() else ""
     summary = [line.split() for line in text.splitlines() if line.startswith("ticks ")]

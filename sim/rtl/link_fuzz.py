@@ -37,7 +37,6 @@ cycles/s), about 200 times faster. At cocotb's rate 10**5 frames would take 5 mi
 simulation, here about 2.5 s.
 """
 
-import argparse
 import bisect
 import collections
 import ctypes
@@ -53,7 +52,9 @@ from array import array
 from amaranth.back import verilog
 
 from boards.host import protocol
+from gen import cli
 from gen.checks import check_int
+from gen.progress import Progress
 from hdl.io import link_format as fmt
 from hdl.io.link import COUNTERS, FrameParser
 from sim.rtl.cache import REPO, keyed_dir, lock
@@ -636,22 +637,34 @@ def compare(stimulus, ref, gate):
     }
 
 
+#: The steps of :func:`fuzz`, for its progress.
+FUZZ_STEPS = ("build", "generate", "verilator", "reference", "compare")
+
+
 def fuzz(frames, *, seed=1, build_root, timeout_cycles=DEFAULT_TIMEOUT_CYCLES,
-         max_payload=fmt.MAX_REQUEST_PAYLOAD, parser_cls=FrameParser, log=print):
+         max_payload=fmt.MAX_REQUEST_PAYLOAD, parser_cls=FrameParser, log=print,
+         progress=None):
     """Generate, run on Verilator, run the reference, compare; return :func:`compare`'s dict
-    with the wall seconds of each step (``seconds``)."""
+    with the wall seconds of each step (``seconds``). ``progress``
+    (:class:`gen.progress.Progress`-like, optional) is told of each of :data:`FUZZ_STEPS`."""
+    step = progress.update if progress is not None else (lambda: None)
     t0 = time.perf_counter()
     lib = build_fuzz_harness(build_root, timeout_cycles=timeout_cycles,
                              max_payload=max_payload, parser_cls=parser_cls, log=log)
+    step()
     t1 = time.perf_counter()
     stimulus = generate(frames, seed=seed, timeout_cycles=timeout_cycles,
                         max_payload=max_payload)
+    step()
     t2 = time.perf_counter()
     gate = run_gateware(lib, stimulus)
+    step()
     t3 = time.perf_counter()
     ref = reference(stimulus)
+    step()
     t4 = time.perf_counter()
     result = compare(stimulus, ref, gate)
+    step()
     result.update(seed=seed, timeout_cycles=timeout_cycles, max_payload=max_payload,
                   gateware_cycles_per_s=round(gate.cycles / gate.seconds),
                   seconds={"build": round(t1 - t0, 2), "generate": round(t2 - t1, 2),
@@ -660,18 +673,33 @@ def fuzz(frames, *, seed=1, build_root, timeout_cycles=DEFAULT_TIMEOUT_CYCLES,
     return result
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m sim.rtl.link_fuzz",
-                                     description=__doc__.split("\n\n")[0])
-    parser.add_argument("--frames", type=int, default=100_000)
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--timeout-cycles", type=int, default=DEFAULT_TIMEOUT_CYCLES)
-    parser.add_argument("--out", default="build/reports", help="where fuzz.json goes")
-    parser.add_argument("--build", default=str(REPO / "build" / "fuzz"),
+def build_parser():
+    parser = cli.Parser(prog="python -m sim.rtl.link_fuzz", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=cli.int_range(1, 10**7, note="generate()'s range"),
+                        default=100_000, help="frames to send")
+    parser.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=1,
+                        help="seed of the stimulus")
+    parser.add_argument("--timeout-cycles", type=cli.int_range(16, 2**16, note=(
+        "generate()'s range")), default=DEFAULT_TIMEOUT_CYCLES,
+                        help="the parser's inter-byte timeout")
+    parser.add_argument("--out", default="build/reports", type=cli.output_dir(),
+                        help="where fuzz.json goes")
+    parser.add_argument("--build", default=str(REPO / "build" / "fuzz"), type=cli.output_dir(),
                         help="build cache of the verilated parser")
-    args = parser.parse_args(argv)
-    result = fuzz(args.frames, seed=args.seed, build_root=args.build,
-                  timeout_cycles=args.timeout_cycles)
+    return parser
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+
+
+def _main(args, argv):
+    with Progress("link fuzz", len(FUZZ_STEPS), unit="step", heartbeat=True,
+                  interval_s=10.0) as bar:
+        result = fuzz(args.frames, seed=args.seed, build_root=args.build,
+                      timeout_cycles=args.timeout_cycles, log=bar.write, progress=bar)
+    result["provenance"] = cli.provenance(argv, "python -m sim.rtl.link_fuzz")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "fuzz.json"

@@ -333,7 +333,7 @@ def test_main_lists_and_rejects_unknown_names(capsys):
     with pytest.raises(SystemExit) as exit_info:
         formal.main(["--only", "nonsense"])
     assert exit_info.value.code == 2
-    assert "--only nonsense: not a property" in capsys.readouterr().err
+    assert "--only: only = 'nonsense' must be one of 'link_crc'" in capsys.readouterr().err
 
 
 def test_main_prints_a_line_per_check_writes_reports_and_fails_on_any_failure(

@@ -349,12 +349,12 @@ def test_fst_window_from_the_first_start(tmp_path):
 
 @pytest.mark.parametrize("argv, message", [
     (["--baud", "20e6"], r"baud 20000000.0 needs a divider of 2 .* allowed baud <= "),
-    (["--fst", "x.fst", "--fst-periods", "5:3"], r"allowed 0 <= FIRST < LAST"),
+    (["--fst", "x.fst", "--fst-periods", "5:3"], r"allowed FIRST:LAST with 0 <= FIRST < LAST"),
     (["--fst", "x.fst"], r"exactly one of --fst-periods FIRST:LAST or --fst-on-start N"),
     (["--fst-on-start", "4"], r"need --fst PATH"),
     (["--coulomb-n", "-1"], r"coulomb_n = -1.0 is out of range"),
-    (["--moving-mass-g", "0"], r"--moving-mass-g 0: moving_mass_kg = 0.0 is out of range: "
-                               r"allowed 0.0 < moving_mass_kg"),
+    (["--moving-mass-g", "0"], r"--moving-mass-g: moving_mass_g = 0.0 is out of range: "
+                               r"allowed 0.0 < moving_mass_g"),
     (["--channels", "1", "--payload-g", "50"], r"applies to model 'manipulator' only"),
 ])
 def test_bad_options_are_refused_before_any_build(argv, message, capsys):

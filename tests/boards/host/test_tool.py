@@ -45,8 +45,8 @@ def test_timeout_scale_is_checked():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--slack", "0.5"], r"--slack = 0.5 is out of range"),
-    (["--trials", "0"], r"--trials = 0 is out of range"),
+    (["--slack", "0.5"], r"--slack: slack = 0.5 is out of range"),
+    (["--trials", "0"], r"--trials: trials = 0 is out of range"),
     (["--trials", "2", "--target", "33000"], r"--trials draws its own targets"),
 ])
 def test_bad_options_name_the_option(argv, message, capsys):

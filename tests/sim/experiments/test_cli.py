@@ -21,15 +21,16 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
     report = (out / "report.md").read_text()
     assert "Table IV" in report and "IntModel (not the RTL)" in report
     assert (out / "figures" / "table4_hist.png").stat().st_size > 0
-    assert "ETA" in capsys.readouterr().out
+    assert "ETA" in capsys.readouterr().err      # progress goes to stderr
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["table4", "--payload-g", "-5"], "payload_mass_kg = -0.005 is out of range"),
+    (["table4", "--payload-g", "-5"], "--payload-g: payload_g = -5.0 is out of range"),
     (["table5", "--payload-g", "50"], "applies to model 'manipulator' only"),
-    (["table5", "--moving-mass-g", "30"], "--moving-mass-g: table5 sets it itself"),
-    (["robustness", "--coulomb-n", "0.1"], "--coulomb-n: robustness sets it itself"),
-    (["robustness", "--maneuvers", "x.json"], "--maneuvers is for table4 and table5"),
+    # The table's own plant parameters and table4/table5's options are not robustness's.
+    (["table5", "--moving-mass-g", "30"], "unrecognized arguments: --moving-mass-g"),
+    (["robustness", "--coulomb-n", "0.1"], "unrecognized arguments: --coulomb-n"),
+    (["robustness", "--maneuvers", "x.json"], "unrecognized arguments: --maneuvers"),
 ])
 def test_command_line_rejects_bad_plant_parameters(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as exc:

@@ -47,12 +47,12 @@ def _shas(run):
     return [r["info"]["trace_sha256"] for r in run["chunks"]]
 
 
-def test_tiny_run_resumes_and_parallel_equals_serial(tmp_path):
+def test_tiny_run_resumes_and_parallel_equals_serial(tmp_path, capsys):
     spec = _tiny_spec()
     logs = []
     first = run_experiment(spec, tmp_path / "a", jobs=1, log=logs.append)
     assert first["ran"] == [0, 1] and first["reused"] == []
-    assert any("ETA" in line for line in logs)
+    assert "ETA" in capsys.readouterr().err      # the progress reporter, on stderr
     # Each chunk is a fresh plant at rest at the previous maneuver's target.
     chunks = chunk_specs(spec)
     assert chunks[1].initial_counts == tuple(float(x) for x in spec.targets_counts[1])
