@@ -405,6 +405,15 @@ def pattern(regex, what, *examples):
 
 # --- the parser ---------------------------------------------------------------------------------
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults in the help, but not the empty ones (``None``, a flag's ``False``)."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.nargs == 0:
+            return action.help
+        return super()._get_help_string(action)
+
+
 class Parser(argparse.ArgumentParser):
     """``argparse.ArgumentParser`` with the project's error policy and common options.
 
@@ -412,7 +421,7 @@ class Parser(argparse.ArgumentParser):
     """
 
     def __init__(self, *args, common=True, **kwargs):
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", _HelpFormatter)
         super().__init__(*args, **kwargs)
         if common:
             add_common_options(self)

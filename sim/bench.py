@@ -41,6 +41,7 @@ import json
 import os
 import pathlib
 import statistics
+import sys
 import time
 
 import mujoco
@@ -113,7 +114,9 @@ def build_parser():
     ap.add_argument("--ticks", type=cli.int_range(100, 1_000_000, note=(
         "enough ticks for a maneuver; at most 48 s of plant time, a bound against a typo")),
                     default=3000, help="ticks of each timed run")
-    ap.add_argument("--repeats", type=cli.int_range(1, 100), default=5,
+    ap.add_argument("--repeats", type=cli.int_range(1, 100, note=(
+        "the median of a hundred runs is as good as it gets; a bound against a typo")),
+                    default=5,
                     help="timed runs of each row (the median counts)")
     ap.add_argument("--batch", type=cli.int_range(2, 256, note="a batch of one is no batch"),
                     default=8, help="trials of the batched rows")
@@ -121,10 +124,11 @@ def build_parser():
 
 
 def main(argv=None):
-    return cli.run(build_parser(), _main, argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
 
 
-def _main(args):
+def _main(args, argv):
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = preset("simulation")
@@ -267,6 +271,7 @@ def _main(args):
                  for k, v in rows.items()},
     }
     result["split_us_per_tick"] = split = _split(rows, splits, n * nb, batch_row)
+    result["provenance"] = cli.provenance(argv, "python -m sim.bench")
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     lines = ["# Closed-loop speed", "",
              f"Median of {args.repeats} runs of {n} ticks each; one tick = {T * 1e6:.0f} us of "

@@ -478,7 +478,7 @@ def build_parser():
     ap.add_argument("--fst", default=None, type=cli.output_file(".fst"),
                     help="write an FST of the board's internals")
     ap.add_argument("--fst-periods", default=None, metavar="FIRST:LAST",
-                    type=cli.int_span(0, 10**9),
+                    type=cli.int_span(0, 10**9, note="about 13 hours of board time"),
                     help="FST window in control periods since reset")
     ap.add_argument("--fst-on-start", type=cli.int_range(1, 10**6, note=(
         "about 48 s of board time; a waveform of it takes gigabytes")), default=None,

@@ -50,6 +50,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import sys
 import time
 
 import numpy as np
@@ -351,14 +352,15 @@ def _yes_no(flag):
     return "n/a" if flag is None else "yes" if flag else "**no**"
 
 
-def write_report(rows, out_dir, cycles=None):
+def write_report(rows, out_dir, cycles=None, provenance=None):
     """``faults.md`` and ``faults.json`` in ``out_dir``; ``cycles``: :func:`zero_volt_cycles`'s
-    result, or None."""
+    result, or None; ``provenance`` (:func:`gen.cli.provenance`) into ``faults.json``."""
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     load = os.getloadavg()
     (out / "faults.json").write_text(json.dumps({"rows": rows, "cycles": cycles,
-                                                 "load_average": load},
+                                                 "load_average": load,
+                                                 "provenance": provenance},
                                                 indent=1, default=str))
     lines = [
         "# Fault injection in closed loop", "",
@@ -420,16 +422,17 @@ def build_parser():
 
 
 def main(argv=None):
-    return cli.run(build_parser(), _main, argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
 
 
-def _main(args):
+def _main(args, argv):
     rows = run_all(args.build, args.faults, seed=args.seed)
     cycles = None
     if not args.no_cycles:
         cycles = zero_volt_cycles(args.build, pathlib.Path(args.out) / "faults_range.fst",
                                   seed=args.seed)
-    path = write_report(rows, args.out, cycles)
+    path = write_report(rows, args.out, cycles, cli.provenance(argv, "python -m sim.faults"))
     print(path.read_text())
     return 0
 

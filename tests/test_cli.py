@@ -119,6 +119,7 @@ def test_every_option_declares_its_range_and_refuses_values_outside(tmp_path, ca
     for name in program_modules():
         for prefix, parser in commands(importlib.import_module(name).build_parser()):
             n_commands += 1
+            assert parser.format_help().startswith(f"usage: {parser.prog} ")
             for action in parser._actions:
                 if not action.option_strings or action.nargs == 0:
                     continue        # positionals (subcommands) and flags take no value
