@@ -23,7 +23,6 @@ record do not fit the HX8K's 32 (that is the only change).
 import json
 import pathlib
 import re
-import sys
 import time
 
 from amaranth.back import verilog
@@ -201,17 +200,16 @@ def build_parser():
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args, argv):
+def _main(args, prov):
     cfg = board_config(args)
     with Progress("area (board)", unit="step", heartbeat=True, interval_s=15.0):
         res = board_resources(cfg, pathlib.Path("build/area_board"),
                               include_cycloneive=args.cycloneive, ice40=not args.no_ice40,
                               sensor=args.sensor)
-    md, js = write_report(res, args.out, cli.provenance(argv, "python -m boards.area"))
+    md, js = write_report(res, args.out, prov)
     print(md.read_text())
     print(f"wrote {md} and {js}")
     return 0

@@ -313,11 +313,10 @@ def build_parser():
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args, argv):
+def _main(args, prov):
     work = pathlib.Path("build/area")
     rows = {}
     steps = len(args.channels) + 1 + len(VARIANTS) + (0 if args.no_ice40 else len(FABRICS) + 1)
@@ -350,9 +349,9 @@ def _main(args, argv):
             pnr[UP5K_VARIANT_RUN] = r
             bar.write(f"up5k, {UP5K_VARIANT}: {r['fmax_mhz']} MHz")
             bar.update()
-    command = "python -m boards.area_core " + " ".join(argv)
+    command = prov["command"]
     md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip(), variants,
-                               provenance=cli.provenance(argv, "python -m boards.area_core"))
+                               provenance=prov)
     print(f"wrote {md} and {js}")
     print(md.read_text())
     return 0

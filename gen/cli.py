@@ -487,19 +487,21 @@ def add_preset(parser, default, *, help_text="configuration preset (gen.config.P
                                help=help_text)
 
 
-def run(parser, body, argv=None):
+def run(parser, body, argv=None, *, with_provenance=False):
     """Parse ``argv`` with ``parser`` and call ``body(args)``, with the exit-code policy.
 
     Bad input (a bad value, or a :class:`UsageError` from ``body``'s checks across options):
     one ``error:`` line, ``SystemExit(2)``. A :class:`UserError` or a missing program: one
     ``error:`` line, returns 1. With ``--debug`` those raise instead (the traceback). Returns
-    ``body``'s exit code (``None``: 0).
+    ``body``'s exit code (``None``: 0). ``with_provenance=True`` calls ``body(args, prov)`` with
+    :func:`provenance` taken as the run starts (a commit made while it runs is not its source).
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     debug = getattr(args, "debug", False)
     try:
-        code = body(args)
+        code = (body(args, provenance(argv, parser.prog)) if with_provenance
+                else body(args))
     except UsageError as exc:
         if debug:
             raise

@@ -111,11 +111,10 @@ def build_parser():
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args, argv):
+def _main(args, prov):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -168,7 +167,7 @@ def _main(args, argv):
 
     uerr = u_errors(cfg, args.ticks)
     result = {"preset": args.preset, "profile": prof, "fal": fal_rows, "u": uerr,
-              "provenance": cli.provenance(argv, "python -m gen.report"),
+              "provenance": prov,
               "summary": {
                   "max_pos_err_pct": max(r["pos_err_pct"] for r in prof),
                   "max_vel_err_pct": max(r["vel_err_pct"] for r in prof),

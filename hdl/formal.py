@@ -548,11 +548,10 @@ def build_parser():
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args, argv):
+def _main(args, prov):
     if args.list:
         for check in CHECKS:
             print(f"{check.name} {check.mode} depth={check.depth}: {check.shows}")
@@ -569,7 +568,7 @@ def _main(args, argv):
                   flush=True)
             bar.update()
     md_path, json_path = write_reports(results, args.out, solver=args.solver,
-                                       provenance=cli.provenance(argv, "python -m hdl.formal"))
+                                       provenance=prov)
     print(f"wrote {md_path} and {json_path}")
     return 0 if all(r.status == "PASS" for r in results) else 1
 

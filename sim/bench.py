@@ -41,7 +41,6 @@ import json
 import os
 import pathlib
 import statistics
-import sys
 import time
 
 import mujoco
@@ -124,11 +123,10 @@ def build_parser():
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args, argv):
+def _main(args, prov):
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = preset("simulation")
@@ -271,7 +269,7 @@ def _main(args, argv):
                  for k, v in rows.items()},
     }
     result["split_us_per_tick"] = split = _split(rows, splits, n * nb, batch_row)
-    result["provenance"] = cli.provenance(argv, "python -m sim.bench")
+    result["provenance"] = prov
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     lines = ["# Closed-loop speed", "",
              f"Median of {args.repeats} runs of {n} ticks each; one tick = {T * 1e6:.0f} us of "

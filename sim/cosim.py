@@ -306,11 +306,10 @@ def build_parser():
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args, argv):
+def _main(args, prov):
     check = "none" if args.no_check else args.check
     if args.sim == "icarus" and check == "process":
         check = "inline"     # cocotb checks in its own loop (tests/tb/cosim_tb.py)
@@ -439,7 +438,7 @@ def _main(args, argv):
         "fst": str(fst_path) if fst_path else None,
         "fst_ticks": list(fst_span) if fst_path else None,
         "trace_sha256": rtl["trace_sha256"],
-        "provenance": cli.provenance(argv, "python -m sim.cosim"),
+        "provenance": prov,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     write_trace_csv(rtl, cfg, out / "trace.csv")

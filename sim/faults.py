@@ -50,7 +50,6 @@ import dataclasses
 import json
 import os
 import pathlib
-import sys
 import time
 
 import numpy as np
@@ -422,17 +421,16 @@ def build_parser():
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args, argv):
+def _main(args, prov):
     rows = run_all(args.build, args.faults, seed=args.seed)
     cycles = None
     if not args.no_cycles:
         cycles = zero_volt_cycles(args.build, pathlib.Path(args.out) / "faults_range.fst",
                                   seed=args.seed)
-    path = write_report(rows, args.out, cycles, cli.provenance(argv, "python -m sim.faults"))
+    path = write_report(rows, args.out, cycles, prov)
     print(path.read_text())
     return 0
 

@@ -258,6 +258,10 @@ def test_run_policy_usage_user_missing_tool_and_debug(capsys):
     assert _one_error_line(capsys, "error: --n: ").startswith(
         "error: --n: n = 4 is out of range: allowed 1 <= n <= 3 (why)")
     assert cli.run(parser, lambda args: args.n, ["--n", "3"]) == 3
+    seen = {}
+    assert cli.run(parser, lambda args, prov: seen.update(prov), ["--n", "2"],
+                   with_provenance=True) == 0
+    assert seen["command"] == "python -m demo --n 2"
 
 
 def test_version_and_provenance():

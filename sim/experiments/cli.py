@@ -81,6 +81,11 @@ def provenance(argv):
     return cli.provenance(argv, PROG)
 
 
+def _provenance(args, argv):
+    """The provenance taken when the command started (:func:`main`), else now."""
+    return getattr(args, "provenance", None) or provenance(argv)
+
+
 def _stats_line(s):
     if s["mean"] is None:
         return "no settled maneuvers"
@@ -166,7 +171,7 @@ def cmd_table4(args, argv, log=print):
                     "wall_s_runs": {c: r["wall_s"] for c, r in runs.items()},
                     "chunks_ran": {c: len(r["ran"]) for c, r in runs.items()},
                     "spec_names": {c: sp.name for c, sp in specs.items()},
-                    "paper": PAPER_TABLE4, **provenance(argv)})
+                    "paper": PAPER_TABLE4, **_provenance(args, argv)})
         res["custom"] = custom
         _write(out / "results" / f"table4_{variant}{custom}{_n_tag(specs[main_c].n)}.json", res)
         if variant == "baseline" and main_c == "rtl" and not custom:
@@ -205,7 +210,7 @@ def cmd_table5(args, argv, log=print):
                     "wall_s": time.monotonic() - tv,
                     "wall_s_runs": {"/".join(c): r["wall_s"] for c, r in runs.items()},
                     "spec_names": {"/".join(c): sp.name for c, sp in specs.items()},
-                    "paper": PAPER_TABLE5, **provenance(argv)})
+                    "paper": PAPER_TABLE5, **_provenance(args, argv)})
         res["custom"] = custom
         tag = variant + ("_impulse" if args.impulse else "") + custom
         _write(out / "results" / f"table5_{tag}{_n_tag(spec0.n)}.json", res)
@@ -261,7 +266,7 @@ def cmd_robustness(args, argv, log=print):
         chunk_size=args.chunk_size, log=log, jobs=args.jobs, executor=args.executor,
         scheduler=args.scheduler, batch=args.batch)
     custom = options_tag(plant_options(args))
-    res.update({"table": "robustness", "custom": custom, **provenance(argv)})
+    res.update({"table": "robustness", "custom": custom, **_provenance(args, argv)})
     _write(out / "results" / f"robustness{custom}{_n_tag(args.n)}.json", res)
     for fc, c in res["claim"].items():
         log(f"robustness Fc = {fc} N: perturbed/nominal ratio {c['perturbed_ratio']}, claim "
@@ -402,6 +407,7 @@ def _probe_scheduler(address, timeout_s):
 
 
 def _main(args, argv):
+    args.provenance = provenance(argv)      # the sources as the run starts
     if args.command == "report":
         print(f"wrote {write_report(pathlib.Path(args.out), argv=argv)}")
         return 0

@@ -690,16 +690,15 @@ def build_parser():
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args, argv):
+def _main(args, prov):
     with Progress("link fuzz", len(FUZZ_STEPS), unit="step", heartbeat=True,
                   interval_s=10.0) as bar:
         result = fuzz(args.frames, seed=args.seed, build_root=args.build,
                       timeout_cycles=args.timeout_cycles, log=bar.write, progress=bar)
-    result["provenance"] = cli.provenance(argv, "python -m sim.rtl.link_fuzz")
+    result["provenance"] = prov
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "fuzz.json"
