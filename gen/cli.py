@@ -427,12 +427,12 @@ class Parser(argparse.ArgumentParser):
             add_common_options(self)
 
     def add_argument(self, *args, **kwargs):
-        return _add_argument(super().add_argument, self, *args, **kwargs)
+        return _add_argument(super().add_argument, *args, **kwargs)
 
     def add_argument_group(self, *args, **kwargs):
         group = super().add_argument_group(*args, **kwargs)
         plain = group.add_argument
-        group.add_argument = lambda *a, **k: _add_argument(plain, self, *a, **k)
+        group.add_argument = lambda *a, **k: _add_argument(plain, *a, **k)
         return group
 
     def add_subparsers(self, **kwargs):
@@ -446,7 +446,9 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"error: {message}  ({self.prog} --help)\n")
 
 
-def _add_argument(add, parser, *args, **kwargs):
+def _add_argument(add, *args, **kwargs):
+    """``add(*args, **kwargs)``; an :class:`ArgType` gets the option's name and puts what it
+    allows into the help."""
     kind = kwargs.get("type")
     if isinstance(kind, ArgType):
         dest = kwargs.get("dest") or next(
