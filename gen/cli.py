@@ -507,7 +507,7 @@ def run(parser, body, argv=None, *, with_provenance=False):
     except UsageError as exc:
         if debug:
             raise
-        parser.error(str(exc))
+        _chosen(parser, args).error(str(exc))
     except UserError as exc:
         if debug:
             raise
@@ -541,6 +541,16 @@ def usage_errors(options):
         raise
     except (TypeError, ValueError) as exc:
         raise UsageError(str(exc) if options is None else f"{options}: {exc}") from exc
+
+
+def _chosen(parser, args):
+    """The (sub)command ``args`` were parsed for: its ``--help`` is the one to point to."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            sub = action.choices.get(getattr(args, action.dest, None))
+            if sub is not None:
+                return _chosen(sub, args)
+    return parser
 
 
 # --- version and provenance ---------------------------------------------------------------------

@@ -275,8 +275,7 @@ def build_parser():
     ap.add_argument("--transport", type=cli.choice("inproc", "socket"), default="inproc",
                     help="the plant in this process or behind the socket bridge")
     ap.add_argument("--maneuver-ms", type=cli.real_range(tick_ms, 10e3, note=(
-        "at least one tick; at most 10 s, a bound against a typo (Fig. 9's are 100 ms; a "
-        "longer run takes a --maneuvers file)")), default=100.0,
+        "at least one tick; at most 10 s, against typos: Fig. 9's are 100 ms")), default=100.0,
                     help="time from one maneuver's start to the next")
     ap.add_argument("--lead-ms", type=cli.real_range(tick_ms, 1e3, note=(
         "the first maneuver starts at tick 1 or later")), default=5.0,
@@ -326,7 +325,7 @@ def _main(args, prov):
     else:
         maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=per, lead_ticks=lead)
     plant_cfg = loop_plant_config(cfg, model="manipulator", seed=args.seed)
-    with cli.usage_errors(" ".join(f"{k} {v:g}" for k, v in plant_options(args).items())):
+    with cli.usage_errors(None):        # its messages start with the option
         plant_cfg = apply_plant_options(plant_cfg, plant_options(args))
     n_ticks = maneuvers[-1].start_tick + per
     _check_run(args, maneuvers, n_ticks, cfg)
