@@ -20,7 +20,7 @@ from amaranth.lib.wiring import Flow
 
 from gen import cli
 from gen.config import preset
-from gen.schedule import TF, source_tuple
+from gen.schedule import TF, latency_cycles_for, source_tuple
 from hdl.core import GAIN_NAMES, AdrcCore
 from hdl.standalone import AdrcStandalone
 
@@ -145,7 +145,7 @@ def _main(args):
         if args.bare:
             raise cli.UsageError(f"--tick-divider {args.tick_divider}: the bare core (--bare) "
                                  f"has no timer")
-        least = AdrcCore.latency_for(cfg) + 2
+        least = latency_cycles_for(cfg) + 2
         if args.tick_divider < least:
             raise cli.UsageError(f"--tick-divider {args.tick_divider}: tick_divider = "
                                  f"{args.tick_divider} is out of range: allowed tick_divider >= "

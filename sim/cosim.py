@@ -58,7 +58,6 @@ from gen.design import derive
 from gen.model import OUTPUT_KEYS
 from gen.progress import Progress
 from gen.schedule import latency_cycles_for
-from hdl.core import AdrcCore
 from sim.experiments import metrics
 from sim.loop import fig9_maneuvers, loop_plant_config, read_maneuvers
 from sim.plant import CENTRE_COUNTS
@@ -290,7 +289,7 @@ def _check_run(args, maneuvers, n_ticks, cfg):
     if args.sim == "verilator" and args.tick_divider not in (None, cfg.tick_cycles):
         raise cli.UsageError(f"--tick-divider {args.tick_divider}: it is for --sim icarus; the "
                              f"Verilator harness runs the true tick")
-    least = AdrcCore.latency_for(cfg) + 2
+    least = latency_cycles_for(cfg) + 2
     if args.tick_divider is not None and args.tick_divider < least:
         raise cli.UsageError(f"--tick-divider {args.tick_divider}: tick_divider = "
                              f"{args.tick_divider} is out of range: allowed tick_divider >= "
