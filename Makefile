@@ -22,6 +22,7 @@
 #   make robustness  the Table V claim over friction x mass, the tuning search, the manipulator
 #                    (N=... trials per cell, default 200; EXECUTOR=dask, SCHEDULER=tcp://...)
 #   make board-sim  the board design + plant on a serial port (pty; ARGS="--port-kind socket" etc.)
+#   make docs-figures  make cosim, then its fig9.png copied to docs/ (the README's Fig. 9)
 SHELL := /bin/bash
 VENV ?= .venv
 RUN := scripts/run
@@ -40,7 +41,7 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal fuzz faults board-sim clean
+	formal fuzz faults board-sim docs-figures clean
 
 $(STAMP): pyproject.toml scripts/setup.sh requirements/build.txt requirements/main.txt
 	VENV=$(VENV) scripts/setup.sh main
@@ -79,6 +80,9 @@ board-sim: $(STAMP)
 
 cosim: $(STAMP)
 	$(RUN) python -m sim.cosim --sim $(SIM) --out build/cosim
+
+docs-figures: cosim
+	cp build/cosim/fig9.png docs/fig9.png
 
 lint: $(STAMP_DEV)
 	$(RUN) ruff check .
