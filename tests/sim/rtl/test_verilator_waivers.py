@@ -5,6 +5,8 @@ where waivers matching ``*/build/*.v`` left 36 fatal warnings."""
 import os
 import subprocess
 
+import pytest
+
 from gen.config import preset
 from sim.rtl import link_fuzz as lf
 from sim.rtl.cache import emit_core
@@ -27,6 +29,7 @@ def test_core_lints_clean_outside_build(tmp_path):
     assert "%Warning" not in out.stderr and "%Error" not in out.stderr, out.stderr[-3000:]
 
 
+@pytest.mark.slow   # a Verilator build (about 20 s), never cached: tmp_path is new every run
 def test_harness_builds_and_runs_outside_build(tmp_path):
     """A native Verilator harness (the link fuzz loop, the smallest design) built and run in
     ``tmp_path``: the build fails on any warning the waivers miss."""
