@@ -24,6 +24,7 @@
 #   make board-sim  the board design + plant on a serial port (pty; ARGS="--port-kind socket" etc.)
 #   make digests  hashes of the core's Verilog (34 configurations), the cosim trace and the Table
 #                 IV/V N=20 chunks, compared with tests/fixtures/digests.json (a refactor's proof)
+#   make docs-figures  make cosim, then its fig9.png copied to docs/ (the README's Fig. 9)
 SHELL := /bin/bash
 VENV ?= .venv
 RUN := scripts/run
@@ -42,7 +43,7 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal fuzz faults board-sim digests clean
+	formal fuzz faults board-sim digests docs-figures clean
 
 $(STAMP): pyproject.toml scripts/setup.sh requirements/build.txt requirements/main.txt
 	VENV=$(VENV) scripts/setup.sh main
@@ -81,6 +82,9 @@ board-sim: $(STAMP)
 
 cosim: $(STAMP)
 	$(RUN) python -m sim.cosim --sim $(SIM) --out build/cosim
+
+docs-figures: cosim
+	cp build/cosim/fig9.png docs/fig9.png
 
 lint: $(STAMP_DEV)
 	$(RUN) ruff check .
