@@ -34,7 +34,7 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal fuzz faults board-sim clean
+	formal fuzz faults board-sim reduced-plant clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -94,6 +94,11 @@ faults: $(STAMP)
 
 bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports
+
+# The reduced manipulator against the full one: build/reports/reduced_plant.md (N = Table IV).
+N_REDUCED ?= 200
+reduced-plant: $(STAMP)
+	$(RUN) python -m sim.experiments.reduced_plant --n $(N_REDUCED) --out build/reports/reduced_plant.md
 
 clean:
 	rm -rf build

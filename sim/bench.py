@@ -11,8 +11,10 @@ runs of ``--ticks`` ticks of the Fig. 9 scenario's first maneuver:
 - the float ADRC closing the loop (no simulator);
 - the RTL closing the loop: strobed core + in-process plant, + socket plant, and the
   standalone top + in-process plant;
-- the plant's own cost (MuJoCo's substeps alone, no sensor model, no Python around it) and the
-  batched plant (:class:`sim.plant.batch.BatchPlant`, ``--batch`` trials, 1 and 2 threads);
+- the plant's own cost (MuJoCo's substeps alone, no sensor model, no Python around it), the
+  reduced manipulator model's (:mod:`sim.plant.reduced`: its native substeps alone, its
+  ``Plant.step``, and the strobed RTL closing the loop around it) and the batched plant
+  (:class:`sim.plant.batch.BatchPlant`, ``--batch`` trials, 1 and 2 threads);
 - the batched loop (:func:`sim.loop.run_batch_loop`) per trial-tick: ``--batch`` strobed cores
   in one harness stepped in one call (:class:`sim.rtl.harness.VerilatorCores`) + the batched
   plant on one thread, and the same with one :class:`~sim.rtl.harness.VerilatorCore` per
@@ -77,6 +79,7 @@ def _median_us(fn, ticks, repeats):
 
 
 MUJOCO_ROW = "MuJoCo substeps alone (the plant's own cost)"
+REDUCED_ROW = "reduced manipulator model's substeps alone (native step, the reduced plant's cost)"
 SINGLE_ROW = "RTL (harness, ticks strobed) + in-process plant"
 CORE_ROW = "verilated core alone (harness, ticks strobed, no plant)"
 PLANT_ROW = "Plant.step alone (in process)"
@@ -162,6 +165,24 @@ def main(argv=None):
         for _ in range(n):
             mujoco.mj_step(p.model, p.data, plant_cfg.substeps)
     rows[MUJOCO_ROW] = _median_us(mujoco_only, n, args.repeats)
+
+    # The reduced manipulator (sim.plant.reduced; not the published results' plant): its own
+    # substeps alone, as the MuJoCo row's, and its whole Plant.step.
+    reduced_cfg = dataclasses.replace(plant_cfg, model="manipulator_reduced")
+
+    def reduced_only():
+        p = Plant(reduced_cfg)
+        p._ctrl_groups[:] = [0.5, -0.5, 0.2]
+        for _ in range(n):
+            p._lib.rp_tick(*p._tick_args)
+    rows[REDUCED_ROW] = _median_us(reduced_only, n, args.repeats)
+
+    def reduced_plant_only():
+        p = Plant(reduced_cfg)
+        for _ in range(n):
+            p.step([0.5, -0.5, 0.2])
+    rows["Plant.step alone, reduced manipulator model (in-process)"] = _median_us(
+        reduced_plant_only, n, args.repeats)
     nb = args.batch
     batch_cfgs = [dataclasses.replace(plant_cfg, seed=i) for i in range(nb)]
     for threads in (1, 2):
@@ -189,6 +210,12 @@ def main(argv=None):
                         run_loop(core, p, maneuvers, n, scale, cfg=cfg)
         return run
     rows[SINGLE_ROW] = _median_us(rtl_loop("inproc"), n, args.repeats)
+
+    def rtl_reduced_loop():
+        with VerilatorCore(lib, manifest) as core:
+            run_loop(core, Plant(reduced_cfg), maneuvers, n, scale, cfg=cfg)
+    rows["RTL (harness, ticks strobed) + reduced manipulator model (in-process)"] = _median_us(
+        rtl_reduced_loop, n, args.repeats)
     rows["RTL (harness, ticks strobed) + socket plant"] = _median_us(rtl_loop("socket"), n,
                                                                      args.repeats)
 

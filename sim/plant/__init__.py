@@ -1,6 +1,8 @@
 """The plant room: MuJoCo models (``models/``), the :class:`Plant` with its sensor model
-(:mod:`sim.plant.plant`) and the socket bridge to a plant in another process
-(:mod:`sim.plant.bridge`). The package re-exports the plant's public names."""
+(:mod:`sim.plant.plant`), the reduced manipulator with its own integrator
+(:mod:`sim.plant.reduced`, registered here so that ``Plant(config)`` builds it) and the socket
+bridge to a plant in another process (:mod:`sim.plant.bridge`). The package re-exports the
+plant's public names."""
 
 from sim.plant.plant import (
                              CENTRE_COUNTS,
@@ -12,6 +14,7 @@ from sim.plant.plant import (
                              Plant,
                              PlantConfig,
 )
+from sim.plant.reduced import BatchReducedPlant, ReducedPlant
 
 __all__ = ["MODELS_DIR", "MODEL_PATHS", "CENTRE_COUNTS", "COUNTS_MAX", "STROKE_HALF_M",
-           "PlantConfig", "Plant", "ManipulatorGeometry"]
+           "PlantConfig", "Plant", "ManipulatorGeometry", "ReducedPlant", "BatchReducedPlant"]

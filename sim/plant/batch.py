@@ -29,6 +29,7 @@ from sim.plant.plant import (
     CENTRE_COUNTS,
     COUNTS_MAX,
     NOISE_BLOCK_TICKS,
+    OWN_INTEGRATORS,
     ManipulatorGeometry,
     PlantConfig,
     coil_time_constant_s,
@@ -40,7 +41,10 @@ from sim.plant.plant import (
     slider_joints,
 )
 
-__all__ = ["BatchPlant"]
+__all__ = ["BatchPlant", "BATCH_PLANT_CLASSES"]
+
+#: model -> BatchPlant subclass that steps it (filled in by sim.plant.reduced).
+BATCH_PLANT_CLASSES = {}
 
 _LEGS = ("a", "b", "c")
 
@@ -68,6 +72,14 @@ class BatchPlant:
         Wall time spent in the MuJoCo steps and in the sensor model since construction.
     """
 
+    def __new__(cls, configs: Sequence[PlantConfig] = (), *, nthread: int = 0):
+        # A model with its own integrator has its own batch stepper (BATCH_PLANT_CLASSES):
+        # BatchPlant(configs) builds it.
+        sub = None
+        if cls is BatchPlant and isinstance(configs, Sequence) and configs:
+            sub = BATCH_PLANT_CLASSES.get(configs[0].model)
+        return super().__new__(sub or cls)
+
     def __init__(self, configs: Sequence[PlantConfig], *, nthread: int = 0):
         self.configs = tuple(configs)
         if not self.configs:
@@ -80,9 +92,11 @@ class BatchPlant:
         if isinstance(nthread, bool) or not isinstance(nthread, int) or nthread < 0:
             raise ValueError(f"nthread = {nthread!r} must be an integer >= 0")
         config = self.configs[0]
+        if config.model in OWN_INTEGRATORS:
+            raise ValueError(f"configs of model {config.model!r} must come as a list or tuple "
+                             f"(BatchPlant builds its own stepper for them)")
         self.model = load_model(config)
-        self.geometry = (ManipulatorGeometry(self.model) if config.model == "manipulator"
-                         else None)
+        self.geometry = ManipulatorGeometry(self.model) if config.n_channels == 3 else None
         self.n_trials = len(self.configs)
         self.n_channels = config.n_channels
         self.batch = Batch(self.model, nsim=self.n_trials, nthread=nthread)
@@ -167,26 +181,7 @@ class BatchPlant:
             raise ValueError(f"volts of trials {bad.tolist()} = {volts[bad].tolist()} must be "
                              f"finite (magnitudes below 1e10)")
         t0 = time.perf_counter()
-        if self._delay_groups is None:
-            self._ctrl[:] = volts
-            self.batch.step(nstep=self.configs[0].substeps)
-        else:
-            # The per-trial plant's input delay, the same float operations on arrays (its
-            # clamp too: max then min keeps a -0.0 and every other value as its comparisons
-            # do), and its shortcut of the substeps wholly after (w = 0) or inside (w = 1) the
-            # delay when no voltage is a zero (see sim.plant.Plant.step).
-            lim = self._supply_volts
-            new = np.minimum(np.maximum(volts, -lim), lim)
-            held = self._held
-            for nstep, w in self._delay_groups:
-                if w == 0.0 and new.all():
-                    self._ctrl[:] = new
-                elif w == 1.0 and held.all():
-                    self._ctrl[:] = held
-                else:
-                    self._ctrl[:] = w * held + (1.0 - w) * new
-                self.batch.step(nstep=nstep)
-            self._held = new
+        self._advance(volts)
         t1 = time.perf_counter()
         if self.geometry is not None:
             np.maximum(self._worst_violation_sq, self._violation_sq(),
@@ -195,6 +190,35 @@ class BatchPlant:
         self.wall_mujoco_s += t1 - t0
         self.wall_sensor_s += time.perf_counter() - t1
         return counts
+
+    def _advance(self, volts: np.ndarray) -> None:
+        """The mechanics of one tick."""
+        if self._delay_groups is None:
+            self._ctrl[:] = volts
+            self.batch.step(nstep=self.configs[0].substeps)
+        else:
+            for nstep, group_volts in self._delayed(volts):
+                self._ctrl[:] = group_volts
+                self.batch.step(nstep=nstep)
+
+    def _delayed(self, volts: np.ndarray):
+        """``(substeps, volts)`` of each group of this tick's substeps under the input delay;
+        then the new voltages are the held ones."""
+        # The per-trial plant's input delay, the same float operations on arrays (its clamp
+        # too: max then min keeps a -0.0 and every other value as its comparisons do), and its
+        # shortcut of the substeps wholly after (w = 0) or inside (w = 1) the delay when no
+        # voltage is a zero (see sim.plant.Plant._delayed).
+        lim = self._supply_volts
+        new = np.minimum(np.maximum(volts, -lim), lim)
+        held = self._held
+        for nstep, w in self._delay_groups:
+            if w == 0.0 and new.all():
+                yield nstep, new
+            elif w == 1.0 and held.all():
+                yield nstep, held
+            else:
+                yield nstep, w * held + (1.0 - w) * new
+        self._held = new
 
     def _next_noise(self) -> np.ndarray:
         if self._noise_row == NOISE_BLOCK_TICKS:

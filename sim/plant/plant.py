@@ -38,6 +38,8 @@ __all__ = [
     "MODELS_DIR",
     "MODEL_PATHS",
     "MANIPULATOR_MODELS",
+    "OWN_INTEGRATORS",
+    "PLANT_CLASSES",
     "CENTRE_COUNTS",
     "COUNTS_MAX",
     "STROKE_HALF_M",
@@ -67,6 +69,11 @@ MODEL_PATHS = {
 #: The models of the three-legged manipulator: the full MuJoCo one (the reference of every
 #: published result) and the reduced one, checked against it (``make reduced-plant``).
 MANIPULATOR_MODELS = ("manipulator", "manipulator_reduced")
+#: Models stepped by their own integrator instead of MuJoCo's (their MJCF gives the
+#: parameters); each registers its Plant subclass in PLANT_CLASSES on import.
+OWN_INTEGRATORS = ("manipulator_reduced",)
+#: model -> Plant subclass that steps it (filled in by sim.plant.reduced).
+PLANT_CLASSES = {}
 #: Sensor reading with the slider at the stroke centre (0 mm).
 CENTRE_COUNTS = 32768
 #: Largest sensor reading (16-bit ADC word).
@@ -397,6 +404,9 @@ class Plant:
 
     def __init__(self, config: PlantConfig | None = None):
         self.config = config = PlantConfig() if config is None else config
+        if config.model in OWN_INTEGRATORS:
+            raise ValueError(f"model {config.model!r} has its own integrator, not registered "
+                             f"in PLANT_CLASSES (import sim.plant)")
         self.model = load_model(config)
         self.data = mujoco.MjData(self.model)
         self.geometry = ManipulatorGeometry(self.model) if config.n_channels == 3 else None
@@ -420,12 +430,10 @@ class Plant:
         self.reset()
 
     def __new__(cls, config: PlantConfig | None = None):
-        # The reduced manipulator is a Plant with its own integrator: Plant(config) builds it,
-        # so every caller (loops, bridge, experiments) takes either model the same way.
-        if cls is Plant and config is not None and config.model == "manipulator_reduced":
-            from sim.plant.reduced import ReducedPlant
-            return super().__new__(ReducedPlant)
-        return super().__new__(cls)
+        # A model with its own integrator is a Plant subclass (PLANT_CLASSES): Plant(config)
+        # builds it, so every caller (loops, bridge, experiments) takes each model the same way.
+        sub = PLANT_CLASSES.get(getattr(config, "model", None)) if cls is Plant else None
+        return super().__new__(sub or cls)
 
     def _setup_sensor(self, config: PlantConfig) -> None:
         """The sensor lag's coefficients and state, the input delay's substep groups."""
@@ -535,33 +543,38 @@ class Plant:
         if not sum(map(abs, values)) < 1e10:
             ctrl[:] = 0.0
             raise ValueError(f"volts = {values} must be finite (magnitudes below 1e10)")
-        groups = self._delay_groups
-        if groups is None:
+        if self._delay_groups is None:
             mujoco.mj_step(self.model, self.data, self.config.substeps)
         else:
-            # The previous tick's voltages over the input delay (see input_delay_substeps),
-            # clamped to the supply first, as MuJoCo clamps ctrl.
-            lim = self._supply_volts
-            new = [-lim if v < -lim else lim if v > lim else v for v in values]
-            held = self._held
-            for nstep, w in groups:
-                # The substeps wholly after (w = 0) or inside (w = 1) the delay take the new
-                # or the held voltages as they are, without the mix: w h + (1 - w) v is then
-                # v + (+-0) (or h + (+-0)), exactly v unless v is a zero, whose sign the sum
-                # can flip (-0 + +0 = +0): with a zero among them, mix as the other substeps.
-                if w == 0.0 and 0.0 not in new:
-                    ctrl[:] = new
-                elif w == 1.0 and 0.0 not in held:
-                    ctrl[:] = held
-                else:
-                    ctrl[:] = [w * h + (1.0 - w) * v for h, v in zip(held, new)]
+            for nstep, group_volts in self._delayed(values):
+                ctrl[:] = group_volts
                 mujoco.mj_step(self.model, self.data, nstep)
-            self._held = new
         if self._tip_rows:
             violation_sq = self._violation_sq()
             if violation_sq > self._worst_violation_sq:
                 self._worst_violation_sq = violation_sq
         return self._sense()
+
+    def _delayed(self, values: list[float]):
+        """``(substeps, volts)`` of each group of this tick's substeps under the input delay
+        (see :func:`input_delay_substeps`); then the new voltages are the held ones."""
+        # The previous tick's voltages over the input delay, clamped to the supply first, as
+        # MuJoCo clamps ctrl.
+        lim = self._supply_volts
+        new = [-lim if v < -lim else lim if v > lim else v for v in values]
+        held = self._held
+        for nstep, w in self._delay_groups:
+            # The substeps wholly after (w = 0) or inside (w = 1) the delay take the new
+            # or the held voltages as they are, without the mix: w h + (1 - w) v is then
+            # v + (+-0) (or h + (+-0)), exactly v unless v is a zero, whose sign the sum
+            # can flip (-0 + +0 = +0): with a zero among them, mix as the other substeps.
+            if w == 0.0 and 0.0 not in new:
+                yield nstep, new
+            elif w == 1.0 and 0.0 not in held:
+                yield nstep, held
+            else:
+                yield nstep, [w * h + (1.0 - w) * v for h, v in zip(held, new)]
+        self._held = new
 
     def _violation_sq(self) -> float:
         """Squared distance of the worst loop (m^2), from the last substep's kinematics."""

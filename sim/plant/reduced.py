@@ -29,21 +29,22 @@ import hashlib
 import math
 import pathlib
 import subprocess
-import time
 
 import mujoco
 import numpy as np
 
+from sim.plant.batch import BATCH_PLANT_CLASSES, BatchPlant
 from sim.plant.plant import (
     CENTRE_COUNTS,
-    COUNTS_MAX,
     MODELS_DIR,
     NOISE_BLOCK_TICKS,
+    PLANT_CLASSES,
     ManipulatorGeometry,
     Plant,
     PlantConfig,
+    coil_time_constant_s,
+    input_delay_substeps,
     load_model,
-    noise_block,
     sensor_lag_coefficients,
 )
 
@@ -58,9 +59,8 @@ _REPO = pathlib.Path(__file__).resolve().parents[2]
 # it is built, so the loop's trace hashes do not depend on the compiler's choices.
 _CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-std=c99")
 _LEGS = ("a", "b", "c")
-#: Constraint solve: most Gauss-Seidel sweeps, and the force change (N) that ends it.
-_SOLVER_ITERATIONS = 200
-_SOLVER_TOLERANCE_N = 1e-15
+#: Constraint solve: most Newton iterations (each ends on an exact line search; a few suffice).
+_SOLVER_ITERATIONS = 50
 
 
 class ReducedParams(ctypes.Structure):
@@ -90,7 +90,6 @@ class ReducedParams(ctypes.Structure):
         ("limit_imp", ctypes.c_double),
         ("limit_r", ctypes.c_double),
         ("iterations", ctypes.c_int),
-        ("tolerance_n", ctypes.c_double),
     ]
 
 
@@ -181,7 +180,6 @@ def reduced_params(config: PlantConfig, model: mujoco.MjModel | None = None) -> 
     p.limit_b, p.limit_k, p.limit_imp = lim_b, lim_k, lim_imp
     p.limit_r = (1.0 - lim_imp) / lim_imp * invweight
     p.iterations = _SOLVER_ITERATIONS
-    p.tolerance_n = _SOLVER_TOLERANCE_N
     return p
 
 
@@ -253,7 +251,6 @@ class ReducedPlant(Plant):
         groups = self._delay_groups or [(config.substeps, 0.0)]
         self._nsteps = np.array([n for n, _ in groups], dtype=np.intc)
         self._ctrl_groups = np.zeros((len(groups), 3))
-        self._ctrl_flat = self._ctrl_groups.reshape(-1)
         p = ctypes.addressof(self.params)
         self._tick_args = (p, 1, self._state.ctypes.data, len(groups), self._nsteps.ctypes.data,
                            self._ctrl_groups.ctypes.data, self._qpos.ctypes.data,
@@ -293,37 +290,26 @@ class ReducedPlant(Plant):
     def step(self, volts) -> np.ndarray:
         """Hold ``volts`` (one per coil, clamped to the supply) for one tick; the sensor
         readings at its end (see :meth:`sim.plant.Plant.step`)."""
-        values = [float(v) for v in np.broadcast_to(np.asarray(volts, dtype=float), (3,))]
+        ctrl = self._ctrl_groups
+        ctrl[0] = volts
+        values = ctrl[0].tolist()
         if not sum(map(abs, values)) < 1e10:
             raise ValueError(f"volts = {values} must be finite (magnitudes below 1e10)")
-        groups = self._delay_groups
-        if groups is None:
-            self._ctrl_flat[:] = values
-        else:
-            # The full plant's input delay, the same float operations (Plant.step).
-            lim = self._supply_volts
-            new = [-lim if v < -lim else lim if v > lim else v for v in values]
-            held = self._held
-            rows = []
-            for _, w in groups:
-                if w == 0.0 and 0.0 not in new:
-                    rows.extend(new)
-                elif w == 1.0 and 0.0 not in held:
-                    rows.extend(held)
-                else:
-                    rows.extend([w * h + (1.0 - w) * v for h, v in zip(held, new)])
-            self._ctrl_flat[:] = rows
-            self._held = new
+        if self._delay_groups is not None:
+            # The full plant's input delay, the same float operations (Plant._delayed).
+            for g, (_, group_volts) in enumerate(self._delayed(values)):
+                ctrl[g] = group_volts
         self._lib.rp_tick(*self._tick_args)
         self._ticks += 1
         self._time_s = self._ticks * self._tick_s
         return self._sense()
 
 
-class BatchReducedPlant:
-    """``len(configs)`` reduced plants stepped together (one C call a tick), the
-    :class:`sim.plant.batch.BatchPlant` interface; trial ``i`` equals
-    ``ReducedPlant(configs[i])`` reading for reading."""
+class BatchReducedPlant(BatchPlant):
+    """:class:`~sim.plant.batch.BatchPlant` of ``model="manipulator_reduced"`` (built by
+    ``BatchPlant``): one C call steps every trial a tick; trial ``i`` reads exactly as
+    ``ReducedPlant(configs[i])`` (the same operations per trial, the sensor model on arrays
+    as BatchPlant's)."""
 
     def __init__(self, configs, *, nthread: int = 0):
         self.configs = tuple(configs)
@@ -349,10 +335,7 @@ class BatchReducedPlant:
         self._lag_a, self._lag_c1 = a, c1
         self._lag_y_per_m = c1 * self._counts_per_m
         self._lag_r_per_m = (a * c1 + c0) * self._counts_per_m
-        plant = Plant.__new__(ReducedPlant)
-        plant.model, plant.config = self.model, config
-        Plant._setup_sensor(plant, config)
-        self._delay_groups = plant._delay_groups
+        self._delay_groups = input_delay_substeps(config, coil_time_constant_s(self.model))
         groups = self._delay_groups or [(config.substeps, 0.0)]
         self._nsteps = np.array([n for n, _ in groups], dtype=np.intc)
         self._ctrl = np.zeros((len(groups), self.n_trials, 3))
@@ -361,12 +344,11 @@ class BatchReducedPlant:
         self.wall_sensor_s = 0.0
         self.reset()
 
-    @property
-    def true_counts(self) -> np.ndarray:
-        return CENTRE_COUNTS + self._counts_per_m * self._q
+    def _slider(self) -> np.ndarray:
+        return self._q
 
-    @property
-    def loop_violation_m(self) -> np.ndarray:
+    def _violation_sq(self) -> np.ndarray:
+        # The legs' lengths are the coordinates' definition, not a constraint.
         return np.zeros(self.n_trials)
 
     def reset(self) -> np.ndarray:
@@ -376,66 +358,28 @@ class BatchReducedPlant:
                              self._state.ctypes.data, self._q.ctypes.data,
                              self._qdot.ctypes.data)
         self._held = np.zeros((self.n_trials, 3))
+        self._worst_violation_sq = self._violation_sq()
         self._rngs = [np.random.default_rng(c.seed) for c in self.configs]
         self._noise_row = NOISE_BLOCK_TICKS
-        x = self._counts_per_m * self._q
+        x = self._counts_per_m * self._slider()
         self._lagged = x
         self._lag_r = (1.0 - self._lag_c1) * x
         return self._quantise(self._lagged + self._next_noise())
 
-    def step(self, volts) -> np.ndarray:
-        volts = np.asarray(volts, dtype=float)
-        if volts.shape != (self.n_trials, 3):
-            raise ValueError(f"volts has shape {volts.shape}, must be ({self.n_trials}, 3)")
-        magnitude = np.abs(volts).sum(axis=1)
-        if not (magnitude < 1e10).all():
-            bad = np.flatnonzero(~(magnitude < 1e10))
-            raise ValueError(f"volts of trials {bad.tolist()} = {volts[bad].tolist()} must be "
-                             f"finite (magnitudes below 1e10)")
-        t0 = time.perf_counter()
+    def _advance(self, volts: np.ndarray) -> None:
         if self._delay_groups is None:
             self._ctrl[0] = volts
         else:
-            # BatchPlant's input delay, the same float operations on arrays.
-            lim = self._supply_volts
-            new = np.minimum(np.maximum(volts, -lim), lim)
-            held = self._held
-            for g, (_, w) in enumerate(self._delay_groups):
-                if w == 0.0 and new.all():
-                    self._ctrl[g] = new
-                elif w == 1.0 and held.all():
-                    self._ctrl[g] = held
-                else:
-                    self._ctrl[g] = w * held + (1.0 - w) * new
-            self._held = new
+            for g, (_, group_volts) in enumerate(self._delayed(volts)):
+                self._ctrl[g] = group_volts
         self._lib.rp_tick(ctypes.addressof(self.params), self.n_trials,
                           self._state.ctypes.data, len(self._nsteps), self._nsteps.ctypes.data,
                           self._ctrl.ctypes.data, self._q.ctypes.data, self._qdot.ctypes.data)
-        t1 = time.perf_counter()
-        y = self._lag_r + self._lag_y_per_m * self._q
-        self._lag_r = self._lag_a * self._lag_r + self._lag_r_per_m * self._q
-        self._lagged = y
-        counts = self._quantise(y + self._next_noise())
-        self.wall_mujoco_s += t1 - t0
-        self.wall_sensor_s += time.perf_counter() - t1
-        return counts
-
-    def _next_noise(self) -> np.ndarray:
-        if self._noise_row == NOISE_BLOCK_TICKS:
-            self._noise = np.stack([noise_block(rng, c) for rng, c in
-                                    zip(self._rngs, self.configs)], axis=1)
-            self._noise_row = 0
-        noise = self._noise[self._noise_row]
-        self._noise_row += 1
-        return noise
-
-    @staticmethod
-    def _quantise(x: np.ndarray) -> np.ndarray:
-        c = np.rint(x)
-        np.maximum(c, 0.0, out=c)
-        np.minimum(c, COUNTS_MAX, out=c)
-        return c.astype(np.int64)
 
 
 def _shared(config: PlantConfig) -> PlantConfig:
     return dataclasses.replace(config, seed=0, initial_counts=float(CENTRE_COUNTS))
+
+
+PLANT_CLASSES["manipulator_reduced"] = ReducedPlant
+BATCH_PLANT_CLASSES["manipulator_reduced"] = BatchReducedPlant

@@ -53,6 +53,7 @@ def test_bad_plant_options_name_option_parameter_and_range(argv, message):
 
 
 def test_payload_is_for_the_manipulator_only():
-    with pytest.raises(ValueError, match="payload_mass_kg = 0.1 applies to model 'manipulator' "
-                                         "only, not 'single'"):
+    with pytest.raises(ValueError, match=r"payload_mass_kg = 0.1 applies to the models "
+                                         r"\('manipulator', 'manipulator_reduced'\) only, "
+                                         r"not 'single'"):
         apply_plant_options(PlantConfig(model="single"), {"--payload-g": 100.0})

@@ -452,7 +452,8 @@ def test_substep_convergence_supports_the_default():
 # --- configuration --------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("kwargs, exc, message", [
-    ({"model": "dual"}, ValueError, r"model = 'dual' must be one of 'manipulator', 'single'"),
+    ({"model": "dual"}, ValueError,
+     r"model = 'dual' must be one of 'manipulator', 'manipulator_reduced', 'single'"),
     ({"tick_s": -1.0}, ValueError, r"tick_s = -1.0 is out of range: allowed 0.0 < tick_s <= 0.01"),
     ({"tick_s": float("nan")}, ValueError,
      r"tick_s = nan is not finite: allowed 0.0 < tick_s <= 0.01"),

@@ -6,7 +6,7 @@
  * arithmetic follows MuJoCo's implicitfast step on the full model: the coil current advanced
  * exactly over the substep (dcmotor, actearly), Coulomb friction and the end stops as the same
  * soft constraints (solref/solimp, regularised by the full model's invweight0), solved to
- * convergence, then the velocity update with the damping and back-EMF derivative implicit.
+ * convergence by Newton's method as MuJoCo's Newton solver does, then the velocity update with the damping and back-EMF derivative implicit.
  * Derivation and the checks against the full model: README.md beside this file.
  *
  * Compile without contraction (-ffp-contract=off): the loop's trace hashes assume the same
@@ -39,8 +39,7 @@ typedef struct {
     double supply_volts;
     double friction_b, friction_r;          /* friction rows: aref = -b v, regulariser */
     double limit_b, limit_k, limit_imp, limit_r;  /* limit rows: aref = -b v - k imp dist */
-    int iterations;              /* most sweeps of the constraint solve */
-    double tolerance_n;          /* a sweep changing no force by more than this ends it */
+    int iterations;              /* most Newton iterations of the constraint solve */
 } rp_params;
 
 static void cross(const double a[3], const double b[3], double out[3]) {
@@ -107,6 +106,95 @@ static void add_point(double mm[9], double rhs[3], const double g[9], double mas
         }
         rhs[a] += g[a] * f[0] + g[3 + a] * f[1] + g[6 + a] * f[2];
     }
+}
+
+/* A constraint row's force at residual x = J a - aref: -x / R between its bounds
+ * (friction: [-mu, mu]; end stop: [0, inf)). */
+static double row_force(double x, double reg, double lo, double hi) {
+    double f = -x / reg;
+    return f < lo ? lo : f > hi ? hi : f;
+}
+
+/* MuJoCo's constraint problem, solved as its Newton solver does: the acceleration a that
+ * minimises 1/2 (a - a0)^T M (a - a0) + sum_r s_r(J_r a - aref_r), each row's cost s_r the
+ * soft constraint's (quadratic 1/(2R) x^2 where its force -x/R is within bounds, linear
+ * beyond), with an exact line search along each Newton direction. Strictly convex: one
+ * minimiser, whatever the method that reaches it. Returns a and the rows' forces. */
+static void solve(const rp_params *p, const double mm[9], const double a0[3], int n,
+                  double jr[][3], const double *aref, const double *reg, const double *lo,
+                  const double *hi, double a[3], double *f) {
+    for (int k = 0; k < 3; k++) a[k] = a0[k];
+    for (int it = 0; it < p->iterations && n > 0; it++) {
+        double x[NROW], grad[3], h[9], da[3], hinv[9], diff[3], mdiff[3];
+        for (int k = 0; k < 3; k++) diff[k] = a[k] - a0[k];
+        matvec(mm, diff, mdiff);
+        for (int k = 0; k < 3; k++) grad[k] = mdiff[k];
+        for (int k = 0; k < 9; k++) h[k] = mm[k];
+        for (int s = 0; s < n; s++) {
+            x[s] = dot(jr[s], a) - aref[s];
+            double fs = row_force(x[s], reg[s], lo[s], hi[s]);
+            for (int k = 0; k < 3; k++) grad[k] -= jr[s][k] * fs;
+            if (fs > lo[s] && fs < hi[s]) {
+                for (int u = 0; u < 3; u++)
+                    for (int v = 0; v < 3; v++) h[3 * u + v] += jr[s][u] * jr[s][v] / reg[s];
+            }
+        }
+        inv3(h, hinv);
+        matvec(hinv, grad, da);
+        for (int k = 0; k < 3; k++) da[k] = -da[k];
+        /* Exact line search: phi'(t) = da^T M (diff + t da) + sum_r y_r s_r'(x_r + t y_r) is
+         * piecewise linear and increasing; find its zero between the rows' breakpoints. */
+        double mda[3], y[NROW], c0, c1;
+        matvec(mm, da, mda);
+        c0 = dot(da, mdiff);
+        c1 = dot(da, mda);
+        for (int s = 0; s < n; s++) y[s] = dot(jr[s], da);
+        double bps[2 * NROW], t = 0.0, t0 = 0.0;
+        int nb = 0;
+        for (int s = 0; s < n; s++) {
+            if (y[s] == 0.0) continue;
+            double edges[2] = {-hi[s] * reg[s], -lo[s] * reg[s]};
+            for (int e = 0; e < 2; e++) {
+                double tb = (edges[e] - x[s]) / y[s];
+                if (isfinite(edges[e]) && tb > 0.0) {
+                    int j = nb++;
+                    for (; j > 0 && bps[j - 1] > tb; j--) bps[j] = bps[j - 1];
+                    bps[j] = tb;
+                }
+            }
+        }
+        for (int j = 0; j <= nb; j++) {
+            /* On [t0, t1] every row keeps one zone (the one at the midpoint): phi' is
+             * c_a + t c_b there; its zero in the segment is the minimum. */
+            double t1 = j < nb ? bps[j] : INFINITY;
+            double tm = j < nb ? 0.5 * (t0 + t1) : t0 + 1.0;
+            double ca = c0, cb = c1;
+            for (int s = 0; s < n; s++) {
+                double fs = row_force(x[s] + tm * y[s], reg[s], lo[s], hi[s]);
+                if (fs > lo[s] && fs < hi[s]) {
+                    ca += y[s] * x[s] / reg[s];
+                    cb += y[s] * y[s] / reg[s];
+                } else {
+                    ca -= y[s] * fs;
+                }
+            }
+            double tz = -ca / cb;
+            if (tz <= t1) {
+                t = tz > t0 ? tz : t0;
+                break;
+            }
+            t0 = t1;
+        }
+        double step = 0.0, size = 0.0;
+        for (int k = 0; k < 3; k++) {
+            a[k] += t * da[k];
+            step += fabs(t * da[k]);
+            size += fabs(a[k]);
+        }
+        if (step <= 1e-15 * (1.0 + size)) break;
+    }
+    for (int s = 0; s < n; s++)
+        f[s] = row_force(dot(jr[s], a) - aref[s], reg[s], lo[s], hi[s]);
 }
 
 static void substep(const rp_params *p, double *x, const double ctrl[NLEG]) {
@@ -190,29 +278,11 @@ static void substep(const rp_params *p, double *x, const double ctrl[NLEG]) {
             n++;
         }
     }
-    double minv[9], a0[3], mj[NROW][3], arr[NROW][NROW], b[NROW], f[NROW];
+    double a0[3], acc0[3], f[NROW];
+    double minv[9];
     inv3(mm, minv);
     matvec(minv, rhs, a0);
-    for (int s = 0; s < n; s++) {
-        matvec(minv, jr[s], mj[s]);
-        b[s] = dot(jr[s], a0) - aref[s];
-        f[s] = 0.0;
-    }
-    for (int s = 0; s < n; s++)
-        for (int t = 0; t < n; t++) arr[s][t] = dot(jr[s], mj[t]);
-    for (int it = 0; it < p->iterations; it++) {
-        double change = 0.0;
-        for (int s = 0; s < n; s++) {
-            double grad = b[s];
-            for (int t = 0; t < n; t++) grad += arr[s][t] * f[t];
-            double fs = f[s] - grad / (arr[s][s] + reg[s]);
-            fs = fs < lo[s] ? lo[s] : fs > hi[s] ? hi[s] : fs;
-            double d = fabs(fs - f[s]);
-            change = d > change ? d : change;
-            f[s] = fs;
-        }
-        if (change <= p->tolerance_n) break;
-    }
+    solve(p, mm, a0, n, jr, aref, reg, lo, hi, acc0, f);
     for (int s = 0; s < n; s++)
         for (int k = 0; k < 3; k++) rhs[k] += jr[s][k] * f[s];
 
