@@ -149,8 +149,8 @@ def reduced_params(config: PlantConfig, model: mujoco.MjModel | None = None) -> 
     lim_b, lim_k, lim_imp = _softness(model.jnt_solref[[j.id for j in sliders]],
                                       model.jnt_solimp[[j.id for j in sliders]], dt_s,
                                       "end stops'")
-    # The legs' invweight0 agree to ~1e-11 relative (the geometry's rounding); the regulariser
-    # only sets how nearly hard the rows are, so one mean value serves.
+    # The legs' invweight0 differ only by the rounding of the geometry in the MJCF; the
+    # regulariser only sets how nearly hard the rows are, so one mean value serves.
     invweight = float(np.mean(model.dof_invweight0[dofs]))
     tau_s = _one(model.actuator_dynprm[:, 0], "coil time constants")
     p = ReducedParams()

@@ -56,8 +56,8 @@ def test_open_loop_true_positions_within_the_bound(kind, payload_kg):
 
 
 def test_fig9_positions_and_settling_within_the_bounds():
-    # Table II's 50 g payload, 60 ms maneuvers (settled in ~30 ms); the report runs 0, 50 and
-    # 200 g with the RTL and the paper's 100 ms.
+    # Table II's 50 g payload, 60 ms maneuvers (each settles well within them); the report
+    # runs 0, 50 and 200 g with the RTL and the paper's 100 ms.
     cfg, runs = fig9_pair(50e-3, maneuver_ms=60.0)
     c = compare_fig9(cfg, runs)
     assert c["max_true_position_diff_um"] <= BOUNDS["position_um"], c
