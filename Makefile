@@ -43,7 +43,7 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal fuzz faults board-sim digests docs-figures clean
+	formal fuzz faults board-sim digests docs-figures reduced-plant clean
 
 $(STAMP): pyproject.toml scripts/setup.sh requirements/build.txt requirements/main.txt
 	VENV=$(VENV) scripts/setup.sh main
@@ -112,6 +112,11 @@ bench: $(STAMP)
 
 digests: $(STAMP)
 	$(RUN) python -m sim.digests --out build/digests --compare tests/fixtures/digests.json
+
+# The reduced manipulator against the full one: build/reports/reduced_plant.md (N = Table IV).
+N_REDUCED ?= 200
+reduced-plant: $(STAMP)
+	$(RUN) python -m sim.experiments.reduced_plant --n $(N_REDUCED) --out build/reports/reduced_plant.md
 
 clean:
 	rm -rf build
