@@ -40,6 +40,7 @@ SLOW_FIRST = (
     "tests/sim/test_board_sim.py::test_experiment_through_the_pty",                  # 62 s
     "tests/sim/experiments/test_runner.py::test_workers_build_the_rtl_of_a_sweep",   # 56 s
     "tests/hdl/test_core.py::test_core_amaranth_sim_equals_model[loop",              # 50 s
+    "tests/sim/test_digests.py::test_verilog_equals_the_fixture",                    # 47 s
     "tests/sim/test_runs.py::test_harness_closed_loop_true_tick",                    # 46 s
     "tests/sim/test_runs.py::test_harness_strobed_ticks_same_loop",                  # 43 s
     "tests/hdl/test_core_rtl.py::test_equality_simulation_preset[icarus-corner",     # 42 s
