@@ -17,7 +17,6 @@ computes the Verilog digests only (about a minute; the closed-loop runs take sev
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import pathlib
@@ -25,6 +24,7 @@ import shutil
 import subprocess
 import sys
 
+from gen import cli
 from gen.config import preset
 from gen.schedule import SLOW_FABRIC_PIPELINE
 from hdl.emit import emit
@@ -139,14 +139,21 @@ def compare(now, stored):
     return moved
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="build/digests")
-    ap.add_argument("--only", choices=("verilog",), default=None,
+def build_parser():
+    ap = cli.Parser(prog="python -m sim.digests", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=cli.output_dir(), default="build/digests")
+    ap.add_argument("--only", type=cli.choice("verilog"), default=None,
                     help="only the Verilog digests (no closed-loop runs)")
-    ap.add_argument("--compare", metavar="FILE", default=None,
-                    help="compare with a stored digests.json; exit 1 if any moved")
-    args = ap.parse_args(argv)
+    ap.add_argument("--compare", metavar="FILE", type=cli.existing_file(".json", json_file=True),
+                    default=None, help="compare with a stored digests.json; exit 1 if any moved")
+    return ap
+
+
+def main(argv=None):
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # the cosim's harness build is cached under out/ (keyed by its sources); the chunks are not

@@ -22,7 +22,6 @@ bounds with the float controller on every run of ``make test``).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import pathlib
@@ -31,6 +30,7 @@ import time
 
 import numpy as np
 
+from gen import cli
 from gen.config import preset
 from gen.model import FloatModel
 from sim.experiments import metrics
@@ -271,15 +271,23 @@ def _markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="build/reports/reduced_plant.md")
-    ap.add_argument("--n", type=int, default=200, help="Table IV trials per plant (0: skip)")
-    ap.add_argument("--controller", choices=("rtl", "float"), default="rtl",
+def build_parser():
+    ap = cli.Parser(prog="python -m sim.experiments.reduced_plant",
+                    description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=cli.output_file(".md"), default="build/reports/reduced_plant.md")
+    ap.add_argument("--n", type=cli.int_range(0, 100_000, note=(
+        "Table IV trials per plant, 0 skips it; the paper's table has 200, a bound against a "
+        "typo starting a days-long run")), default=200)
+    ap.add_argument("--controller", type=cli.choice("rtl", "float"), default="rtl",
                     help="Fig. 9's controller (default the RTL through the Verilator harness)")
-    args = ap.parse_args(argv)
-    if args.n < 0:
-        ap.error(f"--n must be >= 0, got {args.n}")
+    return ap
+
+
+def main(argv=None) -> int:
+    return cli.run(build_parser(), lambda args: _main(args, argv), argv)
+
+
+def _main(args, argv):
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     report = {"command": "python -m sim.experiments.reduced_plant "
