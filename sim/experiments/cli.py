@@ -49,12 +49,22 @@ import subprocess
 import sys
 import time
 
+from gen.checks import check_int, check_real
+from gen.config import PRESETS, preset
 from sim.experiments.analysis import analyse, mean_settling_ratio
+from sim.experiments.margins import RATIOS, run_margins
 from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
-from sim.experiments.report import write_report
+from sim.experiments.report import load_results, write_report
 from sim.experiments.robustness import FRICTIONS_N, MASSES_KG, PAYLOADS_KG, SEARCH, run_robustness
 from sim.experiments.runner import EXECUTORS, RTL_BUILD_ROOT, open_executor, run_experiments
 from sim.experiments.specs import IMPULSE, VARIANTS, table4_specs, table5_specs
+from sim.experiments.tune import (
+    DEFAULT_FRICTIONS_N,
+    DEFAULT_MASSES_KG,
+    DEFAULT_SPACE,
+    finite,
+    run_tuner,
+)
 from sim.loop import read_maneuvers
 from sim.plant.options import (
     add_plant_arguments,
@@ -273,6 +283,124 @@ def cmd_robustness(args, argv, log=print):
         f"{res['trial_ticks']} trial-ticks, {res['executor']})")
 
 
+# --- margins and tune (sim.experiments.margins, sim.experiments.tune) -----------------------------
+
+
+def add_margins_arguments(ap):
+    """The ``margins`` command's options (the masses are ``--masses-g``)."""
+    g = ap.add_argument_group("margins")
+    g.add_argument("--preset", choices=tuple(PRESETS), default="experiment",
+                   help="margins, tune: the controller (one channel: the Table V rig)")
+    g.add_argument("--b-ratios", type=float, nargs="+", default=list(RATIOS),
+                   help="margins: ratios of the plant's true b to the controller's b")
+    g.add_argument("--map", default=None, metavar="FILE",
+                   help="margins: a robustness result to cross-check (default: the largest "
+                        "results/robustness[_n<N>].json under --out, if any)")
+
+
+def _check_margins_args(args):
+    """One-line errors (``--name = value ...``) before anything is built."""
+    for m in args.masses_g:
+        check_real("--masses-g", m, 0.0, 10e3, low_open=True)
+    for r in args.b_ratios:
+        check_real("--b-ratios", r, 0.01, 100.0)
+    if args.map is not None and not pathlib.Path(args.map).is_file():
+        raise ValueError(f"--map = {args.map} is not a file")
+
+
+def cmd_margins(args, argv, log=print):
+    _check_margins_args(args)
+    out = pathlib.Path(args.out)
+    if args.map is not None:
+        rob = json.loads(pathlib.Path(args.map).read_text())
+    else:
+        found = load_results(out)
+        runs = [v for k, v in found.items() if k == "robustness" or k.startswith("robustness_n")]
+        rob = max(runs, key=lambda v: v["n"]) if runs else None
+    cfg = preset(args.preset, channels=1)
+    masses = sorted(set(grams_to_kg(m) for m in args.masses_g))
+    res = run_margins(out, cfg, masses, tuple(args.b_ratios), robustness=rob, log=log)
+    res.update(provenance(argv))
+    _write(out / "margins" / "margins.json", res)
+    for name, cc in res.get("cross_check", {}).items():
+        log(f"cross-check ({name} threshold) with {res['cross_check_source']['command']}: "
+            f"{len(cc['misclassified'])} of {len(cc['cells'])} cells misclassified")
+
+
+def add_tune_arguments(ap):
+    """The ``tune`` command's options (with ``--preset``, ``--jobs``, ``--executor``)."""
+    g = ap.add_argument_group("tune")
+    g.add_argument("--tune-masses-g", type=float, nargs="+",
+                   default=[round(m * 1e3, 6) for m in DEFAULT_MASSES_KG],
+                   help="tune: moving masses of the range's cells (g; the nominal is added)")
+    g.add_argument("--tune-frictions", type=float, nargs="+",
+                   default=list(DEFAULT_FRICTIONS_N),
+                   help="tune: Coulomb frictions of the range's cells (N)")
+    for key, flag in (("wo", "--space-wo"), ("wc", "--space-wc"), ("b", "--space-b"),
+                      ("delta_p", "--space-delta-p")):
+        g.add_argument(flag, type=float, nargs="+", default=list(DEFAULT_SPACE[key]),
+                       help=f"tune: values of {key} to search")
+    g.add_argument("--space-ff", choices=("off", "on"), nargs="+", default=["off", "on"],
+                   help="tune: feed-forward values to search")
+    g.add_argument("--candidates", type=int, default=6,
+                   help="tune: tunings simulated after the margin screen")
+    g.add_argument("--n-search", type=int, default=10, help="tune: trials per cell, first round")
+    g.add_argument("--finalists", type=int, default=2, help="tune: tunings of the second round")
+    g.add_argument("--n-final", type=int, default=30,
+                   help="tune: trials per cell, second round (0: none)")
+    g.add_argument("--confirm-n", type=int, default=200,
+                   help="tune: RTL trials per cell of the confirmation (0: none)")
+    g.add_argument("--confirm-seed", type=int, default=1005,
+                   help="tune: seed of the confirmation (not the search's 5)")
+
+
+def _tune_space(args):
+    return {"wo": tuple(args.space_wo), "wc": tuple(args.space_wc), "b": tuple(args.space_b),
+            "delta_p": tuple(args.space_delta_p),
+            "feedforward": tuple(v == "on" for v in args.space_ff)}
+
+
+def _check_tune_args(args, base):
+    """One-line errors (``--name ...``) before anything runs."""
+    for m in args.tune_masses_g:
+        check_real("--tune-masses-g", m, 0.0, 10e3, low_open=True)
+    for f in args.tune_frictions:
+        check_real("--tune-frictions", f, 0.0, 100.0)
+    for name, low in (("candidates", 1), ("n_search", 1), ("finalists", 0), ("n_final", 0),
+                      ("confirm_n", 0), ("confirm_seed", 0)):
+        check_int("--" + name.replace("_", "-"), getattr(args, name), low, 10**9)
+    if args.confirm_seed == 5:
+        raise ValueError("--confirm-seed = 5 is the search's seed: allowed any other seed "
+                         "(a fresh one)")
+    for key, values in _tune_space(args).items():
+        for v in values:
+            try:
+                base.replace(**{key: v})
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"--space-{key.replace('_', '-')}: {exc}") from None
+
+
+def cmd_tune(args, argv, log=print):
+    base = preset(args.preset, channels=1)
+    _check_tune_args(args, base)
+    out = pathlib.Path(args.out)
+    with contextlib.ExitStack() as stack:
+        executor = args.executor
+        if executor == "dask":
+            executor = stack.enter_context(open_executor("dask", jobs=args.jobs,
+                                                         scheduler=args.scheduler))
+        res = run_tuner(
+            out, base, preset_name=args.preset, space=_tune_space(args),
+            masses_kg=tuple(grams_to_kg(m) for m in args.tune_masses_g),
+            frictions_n=tuple(args.tune_frictions), candidates=args.candidates,
+            n_search=args.n_search, finalists=args.finalists, n_final=args.n_final,
+            confirm_n=args.confirm_n, confirm_seed=args.confirm_seed,
+            chunk_size=args.chunk_size, log=log, jobs=args.jobs, executor=executor,
+            batch=args.batch, build_root=RTL_BUILD_ROOT)
+    res.update(provenance(argv))
+    _write(out / "results" / f"tune{_n_tag(args.confirm_n)}.json", finite(res))
+
+
 def _n_tag(n):
     """Results of a run with other than the paper's 200 maneuvers are kept apart."""
     return "" if n == 200 else f"_n{n}"
@@ -288,7 +416,8 @@ def _write(path, obj):
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("command", choices=("table4", "table5", "robustness", "report"))
+    ap.add_argument("command", choices=("table4", "table5", "robustness", "report", "margins",
+                                        "tune"))
     ap.add_argument("--n", type=int, default=200, help="maneuvers (trials per plant)")
     ap.add_argument("--jobs", type=int, default=None,
                     help="workers (default: one per core; with --executor dask and no "
@@ -336,6 +465,8 @@ def main(argv=None):
     ap.add_argument("--maneuvers", default=None, metavar="FILE",
                     help="table4/table5: targets from a JSON file (sim.loop.read_maneuvers; "
                          "no start_ms: --segment-ms times them), instead of drawn ones")
+    add_margins_arguments(ap)
+    add_tune_arguments(ap)
     add_plant_arguments(ap)
     ap.add_argument("--out", default=str(DEFAULT_OUT))
     ap.add_argument("--no-report", action="store_true", help="do not rewrite report.md")
@@ -363,6 +494,10 @@ def main(argv=None):
         elif args.command == "table5":
             args.seed = 5 if args.seed is None else args.seed
             cmd_table5(args, argv)
+        elif args.command == "margins":
+            cmd_margins(args, argv)
+        elif args.command == "tune":
+            cmd_tune(args, argv)
         elif args.command == "robustness":
             if args.seed is not None:
                 ap.error("robustness uses the Table IV / V seeds (4 and 5); --seed is not "

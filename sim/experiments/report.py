@@ -27,6 +27,7 @@ import numpy as np
 
 from gen.config import preset
 from gen.design import derive
+from sim.experiments.margins import markdown_tables as margin_tables_md
 from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5
 from sim.plant import CENTRE_COUNTS
 
@@ -281,6 +282,7 @@ def write_report(out, argv=()):
         md += ["## Table V", "", "Not run yet: `python -m sim.experiments table5`.", ""]
     md += _section_variants(res)
     md += _section_robustness(res, figs)
+    md += _section_tuning(out, res, figs)
     md += _section_why(res)
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
@@ -596,6 +598,68 @@ def _section_robustness(res, figs):
                      *((0.0, 1.0) if key == "settled_fraction" else (None, None)))
             md += [f"![manipulator {title}](figures/{fname})", ""]
         md += _cells_table(r["manipulator"], "payload (g)", 1e3) + [""]
+    return md
+
+
+def _section_tuning(out, res, figs):
+    """The "tuning" section: the loop's margins, the cross-check with the map, the light
+    slider, and the tuner's result beside the paper's tuning (docs/tuning.md derives it)."""
+    md = ["## Tuning: the loop's margins and the tuner", ""]
+    path = out / "margins" / "margins.json"
+    if not path.exists():
+        md += ["Margins not computed yet: `make margins`.", ""]
+    else:
+        mres = json.loads(path.read_text())
+        md += [f"Linear loop as built (`{mres.get('command', 'python -m sim.experiments margins')}"
+               f"`, commit {mres.get('commit')}): the current-form ESO and the law with the "
+               "quantised gains, fal() in its linear zone, ZOH with the core's latency as a "
+               "fractional input delay, the plant's 300 us sensor lag, mass, viscous friction, "
+               "coil R-L with back-EMF; no Coulomb friction, no saturation.", ""]
+        md += margin_tables_md(mres) + [""]
+        md += ["![margins against the b ratio](margins/margins_vs_ratio.png)", ""]
+        for r in mres["as_built"]:
+            md.append(f"![Bode {r['mass_kg'] * 1e3:.2f} g](margins/bode_m"
+                      f"{r['mass_kg'] * 1e3:.2f}g.png)")
+        md.append("")
+        for name, cc in mres.get("cross_check", {}).items():
+            t = cc["threshold"]
+            src = mres["cross_check_source"]
+            md += [f"**Cross-check, threshold '{name}'** (stated first: stable, GM >= "
+                   f"{t['gain_margin_db']:g} dB both ways, PM >= {t['phase_margin_deg']:g} deg "
+                   f"predicts that a cell settles every trial), against `{src['command']}` "
+                   f"({src['controller']}, N = {src['n']}): {len(cc['misclassified'])} of "
+                   f"{len(cc['cells'])} cells misclassified"
+                   + (": " + "; ".join(f"{c['friction_n']:g} N / {c['mass_kg'] * 1e3:.2f} g "
+                                       f"(predicted {'settles' if c['predicted'] else 'fails'}"
+                                       f", settled {_pct(c['settled_fraction'])})"
+                                       for c in cc["misclassified"])
+                      if cc["misclassified"] else "") + ".", ""]
+    tunes = [v for k, v in res.items() if k == "tune" or k.startswith("tune_n")]
+    if not tunes:
+        return md + ["Tuner not run yet: `make tune`.", ""]
+    t = max(tunes, key=lambda v: (v.get("confirm") or {}).get("n", 0))
+    b = t["best"]
+    md += [f"**Tuner** (`{t.get('command')}`, commit {t.get('commit')}): {t['n_tunings']} "
+           f"tunings screened by the margins, {t['n_pass_screen']} passed; range: masses "
+           + ", ".join(f"{m * 1e3:.2f}" for m in t["masses_kg"]) + " g x frictions "
+           + ", ".join(f"{f:g}" for f in t["frictions_n"]) + " N. Best (IntModel, N = "
+           f"{b['n']}, seed {t['seed']}): `{b['tuning']}`, claim holds on every cell: "
+           f"{b['holds']}, worst ratio {_f(b['worst_ratio'], 3)}, mean settling "
+           f"{_f(b['mean_settling_ms'])} ms. Wall: "
+           + ", ".join(f"{k} {v:.0f} s" for k, v in t["wall"].items()) + ".", ""]
+    c = t.get("confirm")
+    if c:
+        md += [f"Confirmed with the RTL in the loop, N = {c['n']}, fresh seed {c['seed']}:", "",
+               "| tuning | claim holds | worst ratio | mean settling (ms) | cells: Fc (N) / "
+               "mass (g): settled, ratio |", "|---|:-:|---:|---:|---|"]
+        for r in c["rows"]:
+            cells = "; ".join(f"{x['friction_n']:g} / {x['mass_kg'] * 1e3:.2f}: "
+                              f"{_pct(x['settled_fraction'])}, {_f(x['ratio'], 3)}"
+                              for x in r["cells"])
+            md.append(f"| {r['tuning'] or 'paper'} | {r['holds']} | "
+                      f"{_f(r['worst_ratio'], 3)} | {_f(r['mean_settling_ms'])} | {cells} |")
+        md.append("")
+    md += ["![Pareto front](tune/pareto.png)", ""]
     return md
 
 

@@ -7,7 +7,8 @@ controller in the loop (the RTL by default) and one executor for every cell (:mo
   logged per trial) over Coulomb friction x moving mass (:data:`FRICTIONS_N` x
   :data:`MASSES_KG`: 0.5x to 3x the nominal 24.55 g, and the perturbed 52.45 g);
 - the **tuning search** at :data:`SEARCH_FRICTION_N` (Table I's friction): wo x feed-forward
-  x delta_p (:data:`SEARCH`), each tuning on the nominal and the perturbed mass;
+  x delta_p (:data:`SEARCH`), each tuning on the nominal and the perturbed mass, one call of
+  the tuner's evaluation (:func:`sim.experiments.tune.evaluate_cells`, a plain grid);
 - the **manipulator** (Table IV's: ``preset("simulation")``, 70 ms per maneuver) over
   payload (:data:`PAYLOADS_KG`) x Coulomb friction, with Table IV's statistics.
 
@@ -27,20 +28,29 @@ which :mod:`sim.experiments.report` draws the heatmaps and writes its robustness
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 import pathlib
 import time
 
-from sim.experiments.analysis import score_records, table_summary
+from sim.experiments import tune as _tune
+from sim.experiments.cells import (
+    CLAIM_RATIO,
+    Cell,
+    claim_holds,
+    grams_tag,
+    single_cell,
+    single_template,
+    summarise_cell,
+    with_plant_options,
+    with_ratios,
+)
 from sim.experiments.paper import NOMINAL_MASS_KG, PERTURBED_MASS_KG
-from sim.experiments.runner import ExperimentSpec, run_experiments
-from sim.experiments.specs import table4_specs, table5_specs
-from sim.plant.options import apply_plant_options, options_tag
+from sim.experiments.runner import run_experiments
+from sim.experiments.specs import table4_specs
 from sim.plant.plant import PAYLOAD_TABLE2_KG
 
 __all__ = ["FRICTIONS_N", "MASSES_KG", "PAYLOADS_KG", "SEARCH", "SEARCH_FRICTION_N",
-           "CLAIM_RATIO", "Cell", "map_cells", "search_cells", "manipulator_cells",
+           "CLAIM_RATIO", "Cell", "map_cells", "manipulator_cells",
            "summarise_cell", "run_robustness"]
 
 #: Coulomb friction of the grid (N); Table I assumes 0.5 N.
@@ -55,85 +65,14 @@ PAYLOADS_KG = (0.0, 0.05, 0.1, 0.2)
 SEARCH = {"wo": (850.0, 1700.0, 3400.0), "feedforward": (False, True),
           "delta_p": (15.0, 30.0, 60.0)}
 SEARCH_FRICTION_N = 0.5
-#: The paper's robustness claim: perturbed / nominal mean settling time at most this.
-CLAIM_RATIO = 1.1
-
-
-@dataclasses.dataclass(frozen=True)
-class Cell:
-    """One cell of the map: a plant (and tuning) and the spec that runs it.
-
-    Members
-    -------
-    part : str
-        ``"map"`` (single rig), ``"search"`` (single rig, other tuning) or ``"manipulator"``.
-    friction_n : float
-        Coulomb friction of every slider.
-    mass_kg : float
-        Moving mass (single rig) or payload (manipulator).
-    nominal_mass_kg : float
-        The mass of the reference cell its ratio is taken to.
-    tuning : dict
-        Changes to the preset (empty: the paper's tuning).
-    spec : ExperimentSpec
-    """
-
-    part: str
-    friction_n: float
-    mass_kg: float
-    nominal_mass_kg: float
-    tuning: dict
-    spec: ExperimentSpec
-
-    @property
-    def name(self) -> str:
-        return self.spec.name
-
-
-def _g(kg):
-    return f"{kg * 1e3:.2f}g"
-
-
-def _tuning_tag(tuning):
-    return "_".join(f"{k}{int(v) if isinstance(v, bool) else f'{v:g}'}"
-                    for k, v in sorted(tuning.items())) or "paper"
-
-
-def _single_cell(part, template, friction_n, mass_kg, tuning):
-    plant = dataclasses.replace(template.plant, moving_mass_kg=mass_kg,
-                                coulomb_n=friction_n)
-    cfg = template.cfg.replace(**tuning) if tuning else template.cfg
-    name = (f"robust_{part}_{_tuning_tag(tuning)}_fc{friction_n:g}_m{_g(mass_kg)}_"
-            f"{template.controller}")
-    spec = dataclasses.replace(template, name=name, cfg=cfg, plant=plant)
-    return Cell(part, friction_n, mass_kg, NOMINAL_MASS_KG, dict(tuning), spec)
-
-
-def _single_template(n, seed, chunk_size, controller):
-    return table5_specs(n, seed=seed, chunk_size=chunk_size,
-                        controllers=(controller,))[("nominal", controller)]
 
 
 def map_cells(n, *, frictions_n=FRICTIONS_N, masses_kg=MASSES_KG, seed=5, chunk_size=10,
               controller="rtl") -> list[Cell]:
     """The single rig over friction x moving mass (the nominal mass is always included)."""
-    template = _single_template(n, seed, chunk_size, controller)
-    return [_single_cell("map", template, fc, m, {})
+    template = single_template(n, seed, chunk_size, controller)
+    return [single_cell("map", template, fc, m, {})
             for fc in frictions_n for m in sorted(set(masses_kg) | {NOMINAL_MASS_KG})]
-
-
-def search_cells(n, *, search=None, friction_n=SEARCH_FRICTION_N, seed=5, chunk_size=10,
-                 controller="rtl") -> list[Cell]:
-    """Every tuning of ``search`` on the nominal and the perturbed rig at ``friction_n``."""
-    search = SEARCH if search is None else search
-    template = _single_template(n, seed, chunk_size, controller)
-    keys = sorted(search)
-    cells = []
-    for values in itertools.product(*(search[k] for k in keys)):
-        tuning = dict(zip(keys, values))
-        for mass in (NOMINAL_MASS_KG, PERTURBED_MASS_KG):
-            cells.append(_single_cell("search", template, friction_n, mass, tuning))
-    return cells
 
 
 def manipulator_cells(n, *, frictions_n=FRICTIONS_N, payloads_kg=PAYLOADS_KG, seed=4,
@@ -148,45 +87,9 @@ def manipulator_cells(n, *, frictions_n=FRICTIONS_N, payloads_kg=PAYLOADS_KG, se
                                         coulomb_n=fc)
             spec = dataclasses.replace(
                 template, plant=plant,
-                name=f"robust_manipulator_fc{fc:g}_p{_g(payload)}_{controller}")
+                name=f"robust_manipulator_fc{fc:g}_p{grams_tag(payload)}_{controller}")
             cells.append(Cell("manipulator", fc, payload, PAYLOAD_TABLE2_KG, {}, spec))
     return cells
-
-
-def summarise_cell(cell: Cell, run) -> dict:
-    """The cell's Table IV/V statistics (measured signal) and its maneuvers."""
-    scored = score_records(run["chunks"], cell.spec.cfg, "meas")
-    summary = table_summary(scored)
-    return {"name": cell.name, "part": cell.part, "friction_n": cell.friction_n,
-            "mass_kg": cell.mass_kg, "nominal_mass_kg": cell.nominal_mass_kg,
-            "tuning": cell.tuning, "controller": cell.spec.controller, **summary,
-            "mean_ess_um": (None if summary["ess_um"][0]["mean"] is None else
-                            sum(e["mean"] for e in summary["ess_um"]) / len(summary["ess_um"])),
-            "loop_wall_s_sum": sum(r["info"]["wall_s"] for r in run["chunks"]),
-            "maneuvers": [{"index": m["index"], "settled": m["settled"],
-                           "settling_ms": m["settling_ms"], "ess_um": m["ess_um"]}
-                          for m in scored]}
-
-
-def _with_ratios(summaries):
-    """Add ``ratio`` (mean settling over the nominal cell's of the same part, friction and
-    tuning) to every summary."""
-    ref = {}
-    for s in summaries:
-        if s["mass_kg"] == s["nominal_mass_kg"]:
-            ref[(s["part"], s["friction_n"], json.dumps(s["tuning"], sort_keys=True))] = s
-    for s in summaries:
-        r = ref.get((s["part"], s["friction_n"], json.dumps(s["tuning"], sort_keys=True)))
-        a = s["settling_ms"]["mean"]
-        b = None if r is None else r["settling_ms"]["mean"]
-        s["ratio"] = None if a is None or b is None else a / b
-    return summaries
-
-
-def _claim(nominal, perturbed):
-    """The paper's claim on one pair of cells: both settle every trial, ratio <= 1.1."""
-    return bool(nominal["settled_fraction"] == 1.0 and perturbed["settled_fraction"] == 1.0
-                and perturbed["ratio"] is not None and perturbed["ratio"] <= CLAIM_RATIO)
 
 
 def _is_perturbed(s):
@@ -205,8 +108,8 @@ def claim_by_friction(summaries) -> dict:
         out[f"{fc:g}"] = {
             "friction_n": fc,
             "perturbed_ratio": pert[0]["ratio"] if pert else None,
-            "holds_perturbed": _claim(nominal, pert[0]) if pert else None,
-            "holds_every_mass": all(_claim(nominal, s) for s in others) if others else None}
+            "holds_perturbed": claim_holds(nominal, pert[0]) if pert else None,
+            "holds_every_mass": all(claim_holds(nominal, s) for s in others) if others else None}
     return out
 
 
@@ -218,7 +121,7 @@ def search_table(summaries) -> list[dict]:
         cells = [s for s in summaries if json.dumps(s["tuning"], sort_keys=True) == t]
         nominal = next(s for s in cells if s["mass_kg"] == s["nominal_mass_kg"])
         pert = next(s for s in cells if _is_perturbed(s))
-        rows.append({"tuning": json.loads(t), "holds": _claim(nominal, pert),
+        rows.append({"tuning": json.loads(t), "holds": claim_holds(nominal, pert),
                      "ratio": pert["ratio"],
                      "settled_fraction_nominal": nominal["settled_fraction"],
                      "settled_fraction_perturbed": pert["settled_fraction"],
@@ -252,32 +155,35 @@ def run_robustness(n, out, *, controller="rtl", frictions_n=FRICTIONS_N,
     out = pathlib.Path(out)
     common = {"chunk_size": chunk_size, "controller": controller}
     cells = map_cells(n, frictions_n=frictions_n, masses_kg=masses_kg, **common)
-    if search is None or search:
-        cells += search_cells(n, search=search, **common)
     if payloads_kg:
         cells += manipulator_cells(
             n, frictions_n=frictions_n if manipulator_frictions_n is None
             else manipulator_frictions_n, payloads_kg=payloads_kg, **common)
-    if plant_options:
-        tag = options_tag(plant_options)
-        cells = [dataclasses.replace(c, spec=dataclasses.replace(
-            c.spec, name=c.spec.name + tag,
-            plant=apply_plant_options(c.spec.plant, plant_options))) for c in cells]
+    cells = with_plant_options(cells, plant_options)
     specs = {c.name: c.spec for c in cells}
     if len(specs) != len(cells):
         raise ValueError("two cells of the grid have the same name: repeated grid values?")
     t0 = time.monotonic()
     runs = run_experiments(specs, {k: out / "chunks" / k for k in specs}, log=log,
                            **run_options)
+    summaries = with_ratios([summarise_cell(c, runs[c.name]) for c in cells])
+    executed = [runs[c.name] for c in cells]
+    if search is None or search:
+        # The tuning search is one call of the tuner's evaluation (sim.experiments.tune):
+        # every tuning of the grid on the nominal and the perturbed rig at Table I's friction.
+        found, search_runs = _tune.evaluate_cells(
+            _tune.tunings_of(SEARCH if search is None else search), n, out,
+            frictions_n=(SEARCH_FRICTION_N,), masses_kg=(PERTURBED_MASS_KG,), seed=5,
+            part="search", plant_options=plant_options, log=log, **common, **run_options)
+        summaries += found
+        executed += search_runs
     wall = time.monotonic() - t0
-    summaries = _with_ratios([summarise_cell(c, runs[c.name]) for c in cells])
     cell_dir = out / "robustness" / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
     for s in summaries:
         (cell_dir / f"{s['name']}.json").write_text(json.dumps(s, indent=1))
     compact = [{k: v for k, v in s.items() if k != "maneuvers"} for s in summaries]
     parts = {p: [s for s in compact if s["part"] == p] for p in ("map", "search", "manipulator")}
-    executed = [runs[c.name] for c in cells]
     return {
         "n": n, "controller": controller, "chunk_size": chunk_size,
         "frictions_n": list(frictions_n),
