@@ -18,6 +18,10 @@
 #   make table4 / make table5  the paper's experiments (N=... for a quick look)
 #   make robustness  the Table V claim over friction x mass, the tuning search, the manipulator
 #                    (N=... trials per cell, default 200; EXECUTOR=dask, SCHEDULER=tcp://...)
+#   make margins  the Table V loop's gain/phase margins over b ratio x mass, cross-checked with
+#                 the latest robustness map: build/experiments/margins/
+#   make tune     the tuner over Table V's mass x friction range, confirmed on the RTL
+#                 (N=... RTL trials of the confirmation, default 200): build/experiments/tune/
 #   make board-sim  the board design + plant on a serial port (pty; ARGS="--port-kind socket" etc.)
 SHELL := /bin/bash
 VENV ?= .venv
@@ -34,7 +38,7 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal fuzz faults board-sim clean
+	margins tune formal fuzz faults board-sim clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -61,6 +65,12 @@ table5: $(STAMP)
 
 robustness: $(STAMP)
 	$(RUN) python -m sim.experiments robustness $(if $(N),--n $(N)) $(EXPERIMENT_OPTIONS)
+
+margins: $(STAMP)
+	$(RUN) python -m sim.experiments margins
+
+tune: $(STAMP)
+	$(RUN) python -m sim.experiments tune $(if $(N),--confirm-n $(N)) $(EXPERIMENT_OPTIONS)
 
 bitstream: $(STAMP)
 	$(RUN) python -m boards.build $(if $(PROGRAM),--program)

@@ -342,11 +342,11 @@ def add_tune_arguments(ap):
                        help=f"tune: values of {key} to search")
     g.add_argument("--space-ff", choices=("off", "on"), nargs="+", default=["off", "on"],
                    help="tune: feed-forward values to search")
-    g.add_argument("--candidates", type=int, default=6,
+    g.add_argument("--candidates", type=int, default=4,
                    help="tune: tunings simulated after the margin screen")
-    g.add_argument("--n-search", type=int, default=10, help="tune: trials per cell, first round")
+    g.add_argument("--n-search", type=int, default=8, help="tune: trials per cell, first round")
     g.add_argument("--finalists", type=int, default=2, help="tune: tunings of the second round")
-    g.add_argument("--n-final", type=int, default=30,
+    g.add_argument("--n-final", type=int, default=24,
                    help="tune: trials per cell, second round (0: none)")
     g.add_argument("--confirm-n", type=int, default=200,
                    help="tune: RTL trials per cell of the confirmation (0: none)")

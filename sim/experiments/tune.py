@@ -12,10 +12,11 @@ says why this one and not a plain grid):
 2. **Rank** the survivors by the linear loop's own settling of a representative cycloid
    (:func:`linear_settling_ms`): predicted worst ratio to the nominal mass first, then the
    mean predicted settling time.
-3. **Simulate** the ``candidates`` best with the bit-exact integer controller
-   (``controller="int"``: no RTL build per tuning) on every cell at ``n_search`` trials, then
-   the ``finalists`` best of those at ``n_final`` trials (successive halving: most trials go to
-   the tunings that can still win). The paper's tuning is always simulated beside them.
+3. **Simulate** the ``candidates`` best, and the paper's tuning beside them, with the
+   bit-exact integer controller (``controller="int"``: no RTL build per tuning) on every cell
+   at ``n_search`` trials, then the ``finalists`` best of those at ``n_final`` trials
+   (successive halving: most trials go to the tunings that can still win); the best of the
+   last round wins.
 4. **Confirm** the winner, and the paper's tuning beside it, with the RTL in the loop at
    ``confirm_n`` trials on a fresh seed (the search's own seed would flatter the winner).
 
@@ -126,6 +127,9 @@ def screen(base_cfg, tunings, masses_kg, *, threshold=PRUNE, log=print) -> list[
     with ``passes`` (``threshold`` met at every mass) and the ranking key's numbers."""
     rows = []
     t0 = time.monotonic()
+    # Feed-forward enters only the reference path: the margins of a tuning with and without it
+    # are the same, so they are computed once.
+    memo = {}
     for j, tuning in enumerate(tunings):
         try:
             cfg = base_cfg.replace(**tuning)
@@ -138,8 +142,11 @@ def screen(base_cfg, tunings, masses_kg, *, threshold=PRUNE, log=print) -> list[
         per_mass = []
         for mass in masses_kg:
             pc = rig_plant_config(cfg, mass)
-            pss = discrete_plant(linear_plant(pc))
-            m = margins(pss, linear_controller(design), cfg.period_s)
+            key = (cfg.replace(feedforward=False), mass)
+            if key not in memo:
+                pss = discrete_plant(linear_plant(pc))
+                memo[key] = margins(pss, linear_controller(design), cfg.period_s)
+            m = memo[key]
             ok = threshold.passes(m)
             per_mass.append({"mass_kg": mass, **m.to_dict(), "passes": ok,
                              "settling_ms": linear_settling_ms(design, pc) if ok else math.inf})
@@ -265,7 +272,7 @@ def toml_snippet(preset_name, tuning, base_cfg) -> str:
 
 
 def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=None,
-              frictions_n=None, candidates=6, n_search=10, finalists=2, n_final=30,
+              frictions_n=None, candidates=4, n_search=8, finalists=2, n_final=24,
               confirm_n=200, confirm_seed=1005, seed=5, chunk_size=10, log=print,
               **run_options) -> dict:
     """The whole tuner (module docstring); writes ``<out>/tune/`` and returns the result."""
@@ -290,14 +297,14 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
     rows = score_tunings(evaluate([{}] + chosen, n_search, out, seed=seed, **common))
     stages.append({"n": n_search, "rows": rows})
     walls["search_s"] = time.monotonic() - t1
-    final = [r["tuning"] for r in rows if r["tuning"]][:finalists]
+    # The finalists are the best of the first round, the paper's tuning among them if it ranks.
+    final = [r["tuning"] for r in rows][:finalists]
     if n_final > n_search and final:
         t1 = time.monotonic()
-        rows_f = score_tunings(evaluate([{}] + final, n_final, out, seed=seed, **common))
+        rows_f = score_tunings(evaluate(final, n_final, out, seed=seed, **common))
         stages.append({"n": n_final, "rows": rows_f})
         walls["final_s"] = time.monotonic() - t1
-    last = stages[-1]["rows"]
-    best = next((r for r in last if r["tuning"]), last[0])
+    best = stages[-1]["rows"][0]
     # Every simulated tuning at its largest N, for the Pareto front.
     seen, simulated = set(), []
     for st in reversed(stages):
@@ -316,8 +323,9 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
     if confirm_n:
         t1 = time.monotonic()
         confirm_opts = {**common, "controller": "rtl"}
-        rows_c = score_tunings(evaluate([{}, best["tuning"]], confirm_n, out,
-                                        seed=confirm_seed, **confirm_opts))
+        both = [{}] + ([best["tuning"]] if best["tuning"] else [])
+        rows_c = score_tunings(evaluate(both, confirm_n, out, seed=confirm_seed,
+                                        **confirm_opts))
         confirm = {"n": confirm_n, "seed": confirm_seed, "controller": "rtl", "rows": rows_c}
         walls["confirm_s"] = time.monotonic() - t1
     res["confirm"] = confirm

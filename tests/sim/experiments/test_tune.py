@@ -35,8 +35,12 @@ def test_tuner_on_a_tiny_range_returns_a_tuning_and_writes_its_files(tmp_path):
         assert row["holds"] == (nominal["settled_fraction"] == heavy["settled_fraction"] == 1.0
                                 and heavy["ratio"] <= 1.1)
     best = res["best"]
-    # The best is the first row (ranked) that is a tuning of the space, not the paper's.
-    assert best == next(r for r in stage["rows"] if r["tuning"])
+    # The best is the top of the (last) round's ranking: the claim, then settling, then speed.
+    assert best == stage["rows"][0]
+    ranked = [(not r["holds"], -r["min_settled_fraction"],
+               math.inf if r["mean_settling_ms"] is None else r["mean_settling_ms"])
+              for r in stage["rows"]]        # JSON keeps an unsettled mean as null
+    assert ranked == sorted(ranked)
     # The preset's changes parse as TOML and hold the winner's values that differ.
     toml = tomllib.loads((out / "tune" / "best.toml").read_text())
     base = preset("experiment", channels=1)
