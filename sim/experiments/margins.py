@@ -484,7 +484,7 @@ def bode_figure(path, cfg, mass_kg, title):
     loop, _ = loop_response(pss, css, w, cfg.period_s)
     mag = 20 * np.log10(np.abs(loop))
     ph = np.degrees(np.unwrap(np.angle(loop)))
-    ph -= 360 * np.round((ph[-1] + 180) / 360)  # the -180 line nearest the top end
+    ph -= 360 * np.ceil(ph[0] / 360)           # the low end in (-360, 0]: -180 is the line
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
     hz = w / (2 * np.pi)
     a1.semilogx(hz, mag)

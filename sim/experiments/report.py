@@ -21,6 +21,7 @@ tables (``PAPER_TABLE4``/``PAPER_TABLE5`` in :mod:`sim.experiments.paper`).
 from __future__ import annotations
 
 import json
+import math
 import pathlib
 
 import numpy as np
@@ -616,6 +617,17 @@ def _section_tuning(out, res, figs):
                "fractional input delay, the plant's 300 us sensor lag, mass, viscous friction, "
                "coil R-L with back-EMF; no Coulomb friction, no saturation.", ""]
         md += margin_tables_md(mres) + [""]
+        for r in (r for r in mres["as_built"] if not r["stable"]):
+            seen = [c for cc in mres.get("cross_check", {}).values() for c in cc["cells"]
+                    if c["mass_kg"] == r["mass_kg"] and c["friction_n"] == 0.0][:1]
+            hz = r["w_gm_up_rad_s"] / (2 * math.pi) if r["w_gm_up_rad_s"] else None
+            md += [f"**The {r['mass_kg'] * 1e3:.2f} g slider is linearly unstable**: true b / b "
+                   f"= {r['b_ratio']:.3f}, closed-loop pole radius {r['pole_radius']:.5f}, GM up "
+                   f"{_f(r['gm_up_db'])} dB at {_f(hz, 0)} Hz: it oscillates there, growing "
+                   "until fal() and the supply limit it"
+                   + (f"; the map settles {_pct(seen[0]['settled_fraction'])} of its trials "
+                      "without friction" if seen else "")
+                   + " (docs/tuning.md, section 4, follows it trial by trial).", ""]
         md += ["![margins against the b ratio](margins/margins_vs_ratio.png)", ""]
         for r in mres["as_built"]:
             md.append(f"![Bode {r['mass_kg'] * 1e3:.2f} g](margins/bode_m"
