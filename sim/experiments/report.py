@@ -671,6 +671,21 @@ def _section_tuning(out, res, figs):
             md.append(f"| {r['tuning'] or 'paper'} | {r['holds']} | "
                       f"{_f(r['worst_ratio'], 3)} | {_f(r['mean_settling_ms'])} | {cells} |")
         md.append("")
+        for r in c["rows"]:
+            name = "paper" if not r["tuning"] else "best"
+            subs = "; ".join(
+                f"Fc <= {x['friction_max_n']:g} N: " + (
+                    f"{x['mass_min_kg'] * 1e3:.2f} to {x['mass_max_kg'] * 1e3:.2f} g"
+                    if x["mass_min_kg"] is not None else "none")
+                for x in r.get("subranges", []))
+            md += [f"Largest sub-ranges where the claim holds ({name}): {subs}.", ""]
+            for key, title, fmt, lim in (
+                    ("ratio", "mean settling ratio to the nominal mass", "{:.3f}", (None, None)),
+                    ("settled_fraction", "settled fraction", "{:.2f}", (0.0, 1.0))):
+                fname = f"tune_{name}_{key}.png"
+                _heatmap(figs / fname, r["cells"], key, f"{name} tuning (RTL, N = {c['n']}, "
+                         f"seed {c['seed']}): {title}", "moving mass (g)", 1e3, fmt, *lim)
+                md += [f"![{name} {title}](figures/{fname})", ""]
     md += ["![Pareto front](tune/pareto.png)", ""]
     return md
 

@@ -63,7 +63,8 @@ from sim.experiments.runner import run_experiments
 
 __all__ = ["DEFAULT_SPACE", "DEFAULT_MASSES_KG", "DEFAULT_FRICTIONS_N", "PRUNE",
            "tunings_of", "screen", "linear_settling_ms", "evaluate", "evaluate_cells",
-           "score_tunings", "pareto_front", "run_tuner", "toml_snippet", "finite", "CLAIM_RATIO"]
+           "score_tunings", "pareto_front", "cell_holds", "largest_subranges", "run_tuner",
+           "toml_snippet", "finite", "CLAIM_RATIO"]
 
 #: The search space: every combination is a tuning (changes to the preset).
 DEFAULT_SPACE = {"wo": (1700.0, 2500.0, 3400.0, 5000.0), "wc": (400.0, 525.0, 650.0, 800.0),
@@ -215,11 +216,45 @@ def score_tunings(summaries) -> list[dict]:
             "mean_settling_ms": (float(np.mean(means)) if None not in means else math.inf),
             "min_settled_fraction": min(s["settled_fraction"] for s in cells),
             "n": cells[0]["n"],
+            "subranges": largest_subranges(cells),
             "cells": [{k: s[k] for k in ("friction_n", "mass_kg", "settled_fraction", "ratio",
                                          "n", "name")} | {"settling_mean_ms":
                                                           s["settling_ms"]["mean"]}
                       for s in cells]})
     return sorted(rows, key=_rank)
+
+
+def cell_holds(cells) -> dict:
+    """``{(friction_n, mass_kg): bool}``: the claim on each cell of one tuning (every trial of
+    it and of its friction's nominal cell settled, ratio at most CLAIM_RATIO)."""
+    nominal = {c["friction_n"]: c for c in cells if c["mass_kg"] == NOMINAL_MASS_KG}
+    return {(c["friction_n"], c["mass_kg"]): bool(
+        c["settled_fraction"] == 1.0 and nominal[c["friction_n"]]["settled_fraction"] == 1.0
+        and c["ratio"] is not None and c["ratio"] <= CLAIM_RATIO) for c in cells}
+
+
+def largest_subranges(cells) -> list[dict]:
+    """For each friction prefix [0, Fc] of the grid, the widest mass interval around the
+    nominal mass on which the claim holds at every friction of the prefix (``None`` once
+    the nominal cell itself fails)."""
+    holds = cell_holds(cells)
+    frictions = sorted({f for f, _ in holds})
+    masses = sorted({m for _, m in holds})
+    i0 = masses.index(NOMINAL_MASS_KG)
+    out = []
+    for j, fc in enumerate(frictions):
+        def ok(m, prefix=frictions[:j + 1]):
+            return all(holds[(f, m)] for f in prefix)
+        if not ok(masses[i0]):
+            out.append({"friction_max_n": fc, "mass_min_kg": None, "mass_max_kg": None})
+            continue
+        lo = hi = i0
+        while lo > 0 and ok(masses[lo - 1]):
+            lo -= 1
+        while hi < len(masses) - 1 and ok(masses[hi + 1]):
+            hi += 1
+        out.append({"friction_max_n": fc, "mass_min_kg": masses[lo], "mass_max_kg": masses[hi]})
+    return out
 
 
 def _rank(r):

@@ -11,7 +11,7 @@ import pytest
 from gen.config import preset
 from sim.experiments.cli import main
 from sim.experiments.margins import margins_of
-from sim.experiments.tune import PRUNE, pareto_front, screen, toml_snippet
+from sim.experiments.tune import PRUNE, largest_subranges, pareto_front, screen, toml_snippet
 
 
 @pytest.mark.slow   # 4 IntModel trials of 2047 ticks (~15 s of CPU) and a process pool
@@ -85,3 +85,15 @@ def test_bad_tune_arguments_are_one_line_errors(argv, message, capsys, tmp_path)
     err = capsys.readouterr().err.strip().splitlines()
     assert message in err[-1] and "Traceback" not in "".join(err)
     assert not (tmp_path / "tune").exists()
+
+
+def test_largest_subranges_grow_from_the_nominal_cell():
+    def cell(fc, mass_kg, settled=1.0, ratio=1.0):
+        return {"friction_n": fc, "mass_kg": mass_kg, "settled_fraction": settled,
+                "ratio": ratio}
+    light, nominal, heavy = 12.275e-3, 24.55e-3, 52.45e-3      # the grid's values, as given
+    cells = [cell(0.0, light, ratio=0.9), cell(0.0, nominal), cell(0.0, heavy, ratio=1.05),
+             cell(0.5, light, settled=0.9), cell(0.5, nominal), cell(0.5, heavy, ratio=1.3)]
+    assert largest_subranges(cells) == [
+        {"friction_max_n": 0.0, "mass_min_kg": 12.275e-3, "mass_max_kg": 52.45e-3},
+        {"friction_max_n": 0.5, "mass_min_kg": 24.55e-3, "mass_max_kg": 24.55e-3}]
