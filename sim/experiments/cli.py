@@ -342,6 +342,9 @@ def add_tune_arguments(ap):
                        help=f"tune: values of {key} to search")
     g.add_argument("--space-ff", choices=("off", "on"), nargs="+", default=["off", "on"],
                    help="tune: feed-forward values to search")
+    g.add_argument("--n-float", type=int, default=4,
+                   help="tune: float-twin trials per cell on every tuning the margins pass "
+                        "(0: rank by the linear loop alone)")
     g.add_argument("--candidates", type=int, default=4,
                    help="tune: tunings simulated after the margin screen")
     g.add_argument("--n-search", type=int, default=8, help="tune: trials per cell, first round")
@@ -352,6 +355,8 @@ def add_tune_arguments(ap):
                    help="tune: RTL trials per cell of the confirmation (0: none)")
     g.add_argument("--confirm-seed", type=int, default=1005,
                    help="tune: seed of the confirmation (not the search's 5)")
+    g.add_argument("--confirm-paper", action=argparse.BooleanOptionalAction, default=True,
+                   help="tune: confirm the paper's tuning beside the winner")
 
 
 def _tune_space(args):
@@ -366,7 +371,8 @@ def _check_tune_args(args, base):
         check_real("--tune-masses-g", m, 0.0, 10e3, low_open=True)
     for f in args.tune_frictions:
         check_real("--tune-frictions", f, 0.0, 100.0)
-    for name, low in (("candidates", 1), ("n_search", 1), ("finalists", 0), ("n_final", 0),
+    for name, low in (("n_float", 0), ("candidates", 1), ("n_search", 1), ("finalists", 0),
+                      ("n_final", 0),
                       ("confirm_n", 0), ("confirm_seed", 0)):
         check_int("--" + name.replace("_", "-"), getattr(args, name), low, 10**9)
     if args.confirm_seed == 5:
@@ -392,10 +398,12 @@ def cmd_tune(args, argv, log=print):
         res = run_tuner(
             out, base, preset_name=args.preset, space=_tune_space(args),
             masses_kg=tuple(grams_to_kg(m) for m in args.tune_masses_g),
-            frictions_n=tuple(args.tune_frictions), candidates=args.candidates,
+            frictions_n=tuple(args.tune_frictions), n_float=args.n_float,
+            candidates=args.candidates,
             n_search=args.n_search, finalists=args.finalists, n_final=args.n_final,
             confirm_n=args.confirm_n, confirm_seed=args.confirm_seed,
-            chunk_size=args.chunk_size, log=log, jobs=args.jobs, executor=executor,
+            confirm_paper=args.confirm_paper, chunk_size=args.chunk_size, log=log,
+            jobs=args.jobs, executor=executor,
             batch=args.batch, build_root=RTL_BUILD_ROOT)
     res.update(provenance(argv))
     _write(out / "results" / f"tune{_n_tag(args.confirm_n)}.json", finite(res))

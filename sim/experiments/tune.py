@@ -11,7 +11,9 @@ says why this one and not a plain grid):
    (Coulomb friction is outside the linear loop: the screen is per mass).
 2. **Rank** the survivors by the linear loop's own settling of a representative cycloid
    (:func:`linear_settling_ms`): predicted worst ratio to the nominal mass first, then the
-   mean predicted settling time.
+   mean predicted settling time; then, with ``n_float`` trials, re-rank them all by the
+   float twin in the loop (cheap: the batched float models), which has what the linear loop
+   leaves out (Coulomb friction, fal() beyond its linear zone, the supply limit).
 3. **Simulate** the ``candidates`` best, and the paper's tuning beside them, with the
    bit-exact integer controller (``controller="int"``: no RTL build per tuning) on every cell
    at ``n_search`` trials, then the ``finalists`` best of those at ``n_final`` trials
@@ -307,8 +309,10 @@ def toml_snippet(preset_name, tuning, base_cfg) -> str:
 
 
 def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=None,
-              frictions_n=None, candidates=4, n_search=8, finalists=2, n_final=24,
-              confirm_n=200, confirm_seed=1005, seed=5, chunk_size=10, log=print,
+              frictions_n=None, n_float=4, candidates=4, n_search=8, finalists=2,
+              n_final=24,
+              confirm_n=200, confirm_seed=1005, confirm_paper=True, seed=5, chunk_size=10,
+              log=print,
               **run_options) -> dict:
     """The whole tuner (module docstring); writes ``<out>/tune/`` and returns the result."""
     out = pathlib.Path(out)
@@ -324,23 +328,35 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
     survivors = sorted((r for r in screened if r["passes"]), key=_rank_screened)
     log(f"[tune] {len(survivors)} of {len(tunings)} tunings pass the {PRUNE.name} margins "
         f"({PRUNE.gain_margin_db} dB, {PRUNE.phase_margin_deg} deg) at every mass")
-    chosen = [r["tuning"] for r in survivors[:candidates]]
     common = {"frictions_n": frictions, "masses_kg": masses, "chunk_size": chunk_size,
               "log": log, **run_options}
     stages = []
+    chosen = [r["tuning"] for r in survivors[:candidates]]
+    if n_float and survivors:
+        # The float twin (batched, ~10x the IntModel's speed) on every survivor: it has the
+        # friction, fal() and the supply limit that the linear ranking leaves out, and gives the
+        # same settled fraction as the RTL on every cell of the map (docs/tuning.md).
+        t1 = time.monotonic()
+        rows_fl = score_tunings(evaluate([r["tuning"] for r in survivors], n_float, out,
+                                         seed=seed, controller="float", **common))
+        stages.append({"n": n_float, "controller": "float", "rows": rows_fl})
+        walls["float_s"] = time.monotonic() - t1
+        chosen = [r["tuning"] for r in rows_fl][:candidates]
+    common["controller"] = "int"
     t1 = time.monotonic()
-    rows = score_tunings(evaluate([{}] + chosen, n_search, out, seed=seed, **common))
-    stages.append({"n": n_search, "rows": rows})
+    rows = score_tunings(evaluate([{}] + [t for t in chosen if t], n_search, out, seed=seed,
+                                  **common))
+    stages.append({"n": n_search, "controller": "int", "rows": rows})
     walls["search_s"] = time.monotonic() - t1
     # The finalists are the best of the first round, the paper's tuning among them if it ranks.
     final = [r["tuning"] for r in rows][:finalists]
     if n_final > n_search and final:
         t1 = time.monotonic()
         rows_f = score_tunings(evaluate(final, n_final, out, seed=seed, **common))
-        stages.append({"n": n_final, "rows": rows_f})
+        stages.append({"n": n_final, "controller": "int", "rows": rows_f})
         walls["final_s"] = time.monotonic() - t1
     best = stages[-1]["rows"][0]
-    # Every simulated tuning at its largest N, for the Pareto front.
+    # Every simulated tuning at its last round (the IntModel's before the float twin's).
     seen, simulated = set(), []
     for st in reversed(stages):
         for r in st["rows"]:
@@ -358,7 +374,8 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
     if confirm_n:
         t1 = time.monotonic()
         confirm_opts = {**common, "controller": "rtl"}
-        both = [{}] + ([best["tuning"]] if best["tuning"] else [])
+        both = ([{}] if confirm_paper or not best["tuning"] else []) + (
+            [best["tuning"]] if best["tuning"] else [])
         rows_c = score_tunings(evaluate(both, confirm_n, out, seed=confirm_seed,
                                         **confirm_opts))
         confirm = {"n": confirm_n, "seed": confirm_seed, "controller": "rtl", "rows": rows_c}

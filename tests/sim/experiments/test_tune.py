@@ -19,13 +19,16 @@ def test_tuner_on_a_tiny_range_returns_a_tuning_and_writes_its_files(tmp_path):
     out = tmp_path / "exp"
     rc = main(["tune", "--tune-masses-g", "52.45", "--tune-frictions", "0",
                "--space-wo", "1700", "--space-wc", "525", "--space-b", "0.75e8", "1.5e8",
-               "--space-delta-p", "30", "--space-ff", "off", "--candidates", "1",
+               "--space-delta-p", "30", "--space-ff", "off", "--n-float", "1", "--candidates", "1",
                "--n-search", "1", "--finalists", "0", "--n-final", "0", "--confirm-n", "0",
                "--chunk-size", "1", "--jobs", "2", "--out", str(out)])
     assert rc == 0
     res = json.loads((out / "tune" / "tune.json").read_text())
     assert res["n_tunings"] == 2 and len(res["screened"]) == 2
-    (stage,) = res["stages"]
+    floats, stage = res["stages"]
+    assert floats["controller"] == "float" and stage["controller"] == "int"
+    # The float round ran every tuning the margins passed; the int round the best of them.
+    assert len(floats["rows"]) == res["n_pass_screen"]
     # The paper's tuning ({}) and the one candidate, each on both masses, one trial a cell.
     assert len(stage["rows"]) == 2
     for row in stage["rows"]:
