@@ -657,8 +657,16 @@ def _section_tuning(out, res, figs):
            + ", ".join(f"{f:g}" for f in t["frictions_n"]) + " N. Best (IntModel, N = "
            f"{b['n']}, seed {t['seed']}): `{b['tuning']}`, claim holds on every cell: "
            f"{b['holds']}, worst ratio {_f(b['worst_ratio'], 3)}, mean settling "
-           f"{_f(b['mean_settling_ms'])} ms. Wall: "
+           f"{_f(b['mean_settling_ms'])} ms. Times (wall, and CPU of the client and its workers): "
            + ", ".join(f"{k} {v:.0f} s" for k, v in t["wall"].items()) + ".", ""]
+    md += ["| round | controller | N | tuning | claim holds | worst ratio | mean settling (ms) | "
+           "lowest settled fraction |", "|---:|---|---:|---|:-:|---:|---:|---:|"]
+    for i, st in enumerate(t["stages"], 1):
+        for r in st["rows"][:5]:
+            md.append(f"| {i} | {st.get('controller', 'int')} | {st['n']} | "
+                      f"{r['tuning'] or 'paper'} | {r['holds']} | {_f(r['worst_ratio'], 3)} | "
+                      f"{_f(r['mean_settling_ms'])} | {_f(r['min_settled_fraction'])} |")
+    md += ["", "(the five best of each round)", ""]
     c = t.get("confirm")
     if c:
         md += [f"Confirmed with the RTL in the loop, N = {c['n']}, fresh seed {c['seed']}:", "",

@@ -35,6 +35,7 @@ import itertools
 import json
 import math
 import pathlib
+import resource
 import time
 
 import numpy as np
@@ -321,7 +322,7 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
                           | {NOMINAL_MASS_KG}))
     frictions = tuple(DEFAULT_FRICTIONS_N if frictions_n is None else frictions_n)
     walls, t0 = {}, time.monotonic()
-    cpu0 = time.process_time()
+    cpu0, child0 = time.process_time(), _children_cpu_s()
     tunings = tunings_of(space)
     screened = screen(base_cfg, tunings, masses, log=log)
     walls["screen_s"] = time.monotonic() - t0
@@ -383,6 +384,9 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
     res["confirm"] = confirm
     walls["total_s"] = time.monotonic() - t0
     walls["client_cpu_s"] = time.process_time() - cpu0
+    # The workers' CPU: a process pool's workers are this process's children, reaped when the
+    # pool closes (a Dask cluster's are not, and are not counted).
+    walls["workers_cpu_s"] = _children_cpu_s() - child0
     res["wall"] = walls
     d = out / "tune"
     d.mkdir(parents=True, exist_ok=True)
@@ -398,6 +402,11 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
                 f"{r['tuning'] or 'paper'}: holds {r['holds']}, worst ratio "
                 f"{r['worst_ratio']:.3f}, mean settling {r['mean_settling_ms']:.2f} ms")
     return res
+
+
+def _children_cpu_s():
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def finite(obj):
