@@ -39,6 +39,7 @@ Runs are split into chunks of ``--chunk-size`` maneuvers, one process per core, 
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import dataclasses
 import json
@@ -49,12 +50,21 @@ import sys
 import time
 
 from gen import cli
+from gen.config import preset
 from sim.experiments.analysis import analyse, mean_settling_ratio
+from sim.experiments.margins import RATIOS, run_margins
 from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
-from sim.experiments.report import write_report
+from sim.experiments.report import load_results, write_report
 from sim.experiments.robustness import FRICTIONS_N, MASSES_KG, PAYLOADS_KG, SEARCH, run_robustness
 from sim.experiments.runner import EXECUTORS, RTL_BUILD_ROOT, open_executor, run_experiments
 from sim.experiments.specs import IMPULSE, VARIANTS, table4_specs, table5_specs
+from sim.experiments.tune import (
+    DEFAULT_FRICTIONS_N,
+    DEFAULT_MASSES_KG,
+    DEFAULT_SPACE,
+    finite,
+    run_tuner,
+)
 from sim.loop import read_maneuvers
 from sim.plant import PlantConfig
 from sim.plant.options import (
@@ -279,6 +289,137 @@ def cmd_robustness(args, argv, log=print):
         f"{res['trial_ticks']} trial-ticks, {res['executor']})")
 
 
+# --- margins and tune (sim.experiments.margins, sim.experiments.tune) -----------------------------
+
+
+def add_margins_arguments(ap):
+    """The ``margins`` command's options."""
+    cli.add_preset(ap, "experiment", help_text="the controller (one channel: the Table V rig)")
+    ap.add_argument("--masses-g", type=cli.real_range(0.0, 10e3, low_open=True), nargs="+",
+                    default=[round(m * 1e3, 6) for m in MASSES_KG],
+                    help="moving masses (g; the nominal 24.55 g is added)")
+    ap.add_argument("--b-ratios", type=cli.real_range(0.01, 100.0), nargs="+",
+                    default=list(RATIOS),
+                    help="ratios of the plant's true b to the controller's b")
+    ap.add_argument("--map", default=None, metavar="FILE",
+                    type=cli.existing_file(".json", json_file=True),
+                    help="a robustness result to cross-check (default: the largest "
+                         "results/robustness[_n<N>].json under --out, if any)")
+    ap.add_argument("--out", default=str(DEFAULT_OUT), type=cli.output_dir())
+
+
+def cmd_margins(args, argv, log=print):
+    out = pathlib.Path(args.out)
+    if args.map is not None:
+        rob = json.loads(pathlib.Path(args.map).read_text())
+    else:
+        found = load_results(out)
+        runs = [v for k, v in found.items() if k == "robustness" or k.startswith("robustness_n")]
+        rob = max(runs, key=lambda v: v["n"]) if runs else None
+    cfg = preset(args.preset, channels=1)
+    masses = sorted(set(grams_to_kg(m) for m in args.masses_g))
+    res = run_margins(out, cfg, masses, tuple(args.b_ratios), robustness=rob, log=log)
+    res.update(provenance(argv))
+    _write(out / "margins" / "margins.json", res)
+    for name, cc in res.get("cross_check", {}).items():
+        log(f"cross-check ({name} threshold) with {res['cross_check_source']['command']}: "
+            f"{len(cc['misclassified'])} of {len(cc['cells'])} cells misclassified")
+
+
+def add_tune_arguments(ap):
+    """The ``tune`` command's options."""
+    real, count = cli.real_range, cli.int_range
+    cli.add_preset(ap, "experiment", help_text="the controller (one channel: the Table V rig)")
+    ap.add_argument("--tune-masses-g", type=real(0.0, 10e3, low_open=True), nargs="+",
+                    default=[round(m * 1e3, 6) for m in DEFAULT_MASSES_KG],
+                    help="moving masses of the range's cells (g; the nominal is added)")
+    ap.add_argument("--tune-frictions", type=real(0.0, 100.0), nargs="+",
+                    default=list(DEFAULT_FRICTIONS_N),
+                    help="Coulomb frictions of the range's cells (N)")
+    for key, flag in (("wo", "--space-wo"), ("wc", "--space-wc"), ("b", "--space-b"),
+                      ("delta_p", "--space-delta-p")):
+        ap.add_argument(flag, type=real(0.0, 1e12, low_open=True, note=(
+            "each value is also checked by gen.config")), nargs="+",
+                        default=list(DEFAULT_SPACE[key]), help=f"values of {key} to search")
+    ap.add_argument("--space-ff", type=cli.choice("off", "on"), nargs="+",
+                    default=["off", "on"], help="feed-forward values to search")
+    bound = "a bound against a typo starting a days-long run"
+    ap.add_argument("--n-float", type=count(0, 100_000, note=bound), default=4,
+                    help="float-twin trials per cell on every tuning the margins pass "
+                         "(0: rank by the linear loop alone)")
+    ap.add_argument("--candidates", type=count(1, 10_000, note=bound), default=4,
+                    help="tunings simulated after the margin screen")
+    ap.add_argument("--n-search", type=count(1, 100_000, note=bound), default=8,
+                    help="trials per cell, first round")
+    ap.add_argument("--finalists", type=count(0, 10_000, note=bound), default=2,
+                    help="tunings of the second round")
+    ap.add_argument("--n-final", type=count(0, 100_000, note=bound), default=24,
+                    help="trials per cell, second round (0: none)")
+    ap.add_argument("--confirm-n", type=count(0, 100_000, note=bound), default=200,
+                    help="RTL trials per cell of the confirmation (0: none)")
+    ap.add_argument("--confirm-seed", type=count(0, 2**63 - 1), default=1005,
+                    help="seed of the confirmation (not the search's 5)")
+    ap.add_argument("--confirm-paper", action=argparse.BooleanOptionalAction, default=True,
+                    help="confirm the paper's tuning beside the winner")
+    ap.add_argument("--jobs", type=count(1, 1024), default=None,
+                    help="workers (default: one per core)")
+    ap.add_argument("--executor", type=cli.choice(*EXECUTORS), default="process",
+                    help="what runs the chunks: a local process pool or dask.distributed")
+    ap.add_argument("--scheduler", default=None, type=cli.pattern(
+        r"((tcp|tls)://)?[^\s:/]+:\d{1,5}", "a Dask scheduler address",
+        "tcp://127.0.0.1:8786"), help="with --executor dask: address of an existing scheduler")
+    ap.add_argument("--connect-timeout-s", type=real(0.1, 600.0), default=10.0,
+                    help="--scheduler: how long to try to reach it")
+    ap.add_argument("--chunk-size", type=count(1, 10_000), default=10,
+                    help="maneuvers per chunk")
+    ap.add_argument("--batch", type=count(1, 1000), default=10,
+                    help="chunks per task, run at once in the batched loop")
+    ap.add_argument("--out", default=str(DEFAULT_OUT), type=cli.output_dir())
+    ap.add_argument("--no-report", action="store_true", help="do not rewrite report.md")
+
+
+def _tune_space(args):
+    return {"wo": tuple(args.space_wo), "wc": tuple(args.space_wc), "b": tuple(args.space_b),
+            "delta_p": tuple(args.space_delta_p),
+            "feedforward": tuple(v == "on" for v in args.space_ff)}
+
+
+def _check_tune_args(args, base):
+    """Checks across options before anything runs (each value's range is its type's)."""
+    if args.confirm_seed == 5:
+        raise ValueError("--confirm-seed = 5 is the search's seed: allowed any other seed "
+                         "(a fresh one)")
+    for key, values in _tune_space(args).items():
+        for v in values:
+            try:
+                base.replace(**{key: v})
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"--space-{key.replace('_', '-')}: {exc}") from None
+
+
+def cmd_tune(args, argv, log=print):
+    base = preset(args.preset, channels=1)
+    _check_tune_args(args, base)
+    out = pathlib.Path(args.out)
+    with contextlib.ExitStack() as stack:
+        executor = args.executor
+        if executor == "dask":
+            executor = stack.enter_context(open_executor("dask", jobs=args.jobs,
+                                                         scheduler=args.scheduler))
+        res = run_tuner(
+            out, base, preset_name=args.preset, space=_tune_space(args),
+            masses_kg=tuple(grams_to_kg(m) for m in args.tune_masses_g),
+            frictions_n=tuple(args.tune_frictions), n_float=args.n_float,
+            candidates=args.candidates,
+            n_search=args.n_search, finalists=args.finalists, n_final=args.n_final,
+            confirm_n=args.confirm_n, confirm_seed=args.confirm_seed,
+            confirm_paper=args.confirm_paper, chunk_size=args.chunk_size, log=log,
+            jobs=args.jobs, executor=executor,
+            batch=args.batch, build_root=RTL_BUILD_ROOT)
+    res.update(provenance(argv))
+    _write(out / "results" / f"tune{_n_tag(args.confirm_n)}.json", finite(res))
+
+
 def _n_tag(n):
     """Results of a run with other than the paper's 200 maneuvers are kept apart."""
     return "" if n == 200 else f"_n{n}"
@@ -383,6 +524,17 @@ def build_parser():
                      help="leave the manipulator grid out")
     # The grid sets these itself.
     _add_run_options(rob, exclude_plant=("--moving-mass-g", "--payload-g", "--coulomb-n"))
+    mar = sub.add_parser("margins", help="the loop's margins as built, over b ratio and mass",
+                         description="The linear loop's gain and phase margins, sensitivity "
+                                     "peak and bandwidth as built, cross-checked with the "
+                                     "robustness map.")
+    add_margins_arguments(mar)
+    mar.add_argument("--no-report", action="store_true", help="do not rewrite report.md")
+    tun = sub.add_parser("tune", help="a tuning for a range of plants",
+                         description="Search wo, wc, b, delta_p and feed-forward for the "
+                                     "tuning that holds the Table V claim over a mass x "
+                                     "friction range; confirm it on the RTL.")
+    add_tune_arguments(tun)
     rep = sub.add_parser("report", help="write report.md from the results there are",
                          description="Write report.md with figures from whatever results exist.")
     rep.add_argument("--out", default=str(DEFAULT_OUT), type=cli.output_dir())
@@ -411,10 +563,19 @@ def _main(args, argv):
     if args.command == "report":
         print(f"wrote {write_report(pathlib.Path(args.out), argv=argv)}")
         return 0
-    if args.scheduler is not None:
+    if args.command == "margins":
+        with cli.usage_errors(None):
+                cmd_margins(args, argv)
+        return _maybe_report(args, argv)
+    if getattr(args, "scheduler", None) is not None:
         if args.executor != "dask":
             raise cli.UsageError(f"--scheduler {args.scheduler}: it needs --executor dask")
         _probe_scheduler(args.scheduler, args.connect_timeout_s)
+    if args.command == "tune":
+        with cli.usage_errors(None):
+            _check_tune_args(args, preset(args.preset, channels=1))
+        cmd_tune(args, argv)
+        return _maybe_report(args, argv)
     # A plant option the configuration refuses, or a bad maneuvers file: exit 2 before any run.
     with cli.usage_errors(None):
         _check_specs(args)
@@ -424,6 +585,10 @@ def _main(args, argv):
         cmd_table5(args, argv)
     else:
         cmd_robustness(args, argv)
+    return _maybe_report(args, argv)
+
+
+def _maybe_report(args, argv):
     if not args.no_report:
         path = write_report(pathlib.Path(args.out), argv=argv)
         print(f"wrote {path}")

@@ -21,12 +21,14 @@ tables (``PAPER_TABLE4``/``PAPER_TABLE5`` in :mod:`sim.experiments.paper`).
 from __future__ import annotations
 
 import json
+import math
 import pathlib
 
 import numpy as np
 
 from gen.config import preset
 from gen.design import derive
+from sim.experiments.margins import markdown_tables as margin_tables_md
 from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5
 from sim.plant import CENTRE_COUNTS
 
@@ -281,6 +283,7 @@ def write_report(out, argv=()):
         md += ["## Table V", "", "Not run yet: `python -m sim.experiments table5`.", ""]
     md += _section_variants(res)
     md += _section_robustness(res, figs)
+    md += _section_tuning(out, res, figs)
     md += _section_why(res)
     path = out / "report.md"
     path.write_text("\n".join(md) + "\n")
@@ -596,6 +599,102 @@ def _section_robustness(res, figs):
                      *((0.0, 1.0) if key == "settled_fraction" else (None, None)))
             md += [f"![manipulator {title}](figures/{fname})", ""]
         md += _cells_table(r["manipulator"], "payload (g)", 1e3) + [""]
+    return md
+
+
+def _section_tuning(out, res, figs):
+    """The "tuning" section: the loop's margins, the cross-check with the map, the light
+    slider, and the tuner's result beside the paper's tuning (docs/tuning.md derives it)."""
+    md = ["## Tuning: the loop's margins and the tuner", ""]
+    path = out / "margins" / "margins.json"
+    if not path.exists():
+        md += ["Margins not computed yet: `make margins`.", ""]
+    else:
+        mres = json.loads(path.read_text())
+        md += [f"Linear loop as built (`{mres.get('command', 'python -m sim.experiments margins')}"
+               f"`, commit {mres.get('commit')}): the current-form ESO and the law with the "
+               "quantised gains, fal() in its linear zone, ZOH with the core's latency as a "
+               "fractional input delay, the plant's 300 us sensor lag, mass, viscous friction, "
+               "coil R-L with back-EMF; no Coulomb friction, no saturation.", ""]
+        md += margin_tables_md(mres) + [""]
+        for r in (r for r in mres["as_built"] if not r["stable"]):
+            seen = [c for cc in mres.get("cross_check", {}).values() for c in cc["cells"]
+                    if c["mass_kg"] == r["mass_kg"] and c["friction_n"] == 0.0][:1]
+            hz = r["w_gm_up_rad_s"] / (2 * math.pi) if r["w_gm_up_rad_s"] else None
+            md += [f"**The {r['mass_kg'] * 1e3:.2f} g slider is linearly unstable**: true b / b "
+                   f"= {r['b_ratio']:.3f}, closed-loop pole radius {r['pole_radius']:.5f}, GM up "
+                   f"{_f(r['gm_up_db'])} dB at {_f(hz, 0)} Hz: it oscillates there, growing "
+                   "until fal() and the supply limit it"
+                   + (f"; the map settles {_pct(seen[0]['settled_fraction'])} of its trials "
+                      "without friction" if seen else "")
+                   + " (docs/tuning.md, section 4, follows it trial by trial).", ""]
+        md += ["![margins against the b ratio](margins/margins_vs_ratio.png)", ""]
+        for r in mres["as_built"]:
+            md.append(f"![Bode {r['mass_kg'] * 1e3:.2f} g](margins/bode_m"
+                      f"{r['mass_kg'] * 1e3:.2f}g.png)")
+        md.append("")
+        for name, cc in mres.get("cross_check", {}).items():
+            t = cc["threshold"]
+            src = mres["cross_check_source"]
+            md += [f"**Cross-check, threshold '{name}'** (stated first: stable, GM >= "
+                   f"{t['gain_margin_db']:g} dB both ways, PM >= {t['phase_margin_deg']:g} deg "
+                   f"predicts that a cell settles every trial), against `{src['command']}` "
+                   f"({src['controller']}, N = {src['n']}): {len(cc['misclassified'])} of "
+                   f"{len(cc['cells'])} cells misclassified"
+                   + (": " + "; ".join(f"{c['friction_n']:g} N / {c['mass_kg'] * 1e3:.2f} g "
+                                       f"(predicted {'settles' if c['predicted'] else 'fails'}"
+                                       f", settled {_pct(c['settled_fraction'])})"
+                                       for c in cc["misclassified"])
+                      if cc["misclassified"] else "") + ".", ""]
+    tunes = [v for k, v in res.items() if k == "tune" or k.startswith("tune_n")]
+    if not tunes:
+        return md + ["Tuner not run yet: `make tune`.", ""]
+    t = max(tunes, key=lambda v: (v.get("confirm") or {}).get("n", 0))
+    b = t["best"]
+    md += [f"**Tuner** (`{t.get('command')}`, commit {t.get('commit')}): {t['n_tunings']} "
+           f"tunings screened by the margins, {t['n_pass_screen']} passed; range: masses "
+           + ", ".join(f"{m * 1e3:.2f}" for m in t["masses_kg"]) + " g x frictions "
+           + ", ".join(f"{f:g}" for f in t["frictions_n"]) + " N. Best (IntModel, N = "
+           f"{b['n']}, seed {t['seed']}): `{b['tuning']}`, claim holds on every cell: "
+           f"{b['holds']}, worst ratio {_f(b['worst_ratio'], 3)}, mean settling "
+           f"{_f(b['mean_settling_ms'])} ms. Times (wall, and CPU of the client and its workers): "
+           + ", ".join(f"{k} {v:.0f} s" for k, v in t["wall"].items()) + ".", ""]
+    md += ["| round | controller | N | tuning | claim holds | worst ratio | mean settling (ms) | "
+           "lowest settled fraction |", "|---:|---|---:|---|:-:|---:|---:|---:|"]
+    for i, st in enumerate(t["stages"], 1):
+        for r in st["rows"][:5]:
+            md.append(f"| {i} | {st.get('controller', 'int')} | {st['n']} | "
+                      f"{r['tuning'] or 'paper'} | {r['holds']} | {_f(r['worst_ratio'], 3)} | "
+                      f"{_f(r['mean_settling_ms'])} | {_f(r['min_settled_fraction'])} |")
+    md += ["", "(the five best of each round)", ""]
+    c = t.get("confirm")
+    if c:
+        md += [f"Confirmed with the RTL in the loop, N = {c['n']}, fresh seed {c['seed']}:", "",
+               "| tuning | claim holds | worst ratio | mean settling (ms) | cells: Fc (N) / "
+               "mass (g): settled, ratio |", "|---|:-:|---:|---:|---|"]
+        for r in c["rows"]:
+            cells = "; ".join(f"{x['friction_n']:g} / {x['mass_kg'] * 1e3:.2f}: "
+                              f"{_pct(x['settled_fraction'])}, {_f(x['ratio'], 3)}"
+                              for x in r["cells"])
+            md.append(f"| {r['tuning'] or 'paper'} | {r['holds']} | "
+                      f"{_f(r['worst_ratio'], 3)} | {_f(r['mean_settling_ms'])} | {cells} |")
+        md.append("")
+        for r in c["rows"]:
+            name = "paper" if not r["tuning"] else "best"
+            subs = "; ".join(
+                f"Fc <= {x['friction_max_n']:g} N: " + (
+                    f"{x['mass_min_kg'] * 1e3:.2f} to {x['mass_max_kg'] * 1e3:.2f} g"
+                    if x["mass_min_kg"] is not None else "none")
+                for x in r.get("subranges", []))
+            md += [f"Largest sub-ranges where the claim holds ({name}): {subs}.", ""]
+            for key, title, fmt, lim in (
+                    ("ratio", "mean settling ratio to the nominal mass", "{:.3f}", (None, None)),
+                    ("settled_fraction", "settled fraction", "{:.2f}", (0.0, 1.0))):
+                fname = f"tune_{name}_{key}.png"
+                _heatmap(figs / fname, r["cells"], key, f"{name} tuning (RTL, N = {c['n']}, "
+                         f"seed {c['seed']}): {title}", "moving mass (g)", 1e3, fmt, *lim)
+                md += [f"![{name} {title}](figures/{fname})", ""]
+    md += ["![Pareto front](tune/pareto.png)", ""]
     return md
 
 
