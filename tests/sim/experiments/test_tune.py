@@ -75,11 +75,11 @@ def test_pareto_front_and_snippet():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--tune-frictions", "-1"], "--tune-frictions = -1.0 is out of range"),
-    (["--tune-masses-g", "0"], "--tune-masses-g = 0.0 is out of range"),
-    (["--n-search", "0"], "--n-search = 0 is out of range"),
+    (["--tune-frictions", "-1"], "--tune-frictions: tune_frictions = -1.0 is out of range"),
+    (["--tune-masses-g", "0"], "--tune-masses-g: tune_masses_g = 0.0 is out of range"),
+    (["--n-search", "0"], "--n-search: n_search = 0 is out of range"),
     (["--confirm-seed", "5"], "--confirm-seed = 5 is the search's seed"),
-    (["--space-wo", "0"], "--space-wo: wo = 0.0 is out of range"),
+    (["--space-wo", "0"], "--space-wo: space_wo = 0.0 is out of range"),
 ])
 def test_bad_tune_arguments_are_one_line_errors(argv, message, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:
