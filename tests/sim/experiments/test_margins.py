@@ -145,7 +145,8 @@ def test_oscillation_at_zero_margin_is_at_the_phase_crossover(mass_factor, grows
 @pytest.mark.parametrize("argv, message", [
     (["margins", "--masses-g", "0"], "--masses-g: masses_g = 0.0 is out of range"),
     (["margins", "--b-ratios", "0"], "--b-ratios: b_ratios = 0.0 is out of range"),
-    (["margins", "--map", "no/such.json"], "--map: map = 'no/such.json' cannot be read: no such file"),
+    (["margins", "--map", "no/such.json"],
+     "--map: map = 'no/such.json' cannot be read: no such file"),
 ])
 def test_bad_margins_arguments_are_one_line_errors(argv, message, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:
