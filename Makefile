@@ -14,7 +14,10 @@
 #   make report  accuracy report (build/reports/accuracy.md)
 #   make area    open-tool area estimate (build/reports/area.md)
 #   make bench   speed benchmarks (build/reports/bench.md)
-#   make bitstream  DE0-Nano build: .sof with Quartus on PATH, else the Quartus project (PROGRAM=1)
+#   make bitstream  DE0-Nano build: .sof with Quartus on PATH, else the Quartus project (PROGRAM=1);
+#                   BOARD=icebreaker: the open iCE40 UP5K flow (YoWASP tools) to a .bin
+#   make gls     gate-level simulation of the synthesised/routed netlists against the model
+#                (TICKS=... per stimulus, default 10^5): build/reports/gls.md
 #   make table4 / make table5  the paper's experiments (N=... for a quick look)
 #   make robustness  the Table V claim over friction x mass, the tuning search, the manipulator
 #                    (N=... trials per cell, default 200; EXECUTOR=dask, SCHEDULER=tcp://...)
@@ -34,7 +37,7 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal fuzz faults board-sim clean
+	formal fuzz faults board-sim gls clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) scripts/setup.sh
@@ -63,7 +66,10 @@ robustness: $(STAMP)
 	$(RUN) python -m sim.experiments robustness $(if $(N),--n $(N)) $(EXPERIMENT_OPTIONS)
 
 bitstream: $(STAMP)
-	$(RUN) python -m boards.build $(if $(PROGRAM),--program)
+	$(RUN) python -m boards.build $(if $(BOARD),--board $(BOARD)) $(if $(PROGRAM),--program)
+
+gls: $(STAMP)
+	$(RUN) python -m sim.gls --out build/reports $(if $(TICKS),--ticks $(TICKS))
 
 board-sim: $(STAMP)
 	$(RUN) python -m sim.board_sim $(ARGS)

@@ -1,6 +1,8 @@
-"""``make bitstream``: build the board design for the DE0-Nano.
+"""``make bitstream``: build the board design for the DE0-Nano (or, with ``--board
+icebreaker``, the open iCEBreaker flow of :mod:`boards.icebreaker`).
 
-``python -m boards.build [--program] [--preset experiment] [--channels 1] [--sensor ext_adc]``
+``python -m boards.build [--board de0_nano|icebreaker] [--program] [--preset experiment]
+[--channels 1] [--sensor ext_adc]``
 
 With Quartus available (``AMARANTH_ENV_QUARTUS`` set, or ``quartus_map`` etc. on PATH, as
 Amaranth's Intel platform checks) it runs the Quartus flow into ``build/de0_nano/`` and produces
@@ -25,11 +27,12 @@ import pathlib
 import re
 import sys
 
+from boards import icebreaker
 from boards.de0_nano import DE0NanoPlatform
 from boards.top import De0NanoTop
 from gen.config import PRESETS, preset
 
-__all__ = ["NAME", "make_plan", "io_constraints", "sta_summary", "main"]
+__all__ = ["NAME", "BOARDS", "make_plan", "io_constraints", "sta_summary", "main"]
 
 NAME = "adrc_board"
 DEFAULT_OUT = "build/de0_nano"
@@ -107,8 +110,14 @@ def sta_summary(report):
             "worst_setup_slack_ns": min(all_s) if all_s else None}
 
 
+#: The boards ``--board`` builds: the DE0-Nano (Quartus) and the open iCEBreaker flow.
+BOARDS = ("de0_nano", "icebreaker")
+
+
 def _parser():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--board", default="de0_nano", choices=BOARDS,
+                    help="de0_nano (default, Quartus) or icebreaker (open tools, .bin)")
     ap.add_argument("--preset", default="experiment", choices=sorted(PRESETS))
     ap.add_argument("--channels", type=int, default=1)
     ap.add_argument("--sensor", default="ext_adc", choices=("ext_adc", "onboard"))
@@ -117,8 +126,28 @@ def _parser():
     return ap
 
 
+def _icebreaker(args):
+    """``--board icebreaker``: the open flow to ``adrc_board.bin`` (:mod:`boards.icebreaker`)."""
+
+    out = pathlib.Path(args.out if args.out != DEFAULT_OUT else icebreaker.DEFAULT_OUT)
+    cfg = preset(args.preset, channels=args.channels, clock_hz=icebreaker.CLOCK_HZ)
+    res = icebreaker.build(cfg, out)
+    print(f"built {res['bin']} ({res['bin_bytes']:,} bytes); nextpnr Fmax "
+          f"{res['fmax_mhz']} MHz against 12 MHz ({'met' if res['met'] else 'NOT met'}); "
+          f"{res['tick_cycles']} cycles per 48 us tick")
+    if args.program:
+        print("--program: load it with iceprog (ICEPROG=...), e.g. iceprog " + res["bin"])
+    return 0 if res["met"] else 1
+
+
 def main(argv=None):
     args = _parser().parse_args(argv)
+    if args.board == "icebreaker":
+        if args.sensor != "ext_adc" or args.channels != 1:
+            print("error: --board icebreaker has one channel and the external ADC "
+                  "(--channels 1 --sensor ext_adc)", file=sys.stderr)
+            return 2
+        return _icebreaker(args)
     cfg = preset(args.preset, channels=args.channels)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -43,10 +43,11 @@ LAYERS = {
     "sim.cosim": 5,
     "sim.bench": 5,
     "sim.faults": 5,
+    "sim.gls": 4,
 }
 #: Keys of LAYERS that are packages whose submodules inherit the layer (the rest are modules,
 #: or packages listed for themselves only).
-ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments")
+ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments", "sim.gls")
 
 #: ``(importer, imported): reason`` for imports inside functions that carry no comment.
 ALLOWED_LOCAL_IMPORTS: dict[tuple[str, str], str] = {}

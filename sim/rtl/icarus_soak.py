@@ -25,7 +25,8 @@ from gen.model import OUTPUT_KEYS, IntModel
 from gen.stimulus import make_stimulus
 from sim.rtl.cache import emit_core, keyed_dir, lock
 
-__all__ = ["model_rows", "write_bench", "run_icarus_soak", "FIRST_MISMATCHES"]
+__all__ = ["model_rows", "write_bench", "write_stimulus", "read_result", "run_icarus_soak",
+           "FIRST_MISMATCHES"]
 
 #: Mismatching ticks the bench writes out in full.
 FIRST_MISMATCHES = 10
@@ -73,8 +74,13 @@ def model_rows(cfg, manifest, mode, seed, ticks):
 
 
 def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="stimulus.hex",
-                result_name="result.txt"):
-    """The Verilog bench around the bare core ``manifest["top"]``."""
+                result_name="result.txt", plusargs=False):
+    """The Verilog bench around the bare core ``manifest["top"]``.
+
+    With ``plusargs`` the bench holds up to ``ticks`` rows and runs the number of ticks given
+    as ``+ticks=N`` at run time (default ``ticks``), so that one compiled bench (a Verilator
+    build of a gate-level netlist takes minutes) serves runs of any length and stimulus.
+    """
     fields = _fields(manifest, channels, sensor_bits)
     width = sum(w for _, w in fields)
     lsb, pos = {}, width
@@ -102,14 +108,16 @@ def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="sti
         return f"row[{lo + w - 1}:{lo}]" if w > 1 else f"row[{lo}]"
 
     lines += [
-        "  integer k, fd, mismatches;",
+        "  integer k, fd, mismatches, n_ticks;",
         "  initial begin",
-        f'    $readmemh("{stimulus_name}", mem);',
+        "    n_ticks = TICKS;",
+        *(['    if (!$value$plusargs("ticks=%d", n_ticks)) n_ticks = TICKS;'] if plusargs else []),
+        f'    $readmemh("{stimulus_name}", mem, 0, n_ticks - 1);',
         f'    fd = $fopen("{result_name}", "w");',
         "    mismatches = 0;",
         "    repeat (3) @(negedge clk);",
         "    rst = 1'b0;",
-        "    for (k = 0; k < TICKS; k = k + 1) begin",
+        "    for (k = 0; k < n_ticks; k = k + 1) begin",
         "      row = mem[k];",
         "      @(negedge clk);",
         *[f"      sensor_{i} = {part(f'sensor_{i}')};" for i in range(channels)],
@@ -131,7 +139,7 @@ def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="sti
         f'          $fdisplay(fd, "mismatch %0d %h", k, {got});',
         "      end",
         "    end",
-        '    $fdisplay(fd, "ticks %0d mismatches %0d overrun %0d", TICKS, mismatches, overrun);',
+        '    $fdisplay(fd, "ticks %0d mismatches %0d overrun %0d", n_ticks, mismatches, overrun);',
         "    $fclose(fd);",
         "    $finish;",
         "  end",
@@ -139,6 +147,27 @@ def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="sti
     path = pathlib.Path(path)
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def write_stimulus(path, rows, manifest, cfg):
+    """The bench's ``$readmemh`` file: one hex row per tick (:func:`model_rows`)."""
+    width = sum(w for _, w in _fields(manifest, cfg.channels, cfg.sensor_bits))
+    digits = -(-width // 4)
+    pathlib.Path(path).write_text("".join(f"{r:0{digits}x}\n" for r in rows))
+    return pathlib.Path(path)
+
+
+def read_result(text):
+    """The bench's result file as ``ticks``, ``mismatches``, ``overrun`` and
+    ``first_mismatches`` (``(tick, outputs hex)``); ``None`` if it has no summary line (the
+    simulation stopped before the end)."""
+    lines = [line.split() for line in text.splitlines() if line.strip()]
+    summary = [p for p in lines if p[0] == "ticks"]
+    if not summary:
+        return None
+    _, got_ticks, _, mismatches, _, overrun = summary[-1]
+    return {"ticks": int(got_ticks), "mismatches": int(mismatches), "overrun": int(overrun),
+            "first_mismatches": [(int(p[1]), p[2]) for p in lines if p[0] == "mismatch"]}
 
 
 def run_icarus_soak(cfg, mode, seed, ticks, root, *, corrupt_tick=None):
@@ -156,9 +185,7 @@ def run_icarus_soak(cfg, mode, seed, ticks, root, *, corrupt_tick=None):
         rows[corrupt_tick] ^= 1
     run = bd / f"run_{mode}_{seed}_{ticks}{'' if corrupt_tick is None else '_corrupt'}"
     with lock(run):
-        width = sum(w for _, w in _fields(manifest, cfg.channels, cfg.sensor_bits))
-        digits = -(-width // 4)
-        (run / "stimulus.hex").write_text("".join(f"{r:0{digits}x}\n" for r in rows))
+        write_stimulus(run / "stimulus.hex", rows, manifest, cfg)
         tb = write_bench(run / "soak_tb.v", manifest, cfg.channels, cfg.sensor_bits, ticks)
         subprocess.run(["iverilog", "-g2012", "-o", str(run / "soak.vvp"), "-s", "soak_tb",
                         str(tb), str(v)], check=True, capture_output=True, text=True)
@@ -167,16 +194,12 @@ def run_icarus_soak(cfg, mode, seed, ticks, root, *, corrupt_tick=None):
                              text=True)
         sim_s = time.perf_counter() - t1
         text = (run / "result.txt").read_text() if (run / "result.txt").exists() else ""
-    summary = [line.split() for line in text.splitlines() if line.startswith("ticks ")]
-    if res.returncode != 0 or not summary:
+    counts = read_result(text)
+    if res.returncode != 0 or counts is None:
         raise RuntimeError(f"vvp failed (code {res.returncode}): {res.stdout[-2000:]}"
                            f"{res.stderr[-2000:]}")
-    _, got_ticks, _, mismatches, _, overrun = summary[-1]
-    first = [(int(p[1]), p[2]) for p in (line.split() for line in text.splitlines())
-             if p[0] == "mismatch"]
     out = {"simulator": "icarus", "form": "bare core, ticks back to back", "mode": mode,
-           "seed": seed, "ticks": int(got_ticks), "mismatches": int(mismatches),
-           "overrun": int(overrun), "first_mismatches": first, "model_s": model_s,
+           "seed": seed, **counts, "model_s": model_s,
            "icarus_s": sim_s, "ticks_per_s": ticks / sim_s,
            "latency_cycles": manifest["latency_cycles"],
            "load_average_1_5_15": list(os.getloadavg())}

@@ -1,0 +1,3 @@
+from sim.gls.flow import main
+
+main()

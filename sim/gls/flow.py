@@ -1,0 +1,188 @@
+"""``make gls``: every netlist of :data:`sim.gls.netlist.TARGETS` against the integer model,
+the mutants of :data:`sim.gls.mutants.MUTANTS`, and the report (``build/reports/gls.md`` and
+``gls.json``).
+
+Per netlist: the vendor-primitives check (no generic ``$`` cell left), then the three
+equality stimuli (random, corner, loop) on Verilator, ``--ticks`` each (10^5 by default); the
+first netlist once more on Icarus (``--icarus-ticks``, Icarus being ~100x slower on a
+gate-level netlist); each mutant on Icarus (``--mutant-ticks``), which must show mismatches.
+The DE0-Nano's row needs Quartus (its own simulation netlist and Intel's cell library), and is
+skipped with the reason when ``quartus_sh`` is not on PATH.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import shutil
+import sys
+import time
+
+from gen.config import PRESETS, preset
+from sim.gls.mutants import MUTANTS, write_mutant
+from sim.gls.netlist import QUARTUS_TARGET, TARGETS, build_netlist
+from sim.gls.run import simulate
+
+__all__ = ["MODES", "run_target", "run_mutants", "write_report", "main"]
+
+#: The equality stimuli and their seeds (apart from the RTL equality runs' seeds).
+MODES = (("random", 501), ("corner", 502), ("loop", 503))
+
+
+def run_target(target, preset_name, root, ticks, *, sims=("verilator",), icarus_ticks=0,
+               log=print):
+    """Build ``target``'s netlist and run every stimulus of :data:`MODES`; returns the row of
+    the report."""
+    cfg = preset(preset_name, channels=target.channels)
+    t0 = time.perf_counter()
+    nl = build_netlist(target, cfg, root)
+    log(f"{target.name}: netlist {nl.verilog} ({time.perf_counter() - t0:.0f} s), "
+        f"{sum(nl.cells_by_type.values())} cells, foreign {nl.foreign or 'none'}")
+    runs = []
+    if nl.foreign:
+        log(f"{target.name}: generic cells left, not simulated")
+    else:
+        for sim in sims:
+            for mode, seed in MODES:
+                n = icarus_ticks if sim == "icarus" else ticks
+                if n <= 0:
+                    continue
+                r = simulate(nl, cfg, mode, seed, n, sim, capacity=max(ticks, n))
+                log(f"  {sim} {mode}: {r['ticks']} ticks, {r['mismatches']} mismatches, "
+                    f"{r['cycles_per_s']:,} cycles/s (build {r['build_s']:.0f} s)")
+                runs.append(r)
+    return {"netlist": target.name, "family": target.family, "stage": target.stage,
+            "pipeline": target.pipeline_name, "channels": target.channels,
+            "verilog": str(nl.verilog), "cells_by_type": nl.cells_by_type,
+            "vendor_primitives_only": not nl.foreign, "foreign_cells": nl.foreign,
+            "tool_seconds": nl.seconds, "timing": nl.timing, "runs": runs,
+            "our_models": nl.our_models,
+            "ticks": sum(r["ticks"] for r in runs),
+            "mismatches": sum(r["mismatches"] for r in runs)}
+
+
+def run_mutants(target, preset_name, root, ticks, mutants=None, *, sim="icarus", log=print):
+    """Each mutant of ``target`` (default :data:`MUTANTS`) on ``sim`` for ``ticks`` random
+    ticks; returns one entry per mutant (``caught``: it showed a mismatch)."""
+    cfg = preset(preset_name, channels=target.channels)
+    nl = build_netlist(target, cfg, root)
+    out = []
+    for m in mutants if mutants is not None else MUTANTS.get(target.name, ()):
+        path, what = write_mutant(nl.verilog, m, nl.verilog.parent)
+        r = simulate(nl, cfg, "random", 601, ticks, sim, verilog=path, tag=f"_{m.name}")
+        log(f"  mutant {m.name}: {what}: {r['mismatches']} of {r['ticks']} ticks differ")
+        out.append({"netlist": target.name, "family": target.family, "mutant": m.name,
+                    "kind": m.kind, "change": what, "ticks": r["ticks"],
+                    "mismatches": r["mismatches"], "caught": r["mismatches"] > 0,
+                    "first_mismatch_tick": (r["first_mismatches"][0][0]
+                                            if r["first_mismatches"] else None),
+                    "simulator": sim})
+    return out
+
+
+def quartus_row():
+    """The DE0-Nano row: run when Quartus is installed, else skipped with the reason."""
+    found = shutil.which("quartus_sh")
+    reason = ("needs Quartus: quartus_sh is not on PATH (Quartus writes the simulation "
+              "netlist with its EDA netlist writer, simulated with Intel's cell library)")
+    return {"netlist": QUARTUS_TARGET.name, "family": QUARTUS_TARGET.family,
+            "stage": QUARTUS_TARGET.stage, "skipped": reason if not found else
+            f"quartus_sh found at {found}, but this flow has no Quartus run yet"}
+
+
+def _cells(cells_by_type):
+    return ", ".join(f"{k} {v:,}" for k, v in cells_by_type.items() if k != "$scopeinfo")
+
+
+def write_report(rows, mutants, skipped, out_dir, command):
+    """``gls.md`` and ``gls.json`` under ``out_dir``."""
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines = ["# Gate-level simulation: the netlists against the integer model", "",
+             f"Produced by `{command}`. Each netlist is the bare core (`hdl.core.AdrcCore`) "
+             "synthesised with the area flow's Yosys script (`boards.area_flow.synth_script`; "
+             "routed: nextpnr's `--write` JSON written back by Yosys), simulated with Yosys's "
+             "cell models (functional, zero delay) against `gen.model.IntModel`, every output "
+             "of every tick (a tick with any output different is a mismatch).", "",
+             "| netlist | family | stage | pipeline | ch | vendor cells only | simulator | "
+             "stimulus | ticks | mismatches | cycles/s |",
+             "|---|---|---|---|---:|---|---|---|---:|---:|---:|"]
+    for row in rows:
+        for r in row["runs"] or [{"simulator": "-", "mode": "-", "ticks": 0,
+                                  "mismatches": "-", "cycles_per_s": 0}]:
+            lines.append(f"| {row['netlist']} | {row['family']} | {row['stage']} | "
+                         f"{row['pipeline']} | {row['channels']} | "
+                         f"{'yes' if row['vendor_primitives_only'] else 'NO'} | "
+                         f"{r['simulator']} | {r['mode']} | {r['ticks']:,} | "
+                         f"{r['mismatches']} | {r['cycles_per_s']:,} |")
+    for s in skipped:
+        lines.append(f"| {s['netlist']} | {s['family']} | {s['stage']} | - | - | - | - | - | "
+                     f"- | - | skipped: {s['skipped']} |")
+    lines += ["", "## Cells by type", ""]
+    for row in rows:
+        t = row.get("timing")
+        extra = (f"; nextpnr Fmax {t['fmax_mhz']} MHz at a {t['clock_mhz']:g} MHz target "
+                 f"({'met' if t['met'] else 'not met'})" if t else "")
+        foreign = ("" if row["vendor_primitives_only"] else
+                   f"; NOT VENDOR PRIMITIVES: {row['foreign_cells']}")
+        ours = (f"; simulated with OUR model of {', '.join(row['our_models'])} "
+                "(`sim/gls/models/`), not a vendor one" if row.get("our_models") else "")
+        lines.append(f"- `{row['netlist']}`: {_cells(row['cells_by_type'])}{foreign}{ours}"
+                     f"{extra}")
+    if mutants:
+        lines += ["", "## Mutants (each must show a mismatch)", "",
+                  "| netlist | mutant | change | simulator | ticks | mismatching ticks | "
+                  "first | caught |", "|---|---|---|---|---:|---:|---:|---|"]
+        lines += [f"| {m['netlist']} | {m['mutant']} | {m['change']} | {m['simulator']} | "
+                  f"{m['ticks']} | {m['mismatches']} | {m['first_mismatch_tick']} | "
+                  f"{'yes' if m['caught'] else 'NO'} |" for m in mutants]
+    md, js = out_dir / "gls.md", out_dir / "gls.json"
+    md.write_text("\n".join(lines) + "\n")
+    js.write_text(json.dumps({"command": command, "netlists": rows, "mutants": mutants,
+                              "skipped": skipped}, indent=1, sort_keys=True) + "\n")
+    return md, js
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="simulation", choices=sorted(PRESETS))
+    ap.add_argument("--out", default="build/reports")
+    ap.add_argument("--root", default="build/gls")
+    ap.add_argument("--ticks", type=int, default=100_000,
+                    help="Verilator ticks per stimulus and netlist (default 10^5)")
+    ap.add_argument("--icarus-ticks", type=int, default=300,
+                    help="Icarus ticks per stimulus, first netlist only (default 300)")
+    ap.add_argument("--mutant-ticks", type=int, default=60,
+                    help="Icarus ticks per mutant (default 60)")
+    ap.add_argument("--only", default=None,
+                    help="comma-separated netlist names (default: all of them)")
+    args = ap.parse_args(argv)
+    names = [t.name for t in TARGETS]
+    only = names if args.only is None else args.only.split(",")
+    for name in only:
+        if name not in names:
+            print(f"error: --only {name!r}: allowed netlists are {names}", file=sys.stderr)
+            sys.exit(2)
+    for key in ("ticks", "icarus_ticks", "mutant_ticks"):
+        if getattr(args, key) < 0:
+            print(f"error: --{key.replace('_', '-')} = {getattr(args, key)} must be >= 0",
+                  file=sys.stderr)
+            sys.exit(2)
+    rows, mutants = [], []
+    targets = [t for t in TARGETS if t.name in only]
+    for i, target in enumerate(targets):
+        sims = ("verilator", "icarus") if i == 0 and args.icarus_ticks else ("verilator",)
+        rows.append(run_target(target, args.preset, args.root, args.ticks, sims=sims,
+                               icarus_ticks=args.icarus_ticks))
+        if args.mutant_ticks:
+            mutants += run_mutants(target, args.preset, args.root, args.mutant_ticks)
+    command = "python -m sim.gls " + " ".join(argv if argv is not None else sys.argv[1:])
+    md, js = write_report(rows, mutants, [quartus_row()], args.out, command.strip())
+    print(f"wrote {md} and {js}")
+    print(md.read_text())
+    bad = [r["netlist"] for r in rows if r["mismatches"] or not r["vendor_primitives_only"]]
+    missed = [f"{m['netlist']}/{m['mutant']}" for m in mutants if not m["caught"]]
+    if bad or missed:
+        print(f"FAILED: netlists {bad}, mutants not caught {missed}", file=sys.stderr)
+        sys.exit(1)

@@ -1,0 +1,198 @@
+"""Mutant netlists: one small change to a written netlist that a gate-level run must catch.
+
+Each mutant edits one cell of the netlist Verilog (``write_verilog -noattr``: an instance is
+``  TYPE #( params ) name  ( connections );``): a LUT's init bit flipped, a block RAM's init
+word changed, two address bits of a RAM swapped, a RAM's write mode changed from
+write-through (read-new) to read-before-write (read-old), two input bits of a multiplier
+swapped. A mutant that the run does not catch (zero mismatches) says the comparison is blind
+to that part of the netlist; :data:`MUTANTS` lists the ones ``make gls`` applies per family.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import re
+
+__all__ = ["Instance", "instances", "Mutant", "MUTANTS", "apply_mutant"]
+
+_INSTANCE = re.compile(
+    r"^  (?P<type>[A-Za-z_][\w$]*) (?:#\(\n(?P<params>(?:    .*\n)*?)  \) )?"
+    r"(?P<name>\S+)\s+\(\n(?P<conns>(?:    .*\n)*?)  \);\n", re.M)
+
+
+@dataclasses.dataclass
+class Instance:
+    """One cell instance of a netlist: its type, name, parameters and connections (text, as
+    written), and its span in the file."""
+
+    type: str
+    name: str
+    params: dict
+    conns: dict
+    span: tuple
+
+
+def _items(body):
+    out = {}
+    for m in re.finditer(r"^    \.(\w+)\((.*)\),?$", body or "", flags=re.M):
+        out[m.group(1)] = m.group(2)
+    return out
+
+
+def instances(text, cell_type=None):
+    """The cell instances of netlist ``text`` (of ``cell_type`` only, if given)."""
+    for m in _INSTANCE.finditer(text):
+        if cell_type is None or m.group("type") == cell_type:
+            yield Instance(m.group("type"), m.group("name"), _items(m.group("params")),
+                           _items(m.group("conns")), m.span())
+
+
+def _replace(text, inst, params=None, conns=None):
+    """``text`` with ``inst`` rewritten with updated ``params`` / ``conns``."""
+    params = {**inst.params, **(params or {})}
+    conns = {**inst.conns, **(conns or {})}
+    lines = [f"  {inst.type} "]
+    if params:
+        lines[0] += "#(\n" + ",\n".join(f"    .{k}({v})" for k, v in params.items()) + "\n  ) "
+    lines[0] += f"{inst.name}  (\n"
+    lines.append(",\n".join(f"    .{k}({v})" for k, v in conns.items()) + "\n  );\n")
+    return text[:inst.span[0]] + "".join(lines) + text[inst.span[1]:]
+
+
+def _hex_param(value):
+    m = re.fullmatch(r"(\d+)'h([0-9a-fA-F]+)", value)
+    if not m:
+        raise ValueError(f"not a hex parameter: {value!r}")
+    return int(m.group(1)), int(m.group(2), 16)
+
+
+def _concat(value):
+    """The bits of a connection ``{ a, b, 2'h0 }`` or a single net, MSB first (constants
+    split into bits)."""
+    inner = value.strip()
+    parts = ([p.strip() for p in inner[1:-1].split(",")] if inner.startswith("{") else [inner])
+    bits = []
+    for p in parts:
+        m = re.fullmatch(r"(\d+)'([hb])([0-9a-fA-Fx]+)", p)
+        if m:
+            width, base = int(m.group(1)), 16 if m.group(2) == "h" else 2
+            v = int(m.group(3).replace("x", "0"), base)
+            bits += [f"1'h{(v >> i) & 1}" for i in reversed(range(width))]
+        else:
+            bits.append(p)
+    return bits
+
+
+@dataclasses.dataclass(frozen=True)
+class Mutant:
+    """One change: ``kind`` (what it does), the cell type, a regular expression that the
+    instance name must match (the first match is taken), and the kind's arguments."""
+
+    name: str
+    kind: str
+    cell_type: str
+    instance: str
+    args: tuple = ()
+
+
+def _pick(text, mutant):
+    for inst in instances(text, mutant.cell_type):
+        if re.search(mutant.instance, inst.name) and _usable(inst, mutant):
+            return inst
+    raise ValueError(f"mutant {mutant.name}: no {mutant.cell_type} instance matches "
+                     f"{mutant.instance!r}")
+
+
+#: The LUT inputs of each family in the order of the init bit index (bit k of the index is
+#: input k): iCE40 SB_LUT4 and ICESTORM_LC I0..I3, ECP5 LUT4 A..D.
+_LUT_INPUTS = (("I0", "I1", "I2", "I3"), ("A", "B", "C", "D"))
+
+
+def _usable(inst, mutant):
+    if mutant.kind == "lut_bit":
+        # The flipped bit must be one the LUT can read: an input tied to a constant fixes its
+        # bit of the index.
+        param, bit = mutant.args
+        names = next((n for n in _LUT_INPUTS if n[0] in inst.conns), None)
+        if param not in inst.params or names is None:
+            return False
+        for k, pin in enumerate(names):
+            tied = re.fullmatch(r"1'h([01])", inst.conns.get(pin, "").strip())
+            if tied and int(tied.group(1)) != (bit >> k) & 1:
+                return False
+        return True
+    if mutant.kind == "init_word":
+        param, _, _ = mutant.args
+        return param in inst.params and _hex_param(inst.params[param])[1] != 0
+    return True
+
+
+def apply_mutant(text, mutant):
+    """``text`` (a netlist) with ``mutant`` applied; returns (new text, what was changed)."""
+    inst = _pick(text, mutant)
+    if mutant.kind == "lut_bit":
+        param, bit = mutant.args
+        width, value = _hex_param(inst.params[param])
+        new = f"{width}'h{value ^ (1 << bit):0{width // 4}x}"
+        return (_replace(text, inst, params={param: new}),
+                f"{inst.type} {inst.name}: {param} bit {bit} flipped "
+                f"({inst.params[param]} -> {new})")
+    if mutant.kind == "init_word":
+        param, word, mask = mutant.args
+        width, value = _hex_param(inst.params[param])
+        value ^= mask << (16 * word)
+        new = f"{width}'h{value:0{width // 4}x}"
+        return (_replace(text, inst, params={param: new}),
+                f"{inst.type} {inst.name}: {param} word {word} xor {mask:#06x}")
+    if mutant.kind == "swap_bus_bits":
+        port, i, j = mutant.args
+        bits = _concat(inst.conns[port])
+        n = len(bits)
+        bits[n - 1 - i], bits[n - 1 - j] = bits[n - 1 - j], bits[n - 1 - i]
+        return (_replace(text, inst, conns={port: "{ " + ", ".join(bits) + " }"}),
+                f"{inst.type} {inst.name}: {port} bits {i} and {j} swapped")
+    if mutant.kind == "swap_pins":
+        a, b = mutant.args
+        return (_replace(text, inst, conns={a: inst.conns[b], b: inst.conns[a]}),
+                f"{inst.type} {inst.name}: pins {a} and {b} swapped")
+    if mutant.kind == "set_param":
+        param, value = mutant.args
+        return (_replace(text, inst, params={param: value}),
+                f"{inst.type} {inst.name}: {param} {inst.params.get(param)} -> {value}")
+    raise ValueError(f"mutant kind = {mutant.kind!r} is not known")
+
+
+#: The mutants of each netlist family (by :class:`sim.gls.netlist.Target` name). The LUT is
+#: one that computes a bit of the adder stage's sum ``s`` (bit 6: inputs I1 = I2 = 1, I0 = I3
+#: = 0, a pattern an adder bit meets on most ticks); the ROM word is in the cycloid table that
+#: every maneuver reads from start to end; the register file is read with two address bits
+#: swapped; the MAC's operand has two bits swapped.
+_SUM_LUT = r"engine\.s_SB_DFF\w*_Q_\d+_D_SB_LUT4_O$"
+
+_ICE40_MUTANTS = (
+    Mutant("lut_init_bit", "lut_bit", "SB_LUT4", _SUM_LUT, ("LUT_INIT", 6)),
+    Mutant("rom_init_word", "init_word", "SB_RAM40_4K", r"cycloid_lut", ("INIT_2", 3, 0xFFFF)),
+    Mutant("rf_raddr_swap", "swap_bus_bits", "SB_RAM40_4K", r"engine\.rf\.", ("RADDR", 0, 1)),
+)
+
+MUTANTS = {
+    "hx8k_synth": _ICE40_MUTANTS,
+    "up5k_slow_synth": (*_ICE40_MUTANTS,
+                        Mutant("mac_operand_swap", "swap_bus_bits", "SB_MAC16", r".",
+                               ("A", 0, 1))),
+    "ecp5_synth": (
+        Mutant("lut_init_bit", "lut_bit", "LUT4", r"engine\.s_", ("INIT", 6)),
+        Mutant("rom_init_word", "init_word", "DP16KD", r"cycloid_lut", ("INITVAL_02", 3, 0x3FFFF)),
+        Mutant("rf_raddr_swap", "swap_pins", "DP16KD", r"engine\.rf\.", ("ADB5", "ADB6")),
+    ),
+}
+
+
+def write_mutant(netlist_path, mutant, out_dir):
+    """Write the mutant of ``netlist_path`` to ``out_dir / f"netlist_{mutant.name}.v"``;
+    returns (path, description)."""
+    text, what = apply_mutant(pathlib.Path(netlist_path).read_text(), mutant)
+    out = pathlib.Path(out_dir) / f"netlist_{mutant.name}.v"
+    out.write_text(text)
+    return out, what

@@ -1,0 +1,68 @@
+"""The gate-level flow's netlists: the synthesis script is the area flow's, the netlist holds
+vendor primitives only, and the short gate-level run equals the model (the long runs are
+``make gls``)."""
+
+import pytest
+
+from boards.area_flow import synth_command, synth_script
+from gen.config import preset
+from sim.gls.netlist import (
+    TARGETS,
+    Target,
+    build_netlist,
+    cell_library,
+    foreign_cells,
+    library_modules,
+)
+from sim.gls.run import simulate
+
+#: The 1-channel HX8K netlist of the short tests (the 3-channel one is make gls's).
+HX8K_1CH = Target("hx8k_synth_1ch", "iCE40 HX8K", "ice40", "hx8k", "synthesis", 1)
+
+
+def test_the_scripts_are_the_area_flows():
+    """The area flow's scripts, unchanged by the sharing (make area's netlists stay the same),
+    and the gate-level flow only appends lines to them."""
+    reads = "read_verilog -sv src/00_core.v"
+    assert synth_script(reads, "ice40", "up5k", "top") == (
+        "read_verilog -sv src/00_core.v\nsynth_ice40 -top top -dsp -device u -json ice40.json\n"
+        "tee -q -o ice40_stat.json stat -json\n")
+    assert synth_command("ice40", "hx8k", "top") == "synth_ice40 -top top"
+    assert synth_command("ecp5", "25k", "top") == "synth_ecp5 -top top"
+    extra = synth_script(reads, "ecp5", "25k", "top", extra=("write_verilog n.v",))
+    assert extra == synth_script(reads, "ecp5", "25k", "top") + "write_verilog n.v\n"
+
+
+def test_synth_command_rejects_an_unknown_device():
+    with pytest.raises(ValueError, match=r"arch/device = ice40/lp1k must be one of"):
+        synth_command("ice40", "lp1k", "top")
+
+
+def test_foreign_cells_are_the_generic_and_unknown_ones():
+    vendor = library_modules(cell_library("ice40"))
+    assert {"SB_LUT4", "SB_CARRY", "SB_DFF", "SB_RAM40_4K", "SB_MAC16", "ICESTORM_LC",
+            "ICESTORM_RAM", "SB_IO"} <= vendor
+    cells = {"SB_LUT4": 10, "$scopeinfo": 1, "$mul": 1, "$mem_v2": 2, "MULT18X18D": 1}
+    assert foreign_cells(cells, vendor) == {"$mul": 1, "$mem_v2": 2, "MULT18X18D": 1}
+
+
+def test_targets_cover_the_families():
+    assert {(t.family, t.stage) for t in TARGETS} == {
+        ("iCE40 HX8K", "synthesis"), ("iCE40 HX8K", "routed"), ("iCE40 UP5K", "synthesis"),
+        ("ECP5 LFE5U-25F", "synthesis")}
+
+
+def test_build_netlist_checks_the_channels(build_root):
+    with pytest.raises(ValueError, match=r"cfg.channels = 3 must be 1"):
+        build_netlist(HX8K_1CH, preset("simulation", channels=3), build_root)
+
+
+def test_hx8k_netlist_equals_the_model_short(build_root):
+    """The make-test run: the 1-channel HX8K netlist (vendor cells only) on Icarus, every
+    output of 40 corner-script ticks (the corner script starts with full-scale steps)."""
+    cfg = preset("simulation", channels=1)
+    nl = build_netlist(HX8K_1CH, cfg, build_root)
+    assert nl.foreign == {} and nl.cells_by_type["SB_RAM40_4K"] > 0
+    res = simulate(nl, cfg, "corner", 7, 40, "icarus")
+    assert (res["ticks"], res["overrun"]) == (40, 0)
+    assert res["mismatches"] == 0, res["first_mismatches"]
