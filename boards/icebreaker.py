@@ -38,11 +38,12 @@ import sys
 
 from amaranth.build import Attrs, Pins, Resource, Subsignal
 from amaranth.hdl import Module
-from amaranth.lib import io, wiring
+from amaranth.lib import wiring
 from amaranth_boards import icebreaker as _upstream
 from amaranth_boards.resources import SPIResource
 
 from boards.area_flow import SYNTH_OPTIONS
+from boards.top import buffer, wire_adc, wire_uart
 from hdl.board import LED_BITS, BoardTop
 
 __all__ = ["ICEBreakerPlatform", "ICEBreakerTop", "EXT_ADC_PINS", "HBRIDGE_PINS",
@@ -100,23 +101,14 @@ class ICEBreakerTop(wiring.Component):
         b = self.board
         m.submodules.board = b
 
-        def buf(name, direction, port):
-            m.submodules[name] = buffer = io.Buffer(direction, port)
-            return buffer
-
-        uart = platform.request("uart", 0, dir="-")
-        rx, tx = buf("uart_rx_buf", "i", uart.rx), buf("uart_tx_buf", "o", uart.tx)
-        m.d.comb += [b.uart_rx.eq(rx.i), tx.o.eq(b.uart_tx)]
-        spi = platform.request("ext_adc", 0, dir="-")
-        cs, clk = buf("adc_cs_buf", "o", spi.cs), buf("adc_clk_buf", "o", spi.clk)
-        cipo = buf("adc_cipo_buf", "i", spi.cipo)
-        m.d.comb += [cs.o.eq(b.adc_cs), clk.o.eq(b.adc_sclk), b.adc_cipo.eq(cipo.i)]
+        wire_uart(m, platform, b)
+        wire_adc(m, b, platform.request("ext_adc", 0, dir="-"))
         bridge = platform.request("hbridge", 0, dir="-")
         for pin, sig in (("a", b.pwm_a), ("b", b.pwm_b), ("en", b.pwm_en)):
-            o = buf(f"hbridge_{pin}_buf", "o", getattr(bridge, pin))
+            o = buffer(m, f"hbridge_{pin}_buf", "o", getattr(bridge, pin))
             m.d.comb += o.o.eq(sig[0])
         for led, bit in (("led_r", "fault"), ("led_g", "heartbeat")):
-            o = buf(f"{led}_buf", "o", platform.request(led, 0, dir="-"))
+            o = buffer(m, f"{led}_buf", "o", platform.request(led, 0, dir="-"))
             m.d.comb += o.o.eq(b.leds[LED_BITS.index(bit)])
         return m
 

@@ -9,7 +9,27 @@ from amaranth.lib import io, wiring
 
 from hdl.board import LED_BITS, BoardTop
 
-__all__ = ["De0NanoTop", "LED_BITS"]
+__all__ = ["De0NanoTop", "LED_BITS", "buffer", "wire_uart", "wire_adc"]
+
+
+def buffer(m, name, direction, port):
+    """An I/O buffer (the platform's primitive) on ``port``, added to ``m`` as ``name``."""
+    m.submodules[name] = buf = io.Buffer(direction, port)
+    return buf
+
+
+def wire_uart(m, platform, board):
+    """The platform's ``uart 0`` to the board design's UART pins."""
+    uart = platform.request("uart", 0, dir="-")
+    rx, tx = buffer(m, "uart_rx_buf", "i", uart.rx), buffer(m, "uart_tx_buf", "o", uart.tx)
+    m.d.comb += [board.uart_rx.eq(rx.i), tx.o.eq(board.uart_tx)]
+
+
+def wire_adc(m, board, spi):
+    """A requested SPI ADC resource's CS, SCLK and CIPO to the board design's ADC pins."""
+    cs, clk = buffer(m, "adc_cs_buf", "o", spi.cs), buffer(m, "adc_clk_buf", "o", spi.clk)
+    cipo = buffer(m, "adc_cipo_buf", "i", spi.cipo)
+    m.d.comb += [cs.o.eq(board.adc_cs), clk.o.eq(board.adc_sclk), board.adc_cipo.eq(cipo.i)]
 
 
 class De0NanoTop(wiring.Component):
@@ -29,21 +49,16 @@ class De0NanoTop(wiring.Component):
         m.submodules.board = b
 
         def buf(name, direction, port):
-            m.submodules[name] = buffer = io.Buffer(direction, port)
-            return buffer
+            return buffer(m, name, direction, port)
 
-        uart = platform.request("uart", 0, dir="-")
-        rx, tx = buf("uart_rx_buf", "i", uart.rx), buf("uart_tx_buf", "o", uart.tx)
-        m.d.comb += [b.uart_rx.eq(rx.i), tx.o.eq(b.uart_tx)]
+        wire_uart(m, platform, b)
         if b.sensor == "ext_adc":
             spi = platform.request("ext_adc", 0, dir="-")
         else:
             spi = platform.request("spi_adc", 0, dir="-")
             copi = buf("adc_copi_buf", "o", spi.copi)
             m.d.comb += copi.o.eq(b.adc_copi)
-        cs, clk = buf("adc_cs_buf", "o", spi.cs), buf("adc_clk_buf", "o", spi.clk)
-        cipo = buf("adc_cipo_buf", "i", spi.cipo)
-        m.d.comb += [cs.o.eq(b.adc_cs), clk.o.eq(b.adc_sclk), b.adc_cipo.eq(cipo.i)]
+        wire_adc(m, b, spi)
         for i in range(b.cfg.channels):
             bridge = platform.request("hbridge", i, dir="-")
             for pin, sig in (("a", b.pwm_a), ("b", b.pwm_b), ("en", b.pwm_en)):

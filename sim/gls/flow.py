@@ -3,9 +3,10 @@ the mutants of :data:`sim.gls.mutants.MUTANTS`, and the report (``build/reports/
 ``gls.json``).
 
 Per netlist: the vendor-primitives check (no generic ``$`` cell left), then the three
-equality stimuli (random, corner, loop) on Verilator, ``--ticks`` each (10^5 by default); the
-first netlist once more on Icarus (``--icarus-ticks``, Icarus being ~100x slower on a
-gate-level netlist); each mutant on Icarus (``--mutant-ticks``), which must show mismatches.
+equality stimuli (random, corner, loop) on Verilator, ``--ticks`` in all (10^5 by default,
+a third each); one netlist (:data:`ICARUS_NETLIST`) once more on Icarus
+(``--icarus-ticks``; Icarus is far slower on a gate-level netlist); each mutant on Icarus
+(``--mutant-ticks``), which must show mismatches, on every netlist that equals the model.
 The DE0-Nano's row needs Quartus (its own simulation netlist and Intel's cell library), and is
 skipped with the reason when ``quartus_sh`` is not on PATH.
 """
@@ -26,6 +27,9 @@ from sim.gls.run import simulate
 
 __all__ = ["MODES", "run_target", "run_mutants", "write_report", "main"]
 
+#: The netlist run on Icarus as well (the cross-check of the Verilator runs).
+ICARUS_NETLIST = "hx8k_synth_1ch"
+
 #: The equality stimuli and their seeds (apart from the RTL equality runs' seeds).
 MODES = (("random", 501), ("corner", 502), ("loop", 503))
 
@@ -44,11 +48,11 @@ def run_target(target, preset_name, root, ticks, *, sims=("verilator",), icarus_
         log(f"{target.name}: generic cells left, not simulated")
     else:
         for sim in sims:
-            for mode, seed in MODES:
-                n = icarus_ticks if sim == "icarus" else ticks
-                if n <= 0:
-                    continue
-                r = simulate(nl, cfg, mode, seed, n, sim, capacity=max(ticks, n))
+            # ticks (and icarus_ticks) are per netlist, shared out over the stimuli
+            total = icarus_ticks if sim == "icarus" else ticks
+            n = -(-total // len(MODES))
+            for mode, seed in MODES if n > 0 else ():
+                r = simulate(nl, cfg, mode, seed, n, sim, capacity=n)
                 log(f"  {sim} {mode}: {r['ticks']} ticks, {r['mismatches']} mismatches, "
                     f"{r['cycles_per_s']:,} cycles/s (build {r['build_s']:.0f} s)")
                 runs.append(r)
@@ -95,7 +99,7 @@ def _cells(cells_by_type):
     return ", ".join(f"{k} {v:,}" for k, v in cells_by_type.items() if k != "$scopeinfo")
 
 
-def write_report(rows, mutants, skipped, out_dir, command):
+def write_report(rows, mutants, skipped, out_dir, command, skipped_mutants=()):
     """``gls.md`` and ``gls.json`` under ``out_dir``."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -137,10 +141,12 @@ def write_report(rows, mutants, skipped, out_dir, command):
         lines += [f"| {m['netlist']} | {m['mutant']} | {m['change']} | {m['simulator']} | "
                   f"{m['ticks']} | {m['mismatches']} | {m['first_mismatch_tick']} | "
                   f"{'yes' if m['caught'] else 'NO'} |" for m in mutants]
+    lines += [f"- mutants of `{m['netlist']}` not run: {m['reason']}" for m in skipped_mutants]
     md, js = out_dir / "gls.md", out_dir / "gls.json"
     md.write_text("\n".join(lines) + "\n")
     js.write_text(json.dumps({"command": command, "netlists": rows, "mutants": mutants,
-                              "skipped": skipped}, indent=1, sort_keys=True) + "\n")
+                              "skipped": skipped, "mutants_not_run": list(skipped_mutants)},
+                             indent=1, sort_keys=True) + "\n")
     return md, js
 
 
@@ -150,9 +156,11 @@ def main(argv=None):
     ap.add_argument("--out", default="build/reports")
     ap.add_argument("--root", default="build/gls")
     ap.add_argument("--ticks", type=int, default=100_000,
-                    help="Verilator ticks per stimulus and netlist (default 10^5)")
-    ap.add_argument("--icarus-ticks", type=int, default=300,
-                    help="Icarus ticks per stimulus, first netlist only (default 300)")
+                    help="Verilator ticks per netlist, shared out over the three stimuli "
+                         "(default 10^5)")
+    ap.add_argument("--icarus-ticks", type=int, default=900,
+                    help="Icarus ticks of ICARUS_NETLIST, over the three stimuli "
+                         "(default 900)")
     ap.add_argument("--mutant-ticks", type=int, default=60,
                     help="Icarus ticks per mutant (default 60)")
     ap.add_argument("--only", default=None,
@@ -169,16 +177,22 @@ def main(argv=None):
             print(f"error: --{key.replace('_', '-')} = {getattr(args, key)} must be >= 0",
                   file=sys.stderr)
             sys.exit(2)
-    rows, mutants = [], []
+    rows, mutants, skipped_mutants = [], [], []
     targets = [t for t in TARGETS if t.name in only]
-    for i, target in enumerate(targets):
-        sims = ("verilator", "icarus") if i == 0 and args.icarus_ticks else ("verilator",)
+    for target in targets:
+        sims = (("verilator", "icarus") if target.name == ICARUS_NETLIST and args.icarus_ticks
+                else ("verilator",))
         rows.append(run_target(target, args.preset, args.root, args.ticks, sims=sims,
                                icarus_ticks=args.icarus_ticks))
-        if args.mutant_ticks:
+        if args.mutant_ticks and rows[-1]["mismatches"]:
+            # a mutant of a netlist that already differs from the model shows nothing
+            skipped_mutants.append({"netlist": target.name, "reason": "the netlist itself "
+                                    "mismatches the model: its mutants are not run"})
+        elif args.mutant_ticks and rows[-1]["runs"]:
             mutants += run_mutants(target, args.preset, args.root, args.mutant_ticks)
     command = "python -m sim.gls " + " ".join(argv if argv is not None else sys.argv[1:])
-    md, js = write_report(rows, mutants, [quartus_row()], args.out, command.strip())
+    md, js = write_report(rows, mutants, [quartus_row()], args.out, command.strip(),
+                          skipped_mutants)
     print(f"wrote {md} and {js}")
     print(md.read_text())
     bad = [r["netlist"] for r in rows if r["mismatches"] or not r["vendor_primitives_only"]]

@@ -123,7 +123,7 @@ def _usable(inst, mutant):
                 return False
         return True
     if mutant.kind == "init_word":
-        param, _, _ = mutant.args
+        param = mutant.args[0]
         return param in inst.params and _hex_param(inst.params[param])[1] != 0
     return True
 
@@ -139,9 +139,12 @@ def apply_mutant(text, mutant):
                 f"{inst.type} {inst.name}: {param} bit {bit} flipped "
                 f"({inst.params[param]} -> {new})")
     if mutant.kind == "init_word":
-        param, word, mask = mutant.args
+        # (param, word, mask[, word_bits]): iCE40 INIT_x words are 16 bits; an ECP5 INITVAL_xx
+        # holds 18-bit words in 20-bit fields
+        param, word, mask, *rest = mutant.args
+        word_bits = rest[0] if rest else 16
         width, value = _hex_param(inst.params[param])
-        value ^= mask << (16 * word)
+        value ^= mask << (word_bits * word)
         new = f"{width}'h{value:0{width // 4}x}"
         return (_replace(text, inst, params={param: new}),
                 f"{inst.type} {inst.name}: {param} word {word} xor {mask:#06x}")
@@ -178,12 +181,15 @@ _ICE40_MUTANTS = (
 
 MUTANTS = {
     "hx8k_synth": _ICE40_MUTANTS,
+    "hx8k_synth_1ch": _ICE40_MUTANTS,
     "up5k_slow_synth": (*_ICE40_MUTANTS,
                         Mutant("mac_operand_swap", "swap_bus_bits", "SB_MAC16", r".",
                                ("A", 0, 1))),
     "ecp5_synth": (
-        Mutant("lut_init_bit", "lut_bit", "LUT4", r"engine\.s_", ("INIT", 6)),
-        Mutant("rom_init_word", "init_word", "DP16KD", r"cycloid_lut", ("INITVAL_02", 3, 0x3FFFF)),
+        Mutant("lut_init_bit", "lut_bit", "LUT4", r"engine\.s_TRELLIS_FF_Q_\d+_DI_.*LUT4_Z$",
+               ("INIT", 6)),
+        Mutant("rom_init_word", "init_word", "DP16KD", r"cycloid_lut",
+               ("INITVAL_02", 3, 0x3FFFF, 20)),
         Mutant("rf_raddr_swap", "swap_pins", "DP16KD", r"engine\.rf\.", ("ADB5", "ADB6")),
     ),
 }

@@ -87,11 +87,12 @@ class Target:
 
 #: The netlists of ``make gls``.
 TARGETS = (
-    Target("hx8k_synth", "iCE40 HX8K", "ice40", "hx8k", "synthesis", 3),
+    Target("hx8k_synth_1ch", "iCE40 HX8K", "ice40", "hx8k", "synthesis", 1),
     Target("hx8k_routed", "iCE40 HX8K", "ice40", "hx8k", "routed", 1),
     Target("up5k_slow_synth", "iCE40 UP5K", "ice40", "up5k", "synthesis", 3,
            SLOW_FABRIC_PIPELINE, "slow-fabric"),
     Target("ecp5_synth", "ECP5 LFE5U-25F", "ecp5", "25k", "synthesis", 3),
+    Target("hx8k_synth", "iCE40 HX8K", "ice40", "hx8k", "synthesis", 3),
 )
 
 #: The DE0-Nano row: Quartus's own simulation netlist, only where Quartus is installed.

@@ -8,7 +8,6 @@ from boards.area_flow import synth_command, synth_script
 from gen.config import preset
 from sim.gls.netlist import (
     TARGETS,
-    Target,
     build_netlist,
     cell_library,
     foreign_cells,
@@ -16,8 +15,8 @@ from sim.gls.netlist import (
 )
 from sim.gls.run import simulate
 
-#: The 1-channel HX8K netlist of the short tests (the 3-channel one is make gls's).
-HX8K_1CH = Target("hx8k_synth_1ch", "iCE40 HX8K", "ice40", "hx8k", "synthesis", 1)
+#: The 1-channel HX8K netlist of the short tests.
+HX8K_1CH = next(t for t in TARGETS if t.name == "hx8k_synth_1ch")
 
 
 def test_the_scripts_are_the_area_flows():
