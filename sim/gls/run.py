@@ -33,12 +33,6 @@ SIMULATORS = ("verilator", "icarus")
 _ICARUS_DEFINES = ("-DNO_ICE40_DEFAULT_ASSIGNMENTS",)
 
 
-def _cycles_per_tick(manifest) -> int:
-    """Clock cycles the bench spends per tick (a START cycle aside): the core's latency, the
-    tick strobe and the cycle after ``done``."""
-    return manifest["latency_cycles"] + 2
-
-
 def simulate(netlist: Netlist, cfg, mode: str, seed: int, ticks: int, sim: str, *,
              verilog=None, tag: str = "", capacity: int | None = None) -> dict:
     """Run ``ticks`` ticks of ``mode`` stimulus (``seed``) on ``netlist`` with ``sim``.
@@ -64,8 +58,9 @@ def simulate(netlist: Netlist, cfg, mode: str, seed: int, ticks: int, sim: str, 
     -------
     dict
         ``ticks``, ``mismatches`` (ticks on which any output differed), ``overrun``,
-        ``first_mismatches``, ``simulator``, ``mode``, ``seed``, ``sim_s``, ``build_s``,
-        ``cycles`` (clock cycles simulated), ``cycles_per_s``, ``ticks_per_s``.
+        ``first_mismatches``, ``cycles`` (clock cycles simulated, from the bench),
+        ``simulator``, ``mode``, ``seed``, ``sim_s``, ``build_s``, ``cycles_per_s``,
+        ``ticks_per_s``.
     """
     if sim not in SIMULATORS:
         raise ValueError(f"sim = {sim!r} must be one of {SIMULATORS}")
@@ -101,10 +96,10 @@ def simulate(netlist: Netlist, cfg, mode: str, seed: int, ticks: int, sim: str, 
     if proc.returncode != 0 or counts is None:
         raise RuntimeError(f"{sim} run of {source} failed (exit {proc.returncode}): "
                            f"{proc.stdout[-1500:]}{proc.stderr[-1500:]}")
-    cycles = ticks * _cycles_per_tick(manifest)
     return {"simulator": sim, "mode": mode, "seed": seed, **counts,
-            "sim_s": round(sim_s, 2), "build_s": round(build_s, 2), "cycles": cycles,
-            "cycles_per_s": round(cycles / sim_s), "ticks_per_s": round(ticks / sim_s, 1),
+            "sim_s": round(sim_s, 2), "build_s": round(build_s, 2),
+            "cycles_per_s": round(counts["cycles"] / sim_s),
+            "ticks_per_s": round(ticks / sim_s, 1),
             "load_average_1_5_15": list(os.getloadavg())}
 
 

@@ -8,8 +8,8 @@ model's outputs, which equal the RTL's as long as they agree, and the first tick
 not is reported either way) and computes every output of every tick. One row per tick (start
 flag, targets, sensors, expected outputs) goes to a ``$readmemh`` file; a plain Verilog bench
 drives the bare core (:class:`hdl.core.AdrcCore`, ``python -m hdl.emit --bare``) with its ticks
-back to back (a tick strobe in the cycle after the previous ``done``; a START pulse the cycle
-before its tick), compares the concatenation of all outputs with the row after each ``done``
+back to back (a tick strobe two cycles after the previous ``done``; a START pulse the cycle
+before its tick), compares the concatenation of all outputs with the row in each ``done`` cycle
 (``!==``: an X is a mismatch) and writes the count and the first mismatches.
 """
 
@@ -130,8 +130,11 @@ def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="sti
         "      tick = 1'b1;",
         "      @(negedge clk);",
         "      tick = 1'b0;",
-        "      @(posedge done);",
-        "      #1;",
+        # done is sampled at falling clock edges, where every output is settled: in a
+        # gate-level netlist done may be a LUT output, whose zero-delay glitches inside a
+        # time step would wake an @(posedge done) early (seen on Verilator)
+        "      @(negedge clk);",
+        "      while (done !== 1'b1) @(negedge clk);",
         f"      if ({got} !== row[{out_lsb + sum(w for _, w in _outputs(manifest, channels)) - 1}"
         f":{out_lsb}]) begin",
         "        mismatches = mismatches + 1;",
@@ -139,7 +142,9 @@ def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="sti
         f'          $fdisplay(fd, "mismatch %0d %h", k, {got});',
         "      end",
         "    end",
-        '    $fdisplay(fd, "ticks %0d mismatches %0d overrun %0d", n_ticks, mismatches, overrun);',
+        # the clock period is 20 (ns): $time / 20 is the cycles simulated
+        '    $fdisplay(fd, "ticks %0d mismatches %0d overrun %0d cycles %0d", n_ticks, mismatches,'
+        '              overrun, $time / 20);',
         "    $fclose(fd);",
         "    $finish;",
         "  end",
@@ -158,16 +163,16 @@ def write_stimulus(path, rows, manifest, cfg):
 
 
 def read_result(text):
-    """The bench's result file as ``ticks``, ``mismatches``, ``overrun`` and
-    ``first_mismatches`` (``(tick, outputs hex)``); ``None`` if it has no summary line (the
-    simulation stopped before the end)."""
+    """The bench's result file as ``ticks``, ``mismatches``, ``overrun``, ``cycles`` (clock
+    cycles simulated) and ``first_mismatches`` (``(tick, outputs hex)``); ``None`` if it has
+    no summary line (the simulation stopped before the end)."""
     lines = [line.split() for line in text.splitlines() if line.strip()]
     summary = [p for p in lines if p[0] == "ticks"]
     if not summary:
         return None
-    _, got_ticks, _, mismatches, _, overrun = summary[-1]
-    return {"ticks": int(got_ticks), "mismatches": int(mismatches), "overrun": int(overrun),
-            "first_mismatches": [(int(p[1]), p[2]) for p in lines if p[0] == "mismatch"]}
+    counts = dict(zip(summary[-1][::2], map(int, summary[-1][1::2])))
+    return {**counts, "first_mismatches": [(int(p[1]), p[2]) for p in lines
+                                           if p[0] == "mismatch"]}
 
 
 def run_icarus_soak(cfg, mode, seed, ticks, root, *, corrupt_tick=None):
