@@ -68,11 +68,22 @@ def run_target(target, preset_name, root, ticks, *, sims=("verilator",), icarus_
 
 def run_mutants(target, preset_name, root, ticks, mutants=None, *, sim="icarus", log=print):
     """Each mutant of ``target`` (default :data:`MUTANTS`) on ``sim`` for ``ticks`` random
-    ticks; returns one entry per mutant (``caught``: it showed a mismatch)."""
+    ticks, after a control run of the unmutated netlist (which must equal the model, or no
+    mutant is run). Returns (one entry per mutant, ``caught``: it showed a mismatch; the
+    reason they were not run, or None)."""
     cfg = preset(preset_name, channels=target.channels)
     nl = build_netlist(target, cfg, root)
+    mutants = MUTANTS.get(target.name, ()) if mutants is None else mutants
+    # the control run: the unmutated netlist on the same simulator and stimulus
+    control = simulate(nl, cfg, "random", 601, ticks, sim)
+    log(f"  control (no mutant): {control['mismatches']} of {control['ticks']} ticks differ")
+    if control["mismatches"] or not mutants:
+        return [], {"netlist": target.name, "reason": (
+            f"the unmutated netlist already shows {control['mismatches']} mismatching ticks "
+            f"of {control['ticks']} on {sim}: its mutants would show nothing")
+            if control["mismatches"] else "no mutants defined"}
     out = []
-    for m in mutants if mutants is not None else MUTANTS.get(target.name, ()):
+    for m in mutants:
         path, what = write_mutant(nl.verilog, m, nl.verilog.parent)
         r = simulate(nl, cfg, "random", 601, ticks, sim, verilog=path, tag=f"_{m.name}")
         log(f"  mutant {m.name}: {what}: {r['mismatches']} of {r['ticks']} ticks differ")
@@ -82,7 +93,7 @@ def run_mutants(target, preset_name, root, ticks, mutants=None, *, sim="icarus",
                     "first_mismatch_tick": (r["first_mismatches"][0][0]
                                             if r["first_mismatches"] else None),
                     "simulator": sim})
-    return out
+    return out, None
 
 
 def quartus_row():
@@ -179,20 +190,20 @@ def main(argv=None):
             sys.exit(2)
     rows, mutants, skipped_mutants = [], [], []
     targets = [t for t in TARGETS if t.name in only]
+    command = ("python -m sim.gls " + " ".join(argv if argv is not None
+                                               else sys.argv[1:])).strip()
     for target in targets:
         sims = (("verilator", "icarus") if target.name == ICARUS_NETLIST and args.icarus_ticks
                 else ("verilator",))
         rows.append(run_target(target, args.preset, args.root, args.ticks, sims=sims,
                                icarus_ticks=args.icarus_ticks))
-        if args.mutant_ticks and rows[-1]["mismatches"]:
-            # a mutant of a netlist that already differs from the model shows nothing
-            skipped_mutants.append({"netlist": target.name, "reason": "the netlist itself "
-                                    "mismatches the model: its mutants are not run"})
-        elif args.mutant_ticks and rows[-1]["runs"]:
-            mutants += run_mutants(target, args.preset, args.root, args.mutant_ticks)
-    command = "python -m sim.gls " + " ".join(argv if argv is not None else sys.argv[1:])
-    md, js = write_report(rows, mutants, [quartus_row()], args.out, command.strip(),
-                          skipped_mutants)
+        if args.mutant_ticks and rows[-1]["vendor_primitives_only"]:
+            caught, skipped = run_mutants(target, args.preset, args.root, args.mutant_ticks)
+            mutants += caught
+            skipped_mutants += [skipped] if skipped else []
+        # after each netlist, so that an interrupted run leaves what it measured
+        md, js = write_report(rows, mutants, [quartus_row()], args.out, command,
+                              skipped_mutants)
     print(f"wrote {md} and {js}")
     print(md.read_text())
     bad = [r["netlist"] for r in rows if r["mismatches"] or not r["vendor_primitives_only"]]

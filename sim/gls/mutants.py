@@ -153,7 +153,8 @@ def apply_mutant(text, mutant):
         bits = _concat(inst.conns[port])
         n = len(bits)
         bits[n - 1 - i], bits[n - 1 - j] = bits[n - 1 - j], bits[n - 1 - i]
-        return (_replace(text, inst, conns={port: "{ " + ", ".join(bits) + " }"}),
+        # an escaped identifier ends at white space: keep one before each comma
+        return (_replace(text, inst, conns={port: "{ " + " , ".join(bits) + " }"}),
                 f"{inst.type} {inst.name}: {port} bits {i} and {j} swapped")
     if mutant.kind == "swap_pins":
         a, b = mutant.args

@@ -14,9 +14,11 @@ tests and the mutants.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import pathlib
 import subprocess
+import tempfile
 import time
 
 from sim.gls.netlist import Netlist, staged_library
@@ -70,9 +72,10 @@ def simulate(netlist: Netlist, cfg, mode: str, seed: int, ticks: int, sim: str, 
     source = pathlib.Path(verilog or netlist.verilog).resolve()
     manifest = netlist.manifest
     rows = model_rows(cfg, manifest, mode, seed, ticks)
+    bench = bench_text(netlist.manifest, cfg, capacity)
     build = keyed_dir(source.parent, f"{sim}{tag}", generator=False,
                       netlist=str(source.stat().st_mtime_ns), size=source.stat().st_size,
-                      capacity=capacity)
+                      bench=hashlib.sha256(bench.encode()).hexdigest())
     with lock(build):
         stim = write_stimulus(build / f"stimulus_{mode}_{seed}_{ticks}.hex", rows, manifest, cfg)
         result = build / f"result_{mode}_{seed}_{ticks}.txt"
@@ -103,11 +106,20 @@ def simulate(netlist: Netlist, cfg, mode: str, seed: int, ticks: int, sim: str, 
             "load_average_1_5_15": list(os.getloadavg())}
 
 
+def bench_text(manifest, cfg, capacity) -> str:
+    """The bench (:func:`sim.rtl.icarus_soak.write_bench`, ``capacity`` rows, run length
+    from ``+ticks=``) as text: a build is keyed by it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = write_bench(pathlib.Path(tmp) / "gls_tb.v", manifest, cfg.channels,
+                           cfg.sensor_bits, capacity, plusargs=True)
+        return path.read_text()
+
+
 def _build(sim, build, netlist, source, cfg, capacity):
     """Compile the bench with the netlist and its cell models once (cached in ``build``);
     returns the command that runs it."""
-    tb = write_bench(build / "gls_tb.v", netlist.manifest, cfg.channels, cfg.sensor_bits,
-                     capacity, plusargs=True)
+    tb = build / "gls_tb.v"
+    tb.write_text(bench_text(netlist.manifest, cfg, capacity))
     libs = [str(p) for p in staged_library(netlist, build)]
     if sim == "icarus":
         vvp = build / "gls.vvp"

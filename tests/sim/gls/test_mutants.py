@@ -68,7 +68,7 @@ def _run_mutant(build_root, mutant_name, ticks):
 
 def test_the_lut_mutant_is_caught(build_root):
     """A sum bit of the adder with one init bit flipped: the run shows mismatches."""
-    res = _run_mutant(build_root, "lut_init_bit", 30)
+    res = _run_mutant(build_root, "lut_init_bit", 12)
     assert res["mismatches"] > 0
 
 

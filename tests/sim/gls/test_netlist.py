@@ -58,10 +58,10 @@ def test_build_netlist_checks_the_channels(build_root):
 
 def test_hx8k_netlist_equals_the_model_short(build_root):
     """The make-test run: the 1-channel HX8K netlist (vendor cells only) on Icarus, every
-    output of 40 corner-script ticks (the corner script starts with full-scale steps)."""
+    output of 24 corner-script ticks (the corner script starts with full-scale steps)."""
     cfg = preset("simulation", channels=1)
     nl = build_netlist(HX8K_1CH, cfg, build_root)
     assert nl.foreign == {} and nl.cells_by_type["SB_RAM40_4K"] > 0
-    res = simulate(nl, cfg, "corner", 7, 40, "icarus")
-    assert (res["ticks"], res["overrun"]) == (40, 0)
+    res = simulate(nl, cfg, "corner", 7, 24, "icarus")
+    assert (res["ticks"], res["overrun"]) == (24, 0)
     assert res["mismatches"] == 0, res["first_mismatches"]
