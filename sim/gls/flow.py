@@ -30,6 +30,10 @@ __all__ = ["MODES", "run_target", "run_mutants", "write_report", "main"]
 #: The netlist run on Icarus as well (the cross-check of the Verilator runs).
 ICARUS_NETLIST = "hx8k_synth_1ch"
 
+#: The mutants' stimulus: the corner script, whose first maneuver starts at tick 10 (the
+#: cycloid table is read from its first entries on), with full-scale steps from tick 0.
+MUTANT_STIMULUS = "corner"
+
 #: The equality stimuli and their seeds (apart from the RTL equality runs' seeds).
 MODES = (("random", 501), ("corner", 502), ("loop", 503))
 
@@ -67,15 +71,15 @@ def run_target(target, preset_name, root, ticks, *, sims=("verilator",), icarus_
 
 
 def run_mutants(target, preset_name, root, ticks, mutants=None, *, sim="icarus", log=print):
-    """Each mutant of ``target`` (default :data:`MUTANTS`) on ``sim`` for ``ticks`` random
-    ticks, after a control run of the unmutated netlist (which must equal the model, or no
-    mutant is run). Returns (one entry per mutant, ``caught``: it showed a mismatch; the
-    reason they were not run, or None)."""
+    """Each mutant of ``target`` (default :data:`MUTANTS`) on ``sim`` for ``ticks`` ticks of
+    :data:`MUTANT_STIMULUS`, after a control run of the unmutated netlist (which must equal
+    the model, or no mutant is run). Returns (one entry per mutant, ``caught``: it showed a
+    mismatch; the reason they were not run, or None)."""
     cfg = preset(preset_name, channels=target.channels)
     nl = build_netlist(target, cfg, root)
     mutants = MUTANTS.get(target.name, ()) if mutants is None else mutants
     # the control run: the unmutated netlist on the same simulator and stimulus
-    control = simulate(nl, cfg, "random", 601, ticks, sim)
+    control = simulate(nl, cfg, MUTANT_STIMULUS, 601, ticks, sim)
     log(f"  control (no mutant): {control['mismatches']} of {control['ticks']} ticks differ")
     if control["mismatches"] or not mutants:
         return [], {"netlist": target.name, "reason": (
@@ -85,7 +89,8 @@ def run_mutants(target, preset_name, root, ticks, mutants=None, *, sim="icarus",
     out = []
     for m in mutants:
         path, what = write_mutant(nl.verilog, m, nl.verilog.parent)
-        r = simulate(nl, cfg, "random", 601, ticks, sim, verilog=path, tag=f"_{m.name}")
+        r = simulate(nl, cfg, MUTANT_STIMULUS, 601, ticks, sim, verilog=path,
+                     tag=f"_{m.name}")
         log(f"  mutant {m.name}: {what}: {r['mismatches']} of {r['ticks']} ticks differ")
         out.append({"netlist": target.name, "family": target.family, "mutant": m.name,
                     "kind": m.kind, "change": what, "ticks": r["ticks"],

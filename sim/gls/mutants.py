@@ -176,7 +176,7 @@ _SUM_LUT = r"engine\.s_SB_DFF\w*_Q_\d+_D_SB_LUT4_O$"
 
 _ICE40_MUTANTS = (
     Mutant("lut_init_bit", "lut_bit", "SB_LUT4", _SUM_LUT, ("LUT_INIT", 6)),
-    Mutant("rom_init_word", "init_word", "SB_RAM40_4K", r"cycloid_lut", ("INIT_2", 3, 0xFFFF)),
+    Mutant("rom_init_word", "init_word", "SB_RAM40_4K", r"cycloid_lut", ("INIT_0", 1, 0xFFFF)),
     Mutant("rf_raddr_swap", "swap_bus_bits", "SB_RAM40_4K", r"engine\.rf\.", ("RADDR", 0, 1)),
 )
 
@@ -190,7 +190,7 @@ MUTANTS = {
         Mutant("lut_init_bit", "lut_bit", "LUT4", r"engine\.s_TRELLIS_FF_Q_\d+_DI_.*LUT4_Z$",
                ("INIT", 6)),
         Mutant("rom_init_word", "init_word", "DP16KD", r"cycloid_lut",
-               ("INITVAL_02", 3, 0x3FFFF, 20)),
+               ("INITVAL_00", 1, 0x3FFFF, 20)),
         Mutant("rf_raddr_swap", "swap_pins", "DP16KD", r"engine\.rf\.", ("ADB5", "ADB6")),
     ),
 }

@@ -30,6 +30,13 @@ __all__ = ["SIMULATORS", "simulate"]
 
 SIMULATORS = ("verilator", "icarus")
 
+#: Verilator's own options for a netlist. With its defaults (optimisation on, ``--x-assign
+#: fast``, ``--x-initial unique``) Verilator 5.48 simulated the 1-channel HX8K netlist wrong
+#: from tick 1 (``moving`` set with no start), where Icarus found every output equal; with
+#: these, Verilator too found 200 corner ticks equal (measured; which of the three matters was
+#: not isolated). X is 0, as an iCE40 or ECP5 powers up.
+VERILATOR_FLAGS = ("-O0", "--x-assign", "0", "--x-initial", "0")
+
 #: Defines for the cell models. Icarus 11 rejects the iCE40 models' default input values
 #: (``input I0 = 1'b0``); every input of a written netlist is connected, so they are not needed.
 _ICARUS_DEFINES = ("-DNO_ICE40_DEFAULT_ASSIGNMENTS",)
@@ -75,7 +82,8 @@ def simulate(netlist: Netlist, cfg, mode: str, seed: int, ticks: int, sim: str, 
     bench = bench_text(netlist.manifest, cfg, capacity)
     build = keyed_dir(source.parent, f"{sim}{tag}", generator=False,
                       netlist=str(source.stat().st_mtime_ns), size=source.stat().st_size,
-                      bench=hashlib.sha256(bench.encode()).hexdigest())
+                      bench=hashlib.sha256(bench.encode()).hexdigest(),
+                      flags=VERILATOR_FLAGS if sim == "verilator" else _ICARUS_DEFINES)
     with lock(build):
         stim = write_stimulus(build / f"stimulus_{mode}_{seed}_{ticks}.hex", rows, manifest, cfg)
         result = build / f"result_{mode}_{seed}_{ticks}.txt"
@@ -134,7 +142,8 @@ def _build(sim, build, netlist, source, cfg, capacity):
     exe = build / "obj" / "gls_tb"
     if not exe.exists():
         setup_toolchain()
-        cmd = ["verilator", "--binary", "--timing", "-j", "2", "--top-module", "soak_tb",
+        cmd = ["verilator", "--binary", "--timing", "-j", "2", *VERILATOR_FLAGS,
+               "--top-module", "soak_tb",
                "-Mdir", str(build / "obj"), "-o", "gls_tb", "-CFLAGS", "-std=c++20",
                # -O1 for the model: -O3 of a netlist's thousands of cells costs minutes of g++
                "-MAKEFLAGS", "OPT_FAST=-O1", "-MAKEFLAGS", "OPT_SLOW=-O0",

@@ -3,6 +3,7 @@
 import pytest
 
 from gen.config import preset
+from sim.gls.flow import MUTANT_STIMULUS
 from sim.gls.mutants import MUTANTS, Mutant, apply_mutant, instances, write_mutant
 from sim.gls.netlist import build_netlist
 from sim.gls.run import simulate
@@ -62,7 +63,7 @@ def _run_mutant(build_root, mutant_name, ticks):
     nl = build_netlist(HX8K_1CH, cfg, build_root)
     mutant = next(m for m in MUTANTS["hx8k_synth"] if m.name == mutant_name)
     path, _ = write_mutant(nl.verilog, mutant, nl.verilog.parent)
-    return simulate(nl, cfg, "random", 601, ticks, "icarus", verilog=path,
+    return simulate(nl, cfg, MUTANT_STIMULUS, 601, ticks, "icarus", verilog=path,
                     tag=f"_{mutant.name}")
 
 
@@ -75,5 +76,5 @@ def test_the_lut_mutant_is_caught(build_root):
 @pytest.mark.slow
 @pytest.mark.parametrize("mutant", ["rom_init_word", "rf_raddr_swap"])
 def test_the_ram_mutants_are_caught(build_root, mutant):
-    res = _run_mutant(build_root, mutant, 200)
+    res = _run_mutant(build_root, mutant, 30)
     assert res["mismatches"] > 0
