@@ -30,10 +30,6 @@ __all__ = ["MODES", "run_target", "run_mutants", "write_report", "main"]
 #: The netlist run on Icarus as well (the cross-check of the Verilator runs).
 ICARUS_NETLIST = "hx8k_synth_1ch"
 
-#: The mutants' stimulus: the corner script, whose first maneuver starts at tick 10 (the
-#: cycloid table is read from its first entries on), with full-scale steps from tick 0.
-MUTANT_STIMULUS = "corner"
-
 #: The equality stimuli and their seeds (apart from the RTL equality runs' seeds).
 MODES = (("random", 501), ("corner", 502), ("loop", 503))
 
@@ -72,28 +68,32 @@ def run_target(target, preset_name, root, ticks, *, sims=("verilator",), icarus_
 
 def run_mutants(target, preset_name, root, ticks, mutants=None, *, sim="icarus", log=print):
     """Each mutant of ``target`` (default :data:`MUTANTS`) on ``sim`` for ``ticks`` ticks of
-    :data:`MUTANT_STIMULUS`, after a control run of the unmutated netlist (which must equal
+    its stimulus, after a control run of the unmutated netlist (which must equal
     the model, or no mutant is run). Returns (one entry per mutant, ``caught``: it showed a
     mismatch; the reason they were not run, or None)."""
     cfg = preset(preset_name, channels=target.channels)
     nl = build_netlist(target, cfg, root)
     mutants = MUTANTS.get(target.name, ()) if mutants is None else mutants
-    # the control run: the unmutated netlist on the same simulator and stimulus
-    control = simulate(nl, cfg, MUTANT_STIMULUS, 601, ticks, sim)
-    log(f"  control (no mutant): {control['mismatches']} of {control['ticks']} ticks differ")
-    if control["mismatches"] or not mutants:
-        return [], {"netlist": target.name, "reason": (
-            f"the unmutated netlist already shows {control['mismatches']} mismatching ticks "
-            f"of {control['ticks']} on {sim}: its mutants would show nothing")
-            if control["mismatches"] else "no mutants defined"}
+    # the control runs: the unmutated netlist on the same simulator and stimuli
+    for stimulus in sorted({m.stimulus for m in mutants}):
+        control = simulate(nl, cfg, stimulus, 601, ticks, sim)
+        log(f"  control (no mutant, {stimulus}): {control['mismatches']} of "
+            f"{control['ticks']} ticks differ")
+        if control["mismatches"]:
+            return [], {"netlist": target.name, "reason": (
+                f"the unmutated netlist already shows {control['mismatches']} mismatching "
+                f"ticks of {control['ticks']} ({stimulus}) on {sim}: its mutants would show "
+                f"nothing")}
+    if not mutants:
+        return [], {"netlist": target.name, "reason": "no mutants defined"}
     out = []
     for m in mutants:
         path, what = write_mutant(nl.verilog, m, nl.verilog.parent)
-        r = simulate(nl, cfg, MUTANT_STIMULUS, 601, ticks, sim, verilog=path,
-                     tag=f"_{m.name}")
+        r = simulate(nl, cfg, m.stimulus, 601, ticks, sim, verilog=path, tag=f"_{m.name}")
         log(f"  mutant {m.name}: {what}: {r['mismatches']} of {r['ticks']} ticks differ")
         out.append({"netlist": target.name, "family": target.family, "mutant": m.name,
-                    "kind": m.kind, "change": what, "ticks": r["ticks"],
+                    "kind": m.kind, "change": what, "stimulus": m.stimulus,
+                    "ticks": r["ticks"],
                     "mismatches": r["mismatches"], "caught": r["mismatches"] > 0,
                     "first_mismatch_tick": (r["first_mismatches"][0][0]
                                             if r["first_mismatches"] else None),
@@ -152,9 +152,10 @@ def write_report(rows, mutants, skipped, out_dir, command, skipped_mutants=()):
                      f"{extra}")
     if mutants:
         lines += ["", "## Mutants (each must show a mismatch)", "",
-                  "| netlist | mutant | change | simulator | ticks | mismatching ticks | "
-                  "first | caught |", "|---|---|---|---|---:|---:|---:|---|"]
+                  "| netlist | mutant | change | simulator | stimulus | ticks | mismatching ticks "
+                  "| first | caught |", "|---|---|---|---|---|---:|---:|---:|---|"]
         lines += [f"| {m['netlist']} | {m['mutant']} | {m['change']} | {m['simulator']} | "
+                  f"{m['stimulus']} | "
                   f"{m['ticks']} | {m['mismatches']} | {m['first_mismatch_tick']} | "
                   f"{'yes' if m['caught'] else 'NO'} |" for m in mutants]
     lines += [f"- mutants of `{m['netlist']}` not run: {m['reason']}" for m in skipped_mutants]

@@ -87,13 +87,16 @@ def _concat(value):
 @dataclasses.dataclass(frozen=True)
 class Mutant:
     """One change: ``kind`` (what it does), the cell type, a regular expression that the
-    instance name must match (the first match is taken), and the kind's arguments."""
+    instance name must match (the first match is taken), the kind's arguments, and the
+    stimulus that exercises it (a ROM word needs a maneuver: the corner script starts one at
+    tick 10; random ticks start one about every 50)."""
 
     name: str
     kind: str
     cell_type: str
     instance: str
     args: tuple = ()
+    stimulus: str = "random"
 
 
 def _pick(text, mutant):
@@ -176,7 +179,8 @@ _SUM_LUT = r"engine\.s_SB_DFF\w*_Q_\d+_D_SB_LUT4_O$"
 
 _ICE40_MUTANTS = (
     Mutant("lut_init_bit", "lut_bit", "SB_LUT4", _SUM_LUT, ("LUT_INIT", 6)),
-    Mutant("rom_init_word", "init_word", "SB_RAM40_4K", r"cycloid_lut", ("INIT_0", 1, 0xFFFF)),
+    Mutant("rom_init_word", "init_word", "SB_RAM40_4K", r"cycloid_lut", ("INIT_0", 1, 0xFFFF),
+           "corner"),
     Mutant("rf_raddr_swap", "swap_bus_bits", "SB_RAM40_4K", r"engine\.rf\.", ("RADDR", 0, 1)),
 )
 
@@ -190,7 +194,7 @@ MUTANTS = {
         Mutant("lut_init_bit", "lut_bit", "LUT4", r"engine\.s_TRELLIS_FF_Q_\d+_DI_.*LUT4_Z$",
                ("INIT", 6)),
         Mutant("rom_init_word", "init_word", "DP16KD", r"cycloid_lut",
-               ("INITVAL_00", 1, 0x3FFFF, 20)),
+               ("INITVAL_00", 1, 0x3FFFF, 20), "corner"),
         Mutant("rf_raddr_swap", "swap_pins", "DP16KD", r"engine\.rf\.", ("ADB5", "ADB6")),
     ),
 }

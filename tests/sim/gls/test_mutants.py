@@ -3,7 +3,6 @@
 import pytest
 
 from gen.config import preset
-from sim.gls.flow import MUTANT_STIMULUS
 from sim.gls.mutants import MUTANTS, Mutant, apply_mutant, instances, write_mutant
 from sim.gls.netlist import build_netlist
 from sim.gls.run import simulate
@@ -63,13 +62,13 @@ def _run_mutant(build_root, mutant_name, ticks):
     nl = build_netlist(HX8K_1CH, cfg, build_root)
     mutant = next(m for m in MUTANTS["hx8k_synth"] if m.name == mutant_name)
     path, _ = write_mutant(nl.verilog, mutant, nl.verilog.parent)
-    return simulate(nl, cfg, MUTANT_STIMULUS, 601, ticks, "icarus", verilog=path,
+    return simulate(nl, cfg, mutant.stimulus, 601, ticks, "icarus", verilog=path,
                     tag=f"_{mutant.name}")
 
 
 def test_the_lut_mutant_is_caught(build_root):
     """A sum bit of the adder with one init bit flipped: the run shows mismatches."""
-    res = _run_mutant(build_root, "lut_init_bit", 12)
+    res = _run_mutant(build_root, "lut_init_bit", 30)
     assert res["mismatches"] > 0
 
 
