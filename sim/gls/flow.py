@@ -180,6 +180,9 @@ def main(argv=None):
                          "(default 900)")
     ap.add_argument("--mutant-ticks", type=int, default=60,
                     help="Icarus ticks per mutant (default 60)")
+    ap.add_argument("--icarus-only", action="store_true",
+                    help="every netlist on Icarus only (--icarus-ticks each), no Verilator "
+                         "build (minutes per netlist)")
     ap.add_argument("--only", default=None,
                     help="comma-separated netlist names (default: all of them)")
     args = ap.parse_args(argv)
@@ -199,8 +202,11 @@ def main(argv=None):
     command = ("python -m sim.gls " + " ".join(argv if argv is not None
                                                else sys.argv[1:])).strip()
     for target in targets:
-        sims = (("verilator", "icarus") if target.name == ICARUS_NETLIST and args.icarus_ticks
-                else ("verilator",))
+        if args.icarus_only:
+            sims = ("icarus",)
+        else:
+            sims = (("verilator", "icarus") if target.name == ICARUS_NETLIST
+                    and args.icarus_ticks else ("verilator",))
         rows.append(run_target(target, args.preset, args.root, args.ticks, sims=sims,
                                icarus_ticks=args.icarus_ticks))
         if args.mutant_ticks and rows[-1]["vendor_primitives_only"]:
