@@ -47,10 +47,11 @@ LAYERS = {
     "sim.bench": 5,
     "sim.faults": 5,
     "sim.digests": 5,
+    "sim.gls": 4,
 }
 #: Keys of LAYERS that are packages whose submodules inherit the layer (the rest are modules,
 #: or packages listed for themselves only).
-ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments")
+ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments", "sim.gls")
 
 #: Rooms entered only through their door, the package's ``__init__`` (which declares the room's
 #: public names in ``__all__``). The other sub-packages (hdl.io, sim.plant, sim.rtl,

@@ -1,0 +1,5 @@
+import sys
+
+from sim.gls.flow import main
+
+sys.exit(main())
