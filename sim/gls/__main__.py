@@ -1,5 +1,5 @@
 import sys
 
-from sim.gls.flow import main
+from sim.gls.cli import main
 
 sys.exit(main())
