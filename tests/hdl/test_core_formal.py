@@ -136,6 +136,7 @@ MidTickGainCore = mutant(MidTickGainEngine)
 RefusedTickLatchesCore = mutant(RefusedTickLatchesEngine)
 
 
+@pytest.mark.slow       # make test, not make check
 def test_writeback_proof_cannot_pass_a_writeback_without_saturation(tmp_path):
     """``core_writeback`` itself (its spec, script, mode and depth) on a core that wraps where
     it should saturate: not a PASS. Not a counterexample either (UNKNOWN, the induction step
@@ -181,6 +182,7 @@ def test_writeback_property_catches_a_wrong_bypass_word(tmp_path):
         "writeback: the bypass word is the word written back a cycle before"})
 
 
+@pytest.mark.slow       # make test, not make check
 @pytest.mark.parametrize("check_name,core_cls", [
     ("core_idle", mutant(IdleWriteEngine)),
     ("core_idle_slow_fabric",

@@ -90,9 +90,10 @@ def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag="", pipe
 #: ~500) runs them in make soak (``test_equality_icarus_full``).
 MAIN_RUNS = [("random", 7000, 11), ("loop", 9000, 12), ("corner", 6000, 13)]
 #: Icarus's ticks of each main run in make test: the same stimuli and seeds, so each Icarus run
-#: is a prefix of the Verilator run above (a quarter of random and loop, the whole corner
-#: script once), every output of every one of those ticks compared.
-ICARUS_TICKS = {"random": 1750, "loop": 2250, "corner": CORNER_PASS_TICKS}
+#: is a prefix of the Verilator run above (the opening of random and loop, the whole corner
+#: script once), every output of every one of those ticks compared; make soak runs them in
+#: full (``test_equality_icarus_full``).
+ICARUS_TICKS = {"random": 600, "loop": 1000, "corner": CORNER_PASS_TICKS}
 EQUALITY_RUNS = [(sim, mode, ICARUS_TICKS[mode] if sim == "icarus" else ticks, seed)
                  for mode, ticks, seed in MAIN_RUNS for sim in ("icarus", "verilator")]
 
@@ -155,6 +156,7 @@ def test_equality_short(build_root, sim):
     _check_compared(res, 300)
 
 
+@pytest.mark.slow       # make test, not make check
 def test_bench_catches_a_refused_tick_and_fails_a_stall_within_its_cap(build_root):
     """A core that silently drops its second tick keeps its outputs equal to the model's at
     each ``valid`` (stimulus and model advance per valid): the bench fails it on the spacing
@@ -186,33 +188,34 @@ def test_equality_slow_fabric_pipeline(build_root, sim, mode, ticks, seed):
         derive(preset("simulation")), pipeline=SLOW_FABRIC_PIPELINE).latency_cycles
 
 
-#: Icarus's share of the corner script in the sweep: its opening, mid-scale and the full-scale
-#: step up with the sensor stuck at mid-scale (u saturates), then the step down from full scale.
-SWEEP_ICARUS_CORNER_TICKS = 1410
+#: Icarus's share of the corner script in the sweep (make test): its opening, mid-scale and
+#: most of the full-scale step up with the sensor held at mid-scale (u saturates). Verilator
+#: runs the whole script on every swept configuration in make soak (a Verilator build per
+#: configuration, 30-150 s each, does not fit make test's budget).
+SWEEP_ICARUS_CORNER_TICKS = 600
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SWEEP))
 def test_equality_sweep(build_root, name):
-    """Every swept configuration on Icarus: the loop, and the corner script's opening."""
+    """Every swept configuration on Icarus: the loop, random stimulus and the corner script's
+    opening (its own seed's levels)."""
     cfg = SWEEP[name]
-    res = run_equality(build_root, "icarus", cfg, "loop", 900, seed=21)
-    _check_compared(res, 900)
-    res2 = run_equality(build_root, "icarus", cfg, "corner", SWEEP_ICARUS_CORNER_TICKS,
-                        seed=23)
-    _check_compared(res2, SWEEP_ICARUS_CORNER_TICKS)
+    # 1,200 ticks in all, as before the corner script joined (loop 900, random 300)
+    for mode, ticks, seed in (("loop", 500, 21), ("random", 100, 22),
+                              ("corner", SWEEP_ICARUS_CORNER_TICKS, 23)):
+        _check_compared(run_equality(build_root, "icarus", cfg, mode, ticks, seed=seed), ticks)
 
 
-@pytest.mark.slow
+@pytest.mark.soak
 @pytest.mark.parametrize("name", sorted(SWEEP))
 def test_equality_sweep_verilator(build_root, name):
-    """Every swept configuration on Verilator: random stimulus and the whole corner script
-    (its seed's levels: another seed than Icarus's)."""
+    """Every swept configuration on Verilator (make soak): random stimulus and the whole
+    corner script (another seed's levels than Icarus's)."""
     cfg = SWEEP[name]
-    res = run_equality(build_root, "verilator", cfg, "random", 300, seed=22)
-    _check_compared(res, 300)
-    res2 = run_equality(build_root, "verilator", cfg, "corner", CORNER_PASS_TICKS, seed=24)
-    _check_compared(res2, CORNER_PASS_TICKS)
+    for mode, ticks, seed in (("random", 2000, 22), ("corner", CORNER_PASS_TICKS, 24)):
+        _check_compared(run_equality(build_root, "verilator", cfg, mode, ticks, seed=seed),
+                        ticks)
 
 
 def test_outputs_do_not_depend_on_tick_divider(build_root):

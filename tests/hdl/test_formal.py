@@ -405,6 +405,7 @@ def test_main_prints_a_line_per_check_writes_reports_and_fails_on_any_failure(
 
 # --- a mutant for each proof that had none: caught by a trace, each by its own property -----
 
+@pytest.mark.slow       # make test, not make check
 def test_lockup_property_catches_a_parser_that_never_times_out(tmp_path):
     # the proof is 2-inductive; a trace from reset needs a frame begun (SYNC at step 0) and
     # timeout_cycles + 1 = 17 silent cycles after it (since reads 17 at step 18): the base
@@ -415,6 +416,7 @@ def test_lockup_property_catches_a_parser_that_never_times_out(tmp_path):
                           allowed={"invariant: idle counter is the gap so far"})
 
 
+@pytest.mark.slow       # make test, not make check
 def test_crc_property_at_32_bytes_catches_a_crc_skipped_with_the_largest_buffer(tmp_path):
     # the mutant is the real parser at the board's buffer (FrameParser's own elaborate, which
     # link_crc proves) and skips the CRC at 32 bytes; the shortest frame, one byte a cycle:
@@ -435,6 +437,7 @@ def test_limits_property_catches_a_range_check_narrower_than_the_samples(tmp_pat
     assert_counterexample(result, {"no false alarm: a fault bit rises only after its condition"})
 
 
+@pytest.mark.slow       # make test, not make check
 def test_lockup_proof_at_the_board_timeout_cannot_pass_a_parser_that_never_times_out(tmp_path):
     """Not a counterexample: at the board's timeout a trace from reset needs 13,022 steps, out
     of a bounded check's reach. What this shows is weaker, and said as such: the proof in its
