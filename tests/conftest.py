@@ -58,8 +58,6 @@ SLOW_FIRST = (
     "tests/hdl/test_formal.py::test_property_holds[core_cover_datapath]",            # 24 s
     # issue 25's, timed with the machine's load average near 20 (halve them, roughly, for a
     # machine of its own)
-    "tests/hdl/test_formal.py::test_crc_property_at_32_bytes_catches",               # 123 s
-    "tests/hdl/test_core_formal.py::test_writeback_proof_cannot_pass",               # 90 s
     "tests/hdl/test_formal.py::test_lockup_property_catches",                        # 68 s
     "tests/hdl/test_formal.py::test_property_holds[core_timing_one_channel]",        # 55 s
     "tests/hdl/test_core_formal.py::test_idle_property_catches",                     # 35-39 s

@@ -136,7 +136,7 @@ MidTickGainCore = mutant(MidTickGainEngine)
 RefusedTickLatchesCore = mutant(RefusedTickLatchesEngine)
 
 
-@pytest.mark.slow       # make test, not make check
+@pytest.mark.soak       # 90-123 s on a loaded machine: make soak, not make test
 def test_writeback_proof_cannot_pass_a_writeback_without_saturation(tmp_path):
     """``core_writeback`` itself (its spec, script, mode and depth) on a core that wraps where
     it should saturate: not a PASS. Not a counterexample either (UNKNOWN, the induction step

@@ -416,7 +416,7 @@ def test_lockup_property_catches_a_parser_that_never_times_out(tmp_path):
                           allowed={"invariant: idle counter is the gap so far"})
 
 
-@pytest.mark.slow       # make test, not make check
+@pytest.mark.soak       # 90-123 s on a loaded machine: make soak, not make test
 def test_crc_property_at_32_bytes_catches_a_crc_skipped_with_the_largest_buffer(tmp_path):
     # the mutant is the real parser at the board's buffer (FrameParser's own elaborate, which
     # link_crc proves) and skips the CRC at 32 bytes; the shortest frame, one byte a cycle:
