@@ -30,6 +30,7 @@ from amaranth.back import verilog
 
 from boards.area_core import blocks_of
 from boards.area_flow import EP4CE22, estimate_intel, ice40_fmax, le_breakdown
+from gen.board import BoardConfig
 from gen.config import PRESETS, preset
 from hdl.board import BoardTop
 
@@ -82,18 +83,20 @@ def memories_in_logic(path):
     return out
 
 
-def _emit(cfg, path, **kwargs):
-    board = BoardTop(cfg, **kwargs)
+def _emit(cfg, path, board_config=None, core=None):
+    board = BoardTop(cfg, board_config, core)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(verilog.convert(board, name="adrc_board", emit_src=False))
     return board
 
 
-def board_resources(cfg, work_dir, *, include_cycloneive=False, ice40=True, **kwargs):
+def board_resources(cfg, work_dir, board_config=None, core=None, *, include_cycloneive=False,
+                    ice40=True):
     """Estimate the board design; returns the result dict written to resources.json."""
     work_dir = pathlib.Path(work_dir)
     v = work_dir / "rtl" / "adrc_board.v"
-    board = _emit(cfg, v, **kwargs)
+    board_config = BoardConfig() if board_config is None else board_config
+    board = _emit(cfg, v, board_config, core)
     t0 = time.time()
     res = estimate_intel([v], "adrc_board", work_dir / "intel",
                          include_cycloneive=include_cycloneive)
@@ -110,7 +113,7 @@ def board_resources(cfg, work_dir, *, include_cycloneive=False, ice40=True, **kw
                      "board": board.describe()}
     if ice40:
         v2 = work_dir / "rtl_ice40" / "adrc_board.v"
-        _emit(cfg, v2, **{**kwargs, "log_depth": 511})
+        _emit(cfg, v2, board_config.replace(log_depth=511), core)
         t0 = time.time()
         res["ice40"] = ice40_fmax([v2], "adrc_board", work_dir / "ice40", device="hx8k",
                                   clock_mhz=50.0)
@@ -197,9 +200,8 @@ def main(argv=None):
                     help="also the slow all-soft-multiplier cycloneive run")
     args = ap.parse_args(argv)
     cfg = preset(args.preset, channels=args.channels)
-    res = board_resources(cfg, pathlib.Path("build/area_board"),
-                          include_cycloneive=args.cycloneive, ice40=not args.no_ice40,
-                          sensor=args.sensor)
+    res = board_resources(cfg, pathlib.Path("build/area_board"), BoardConfig(sensor=args.sensor),
+                          include_cycloneive=args.cycloneive, ice40=not args.no_ice40)
     md, js = write_report(res, args.out)
     print(md.read_text())
     print(f"wrote {md} and {js}")

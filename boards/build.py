@@ -27,6 +27,7 @@ import sys
 
 from boards.de0_nano import DE0NanoPlatform
 from boards.top import De0NanoTop
+from gen.board import BoardConfig
 from gen.config import PRESETS, preset
 
 __all__ = ["NAME", "make_plan", "io_constraints", "sta_summary", "main"]
@@ -53,16 +54,16 @@ def io_constraints(qsf, clock):
     return "\n".join(lines)
 
 
-def make_plan(cfg, **board_kwargs):
+def make_plan(cfg, board=None, core=None):
     """The platform build plan of the board design (nothing is run); returns (plan, top).
 
     The ``.sdc`` gets :func:`io_constraints` (a first plan gives the pin names)."""
-    top = De0NanoTop(cfg, **board_kwargs)
+    top = De0NanoTop(cfg, board, core)
     platform = DE0NanoPlatform()
     first = platform.build(top, name=NAME, do_build=False)
     clock = re.search(r'create_clock .*\[get_ports "([^"]+)"\]', first.files[f"{NAME}.sdc"])[1]
     extra = io_constraints(first.files[f"{NAME}.qsf"], clock)
-    top = De0NanoTop(cfg, **board_kwargs)
+    top = De0NanoTop(cfg, board, core)
     plan = DE0NanoPlatform().build(top, name=NAME, do_build=False, add_constraints=extra)
     return plan, top
 
@@ -122,7 +123,7 @@ def main(argv=None):
     cfg = preset(args.preset, channels=args.channels)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    plan, top = make_plan(cfg, sensor=args.sensor)
+    plan, top = make_plan(cfg, BoardConfig(sensor=args.sensor))
     plan.extract(out)
     zip_path = out / f"{NAME}_plan.zip"
     plan.archive(zip_path)

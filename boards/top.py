@@ -15,12 +15,12 @@ __all__ = ["De0NanoTop", "LED_BITS"]
 class De0NanoTop(wiring.Component):
     """:class:`BoardTop` on the DE0-Nano's resources (``boards.de0_nano.DE0NanoPlatform``).
 
-    Takes the same arguments as :class:`BoardTop`; ``sensor`` selects ``ext_adc 0`` or
+    Takes the same arguments as :class:`BoardTop`; ``board.sensor`` selects ``ext_adc 0`` or
     ``spi_adc 0``; channel ``i`` drives ``hbridge i``; LEDs 0-7 show :data:`LED_BITS`.
     """
 
-    def __init__(self, cfg, **kwargs):
-        self.board = BoardTop(cfg, **kwargs)
+    def __init__(self, cfg, board=None, core=None):
+        self.board = BoardTop(cfg, board, core)
         super().__init__({})
 
     def elaborate(self, platform):

@@ -45,10 +45,19 @@ from amaranth.hdl import ResetInserter
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
-from gen.board import PWM_CODE_WIDTH, SCALE_SHIFT, pwm_code, pwm_scale
-from gen.checks import check_bool, check_int, check_one_of, check_real
+from gen.board import (
+    LOG_VARIABLES,
+    PWM_CODE_WIDTH,
+    SCALE_SHIFT,
+    SENSORS,
+    BoardConfig,
+    pwm_code,
+    pwm_scale,
+)
+from gen.checks import check_int, check_real
 from gen.config import AdrcConfig
 from gen.design import derive
+from gen.design_file import CoreOptions, design_hash, pipeline_named
 from hdl._validating import validating
 from hdl.core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
 from hdl.fixedpoint import requant, rescale, shape_of
@@ -61,10 +70,9 @@ from hdl.io.spi_adc import Adc128s022, SpiAdc16Reader
 from hdl.io.uart import UARTRx, UARTTx, baud_divider
 from hdl.io.watchdog import Watchdog
 
-__all__ = ["BoardTop", "SENSORS", "PWM_CODE_WIDTH", "LED_BITS", "pwm_code", "pwm_scale",
-           "default_disturbance_limit_volts"]
+__all__ = ["BoardTop", "BoardConfig", "CoreOptions", "SENSORS", "PWM_CODE_WIDTH", "LED_BITS",
+           "pwm_code", "pwm_scale", "default_disturbance_limit_volts", "board_ident"]
 
-SENSORS = ("ext_adc", "onboard")
 #: Meaning of the eight LEDs, LED0 first.
 #: ``fault``: any fault latched (the bridge at 0 V); ``fault_disturbance``: one of them is the
 #: disturbance limit (the host's READ_STATUS tells which).
@@ -99,6 +107,33 @@ def conversion_cycles(sensor, sclk_div, frames):
     return frames * (34 * sclk_div + 3) + 2
 
 
+def board_ident(cfg, board=None, core=None, *, design=None):
+    """The :class:`~hdl.io.link_format.Ident` a board of this design answers IDENT with (what
+    :class:`BoardTop` is built with: a host compares it with the board's without building).
+
+    Parameters
+    ----------
+    cfg : AdrcConfig
+    board : BoardConfig or None
+        Default ``BoardConfig()``; resolved for ``cfg``.
+    core : CoreOptions or None
+        Default ``CoreOptions()``.
+    design : gen.design.Design or None
+        ``derive(cfg)`` by default.
+    """
+    board = (BoardConfig() if board is None else board).resolved(cfg)
+    core = CoreOptions() if core is None else core
+    design = derive(cfg) if design is None else design
+    layout = log_layout(design, variables=board.log_variables, bits=board.log_bits,
+                        channel=board.log_channel, depth=board.log_depth)
+    return fmt.Ident(
+        version=fmt.LINK_FORMAT_VERSION, design_hash=design_hash(cfg, core, board),
+        channels=cfg.channels, clock_hz=round(cfg.clock_hz), tick_cycles=board.tick_cycles(cfg),
+        runtime_gains=core.runtime_gains, log_channel=layout.channel, log_depth=layout.depth,
+        log_fields=tuple((f.name, f.stored) for f in layout.fields),
+        formats=tuple((v, getattr(design.fmt, v)) for v in LOG_VARIABLES))
+
+
 class BoardTop(wiring.Component):
     """The complete board design with plain pins.
 
@@ -107,38 +142,14 @@ class BoardTop(wiring.Component):
     cfg : AdrcConfig
         The core's configuration; ``cfg.channels`` bridges (1 to 3, the DE0-Nano has three
         H-bridge resources). The paper's experiment rig is one channel.
-    sensor : str
-        ``"ext_adc"`` (a 16-bit SPI ADC on the GPIO header; one channel only) or ``"onboard"``
-        (the DE0-Nano's ADC128S022, 12 bit scaled to 16, channels ``adc_channels``).
-    adc_channels : sequence of int or None
-        ADC128S022 inputs of the core channels; default ``0 .. channels - 1``.
-    sclk_div : int
-        SPI SCLK half period in cycles (8: 3.125 MHz at 50 MHz, inside the ADC128S022's 3.2 MHz).
-    baud : float
-        UART bit rate (default 115200).
-    pwm_freq_hz : float or None
-        PWM frequency; default one period per control tick (20.83 kHz at 48 us), which keeps
-        the PWM aligned with the core's updates. Must be at least 20 kHz.
-    dead_cycles : int
-        Bridge dead band in clock cycles (10 = 200 ns at 50 MHz).
-    tick_divider : int or None
-        Clock cycles per control tick; default ``cfg.tick_cycles``. Only simulations shorten it
-        (the per-tick arithmetic does not depend on it; the PWM resolution does).
-    log_variables, log_bits, log_channel, log_depth
-        The logger's :func:`~hdl.io.logger.log_layout` (default y, z2, z3, u; 18 bits; channel
-        0; 2047 entries).
-    valid_min_counts, valid_max_counts, max_missed_ticks
-        The watchdog's limits (:class:`~hdl.io.watchdog.Watchdog`).
-    disturbance_limit_volts : float or None
-        The watchdog's limit on the observer's disturbance estimate, as the voltage that would
-        cancel it (``|z3| / (b T^2)``); default :func:`disturbance_limit_volts`; 0 turns the
-        check off.
-    link_timeout_bits : int
-        Inter-byte timeout of the frame parser in bit times (16 to 1000; default 30 = 3 bytes).
-    runtime_gains : bool
-        Load gains at run time through LOAD_GAINS (index into ``hdl.core.GAIN_NAMES``, raw value
-        in that coefficient's format, see the manifest); off by default: the paper's gains are
-        fixed.
+    board : BoardConfig or None
+        Everything around the core (sensor, SPI, UART, PWM, logger, watchdog, link timeout:
+        :class:`gen.board.BoardConfig`); default ``BoardConfig()``, resolved for ``cfg``.
+    core : CoreOptions or None
+        How the core is built (:class:`gen.design_file.CoreOptions`: pipeline, read ports,
+        microcode, run-time gains); default ``CoreOptions()``. With run-time gains, LOAD_GAINS
+        loads a gain (index into ``hdl.core.GAIN_NAMES``, raw value in that coefficient's
+        format, see the manifest).
 
     Members
     -------
@@ -151,79 +162,67 @@ class BoardTop(wiring.Component):
         :data:`LED_BITS`.
     """
 
-    def __init__(self, cfg, *, sensor="ext_adc", adc_channels=None, sclk_div=8, baud=115200,
-                 pwm_freq_hz=None, dead_cycles=10, tick_divider=None,
-                 log_variables=("y", "z2", "z3", "u"), log_bits=18, log_channel=0,
-                 log_depth=2047, valid_min_counts=1, valid_max_counts=65534,
-                 max_missed_ticks=2, link_timeout_bits=30, runtime_gains=False,
-                 disturbance_limit_volts=None):
+    def __init__(self, cfg, board=None, core=None):
         built = []   # the sub-components, silenced with the board if a later check fails
         with validating(self, built):
             if not isinstance(cfg, AdrcConfig):
                 raise TypeError(f"cfg must be an AdrcConfig, not {cfg!r}")
+            board = BoardConfig() if board is None else board
+            core = CoreOptions() if core is None else core
+            if not isinstance(board, BoardConfig):
+                raise TypeError(f"board must be a BoardConfig, not {board!r}")
+            if not isinstance(core, CoreOptions):
+                raise TypeError(f"core must be a CoreOptions, not {core!r}")
             check_int("channels", cfg.channels, 1, fmt.TARGET_CHANNELS)
             if cfg.sensor_bits != 16:
                 raise ValueError(f"cfg.sensor_bits must be 16 (the ADC interfaces deliver 16-bit "
                                  f"counts), not {cfg.sensor_bits}")
-            check_one_of("sensor", sensor, SENSORS)
-            if sensor == "ext_adc" and cfg.channels != 1:
-                raise ValueError(f"sensor 'ext_adc' reads one channel; cfg.channels is "
-                                 f"{cfg.channels} (use sensor='onboard')")
-            if adc_channels is None:
-                adc_channels = tuple(range(cfg.channels))
-            adc_channels = tuple(adc_channels)
-            if sensor == "onboard" and len(adc_channels) != cfg.channels:
-                raise ValueError(f"adc_channels must have {cfg.channels} entries (one per "
-                                 f"channel), not {len(adc_channels)}")
-            check_int("sclk_div", sclk_div, 1, 255)
-            check_bool("runtime_gains", runtime_gains)
+            board = board.resolved(cfg)
             design = derive(cfg)
-            tick = cfg.tick_cycles if tick_divider is None else tick_divider
-            latency = AdrcCore.latency_for(cfg)
-            frames = 1 if sensor == "ext_adc" else len(adc_channels) + 1
-            conv = conversion_cycles(sensor, sclk_div, frames)
+            tick = board.tick_cycles(cfg)
+            latency = AdrcCore.latency_for(cfg, core.read_ports, pipeline_named(core.pipeline))
+            frames = 1 if board.sensor == "ext_adc" else len(board.adc_channels) + 1
+            conv = conversion_cycles(board.sensor, board.sclk_div, frames)
             if conv + latency + 10 > tick:
                 raise ValueError(f"tick_divider = {tick} is too short: a conversion takes up to "
                                  f"{conv} cycles and the core {latency}; allowed "
                                  f"tick_divider >= {conv + latency + 10}")
-            if pwm_freq_hz is None:
-                pwm_freq_hz = cfg.clock_hz / tick
+            pwm_freq_hz = (cfg.clock_hz / tick if board.pwm_freq_hz is None
+                           else board.pwm_freq_hz)
             check_real("pwm_freq_hz", pwm_freq_hz, 20e3)
-            baud_divider(cfg.clock_hz, baud)
-            check_int("link_timeout_bits", link_timeout_bits, 16, 1000)
-            layout = log_layout(design, variables=log_variables, bits=log_bits,
-                                channel=log_channel, depth=log_depth)
+            baud_divider(cfg.clock_hz, board.baud)
+            layout = log_layout(design, variables=board.log_variables, bits=board.log_bits,
+                                channel=board.log_channel, depth=board.log_depth)
+            ident = board_ident(cfg, board, core, design=design)
             # Sub-components last: each one built before a later one rejects its parameters
             # is silenced with the board, so a rejected BoardTop leaves no "never elaborated"
             # warnings.
-            if disturbance_limit_volts is None:
-                disturbance_limit_volts = default_disturbance_limit_volts(cfg)
-            check_real("disturbance_limit_volts", disturbance_limit_volts, 0.0,
-                       cfg.supply_volts)
+            limit_volts = (default_disturbance_limit_volts(cfg)
+                           if board.disturbance_limit_volts is None
+                           else board.disturbance_limit_volts)
+            check_real("disturbance_limit_volts", limit_volts, 0.0, cfg.supply_volts)
             z3_fmt = design.fmt.z3
-            limit_raw = round(disturbance_limit_volts * design.coefs.bt2.value
-                              * 2 ** z3_fmt.frac_bits)
-            built.append(AdrcCore(cfg, design=design, runtime_gains=runtime_gains))
+            limit_raw = round(limit_volts * design.coefs.bt2.value * 2 ** z3_fmt.frac_bits)
+            built.append(AdrcCore(cfg, design=design, **core.core_args()))
             built.append(Watchdog(channels=cfg.channels, sample_bits=16,
-                                  min_counts=valid_min_counts, max_counts=valid_max_counts,
-                                  max_missed_ticks=max_missed_ticks,
+                                  min_counts=board.valid_min_counts,
+                                  max_counts=board.valid_max_counts,
+                                  max_missed_ticks=board.max_missed_ticks,
                                   disturbance_bits=z3_fmt.width if limit_raw else 0,
                                   disturbance_limit=max(1, limit_raw)))
             built.append(HBridgePwm(channels=cfg.channels, code_width=PWM_CODE_WIDTH,
                                     clk_freq_hz=cfg.clock_hz, pwm_freq_hz=pwm_freq_hz,
-                                    dead_cycles=dead_cycles))
-            core, watchdog, pwm = built
+                                    dead_cycles=board.dead_cycles))
+            core_block, watchdog, pwm = built
         self._cfg = cfg
+        self._board = board
+        self._core_options = core
         self._design = design
-        self._sensor = sensor
-        self._adc_channels = adc_channels
-        self._sclk_div = sclk_div
-        self._baud = baud
         self._tick = tick
         self._conversion_cycles = conv
         self._layout = layout
-        self._link_timeout_bits = link_timeout_bits
-        self._core = core
+        self._ident = ident
+        self._core = core_block
         self._watchdog = watchdog
         self._pwm = pwm
         n = cfg.channels
@@ -235,10 +234,13 @@ class BoardTop(wiring.Component):
         })
 
     cfg = property(lambda self: self._cfg)
+    board = property(lambda self: self._board)
+    core_options = property(lambda self: self._core_options)
     design = property(lambda self: self._design)
     layout = property(lambda self: self._layout)
-    sensor = property(lambda self: self._sensor)
-    adc_channels = property(lambda self: self._adc_channels)
+    ident = property(lambda self: self._ident)
+    sensor = property(lambda self: self._board.sensor)
+    adc_channels = property(lambda self: self._board.adc_channels)
     tick_divider = property(lambda self: self._tick)
     conversion_cycles = property(lambda self: self._conversion_cycles)
     pwm = property(lambda self: self._pwm)
@@ -253,17 +255,19 @@ class BoardTop(wiring.Component):
 
     @property
     def uart_divider(self):
-        return baud_divider(self._cfg.clock_hz, self._baud)
+        return baud_divider(self._cfg.clock_hz, self._board.baud)
 
     def describe(self):
         """Parameters a host or a test needs (JSON-able)."""
-        return {"channels": self._cfg.channels, "sensor": self._sensor,
+        return {"channels": self._cfg.channels, "sensor": self.sensor,
                 "tick_divider": self._tick, "conversion_cycles": self._conversion_cycles,
                 "core_latency_cycles": self._core.latency_cycles,
                 "pwm_period_cycles": self._pwm.period, "pwm_full_scale": self._pwm.full_scale,
                 "dead_cycles": self._pwm.dead_cycles, "uart_divider": self.uart_divider,
                 "supply_volts": self._cfg.supply_volts, "log": self._layout.describe(),
-                "u_limit_raw": self._design.u_limit_raw, "u_frac_bits": self._cfg.u_frac_bits}
+                "u_limit_raw": self._design.u_limit_raw, "u_frac_bits": self._cfg.u_frac_bits,
+                "design_hash": self._ident.design_hash,
+                "link_format_version": self._ident.version}
 
     def _gain_shadow(self, m, core, disp, hold):
         """Run-time gains that survive the core's reset by a fault.
@@ -310,59 +314,79 @@ class BoardTop(wiring.Component):
 
     def elaborate(self, platform):
         m = Module()
-        cfg, d, n = self._cfg, self._design, self._cfg.channels
-        T = self._tick
-        core = self._core
+        phase, period_start = self._period(m)
+        sensors, sample_valid, raw = self._sensor_inputs(m, period_start)
+        m.submodules.watchdog = wd = self._watchdog
+        self._watchdog_inputs(m, wd, raw, sample_valid, period_start)
+        hold, core_tick = self._core_control(m, wd, phase, sample_valid, sensors)
+        parser, disp = self._link(m, hold)
+        logger = self._logger(m, sensors, disp)
+        self._status(m, wd, parser, disp, logger, sensors)
+        self._pwm_output(m, wd)
+        self._leds(m, wd, parser, logger, core_tick)
+        return m
 
-        # --- control-period phase, sensor conversion ------------------------------------------
+    def _period(self, m):
+        """The control-period phase counter; ``period_start`` at phase 0."""
+        T = self._tick
         phase = Signal(range(T))
         period_start = Signal()
         m.d.comb += period_start.eq(phase == 0)
         m.d.sync += phase.eq(Mux(phase == T - 1, 0, phase + 1))
+        return phase, period_start
 
+    def _sensor_inputs(self, m, period_start):
+        """The ADC interface: a conversion per period; the registered samples, their
+        per-channel valid strobes and the raw sample stream (for the watchdog)."""
+        n, board = self._cfg.channels, self._board
         sensors = [Signal(16, name=f"sensor_{i}") for i in range(n)]
         sample_valid = Signal(n)
-        if self._sensor == "ext_adc":
-            m.submodules.adc = adc = SpiAdc16Reader(sclk_div=self._sclk_div)
+        if board.sensor == "ext_adc":
+            m.submodules.adc = adc = SpiAdc16Reader(sclk_div=board.sclk_div)
             m.d.comb += [adc.start.eq(period_start), self.adc_sclk.eq(adc.sclk),
                          self.adc_cs.eq(adc.cs), self.adc_copi.eq(0), adc.cipo.eq(self.adc_cipo),
                          sample_valid[0].eq(adc.sample.valid)]
             with m.If(adc.sample.valid):
                 m.d.sync += sensors[0].eq(adc.sample.payload)
-        else:
-            m.submodules.adc = adc = Adc128s022(channels=self._adc_channels,
-                                                sclk_div=self._sclk_div)
-            m.d.comb += [adc.start.eq(period_start), self.adc_sclk.eq(adc.sclk),
-                         self.adc_cs.eq(adc.cs), self.adc_copi.eq(adc.copi),
-                         adc.cipo.eq(self.adc_cipo)]
-            for i, ch in enumerate(self._adc_channels):
-                hit = adc.samples.valid & (adc.samples.payload.channel == ch)
-                m.d.comb += sample_valid[i].eq(hit)
-                with m.If(hit):
-                    m.d.sync += sensors[i].eq(adc.samples.payload.counts)
+            return sensors, sample_valid, adc.sample.payload
+        m.submodules.adc = adc = Adc128s022(channels=board.adc_channels,
+                                            sclk_div=board.sclk_div)
+        m.d.comb += [adc.start.eq(period_start), self.adc_sclk.eq(adc.sclk),
+                     self.adc_cs.eq(adc.cs), self.adc_copi.eq(adc.copi),
+                     adc.cipo.eq(self.adc_cipo)]
+        for i, ch in enumerate(board.adc_channels):
+            hit = adc.samples.valid & (adc.samples.payload.channel == ch)
+            m.d.comb += sample_valid[i].eq(hit)
+            with m.If(hit):
+                m.d.sync += sensors[i].eq(adc.samples.payload.counts)
+        return sensors, sample_valid, adc.samples.payload.counts
 
-        # --- watchdog --------------------------------------------------------------------------
-        m.submodules.watchdog = wd = self._watchdog
-        raw = adc.sample.payload if self._sensor == "ext_adc" else adc.samples.payload.counts
+    def _watchdog_inputs(self, m, wd, raw, sample_valid, period_start):
+        """The watchdog's samples, period strobe and disturbance verdicts."""
+        n, core = self._cfg.channels, self._core
         for i in range(n):
             m.d.comb += wd.samples[i].eq(raw)   # looked at only with its sample_valid bit
         m.d.comb += [wd.sample_valid.eq(sample_valid), wd.tick.eq(period_start)]
-        if wd.disturbance_bits:
-            # Checked when the core's outputs are valid (done); the core holds no tick in reset.
-            # The board decides |z3| > limit when the engine writes z3 back (it stays until
-            # done) and hands the watchdog a value with that verdict, the limit + 1 or 0: one
-            # register bit per channel instead of a copy of z3, the watchdog (and its proof)
-            # unchanged.
-            m.d.comb += wd.disturbance_valid.eq(core.done)
-            limit = wd.disturbance_limit
-            for i in range(n):
-                written, z3 = self._write_back(m, "z3", i)
-                over = Signal(name=f"z3_over_limit_{i}", reset_less=True)
-                with m.If(written):
-                    m.d.sync += over.eq((z3 > limit) | (z3 < -limit))
-                m.d.comb += wd.disturbance[i].eq(Mux(over, limit + 1, 0))
+        if not wd.disturbance_bits:
+            return
+        # Checked when the core's outputs are valid (done); the core holds no tick in reset.
+        # The board decides |z3| > limit when the engine writes z3 back (it stays until
+        # done) and hands the watchdog a value with that verdict, the limit + 1 or 0: one
+        # register bit per channel instead of a copy of z3, the watchdog (and its proof)
+        # unchanged.
+        m.d.comb += wd.disturbance_valid.eq(core.done)
+        limit = wd.disturbance_limit
+        for i in range(n):
+            written, z3 = self._write_back(m, "z3", i)
+            over = Signal(name=f"z3_over_limit_{i}", reset_less=True)
+            with m.If(written):
+                m.d.sync += over.eq((z3 > limit) | (z3 < -limit))
+            m.d.comb += wd.disturbance[i].eq(Mux(over, limit + 1, 0))
 
-        # --- core, held until the first good sample and while a fault is latched --------------
+    def _core_control(self, m, wd, phase, sample_valid, sensors):
+        """The core, held until the first good sample and while a fault is latched, and its
+        tick strobe; returns ``(hold, core_tick)``."""
+        n, core = self._cfg.channels, self._core
         hold = Signal(init=1)
         have_sample = Signal()
         # The ADC128S022 delivers the channels of a scan in consecutive frames, one sample_valid
@@ -390,18 +414,22 @@ class BoardTop(wiring.Component):
         m.d.comb += core.tick.eq(core_tick)
         for i in range(n):
             m.d.comb += getattr(core, f"sensor_{i}").eq(sensors[i])
+        return hold, core_tick
 
-        # --- link: UART, parser, dispatcher, framer --------------------------------------------
+    def _link(self, m, hold):
+        """UART, frame parser, dispatcher and response framer; the dispatcher drives the
+        core's start, targets and (with run-time gains) its gain port."""
+        cfg, core, n = self._cfg, self._core, self._cfg.channels
         div = self.uart_divider
-        m.submodules.uart_rx = urx = UARTRx(clk_freq_hz=cfg.clock_hz, baud=self._baud)
-        m.submodules.uart_tx = utx = UARTTx(clk_freq_hz=cfg.clock_hz, baud=self._baud)
+        m.submodules.uart_rx = urx = UARTRx(clk_freq_hz=cfg.clock_hz, baud=self._board.baud)
+        m.submodules.uart_tx = utx = UARTTx(clk_freq_hz=cfg.clock_hz, baud=self._board.baud)
         m.submodules.parser = parser = FrameParser(
-            timeout_cycles=min(2 ** 24, self._link_timeout_bits * div))
+            timeout_cycles=min(2 ** 24, self._board.link_timeout_bits * div))
         m.submodules.framer = framer = ResponseFramer()
         gains = core.runtime_gains
         m.submodules.dispatch = disp = Dispatcher(
             channels=n, layout=self._layout, gain_count=len(GAIN_NAMES) if gains else 0,
-            gain_bits=self._cfg.coef_bits)
+            gain_bits=cfg.coef_bits, ident=self._ident.encode())
         if gains:
             self._gain_shadow(m, core, disp, hold)
         m.d.comb += [urx.rx.eq(self.uart_rx), self.uart_tx.eq(utx.tx)]
@@ -410,13 +438,14 @@ class BoardTop(wiring.Component):
         wiring.connect(m, disp.header, framer.header)
         wiring.connect(m, disp.payload, framer.payload)
         wiring.connect(m, framer.tx, utx.data)
-
         m.d.comb += core.start.eq(disp.start)
         for i in range(n):
             m.d.comb += getattr(core, f"target_{i}").eq(disp.targets[i])
+        return parser, disp
 
-        # --- logger ------------------------------------------------------------------------------
-        lay = self._layout
+    def _logger(self, m, sensors, disp):
+        """The logger, fed one entry per ``done`` and read by the dispatcher."""
+        core, lay = self._core, self._layout
         ch = lay.channel
         # The logger takes its fields requantised to the stored formats. y is the sample the
         # core latched at its tick: the sensor register still holds it at done, because the
@@ -442,8 +471,11 @@ class BoardTop(wiring.Component):
         m.d.comb += [logger.strobe.eq(core.done), logger.arm.eq(disp.start),
                      logger.read_addr.eq(disp.log_addr), logger.read_en.eq(disp.log_read),
                      disp.log_data.eq(logger.read_data)]
+        return logger
 
-        # --- status ------------------------------------------------------------------------------
+    def _status(self, m, wd, parser, disp, logger, sensors):
+        """The READ_STATUS sources and the host's fault clear."""
+        core = self._core
         m.d.comb += [
             disp.safe.eq(wd.safe), wd.clear.eq(disp.clear_faults),
             disp.faults.eq(wd.faults),
@@ -454,7 +486,9 @@ class BoardTop(wiring.Component):
         for name in COUNTERS:
             m.d.comb += getattr(disp, name).eq(getattr(parser, name))
 
-        # --- PWM -----------------------------------------------------------------------------
+    def _pwm_output(self, m, wd):
+        """u -> PWM codes (0 while a fault is latched), the PWM aligned with ``done``."""
+        core, d, n = self._core, self._design, self._cfg.channels
         pwm = self._pwm
         pwm_hold = Signal(init=1)
         align = Signal(range(5))
@@ -485,7 +519,9 @@ class BoardTop(wiring.Component):
         m.d.comb += [pwm.strobe.eq(core.done | wd.safe), pwm.enable.eq(1),
                      self.pwm_a.eq(pwm.a), self.pwm_b.eq(pwm.b), self.pwm_en.eq(pwm.en)]
 
-        # --- LEDs ------------------------------------------------------------------------------
+    def _leds(self, m, wd, parser, logger, core_tick):
+        """:data:`LED_BITS`."""
+        core = self._core
         ticks = Signal(14)
         with m.If(core_tick):
             m.d.sync += ticks.eq(ticks + 1)
@@ -503,4 +539,3 @@ class BoardTop(wiring.Component):
         m.d.comb += self.leds.eq(Cat(
             ticks[-1], core.moving, logger.recording, logger.full,
             wd.safe, (wd.faults & fmt.Fault.DISTURBANCE) != 0, activity, errors))
-        return m

@@ -51,8 +51,10 @@ import numpy as np
 
 from boards.host import protocol
 from boards.host.tool import Link
+from gen.board import BoardConfig
 from gen.config import PRESETS, preset
 from gen.design import derive
+from gen.design_file import CoreOptions
 from gen.model import IntModel
 from hdl.board import BoardTop
 from hdl.io.link_format import Command
@@ -83,8 +85,8 @@ class BoardSimulation:
     Parameters
     ----------
     cfg : AdrcConfig
-    board_args : dict
-        Keyword arguments of :class:`BoardTop` besides ``cfg``.
+    board : BoardConfig
+        The board around the core (:class:`gen.board.BoardConfig`).
     plant_cfg : PlantConfig
         It must agree with ``cfg`` (:meth:`PlantConfig.check_controller`; make it with
         :meth:`PlantConfig.for_controller`).
@@ -94,6 +96,8 @@ class BoardSimulation:
         Use the FST-capable build (:meth:`trace`).
     record : bool
         Keep per-conversion records (:meth:`records`).
+    core : CoreOptions or None
+        How the core is built (:class:`gen.design_file.CoreOptions`; default the defaults).
 
     Members
     -------
@@ -110,15 +114,15 @@ class BoardSimulation:
         voltages (an open coil, a supply sag); ``None``: the bridge's.
     """
 
-    def __init__(self, cfg, board_args, plant_cfg, build_root, *, trace=False, record=False,
-                 log=print):
+    def __init__(self, cfg, board, plant_cfg, build_root, *, trace=False, record=False,
+                 log=print, core=None):
         plant_cfg.check_controller(cfg)
         if plant_cfg.n_channels != cfg.channels:
             raise ValueError(f"the plant model {plant_cfg.model!r} has {plant_cfg.n_channels} "
                              f"channels; cfg.channels is {cfg.channels}")
         self.cfg = cfg
-        self.board = BoardTop(cfg, **board_args)
-        lib = build_board_harness(self.board, board_args, build_root, trace=trace, log=log)
+        self.board = BoardTop(cfg, board, core)
+        lib = build_board_harness(self.board, build_root, trace=trace, log=log)
         self.hw = VerilatorBoard(lib, self.board)
         self.plant = Plant(plant_cfg)
         self.periods = 0
@@ -453,10 +457,10 @@ def _parser():
     # input delay: here the coils see the board's PWM, whose timing is the board's own.
     add_plant_arguments(ap, exclude=("--input-delay-us",))
     ap.add_argument("--seed", type=int, default=0, help="sensor noise seed")
-    ap.add_argument("--baud", type=float, default=115200)
-    ap.add_argument("--log-variables", default="y,z2,z3,u")
-    ap.add_argument("--log-bits", type=int, default=18)
-    ap.add_argument("--log-depth", type=int, default=2047)
+    ap.add_argument("--baud", type=float, default=None, help="default: the design's")
+    ap.add_argument("--log-variables", default=None, help="default: the design's")
+    ap.add_argument("--log-bits", type=int, default=None, help="default: the design's")
+    ap.add_argument("--log-depth", type=int, default=None, help="default: the design's")
     ap.add_argument("--runtime-gains", action="store_true",
                     help="build the board with run-time gains (LOAD_GAINS)")
     ap.add_argument("--port-kind", choices=("pty", "socket", "both"), default="pty")
@@ -479,6 +483,20 @@ def _parser():
                     help="measure the speed over this many periods (no serial port) into "
                          "build/reports/board_sim_bench.md, then exit")
     return ap
+
+
+def _board_options(board, args):
+    """``board`` with the command line's board options applied (those given)."""
+    changes = {}
+    if args.baud is not None:
+        changes["baud"] = args.baud
+    if args.log_variables is not None:
+        changes["log_variables"] = tuple(args.log_variables.split(","))
+    if args.log_bits is not None:
+        changes["log_bits"] = args.log_bits
+    if args.log_depth is not None:
+        changes["log_depth"] = args.log_depth
+    return board.replace(**changes)
 
 
 def bench(sim, periods, out_dir):
@@ -547,17 +565,14 @@ def main(argv=None):
         fst_window = (first, last)
     try:
         cfg = preset(args.preset, channels=args.channels)
-        board_args = dict(sensor=sensor, baud=args.baud,
-                          log_variables=tuple(args.log_variables.split(",")),
-                          log_bits=args.log_bits, log_depth=args.log_depth)
-        if args.runtime_gains:      # only then: the build cache is keyed by these arguments
-            board_args["runtime_gains"] = True
+        board = _board_options(BoardConfig(sensor=sensor), args)
+        core = CoreOptions(runtime_gains=args.runtime_gains)
         plant_cfg = apply_plant_options(PlantConfig.for_controller(
             cfg, model="single" if args.channels == 1 else "manipulator", seed=args.seed),
             plant_options(args))
-        sim = BoardSimulation(cfg, board_args, plant_cfg, args.build,
+        sim = BoardSimulation(cfg, board, plant_cfg, args.build,
                               trace=args.fst is not None, record=args.record is not None,
-                              log=lambda *a: print(*a, file=sys.stderr, flush=True))
+                              log=lambda *a: print(*a, file=sys.stderr, flush=True), core=core)
     except (TypeError, ValueError) as exc:
         ap.error(str(exc))
     if args.bench is not None:
@@ -580,9 +595,11 @@ def main(argv=None):
     info = sim.board.describe()
     for e in endpoints:
         print(f"board-sim: {e.kind} {e.url}", flush=True)
+    board = sim.board.board
     print(f"board-sim: {args.preset} preset, {args.channels} channel(s), sensor {sensor}, "
-          f"{args.baud:g} baud (divider {info['uart_divider']}), log "
-          f"{args.log_variables} x {args.log_depth}; Ctrl-C stops", flush=True)
+          f"{board.baud:g} baud (divider {info['uart_divider']}), log "
+          f"{','.join(board.log_variables)} x {board.log_depth}, design hash "
+          f"{sim.board.ident.design_hash}; Ctrl-C stops", flush=True)
 
     # Installed explicitly: a shell starts background jobs with SIGINT ignored, and Python then
     # installs no KeyboardInterrupt handler of its own.

@@ -57,22 +57,20 @@ import numpy as np
 import pywellen
 
 from boards.host.tool import Board
+from gen.board import BoardConfig
 from gen.config import preset
 from gen.design import derive
 from hdl.board import LED_BITS
 from hdl.io.link_format import Fault, Result
-from hdl.io.logger import log_layout
 from sim.board_sim import BoardLink, BoardSimulation, restart_matches
 from sim.plant import PlantConfig
 from sim.rtl.cache import REPO
 
 __all__ = ["FaultCase", "FAULTS", "HEALTHY", "run_case", "run_all", "write_report", "main"]
 
-BAUD = 3_125_000
-LOG_DEPTH = 512
-#: The board: spelled as ``python -m sim.board_sim`` spells it, so that both share one build.
-BOARD_ARGS = dict(sensor="ext_adc", baud=BAUD, log_variables=("y", "z2", "z3", "u"),
-                  log_bits=18, log_depth=LOG_DEPTH)
+#: The board: the default one with a fast UART and a short log (the scenarios read many logs);
+#: ``python -m sim.board_sim --baud 3125000 --log-depth 512`` is the same build.
+BOARD = BoardConfig(sensor="ext_adc", baud=3_125_000, log_depth=512)
 SETTLE_S = 0.010
 MOVE_COUNTS = 3000          # 0.55 mm at 5.46 counts/um
 MOVE_S = 0.030
@@ -135,8 +133,7 @@ FAULTS = {f.name: f for f in (
 def _make_sim(build_root, seed):
     cfg = preset("experiment", channels=1)
     plant = PlantConfig.for_controller(cfg, model="single", seed=seed)
-    board_args = BOARD_ARGS
-    return cfg, BoardSimulation(cfg, board_args, plant, build_root, record=True,
+    return cfg, BoardSimulation(cfg, BOARD, plant, build_root, record=True,
                                 log=lambda *a: None)
 
 
@@ -156,8 +153,8 @@ def run_case(case, build_root, *, seed=7):
 
 def _scenario(case, cfg, sim):
     T = cfg.period_s
-    board = Board(BoardLink(sim), baud=BAUD)
-    layout = log_layout(derive(cfg), depth=LOG_DEPTH)
+    board = Board(BoardLink(sim), baud=BOARD.baud)
+    layout = sim.board.layout
     link = board.link
     link.sleep(SETTLE_S)
     rest = board.status()["sensor_0"]
@@ -212,7 +209,7 @@ def _scenario(case, cfg, sim):
     after = board.status()
     exact = None
     if latched["faults"] and after["faults"] == 0 and board.start() == Result.OK:
-        link.sleep(LOG_DEPTH * T + 0.002)
+        link.sleep(BOARD.log_depth * T + 0.002)
         entries = board.read_log(layout)
         rec = sim.records()
         exact = restart_matches(cfg, layout, rec["adc_words"].tolist(), clear_at, entries, up)
@@ -310,10 +307,10 @@ def zero_volt_cycles(build_root, fst_path, *, seed=7):
     """
     cfg = preset("experiment", channels=1)
     plant = PlantConfig.for_controller(cfg, model="single", seed=seed)
-    sim = BoardSimulation(cfg, BOARD_ARGS, plant,
+    sim = BoardSimulation(cfg, BOARD, plant,
                           build_root, trace=True, record=True, log=lambda *a: None)
     try:
-        board = Board(BoardLink(sim), baud=BAUD)
+        board = Board(BoardLink(sim), baud=BOARD.baud)
         board.link.sleep(SETTLE_S)
         board.set_targets([board.status()["sensor_0"] + MOVE_COUNTS])
         board.start()
@@ -364,7 +361,7 @@ def write_report(rows, out_dir, cycles=None):
         "# Fault injection in closed loop", "",
         "The simulated board (`sim.board_sim`: BoardTop on Verilator, the single voice coil in "
         "MuJoCo), experiment preset, 1 channel, external 16-bit ADC, UART at "
-        f"{BAUD:,} baud; the host's view through the real protocol (READ_STATUS every "
+        f"{BOARD.baud:,.0f} baud; the host's view through the real protocol (READ_STATUS every "
         f"{POLL_S * 1e3:g} ms). Scenario: `sim/faults.py`. A fault lasts {FAULT_S * 1e3:g} ms "
         f"while the slider holds {MOVE_COUNTS} counts above its rest; "
         f"{START_AFTER_S * 1e3:g} ms into it the host commands the move back (START). "

@@ -18,12 +18,13 @@ from hdl.io.link_format import (
     SYNC,
     TARGET_CHANNELS,
     Command,
+    Ident,
     Result,
 )
 
 __all__ = ["Frame", "crc16", "encode_frame", "FrameDecoder", "set_targets", "start",
-           "read_status", "read_log", "clear_faults", "load_gains", "decode_status",
-           "decode_result", "decode_log_block"]
+           "read_status", "read_log", "clear_faults", "load_gains", "ident", "decode_status",
+           "decode_result", "decode_log_block", "decode_ident"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,6 +84,19 @@ def load_gains(index, raw_value):
     if not 0 <= raw_value <= 0xFFFF_FFFF:
         raise ValueError(f"raw_value must be in range [0, 4294967295], not {raw_value!r}")
     return encode_frame(Command.LOAD_GAINS, struct.pack(">BI", index, raw_value))
+
+
+def ident():
+    """IDENT request: the board answers with its :class:`~hdl.io.link_format.Ident`."""
+    return encode_frame(Command.IDENT)
+
+
+def decode_ident(frame):
+    """The :class:`~hdl.io.link_format.Ident` of an IDENT response frame (``ValueError`` if it
+    is not one, or of a link format this host does not read)."""
+    if frame.command != Command.IDENT | RESPONSE_FLAG:
+        raise ValueError(f"not an IDENT response: {frame!r}")
+    return Ident.decode(frame.payload)
 
 
 def decode_result(frame, command):

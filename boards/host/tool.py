@@ -19,20 +19,29 @@ is a pyserial port; the whole-board simulation (``tests/tb/board_tb.py``) passes
 drives the simulated UART pins, so the same :class:`Board` and :func:`run_experiment` code runs
 against the simulated board.
 
-The log format comes from the same configuration the bitstream was built from (``--preset``,
-``--channels`` and the logger options), through :func:`hdl.io.logger.log_layout`.
+The board says what it runs: on connect the tool asks IDENT (:class:`hdl.io.link_format.Ident`)
+and decodes the log from the answer (:meth:`hdl.io.logger.LogLayout.from_ident`), with no design
+given. With ``--design FILE`` (or ``--preset NAME``) it first checks that the board runs that
+design and refuses in one line (exit 1) when the board's design hash differs, naming both hashes
+and the fields that differ. ``--ident`` prints what the board says; ``--load-gains`` sends new
+gains to a board built with run-time gains (LOAD_GAINS), from a design file or as
+``wc=... wo=... b=...`` on the board's design; ``--list-ports`` lists the serial ports.
 """
 
 import argparse
 import csv
 import pathlib
+import sys
 import time
 
 from boards.host import protocol
+from gen import design_file
+from gen.board import BoardConfig
 from gen.checks import check_int, check_real
-from gen.config import PRESETS, preset
 from gen.design import derive
 from gen.stimulus import draw_targets
+from hdl.board import board_ident
+from hdl.core import GAIN_NAMES
 from hdl.io.link_format import (
     MAX_RESPONSE_PAYLOAD,
     RESPONSE_FLAG,
@@ -42,14 +51,22 @@ from hdl.io.link_format import (
     Flag,
     Result,
 )
-from hdl.io.logger import log_layout
+from hdl.io.logger import LogLayout
 
-__all__ = ["Link", "SerialLink", "Board", "LinkError", "run_experiment", "run_trials",
-           "write_csv", "plot_log", "main"]
+__all__ = ["Link", "SerialLink", "Board", "LinkError", "DesignMismatch", "check_design",
+           "parse_gain_spec", "load_gains", "run_experiment", "run_trials", "write_csv",
+           "plot_log", "add_host_design_options", "main"]
+
+# The board's defaults (its baud rate) have one home: gen.board.BoardConfig.
+_BOARD = BoardConfig()
 
 
 class LinkError(RuntimeError):
     """No valid response to a request (after the retries)."""
+
+
+class DesignMismatch(LinkError):
+    """The board runs another design than the one the user gave."""
 
 
 class Link:
@@ -70,7 +87,7 @@ class Link:
 class SerialLink(Link):
     """A pyserial port (8N1)."""
 
-    def __init__(self, port, baud=115200):
+    def __init__(self, port, baud=_BOARD.baud):
         import serial
         self.serial = serial.serial_for_url(port, baudrate=baud, bytesize=8, parity="N",
                                             stopbits=1, timeout=0)
@@ -115,7 +132,7 @@ class Board:
     gap_s : float
     """
 
-    def __init__(self, link, *, baud=115200, slack_s=0.05, timeout_scale=1.0, retries=2,
+    def __init__(self, link, *, baud=_BOARD.baud, slack_s=0.05, timeout_scale=1.0, retries=2,
                  gap_s=None):
         check_real("timeout_scale", timeout_scale, 1.0, 1e6)
         self.link = link
@@ -164,6 +181,15 @@ class Board:
     def load_gain(self, index, raw_value):
         return self._result(protocol.load_gains(index, raw_value), Command.LOAD_GAINS)
 
+    def ident(self):
+        """What the board says it runs (:class:`~hdl.io.link_format.Ident`)."""
+        frame = self.request(protocol.ident(), Command.IDENT,
+                             response_bytes=MAX_RESPONSE_PAYLOAD)
+        try:
+            return protocol.decode_ident(frame)
+        except ValueError as exc:
+            raise LinkError(f"the board's IDENT answer: {exc}") from None
+
     def status(self):
         return protocol.decode_status(self.request(protocol.read_status(), Command.READ_STATUS,
                                                    response_bytes=32))
@@ -177,6 +203,61 @@ class Board:
                                  response_bytes=MAX_RESPONSE_PAYLOAD)
             entries += layout.decode(protocol.decode_log_block(frame))
         return entries[:count]
+
+
+def check_design(ident, design):
+    """Raise :class:`DesignMismatch` (one line) unless the board's ``ident`` is that of
+    ``design`` (a :class:`gen.design_file.DesignFile`)."""
+    expected = board_ident(design.controller, design.board, design.core)
+    differ = expected.differences(ident)
+    if differ:
+        raise DesignMismatch(
+            f"the board runs design {ident.design_hash}, not {expected.design_hash} of "
+            f"{design.source}: {', '.join(differ)} differ")
+
+
+#: Controller fields ``--load-gains`` takes on the command line (the ones the gains depend on).
+GAIN_FIELDS = ("wc", "wo", "b")
+
+
+def parse_gain_spec(spec, built):
+    """The controller whose gains ``--load-gains spec`` loads: a design file's, or the built
+    design's ``built`` (an AdrcConfig) with ``wc=... wo=... b=...`` changed."""
+    if len(spec) == 1 and "=" not in spec[0]:
+        return design_file.load(spec[0]).controller
+    changes = {}
+    for item in spec:
+        key, sep, value = item.partition("=")
+        if not sep or key not in GAIN_FIELDS:
+            raise design_file.DesignFileError(
+                f"--load-gains {item!r} must be a design file or NAME=VALUE with NAME one of "
+                f"{', '.join(GAIN_FIELDS)}")
+        try:
+            changes[key] = float(value)
+        except ValueError:
+            raise design_file.DesignFileError(
+                f"--load-gains {key} = {value!r} must be a number") from None
+    try:
+        cfg = built.replace(**changes)
+        derive(cfg)
+    except (TypeError, ValueError) as exc:
+        raise design_file.DesignFileError(f"--load-gains: {exc}") from None
+    return cfg
+
+
+def load_gains(board, ident, built, cfg):
+    """Send ``cfg``'s gains, in the coefficient formats of the board's design ``built`` (an
+    AdrcConfig), with LOAD_GAINS; returns ``[(name, raw), ...]``. A board built without
+    run-time gains is refused (:class:`LinkError`) before anything is sent."""
+    if not ident.runtime_gains:
+        raise LinkError("the board was built without run-time gains ([core] runtime_gains = "
+                        "false): LOAD_GAINS refused")
+    words = design_file.gain_words(derive(built), cfg)
+    for name, raw in words:
+        result = board.load_gain(GAIN_NAMES.index(name), raw)
+        if result != Result.OK:
+            raise LinkError(f"LOAD_GAINS {name} = {raw} answered {result.name}")
+    return words
 
 
 def run_experiment(board, layout, targets_counts, *, poll_s=0.02, timeout_s=5.0,
@@ -268,15 +349,23 @@ def plot_log(path, entries, layout, period_s):
     return pathlib.Path(path)
 
 
+def add_host_design_options(ap):
+    """The host tool's design options: ``--design``/``--preset`` (checked against the board's
+    IDENT), ``--ident``, ``--load-gains``, ``--list-ports``."""
+    design_file.add_design_arguments(ap, default_preset=None)
+    ap.add_argument("--ident", action="store_true", help="print what the board says it runs")
+    ap.add_argument("--load-gains", nargs="+", metavar="SPEC", default=None,
+                    help="load gains into a run-time-gains board: a design file, or "
+                         "wc=... wo=... b=... on the board's design (--design/--preset)")
+    ap.add_argument("--list-ports", action="store_true", help="list the serial ports and exit")
+
+
 def _parser():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--port", required=True, help="serial port or pyserial URL")
-    ap.add_argument("--baud", type=float, default=115200)
-    ap.add_argument("--preset", default="experiment", choices=sorted(PRESETS))
-    ap.add_argument("--channels", type=int, default=1)
-    ap.add_argument("--log-variables", default="y,z2,z3,u")
-    ap.add_argument("--log-bits", type=int, default=18)
-    ap.add_argument("--log-depth", type=int, default=2047)
+    ap.add_argument("--port", default=None, help="serial port or pyserial URL")
+    ap.add_argument("--baud", type=float, default=None,
+                    help=f"line rate (default: the design's, else {_BOARD.baud:g})")
+    add_host_design_options(ap)
     ap.add_argument("--target", type=int, action="append",
                     help="target in sensor counts, once per channel")
     ap.add_argument("--status", action="store_true", help="print the status and exit")
@@ -295,9 +384,35 @@ def _parser():
     return ap
 
 
+def list_ports():
+    """The serial ports pyserial finds, one line each."""
+    from serial.tools import list_ports as lp
+    ports = sorted(lp.comports(), key=lambda p: p.device)
+    if not ports:
+        return ["no serial ports found"]
+    return [f"{p.device}: {p.description}" for p in ports]
+
+
+def _print_ident(ident):
+    print(f"{'link format':>16}: {ident.version}")
+    print(f"{'design hash':>16}: {ident.design_hash}")
+    print(f"{'channels':>16}: {ident.channels}")
+    print(f"{'period':>16}: {ident.tick_cycles} cycles at {ident.clock_hz:g} Hz "
+          f"({ident.period_s * 1e6:g} us)")
+    print(f"{'run-time gains':>16}: {'yes' if ident.runtime_gains else 'no'}")
+    fields = ", ".join(f"{name} {q}" for name, q in ident.log_fields)
+    print(f"{'log':>16}: channel {ident.log_channel}, {ident.log_depth} entries: {fields}")
+    print(f"{'formats':>16}: " + ", ".join(f"{name} {q}" for name, q in ident.formats))
+
+
 def main(argv=None):
     ap = _parser()
     args = ap.parse_args(argv)
+    if args.list_ports:
+        print("\n".join(list_ports()))
+        return 0
+    if args.port is None:
+        ap.error("--port is required (--list-ports lists them)")
     try:
         check_real("--slack", args.slack, 1.0, 1e6)
         if args.trials is not None:
@@ -307,33 +422,65 @@ def main(argv=None):
     if args.trials is not None:
         if args.target:
             ap.error("--trials draws its own targets: give no --target")
-    cfg = preset(args.preset, channels=args.channels)
-    layout = log_layout(derive(cfg), variables=args.log_variables.split(","),
-                        bits=args.log_bits, depth=args.log_depth)
-    link = SerialLink(args.port, args.baud)
-    board = Board(link, baud=args.baud, timeout_scale=args.slack)
     try:
-        if args.trials is not None:
-            centre = ((cfg.sensor_max_counts + 1) // 2 if args.centre_counts is None
-                      else args.centre_counts)
-            targets = draw_targets(args.trials, cfg.channels, args.seed, args.target_half_mm,
-                                   cfg.sensor_gain_counts_per_um, centre)
-            run_trials(board, layout, targets, args.out, cfg.period_s, clear_faults=args.clear)
-            print(pathlib.Path(args.out) / "trials.csv")
-            return 0
-        if args.status or not args.target:
-            status = board.status()
-            for key, value in status.items():
-                print(f"{key:>16}: {value}")
-            print(f"{'fault bits':>16}: {Fault(status['faults'] & 0xFF)!r}")
-            return 0
-        entries, status = run_experiment(board, layout, args.target, clear_faults=args.clear)
+        design = (design_file.resolve_design(args) if args.design or args.preset else None)
+        # the design the board is built from: for the gain formats and the stroke's numbers
+        known = design or design_file.preset("experiment")
+        gains_cfg = (parse_gain_spec(args.load_gains, known.controller)
+                     if args.load_gains else None)
+    except design_file.DesignFileError as exc:
+        ap.error(str(exc))
+    baud = args.baud if args.baud is not None else known.board.baud
+    link = SerialLink(args.port, baud)
+    board = Board(link, baud=baud, timeout_scale=args.slack)
+    try:
+        return _run(args, board, design, known, gains_cfg)
+    except LinkError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     finally:
         link.close()
+
+
+def _run(args, board, design, known, gains_cfg):
+    ident = board.ident()
+    if design is not None:
+        check_design(ident, design)
+    if args.ident:
+        _print_ident(ident)
+        return 0
+    if gains_cfg is not None:
+        if design is None and ident.design_hash != known.hash:
+            raise LinkError(f"the board runs design {ident.design_hash}, not the experiment "
+                            f"preset's {known.hash}: give its design file with --design for "
+                            f"the gain formats")
+        words = load_gains(board, ident, known.controller, gains_cfg)
+        print(f"loaded {len(words)} gains (wc {gains_cfg.wc:g}, wo {gains_cfg.wo:g}, "
+              f"b {gains_cfg.b:g}): " + ", ".join(f"{n} = {r}" for n, r in words))
+        if not (args.target or args.trials or args.status):
+            return 0
+    layout = LogLayout.from_ident(ident)
+    period_s = ident.period_s
+    cfg = known.controller
+    if args.trials is not None:
+        centre = ((cfg.sensor_max_counts + 1) // 2 if args.centre_counts is None
+                  else args.centre_counts)
+        targets = draw_targets(args.trials, ident.channels, args.seed, args.target_half_mm,
+                               cfg.sensor_gain_counts_per_um, centre)
+        run_trials(board, layout, targets, args.out, period_s, clear_faults=args.clear)
+        print(pathlib.Path(args.out) / "trials.csv")
+        return 0
+    if args.status or not args.target:
+        status = board.status()
+        for key, value in status.items():
+            print(f"{key:>16}: {value}")
+        print(f"{'fault bits':>16}: {Fault(status['faults'] & 0xFF)!r}")
+        return 0
+    entries, status = run_experiment(board, layout, args.target, clear_faults=args.clear)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(write_csv(out / "log.csv", entries, layout, cfg.period_s))
-    print(plot_log(out / "log.png", entries, layout, cfg.period_s))
+    print(write_csv(out / "log.csv", entries, layout, period_s))
+    print(plot_log(out / "log.png", entries, layout, period_s))
     return 0
 
 

@@ -14,6 +14,8 @@ READ_LOG n     read entries ``n*E .. n*E+E-1``       those entries, ``entry_byte
 CLEAR_FAULTS   pulse ``clear_faults``                OK
 LOAD_GAINS     write gain ``index`` (``gain_write``  OK; BAD_ARGUMENT for an index >=
                strobe) if the board has gains        ``gain_count``; UNSUPPORTED if it has none
+IDENT          none                                  the constant ``ident`` bytes (the board's
+                                                     :class:`~hdl.io.link_format.Ident`)
 =============  ====================================  =========================================
 
 Requests are taken one at a time: the next one waits (``request.ready`` low) until the previous
@@ -21,7 +23,7 @@ response has been handed to the framer, so a host that waits for each response n
 the parser; one that does not gets ``overruns`` counted by the parser.
 """
 
-from amaranth import Cat, Const, Module, Signal
+from amaranth import Array, Cat, Const, Module, Signal
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.wiring import In, Out
 
@@ -49,6 +51,9 @@ class Dispatcher(wiring.Component):
         UNSUPPORTED), 0 to 255.
     max_payload : int
         The parser's request payload buffer (its ``max_payload``).
+    ident : bytes
+        The IDENT response payload (1 to 255 bytes, a constant of the build); default the
+        link format version alone.
 
     Members
     -------
@@ -73,7 +78,7 @@ class Dispatcher(wiring.Component):
     """
 
     def __init__(self, *, channels=1, layout, gain_count=0, gain_bits=32,
-                 max_payload=fmt.MAX_REQUEST_PAYLOAD):
+                 max_payload=fmt.MAX_REQUEST_PAYLOAD, ident=bytes([fmt.LINK_FORMAT_VERSION])):
         with validating(self):
             check_int("channels", channels, 1, fmt.TARGET_CHANNELS)
             if not isinstance(layout, LogLayout):
@@ -81,6 +86,10 @@ class Dispatcher(wiring.Component):
             check_int("gain_count", gain_count, 0, 255)
             check_int("gain_bits", gain_bits, 1, 32)
             check_int("max_payload", max_payload, max(fmt.REQUEST_LENGTH.values()), 32)
+            if not isinstance(ident, (bytes, bytearray)):
+                raise TypeError(f"ident must be bytes, not {ident!r}")
+            check_int("len(ident)", len(ident), 1, fmt.MAX_RESPONSE_PAYLOAD)
+        self._ident = bytes(ident)
         self._channels = channels
         self._layout = layout
         self._gain_count = gain_count
@@ -107,6 +116,7 @@ class Dispatcher(wiring.Component):
     channels = property(lambda self: self._channels)
     layout = property(lambda self: self._layout)
     gain_count = property(lambda self: self._gain_count)
+    ident = property(lambda self: self._ident)
 
     def elaborate(self, platform):
         m = Module()
@@ -125,7 +135,7 @@ class Dispatcher(wiring.Component):
         # reset: it is written before it is read.
         status = Signal(8 * fmt.STATUS_LENGTH, reset_less=True)          # byte k at k * 8
         status_load, status_shift = Signal(), Signal()
-        sent = Signal(range(fmt.STATUS_LENGTH))
+        sent = Signal(range(max(fmt.STATUS_LENGTH, len(self._ident))))
         entry = Signal(range(lay.depth + 1))      # log entry being read
         left = Signal(range(lay.block_entries + 1))   # entries of the block still to send
         # Byte k of an entry (big-endian) is bits (entry_bytes - 1 - k) * 8 of the padded word;
@@ -179,6 +189,8 @@ class Dispatcher(wiring.Component):
                                                                         body[2], body[1]))]
                         with m.Case(C.READ_STATUS):
                             m.d.sync += length.eq(fmt.STATUS_LENGTH)
+                        with m.Case(C.IDENT):
+                            m.d.sync += length.eq(len(self._ident))
                         with m.Case(C.READ_LOG):
                             block = u16(0)
                             with m.If(block >= lay.blocks):
@@ -196,6 +208,8 @@ class Dispatcher(wiring.Component):
                         m.next = "STATUS"
                     with m.Elif(command == C.READ_LOG):
                         m.next = "LOG_ADDR"
+                    with m.Elif(command == C.IDENT):
+                        m.next = "IDENT"
                     with m.Else():
                         m.next = "RESULT"
             with m.State("RESULT"):
@@ -207,6 +221,14 @@ class Dispatcher(wiring.Component):
                 with m.If(self.payload.ready):
                     m.d.sync += sent.eq(sent + 1)
                     with m.If(sent == fmt.STATUS_LENGTH - 1):
+                        m.next = "IDLE"
+            with m.State("IDENT"):
+                # a constant table (a small ROM in LUTs), indexed by the bytes sent
+                table = Array(Const(b, 8) for b in self._ident)
+                m.d.comb += [self.payload.payload.eq(table[sent]), self.payload.valid.eq(1)]
+                with m.If(self.payload.ready):
+                    m.d.sync += sent.eq(sent + 1)
+                    with m.If(sent == len(self._ident) - 1):
                         m.next = "IDLE"
             with m.State("LOG_ADDR"):
                 m.d.comb += [self.log_addr.eq(entry), self.log_read.eq(left != 0)]

@@ -32,6 +32,7 @@ from amaranth.lib import data, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
+from gen.board import LOG_VARIABLES, BoardConfig
 from gen.checks import check_bool, check_int
 from gen.fixed import Q, requant
 from hdl._validating import validating
@@ -43,9 +44,8 @@ from .link_format import MAX_RESPONSE_PAYLOAD
 __all__ = ["LOG_VARIABLES", "LogField", "LogLayout", "log_layout", "m9k_blocks", "Logger",
            "M9K_BITS", "M9K_MODES"]
 
-#: Variables the logger can record; ``y`` is the sensor sample the core latched on that tick,
-#: the others are core outputs of the same name.
-LOG_VARIABLES = ("y", "ref", "z1", "z2", "z3", "u")
+# The board's defaults (y, z2, z3, u; 18 bits; channel 0; 2047 entries) have one home.
+_BOARD = BoardConfig()
 #: Bits per M9K block and its (depth, width) configurations (Cyclone IV handbook, M9K modes).
 M9K_BITS = 9216
 M9K_MODES = ((8192, 1), (4096, 2), (2048, 4), (1024, 9), (512, 18), (256, 36))
@@ -149,6 +149,15 @@ class LogLayout:
             entries.append(entry)
         return entries
 
+    @classmethod
+    def from_ident(cls, ident):
+        """The layout a board describes in its IDENT response (:class:`~hdl.io.link_format.Ident`):
+        a host decodes the board's log from it without the design."""
+        formats = dict(ident.formats)
+        fields = tuple(LogField(name, formats[name], stored)
+                       for name, stored in ident.log_fields)
+        return cls(fields, ident.log_channel, ident.log_depth)
+
     def describe(self):
         return {"channel": self.channel, "depth": self.depth, "width_bits": self.width,
                 "entry_bytes": self.entry_bytes, "block_entries": self.block_entries,
@@ -157,14 +166,16 @@ class LogLayout:
                            for f in self.fields]}
 
 
-def log_layout(design, *, variables=("y", "z2", "z3", "u"), bits=18, channel=0, depth=2047):
+def log_layout(design, *, variables=_BOARD.log_variables, bits=_BOARD.log_bits,
+               channel=_BOARD.log_channel, depth=_BOARD.log_depth):
     """The :class:`LogLayout` for a core design (:func:`gen.design.derive`).
 
     Parameters
     ----------
     design : gen.design.Design
     variables : sequence of str
-        Names from :data:`LOG_VARIABLES`, distinct; default the paper's y, z2, z3, u.
+        Names from :data:`LOG_VARIABLES`, distinct; default the board's
+        (:class:`gen.board.BoardConfig`: the paper's y, z2, z3, u; 18 bits; 2047 entries).
     bits : int
         Width of every stored field, 8 to 36. A field keeps its source's integer bits (so it
         never saturates within the core's worst-case range) and ``bits - int_bits`` fraction

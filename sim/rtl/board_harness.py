@@ -380,7 +380,7 @@ def _generate_cpp(channels: int, period_ns: float) -> str:
     return text
 
 
-def build_board_harness(board: BoardTop, board_args: dict, build_root, *, trace: bool = False,
+def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
                         log=print) -> pathlib.Path:
     """Emit ``board`` and verilate it with the pin models into a shared library (cached).
 
@@ -389,14 +389,11 @@ def build_board_harness(board: BoardTop, board_args: dict, build_root, *, trace:
     board : BoardTop
         The design; it is converted to Verilog only when the cache has no build for it
         (otherwise it is marked as read for its parameters: :meth:`BoardTop.silence_unused`).
-    board_args : dict
-        The keyword arguments ``board`` was made with (besides its ``cfg``): with the
-        configuration and the generator's sources they key the cache, so that a cached build is
-        found without converting the design (4 s).
     build_root : path
         Cache directory; the build goes to ``build_root/board_<key>/``
-        (:func:`sim.rtl.cache.keyed_dir`: configuration, generator sources, board arguments,
-        C++, flags and Verilator version).
+        (:func:`sim.rtl.cache.keyed_dir`: configuration, generator sources, the board's and the
+        core's options that differ from their defaults, C++, flags and Verilator version), so
+        that a cached build is found without converting the design (4 s).
     trace : bool
         Compile FST tracing in (a separate, slower build).
 
@@ -416,12 +413,10 @@ def build_board_harness(board: BoardTop, board_args: dict, build_root, *, trace:
     if trace:
         flags += ["--trace-fst", "--trace-structs"]
     cflags = "-fPIC -std=c++17 -march=native -fno-semantic-interposition -fno-plt"
-    # 115200 and 115200.0 make the same board: one cache entry.
-    args = {k: int(v) if isinstance(v, float) and v.is_integer() else v
-            for k, v in board_args.items()}
     out_dir = keyed_dir(pathlib.Path(build_root).resolve(), "board_fst" if trace else "board",
                         board.cfg, tick_divider=board.tick_divider,
-                        board=args, cpp=cpp,
+                        board=board.board.changes(), core=board.core_options.changes(),
+                        cpp=cpp,
                         wrapper=wrapper, flags=flags, cflags=cflags, make=_MAKE_OPT,
                         waivers=WAIVERS.read_text(), verilator=_verilator_version())
     lib = out_dir / "libadrc_board.so"

@@ -20,7 +20,9 @@ import json
 import pytest
 from amaranth.back import verilog
 
+from gen.board import BoardConfig
 from gen.config import preset
+from gen.design_file import CoreOptions
 from hdl.board import BoardTop
 from hdl.io import link_format as fmt
 from sim.rtl.cache import keyed_dir
@@ -33,24 +35,27 @@ CFG = preset("experiment", channels=1)
 
 
 def test_board_with_runtime_gains_elaborates():
-    text = verilog.convert(BoardTop(CFG, runtime_gains=True), name="board", emit_src=False)
+    text = verilog.convert(BoardTop(CFG, core=CoreOptions(runtime_gains=True)), name="board",
+                           emit_src=False)
     assert "gain_kp_t" in text
 
 
 def test_board_top_bad_parameters():
-    with pytest.raises(ValueError, match=r"sensor 'ext_adc' reads one channel; cfg.channels is 3"):
-        BoardTop(preset("experiment"))
+    with pytest.raises(ValueError, match=r"sensor 'ext_adc' reads one channel; channels is 3"):
+        BoardTop(preset("experiment"), BoardConfig(sensor="ext_adc"))
     with pytest.raises(ValueError, match=r"sensor = 'x' must be one of 'ext_adc', 'onboard'"):
-        BoardTop(CFG, sensor="x")
+        BoardConfig(sensor="x")
     with pytest.raises(ValueError, match=r"tick_divider = 60 is too short: .* allowed "
                                          r"tick_divider >= \d+"):
-        BoardTop(CFG, tick_divider=60, sclk_div=1)
+        BoardTop(CFG, BoardConfig(tick_divider=60, sclk_div=1))
     with pytest.raises(TypeError, match=r"runtime_gains must be a bool, not 1"):
-        BoardTop(CFG, runtime_gains=1)
+        CoreOptions(runtime_gains=1)
     with pytest.raises(ValueError, match=r"adc_channels must have 3 entries"):
-        BoardTop(preset("experiment"), sensor="onboard", adc_channels=(0, 1))
+        BoardTop(preset("experiment"), BoardConfig(sensor="onboard", adc_channels=(0, 1)))
     with pytest.raises(TypeError, match=r"cfg must be an AdrcConfig, not 'experiment'"):
         BoardTop("experiment")
+    with pytest.raises(TypeError, match=r"board must be a BoardConfig, not \{\}"):
+        BoardTop(CFG, {})
 
 
 # --- whole board in closed loop -------------------------------------------------------------------
@@ -108,7 +113,7 @@ SETTINGS = {
 
 def run_board(root, sim):
     s = SETTINGS[sim]
-    board = BoardTop(CFG, **s)
+    board = BoardTop(CFG, BoardConfig(**s))
     info = board.describe()
     bd = keyed_dir(root, f"board_{sim}", CFG, **s)
     bd.mkdir(parents=True, exist_ok=True)

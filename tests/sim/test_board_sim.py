@@ -29,8 +29,10 @@ from amaranth.hdl import UnusedElaboratable
 
 from boards.host import protocol
 from boards.host.tool import Board, run_experiment
+from gen.board import BoardConfig
 from gen.config import preset
 from gen.design import derive
+from gen.design_file import CoreOptions
 from hdl.core import GAIN_NAMES
 from hdl.io.link_format import Fault, Flag, Result
 from hdl.io.logger import log_layout
@@ -42,6 +44,8 @@ from sim.rtl.cache import REPO
 BAUD = 3_125_000
 LOG_DEPTH = 512
 COMMON = ["--baud", str(BAUD), "--log-depth", str(LOG_DEPTH)]
+#: The board the simulation runs: the host tool learns its log from IDENT, the baud it is told.
+BOARD = BoardConfig(sensor="ext_adc", baud=BAUD, log_depth=LOG_DEPTH)
 BUILD = REPO / "build" / "tests" / "board_sim"
 #: Wall time allowed for a board simulation to start: the first run builds the harness.
 START_TIMEOUT_S = 900
@@ -114,7 +118,7 @@ class BoardSimProcess:
 def host_tool(port, slack, *args):
     """The host tool's command line against ``port``; returns its stdout (fails on an error)."""
     res = subprocess.run([sys.executable, "-m", "boards.host.tool", "--port", port,
-                          "--slack", str(slack), *COMMON, *args],
+                          "--slack", str(slack), "--baud", str(BAUD), *args],
                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout + res.stderr
     return res.stdout
@@ -265,7 +269,7 @@ def test_three_channels_onboard_adc_in_process():
     cfg = preset("experiment", channels=3)
     depth = 300
     plant = PlantConfig.for_controller(cfg, model="manipulator", seed=2)
-    sim = BoardSimulation(cfg, dict(sensor="onboard", baud=BAUD, log_depth=depth), plant,
+    sim = BoardSimulation(cfg, BoardConfig(sensor="onboard", baud=BAUD, log_depth=depth), plant,
                           BUILD, record=True)
     try:
         board = Board(BoardLink(sim), baud=BAUD)
@@ -296,9 +300,7 @@ def test_sensor_hook_rail_reading_latches_a_fault_and_0_v(monkeypatch):
     period after the fault on, until the host clears it."""
     cfg = preset("experiment", channels=1)
     plant = PlantConfig.for_controller(cfg, model="single", seed=4)
-    board_args = dict(sensor="ext_adc", baud=BAUD, log_variables=("y", "z2", "z3", "u"),
-                      log_bits=18, log_depth=LOG_DEPTH)
-    sim = BoardSimulation(cfg, board_args, plant, BUILD, record=True)
+    sim = BoardSimulation(cfg, BOARD, plant, BUILD, record=True)
     try:
         board = Board(BoardLink(sim), baud=BAUD)
         board.link.sleep(0.002)
@@ -374,8 +376,8 @@ def test_load_gains_over_the_uart_is_bit_exact_from_the_next_tick_and_survives_a
     the restarted core still runs with the loaded gain (the board's shadow replay)."""
     cfg = preset("experiment", channels=1)
     plant = PlantConfig.for_controller(cfg, model="single", seed=6)
-    board_args = dict(sensor="ext_adc", baud=BAUD, log_depth=LOG_DEPTH, runtime_gains=True)
-    sim = BoardSimulation(cfg, board_args, plant, BUILD, record=True)
+    sim = BoardSimulation(cfg, BOARD, plant, BUILD, record=True,
+                          core=CoreOptions(runtime_gains=True))
     name = "kp_t"
     index = GAIN_NAMES.index(name)
     raw = getattr(sim.board.design.coefs, name).raw // 2

@@ -11,6 +11,7 @@ from amaranth.sim import Simulator
 from boards.host import protocol
 from gen.config import preset
 from gen.design import derive
+from hdl.board import board_ident
 from hdl.io import link_format as fmt
 from hdl.io.dispatch import Dispatcher
 from hdl.io.link import COUNTERS, FrameParser, ResponseFramer
@@ -20,14 +21,14 @@ CFG = preset("experiment", channels=1)
 
 
 def dispatch_run(frames, *, gain_count=0, gain_bits=32, safe=False, status_values=None,
-                 log_words=None, depth=40, gap=400):
+                 log_words=None, depth=40, gap=400, ident=bytes([fmt.LINK_FORMAT_VERSION])):
     """Feed host frames (or ("gap", n)) into parser+dispatcher+framer; return the bytes out,
     the action strobes seen and the parser counters."""
     layout = log_layout(derive(CFG), depth=depth)
     m = Module()
     m.submodules.parser = parser = FrameParser(timeout_cycles=200)
     m.submodules.disp = disp = Dispatcher(channels=1, layout=layout, gain_count=gain_count,
-                                          gain_bits=gain_bits)
+                                          gain_bits=gain_bits, ident=ident)
     m.submodules.framer = framer = ResponseFramer()
     wiring.connect(m, parser.request, disp.request)
     wiring.connect(m, disp.header, framer.header)
@@ -125,6 +126,34 @@ def test_dispatch_status_snapshot():
     got, _, counters, _ = dispatch_run([protocol.read_status()], status_values=values)
     status = protocol.decode_status(got[0])
     assert {k: status[k] for k in values} == values
+
+
+def test_dispatch_ident_answers_the_board_description_between_other_requests():
+    """IDENT answers the constant bytes it was built with (here a whole board's
+    :class:`~hdl.io.link_format.Ident`), and the requests around it are served as before."""
+    ident = board_ident(CFG)
+    frames = [protocol.read_status(), protocol.ident(), protocol.start(), protocol.ident()]
+    got, actions, counters, _ = dispatch_run(frames, ident=ident.encode(), gap=800)
+    assert [f.command & 0x7F for f in got] == [fmt.Command.READ_STATUS, fmt.Command.IDENT,
+                                               fmt.Command.START, fmt.Command.IDENT]
+    assert protocol.decode_ident(got[1]) == ident == protocol.decode_ident(got[3])
+    assert actions == [("start", 0)]
+    assert counters["frames_ok"] == 4
+    # one byte: a board that says only its link format
+    got, _, _, _ = dispatch_run([protocol.ident()])
+    assert got[0].payload == bytes([fmt.LINK_FORMAT_VERSION])
+
+
+def test_ident_payload_round_trips_and_refuses_another_version():
+    ident = board_ident(preset("simulation"))
+    payload = ident.encode()
+    assert fmt.Ident.decode(payload) == ident
+    assert ident.channels == 3 and ident.log_depth == 2047 and not ident.runtime_gains
+    with pytest.raises(ValueError, match=r"the board speaks link format 9; this host reads "
+                                         r"version 1"):
+        fmt.Ident.decode(bytes([9]) + payload[1:])
+    with pytest.raises(ValueError, match=r"IDENT payload of \d+ bytes: 4 log fields need"):
+        fmt.Ident.decode(payload[:-1])
 
 
 def test_dispatch_log_blocks():
