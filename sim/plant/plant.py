@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import itertools
 import math
 import pathlib
@@ -37,6 +38,10 @@ from gen.config import AdrcConfig
 __all__ = [
     "MODELS_DIR",
     "MODEL_PATHS",
+    "MjcfModel",
+    "SHIPPED_MODELS",
+    "model_parts",
+    "check_mjcf",
     "CENTRE_COUNTS",
     "COUNTS_MAX",
     "STROKE_HALF_M",
@@ -60,6 +65,27 @@ MODEL_PATHS = {
     "manipulator": MODELS_DIR / "manipulator" / "manipulator.xml",
     "single": MODELS_DIR / "voice_coil" / "voice_coil.xml",
 }
+
+
+@dataclasses.dataclass(frozen=True)
+class MjcfModel:
+    """An MJCF plant model: the file, its actuators and its sensed slide joints, one of each
+    per controller channel in channel order. The shipped models and a user's are loaded and
+    checked the same way (:func:`load_model`, :func:`check_mjcf`)."""
+    path: pathlib.Path
+    actuators: tuple
+    joints: tuple
+
+
+#: The shipped models by ``PlantConfig.model`` name.
+SHIPPED_MODELS = {
+    "manipulator": MjcfModel(MODEL_PATHS["manipulator"], ("coil_a", "coil_b", "coil_c"),
+                             ("slider_a", "slider_b", "slider_c")),
+    "single": MjcfModel(MODEL_PATHS["single"], ("coil",), ("slider",)),
+}
+#: ``PlantConfig.model`` of a user's MJCF file.
+CUSTOM_MODEL = "custom"
+
 #: Sensor reading with the slider at the stroke centre (0 mm).
 CENTRE_COUNTS = 32768
 #: Largest sensor reading (16-bit ADC word).
@@ -147,6 +173,12 @@ class PlantConfig:
         (58.46 g with a 50 g payload). The payload is taken as distributed like Table II's
         platform: its mass and principal moments scale together (a point mass at the central
         joint, which the joint carries, would change nothing).
+    mjcf : str or None
+        A user's MJCF file instead of a shipped model (``model`` is then ``"custom"``), with
+        ``actuators`` (``dcmotor`` or ``motor``) and the sensed slide ``joints``, one of each
+        per channel; checked on construction (:func:`check_mjcf`). ``moving_mass_kg``,
+        ``coulomb_n`` and ``viscous_n_s_per_m`` apply to the sensed joints and their bodies.
+    actuators, joints : tuple of str
     """
 
     model: str = "manipulator"
@@ -166,9 +198,22 @@ class PlantConfig:
     gravity_m_s2: float = 9.81
     payload_mass_kg: float | None = None
     input_delay_s: float = 0.0
+    mjcf: str | None = None
+    actuators: tuple = ()
+    joints: tuple = ()
 
     def __post_init__(self):
-        check_one_of("model", self.model, MODEL_PATHS)
+        if self.mjcf is not None:
+            object.__setattr__(self, "model", CUSTOM_MODEL)
+            object.__setattr__(self, "mjcf", str(self.mjcf))
+            object.__setattr__(self, "actuators", tuple(self.actuators))
+            object.__setattr__(self, "joints", tuple(self.joints))
+            check_mjcf(model_parts(self))
+        else:
+            check_one_of("model", self.model, MODEL_PATHS)
+            if self.actuators or self.joints:
+                raise ValueError(f"actuators and joints name the parts of a user's mjcf; "
+                                 f"model {self.model!r} knows its own")
         check_real("tick_s", self.tick_s, 0.0, 1e-2, low_open=True)
         check_int("substeps", self.substeps, 1, 1000)
         check_real("supply_volts", self.supply_volts, 0.0, 1000.0, low_open=True)
@@ -204,7 +249,8 @@ class PlantConfig:
                 raise ValueError(
                     f"initial_counts = {self.initial_counts!r} must have {n} values for "
                     f"model {self.model!r}, not {len(initial)}")
-        span = STROKE_HALF_M * 1e6 * self.sensor_gain_counts_per_um
+        span = (STROKE_HALF_M * 1e6 * self.sensor_gain_counts_per_um
+                if self.model != CUSTOM_MODEL else float(CENTRE_COUNTS))
         for value in initial:
             check_real("initial_counts", value, CENTRE_COUNTS - span, CENTRE_COUNTS + span)
         object.__setattr__(self, "initial_counts", tuple(float(v) for v in initial))
@@ -224,6 +270,38 @@ class PlantConfig:
         shared = {p: getattr(cfg, c) for p, c in SHARED_WITH_CONTROLLER.items()}
         return cls(**shared, **fields)
 
+    @classmethod
+    def for_design(cls, design, **fields) -> PlantConfig:
+        """The plant a design file's ``[plant]`` section describes
+        (:class:`gen.design_file.PlantSection`), for its controller: a key the section leaves
+        out takes the controller's assumption (friction, sensor gain) or the plant's default;
+        ``fields`` override both (e.g. ``input_delay_s``, ``seed``).
+
+        A user's MJCF is checked here (:func:`check_mjcf`): a missing file or name, the wrong
+        number of actuators or an actuator that is not a ``dcmotor``/``motor`` is one
+        ``ValueError`` naming the file.
+        """
+        cfg, section = design.controller, design.plant
+        if (section.sensor_gain_counts_per_um is not None
+                and section.sensor_gain_counts_per_um != cfg.sensor_gain_counts_per_um):
+            raise ValueError(
+                f"[plant] sensor_gain_counts_per_um = {section.sensor_gain_counts_per_um} "
+                f"differs from [controller] sensor_gain_counts_per_um = "
+                f"{cfg.sensor_gain_counts_per_um}: the loop needs them equal (a sensor of "
+                f"another gain is a controller with another b)")
+        own = {"coulomb_n": cfg.coulomb_n, "viscous_n_s_per_m": cfg.viscous_n_s_per_m}
+        for name in ("moving_mass_kg", "payload_mass_kg", "coulomb_n", "viscous_n_s_per_m",
+                     "noise_counts", "sensor_lag_s", "gravity_m_s2", "seed"):
+            value = getattr(section, name)
+            if value is not None:
+                own[name] = value
+        if section.mjcf:
+            own.update(mjcf=section.mjcf, actuators=section.actuators, joints=section.joints)
+        else:
+            own["model"] = section.model_for(cfg.channels)
+        own.update(fields)
+        return cls.for_controller(cfg, **own)
+
     def check_controller(self, cfg: AdrcConfig) -> None:
         """Raise ``ValueError`` unless this plant and the controller ``cfg`` agree.
 
@@ -238,8 +316,9 @@ class PlantConfig:
 
     @property
     def n_channels(self) -> int:
-        """Actuators (and sensor channels): 3 for the manipulator, 1 for the single coil."""
-        return 3 if self.model == "manipulator" else 1
+        """Actuators (and sensor channels): 3 for the manipulator, 1 for the single coil, one
+        per sensed joint of a user's MJCF."""
+        return len(model_parts(self).joints)
 
     @property
     def counts_per_m(self) -> float:
@@ -332,24 +411,108 @@ def _rotation_from_vector(omega: np.ndarray) -> np.ndarray:
     return mat.reshape(3, 3)
 
 
+def model_parts(config: PlantConfig) -> MjcfModel:
+    """The MJCF file, actuators and sensed joints of ``config`` (shipped or a user's)."""
+    if config.model == CUSTOM_MODEL:
+        return MjcfModel(pathlib.Path(config.mjcf), config.actuators, config.joints)
+    return SHIPPED_MODELS[config.model]
+
+
+#: Actuator kinds a plant may use: effort actuators (voltage or force in).
+ACTUATOR_KINDS = ("dcmotor", "motor")
+
+
+def _actuator_kind(model: mujoco.MjModel, i: int) -> str | None:
+    dyn = int(model.actuator_dyntype[i])
+    if dyn == int(mujoco.mjtDyn.mjDYN_DCMOTOR):
+        return "dcmotor"
+    if (dyn == int(mujoco.mjtDyn.mjDYN_NONE) and int(model.actuator_gaintype[i]) == 0
+            and int(model.actuator_biastype[i]) == 0):
+        return "motor"
+    return None
+
+
+def _compile_spec(parts: MjcfModel) -> tuple[mujoco.MjSpec, mujoco.MjModel]:
+    """The spec and compiled model of ``parts``, its names checked (``ValueError``: one line
+    naming the file and what is wrong)."""
+    where = parts.path
+    if not parts.path.is_file():
+        raise ValueError(f"mjcf = '{where}': no such file")
+    try:
+        spec = mujoco.MjSpec.from_file(str(parts.path))
+        model = spec.compile()
+    except ValueError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "compile error"
+        raise ValueError(f"mjcf = '{where}': MuJoCo cannot load it: {first}") from None
+    if len(parts.actuators) != len(parts.joints):
+        raise ValueError(f"mjcf = '{where}': {len(parts.actuators)} actuators "
+                         f"{list(parts.actuators)} for {len(parts.joints)} sensed joints "
+                         f"{list(parts.joints)}: allowed one actuator per joint")
+    names = [model.actuator(i).name for i in range(model.nu)]
+    if model.nu != len(parts.actuators):
+        raise ValueError(f"mjcf = '{where}' has {model.nu} actuators {names}; the design "
+                         f"names {len(parts.actuators)}: allowed exactly one per channel")
+    if list(parts.actuators) != names and sorted(parts.actuators) == sorted(names):
+        raise ValueError(f"mjcf = '{where}': actuators {list(parts.actuators)} must be listed "
+                         f"in the file's order {names} (channel i drives actuator i)")
+    for name in parts.actuators:
+        if name not in names:
+            raise ValueError(f"mjcf = '{where}' has no actuator {name!r}: allowed "
+                             f"{', '.join(map(repr, names))}")
+        kind = _actuator_kind(model, model.actuator(name).id)
+        if kind is None:
+            raise ValueError(f"mjcf = '{where}': actuator {name!r} is not a dcmotor or motor "
+                             f"(allowed: effort actuators, voltage or force in)")
+    joints = [model.joint(i).name for i in range(model.njnt)]
+    for name in parts.joints:
+        if name not in joints:
+            raise ValueError(f"mjcf = '{where}' has no joint {name!r}: allowed "
+                             f"{', '.join(map(repr, joints))}")
+        if int(model.joint(name).type[0]) != int(mujoco.mjtJoint.mjJNT_SLIDE):
+            raise ValueError(f"mjcf = '{where}': joint {name!r} is not a slide joint (the "
+                             f"sensor reads a position along it)")
+    return spec, model
+
+
+def check_mjcf(parts: MjcfModel) -> None:
+    """Raise ``ValueError`` (one line) unless ``parts`` names a loadable MJCF file with exactly
+    these actuators (each a ``dcmotor`` or ``motor``) and slide joints."""
+    _checked(parts.path.resolve(), parts.path.stat().st_mtime_ns if parts.path.is_file()
+             else None, parts.actuators, parts.joints)
+
+
+@functools.lru_cache(maxsize=32)
+def _checked(path, mtime_ns, actuators, joints):
+    # one compile per file version and names: PlantConfig copies (dataclasses.replace) of a
+    # user's model are checked again without reparsing it
+    _compile_spec(MjcfModel(path, actuators, joints))
+
+
 def load_model(config: PlantConfig) -> mujoco.MjModel:
-    """The compiled MJCF model of ``config`` (mass, timestep, gravity and supply applied)."""
-    spec = mujoco.MjSpec.from_file(str(MODEL_PATHS[config.model]))
+    """The compiled MJCF model of ``config`` (mass, timestep, gravity and supply applied).
+
+    One path for every model, shipped or a user's: the file is parsed, its actuator and
+    joint names are checked (:func:`check_mjcf`), the sensed joints' bodies get
+    ``moving_mass_kg`` and the joints the friction, then it is compiled again."""
+    parts = model_parts(config)
+    spec, _ = _compile_spec(parts)
     # Through the spec, so the compiler redoes every derived quantity (subtree masses,
     # constraint weights) that a runtime edit of body_mass would leave stale.
+    sensed = {spec.joint(name).parent.name for name in parts.joints}
     for body in spec.bodies:
-        if body.name.startswith("slider") and config.moving_mass_kg is not None:
+        if body.name in sensed and config.moving_mass_kg is not None:
             body.mass = config.moving_mass_kg
-        if body.name == "platform" and config.payload_mass_kg is not None:
+        if (config.model == "manipulator" and body.name == "platform"
+                and config.payload_mass_kg is not None):
             scale = (PLATFORM_BARE_KG + config.payload_mass_kg) / body.mass
             body.mass = body.mass * scale
             body.inertia = [x * scale for x in body.inertia]
-    for joint in spec.joints:
-        if joint.name.startswith("slider"):
-            if config.coulomb_n is not None:
-                joint.frictionloss = config.coulomb_n
-            if config.viscous_n_s_per_m is not None:
-                joint.damping[0] = config.viscous_n_s_per_m
+    for name in parts.joints:
+        joint = spec.joint(name)
+        if config.coulomb_n is not None:
+            joint.frictionloss = config.coulomb_n
+        if config.viscous_n_s_per_m is not None:
+            joint.damping[0] = config.viscous_n_s_per_m
     model = spec.compile()
     model.opt.timestep = config.tick_s / config.substeps
     model.opt.gravity[:] = (0.0, 0.0, -config.gravity_m_s2)
@@ -363,9 +526,8 @@ def load_model(config: PlantConfig) -> mujoco.MjModel:
 
 
 def slider_joints(model: mujoco.MjModel, config: PlantConfig) -> tuple[list[int], list[int]]:
-    """qpos and dof indices of the slider joints, in channel order."""
-    names = [f"slider_{leg}" for leg in _LEGS] if config.model == "manipulator" else ["slider"]
-    joints = [model.joint(name) for name in names]
+    """qpos and dof indices of the sensed (slider) joints, in channel order."""
+    joints = [model.joint(name) for name in model_parts(config).joints]
     return [int(j.qposadr[0]) for j in joints], [int(j.dofadr[0]) for j in joints]
 
 
@@ -395,7 +557,10 @@ class Plant:
         # cost nothing per tick (the efc_* arrays live in the arena and may move: not cached).
         self._qpos = _view(self.data.qpos, qpos_idx)
         self._qvel = _view(self.data.qvel, dof_idx)
-        self._act = _view(self.data.act, [int(a) for a in self.model.actuator_actadr])
+        # a motor actuator (force in) has no coil current: NaN for it
+        actadr = [int(a) for a in self.model.actuator_actadr]
+        self._act = (_view(self.data.act, actadr) if min(actadr) >= 0
+                     else np.full(len(actadr), np.nan))
         self._ctrl = self.data.ctrl
         # Loop-closure error: the link tip sites against the platform sites (site_xpos rows).
         if self.geometry is not None:
@@ -615,6 +780,9 @@ def input_delay_substeps(config: PlantConfig, coil_tau_s: float):
             w = 1.0
         elif into <= 0.0:
             w = 0.0
+        elif coil_tau_s == 0.0:
+            # no coil (motor actuators: force follows the input at once): the mean
+            w = into / dt
         else:
             w = 1.0 - math.expm1(-(dt - into) / coil_tau_s) / math.expm1(-dt / coil_tau_s)
         if groups and groups[-1][1] == w:
@@ -625,8 +793,10 @@ def input_delay_substeps(config: PlantConfig, coil_tau_s: float):
 
 
 def coil_time_constant_s(model: mujoco.MjModel) -> float:
-    """L/R of the coils (``<dcmotor>`` keeps it as ``dynprm[0]``); one value for all."""
-    taus = set(model.actuator_dynprm[:, 0].tolist())
+    """L/R of the coils (``<dcmotor>`` keeps it as ``dynprm[0]``); one value for all; 0 for
+    ``motor`` actuators (no coil)."""
+    taus = {float(model.actuator_dynprm[i, 0]) if _actuator_kind(model, i) == "dcmotor"
+            else 0.0 for i in range(model.nu)}
     if len(taus) != 1:
         raise ValueError(f"coil time constants {sorted(taus)} differ: the input delay "
                          f"assumes one coil type")
@@ -674,7 +844,8 @@ def initial_qpos(config: PlantConfig, model: mujoco.MjModel, geometry, qpos: np.
             joint = model.joint(name)
             qpos[joint.qposadr[0]:joint.qposadr[0] + len(value)] = value
     else:
-        qpos[int(model.joint("slider").qposadr[0])] = initial_m[0]
+        for name, value in zip(model_parts(config).joints, initial_m):
+            qpos[int(model.joint(name).qposadr[0])] = value
 
 
 def _view(array: np.ndarray, indices: list[int]) -> np.ndarray:
