@@ -56,13 +56,18 @@ def program_manifest(sched):
 
 
 def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False, bare=False,
-         **core_args):
+         core=None, **core_args):
     """Write ``<name>.v`` and ``<name>.json`` under ``out_dir``; return the (verilog, manifest)
     paths.
 
     ``bare`` emits :class:`~hdl.core.AdrcCore` (no timer; ``tick_divider`` must be ``None``),
-    otherwise :class:`~hdl.standalone.AdrcStandalone`; ``core_args`` go to the core.
+    otherwise :class:`~hdl.standalone.AdrcStandalone`; ``core`` (a
+    :class:`gen.design_file.CoreOptions`, a design file's ``[core]``) and ``core_args`` go to
+    the core (``core_args`` win).
     """
+    if core is not None:
+        core_args = {**core.core_args(), **core_args}
+        runtime_gains = core_args.pop("runtime_gains") or runtime_gains
     if bare:
         if tick_divider is not None:
             raise ValueError(f"tick_divider = {tick_divider!r}: the bare core has no timer "

@@ -42,6 +42,7 @@ from amaranth.back import rtlil
 from gen.checks import check_int, check_one_of
 from hdl import core_formal as cf
 from hdl.io import link_formal as lf
+from hdl.io import link_format as fmt
 from hdl.io import watchdog_formal as wf
 
 __all__ = ["MODES", "STATUSES", "FormalResult", "Check", "CHECKS", "run", "run_check",
@@ -392,7 +393,8 @@ def _registry():
               "frame emitted is taken or counted as overrun; bytes in consecutive cycles "
               "included (while no counter has saturated)"),
         Check("link_cover", lambda: lf.LinkCover(), "cover", lf.COVER_DEPTH,
-              "reachable: each of the 6 commands presented as a request, every counter "
+              f"reachable: each of the {len(fmt.REQUEST_LENGTH)} commands presented as a "
+              "request, every counter "
               "counting, a parser still in a frame after timeout_cycles silent cycles (the "
               "lock-up bound is tight), a frame starting in the cycle of the previous one's "
               "CRC check; depth: the deepest cover (the timeout one) is reached at step 17"),

@@ -222,9 +222,12 @@ GAIN_FIELDS = ("wc", "wo", "b")
 
 def parse_gain_spec(spec, built):
     """The controller whose gains ``--load-gains spec`` loads: a design file's, or the built
-    design's ``built`` (an AdrcConfig) with ``wc=... wo=... b=...`` changed."""
+    design's ``built`` (an AdrcConfig) with ``wc=... wo=... b=...`` changed; its gains must
+    fit the built coefficient formats (:func:`gen.design_file.gain_words`)."""
     if len(spec) == 1 and "=" not in spec[0]:
-        return design_file.load(spec[0]).controller
+        cfg = design_file.load(spec[0]).controller
+        design_file.gain_words(derive(built), cfg)
+        return cfg
     changes = {}
     for item in spec:
         key, sep, value = item.partition("=")
@@ -242,6 +245,7 @@ def parse_gain_spec(spec, built):
         derive(cfg)
     except (TypeError, ValueError) as exc:
         raise design_file.DesignFileError(f"--load-gains: {exc}") from None
+    design_file.gain_words(derive(built), cfg)      # they must fit the built formats
     return cfg
 
 

@@ -29,6 +29,7 @@ from amaranth.hdl import UnusedElaboratable
 
 from boards.host import protocol
 from boards.host.tool import Board, run_experiment
+from gen import design_file
 from gen.board import BoardConfig
 from gen.config import preset
 from gen.design import derive
@@ -237,6 +238,41 @@ def test_trials_write_one_log_per_target(shared_sim, tmp_path):
         assert float(entries[0]["y"]) == float(r["first_y"])
         assert r["faults"] == "0"
     assert rows[0]["target_0"] != rows[1]["target_0"]
+
+
+def host_tool_fails(port, slack, *args):
+    """The host tool's command line that must fail: ``(exit code, stderr)``."""
+    res = subprocess.run([sys.executable, "-m", "boards.host.tool", "--port", port,
+                          "--slack", str(slack), "--baud", str(BAUD), *args],
+                         cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert res.returncode != 0, res.stdout
+    return res.returncode, res.stderr
+
+
+def test_the_board_identifies_itself_and_a_board_of_another_design_is_refused(shared_sim,
+                                                                              tmp_path):
+    """IDENT: the board's design hash is the design file's (a file of the board's design is
+    accepted); another design (the preset's, with the 2047-entry log at 115200 baud) is
+    refused in one line, exit 1, naming both hashes and the differing fields."""
+    pts = shared_sim.endpoint("pty")
+    mine = tmp_path / "sim_board.toml"
+    mine.write_text(f"[board]\nbaud = {BAUD}\nlog_depth = {LOG_DEPTH}\n")
+    design = design_file.load(mine)
+    out = host_tool(pts, shared_sim.slack, "--ident")
+    assert re.search(rf"design hash: {design.hash}$", out, re.M), out
+    assert re.search(rf"log: channel 0, {LOG_DEPTH} entries: y UQ", out, re.M), out
+    assert "frames_ok" in host_tool(pts, shared_sim.slack, "--design", str(mine), "--status")
+    code, err = host_tool_fails(pts, shared_sim.slack, "--preset", "experiment", "--status")
+    other = design_file.preset("experiment").hash
+    assert code == 1
+    assert err.strip() == (f"error: the board runs design {design.hash}, not {other} of "
+                           f"preset experiment: design_hash, log_depth differ")
+    # a fixed-gain board refuses --load-gains in one line
+    code, err = host_tool_fails(pts, shared_sim.slack, "--design", str(mine), "--load-gains",
+                                "wc=500")
+    assert code == 1 and err.strip() == (
+        "error: the board was built without run-time gains ([core] runtime_gains = false): "
+        "LOAD_GAINS refused")
 
 
 def test_socket_on_another_interface_warns_and_serves(tmp_path):
