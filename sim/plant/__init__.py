@@ -7,11 +7,15 @@ from sim.plant.plant import (
                              COUNTS_MAX,
                              MODEL_PATHS,
                              MODELS_DIR,
+                             SHIPPED_MODELS,
                              STROKE_HALF_M,
                              ManipulatorGeometry,
+                             MjcfModel,
                              Plant,
                              PlantConfig,
+                             check_mjcf,
 )
 
 __all__ = ["MODELS_DIR", "MODEL_PATHS", "CENTRE_COUNTS", "COUNTS_MAX", "STROKE_HALF_M",
-           "PlantConfig", "Plant", "ManipulatorGeometry"]
+           "PlantConfig", "Plant", "ManipulatorGeometry", "MjcfModel", "SHIPPED_MODELS",
+           "check_mjcf"]

@@ -260,7 +260,7 @@ def test_the_board_identifies_itself_and_a_board_of_another_design_is_refused(sh
     design = design_file.load(mine)
     out = host_tool(pts, shared_sim.slack, "--ident")
     assert re.search(rf"design hash: {design.hash}$", out, re.M), out
-    assert re.search(rf"log: channel 0, {LOG_DEPTH} entries: y UQ", out, re.M), out
+    assert re.search(rf"log: channel 0, {LOG_DEPTH} entries: y SQ18.0, z2 SQ", out, re.M), out
     assert "frames_ok" in host_tool(pts, shared_sim.slack, "--design", str(mine), "--status")
     code, err = host_tool_fails(pts, shared_sim.slack, "--preset", "experiment", "--status")
     other = design_file.preset("experiment").hash
