@@ -27,7 +27,7 @@ import pywellen
 import serial
 from amaranth.hdl import UnusedElaboratable
 
-from boards.host import protocol
+from boards.host import protocol, tool
 from boards.host.tool import Board, run_experiment
 from gen import design_file
 from gen.board import BoardConfig
@@ -36,7 +36,7 @@ from gen.design import derive
 from gen.design_file import CoreOptions
 from hdl.core import GAIN_NAMES
 from hdl.io.link_format import Fault, Flag, Result
-from hdl.io.logger import log_layout
+from hdl.io.logger import LogLayout, log_layout
 from sim import board_sim
 from sim.board_sim import BoardLink, BoardSimulation, find_start, replay_log, restart_matches
 from sim.plant import PlantConfig
@@ -476,3 +476,50 @@ def test_load_gains_over_the_uart_is_bit_exact_from_the_next_tick_and_survives_a
                               gain_loads=[(0, name, raw)])
     assert 2 in matches, matches
     assert restart_matches(cfg, layout, words_after, clear_at, after, back) == []
+
+
+@pytest.mark.slow
+def test_host_load_gains_of_a_new_tuning_changes_the_log_from_the_next_tick(monkeypatch):
+    """The host tool's ``--load-gains wc=... wo=...`` (:func:`boards.host.tool.load_gains`,
+    what the command line calls) in the middle of a logged maneuver: each LOAD_GAINS applies
+    from the tick after its frame, so the log equals the IntModel loaded with the new tuning's
+    gain words at those ticks (and not the log without the loads)."""
+    cfg = preset("experiment", channels=1)
+    plant = PlantConfig.for_controller(cfg, model="single", seed=6)
+    sim = BoardSimulation(cfg, BOARD, plant, BUILD, record=True,
+                          core=CoreOptions(runtime_gains=True))
+    new = tool.parse_gain_spec(["wc=480", "wo=1600"], cfg)
+    sent = []
+    try:
+        board = Board(BoardLink(sim), baud=BAUD)
+        ident = board.ident()
+        layout = LogLayout.from_ident(ident)
+        plain_load = board.load_gain
+
+        def timed_load(index, raw, sim=sim):     # the period each frame goes out in
+            sent.append((sim.periods, GAIN_NAMES[index], raw))
+            return plain_load(index, raw)
+        board.load_gain = timed_load
+        board.link.sleep(0.002)
+        target = board.status()["sensor_0"] + 3000
+        assert board.set_targets([target]) == Result.OK
+        assert board.start() == Result.OK
+        board.link.sleep(100 * cfg.period_s)
+        words = tool.load_gains(board, ident, cfg, new)
+        board.link.sleep(LOG_DEPTH * cfg.period_s)
+        entries = board.read_log(layout)
+        rec = sim.records()["adc_words"].tolist()
+        first = sim.first_core_conversion()
+    finally:
+        sim.close()
+    monkeypatch.setattr(UnusedElaboratable, "_MustUse__silence", False)
+    del sim, board
+    gc.collect()
+    assert [(n, r) for _, n, r in sent] == words and len(words) == len(GAIN_NAMES)
+    core = rec[first:]
+    start = find_start(layout, core, entries)
+    core = core[:start + len(entries)]
+    loads = [(period + 1 - first, name, raw) for period, name, raw in sent]
+    got = [{n: e[n] for n in layout.names} for e in entries]
+    assert got == replay_log(cfg, layout, core, start=start, targets=[target], gain_loads=loads)
+    assert got != replay_log(cfg, layout, core, start=start, targets=[target])
