@@ -5,9 +5,10 @@ configuration :class:`BoardConfig` (the ``[board]`` section of a design file).""
 import dataclasses
 
 from gen import checks
+from gen.fixed import Q
 
 __all__ = ["PWM_CODE_WIDTH", "SCALE_SHIFT", "pwm_scale", "pwm_code", "SENSORS", "LOG_VARIABLES",
-           "BoardConfig"]
+           "BoardConfig", "log_formats"]
 
 PWM_CODE_WIDTH = 16
 # Scale constant precision of the u -> PWM code multiply: the rounding of the constant moves a
@@ -26,6 +27,22 @@ def pwm_code(u_raw, u_limit_raw, code_width=PWM_CODE_WIDTH):
     return (x + (1 << (SCALE_SHIFT - 1))) >> SCALE_SHIFT
 
 
+
+
+def log_formats(design, variables, bits):
+    """``[(name, source, stored)]``: the core's format of each logged variable and the
+    ``bits``-wide signed format the logger stores it in (its integer bits, so it never
+    saturates within the core's range, and as many of its fraction bits as fit)."""
+    out = []
+    for v in variables:
+        src = getattr(design.fmt, v)
+        int_bits = src.int_bits if src.signed else src.int_bits + 1
+        if int_bits > bits:
+            raise ValueError(f"bits = {bits} cannot hold {v} ({src}: {int_bits} integer bits "
+                             f"with sign); allowed bits >= {int_bits}")
+        frac = min(src.frac_bits, bits - int_bits)
+        out.append((v, src, Q(True, bits - frac, frac)))
+    return out
 
 
 #: The board's sensor interfaces: a 16-bit SPI ADC on the GPIO header (one channel) or the

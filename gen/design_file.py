@@ -52,7 +52,7 @@ import typing
 from numbers import Integral
 
 from gen import checks, model
-from gen.board import BoardConfig
+from gen.board import BoardConfig, log_formats
 from gen.config import AdrcConfig
 from gen.config import preset as controller_preset
 from gen.design import derive
@@ -387,7 +387,7 @@ def loads(text, where="<design>", *, base_dir=None):
     except (TypeError, ValueError) as exc:
         key = _key_of(str(exc), dataclasses.asdict(board))
         raise DesignFileError(f"{where}: [board]{' ' + key if key else ''}: {exc}") from None
-    _check_derived(where, controller)
+    _check_derived(where, controller, board)
     if plant.mjcf and base_dir is not None and not pathlib.Path(plant.mjcf).is_absolute():
         plant = dataclasses.replace(plant, mjcf=str(pathlib.Path(base_dir) / plant.mjcf))
     if plant.joints and len(plant.joints) != controller.channels:
@@ -397,15 +397,19 @@ def loads(text, where="<design>", *, base_dir=None):
     return DesignFile(controller, core, board, plant, source=where)
 
 
-def _check_derived(where, controller):
+def _check_derived(where, controller, board):
     """The checks that need the derived numbers (observer stability, fixed-point ranges, the
-    tf table): before anything is built."""
+    tf table; the log's field formats): before anything is built."""
     try:
-        derive(controller)
+        design = derive(controller)
     except (TypeError, ValueError) as exc:
         key = _key_of(str(exc), controller.to_dict())
         raise DesignFileError(f"{where}: [controller]{' ' + key if key else ''}: "
                               f"{exc}") from None
+    try:
+        log_formats(design, board.log_variables, board.log_bits)
+    except ValueError as exc:
+        raise DesignFileError(f"{where}: [board] log_bits: {exc}") from None
 
 
 def load(path):

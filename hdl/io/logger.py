@@ -32,7 +32,7 @@ from amaranth.lib import data, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
-from gen.board import LOG_VARIABLES, BoardConfig
+from gen.board import LOG_VARIABLES, BoardConfig, log_formats
 from gen.checks import check_bool, check_int
 from gen.fixed import Q, requant
 from hdl._validating import validating
@@ -197,16 +197,8 @@ def log_layout(design, *, variables=_BOARD.log_variables, bits=_BOARD.log_bits,
     check_int("bits", bits, 8, 36)
     check_int("channel", channel, 0, cfg.channels - 1)
     check_int("depth", depth, 1, 16384)
-    fields = []
-    for v in variables:
-        src = getattr(design.fmt, v)
-        int_bits = src.int_bits if src.signed else src.int_bits + 1
-        if int_bits > bits:
-            raise ValueError(f"bits = {bits} cannot hold {v} ({src}: {int_bits} integer bits "
-                             f"with sign); allowed bits >= {int_bits}")
-        frac = min(src.frac_bits, bits - int_bits)
-        fields.append(LogField(v, src, Q(True, bits - frac, frac)))
-    return LogLayout(tuple(fields), channel, depth)
+    fields = tuple(LogField(*f) for f in log_formats(design, variables, bits))
+    return LogLayout(fields, channel, depth)
 
 
 class Logger(wiring.Component):

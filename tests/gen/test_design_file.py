@@ -92,6 +92,9 @@ def test_the_file_starts_from_its_preset_and_resolves_the_sensor():
     ("[board]\nlog_bits = 40\n",
      r"d.toml: \[board\] log_bits: log_bits = 40 is out of range: allowed 8 <= "
      r"log_bits <= 36"),
+    ("[board]\nlog_bits = 16\n",
+     r"d.toml: \[board\] log_bits: bits = 16 cannot hold y \(SQ17.0: 17 integer bits with "
+     r"sign\); allowed bits >= 17"),
     ("[core]\npipeline = \"fast\"\n",
      r"d.toml: \[core\] pipeline: pipeline = 'fast' must be one of 'default', "
      r"'slow_fabric'"),

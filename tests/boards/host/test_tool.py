@@ -10,7 +10,7 @@ from boards.host import protocol, tool
 from boards.host.tool import Board, Link, LinkError
 from gen import design_file as df
 from gen.design import derive
-from hdl.board import board_ident
+from hdl.board import BoardTop, board_ident
 from hdl.core import GAIN_NAMES
 from hdl.io.link_format import RESPONSE_FLAG, Command, Result
 from hdl.io.logger import LogLayout
@@ -173,3 +173,19 @@ def test_list_ports_and_the_command_line(capsys):
     assert tool.main(["--port", "loop://", "--ident"]) == 1
     err = capsys.readouterr().err.strip()
     assert err == "error: no response to IDENT after 3 attempts"
+
+
+@pytest.mark.parametrize("change", [{"log_bits": 20}, {"log_variables": ("y", "u")},
+                                    {"log_depth": 100}, {"baud": 3_125_000}])
+def test_what_the_host_decodes_follows_the_board_it_asks(change):
+    """A board built with other log options or another baud: its IDENT has another hash, and
+    the layout the host builds from it is the board's own (entries pack and decode alike)."""
+    design = EXPERIMENT.replace(board=EXPERIMENT.board.replace(**change))
+    board = BoardTop(design.controller, design.board, design.core)
+    board.silence_unused()
+    ident = Board(AnsweringLink(board.ident)).ident()
+    assert ident.design_hash == design.hash != EXPERIMENT.hash
+    layout = LogLayout.from_ident(ident)
+    assert layout == board.layout
+    raw = {f.name: (-1) ** k * (k + 3) for k, f in enumerate(layout.fields)}
+    assert layout.decode(board.layout.pack(raw), raw=True) == [raw]
