@@ -62,8 +62,9 @@ from hdl.core import AdrcCore
 from sim.plant import CENTRE_COUNTS, STROKE_HALF_M, PlantConfig
 
 __all__ = ["controller_latency_s", "loop_plant_config", "check_plant_latency", "Maneuver",
-           "fig9_maneuvers", "read_maneuvers", "OutputScale", "LockstepLoop", "run_loop",
-           "replay_check", "run_batch_loop", "FloatModels", "LoopMismatch"]
+           "fig9_maneuvers", "DEFAULT_STEPS_MM", "default_maneuvers", "read_maneuvers",
+           "OutputScale", "LockstepLoop", "run_loop", "replay_check", "run_batch_loop",
+           "FloatModels", "LoopMismatch"]
 
 
 def controller_latency_s(cfg, latency_cycles=None) -> float:
@@ -115,6 +116,24 @@ def fig9_maneuvers(cfg, *, ticks_per_maneuver: int, lead_ticks: int,
         targets = tuple(int(round(CENTRE_COUNTS + p * gain)) for p in pos)
         result.append(Maneuver(lead_ticks + k * ticks_per_maneuver, targets))
     return result
+
+
+#: The default maneuvers of a design that is not the three-channel manipulator, mm from the
+#: stroke centre, every channel alike: 1 mm up, back to the centre, 1 mm down.
+DEFAULT_STEPS_MM = (1.0, 0.0, -1.0)
+
+
+def default_maneuvers(cfg, *, ticks_per_maneuver: int, lead_ticks: int):
+    """The maneuvers a design runs when none are given: Fig. 9's (:func:`fig9_maneuvers`) for
+    three channels; for any other channel count every channel steps to each of
+    :data:`DEFAULT_STEPS_MM` in turn (a user's rig: one actuator or several alike)."""
+    if cfg.channels == 3:
+        return fig9_maneuvers(cfg, ticks_per_maneuver=ticks_per_maneuver,
+                              lead_ticks=lead_ticks)
+    gain = cfg.sensor_gain_counts_per_um * 1000.0
+    return [Maneuver(lead_ticks + k * ticks_per_maneuver,
+                     (int(round(CENTRE_COUNTS + p * gain)),) * cfg.channels)
+            for k, p in enumerate(DEFAULT_STEPS_MM)]
 
 
 def read_maneuvers(path, *, channels, sensor_gain_counts_per_um, tick_s, lead_ticks,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gen import design_file as df
-from sim.loop import Maneuver, controller_latency_s
+from sim.loop import controller_latency_s, default_maneuvers
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.runs import run_harness
 
@@ -130,11 +130,14 @@ def test_user_mjcf_in_closed_loop_with_the_rtl_equals_the_intmodel(tmp_path, bui
     design = df.load(path)
     cfg = design.controller
     plant_cfg = PlantConfig.for_design(design, input_delay_s=controller_latency_s(cfg))
-    up = CENTRE_COUNTS + 3000                         # 0.55 mm at 5.46 counts/um
-    maneuvers = [Maneuver(20, (up,)), Maneuver(520, (CENTRE_COUNTS,))]
-    res = run_harness(cfg, Plant(plant_cfg), maneuvers, 1020, build_root / "user_mjcf",
+    # the default set of a one-channel design: 1 mm up, back, 1 mm down, 25 ms apart
+    maneuvers = default_maneuvers(cfg, ticks_per_maneuver=520, lead_ticks=20)
+    assert [m.targets_counts for m in maneuvers] == [(CENTRE_COUNTS + 5460,), (CENTRE_COUNTS,),
+                                                     (CENTRE_COUNTS - 5460,)]
+    res = run_harness(cfg, Plant(plant_cfg), maneuvers, 1580, build_root / "user_mjcf",
                       check=True, log=lambda *a: None)
     assert res["mismatches"] == 0
     true_um = (np.asarray(res["true"])[:, 0] - CENTRE_COUNTS) / cfg.sensor_gain_counts_per_um
-    assert abs(true_um[510] - 3000 / cfg.sensor_gain_counts_per_um) < 30
-    assert abs(true_um[-1]) < 30
+    # at the end of each 25 ms segment, within the paper's +-30 um band of the target
+    for end, target_um in ((539, 1000.0), (1059, 0.0), (1579, -1000.0)):
+        assert abs(true_um[end] - target_um) < 30, (end, true_um[end])
