@@ -1,6 +1,7 @@
 """``make bitstream``: build the board design for the DE0-Nano.
 
-``python -m boards.build [--program] [--preset experiment] [--channels 1] [--sensor ext_adc]``
+``python -m boards.build [--program] [--design FILE | --preset experiment] [--channels N]
+[--sensor ext_adc]``
 
 With Quartus available (``AMARANTH_ENV_QUARTUS`` set, or ``quartus_map`` etc. on PATH, as
 Amaranth's Intel platform checks) it runs the Quartus flow into ``build/de0_nano/`` and produces
@@ -26,8 +27,7 @@ import sys
 
 from boards.de0_nano import DE0NanoPlatform
 from boards.top import De0NanoTop
-from gen import cli
-from gen.config import preset
+from gen import cli, design_file
 from hdl._validating import check_only
 
 __all__ = ["NAME", "make_plan", "io_constraints", "sta_summary", "main"]
@@ -54,16 +54,16 @@ def io_constraints(qsf, clock):
     return "\n".join(lines)
 
 
-def make_plan(cfg, **board_kwargs):
+def make_plan(cfg, board=None, core=None):
     """The platform build plan of the board design (nothing is run); returns (plan, top).
 
     The ``.sdc`` gets :func:`io_constraints` (a first plan gives the pin names)."""
-    top = De0NanoTop(cfg, **board_kwargs)
+    top = De0NanoTop(cfg, board, core)
     platform = DE0NanoPlatform()
     first = platform.build(top, name=NAME, do_build=False)
     clock = re.search(r'create_clock .*\[get_ports "([^"]+)"\]', first.files[f"{NAME}.sdc"])[1]
     extra = io_constraints(first.files[f"{NAME}.qsf"], clock)
-    top = De0NanoTop(cfg, **board_kwargs)
+    top = De0NanoTop(cfg, board, core)
     plan = DE0NanoPlatform().build(top, name=NAME, do_build=False, add_constraints=extra)
     return plan, top
 
@@ -109,23 +109,27 @@ def sta_summary(report):
 
 
 def add_board_arguments(ap, default_out):
-    """``--preset``, ``--channels``, ``--sensor`` and ``--out`` of the board programs
-    (``boards.build``, ``boards.area``)."""
-    cli.add_preset(ap, "experiment")
-    ap.add_argument("--channels", type=cli.int_range(1, 8, note="gen.config"), default=1)
-    ap.add_argument("--sensor", default="ext_adc", type=cli.choice("ext_adc", "onboard"),
-                    help="the board's ADC (ext_adc reads one channel)")
+    """``--design``/``--preset``, ``--channels``, ``--sensor`` and ``--out`` of the board
+    programs (``boards.build``, ``boards.area``); ``--channels`` and ``--sensor`` override the
+    design's."""
+    design_file.add_design_arguments(ap, default_preset="experiment")
+    ap.add_argument("--channels", type=cli.int_range(1, 8, note="gen.config"), default=None,
+                    help="override the design's channels")
+    ap.add_argument("--sensor", default=None, type=cli.choice("ext_adc", "onboard"),
+                    help="override the design's ADC (ext_adc reads one channel)")
     ap.add_argument("--out", default=default_out, type=cli.output_dir())
 
 
-def board_config(args):
-    """The configuration of :func:`add_board_arguments`' options, checked by the board's own
-    checks (the board is constructed, not built): :class:`gen.cli.UsageError` naming them."""
-    with cli.usage_errors(f"--preset {args.preset} --channels {args.channels} "
-                          f"--sensor {args.sensor}"):
-        cfg = preset(args.preset, channels=args.channels)
-        check_only(De0NanoTop, cfg, sensor=args.sensor)
-    return cfg
+def board_design(args):
+    """The :class:`gen.design_file.DesignFile` of :func:`add_board_arguments`' options, checked
+    by the board's own checks (the board is constructed, not built):
+    :class:`gen.cli.UsageError` naming them."""
+    design = design_file.resolve_design(args, overrides=(
+        ("--channels", "controller", "channels", args.channels),
+        ("--sensor", "board", "sensor", args.sensor)))
+    with cli.usage_errors(design.source):
+        check_only(De0NanoTop, design.controller, design.board, design.core)
+    return design
 
 
 def build_parser():
@@ -136,20 +140,22 @@ def build_parser():
 
 
 def main(argv=None):
-    return cli.run(build_parser(), _main, argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args):
-    cfg = board_config(args)
+def _main(args, prov):
+    design = board_design(args)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    plan, top = make_plan(cfg, sensor=args.sensor)
+    plan, top = make_plan(design.controller, design.board, design.core)
     plan.extract(out)
     zip_path = out / f"{NAME}_plan.zip"
     plan.archive(zip_path)
-    (out / f"{NAME}_board.json").write_text(json.dumps(top.board.describe(), indent=2) + "\n")
+    (out / f"{NAME}_board.json").write_text(json.dumps(
+        {**top.board.describe(), "design": design.describe(), "provenance": prov},
+        indent=2, default=str) + "\n")
     print(f"wrote the Quartus project to {out}/ ({', '.join(sorted(plan.files))}) "
-          f"and {zip_path}")
+          f"and {zip_path}; design {design.source}, hash {design.hash}")
     platform = DE0NanoPlatform()
     if not platform.has_required_tools():
         print(f"Quartus is needed for the bitstream: none found (set AMARANTH_ENV_QUARTUS or put "

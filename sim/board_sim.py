@@ -50,8 +50,7 @@ import numpy as np
 
 from boards.host import protocol
 from boards.host.tool import Link
-from gen import cli
-from gen.config import preset
+from gen import cli, design_file
 from gen.design import derive
 from gen.model import IntModel
 from hdl._validating import check_only
@@ -85,8 +84,8 @@ class BoardSimulation:
     Parameters
     ----------
     cfg : AdrcConfig
-    board_args : dict
-        Keyword arguments of :class:`BoardTop` besides ``cfg``.
+    board : BoardConfig
+        The board around the core (:class:`gen.board.BoardConfig`).
     plant_cfg : PlantConfig
         It must agree with ``cfg`` (:meth:`PlantConfig.check_controller`; make it with
         :meth:`PlantConfig.for_controller`).
@@ -96,6 +95,8 @@ class BoardSimulation:
         Use the FST-capable build (:meth:`trace`).
     record : bool
         Keep per-conversion records (:meth:`records`).
+    core : CoreOptions or None
+        How the core is built (:class:`gen.design_file.CoreOptions`; default the defaults).
 
     Members
     -------
@@ -112,15 +113,15 @@ class BoardSimulation:
         voltages (an open coil, a supply sag); ``None``: the bridge's.
     """
 
-    def __init__(self, cfg, board_args, plant_cfg, build_root, *, trace=False, record=False,
-                 log=print):
+    def __init__(self, cfg, board, plant_cfg, build_root, *, trace=False, record=False,
+                 log=print, core=None):
         plant_cfg.check_controller(cfg)
         if plant_cfg.n_channels != cfg.channels:
             raise ValueError(f"the plant model {plant_cfg.model!r} has {plant_cfg.n_channels} "
                              f"channels; cfg.channels is {cfg.channels}")
         self.cfg = cfg
-        self.board = BoardTop(cfg, **board_args)
-        lib = build_board_harness(self.board, board_args, build_root, trace=trace, log=log)
+        self.board = BoardTop(cfg, board, core)
+        lib = build_board_harness(self.board, build_root, trace=trace, log=log)
         self.hw = VerilatorBoard(lib, self.board)
         self.plant = Plant(plant_cfg)
         self.periods = 0
@@ -449,23 +450,28 @@ class _StartWatch:
 
 def build_parser():
     ap = cli.Parser(prog="python -m sim.board_sim", description=__doc__.splitlines()[0])
-    cli.add_preset(ap, "experiment")
-    ap.add_argument("--channels", type=cli.choice(1, 3), default=1,
-                    help="1: the single voice coil (Table V rig); 3: the manipulator")
+    design_file.add_design_arguments(ap, default_preset="experiment")
+    ap.add_argument("--channels", type=cli.choice(1, 3), default=None,
+                    help="override the design's: 1 the single voice coil (Table V rig), 3 the "
+                         "manipulator")
     ap.add_argument("--sensor", type=cli.choice("ext_adc", "onboard"), default=None,
-                    help="the board's ADC (default ext_adc for 1 channel, onboard for 3)")
+                    help="the board's ADC (default: the design's; ext_adc for 1 channel, onboard "
+                         "for 3)")
     # The plant options of make cosim and the experiments, with their validation; not the
     # input delay: here the coils see the board's PWM, whose timing is the board's own.
     add_plant_arguments(ap, exclude=("--input-delay-us",))
-    ap.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=0,
-                    help="sensor noise seed")
+    ap.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=None,
+                    help="sensor noise seed (default: the design's [plant] seed)")
     ap.add_argument("--baud", type=cli.real_range(300, 25e6, note=(
-        "the board's divider is checked against its clock as well")), default=115200)
-    ap.add_argument("--log-variables", default="y,z2,z3,u", type=cli.list_of(
-        cli.choice(*LOG_VARIABLES), max_items=len(LOG_VARIABLES)))
-    ap.add_argument("--log-bits", type=cli.int_range(8, 36, note="hdl.io.logger"), default=18)
+        "the board's divider is checked against its clock as well")), default=None,
+                    help="default: the design's")
+    ap.add_argument("--log-variables", default=None, type=cli.list_of(
+        cli.choice(*LOG_VARIABLES), max_items=len(LOG_VARIABLES)),
+                    help="default: the design's")
+    ap.add_argument("--log-bits", type=cli.int_range(8, 36, note="hdl.io.logger"), default=None,
+                    help="default: the design's")
     ap.add_argument("--log-depth", type=cli.int_range(1, 16384, note="hdl.io.logger"),
-                    default=2047)
+                    default=None, help="default: the design's")
     ap.add_argument("--runtime-gains", action="store_true",
                     help="build the board with run-time gains (LOAD_GAINS)")
     ap.add_argument("--port-kind", type=cli.choice("pty", "socket", "both"), default="pty",
@@ -497,6 +503,22 @@ def build_parser():
                     help="measure the speed over this many periods (no serial port) into "
                          "build/reports/board_sim_bench.md, then exit")
     return ap
+
+
+def board_overrides(args):
+    """The board programs' command-line overrides of the design
+    (:func:`gen.design_file.resolve_design`'s ``overrides``): ``--channels``, ``--sensor``,
+    ``--baud`` and the logger's options, those given."""
+    return (("--channels", "controller", "channels", getattr(args, "channels", None)),
+            ("--sensor", "board", "sensor", getattr(args, "sensor", None)),
+            ("--baud", "board", "baud", getattr(args, "baud", None)),
+            ("--log-variables", "board", "log_variables",
+             None if getattr(args, "log_variables", None) is None
+             else tuple(args.log_variables)),
+            ("--log-bits", "board", "log_bits", getattr(args, "log_bits", None)),
+            ("--log-depth", "board", "log_depth", getattr(args, "log_depth", None)),
+            ("--runtime-gains", "core", "runtime_gains",
+             True if getattr(args, "runtime_gains", False) else None))
 
 
 def bench(sim, periods, out_dir):
@@ -551,27 +573,23 @@ def main(argv=None):
 
 
 def _main(args):
-    sensor = args.sensor or ("ext_adc" if args.channels == 1 else "onboard")
     if args.fst is None and (args.fst_periods or args.fst_on_start):
         raise cli.UsageError("--fst-periods and --fst-on-start need --fst PATH")
     if args.fst is not None and (args.fst_periods is None) == (args.fst_on_start is None):
         raise cli.UsageError("--fst needs exactly one of --fst-periods FIRST:LAST or "
                              "--fst-on-start N")
     fst_window = args.fst_periods
+    design = design_file.resolve_design(args, overrides=board_overrides(args))
+    cfg = design.controller
     with cli.usage_errors(None):
-        cfg = preset(args.preset, channels=args.channels)
-        board_args = dict(sensor=sensor, baud=args.baud,
-                          log_variables=tuple(args.log_variables),
-                          log_bits=args.log_bits, log_depth=args.log_depth)
-        if args.runtime_gains:      # only then: the build cache is keyed by these arguments
-            board_args["runtime_gains"] = True
-        plant_cfg = apply_plant_options(PlantConfig.for_controller(
-            cfg, model="single" if args.channels == 1 else "manipulator", seed=args.seed),
-            plant_options(args))
-        check_only(BoardTop, cfg, **board_args)
-    sim = BoardSimulation(cfg, board_args, plant_cfg, args.build,
+        plant_fields = {} if args.seed is None else {"seed": args.seed}
+        plant_cfg = apply_plant_options(PlantConfig.for_design(design, **plant_fields),
+                                        plant_options(args))
+        check_only(BoardTop, cfg, design.board, design.core)
+    sim = BoardSimulation(cfg, design.board, plant_cfg, args.build,
                           trace=args.fst is not None, record=args.record is not None,
-                          log=lambda *a: print(*a, file=sys.stderr, flush=True))
+                          log=lambda *a: print(*a, file=sys.stderr, flush=True),
+                          core=design.core)
     if args.bench is not None:
         try:
             bench(sim, args.bench, REPO / "build" / "reports")
@@ -597,9 +615,11 @@ def _main(args):
     info = sim.board.describe()
     for e in endpoints:
         print(f"board-sim: {e.kind} {e.url}", flush=True)
-    print(f"board-sim: {args.preset} preset, {args.channels} channel(s), sensor {sensor}, "
-          f"{args.baud:g} baud (divider {info['uart_divider']}), log "
-          f"{','.join(args.log_variables)} x {args.log_depth}; Ctrl-C stops", flush=True)
+    board = sim.board.board
+    print(f"board-sim: {design.source}, {cfg.channels} channel(s), sensor {board.sensor}, "
+          f"{board.baud:g} baud (divider {info['uart_divider']}), log "
+          f"{','.join(board.log_variables)} x {board.log_depth}, design hash "
+          f"{sim.board.ident.design_hash}; Ctrl-C stops", flush=True)
 
     # Installed explicitly: a shell starts background jobs with SIGINT ignored, and Python then
     # installs no KeyboardInterrupt handler of its own.
@@ -679,6 +699,7 @@ def _main(args):
                    "first_core_conversion": (sim.first_core_conversion()
                                              if args.record is not None else None),
                    "bytes_to_board": sim.hw.bytes_sent, "board": info,
+                   "design": design.describe(),
                    "dropped_bytes": {e.kind: e.dropped_bytes for e in endpoints}}
         if args.record is not None:
             path = pathlib.Path(args.record)

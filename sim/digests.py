@@ -17,7 +17,6 @@ computes the Verilog digests only (about a minute; the closed-loop runs take sev
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import pathlib
@@ -25,6 +24,7 @@ import shutil
 import subprocess
 import sys
 
+from gen import cli
 from gen.config import preset
 from gen.schedule import SLOW_FABRIC_PIPELINE
 from hdl.emit import emit
@@ -32,7 +32,7 @@ from sim.experiments.runner import RTL_BUILD_ROOT, run_experiments
 from sim.experiments.specs import table4_specs, table5_specs
 
 __all__ = ["VERILOG_CONFIGS", "verilog_digests", "cosim_digest", "experiment_digests",
-           "compute", "compare", "main"]
+           "compute", "compare", "build_parser", "main"]
 
 #: The configurations the equality runs sweep (tests/helpers/configs.py) and the simulation
 #: preset: each exercises another part of the generator.
@@ -139,14 +139,22 @@ def compare(now, stored):
     return moved
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="build/digests")
-    ap.add_argument("--only", choices=("verilog",), default=None,
+def build_parser():
+    ap = cli.Parser(prog="python -m sim.digests", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="build/digests", type=cli.output_dir())
+    ap.add_argument("--only", type=cli.choice("verilog"), default=None,
                     help="only the Verilog digests (no closed-loop runs)")
     ap.add_argument("--compare", metavar="FILE", default=None,
+                    type=cli.existing_file(".json", json_file=True),
                     help="compare with a stored digests.json; exit 1 if any moved")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None):
+    return cli.run(build_parser(), _main, argv)
+
+
+def _main(args):
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # the cosim's harness build is cached under out/ (keyed by its sources); the chunks are not

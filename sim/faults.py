@@ -46,6 +46,7 @@ own reader, and its proof is the watchdog's.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -56,23 +57,39 @@ import numpy as np
 import pywellen
 
 from boards.host.tool import Board
-from gen import cli
-from gen.config import preset
+from gen import cli, design_file
+from gen.board import BoardConfig
 from gen.design import derive
-from hdl.board import LED_BITS
+from hdl._validating import check_only
+from hdl.board import LED_BITS, BoardTop
 from hdl.io.link_format import Fault, Result
-from hdl.io.logger import log_layout
 from sim.board_sim import BoardLink, BoardSimulation, restart_matches
 from sim.plant import PlantConfig
 from sim.rtl.cache import REPO
 
 __all__ = ["FaultCase", "FAULTS", "HEALTHY", "run_case", "run_all", "write_report", "main"]
 
-BAUD = 3_125_000
-LOG_DEPTH = 512
-#: The board: spelled as ``python -m sim.board_sim`` spells it, so that both share one build.
-BOARD_ARGS = dict(sensor="ext_adc", baud=BAUD, log_variables=("y", "z2", "z3", "u"),
-                  log_bits=18, log_depth=LOG_DEPTH)
+#: The board: the default one with a fast UART and a short log (the scenarios read many logs);
+#: ``python -m sim.board_sim --baud 3125000 --log-depth 512`` is the same build.
+BOARD = BoardConfig(sensor="ext_adc", baud=3_125_000, log_depth=512)
+#: What a fault run changes in a design's board: the scenario polls and reads logs at
+#: :data:`BOARD`'s link speed and log depth (recorded in the design's source).
+FAULT_BOARD_OVERRIDES = (("--baud", "board", "baud", BOARD.baud),
+                         ("--log-depth", "board", "log_depth", BOARD.log_depth))
+
+
+def fault_design(design):
+    """``design`` (a :class:`gen.design_file.DesignFile`, default the experiment preset) as
+    the fault runs build it: :data:`FAULT_BOARD_OVERRIDES` applied; one channel only (the
+    scenarios move and read one slider)."""
+    design = design or design_file.preset("experiment")
+    if design.controller.channels != 1:
+        raise cli.UsageError(f"--design {design.source}: {design.controller.channels} "
+                             f"channels: the fault scenarios need a 1-channel design")
+    if (design.board.baud, design.board.log_depth) == (BOARD.baud, BOARD.log_depth):
+        return design
+    return design_file.resolve_design(
+        argparse.Namespace(design=design), overrides=FAULT_BOARD_OVERRIDES)
 SETTLE_S = 0.010
 MOVE_COUNTS = 3000          # 0.55 mm at 5.46 counts/um
 MOVE_S = 0.030
@@ -132,22 +149,23 @@ FAULTS = {f.name: f for f in (
 )}
 
 
-def _make_sim(build_root, seed):
-    cfg = preset("experiment", channels=1)
-    plant = PlantConfig.for_controller(cfg, model="single", seed=seed)
-    board_args = BOARD_ARGS
-    return cfg, BoardSimulation(cfg, board_args, plant, build_root, record=True,
-                                log=lambda *a: None)
+def _make_sim(build_root, seed, design=None, *, trace=False):
+    design = fault_design(design)
+    cfg = design.controller
+    plant = PlantConfig.for_design(design, seed=seed)
+    return cfg, BoardSimulation(cfg, design.board, plant, build_root, record=True,
+                                trace=trace, log=lambda *a: None, core=design.core)
 
 
 def _max_step(volts):
     return float(np.max(np.abs(np.diff(volts)))) if len(volts) > 1 else 0.0
 
 
-def run_case(case, build_root, *, seed=7):
-    """Run ``case``'s scenario (module docstring); returns ``(row, records)``: its row of the
-    fault table and the simulation's records."""
-    cfg, sim = _make_sim(build_root, seed)
+def run_case(case, build_root, *, seed=7, design=None):
+    """Run ``case``'s scenario (module docstring) on ``design`` (default the experiment
+    preset; :func:`fault_design`); returns ``(row, records)``: its row of the fault table and
+    the simulation's records."""
+    cfg, sim = _make_sim(build_root, seed, design)
     try:
         return _scenario(case, cfg, sim)
     finally:
@@ -156,8 +174,8 @@ def run_case(case, build_root, *, seed=7):
 
 def _scenario(case, cfg, sim):
     T = cfg.period_s
-    board = Board(BoardLink(sim), baud=BAUD)
-    layout = log_layout(derive(cfg), depth=LOG_DEPTH)
+    board = Board(BoardLink(sim), baud=sim.board.board.baud)
+    layout = sim.board.layout
     link = board.link
     link.sleep(SETTLE_S)
     rest = board.status()["sensor_0"]
@@ -212,7 +230,7 @@ def _scenario(case, cfg, sim):
     after = board.status()
     exact = None
     if latched["faults"] and after["faults"] == 0 and board.start() == Result.OK:
-        link.sleep(LOG_DEPTH * T + 0.002)
+        link.sleep(BOARD.log_depth * T + 0.002)
         entries = board.read_log(layout)
         rec = sim.records()
         exact = restart_matches(cfg, layout, rec["adc_words"].tolist(), clear_at, entries, up)
@@ -271,23 +289,24 @@ def _row(case, cfg, rec, fault_conv, fault_end, clear_at, polls, start_result, l
     }
 
 
-def run_all(build_root, names=None, *, seed=7, log=print):
+def run_all(build_root, names=None, *, seed=7, log=print, design=None):
     """The rows of ``names`` (default all :data:`FAULTS`), each with ``deviation_um``: the
     largest distance of the true slider from where the healthy board (:data:`HEALTHY`, same
     seed: identical up to the fault) had it, from the fault to its detection, or, undetected,
     to the end of the recovery window (what the fault did before the board went safe)."""
     t0 = time.perf_counter()
-    reference, healthy = run_case(HEALTHY, build_root, seed=seed)
+    reference, healthy = run_case(HEALTHY, build_root, seed=seed, design=design)
     reference["deviation_um"] = 0.0
     log(f"faults: reference run: {time.perf_counter() - t0:.1f} s")
     rows = [reference]
-    gain_counts_per_um = preset("experiment").sensor_gain_counts_per_um
+    cfg = fault_design(design).controller
+    gain_counts_per_um = cfg.sensor_gain_counts_per_um
     for name in names or FAULTS:
         t0 = time.perf_counter()
-        row, rec = run_case(FAULTS[name], build_root, seed=seed)
+        row, rec = run_case(FAULTS[name], build_root, seed=seed, design=design)
         p = row["periods"]
         end = (p["fault"] + row["detect_periods"] + 1 if row["detected"]
-               else p["clear"] + round(RECOVERY_S / preset("experiment").period_s))
+               else p["clear"] + round(RECOVERY_S / cfg.period_s))
         n = min(end, len(rec["true_counts"]), len(healthy["true_counts"]))
         dev = np.abs(rec["true_counts"][p["fault"]:n, 0] - healthy["true_counts"][p["fault"]:n, 0])
         row["deviation_um"] = float(np.max(dev)) / gain_counts_per_um
@@ -300,7 +319,7 @@ def _fmt(value, spec="{}"):
     return "-" if value is None else spec.format(value)
 
 
-def zero_volt_cycles(build_root, fst_path, *, seed=7):
+def zero_volt_cycles(build_root, fst_path, *, seed=7, design=None):
     """Cycle-level timing of a range fault from an FST of the board (the trace build).
 
     The slider holds ``MOVE_COUNTS`` up (the bridge at its holding voltage), then the ADC
@@ -308,12 +327,9 @@ def zero_volt_cycles(build_root, fst_path, *, seed=7):
     (the watchdog's ``sample_valid``) to ``safe`` and to the PWM's first period with the 0 V
     on-time (its ``on_0`` register at half the period), and the PWM period.
     """
-    cfg = preset("experiment", channels=1)
-    plant = PlantConfig.for_controller(cfg, model="single", seed=seed)
-    sim = BoardSimulation(cfg, BOARD_ARGS, plant,
-                          build_root, trace=True, record=True, log=lambda *a: None)
+    cfg, sim = _make_sim(build_root, seed, design, trace=True)
     try:
-        board = Board(BoardLink(sim), baud=BAUD)
+        board = Board(BoardLink(sim), baud=sim.board.board.baud)
         board.link.sleep(SETTLE_S)
         board.set_targets([board.status()["sensor_0"] + MOVE_COUNTS])
         board.start()
@@ -351,21 +367,25 @@ def _yes_no(flag):
     return "n/a" if flag is None else "yes" if flag else "**no**"
 
 
-def write_report(rows, out_dir, cycles=None, provenance=None):
+def write_report(rows, out_dir, cycles=None, provenance=None, design=None):
     """``faults.md`` and ``faults.json`` in ``out_dir``; ``cycles``: :func:`zero_volt_cycles`'s
-    result, or None; ``provenance`` (:func:`gen.cli.provenance`) into ``faults.json``."""
+    result, or None; ``provenance`` (:func:`gen.cli.provenance`) and the design
+    (:func:`fault_design`'s, described) into ``faults.json``."""
+    design = fault_design(design)
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     load = os.getloadavg()
     (out / "faults.json").write_text(json.dumps({"rows": rows, "cycles": cycles,
                                                  "load_average": load,
-                                                 "provenance": provenance},
+                                                 "provenance": provenance,
+                                                 "design": design.describe()},
                                                 indent=1, default=str))
     lines = [
         "# Fault injection in closed loop", "",
         "The simulated board (`sim.board_sim`: BoardTop on Verilator, the single voice coil in "
-        "MuJoCo), experiment preset, 1 channel, external 16-bit ADC, UART at "
-        f"{BAUD:,} baud; the host's view through the real protocol (READ_STATUS every "
+        f"MuJoCo), design {design.source} (hash {design.hash}), 1 channel, external 16-bit "
+        f"ADC, UART at {design.board.baud:,.0f} baud; the host's view through the real "
+        f"protocol (READ_STATUS every "
         f"{POLL_S * 1e3:g} ms). Scenario: `sim/faults.py`. A fault lasts {FAULT_S * 1e3:g} ms "
         f"while the slider holds {MOVE_COUNTS} counts above its rest; "
         f"{START_AFTER_S * 1e3:g} ms into it the host commands the move back (START). "
@@ -411,6 +431,7 @@ def build_parser():
     ap.add_argument("--out", default=str(REPO / "build" / "reports"), type=cli.output_dir())
     ap.add_argument("--build", default=str(REPO / "build" / "board_sim"), type=cli.output_dir(),
                     help="the board harness's build cache")
+    design_file.add_design_arguments(ap, default_preset="experiment")
     ap.add_argument("--faults", default=",".join(FAULTS), type=cli.list_of(
         cli.choice(*FAULTS), max_items=len(FAULTS)), help="comma-separated faults to inject")
     ap.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=7,
@@ -425,12 +446,16 @@ def main(argv=None):
 
 
 def _main(args, prov):
-    rows = run_all(args.build, args.faults, seed=args.seed)
+    design = fault_design(design_file.resolve_design(args))   # checked before any build
+    with cli.usage_errors(f"--design {design.source}"):
+        check_only(BoardTop, design.controller, design.board, design.core)
+        PlantConfig.for_design(design, seed=args.seed)
+    rows = run_all(args.build, args.faults, seed=args.seed, design=design)
     cycles = None
     if not args.no_cycles:
         cycles = zero_volt_cycles(args.build, pathlib.Path(args.out) / "faults_range.fst",
-                                  seed=args.seed)
-    path = write_report(rows, args.out, cycles, prov)
+                                  seed=args.seed, design=design)
+    path = write_report(rows, args.out, cycles, prov, design)
     print(path.read_text())
     return 0
 

@@ -133,15 +133,20 @@ def emit_core(cfg, tick_divider, out_dir, bare=False, **core_args):
         return v, json.loads(j.read_text())
 
 
-def rtl_dir(cfg, tick_divider, root, bare=False) -> pathlib.Path:
-    """Cache directory of the core emitted for ``cfg``, ``tick_divider`` and ``bare`` under
-    ``root``."""
-    if bare:
-        return keyed_dir(root, "rtl", cfg, tick_divider=tick_divider, bare=True)
-    return keyed_dir(root, "rtl", cfg, tick_divider=tick_divider)
+def rtl_dir(cfg, tick_divider, root, bare=False, core=None) -> pathlib.Path:
+    """Cache directory of the core emitted for ``cfg``, ``tick_divider``, ``bare`` and
+    ``core`` (a :class:`gen.design_file.CoreOptions`; its fields that differ from the defaults
+    join the key, so a default core keeps its cache) under ``root``."""
+    extra = {"bare": True} if bare else {}
+    changes = core.changes() if core is not None else {}
+    if changes:
+        extra["core"] = changes
+    return keyed_dir(root, "rtl", cfg, tick_divider=tick_divider, **extra)
 
 
-def prepare_rtl(cfg, tick_divider, root, bare=False):
-    """Emit the core for ``cfg`` (cached by content under ``root``); returns (verilog, manifest).
-    """
-    return emit_core(cfg, tick_divider, rtl_dir(cfg, tick_divider, root, bare), bare=bare)
+def prepare_rtl(cfg, tick_divider, root, bare=False, core=None):
+    """Emit the core for ``cfg`` (and ``core``, a :class:`gen.design_file.CoreOptions`; default
+    the defaults), cached by content under ``root``; returns (verilog, manifest)."""
+    extra = {} if core is None else {"core": core}
+    return emit_core(cfg, tick_divider, rtl_dir(cfg, tick_divider, root, bare, core),
+                     bare=bare, **extra)
