@@ -33,6 +33,11 @@ STAMP_DEV := $(VENV)/.stamp-dev
 STAMP_AREA := $(VENV)/.stamp-area
 STAMP_FORMAL := $(VENV)/.stamp-formal
 PRESET ?= simulation
+# DESIGN=file.toml (a design file: python -m gen.design_file --dump FILE writes one) or PRESET=
+# on every target that takes a design; the board targets stay on the experiment preset unless
+# either is given.
+DESIGN_ARGS = $(if $(DESIGN),--design $(DESIGN),--preset $(PRESET))
+BOARD_DESIGN_ARGS = $(if $(DESIGN),--design $(DESIGN),$(if $(filter command line environment,$(origin PRESET)),--preset $(PRESET)))
 SIM ?= verilator
 JOBS ?= 2
 FRAMES ?= 1000000
@@ -54,14 +59,14 @@ $(VENV)/.stamp-%: $(STAMP) requirements/%.txt
 setup: $(STAMP)
 
 rtl: $(STAMP)
-	$(RUN) python -m hdl.emit --preset $(PRESET) --out build/rtl
+	$(RUN) python -m hdl.emit $(DESIGN_ARGS) --out build/rtl
 
 report: $(STAMP)
-	$(RUN) python -m gen.report --preset $(PRESET) --out build/reports
+	$(RUN) python -m gen.report $(DESIGN_ARGS) --out build/reports
 
 area: $(STAMP_AREA)
 	$(RUN) python -m boards.area_core --preset $(PRESET) --out build/reports
-	$(RUN) python -m boards.area
+	$(RUN) python -m boards.area $(BOARD_DESIGN_ARGS)
 
 table4: $(STAMP)
 	$(RUN) python -m sim.experiments table4 $(if $(N),--n $(N)) $(if $(VARIANT),--variant $(VARIANT)) \
@@ -75,13 +80,13 @@ robustness: $(STAMP)
 	$(RUN) python -m sim.experiments robustness $(if $(N),--n $(N)) $(EXPERIMENT_OPTIONS)
 
 bitstream: $(STAMP)
-	$(RUN) python -m boards.build $(if $(PROGRAM),--program)
+	$(RUN) python -m boards.build $(BOARD_DESIGN_ARGS) $(if $(PROGRAM),--program)
 
 board-sim: $(STAMP)
-	$(RUN) python -m sim.board_sim $(ARGS)
+	$(RUN) python -m sim.board_sim $(BOARD_DESIGN_ARGS) $(ARGS)
 
 cosim: $(STAMP)
-	$(RUN) python -m sim.cosim --sim $(SIM) --out build/cosim
+	$(RUN) python -m sim.cosim $(DESIGN_ARGS) --sim $(SIM) --out build/cosim
 
 docs-figures: cosim
 	cp build/cosim/fig9.png docs/fig9.png
@@ -105,7 +110,7 @@ fuzz: $(STAMP)
 	$(RUN) python -m sim.rtl.link_fuzz --frames $(FRAMES) --seed $(SEED) --out build/reports
 
 faults: $(STAMP)
-	$(RUN) python -m sim.faults --out build/reports
+	$(RUN) python -m sim.faults $(BOARD_DESIGN_ARGS) --out build/reports
 
 bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports

@@ -114,3 +114,18 @@ def test_a_bad_design_file_is_one_line_exit_2_before_anything_is_built(
     assert len(err) == 1 and err[0].startswith(f"error: --design: {path}: "), err
     assert re.search(says, err[0]), err
     assert list(work.iterdir()) == []
+
+
+def test_table4_and_table5_run_the_protocol_on_the_designs_controller_and_plant(tmp_path):
+    from sim.experiments.specs import table4_specs, table5_specs
+    path = tmp_path / "rig.toml"
+    path.write_text("[controller]\nwc = 300.0\n[plant]\nnoise_counts = 2.0\n")
+    design = df.load(path)
+    t5 = table5_specs(4, design=design)
+    default = table5_specs(4)
+    for key, spec in t5.items():
+        assert spec.cfg.wc == 300.0 and default[key].cfg.wc != 300.0
+        assert spec.plant.moving_mass_kg == default[key].plant.moving_mass_kg  # Table V's
+        assert spec.plant.noise_counts == 8.0       # the protocol's noise, as the paper's
+    t4 = table4_specs(4, design=df.preset("simulation"))
+    assert {k: s.cfg for k, s in t4.items()} == {k: s.cfg for k, s in table4_specs(4).items()}

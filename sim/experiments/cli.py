@@ -48,7 +48,7 @@ import socket
 import sys
 import time
 
-from gen import cli
+from gen import cli, design_file
 from sim.experiments.analysis import analyse, mean_settling_ratio
 from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
 from sim.experiments.report import write_report
@@ -134,14 +134,19 @@ def _table4_specs(args):
     return lambda variant, controllers: table4_specs(
         args.n, variant=variant, seed=args.seed, segment_ms=args.segment_ms,
         target_half_mm=args.target_mm, chunk_size=args.chunk_size, controllers=controllers,
-        check=args.check)
+        check=args.check, design=_design(args))
+
+
+def _design(args):
+    """The design of ``--design``/``--preset`` (``None``: the table's own preset)."""
+    return design_file.resolve_design(args)
 
 
 def _table5_specs(args):
     return lambda variant, controllers: table5_specs(
         args.n, variant=variant, seed=args.seed, impulse=args.impulse,
         target_half_mm=args.target_mm, chunk_size=args.chunk_size, controllers=controllers,
-        check=args.check)
+        check=args.check, design=_design(args))
 
 
 def _check_specs(args):
@@ -325,6 +330,7 @@ def _add_run_options(ap, *, exclude_plant=()):
 
 def _add_table_options(ap, table):
     """The options of table4 and table5."""
+    design_file.add_design_arguments(ap, default_preset=None)
     ap.add_argument("--variant", nargs="+", type=cli.choice(*VARIANTS), default=["baseline"])
     ap.add_argument("--no-float", action="store_true", help="skip the float twin")
     ap.add_argument("--seed", type=cli.int_range(0, 2**63 - 1), default=4 if table == 4 else 5,
@@ -408,6 +414,9 @@ def _probe_scheduler(address, timeout_s):
 
 def _main(args, argv):
     args.provenance = provenance(argv)      # the sources as the run starts
+    design = _design(args) if args.command in ("table4", "table5") else None
+    if design is not None:
+        args.provenance["design"] = design.describe()
     if args.command == "report":
         print(f"wrote {write_report(pathlib.Path(args.out), argv=argv)}")
         return 0

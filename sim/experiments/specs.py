@@ -4,8 +4,8 @@ from gen.config import preset
 from gen.stimulus import draw_targets
 from sim.experiments.paper import NOMINAL_MASS_KG, PERTURBED_MASS_KG, TABLE5_LOG_TICKS
 from sim.experiments.runner import ExperimentSpec
-from sim.loop import loop_plant_config
-from sim.plant import CENTRE_COUNTS
+from sim.loop import controller_latency_s, loop_plant_config
+from sim.plant import CENTRE_COUNTS, PlantConfig
 
 __all__ = ["VARIANTS", "IMPULSE", "table4_specs", "table5_specs"]
 
@@ -21,13 +21,29 @@ VARIANTS = {
 IMPULSE = {"impulse_noise_prob": 0.002, "impulse_noise_counts": 150.0}
 
 
+def _design_loop(design, variant, default, **plant_fields):
+    """The controller (``variant`` applied) and the loop plant of ``design`` (a
+    :class:`gen.design_file.DesignFile`; ``None``: the ``default`` preset's, as the paper's
+    tables are run); the core's outputs reach the coils after its latency."""
+    if design is None:
+        cfg = preset(default, **({"channels": 1} if default == "experiment" else {}),
+                     **VARIANTS[variant])
+        model = "single" if cfg.channels == 1 else "manipulator"
+        return cfg, loop_plant_config(cfg, model=model, **plant_fields)
+    if design.core.changes():
+        raise ValueError(f"--design {design.source}: [core] {design.core.changes()}: the "
+                         f"experiments build the default core")
+    cfg = design.controller.replace(**VARIANTS[variant])
+    return cfg, PlantConfig.for_design(design.replace(controller=cfg),
+                                       input_delay_s=controller_latency_s(cfg), **plant_fields)
+
+
 def table4_specs(n=200, *, variant="baseline", seed=4, segment_ms=70.0, target_half_mm=5.5,
-                 chunk_size=10, controllers=("rtl", "float"), check=False):
-    """The Table IV runs: one :class:`ExperimentSpec` per controller."""
-    cfg = preset("simulation", **VARIANTS[variant])
-    # The loop's plant: the core's outputs reach the coils after its latency.
-    plant = loop_plant_config(cfg, model="manipulator", noise_counts=8.0)
-    targets = draw_targets(n, 3, seed, target_half_mm, cfg.sensor_gain_counts_per_um,
+                 chunk_size=10, controllers=("rtl", "float"), check=False, design=None):
+    """The Table IV runs: one :class:`ExperimentSpec` per controller (``design``: the
+    protocol on a design's controller and plant, default the simulation preset's)."""
+    cfg, plant = _design_loop(design, variant, "simulation", noise_counts=8.0)
+    targets = draw_targets(n, cfg.channels, seed, target_half_mm, cfg.sensor_gain_counts_per_um,
                            CENTRE_COUNTS)
     seg = int(round(segment_ms * 1e-3 / cfg.period_s))
     return {c: ExperimentSpec(name=f"table4_{variant}_{c}", cfg=cfg, plant=plant,
@@ -37,15 +53,17 @@ def table4_specs(n=200, *, variant="baseline", seed=4, segment_ms=70.0, target_h
 
 
 def table5_specs(n=200, *, variant="baseline", seed=5, impulse=False, target_half_mm=5.5,
-                 chunk_size=10, controllers=("rtl", "float"), check=False):
-    """The Table V runs: ``{(plant, controller): spec}`` for the nominal and perturbed rig."""
-    cfg = preset("experiment", channels=1, **VARIANTS[variant])
-    targets = draw_targets(n, 1, seed, target_half_mm, cfg.sensor_gain_counts_per_um,
+                 chunk_size=10, controllers=("rtl", "float"), check=False, design=None):
+    """The Table V runs: ``{(plant, controller): spec}`` for the nominal and perturbed rig
+    (``design``: the protocol on a design's controller and plant, default the experiment
+    preset's; the perturbed rig's moving mass is Table V's in either case)."""
+    cfg, _ = _design_loop(design, variant, "experiment")
+    targets = draw_targets(n, cfg.channels, seed, target_half_mm, cfg.sensor_gain_counts_per_um,
                            CENTRE_COUNTS)
     out = {}
     for which, mass in (("nominal", NOMINAL_MASS_KG), ("perturbed", PERTURBED_MASS_KG)):
-        plant = loop_plant_config(cfg, model="single", noise_counts=8.0,
-                                  moving_mass_kg=mass, **(IMPULSE if impulse else {}))
+        _, plant = _design_loop(design, variant, "experiment", noise_counts=8.0,
+                                moving_mass_kg=mass, **(IMPULSE if impulse else {}))
         tag = f"{variant}{'_impulse' if impulse else ''}"
         for c in controllers:
             # The same seed for both plants: the same targets and the same noise sequence, so
