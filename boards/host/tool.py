@@ -55,7 +55,8 @@ from hdl.io.link_format import (
 from hdl.io.logger import LogLayout
 from hdl.io.uart import baud_divider
 
-__all__ = ["Link", "SerialLink", "Board", "LinkError", "DesignMismatch", "check_design",
+__all__ = ["Link", "SerialLink", "Board", "LinkError", "DesignMismatch", "BoardRefused",
+           "check_design",
            "parse_gain_spec", "load_gains", "run_experiment", "run_trials", "write_csv",
            "plot_log", "add_host_design_options", "build_parser", "main"]
 
@@ -69,6 +70,10 @@ class LinkError(RuntimeError):
 
 class DesignMismatch(LinkError):
     """The board runs another design than the one the user gave."""
+
+
+class BoardRefused(LinkError):
+    """The board answers but cannot do what was asked (LOAD_GAINS on a fixed-gain build)."""
 
 
 class Link:
@@ -259,7 +264,7 @@ def load_gains(board, ident, built, cfg):
     AdrcConfig), with LOAD_GAINS; returns ``[(name, raw), ...]``. A board built without
     run-time gains is refused (:class:`LinkError`) before anything is sent."""
     if not ident.runtime_gains:
-        raise LinkError("the board was built without run-time gains ([core] runtime_gains = "
+        raise BoardRefused("the board was built without run-time gains ([core] runtime_gains = "
                         "false): LOAD_GAINS refused")
     words = design_file.gain_words(derive(built), cfg)
     for name, raw in words:
@@ -494,7 +499,7 @@ def _main(args):
     board = Board(link, baud=baud, timeout_scale=args.slack)
     try:
         return _run(args, board, design, known, gains_cfg)
-    except DesignMismatch as exc:
+    except (DesignMismatch, BoardRefused) as exc:
         raise cli.UserError(str(exc)) from exc
     except LinkError as exc:
         raise cli.UserError(f"--port {args.port}: {exc}: the board does not answer; check that "

@@ -393,7 +393,8 @@ def test_fst_window_from_the_first_start(tmp_path):
     (["--coulomb-n", "-1"], r"coulomb_n = -1.0 is out of range"),
     (["--moving-mass-g", "0"], r"--moving-mass-g: moving_mass_g = 0.0 is out of range: "
                                r"allowed 0.0 < moving_mass_g"),
-    (["--channels", "1", "--payload-g", "50"], r"applies to model 'manipulator' only"),
+    (["--channels", "1", "--payload-g", "50"],
+     r"applies to the models \('manipulator', 'manipulator_reduced'\) only"),
 ])
 def test_bad_options_are_refused_before_any_build(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:

@@ -168,11 +168,14 @@ def test_list_ports_and_the_command_line(capsys):
     with pytest.raises(SystemExit) as exc:
         tool.main(["--port", "loop://", "--load-gains", "kp=3"])
     assert exc.value.code == 2
-    assert "--load-gains 'kp=3' must be" in capsys.readouterr().err
+    assert ("error: --load-gains: load_gains = 'kp=3' is not a design file (.toml) or wc=, wo=, "
+            "b= with a value" in capsys.readouterr().err)
     # a port that only echoes: no IDENT answer, one line and exit 1
     assert tool.main(["--port", "loop://", "--ident"]) == 1
     err = capsys.readouterr().err.strip()
-    assert err == "error: no response to IDENT after 3 attempts"
+    assert err.startswith("error: --port loop://: no response to IDENT after 3 attempts: the "
+                          "board does not answer; check that it is programmed"), err
+    assert len(err.splitlines()) == 1
 
 
 @pytest.mark.parametrize("change", [{"log_bits": 20}, {"log_variables": ("y", "u")},
