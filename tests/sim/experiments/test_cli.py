@@ -26,7 +26,8 @@ def test_command_line_writes_results_and_report(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, message", [
     (["table4", "--payload-g", "-5"], "--payload-g: payload_g = -5.0 is out of range"),
-    (["table5", "--payload-g", "50"], "applies to the models ('manipulator', 'manipulator_reduced') only"),
+    (["table5", "--payload-g", "50"],
+     "applies to the models ('manipulator', 'manipulator_reduced') only"),
     # The table's own plant parameters and table4/table5's options are not robustness's.
     (["table5", "--moving-mass-g", "30"], "unrecognized arguments: --moving-mass-g"),
     (["robustness", "--coulomb-n", "0.1"], "unrecognized arguments: --coulomb-n"),
