@@ -34,8 +34,8 @@ STAMP_AREA := $(VENV)/.stamp-area
 STAMP_FORMAL := $(VENV)/.stamp-formal
 PRESET ?= simulation
 # DESIGN=file.toml (a design file: python -m gen.design_file --dump FILE writes one) or PRESET=
-# on every target that takes a design; the board targets stay on the experiment preset unless
-# either is given.
+# on every target that takes a design; the board targets and the tables stay on their own
+# preset unless either is given.
 DESIGN_ARGS = $(if $(DESIGN),--design $(DESIGN),--preset $(PRESET))
 BOARD_DESIGN_ARGS = $(if $(DESIGN),--design $(DESIGN),$(if $(filter command line environment,$(origin PRESET)),--preset $(PRESET)))
 SIM ?= verilator
@@ -69,11 +69,13 @@ area: $(STAMP_AREA)
 	$(RUN) python -m boards.area $(BOARD_DESIGN_ARGS)
 
 table4: $(STAMP)
-	$(RUN) python -m sim.experiments table4 $(if $(N),--n $(N)) $(if $(VARIANT),--variant $(VARIANT)) \
+	$(RUN) python -m sim.experiments table4 $(BOARD_DESIGN_ARGS) $(if $(N),--n $(N)) \
+		$(if $(VARIANT),--variant $(VARIANT)) \
 		$(EXPERIMENT_OPTIONS)
 
 table5: $(STAMP)
-	$(RUN) python -m sim.experiments table5 $(if $(N),--n $(N)) $(if $(VARIANT),--variant $(VARIANT)) \
+	$(RUN) python -m sim.experiments table5 $(BOARD_DESIGN_ARGS) $(if $(N),--n $(N)) \
+		$(if $(VARIANT),--variant $(VARIANT)) \
 		$(EXPERIMENT_OPTIONS)
 
 robustness: $(STAMP)
