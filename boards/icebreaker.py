@@ -44,6 +44,7 @@ from amaranth_boards.resources import SPIResource
 
 from boards.area_flow import SYNTH_OPTIONS
 from boards.top import buffer, wire_adc, wire_uart
+from gen.board import BoardConfig
 from hdl.board import LED_BITS, BoardTop
 
 __all__ = ["ICEBreakerPlatform", "ICEBreakerTop", "EXT_ADC_PINS", "HBRIDGE_PINS",
@@ -86,14 +87,14 @@ class ICEBreakerPlatform(_upstream.ICEBreakerPlatform):
 
 
 class ICEBreakerTop(wiring.Component):
-    """:class:`hdl.board.BoardTop` on the iCEBreaker's resources; keywords go to
-    :class:`BoardTop` (the defaults here: :data:`DEAD_CYCLES`, :data:`SCLK_DIV`,
-    :data:`LOG_DEPTH`)."""
+    """:class:`hdl.board.BoardTop` on the iCEBreaker's resources; keywords are
+    :class:`gen.board.BoardConfig` fields (the defaults here: :data:`DEAD_CYCLES`,
+    :data:`SCLK_DIV`, :data:`LOG_DEPTH`), ``core`` the :class:`gen.design_file.CoreOptions`."""
 
-    def __init__(self, cfg, **kwargs):
+    def __init__(self, cfg, core=None, **kwargs):
         kwargs = {"dead_cycles": DEAD_CYCLES, "sclk_div": SCLK_DIV, "log_depth": LOG_DEPTH,
                   "sensor": "ext_adc", **kwargs}
-        self.board = BoardTop(cfg, **kwargs)
+        self.board = BoardTop(cfg, BoardConfig(**kwargs), core)
         super().__init__({})
 
     def elaborate(self, platform):

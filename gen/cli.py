@@ -435,6 +435,12 @@ class Parser(argparse.ArgumentParser):
         group.add_argument = lambda *a, **k: _add_argument(plain, *a, **k)
         return group
 
+    def add_mutually_exclusive_group(self, *args, **kwargs):
+        group = super().add_mutually_exclusive_group(*args, **kwargs)
+        plain = group.add_argument
+        group.add_argument = lambda *a, **k: _add_argument(plain, *a, **k)
+        return group
+
     def add_subparsers(self, **kwargs):
         kwargs.setdefault("required", True)
         kwargs.setdefault("parser_class", Parser)
@@ -475,7 +481,9 @@ class _VersionAction(argparse.Action):
 def add_common_options(parser):
     """The options every command and subcommand has: ``--debug`` and ``--version``.
 
-    The one place for options common to all programs (a design file will go here).
+    The one place for options common to all programs. A program that builds or simulates a
+    design adds ``--design FILE``/``--preset NAME`` with
+    :func:`gen.design_file.add_design_arguments` (on the design file's floor, above this one).
     """
     parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show the traceback of a failure instead of one line")

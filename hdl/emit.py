@@ -1,9 +1,10 @@
 """Emit the core as Verilog plus a JSON manifest (``make rtl``).
 
-``python -m hdl.emit --preset simulation --out build/rtl`` writes ``adrc_core.v`` (top module
-``adrc_core``, no source paths in it) and ``adrc_core.json``: the configuration, the gains as
-real numbers, every signal's fixed-point format, table sizes, the port list, the program and
-its schedule (:mod:`gen.schedule`) and the tick-to-output latency.
+``python -m hdl.emit --preset simulation --out build/rtl`` (or ``--design FILE``) writes
+``adrc_core.v`` (top module ``adrc_core``, no source paths in it) and ``adrc_core.json``: the
+configuration, the gains as real numbers, every signal's fixed-point format, table sizes, the
+port list, the program and its schedule (:mod:`gen.schedule`), the tick-to-output latency, the
+design (its source and hash) and the provenance.
 
 The default top is :class:`hdl.standalone.AdrcStandalone` (the core with its own tick timer,
 today's ports); ``--bare`` emits :class:`hdl.core.AdrcCore` itself (``tick`` in, ``done``).
@@ -18,8 +19,7 @@ from amaranth.back import verilog
 from amaranth.hdl import Shape
 from amaranth.lib.wiring import Flow
 
-from gen import cli
-from gen.config import preset
+from gen import cli, design_file
 from gen.schedule import TF, latency_cycles_for, source_tuple
 from hdl.core import GAIN_NAMES, AdrcCore
 from hdl.standalone import AdrcStandalone
@@ -59,13 +59,19 @@ def program_manifest(sched):
 
 
 def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False, bare=False,
-         **core_args):
+         core=None, record=None, **core_args):
     """Write ``<name>.v`` and ``<name>.json`` under ``out_dir``; return the (verilog, manifest)
     paths.
 
     ``bare`` emits :class:`~hdl.core.AdrcCore` (no timer; ``tick_divider`` must be ``None``),
-    otherwise :class:`~hdl.standalone.AdrcStandalone`; ``core_args`` go to the core.
+    otherwise :class:`~hdl.standalone.AdrcStandalone`; ``core`` (a
+    :class:`gen.design_file.CoreOptions`, a design file's ``[core]``) and ``core_args`` go to
+    the core (``core_args`` win). ``record`` (a dict: the design, the provenance) goes into
+    the manifest as it is.
     """
+    if core is not None:
+        core_args = {**core.core_args(), **core_args}
+        runtime_gains = core_args.pop("runtime_gains") or runtime_gains
     if bare:
         if tick_divider is not None:
             raise ValueError(f"tick_divider = {tick_divider!r}: the bare core has no timer "
@@ -105,6 +111,7 @@ def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False,
     ports.insert(0, {"name": "rst", "direction": "in", "width": 1, "signed": False})
     ports.insert(0, {"name": "clk", "direction": "in", "width": 1, "signed": False})
     manifest["ports"] = ports
+    manifest.update(record or {})
     jpath = out / f"{name}.json"
     jpath.write_text(json.dumps(manifest, indent=2, default=str))
     return vpath, jpath
@@ -112,50 +119,49 @@ def emit(cfg, out_dir, tick_divider=None, name="adrc_core", runtime_gains=False,
 
 def build_parser():
     ap = cli.Parser(prog="python -m hdl.emit", description=__doc__.splitlines()[0])
-    cli.add_preset(ap, "simulation")
+    design_file.add_design_arguments(ap, default_preset="simulation")
     ap.add_argument("--out", default="build/rtl", type=cli.output_dir())
     ap.add_argument("--channels", type=cli.int_range(1, 8, note="gen.config"),
-                    help="channels of the core (default: the preset's)")
+                    help="override the design's channels")
     ap.add_argument("--observer-form", type=cli.choice("current", "printed"),
-                    help="the ESO's form (default: the preset's)")
+                    help="override the design's ESO form")
     ap.add_argument("--tick-divider", type=cli.int_range(2, 1 << 24, note=(
         "the standalone top's timer; at least the core's latency + 2, checked with the "
-        "configuration")), help="clock cycles per tick (default: the preset's)")
+        "configuration")), help="clock cycles per tick (default: the design's)")
     ap.add_argument("--runtime-gains", action="store_true",
-                    help="gain registers loadable through gain_write/gain_index/gain_value")
+                    help="gain registers loadable through gain_write/gain_index/gain_value "
+                         "(overrides the design's [core] runtime_gains)")
     ap.add_argument("--bare", action="store_true",
                     help="the core without its timer (tick in, done out)")
     return ap
 
 
 def main(argv=None):
-    return cli.run(build_parser(), _main, argv)
+    return cli.run(build_parser(), _main, argv, with_provenance=True)
 
 
-def _main(args):
-    changes = {}
-    if args.channels is not None:
-        changes["channels"] = args.channels
-    if args.observer_form is not None:
-        changes["observer_form"] = args.observer_form
-    with cli.usage_errors(" ".join(f"--{k.replace('_', '-')} {v}" for k, v in changes.items())
-                          or f"--preset {args.preset}"):
-        cfg = preset(args.preset, **changes)
+def _main(args, prov):
+    design = design_file.resolve_design(args, overrides=(
+        ("--channels", "controller", "channels", args.channels),
+        ("--observer-form", "controller", "observer_form", args.observer_form),
+        ("--runtime-gains", "core", "runtime_gains", True if args.runtime_gains else None)))
+    cfg = design.controller
     if args.tick_divider is not None:
         if args.bare:
             raise cli.UsageError(f"--tick-divider {args.tick_divider}: the bare core (--bare) "
                                  f"has no timer")
-        least = latency_cycles_for(cfg) + 2
+        least = latency_cycles_for(cfg, design.core.read_ports,
+                                   design_file.pipeline_named(design.core.pipeline)) + 2
         if args.tick_divider < least:
             raise cli.UsageError(f"--tick-divider {args.tick_divider}: tick_divider = "
                                  f"{args.tick_divider} is out of range: allowed tick_divider >= "
                                  f"{least} (the core's latency + 2 for this configuration)")
-    v, j = emit(cfg, args.out, tick_divider=args.tick_divider, runtime_gains=args.runtime_gains,
-                bare=args.bare)
+    v, j = emit(cfg, args.out, tick_divider=args.tick_divider, bare=args.bare, core=design.core,
+                record={"design": design.describe(), "provenance": prov})
     m = json.loads(j.read_text())
     tick = "tick input" if args.bare else f"tick {m['tick_divider']} cycles"
-    print(f"wrote {v} and {j}: {cfg.channels} channels, latency {m['latency_cycles']} cycles, "
-          f"{tick}")
+    print(f"wrote {v} and {j}: {design.source} (design hash {design.hash}), {cfg.channels} "
+          f"channels, latency {m['latency_cycles']} cycles, {tick}")
 
 
 if __name__ == "__main__":

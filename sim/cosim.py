@@ -52,15 +52,15 @@ import time
 
 import numpy as np
 
-from gen import cli
+from gen import cli, design_file
 from gen.config import preset
 from gen.design import derive
 from gen.model import OUTPUT_KEYS
 from gen.progress import Progress
 from gen.schedule import latency_cycles_for
 from sim.experiments import metrics
-from sim.loop import fig9_maneuvers, loop_plant_config, read_maneuvers
-from sim.plant import CENTRE_COUNTS
+from sim.loop import controller_latency_s, default_maneuvers, read_maneuvers
+from sim.plant import CENTRE_COUNTS, PlantConfig
 from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
 from sim.rtl.waves import CORE_HARNESS_SCOPE, core_groups, write_gtkw
 from sim.runs import make_plant, replay_intmodel, run_cocotb_loop, run_float, run_harness
@@ -330,6 +330,7 @@ def _run_with_progress(fn, progress_path, tick_s, poll_s=2.0):
 def build_parser():
     tick_ms = preset("simulation").period_s * 1e3
     ap = cli.Parser(prog="python -m sim.cosim", description=__doc__.splitlines()[0])
+    design_file.add_design_arguments(ap, default_preset="simulation")
     ap.add_argument("--sim", type=cli.choice("verilator", "icarus"), default="verilator",
                     help="the RTL simulator")
     ap.add_argument("--out", default="build/cosim", type=cli.output_dir())
@@ -360,7 +361,9 @@ def build_parser():
     ap.add_argument("--maneuvers", default=None, metavar="FILE",
                     type=cli.existing_file(".json", json_file=True),
                     help="maneuvers from a JSON file (sim.loop.read_maneuvers) instead of "
-                         "Fig. 9's; entries without start_ms follow --maneuver-ms apart")
+                         "the design's default set (sim.loop.default_maneuvers: Fig. 9's for 3 "
+                         "channels, else 1 mm up, back, 1 mm down); entries without start_ms "
+                         "follow --maneuver-ms apart")
     add_plant_arguments(ap)
     return ap
 
@@ -374,7 +377,11 @@ def _main(args, prov):
     if args.sim == "icarus" and check == "process":
         check = "inline"     # cocotb checks in its own loop (sim/cosim_tb.py)
     out = pathlib.Path(args.out)
-    cfg = preset("simulation")
+    design = design_file.resolve_design(args)
+    cfg, core = design.controller, design.core
+    if args.sim == "icarus" and core.changes():
+        raise cli.UsageError(f"--sim icarus: the cocotb bench builds the default core; "
+                             f"{design.source} has [core] {core.changes()}: use --sim verilator")
     T = cfg.period_s
     per = int(round(args.maneuver_ms * 1e-3 / T))
     lead = int(round(args.lead_ms * 1e-3 / T))
@@ -384,8 +391,11 @@ def _main(args, prov):
                                        sensor_gain_counts_per_um=cfg.sensor_gain_counts_per_um,
                                        tick_s=T, lead_ticks=lead, spacing_ticks=per)
     else:
-        maneuvers = fig9_maneuvers(cfg, ticks_per_maneuver=per, lead_ticks=lead)
-    plant_cfg = loop_plant_config(cfg, model="manipulator", seed=args.seed)
+        maneuvers = default_maneuvers(cfg, ticks_per_maneuver=per, lead_ticks=lead)
+    latency = latency_cycles_for(cfg, core.read_ports, design_file.pipeline_named(core.pipeline))
+    with cli.usage_errors(f"--design {design.source}"):     # its own MJCF checks
+        plant_cfg = PlantConfig.for_design(
+            design, input_delay_s=controller_latency_s(cfg, latency), seed=args.seed)
     with cli.usage_errors(None):        # its messages start with the option
         plant_cfg = apply_plant_options(plant_cfg, plant_options(args))
     n_ticks = maneuvers[-1].start_tick + per
@@ -406,7 +416,7 @@ def _main(args, prov):
         try:
             rtl = run_harness(cfg, plant, maneuvers, n_ticks, out / "build",
                               check=check == "inline", overlap=args.overlap,
-                              progress=_progress("RTL", T), pgo=True)
+                              progress=_progress("RTL", T), pgo=True, core=core)
             loop_violation_m = getattr(plant, "loop_violation_m", None)
         finally:
             close()
@@ -420,7 +430,8 @@ def _main(args, prov):
             try:
                 early = [m for m in maneuvers if m.start_tick < fst_span[1]]
                 again = run_harness(cfg, plant, early, fst_span[1], out / "build",
-                                    check=False, fst_path=fst_path, fst_ticks=fst_span)
+                                    check=False, fst_path=fst_path, fst_ticks=fst_span,
+                                    core=core)
             finally:
                 close()
             for key in ("u", "ref", "z1", "z2", "z3", "meas"):
@@ -474,6 +485,7 @@ def _main(args, prov):
         else "cocotb, HDL clock",
         "transport": args.transport,
         "preset": cfg.name,
+        "design": design.describe(),
         "tick_divider_cycles": divider,
         "clock_hz": cfg.clock_hz,
         "plant": dataclasses.asdict(plant_cfg),

@@ -32,7 +32,7 @@ from sim.experiments.runner import RTL_BUILD_ROOT, run_experiments
 from sim.experiments.specs import table4_specs, table5_specs
 
 __all__ = ["VERILOG_CONFIGS", "verilog_digests", "cosim_digest", "experiment_digests",
-           "compute", "compare", "main"]
+           "compute", "compare", "build_parser", "main"]
 
 #: The configurations the equality runs sweep (tests/helpers/configs.py) and the simulation
 #: preset: each exercises another part of the generator.
@@ -141,11 +141,12 @@ def compare(now, stored):
 
 def build_parser():
     ap = cli.Parser(prog="python -m sim.digests", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=cli.output_dir(), default="build/digests")
+    ap.add_argument("--out", default="build/digests", type=cli.output_dir())
     ap.add_argument("--only", type=cli.choice("verilog"), default=None,
                     help="only the Verilog digests (no closed-loop runs)")
-    ap.add_argument("--compare", metavar="FILE", type=cli.existing_file(".json", json_file=True),
-                    default=None, help="compare with a stored digests.json; exit 1 if any moved")
+    ap.add_argument("--compare", metavar="FILE", default=None,
+                    type=cli.existing_file(".json", json_file=True),
+                    help="compare with a stored digests.json; exit 1 if any moved")
     return ap
 
 

@@ -65,8 +65,11 @@ class _TracedCore:
 
 def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_path=None,
                 fst_ticks=(0, 0), overlap=False, progress=None, tick_divider=None, pgo=False,
-                strobe=True, log=print):
+                strobe=True, log=print, core=None):
     """The RTL through the native Verilator harness in the loop; returns the loop results.
+
+    ``core`` (a :class:`gen.design_file.CoreOptions`; default the defaults) is how the core is
+    built.
 
     With ``strobe`` (and no ``tick_divider``) the harness runs the bare core and strobes its
     ``tick`` back to back (latency + 1 cycles per tick); otherwise the standalone top with its
@@ -76,7 +79,7 @@ def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_p
     profile-optimised untraced build.
     """
     bare = strobe and tick_divider is None
-    verilog, manifest = prepare_rtl(cfg, tick_divider, build_root, bare=bare)
+    verilog, manifest = prepare_rtl(cfg, tick_divider, build_root, bare=bare, core=core)
     lib = build_harness(verilog, manifest, build_root, trace=fst_path is not None,
                         pgo=pgo and fst_path is None, log=log)
     check_plant_latency(plant.config, cfg, manifest["latency_cycles"])

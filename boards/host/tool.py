@@ -20,8 +20,13 @@ is a pyserial port; the whole-board simulation (``tests/tb/board_tb.py``) passes
 drives the simulated UART pins, so the same :class:`Board` and :func:`run_experiment` code runs
 against the simulated board.
 
-The log format comes from the same configuration the bitstream was built from (``--preset``,
-``--channels`` and the logger options), through :func:`hdl.io.logger.log_layout`.
+The board says what it runs: on connect the tool asks IDENT (:class:`hdl.io.link_format.Ident`)
+and decodes the log from the answer (:meth:`hdl.io.logger.LogLayout.from_ident`), with no design
+given. With ``--design FILE`` (or ``--preset NAME``) it first checks that the board runs that
+design and refuses in one line (exit 1) when the board's design hash differs, naming both hashes
+and the fields that differ. ``--ident`` prints what the board says; ``--load-gains`` sends new
+gains to a board built with run-time gains (LOAD_GAINS), from a design file or as
+``wc=... wo=... b=...`` on the board's design; ``--list-ports`` lists the serial ports.
 """
 
 import csv
@@ -29,12 +34,15 @@ import pathlib
 import time
 
 from boards.host import protocol
-from gen import cli
+from gen import cli, design_file
+from gen.board import BoardConfig
 from gen.checks import check_real
-from gen.config import AdrcConfig, preset
+from gen.config import AdrcConfig
 from gen.design import derive
 from gen.progress import Progress
 from gen.stimulus import draw_targets
+from hdl.board import board_ident
+from hdl.core import GAIN_NAMES
 from hdl.io.link_format import (
     MAX_RESPONSE_PAYLOAD,
     RESPONSE_FLAG,
@@ -44,15 +52,28 @@ from hdl.io.link_format import (
     Flag,
     Result,
 )
-from hdl.io.logger import LOG_VARIABLES, log_layout
+from hdl.io.logger import LogLayout
 from hdl.io.uart import baud_divider
 
-__all__ = ["Link", "SerialLink", "Board", "LinkError", "run_experiment", "run_trials",
-           "write_csv", "plot_log", "build_parser", "main"]
+__all__ = ["Link", "SerialLink", "Board", "LinkError", "DesignMismatch", "BoardRefused",
+           "check_design",
+           "parse_gain_spec", "load_gains", "run_experiment", "run_trials", "write_csv",
+           "plot_log", "add_host_design_options", "build_parser", "main"]
+
+# The board's defaults (its baud rate) have one home: gen.board.BoardConfig.
+_BOARD = BoardConfig()
 
 
 class LinkError(RuntimeError):
     """No valid response to a request (after the retries)."""
+
+
+class DesignMismatch(LinkError):
+    """The board runs another design than the one the user gave."""
+
+
+class BoardRefused(LinkError):
+    """The board answers but cannot do what was asked (LOAD_GAINS on a fixed-gain build)."""
 
 
 class Link:
@@ -73,7 +94,7 @@ class Link:
 class SerialLink(Link):
     """A pyserial port (8N1)."""
 
-    def __init__(self, port, baud=115200):
+    def __init__(self, port, baud=_BOARD.baud):
         import serial
         self.serial = serial.serial_for_url(port, baudrate=baud, bytesize=8, parity="N",
                                             stopbits=1, timeout=0)
@@ -118,7 +139,7 @@ class Board:
     gap_s : float
     """
 
-    def __init__(self, link, *, baud=115200, slack_s=0.05, timeout_scale=1.0, retries=2,
+    def __init__(self, link, *, baud=_BOARD.baud, slack_s=0.05, timeout_scale=1.0, retries=2,
                  gap_s=None):
         check_real("timeout_scale", timeout_scale, 1.0, 1e6)
         self.link = link
@@ -167,6 +188,15 @@ class Board:
     def load_gain(self, index, raw_value):
         return self._result(protocol.load_gains(index, raw_value), Command.LOAD_GAINS)
 
+    def ident(self):
+        """What the board says it runs (:class:`~hdl.io.link_format.Ident`)."""
+        frame = self.request(protocol.ident(), Command.IDENT,
+                             response_bytes=MAX_RESPONSE_PAYLOAD)
+        try:
+            return protocol.decode_ident(frame)
+        except ValueError as exc:
+            raise LinkError(f"the board's IDENT answer: {exc}") from None
+
     def status(self):
         return protocol.decode_status(self.request(protocol.read_status(), Command.READ_STATUS,
                                                    response_bytes=32))
@@ -183,6 +213,65 @@ class Board:
             if progress is not None:
                 progress.update()
         return entries[:count]
+
+
+def check_design(ident, design):
+    """Raise :class:`DesignMismatch` (one line) unless the board's ``ident`` is that of
+    ``design`` (a :class:`gen.design_file.DesignFile`)."""
+    expected = board_ident(design.controller, design.board, design.core)
+    differ = expected.differences(ident)
+    if differ:
+        raise DesignMismatch(
+            f"the board runs design {ident.design_hash}, not {expected.design_hash} of "
+            f"{design.source}: {', '.join(differ)} differ")
+
+
+#: Controller fields ``--load-gains`` takes on the command line (the ones the gains depend on).
+GAIN_FIELDS = ("wc", "wo", "b")
+
+
+def parse_gain_spec(spec, built):
+    """The controller whose gains ``--load-gains spec`` loads: a design file's, or the built
+    design's ``built`` (an AdrcConfig) with ``wc=... wo=... b=...`` changed; its gains must
+    fit the built coefficient formats (:func:`gen.design_file.gain_words`)."""
+    if len(spec) == 1 and "=" not in spec[0]:
+        cfg = design_file.load(spec[0]).controller
+        design_file.gain_words(derive(built), cfg)
+        return cfg
+    changes = {}
+    for item in spec:
+        key, sep, value = item.partition("=")
+        if not sep or key not in GAIN_FIELDS:
+            raise design_file.DesignFileError(
+                f"--load-gains {item!r} must be a design file or NAME=VALUE with NAME one of "
+                f"{', '.join(GAIN_FIELDS)}")
+        try:
+            changes[key] = float(value)
+        except ValueError:
+            raise design_file.DesignFileError(
+                f"--load-gains {key} = {value!r} must be a number") from None
+    try:
+        cfg = built.replace(**changes)
+        derive(cfg)
+    except (TypeError, ValueError) as exc:
+        raise design_file.DesignFileError(f"--load-gains: {exc}") from None
+    design_file.gain_words(derive(built), cfg)      # they must fit the built formats
+    return cfg
+
+
+def load_gains(board, ident, built, cfg):
+    """Send ``cfg``'s gains, in the coefficient formats of the board's design ``built`` (an
+    AdrcConfig), with LOAD_GAINS; returns ``[(name, raw), ...]``. A board built without
+    run-time gains is refused (:class:`LinkError`) before anything is sent."""
+    if not ident.runtime_gains:
+        raise BoardRefused("the board was built without run-time gains ([core] runtime_gains = "
+                        "false): LOAD_GAINS refused")
+    words = design_file.gain_words(derive(built), cfg)
+    for name, raw in words:
+        result = board.load_gain(GAIN_NAMES.index(name), raw)
+        if result != Result.OK:
+            raise LinkError(f"LOAD_GAINS {name} = {raw} answered {result.name}")
+    return words
 
 
 def run_experiment(board, layout, targets_counts, *, poll_s=0.02, timeout_s=5.0,
@@ -320,22 +409,28 @@ def plot_log(path, entries, layout, period_s, *, cfg=None):
     return pathlib.Path(path)
 
 
+def add_host_design_options(ap):
+    """The host tool's design options: ``--design``/``--preset`` (checked against the board's
+    IDENT), ``--ident``, ``--load-gains``, ``--list-ports``."""
+    design_file.add_design_arguments(ap, default_preset=None)
+    ap.add_argument("--ident", action="store_true", help="print what the board says it runs")
+    ap.add_argument("--load-gains", nargs="+", metavar="SPEC", default=None, type=cli.pattern(
+        r"(wc|wo|b)=\S+|[^=\s]+\.toml", "a design file (.toml) or wc=, wo=, b= with a value",
+        "wc=480", "my_rig.toml"),
+                    help="load gains into a run-time-gains board: a design file, or "
+                         "wc=... wo=... b=... on the board's design (--design/--preset)")
+    ap.add_argument("--list-ports", action="store_true", help="list the serial ports and exit")
+
+
 def build_parser():
     ap = cli.Parser(prog="python -m boards.host.tool", description=__doc__.splitlines()[0])
-    ap.add_argument("--port", required=True, type=cli.pattern(
+    ap.add_argument("--port", default=None, type=cli.pattern(
         r"\S+", "a serial device or pyserial URL", "/dev/ttyUSB0", "socket://localhost:5000",
-        "loop://"), help="serial port or pyserial URL")
+        "loop://"), help="serial port or pyserial URL (required unless --list-ports)")
     ap.add_argument("--baud", type=cli.real_range(300, 25e6, note=(
-        "the board's divider is checked against its clock as well")), default=115200)
-    cli.add_preset(ap, "experiment", help_text="the preset the bitstream was built from")
-    ap.add_argument("--channels", type=cli.int_range(1, TARGET_CHANNELS, note=(
-        "the link's target channels")), default=1)
-    ap.add_argument("--log-variables", default="y,z2,z3,u", type=cli.list_of(
-        cli.choice(*LOG_VARIABLES), max_items=len(LOG_VARIABLES)),
-                    help="the logger's variables, as the bitstream was built")
-    ap.add_argument("--log-bits", type=cli.int_range(8, 36, note="hdl.io.logger"), default=18)
-    ap.add_argument("--log-depth", type=cli.int_range(1, 16384, note="hdl.io.logger"),
-                    default=2047)
+        "the board's divider is checked against its clock as well")), default=None,
+                    help=f"line rate (default: the design's, else {_BOARD.baud:g})")
+    add_host_design_options(ap)
     ap.add_argument("--target", type=cli.int_range(0, 65535, note="16-bit sensor counts"),
                     action="append", help="target in sensor counts, once per channel")
     ap.add_argument("--status", action="store_true", help="print the status and exit")
@@ -358,55 +453,107 @@ def build_parser():
     return ap
 
 
+def list_ports():
+    """The serial ports pyserial finds, one line each."""
+    from serial.tools import list_ports as lp
+    ports = sorted(lp.comports(), key=lambda p: p.device)
+    if not ports:
+        return ["no serial ports found"]
+    return [f"{p.device}: {p.description}" for p in ports]
+
+
+def _print_ident(ident):
+    print(f"{'link format':>16}: {ident.version}")
+    print(f"{'design hash':>16}: {ident.design_hash}")
+    print(f"{'channels':>16}: {ident.channels}")
+    print(f"{'period':>16}: {ident.tick_cycles} cycles at {ident.clock_hz:g} Hz "
+          f"({ident.period_s * 1e6:g} us)")
+    print(f"{'run-time gains':>16}: {'yes' if ident.runtime_gains else 'no'}")
+    fields = ", ".join(f"{name} {q}" for name, q in ident.log_fields)
+    print(f"{'log':>16}: channel {ident.log_channel}, {ident.log_depth} entries: {fields}")
+    print(f"{'formats':>16}: " + ", ".join(f"{name} {q}" for name, q in ident.formats))
+
+
 def main(argv=None):
     return cli.run(build_parser(), _main, argv)
 
 
 def _main(args):
+    if args.list_ports:
+        print("\n".join(list_ports()))
+        return 0
+    if args.port is None:
+        raise cli.UsageError("--port is required (--list-ports lists them)")
     if args.trials is not None and args.target:
         raise cli.UsageError("--trials draws its own targets: give no --target")
-    with cli.usage_errors(f"--preset {args.preset} --channels {args.channels}"):
-        cfg = preset(args.preset, channels=args.channels)
-    with cli.usage_errors(f"--baud {args.baud:g}"):
-        baud_divider(cfg.clock_hz, args.baud)
-    with cli.usage_errors(f"--log-variables {','.join(args.log_variables)} --log-bits "
-                          f"{args.log_bits} --log-depth {args.log_depth}"):
-        layout = log_layout(derive(cfg), variables=args.log_variables, bits=args.log_bits,
-                            depth=args.log_depth)
-    if args.target and len(args.target) != cfg.channels:
-        raise cli.UsageError(f"--target: {len(args.target)} given, the design has "
-                             f"{cfg.channels} channel(s): give one --target per channel")
-    link = open_link(args.port, args.baud)
-    board = Board(link, baud=args.baud, timeout_scale=args.slack)
+    design = design_file.resolve_design(args)
+    # the design the board is built from: for the gain formats and the stroke's numbers
+    known = design or design_file.preset("experiment")
+    with cli.usage_errors(None):
+        gains_cfg = (parse_gain_spec(args.load_gains, known.controller)
+                     if args.load_gains else None)
+    baud = args.baud if args.baud is not None else known.board.baud
+    with cli.usage_errors(f"--baud {baud:g}"):
+        baud_divider(known.controller.clock_hz, baud)
+    link = open_link(args.port, baud)
+    board = Board(link, baud=baud, timeout_scale=args.slack)
     try:
-        if args.trials is not None:
-            centre = ((cfg.sensor_max_counts + 1) // 2 if args.centre_counts is None
-                      else args.centre_counts)
-            targets = draw_targets(args.trials, cfg.channels, args.seed, args.target_half_mm,
-                                   cfg.sensor_gain_counts_per_um, centre)
-            with Progress("trials", len(targets), unit="trial") as bar:
-                run_trials(board, layout, targets, args.out, cfg.period_s,
-                           clear_faults=args.clear, log=bar.write, progress=bar)
-            print(pathlib.Path(args.out) / "trials.csv")
-            return 0
-        if args.status or not args.target:
-            status = board.status()
-            for key, value in status.items():
-                print(f"{key:>16}: {value}")
-            print(f"{'fault bits':>16}: {Fault(status['faults'] & 0xFF)!r}")
-            return 0
-        entries, status = run_experiment(board, layout, args.target, clear_faults=args.clear,
-                                         progress=True)
+        return _run(args, board, design, known, gains_cfg)
+    except (DesignMismatch, BoardRefused) as exc:
+        raise cli.UserError(str(exc)) from exc
     except LinkError as exc:
         raise cli.UserError(f"--port {args.port}: {exc}: the board does not answer; check that "
-                            f"it is programmed, powered and on this port at {args.baud:g} baud "
+                            f"it is programmed, powered and on this port at {baud:g} baud "
                             f"(a simulated board: give the --slack it prints)") from exc
     finally:
         link.close()
+
+
+def _run(args, board, design, known, gains_cfg):
+    ident = board.ident()
+    if design is not None:
+        check_design(ident, design)
+    if args.ident:
+        _print_ident(ident)
+        return 0
+    if gains_cfg is not None:
+        if design is None and ident.design_hash != known.hash:
+            raise LinkError(f"the board runs design {ident.design_hash}, not the experiment "
+                            f"preset's {known.hash}: give its design file with --design for "
+                            f"the gain formats")
+        words = load_gains(board, ident, known.controller, gains_cfg)
+        print(f"loaded {len(words)} gains (wc {gains_cfg.wc:g}, wo {gains_cfg.wo:g}, "
+              f"b {gains_cfg.b:g}): " + ", ".join(f"{n} = {r}" for n, r in words))
+        if not (args.target or args.trials or args.status):
+            return 0
+    layout = LogLayout.from_ident(ident)
+    period_s = ident.period_s
+    cfg = known.controller
+    if args.trials is not None:
+        centre = ((cfg.sensor_max_counts + 1) // 2 if args.centre_counts is None
+                  else args.centre_counts)
+        targets = draw_targets(args.trials, ident.channels, args.seed, args.target_half_mm,
+                               cfg.sensor_gain_counts_per_um, centre)
+        with Progress("trials", len(targets), unit="trial") as bar:
+            run_trials(board, layout, targets, args.out, period_s, clear_faults=args.clear,
+                       log=bar.write, progress=bar)
+        print(pathlib.Path(args.out) / "trials.csv")
+        return 0
+    if args.status or not args.target:
+        status = board.status()
+        for key, value in status.items():
+            print(f"{key:>16}: {value}")
+        print(f"{'fault bits':>16}: {Fault(status['faults'] & 0xFF)!r}")
+        return 0
+    if len(args.target) != ident.channels:
+        raise cli.UsageError(f"--target: {len(args.target)} given, the board runs "
+                             f"{ident.channels} channel(s): give one --target per channel")
+    entries, status = run_experiment(board, layout, args.target, clear_faults=args.clear,
+                                     progress=True)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(write_csv(out / "log.csv", entries, layout, cfg.period_s))
-    print(plot_log(out / "log.png", entries, layout, cfg.period_s))
+    print(write_csv(out / "log.csv", entries, layout, period_s))
+    print(plot_log(out / "log.png", entries, layout, period_s, cfg=cfg))
     return 0
 
 

@@ -9,12 +9,16 @@ from sim.plant.plant import (
                              COUNTS_MAX,
                              MODEL_PATHS,
                              MODELS_DIR,
+                             SHIPPED_MODELS,
                              STROKE_HALF_M,
                              ManipulatorGeometry,
+                             MjcfModel,
                              Plant,
                              PlantConfig,
+                             check_mjcf,
 )
 from sim.plant.reduced import BatchReducedPlant, ReducedPlant
 
 __all__ = ["MODELS_DIR", "MODEL_PATHS", "CENTRE_COUNTS", "COUNTS_MAX", "STROKE_HALF_M",
-           "PlantConfig", "Plant", "ManipulatorGeometry", "ReducedPlant", "BatchReducedPlant"]
+           "PlantConfig", "Plant", "ManipulatorGeometry", "ReducedPlant", "BatchReducedPlant",
+           "MjcfModel", "SHIPPED_MODELS", "check_mjcf"]

@@ -27,13 +27,16 @@ import pywellen
 import serial
 from amaranth.hdl import UnusedElaboratable
 
-from boards.host import protocol
+from boards.host import protocol, tool
 from boards.host.tool import Board, run_experiment
+from gen import design_file
+from gen.board import BoardConfig
 from gen.config import preset
 from gen.design import derive
+from gen.design_file import CoreOptions
 from hdl.core import GAIN_NAMES
 from hdl.io.link_format import Fault, Flag, Result
-from hdl.io.logger import log_layout
+from hdl.io.logger import LogLayout, log_layout
 from sim import board_sim
 from sim.board_sim import BoardLink, BoardSimulation, find_start, replay_log, restart_matches
 from sim.plant import PlantConfig
@@ -42,6 +45,8 @@ from sim.rtl.cache import REPO
 BAUD = 3_125_000
 LOG_DEPTH = 512
 COMMON = ["--baud", str(BAUD), "--log-depth", str(LOG_DEPTH)]
+#: The board the simulation runs: the host tool learns its log from IDENT, the baud it is told.
+BOARD = BoardConfig(sensor="ext_adc", baud=BAUD, log_depth=LOG_DEPTH)
 BUILD = REPO / "build" / "tests" / "board_sim"
 #: Wall time allowed for a board simulation to start: the first run builds the harness.
 START_TIMEOUT_S = 900
@@ -114,7 +119,7 @@ class BoardSimProcess:
 def host_tool(port, slack, *args):
     """The host tool's command line against ``port``; returns its stdout (fails on an error)."""
     res = subprocess.run([sys.executable, "-m", "boards.host.tool", "--port", port,
-                          "--slack", str(slack), *COMMON, *args],
+                          "--slack", str(slack), "--baud", str(BAUD), *args],
                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout + res.stderr
     return res.stdout
@@ -235,6 +240,41 @@ def test_trials_write_one_log_per_target(shared_sim, tmp_path):
     assert rows[0]["target_0"] != rows[1]["target_0"]
 
 
+def host_tool_fails(port, slack, *args):
+    """The host tool's command line that must fail: ``(exit code, stderr)``."""
+    res = subprocess.run([sys.executable, "-m", "boards.host.tool", "--port", port,
+                          "--slack", str(slack), "--baud", str(BAUD), *args],
+                         cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert res.returncode != 0, res.stdout
+    return res.returncode, res.stderr
+
+
+def test_the_board_identifies_itself_and_a_board_of_another_design_is_refused(shared_sim,
+                                                                              tmp_path):
+    """IDENT: the board's design hash is the design file's (a file of the board's design is
+    accepted); another design (the preset's, with the 2047-entry log at 115200 baud) is
+    refused in one line, exit 1, naming both hashes and the differing fields."""
+    pts = shared_sim.endpoint("pty")
+    mine = tmp_path / "sim_board.toml"
+    mine.write_text(f"[board]\nbaud = {BAUD}\nlog_depth = {LOG_DEPTH}\n")
+    design = design_file.load(mine)
+    out = host_tool(pts, shared_sim.slack, "--ident")
+    assert re.search(rf"design hash: {design.hash}$", out, re.M), out
+    assert re.search(rf"log: channel 0, {LOG_DEPTH} entries: y SQ18.0, z2 SQ", out, re.M), out
+    assert "frames_ok" in host_tool(pts, shared_sim.slack, "--design", str(mine), "--status")
+    code, err = host_tool_fails(pts, shared_sim.slack, "--preset", "experiment", "--status")
+    other = design_file.preset("experiment").hash
+    assert code == 1
+    assert err.strip() == (f"error: the board runs design {design.hash}, not {other} of "
+                           f"preset experiment: design_hash, log_depth differ")
+    # a fixed-gain board refuses --load-gains in one line
+    code, err = host_tool_fails(pts, shared_sim.slack, "--design", str(mine), "--load-gains",
+                                "wc=500")
+    assert code == 1 and err.strip() == (
+        "error: the board was built without run-time gains ([core] runtime_gains = false): "
+        "LOAD_GAINS refused")
+
+
 def test_socket_on_another_interface_warns_and_serves(tmp_path):
     sim = BoardSimProcess("--port-kind", "socket", "--bind", "0.0.0.0")
     try:
@@ -265,7 +305,7 @@ def test_three_channels_onboard_adc_in_process():
     cfg = preset("experiment", channels=3)
     depth = 300
     plant = PlantConfig.for_controller(cfg, model="manipulator", seed=2)
-    sim = BoardSimulation(cfg, dict(sensor="onboard", baud=BAUD, log_depth=depth), plant,
+    sim = BoardSimulation(cfg, BoardConfig(sensor="onboard", baud=BAUD, log_depth=depth), plant,
                           BUILD, record=True)
     try:
         board = Board(BoardLink(sim), baud=BAUD)
@@ -296,9 +336,7 @@ def test_sensor_hook_rail_reading_latches_a_fault_and_0_v(monkeypatch):
     period after the fault on, until the host clears it."""
     cfg = preset("experiment", channels=1)
     plant = PlantConfig.for_controller(cfg, model="single", seed=4)
-    board_args = dict(sensor="ext_adc", baud=BAUD, log_variables=("y", "z2", "z3", "u"),
-                      log_bits=18, log_depth=LOG_DEPTH)
-    sim = BoardSimulation(cfg, board_args, plant, BUILD, record=True)
+    sim = BoardSimulation(cfg, BOARD, plant, BUILD, record=True)
     try:
         board = Board(BoardLink(sim), baud=BAUD)
         board.link.sleep(0.002)
@@ -375,8 +413,8 @@ def test_load_gains_over_the_uart_is_bit_exact_from_the_next_tick_and_survives_a
     the restarted core still runs with the loaded gain (the board's shadow replay)."""
     cfg = preset("experiment", channels=1)
     plant = PlantConfig.for_controller(cfg, model="single", seed=6)
-    board_args = dict(sensor="ext_adc", baud=BAUD, log_depth=LOG_DEPTH, runtime_gains=True)
-    sim = BoardSimulation(cfg, board_args, plant, BUILD, record=True)
+    sim = BoardSimulation(cfg, BOARD, plant, BUILD, record=True,
+                          core=CoreOptions(runtime_gains=True))
     name = "kp_t"
     index = GAIN_NAMES.index(name)
     raw = getattr(sim.board.design.coefs, name).raw // 2
@@ -439,3 +477,50 @@ def test_load_gains_over_the_uart_is_bit_exact_from_the_next_tick_and_survives_a
                               gain_loads=[(0, name, raw)])
     assert matches == [2], matches
     assert restart_matches(cfg, layout, words_after, clear_at, after, back) == []
+
+
+@pytest.mark.slow
+def test_host_load_gains_of_a_new_tuning_changes_the_log_from_the_next_tick(monkeypatch):
+    """The host tool's ``--load-gains wc=... wo=...`` (:func:`boards.host.tool.load_gains`,
+    what the command line calls) in the middle of a logged maneuver: each LOAD_GAINS applies
+    from the tick after its frame, so the log equals the IntModel loaded with the new tuning's
+    gain words at those ticks (and not the log without the loads)."""
+    cfg = preset("experiment", channels=1)
+    plant = PlantConfig.for_controller(cfg, model="single", seed=6)
+    sim = BoardSimulation(cfg, BOARD, plant, BUILD, record=True,
+                          core=CoreOptions(runtime_gains=True))
+    new = tool.parse_gain_spec(["wc=480", "wo=1600"], cfg)
+    sent = []
+    try:
+        board = Board(BoardLink(sim), baud=BAUD)
+        ident = board.ident()
+        layout = LogLayout.from_ident(ident)
+        plain_load = board.load_gain
+
+        def timed_load(index, raw, sim=sim):     # the period each frame goes out in
+            sent.append((sim.periods, GAIN_NAMES[index], raw))
+            return plain_load(index, raw)
+        board.load_gain = timed_load
+        board.link.sleep(0.002)
+        target = board.status()["sensor_0"] + 3000
+        assert board.set_targets([target]) == Result.OK
+        assert board.start() == Result.OK
+        board.link.sleep(100 * cfg.period_s)
+        words = tool.load_gains(board, ident, cfg, new)
+        board.link.sleep(LOG_DEPTH * cfg.period_s)
+        entries = board.read_log(layout)
+        rec = sim.records()["adc_words"].tolist()
+        first = sim.first_core_conversion()
+    finally:
+        sim.close()
+    monkeypatch.setattr(UnusedElaboratable, "_MustUse__silence", False)
+    del sim, board
+    gc.collect()
+    assert [(n, r) for _, n, r in sent] == words and len(words) == len(GAIN_NAMES)
+    core = rec[first:]
+    start = find_start(layout, core, entries)
+    core = core[:start + len(entries)]
+    loads = [(period + 1 - first, name, raw) for period, name, raw in sent]
+    got = [{n: e[n] for n in layout.names} for e in entries]
+    assert got == replay_log(cfg, layout, core, start=start, targets=[target], gain_loads=loads)
+    assert got != replay_log(cfg, layout, core, start=start, targets=[target])
