@@ -130,9 +130,9 @@ def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="sti
         "      tick = 1'b1;",
         "      @(negedge clk);",
         "      tick = 1'b0;",
-        # done is sampled at falling clock edges, where every output is settled: in a
-        # gate-level netlist done may be a LUT output, whose zero-delay glitches inside a
-        # time step would wake an @(posedge done) early (seen on Verilator)
+        # done is sampled at falling clock edges, where every output has settled: in a
+        # gate-level netlist done may be a LUT output, and a zero-delay glitch inside a time
+        # step would wake an @(posedge done) early
         "      @(negedge clk);",
         "      while (done !== 1'b1) @(negedge clk);",
         f"      if ({got} !== row[{out_lsb + sum(w for _, w in _outputs(manifest, channels)) - 1}"
