@@ -46,7 +46,10 @@ def test_build_refuses_another_clock(build_root):
         build(preset("experiment", channels=1), build_root / "icebreaker_bad")
 
 
-@pytest.mark.slow
+# make soak, not make test: the open build is about 5 minutes of Yosys and nextpnr, which the
+# round's 12-minute budget for make test does not hold; its pieces (platform, pins, clock
+# check) run in make test above.
+@pytest.mark.soak
 def test_open_build_writes_the_bitstream_with_timing_met(build_root):
     """Yosys, nextpnr-ice40 and icepack (YoWASP) to adrc_board.bin; nextpnr meets 12 MHz."""
     res = build(_cfg(), build_root / "icebreaker")
