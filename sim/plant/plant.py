@@ -523,7 +523,7 @@ def load_model(config: PlantConfig) -> mujoco.MjModel:
     for body in spec.bodies:
         if body.name in sensed and config.moving_mass_kg is not None:
             body.mass = config.moving_mass_kg
-        if (config.model == "manipulator" and body.name == "platform"
+        if (config.model in MANIPULATOR_MODELS and body.name == "platform"
                 and config.payload_mass_kg is not None):
             scale = (PLATFORM_BARE_KG + config.payload_mass_kg) / body.mass
             body.mass = body.mass * scale
