@@ -94,10 +94,10 @@ margins: $(STAMP)
 tune: $(STAMP)
 	$(RUN) python -m sim.experiments tune $(if $(N),--confirm-n $(N)) $(EXPERIMENT_OPTIONS)
 
-bitstream: $(STAMP)
+bitstream: $(STAMP) $(if $(BOARD),$(STAMP_AREA))
 	$(RUN) python -m boards.build $(if $(BOARD),--board $(BOARD)) $(BOARD_DESIGN_ARGS) $(if $(PROGRAM),--program)
 
-gls: $(STAMP)
+gls: $(STAMP_AREA)
 	$(RUN) python -m sim.gls --out build/reports $(if $(TICKS),--ticks $(TICKS))
 
 board-sim: $(STAMP)
@@ -118,7 +118,7 @@ test: lint $(STAMP_AREA) $(STAMP_FORMAL)
 check: lint $(STAMP_AREA) $(STAMP_FORMAL)
 	$(RUN) python -m pytest -n $(JOBS) -q -m "not soak and not slow"
 
-soak: $(STAMP_DEV)
+soak: $(STAMP_DEV) $(STAMP_AREA) $(STAMP_FORMAL)
 	$(RUN) python -m pytest -q -m soak
 
 formal: $(STAMP_FORMAL)
