@@ -55,6 +55,20 @@ def _shared(config: PlantConfig) -> PlantConfig:
     return dataclasses.replace(config, seed=0, initial_counts=float(CENTRE_COUNTS))
 
 
+def one_plant(configs: Sequence[PlantConfig]) -> tuple:
+    """``configs`` as a tuple, checked to describe one plant: at least one, differing only in
+    the fields a batch lets differ per trial (``seed``, ``initial_counts``)."""
+    configs = tuple(configs)
+    if not configs:
+        raise ValueError("configs must hold at least one PlantConfig, got none")
+    base = _shared(configs[0])
+    for i, c in enumerate(configs):
+        if _shared(c) != base:
+            raise ValueError(f"configs[{i}] = {c!r} differs from configs[0] in more than "
+                             f"seed and initial_counts: a batch runs one plant")
+    return configs
+
+
 class BatchPlant:
     """``len(configs)`` plants stepped together, one per trial.
 
@@ -82,14 +96,7 @@ class BatchPlant:
         return super().__new__(sub or cls)
 
     def __init__(self, configs: Sequence[PlantConfig], *, nthread: int = 0):
-        self.configs = tuple(configs)
-        if not self.configs:
-            raise ValueError("configs must hold at least one PlantConfig, got none")
-        base = _shared(self.configs[0])
-        for i, c in enumerate(self.configs):
-            if _shared(c) != base:
-                raise ValueError(f"configs[{i}] = {c!r} differs from configs[0] in more than "
-                                 f"seed and initial_counts: a batch runs one plant")
+        self.configs = one_plant(configs)
         check_int("nthread", nthread, 0)
         config = self.configs[0]
         if config.model in OWN_INTEGRATORS:
@@ -107,6 +114,12 @@ class BatchPlant:
             self._site_xpos = self.batch.bind("site_xpos")
             self._tips = _index([self.model.site(f"link_{leg}_tip").id for leg in _LEGS])
             self._platforms = _index([self.model.site(f"platform_{leg}").id for leg in _LEGS])
+        self._setup_sensor(config)
+        self.reset()
+
+    def _setup_sensor(self, config: PlantConfig) -> None:
+        """The sensor lag's coefficients, the input delay's substep groups, the supply and the
+        wall-time counters (as :meth:`sim.plant.Plant._setup_sensor`, on arrays)."""
         a, c0, c1 = sensor_lag_coefficients(config)
         self._counts_per_m = config.counts_per_m
         self._lag_a, self._lag_c1 = a, c1
@@ -116,7 +129,6 @@ class BatchPlant:
         self._supply_volts = config.supply_volts
         self.wall_mujoco_s = 0.0
         self.wall_sensor_s = 0.0
-        self.reset()
 
     # --- state ---------------------------------------------------------------------------------
 
@@ -158,9 +170,14 @@ class BatchPlant:
         self._held = np.zeros((self.n_trials, self.n_channels))
         self.batch.forward()
         self._worst_violation_sq = self._violation_sq()
+        return self._start_sensor()
+
+    def _start_sensor(self) -> np.ndarray:
+        """The sensors at time 0 (after the sliders are placed): each trial's noise from its
+        seed, the lags settled (they have been looking at the resting sliders for ever); the
+        first readings."""
         self._rngs = [np.random.default_rng(c.seed) for c in self.configs]
         self._noise_row = NOISE_BLOCK_TICKS
-        # The sensors have been looking at the resting sliders for ever: their lag is settled.
         x = self._counts_per_m * self._slider()
         self._lagged = x
         self._lag_r = (1.0 - self._lag_c1) * x

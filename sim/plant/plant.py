@@ -690,9 +690,13 @@ class Plant:
         initial_qpos(config, self.model, self.geometry, self.data.qpos)
         mujoco.mj_forward(self.model, self.data)
         self._worst_violation_sq = self._violation_sq()
-        self._rng = np.random.default_rng(config.seed)
+        return self._start_sensor()
+
+    def _start_sensor(self) -> np.ndarray:
+        """The sensor at time 0 (after the slider is placed): its noise from the seed, its lag
+        settled (it has been looking at the resting slider for ever); the first reading."""
+        self._rng = np.random.default_rng(self.config.seed)
         self._noise_row = NOISE_BLOCK_TICKS
-        # The sensor has been looking at the resting slider for ever: its lag is settled.
         x = [self._counts_per_m * q for q in self._qpos.tolist()]
         self._lagged = x
         self._lag_r = [(1.0 - self._lag_c1) * xi for xi in x]

@@ -23,7 +23,6 @@ result.
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import fcntl
 import hashlib
 import math
@@ -33,19 +32,15 @@ import subprocess
 import mujoco
 import numpy as np
 
-from sim.plant.batch import BATCH_PLANT_CLASSES, BatchPlant
+from sim.plant.batch import BATCH_PLANT_CLASSES, BatchPlant, one_plant
 from sim.plant.plant import (
     CENTRE_COUNTS,
     MODELS_DIR,
-    NOISE_BLOCK_TICKS,
     PLANT_CLASSES,
     ManipulatorGeometry,
     Plant,
     PlantConfig,
-    coil_time_constant_s,
-    input_delay_substeps,
     load_model,
-    sensor_lag_coefficients,
 )
 
 __all__ = ["SOURCE", "NSTATE", "ReducedParams", "reduced_params", "library", "ReducedPlant",
@@ -280,12 +275,7 @@ class ReducedPlant(Plant):
         self._ticks = 0
         self._held = [0.0] * 3
         self._worst_violation_sq = 0.0
-        self._rng = np.random.default_rng(config.seed)
-        self._noise_row = NOISE_BLOCK_TICKS
-        x = [self._counts_per_m * q for q in self._qpos.tolist()]
-        self._lagged = x
-        self._lag_r = [(1.0 - self._lag_c1) * xi for xi in x]
-        return self._read_sensor()
+        return self._start_sensor()
 
     def step(self, volts) -> np.ndarray:
         """Hold ``volts`` (one per coil, clamped to the supply) for one tick; the sensor
@@ -312,14 +302,7 @@ class BatchReducedPlant(BatchPlant):
     as BatchPlant's)."""
 
     def __init__(self, configs, *, nthread: int = 0):
-        self.configs = tuple(configs)
-        if not self.configs:
-            raise ValueError("configs must hold at least one PlantConfig, got none")
-        base = _shared(self.configs[0])
-        for i, c in enumerate(self.configs):
-            if _shared(c) != base:
-                raise ValueError(f"configs[{i}] = {c!r} differs from configs[0] in more than "
-                                 f"seed and initial_counts: a batch runs one plant")
+        self.configs = one_plant(configs)
         config = self.configs[0]
         self.model = load_model(config)
         self.geometry = ManipulatorGeometry(self.model)
@@ -330,18 +313,10 @@ class BatchReducedPlant(BatchPlant):
         self._state = np.zeros((self.n_trials, NSTATE))
         self._q = np.zeros((self.n_trials, 3))
         self._qdot = np.zeros((self.n_trials, 3))
-        a, c0, c1 = sensor_lag_coefficients(config)
-        self._counts_per_m = config.counts_per_m
-        self._lag_a, self._lag_c1 = a, c1
-        self._lag_y_per_m = c1 * self._counts_per_m
-        self._lag_r_per_m = (a * c1 + c0) * self._counts_per_m
-        self._delay_groups = input_delay_substeps(config, coil_time_constant_s(self.model))
+        self._setup_sensor(config)
         groups = self._delay_groups or [(config.substeps, 0.0)]
         self._nsteps = np.array([n for n, _ in groups], dtype=np.intc)
         self._ctrl = np.zeros((len(groups), self.n_trials, 3))
-        self._supply_volts = config.supply_volts
-        self.wall_mujoco_s = 0.0
-        self.wall_sensor_s = 0.0
         self.reset()
 
     def _slider(self) -> np.ndarray:
@@ -359,12 +334,7 @@ class BatchReducedPlant(BatchPlant):
                              self._qdot.ctypes.data)
         self._held = np.zeros((self.n_trials, 3))
         self._worst_violation_sq = self._violation_sq()
-        self._rngs = [np.random.default_rng(c.seed) for c in self.configs]
-        self._noise_row = NOISE_BLOCK_TICKS
-        x = self._counts_per_m * self._slider()
-        self._lagged = x
-        self._lag_r = (1.0 - self._lag_c1) * x
-        return self._quantise(self._lagged + self._next_noise())
+        return self._start_sensor()
 
     def _advance(self, volts: np.ndarray) -> None:
         if self._delay_groups is None:
@@ -375,10 +345,6 @@ class BatchReducedPlant(BatchPlant):
         self._lib.rp_tick(ctypes.addressof(self.params), self.n_trials,
                           self._state.ctypes.data, len(self._nsteps), self._nsteps.ctypes.data,
                           self._ctrl.ctypes.data, self._q.ctypes.data, self._qdot.ctypes.data)
-
-
-def _shared(config: PlantConfig) -> PlantConfig:
-    return dataclasses.replace(config, seed=0, initial_counts=float(CENTRE_COUNTS))
 
 
 PLANT_CLASSES["manipulator_reduced"] = ReducedPlant
