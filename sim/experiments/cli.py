@@ -403,8 +403,8 @@ def _check_tune_args(args, base):
 
 
 def cmd_tune(args, argv, log=print):
+    """``tune``, its options checked by :func:`_check_tune_args` first (in ``_main``)."""
     base = preset(args.preset, channels=1)
-    _check_tune_args(args, base)
     out = pathlib.Path(args.out)
     with contextlib.ExitStack() as stack:
         executor = args.executor
@@ -573,8 +573,7 @@ def _main(args, argv):
         print(f"wrote {write_report(pathlib.Path(args.out), argv=argv)}")
         return 0
     if args.command == "margins":
-        with cli.usage_errors(None):
-                cmd_margins(args, argv)
+        cmd_margins(args, argv)
         return _maybe_report(args, argv)
     if getattr(args, "scheduler", None) is not None:
         if args.executor != "dask":
