@@ -17,7 +17,14 @@ from hdl import formal
 from hdl._validating import silence_unused
 from hdl.io import link_format
 from hdl.io.link import COUNTERS, FrameParser
-from hdl.io.link_formal import BOARD_TIMEOUT_CYCLES, CRC_INIT, LinkSpec, crc16, crc16_value
+from hdl.io.link_formal import (
+    BOARD_TIMEOUT_CYCLES,
+    CRC_INIT,
+    LinkSpec,
+    crc16,
+    crc16_value,
+    parser_internals,
+)
 from hdl.io.watchdog import Watchdog
 from hdl.io.watchdog_formal import WatchdogSpec
 from tests.helpers.formal_mutants import assert_counterexample, run_like
@@ -435,6 +442,47 @@ def test_limits_property_catches_a_range_check_narrower_than_the_samples(tmp_pat
                         min_counts=100, max_counts=2 ** 24 - 100, max_missed_ticks=255)
     result = run_like("watchdog_limits", spec, tmp_path)
     assert_counterexample(result, {"no false alarm: a fault bit rises only after its condition"})
+
+
+def _state_after_silence(parser_cls, timeout_cycles, silent_cycles):
+    """Simulate a parser from reset: SYNC and a command byte, then no byte for
+    ``silent_cycles`` cycles; return (the FSM state's name, the HUNT code's name)."""
+    parser = parser_cls(timeout_cycles=timeout_cycles)
+    fragment, regs = parser_internals(parser)
+    m = Module()
+    m.submodules.parser = fragment
+    names = {code: name for name, code in regs["encoding"].items()}
+    seen = {}
+
+    async def testbench(ctx):
+        ctx.set(parser.request.ready, 1)
+        for byte in (link_format.SYNC, link_format.Command.START):
+            ctx.set(parser.rx.valid, 1)
+            ctx.set(parser.rx.payload, byte)
+            await ctx.tick()
+        ctx.set(parser.rx.valid, 0)
+        seen["in_frame"] = names[ctx.get(regs["state"])]
+        await ctx.tick().repeat(silent_cycles)
+        seen["after"] = names[ctx.get(regs["state"])]
+
+    sim = Simulator(m)
+    sim.add_clock(1e-6)
+    sim.add_testbench(testbench)
+    sim.run()
+    return seen
+
+
+@pytest.mark.slow       # make test, not make check
+def test_lockup_at_the_board_timeout_is_reached_by_a_parser_that_never_times_out():
+    """The board-timeout proof's mutant has no counterexample a bounded check reaches (13,022
+    steps from reset); its lock-up is shown by simulation instead, from reset, with the
+    proof's own timeout: a frame cut after its command byte leaves the real parser hunting
+    ``timeout + 1`` silent cycles later, and the mutant still in the frame."""
+    silent = BOARD_TIMEOUT_CYCLES + 1
+    real = _state_after_silence(FrameParser, BOARD_TIMEOUT_CYCLES, silent)
+    mutant = _state_after_silence(NeverTimesOutParser, BOARD_TIMEOUT_CYCLES, silent)
+    assert real["in_frame"] != "HUNT" and real["after"] == "HUNT", real
+    assert mutant["in_frame"] == real["in_frame"] and mutant["after"] == real["in_frame"], mutant
 
 
 @pytest.mark.slow       # make test, not make check
