@@ -12,6 +12,7 @@ from amaranth.hdl import Const, Signal
 from gen.config import preset
 from gen.design import derive
 from gen.schedule import SLOW_FABRIC_PIPELINE, Kind, Rf, default_schedule
+from gen.stimulus import make_stimulus
 from hdl import formal
 from hdl._validating import silence_unused
 from hdl.core import GAIN_NAMES, AdrcCore, AdrcEngine
@@ -25,6 +26,7 @@ from hdl.core_formal import (
     CoreSpec,
 )
 from hdl.fixedpoint import clamp
+from tests.helpers.amaranth_core import run_core_amaranth
 from tests.helpers.formal_mutants import assert_counterexample, run_like
 
 #: Steps of the short inputs check: the tick and its first operations (bu, the sample in e, z1,
@@ -150,6 +152,18 @@ def test_writeback_proof_cannot_pass_a_writeback_without_saturation(tmp_path):
                for name in result.failed), result.failed
     assert all(name.startswith("writeback: ") and not name.endswith("exact sum")
                for name in result.failed), result.failed
+
+
+def test_a_writeback_without_saturation_is_reached_from_reset_in_simulation():
+    """The write-back proof's mutant run from reset (the Amaranth simulator, random stimulus):
+    the first tick past the initialising one already stores a sum past its bound (u outside
+    the supply), so the states of the formal trace below are reached by the real core's
+    inputs, not only by the induction's wider set. The same bench passes the real core
+    (``tests/hdl/test_core.py``)."""
+    r = run_core_amaranth(preset("simulation"), make_stimulus("random", preset("simulation"), 7),
+                          3, core_cls=NoSaturationCore)
+    assert r["ticks"] == 3 and r["stalled"] is None
+    assert any(m["key"] == "u" and m["tick"] == 1 for m in r["first"]), r["first"]
 
 
 def test_writeback_property_catches_a_writeback_without_saturation(tmp_path):
