@@ -8,6 +8,7 @@ exhaustive.
 
 from dataclasses import dataclass, replace
 from enum import StrEnum
+from functools import cached_property
 
 __all__ = ["Kind", "XMode", "Pred", "FAL_TABLES", "EXT_SIGNALS", "Rf", "Ext", "Intercept",
            "Zero", "Gain", "Constant", "Gamma", "InvTf", "Slope", "B_SOURCES", "A_SOURCES",
@@ -226,8 +227,9 @@ class Program:
     flag_bit: int               # bit of a fal() input word holding the sign of its error
     data_bits: int
 
-    @property
+    @cached_property
     def channel_ops(self):
+        # cached: the interpreter reads it for every operation of every tick
         return tuple(op for op in self.ops if op != TF)
 
     @property

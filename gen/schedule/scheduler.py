@@ -4,6 +4,7 @@ schedule and latency."""
 
 import random
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 from ..checks import check_int, check_one_of
 from ..design import derive
@@ -51,9 +52,14 @@ class Schedule:
 
     def order(self):
         """Execution order: ("tf",) or (op, channel), the issue order of the hardware."""
+        return self._order
+
+    @cached_property
+    def _order(self):
+        # computed once: the interpreter walks it every tick
         events = [(i.cycle, 1, (self.program.channel_ops[i.op], i.ch)) for i in self.issues]
         events.append((self.tf_cycle, 0, (TF,)))
-        return [e[2] for e in sorted(events, key=lambda e: (e[0], e[1]))]
+        return tuple(e[2] for e in sorted(events, key=lambda e: (e[0], e[1])))
 
     def swapped(self, first, second):
         """The schedule with the issue cycles of two instances, ``(op name, channel)`` each,
