@@ -5,6 +5,10 @@ Helpers that tests call directly are plain modules under ``tests/helpers/`` (imp
 ``pythonpath = ["."]`` puts on ``sys.path``).
 """
 
+import json
+import os
+import resource
+
 import pytest
 
 from sim.rtl.cache import REPO
@@ -94,3 +98,27 @@ def pytest_configure(config):
     take the next one, longest first. An explicit ``--maxschedchunk`` wins."""
     if getattr(config.option, "maxschedchunk", "absent") is None:
         config.option.maxschedchunk = 1
+
+
+#: ``ADRC_TEST_CPU=FILE``: each test's CPU seconds (this process and the subprocesses it waited
+#: for: simulators, compilers, solvers), one JSON line per test appended to FILE. The suite's
+#: cost by test ID is CPU time, not wall time: wall time on a shared 2-core machine measures
+#: the neighbours.
+CPU_LOG = os.environ.get("ADRC_TEST_CPU")
+
+
+def _cpu_s():
+    own, children = (resource.getrusage(who) for who in (resource.RUSAGE_SELF,
+                                                          resource.RUSAGE_CHILDREN))
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    if not CPU_LOG:
+        yield
+        return
+    start = _cpu_s()
+    yield
+    with open(CPU_LOG, "a") as fh:
+        fh.write(json.dumps({"test": item.nodeid, "cpu_s": round(_cpu_s() - start, 3)}) + "\n")
