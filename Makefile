@@ -17,6 +17,7 @@
 #   make report  accuracy report (build/reports/accuracy.md)
 #   make area    open-tool area estimate (build/reports/area.md)
 #   make bench   speed benchmarks (build/reports/bench.md)
+#   make test-cpu  make test's suite with each test's CPU seconds (build/reports/test_cpu.jsonl)
 #   make bitstream  DE0-Nano build: .sof with Quartus on PATH, else the Quartus project (PROGRAM=1);
 #                   BOARD=icebreaker: the open iCE40 UP5K flow (YoWASP tools) to a .bin
 #   make gls     gate-level simulation of the synthesised/routed netlists against the model
@@ -54,7 +55,7 @@ SEED ?= 1
 EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECUTOR),dask)) \
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
-.PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
+.PHONY: setup rtl cosim lint test test-cpu check soak report area bench bitstream table4 table5 robustness \
 	formal fuzz faults board-sim digests docs-figures reduced-plant margins tune gls clean
 
 $(STAMP): pyproject.toml scripts/setup.sh requirements/build.txt requirements/main.txt
@@ -114,6 +115,11 @@ lint: $(STAMP_DEV)
 
 test: lint $(STAMP_AREA) $(STAMP_FORMAL)
 	$(RUN) python -m pytest -n $(JOBS) -q --durations=25
+
+test-cpu: lint $(STAMP_AREA) $(STAMP_FORMAL)
+	mkdir -p build/reports && rm -f build/reports/test_cpu.jsonl
+	ADRC_TEST_CPU=$(CURDIR)/build/reports/test_cpu.jsonl $(RUN) python -m pytest -n $(JOBS) -q
+	$(RUN) python scripts/test_cpu.py build/reports/test_cpu.jsonl $(if $(BEFORE),--before $(BEFORE))
 
 check: lint $(STAMP_AREA) $(STAMP_FORMAL)
 	$(RUN) python -m pytest -n $(JOBS) -q -m "not soak and not slow"
