@@ -353,6 +353,14 @@ def build_parser():
                          "core accepts; the Verilator harness always runs the true 2400)")
     ap.add_argument("--overlap", action="store_true",
                     help="verilator: clock the idle cycles while the plant steps (a thread)")
+    ap.add_argument("--loop", type=cli.choice("native", "python"), default="native",
+                    help="verilator: the loop's ticks in native code (sim.native, the same "
+                         "trace; the Python loop where it cannot run, which the run says) or "
+                         "in Python; --overlap and --transport socket run the Python loop")
+    ap.add_argument("--reduced-plant", action="store_true",
+                    help="internal, not for results: the reduced manipulator model "
+                         "(sim.plant.reduced), which is outside its bounds against the full "
+                         "model (docs/reduced_plant.md)")
     ap.add_argument("--check", type=cli.choice("process", "inline", "none"), default="process",
                     help="verilator: the RTL vs IntModel check on every tick, replayed on the "
                          "recorded sensors in a second process beside the float run "
@@ -398,8 +406,16 @@ def _main(args, prov):
             design, input_delay_s=controller_latency_s(cfg, latency), seed=args.seed)
     with cli.usage_errors(None):        # its messages start with the option
         plant_cfg = apply_plant_options(plant_cfg, plant_options(args))
+    if args.reduced_plant:
+        if plant_cfg.model != "manipulator":
+            raise cli.UsageError(f"--reduced-plant: it replaces the manipulator model; this "
+                                 f"design's plant is {plant_cfg.model!r}")
+        plant_cfg = dataclasses.replace(plant_cfg, model="manipulator_reduced")
     n_ticks = maneuvers[-1].start_tick + per
     _check_run(args, maneuvers, n_ticks, cfg)
+    if args.reduced_plant:
+        print("cosim: WARNING: plant = the reduced manipulator model, which is outside its "
+              "bounds against the full model (docs/reduced_plant.md): not for results")
     out.mkdir(parents=True, exist_ok=True)
     print(f"cosim: {args.sim}, {len(maneuvers)} maneuvers, {n_ticks} ticks "
           f"({n_ticks * T:.3f} s of plant time), plant {args.transport}")
@@ -416,7 +432,8 @@ def _main(args, prov):
         try:
             rtl = run_harness(cfg, plant, maneuvers, n_ticks, out / "build",
                               check=check == "inline", overlap=args.overlap,
-                              progress=_progress("RTL", T), pgo=True, core=core)
+                              progress=_progress("RTL", T), pgo=True, core=core,
+                              native=args.loop == "native")
             loop_violation_m = getattr(plant, "loop_violation_m", None)
         finally:
             close()
@@ -484,6 +501,8 @@ def _main(args, prov):
         "harness": "native Verilator C++ harness (sim/rtl/harness.py)" if args.sim == "verilator"
         else "cocotb, HDL clock",
         "transport": args.transport,
+        "loop": rtl.get("loop", "cocotb"),
+        "reduced_plant_outside_bounds": bool(args.reduced_plant),
         "preset": cfg.name,
         "design": design.describe(),
         "tick_divider_cycles": divider,
@@ -523,7 +542,8 @@ def _main(args, prov):
     d = summary["rtl_vs_float"]
     print(f"  RTL vs float: max true position diff {d['max_true_position_diff_um']:.2f} um, "
           f"settling diff {d['settling_ms_rtl_minus_float']} ms")
-    print(f"  loop violation {summary['loop_violation_um']} um, RTF {summary['rtf']:.3f}, "
+    print(f"  loop: {summary['loop']}; loop violation {summary['loop_violation_um']} um, "
+          f"RTF {summary['rtf']:.3f}, "
           f"RTL vs IntModel mismatches {summary['rtl_vs_intmodel_mismatches']}")
     print(f"wrote {out}/summary.json, trace.csv, fig9_*.png"
           + (f", {fst_path.name}, {fst_path.with_suffix('.gtkw').name}" if fst_path else ""))

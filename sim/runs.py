@@ -11,6 +11,7 @@ import pathlib
 from gen.design import derive
 from gen.model import FloatModel, IntModel
 from sim.loop import OutputScale, check_plant_latency, replay_check, run_loop
+from sim.native import NativeUnavailable, native_loop_supported, run_native_loop
 from sim.plant import Plant, PlantConfig
 from sim.plant.bridge import spawn_plant_server
 from sim.rtl.cache import prepare_rtl
@@ -65,8 +66,15 @@ class _TracedCore:
 
 def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_path=None,
                 fst_ticks=(0, 0), overlap=False, progress=None, tick_divider=None, pgo=False,
-                strobe=True, log=print, core=None):
+                strobe=True, log=print, core=None, native=True):
     """The RTL through the native Verilator harness in the loop; returns the loop results.
+
+    With ``native`` (and no ``fst_path``, no ``overlap``, an in-process plant) the ticks run
+    in native code (:func:`sim.native.run_native_loop`, bit-identical to the Python loop);
+    where it cannot run (no C compiler, say) the Python loop runs and ``log`` says why. The
+    results' ``loop`` says which ran (``"native"`` or ``"python"``); ``check`` is then the
+    IntModel replayed on the record after the loop instead of beside every tick (the same
+    inputs, the same comparison).
 
     ``core`` (a :class:`gen.design_file.CoreOptions`; default the defaults) is how the core is
     built.
@@ -85,10 +93,25 @@ def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_p
     check_plant_latency(plant.config, cfg, manifest["latency_cycles"])
     design = derive(cfg)
     with VerilatorCore(lib, manifest) as core:
-        ctl = _TracedCore(core, fst_path, *fst_ticks)
-        res = run_loop(ctl, plant, maneuvers, n_ticks, OutputScale.of_int(design), cfg=cfg,
-                       shadow=IntModel(cfg, design) if check else None, progress=progress,
-                       overlap=overlap, raise_mismatch=False)
+        res = None
+        if native and fst_path is None and not overlap:
+            why = native_loop_supported(core, plant)
+            try:
+                if why is None:
+                    res = run_native_loop(core, plant, maneuvers, n_ticks,
+                                          OutputScale.of_int(design), cfg=cfg,
+                                          shadow=IntModel(cfg, design) if check else None,
+                                          progress=progress, raise_mismatch=False, log=log)
+            except NativeUnavailable as exc:
+                why = str(exc)
+            if res is None:
+                log(f"  native loop unavailable ({why}): the Python loop runs (the same trace)")
+        if res is None:
+            ctl = _TracedCore(core, fst_path, *fst_ticks)
+            res = run_loop(ctl, plant, maneuvers, n_ticks, OutputScale.of_int(design), cfg=cfg,
+                           shadow=IntModel(cfg, design) if check else None, progress=progress,
+                           overlap=overlap, raise_mismatch=False)
+        res["loop"] = "native" if res.get("native_loop") else "python"
         res["cycles"] = core.cycles
         res["tick_divider"] = core.tick_divider
     return res

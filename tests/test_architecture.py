@@ -48,10 +48,12 @@ LAYERS = {
     "sim.faults": 5,
     "sim.digests": 5,
     "sim.gls": 4,
+    "sim.native": 4,
 }
 #: Keys of LAYERS that are packages whose submodules inherit the layer (the rest are modules,
 #: or packages listed for themselves only).
-ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments", "sim.gls")
+ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments", "sim.gls",
+         "sim.native")
 
 #: Rooms entered only through their door, the package's ``__init__`` (which declares the room's
 #: public names in ``__all__``). The other sub-packages (hdl.io, sim.plant, sim.rtl,
