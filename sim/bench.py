@@ -20,7 +20,11 @@ runs of ``--ticks`` ticks of the Fig. 9 scenario's first maneuver:
   plant on one thread, and the same with one :class:`~sim.rtl.harness.VerilatorCore` per
   trial (a ctypes call each); the float twins the same two ways, as one model on arrays
   (:class:`sim.loop.FloatModels`, what the experiments run) and one
-  :class:`~gen.model.FloatModel` per trial.
+  :class:`~gen.model.FloatModel` per trial;
+- the native loop (:mod:`sim.native`: the core and the plant stepped in one native call per
+  block of ticks) with each plant, and the core alone natively; its cost per tick over the
+  sum of its two parts alone (the strobed RTL, the physics' substeps), and its trace against
+  the Python loop's on the same run.
 
 The per-tick split (RTL, plant, sensor model, Python overhead) of the single loop comes from
 the components timed alone (RTL = the core alone; plant = MuJoCo alone; sensor model =
@@ -60,6 +64,7 @@ from sim.loop import (
     run_batch_loop,
     run_loop,
 )
+from sim.native import core_only_native, run_native_loop
 from sim.plant import CENTRE_COUNTS, Plant
 from sim.plant.batch import BatchPlant
 from sim.plant.bridge import spawn_plant_server
@@ -83,6 +88,10 @@ REDUCED_ROW = "reduced manipulator model's substeps alone (native step, the redu
 SINGLE_ROW = "RTL (harness, ticks strobed) + in-process plant"
 CORE_ROW = "verilated core alone (harness, ticks strobed, no plant)"
 PLANT_ROW = "Plant.step alone (in process)"
+NATIVE_CORE_ROW = "verilated core alone, native (ticks strobed, one call for all ticks, no plant)"
+NATIVE_ROW = "native loop: RTL (ticks strobed) + MuJoCo plant, one call per 2,000 ticks"
+NATIVE_REDUCED_ROW = ("native loop: RTL (ticks strobed) + reduced manipulator model, one call "
+                      "per 2,000 ticks")
 
 
 def _split(rows, splits, trial_ticks, batch_row):
@@ -108,6 +117,46 @@ def _split(rows, splits, trial_ticks, batch_row):
     batched["ratio_to_plant_cpu"] = rows[batch_row][2] / rows[MUJOCO_ROW][2]
     return {"single": single_of(0), "single_cpu": single_of(2), "batched": batched,
             "plant_own_us": rows[MUJOCO_ROW][0], "plant_own_cpu_us": rows[MUJOCO_ROW][2]}
+
+
+def _native_ratios(rows, trace_equal):
+    """The native loop's cost per tick over the sum of its two parts timed alone, for each
+    plant and both clocks (wall, CPU): the parts as the Python loop meets them (the core
+    through its ctypes call per tick, the physics through one call per tick) and the core's
+    part timed natively too (no Python at all)."""
+    out = {}
+    for plant, loop_row, physics_row in (("manipulator", NATIVE_ROW, MUJOCO_ROW),
+                                         ("manipulator_reduced", NATIVE_REDUCED_ROW,
+                                          REDUCED_ROW)):
+        d = {"trace_equals_python_loop": trace_equal[plant]}
+        for clock, i in (("wall", 0), ("cpu", 2)):
+            loop, physics = rows[loop_row][i], rows[physics_row][i]
+            d[clock] = {"loop_us": loop, "physics_us": physics, "rtl_us": rows[CORE_ROW][i],
+                        "rtl_native_us": rows[NATIVE_CORE_ROW][i],
+                        "ratio": loop / (rows[CORE_ROW][i] + physics),
+                        "ratio_native_parts": loop / (rows[NATIVE_CORE_ROW][i] + physics)}
+        out[plant] = d
+    return out
+
+
+def _native_lines(native):
+    """bench.md's section on the native loop."""
+    lines = ["## The native loop against its two parts", "",
+             "Its cost per tick over the sum of the strobed RTL alone and the physics' "
+             "substeps alone (MuJoCo's, or the reduced model's C step), timed in the same "
+             "sitting; RTL as the Python loop calls it (a ctypes call per tick) and natively "
+             "(one call for all ticks).", "",
+             "| plant | clock | loop us/tick | RTL alone | RTL alone, native | physics alone | "
+             "loop / (RTL + physics) | loop / (native RTL + physics) | trace = Python loop's |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---|"]
+    for plant, d in native.items():
+        for clock in ("wall", "cpu"):
+            c = d[clock]
+            lines.append(f"| {plant} | {clock} | {c['loop_us']:.1f} | {c['rtl_us']:.1f} | "
+                         f"{c['rtl_native_us']:.1f} | {c['physics_us']:.1f} | "
+                         f"{c['ratio']:.3f} | {c['ratio_native_parts']:.3f} | "
+                         f"{'yes' if d['trace_equals_python_loop'] else 'NO'} |")
+    return lines + [""]
 
 
 def build_parser():
@@ -156,6 +205,11 @@ def _main(args, prov):
                     core.tick(ys)
         return run
     rows[CORE_ROW] = _median_us(core_only(lib, manifest), n, args.repeats)
+
+    def core_native():
+        with VerilatorCore(lib, manifest) as core:
+            core_only_native(core, n, [CENTRE_COUNTS] * 3, 50, maneuvers[0].targets_counts)
+    rows[NATIVE_CORE_ROW] = _median_us(core_native, n, args.repeats)
     rows["verilated standalone top alone (harness, 2400 cycles/tick, no plant)"] = _median_us(
         core_only(timed_lib, timed_manifest), n, args.repeats)
 
@@ -227,6 +281,18 @@ def _main(args, prov):
             run_loop(core, Plant(reduced_cfg), maneuvers, n, scale, cfg=cfg)
     rows["RTL (harness, ticks strobed) + reduced manipulator model (in-process)"] = _median_us(
         rtl_reduced_loop, n, args.repeats)
+
+    traces = {}
+
+    def native_loop(plant_config, row):
+        def run():
+            with VerilatorCore(lib, manifest) as core:
+                res = run_native_loop(core, Plant(plant_config), maneuvers, n, scale, cfg=cfg)
+            traces[row] = res["trace_sha256"]
+        return run
+    rows[NATIVE_ROW] = _median_us(native_loop(plant_cfg, NATIVE_ROW), n, args.repeats)
+    rows[NATIVE_REDUCED_ROW] = _median_us(native_loop(reduced_cfg, NATIVE_REDUCED_ROW), n,
+                                          args.repeats)
     rows["RTL (harness, ticks strobed) + socket plant"] = _median_us(rtl_loop("socket"), n,
                                                                      args.repeats)
 
@@ -275,10 +341,16 @@ def _main(args, prov):
     rows[f"batched loop: {nb} FloatModel objects + BatchPlant (1 thread), per trial-tick"] = \
         _median_us(float_batch_loop(False), n * nb, args.repeats)
 
-    # The profile-optimised build is the one timed: check it against the IntModel once.
+    # The profile-optimised build is the one timed: check it against the IntModel once; and
+    # the native loop's traces against the Python loop's on the same runs.
     with VerilatorCore(lib, manifest) as core:
         checked = run_loop(core, Plant(plant_cfg), maneuvers, min(n, 1500), scale, cfg=cfg,
                            shadow=IntModel(cfg), raise_mismatch=False)
+    native_equal = {}
+    for row, config in ((NATIVE_ROW, plant_cfg), (NATIVE_REDUCED_ROW, reduced_cfg)):
+        with VerilatorCore(lib, manifest) as core:
+            python = run_loop(core, Plant(config), maneuvers, n, scale, cfg=cfg)
+        native_equal[config.model] = python["trace_sha256"] == traces[row]
     core_us = rows[CORE_ROW][0]
     load = os.getloadavg()
     result = {
@@ -296,6 +368,7 @@ def _main(args, prov):
                  for k, v in rows.items()},
     }
     result["split_us_per_tick"] = split = _split(rows, splits, n * nb, batch_row)
+    result["native_loop"] = native = _native_ratios(rows, native_equal)
     result["provenance"] = prov
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     lines = ["# Closed-loop speed", "",
@@ -335,6 +408,7 @@ def _main(args, prov):
               f"{bw['ratio_to_plant']:.2f} |",
               f"| ratio to the plant's own cost (CPU) | | {sc['ratio_to_plant']:.2f} | "
               f"{bw['ratio_to_plant_cpu']:.2f} |", ""]
+    lines += _native_lines(native)
     (out / "bench.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
