@@ -525,6 +525,8 @@ def _main(args, prov):
                         else "") + ("" if args.sim == "verilator" else "; and cocotb")
                      + "; make bench measures the loop alone"),
         "rtf": sim_s / wall_rtl,
+        "cpu_s": rtl.get("cpu_s"),
+        "rtf_cpu": sim_s / rtl["cpu_s"] if rtl.get("cpu_s") else None,
         "wall_s_total": time.monotonic() - t0,
         "fst": str(fst_path) if fst_path else None,
         "fst_ticks": list(fst_span) if fst_path else None,
@@ -542,8 +544,9 @@ def _main(args, prov):
     d = summary["rtl_vs_float"]
     print(f"  RTL vs float: max true position diff {d['max_true_position_diff_um']:.2f} um, "
           f"settling diff {d['settling_ms_rtl_minus_float']} ms")
+    rtf_cpu = "" if summary["rtf_cpu"] is None else f" (CPU {summary['rtf_cpu']:.3f})"
     print(f"  loop: {summary['loop']}; loop violation {summary['loop_violation_um']} um, "
-          f"RTF {summary['rtf']:.3f}, "
+          f"RTF {summary['rtf']:.3f}{rtf_cpu}, "
           f"RTL vs IntModel mismatches {summary['rtl_vs_intmodel_mismatches']}")
     print(f"wrote {out}/summary.json, trace.csv, fig9_*.png"
           + (f", {fst_path.name}, {fst_path.with_suffix('.gtkw').name}" if fst_path else ""))

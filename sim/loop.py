@@ -64,7 +64,7 @@ from sim.plant import CENTRE_COUNTS, STROKE_HALF_M, PlantConfig
 __all__ = ["controller_latency_s", "loop_plant_config", "check_plant_latency", "Maneuver",
            "fig9_maneuvers", "DEFAULT_STEPS_MM", "default_maneuvers", "read_maneuvers",
            "OutputScale", "LockstepLoop", "run_loop", "replay_check", "run_batch_loop",
-           "FloatModels", "LoopMismatch"]
+           "FloatModels", "LoopMismatch", "batch_results"]
 
 
 def controller_latency_s(cfg, latency_cycles=None) -> float:
@@ -340,7 +340,7 @@ class LockstepLoop:
         self.k = 0
         self._sensors = None
         self.wall_plant_s = 0.0
-        self.t_begin = None
+        self.t_begin = self.cpu_begin = None
 
     def begin(self, sensors=None):
         """Reset the plant; returns ``(sensors, start_targets_or_None)`` for tick 0.
@@ -349,6 +349,7 @@ class LockstepLoop:
         a :class:`sim.plant.batch.BatchPlant`, see :func:`run_batch_loop`).
         """
         self.t_begin = time.monotonic()
+        self.cpu_begin = time.process_time()
         readings = self.plant.reset() if sensors is None else sensors
         self._sensors = _ints(readings)
         self.k = 0
@@ -447,6 +448,7 @@ class LockstepLoop:
     def results(self) -> dict:
         """Record (numpy arrays, real units) plus run facts."""
         wall = time.monotonic() - self.t_begin
+        cpu = time.process_time() - self.cpu_begin
         rec, n = {}, self.n
         if self._flat:
             # The same float conversions as from the rows, on one array.
@@ -465,7 +467,7 @@ class LockstepLoop:
         return {**rec, "ticks": self.k, "start_ticks": [m.start_tick for m in self.maneuvers],
                 "targets_counts": [list(m.targets_counts) for m in self.maneuvers],
                 "mismatches": self.mismatches, "first_mismatches": self.first_mismatches,
-                "trace_sha256": self.trace_sha256, "wall_s": wall,
+                "trace_sha256": self.trace_sha256, "wall_s": wall, "cpu_s": cpu,
                 "wall_plant_s": self.wall_plant_s}
 
 
@@ -667,6 +669,20 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
             progress(k + 1, n_ticks)
     wall = time.monotonic() - t_begin
     wall_plant = plant.wall_mujoco_s + plant.wall_sensor_s - wall_plant0
+    return batch_results(outs, meas, true, maneuvers, scale, shadows=shadows,
+                         raise_mismatch=raise_mismatch, wall_s=wall, wall_plant_s=wall_plant,
+                         wall_controller_s=wall_ctl)
+
+
+def batch_results(outs, meas, true, maneuvers, scale, *, shadows, raise_mismatch, wall_s,
+                  wall_plant_s, wall_controller_s) -> list[dict]:
+    """Per trial, :meth:`LockstepLoop.results` of a batched record kept in arrays: ``outs``
+    ``(ticks, N, len(OUTPUT_KEYS) * channels + 1)`` (the controllers' own dtype), ``meas``
+    and ``true`` ``(ticks, N, channels)``; the batch's wall times are shared equally among
+    its trials; a trial's ``shadow`` is checked by :func:`replay_check` on its record."""
+    n_ticks, n, n_out = outs.shape
+    ch = (n_out - 1) // len(OUTPUT_KEYS)
+    wall, wall_plant, wall_ctl = wall_s, wall_plant_s, wall_controller_s
     results = []
     for i in range(n):
         o = outs[:, i, :]

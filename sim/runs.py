@@ -11,7 +11,7 @@ import pathlib
 from gen.design import derive
 from gen.model import FloatModel, IntModel
 from sim.loop import OutputScale, check_plant_latency, replay_check, run_loop
-from sim.native import NativeUnavailable, native_loop_supported, run_native_loop
+from sim.native import NativeUnavailable, fallback_note, native_loop_supported, run_native_loop
 from sim.plant import Plant, PlantConfig
 from sim.plant.bridge import spawn_plant_server
 from sim.rtl.cache import prepare_rtl
@@ -105,7 +105,7 @@ def run_harness(cfg, plant, maneuvers, n_ticks, build_root, *, check=True, fst_p
             except NativeUnavailable as exc:
                 why = str(exc)
             if res is None:
-                log(f"  native loop unavailable ({why}): the Python loop runs (the same trace)")
+                fallback_note(why, log)
         if res is None:
             ctl = _TracedCore(core, fst_path, *fst_ticks)
             res = run_loop(ctl, plant, maneuvers, n_ticks, OutputScale.of_int(design), cfg=cfg,

@@ -77,6 +77,7 @@ from sim.loop import (
     run_batch_loop,
     run_loop,
 )
+from sim.native import NativeUnavailable, fallback_note, run_native_batch_loop, run_native_loop
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.plant.batch import BatchPlant
 from sim.rtl.cache import REPO, prepare_rtl
@@ -299,6 +300,10 @@ def _make_controller(spec, lib_manifest):
     return core, scale, shadow, core
 
 
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr)
+
+
 def compute_chunk(spec: ExperimentSpec, chunk: ChunkSpec, rtl=None) -> bytes:
     """Run one chunk; returns its record as the bytes of an ``.npz`` file.
 
@@ -320,8 +325,18 @@ def compute_chunk(spec: ExperimentSpec, chunk: ChunkSpec, rtl=None) -> bytes:
         last[0] = k
 
     try:
-        res = run_loop(ctl, plant, maneuvers, n_ticks, scale, cfg=spec.cfg, shadow=shadow,
-                       progress=progress, raise_mismatch=False)
+        res = None
+        if spec.controller == "rtl":
+            # the ticks in native code where they can run there (the same trace)
+            try:
+                res = run_native_loop(ctl, plant, maneuvers, n_ticks, scale, cfg=spec.cfg,
+                                      shadow=shadow, progress=progress, raise_mismatch=False,
+                                      log=_stderr)
+            except NativeUnavailable as exc:
+                fallback_note(str(exc), _stderr)
+        if res is None:
+            res = run_loop(ctl, plant, maneuvers, n_ticks, scale, cfg=spec.cfg, shadow=shadow,
+                           progress=progress, raise_mismatch=False)
     finally:
         if closer is not None:
             closer.close()
@@ -375,10 +390,23 @@ def compute_chunks(spec: ExperimentSpec, chunks, rtl=None, *, plant_threads=1) -
                 _PROGRESS.value += (k - last[0]) * len(chunks)
         last[0] = k
 
+    ticks = n_ticks.pop()
     try:
-        results = run_batch_loop(controllers, plant, maneuvers, n_ticks.pop(), scale,
-                                 cfg=spec.cfg, shadows=shadows, progress=progress,
-                                 raise_mismatch=False)
+        results = None
+        if spec.controller == "rtl" and plant_threads <= 1:
+            # the ticks in native code where they can run there (the same traces); MuJoCo's
+            # threads (plant_threads > 1) only in the Python loop's batch stepper
+            try:
+                results = run_native_batch_loop(controllers, plant, maneuvers, ticks, scale,
+                                                cfg=spec.cfg, shadows=shadows,
+                                                progress=progress, raise_mismatch=False,
+                                                log=_stderr)
+            except NativeUnavailable as exc:
+                fallback_note(str(exc), _stderr)
+        if results is None:
+            results = run_batch_loop(controllers, plant, maneuvers, ticks, scale,
+                                     cfg=spec.cfg, shadows=shadows, progress=progress,
+                                     raise_mismatch=False)
     finally:
         for closer in closers:
             closer.close()

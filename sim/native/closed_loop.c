@@ -212,3 +212,192 @@ int64_t nl_core_only(core_step_fn core_step, void *core, const uint32_t *sensors
     }
     return 0;
 }
+
+/* ---- the batched loop: N trials of one plant, N cores stepped in one call ---------------- */
+
+typedef int64_t (*core_step_many_fn)(void *const *handles, int n, const uint32_t *sensors,
+                                     const int32_t *starts, const uint32_t *targets,
+                                     int64_t *out, int64_t max_cycles);
+typedef void (*mj_state_fn)(const void *model, void *data, double *state, int sig);
+
+/* Field for field the ctypes Structure of closed_loop.py. */
+typedef struct {
+    int32_t n, n_out, nsim;
+    core_step_many_fn core_step_many;
+    void *const *cores;
+    int64_t max_cycles;
+    double scale_u;
+    const int32_t *start_index;  /* (ticks, nsim): the trial's maneuver started there, or -1 */
+    const uint32_t *targets;     /* (maneuvers, n) */
+    int32_t *starts;             /* (nsim,) scratch: the start flags of a tick */
+    uint32_t *start_targets;     /* (nsim, n) scratch */
+    int32_t kind, ngroups;
+    const int32_t *group_steps;
+    const double *group_weights;
+    int32_t substeps;
+    double supply_volts;
+    double *held;                /* (nsim, n) */
+    /* MuJoCo: one mjData per trial, loaded from the batch's state rows and saved back */
+    mj_step_fn mj_step;
+    mj_state_fn mj_set_state, mj_get_state;
+    int32_t state_sig;
+    const void *mj_model;
+    void *const *mj_data;        /* (nsim,) */
+    double *const *mj_ctrl;      /* (nsim,) each data's ctrl */
+    const double *const *mj_qpos;        /* (nsim,) each data's qpos */
+    const double *const *mj_site_xpos;   /* (nsim,) each data's site_xpos */
+    const int32_t *slider_qpos;  /* (n,) qpos indices of the sliders */
+    int32_t nloops;
+    const int32_t *loop_offsets;
+    double *worst_violation_sq;  /* (nsim,) */
+    /* the reduced model */
+    rp_tick_fn rp_tick;
+    const void *rp_params;
+    double *rp_state;
+    const int32_t *rp_nsteps;
+    double *rp_ctrl;             /* (max(ngroups, 1), nsim, n) */
+    double *rp_qpos, *rp_qvel;   /* (nsim, n) */
+    /* the sensor */
+    double lag_a, lag_y_per_m, lag_r_per_m, counts_per_m;
+    double *lag_r, *lagged;      /* (nsim, n) */
+    const double *noise;         /* (ticks, nsim, n) */
+    uint32_t *sensors;           /* (nsim, n) */
+    /* the record */
+    int64_t *outs;               /* (ticks, nsim, n_out) */
+    int64_t *meas;               /* (ticks, nsim, n) */
+    double *true_counts;         /* (ticks, nsim, n) */
+    int64_t error_tick;
+    int32_t error_trial;
+    double wall_controller_s, wall_plant_s, wall_sensor_s;
+} nl_batch;
+
+static double slider_of(const nl_batch *B, int j, int i) {
+    return B->kind == PLANT_MUJOCO ? B->mj_qpos[j][B->slider_qpos[i]]
+                                   : B->rp_qpos[j * B->n + i];
+}
+
+/* One tick of trial j's mechanics (the per-trial Plant.step's, see plant_step). */
+static void batch_plant_step(nl_batch *B, int j, const double *volts) {
+    const int n = B->n;
+    double fresh[MAX_CHANNELS], mix[MAX_GROUPS][MAX_CHANNELS];
+    double *held = B->held + j * n;
+    nl_loop one = {0};           /* the delay's mix of the single loop, on this trial's row */
+    one.n = n;
+    one.group_weights = B->group_weights;
+    one.held = held;
+    if (B->ngroups > 0) {
+        const double lim = B->supply_volts;
+        for (int i = 0; i < n; i++) {
+            const double v = volts[i];
+            fresh[i] = v < -lim ? -lim : v > lim ? lim : v;
+        }
+    }
+    if (B->kind == PLANT_MUJOCO) {
+        double *ctrl = B->mj_ctrl[j];
+        void *d = B->mj_data[j];
+        if (B->ngroups == 0) {
+            for (int i = 0; i < n; i++) ctrl[i] = volts[i];
+            for (int s = 0; s < B->substeps; s++) B->mj_step(B->mj_model, d);
+        } else {
+            for (int g = 0; g < B->ngroups; g++) {
+                const double *v = group_volts(&one, g, fresh, mix[g]);
+                for (int i = 0; i < n; i++) ctrl[i] = v[i];
+                for (int s = 0; s < B->group_steps[g]; s++) B->mj_step(B->mj_model, d);
+            }
+        }
+    } else {
+        const int rows = B->ngroups > 0 ? B->ngroups : 1;
+        for (int g = 0; g < rows; g++) {
+            const double *v = B->ngroups > 0 ? group_volts(&one, g, fresh, mix[g]) : volts;
+            for (int i = 0; i < n; i++) B->rp_ctrl[(g * B->nsim + j) * n + i] = v[i];
+        }
+    }
+    if (B->ngroups > 0)
+        for (int i = 0; i < n; i++) held[i] = fresh[i];
+}
+
+/* Load (save) every trial's mjData from (to) its state row. */
+void nl_batch_states(nl_batch *B, double *rows, int64_t row_size, int save) {
+    for (int j = 0; j < B->nsim; j++) {
+        if (save) B->mj_get_state(B->mj_model, B->mj_data[j], rows + j * row_size, B->state_sig);
+        else B->mj_set_state(B->mj_model, B->mj_data[j], rows + j * row_size, B->state_sig);
+    }
+}
+
+/* Ticks [k0, k1) of every trial. Returns NL_OK or an error code (error_tick, error_trial). */
+int nl_run_batch(nl_batch *B, int64_t k0, int64_t k1) {
+    const int n = B->n, N = B->nsim;
+    if (n < 1 || n > MAX_CHANNELS || B->ngroups > MAX_GROUPS) return -1;
+    for (int64_t k = k0; k < k1; k++) {
+        for (int j = 0; j < N; j++) {
+            const int32_t m = B->start_index[k * N + j];
+            B->starts[j] = m >= 0;
+            for (int i = 0; i < n; i++) {
+                B->start_targets[j * n + i] = m >= 0 ? B->targets[m * n + i] : 0u;
+                B->meas[(k * N + j) * n + i] = B->sensors[j * n + i];
+            }
+        }
+        int64_t *out = B->outs + k * N * B->n_out;
+        double t0 = now_s();
+        const int64_t status = B->core_step_many(B->cores, N, B->sensors, B->starts,
+                                                 B->start_targets, out, B->max_cycles);
+        double t1 = now_s();
+        B->wall_controller_s += t1 - t0;
+        if (status < 0) {
+            B->error_tick = k;
+            B->error_trial = (int32_t)(-status - 1);
+            return NL_NO_VALID;
+        }
+        for (int j = 0; j < N; j++) {
+            double volts[MAX_CHANNELS], total = 0.0;
+            for (int i = 0; i < n; i++) {
+                B->true_counts[(k * N + j) * n + i] =
+                    32768.0 + B->counts_per_m * slider_of(B, j, i);
+                volts[i] = (double)out[j * B->n_out + i] / B->scale_u;
+                total += fabs(volts[i]);
+            }
+            if (!(total < 1e10)) {
+                B->error_tick = k;
+                B->error_trial = j;
+                return NL_NOT_FINITE;
+            }
+            batch_plant_step(B, j, volts);
+        }
+        if (B->kind == PLANT_REDUCED)
+            B->rp_tick(B->rp_params, N, B->rp_state, B->ngroups > 0 ? B->ngroups : 1,
+                       B->rp_nsteps, B->rp_ctrl, B->rp_qpos, B->rp_qvel);
+        t0 = now_s();
+        B->wall_plant_s += t0 - t1;
+        for (int j = 0; j < N; j++) {
+            if (B->kind == PLANT_MUJOCO && B->nloops > 0) {
+                /* BatchPlant._violation_sq: (dx^2 + dy^2) + dz^2, the worst loop. */
+                const double *x = B->mj_site_xpos[j];
+                double worst = 0.0;
+                for (int l = 0; l < B->nloops; l++) {
+                    const int t = B->loop_offsets[2 * l], p = B->loop_offsets[2 * l + 1];
+                    const double dx = x[t] - x[p], dy = x[t + 1] - x[p + 1];
+                    const double dz = x[t + 2] - x[p + 2];
+                    const double d = dx * dx + dy * dy + dz * dz;
+                    if (l == 0 || d > worst) worst = d;
+                }
+                if (worst > B->worst_violation_sq[j]) B->worst_violation_sq[j] = worst;
+            }
+            const double *noise = B->noise + (k * N + j) * n;
+            for (int i = 0; i < n; i++) {
+                const double q = slider_of(B, j, i), r = B->lag_r[j * n + i];
+                const double y = r + B->lag_y_per_m * q;
+                B->lag_r[j * n + i] = B->lag_a * r + B->lag_r_per_m * q;
+                B->lagged[j * n + i] = y;
+                const double c = rint(y + noise[i]);
+                if (isnan(c)) {
+                    B->error_tick = k;
+                    B->error_trial = j;
+                    return NL_NAN_READING;
+                }
+                B->sensors[j * n + i] = c < 0.0 ? 0u : c > 65535.0 ? 65535u : (uint32_t)c;
+            }
+        }
+        B->wall_sensor_s += now_s() - t0;
+    }
+    return NL_OK;
+}

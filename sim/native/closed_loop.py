@@ -33,14 +33,23 @@ import mujoco
 import numpy as np
 
 from gen.model import OUTPUT_KEYS
-from sim.loop import LoopMismatch, OutputScale, _array_trace_digest, _start_schedule, replay_check
-from sim.plant import Plant, ReducedPlant
-from sim.plant.plant import NOISE_BLOCK_TICKS, noise_block
+from sim.loop import (
+    LoopMismatch,
+    OutputScale,
+    _array_trace_digest,
+    _start_schedule,
+    batch_results,
+    replay_check,
+)
+from sim.plant import BatchReducedPlant, Plant, ReducedPlant
+from sim.plant.batch import BatchPlant
+from sim.plant.plant import NOISE_BLOCK_TICKS, noise_block, slider_joints
 from sim.rtl.cache import REPO, keyed_dir, lock
-from sim.rtl.harness import VerilatorCore
+from sim.rtl.harness import VerilatorCore, VerilatorCores
 
 __all__ = ["SOURCE", "NativeUnavailable", "library", "native_loop_supported", "run_native_loop",
-           "core_only_native"]
+           "core_only_native", "native_batch_supported", "run_native_batch_loop",
+           "fallback_note"]
 
 SOURCE = pathlib.Path(__file__).resolve().parent / "closed_loop.c"
 #: The plant's C step's rules (sim.plant.reduced): no contraction into fused multiply-adds,
@@ -57,11 +66,23 @@ class NativeUnavailable(RuntimeError):
     step); the message says why."""
 
 
+_P = ctypes.c_void_p
+#: The fields both structures of closed_loop.c end with: the reduced model's stepper, the
+#: sensor, the record (the C structs spell them in this order).
+_REDUCED_SENSOR_RECORD = (
+    ("rp_tick", _P), ("rp_params", _P), ("rp_state", _P), ("rp_nsteps", _P),
+    ("rp_ctrl", _P), ("rp_qpos", _P), ("rp_qvel", _P),
+    ("lag_a", ctypes.c_double), ("lag_y_per_m", ctypes.c_double),
+    ("lag_r_per_m", ctypes.c_double), ("counts_per_m", ctypes.c_double),
+    ("lag_r", _P), ("lagged", _P), ("noise", _P), ("sensors", _P),
+    ("outs", _P), ("meas", _P), ("true_counts", _P))
+
+
 class _Loop(ctypes.Structure):
     """``nl_loop`` of closed_loop.c, field for field."""
 
-    _p = ctypes.c_void_p
-    _fields_ = [(name, kind) for name, kind in (
+    _p = _P
+    _fields_ = list((
         ("n", ctypes.c_int32), ("n_out", ctypes.c_int32),
         ("core_step", _p), ("core", _p), ("max_cycles", ctypes.c_int64),
         ("scale_u", ctypes.c_double), ("start_index", _p), ("targets", _p),
@@ -71,16 +92,41 @@ class _Loop(ctypes.Structure):
         ("mj_step", _p), ("mj_model", _p), ("mj_data", _p), ("mj_ctrl", _p),
         ("site_xpos", _p), ("nloops", ctypes.c_int32), ("loop_offsets", _p),
         ("worst_violation_sq", _p),
-        ("rp_tick", _p), ("rp_params", _p), ("rp_state", _p), ("rp_nsteps", _p),
-        ("rp_ctrl", _p), ("rp_qpos", _p), ("rp_qvel", _p),
-        ("lag_a", ctypes.c_double), ("lag_y_per_m", ctypes.c_double),
-        ("lag_r_per_m", ctypes.c_double), ("counts_per_m", ctypes.c_double),
-        ("lag_r", _p), ("lagged", _p), ("noise", _p), ("sensors", _p),
-        ("outs", _p), ("meas", _p), ("true_counts", _p),
-        ("error_tick", ctypes.c_int64), ("wall_plant_s", ctypes.c_double))]
+    ) + _REDUCED_SENSOR_RECORD + (
+        ("error_tick", ctypes.c_int64), ("wall_plant_s", ctypes.c_double)))
+
+
+class _Batch(ctypes.Structure):
+    """``nl_batch`` of closed_loop.c, field for field."""
+
+    _p = _P
+    _fields_ = list((
+        ("n", ctypes.c_int32), ("n_out", ctypes.c_int32), ("nsim", ctypes.c_int32),
+        ("core_step_many", _p), ("cores", _p), ("max_cycles", ctypes.c_int64),
+        ("scale_u", ctypes.c_double), ("start_index", _p), ("targets", _p), ("starts", _p),
+        ("start_targets", _p), ("kind", ctypes.c_int32), ("ngroups", ctypes.c_int32),
+        ("group_steps", _p), ("group_weights", _p), ("substeps", ctypes.c_int32),
+        ("supply_volts", ctypes.c_double), ("held", _p),
+        ("mj_step", _p), ("mj_set_state", _p), ("mj_get_state", _p),
+        ("state_sig", ctypes.c_int32), ("mj_model", _p), ("mj_data", _p), ("mj_ctrl", _p),
+        ("mj_qpos", _p), ("mj_site_xpos", _p), ("slider_qpos", _p), ("nloops", ctypes.c_int32),
+        ("loop_offsets", _p), ("worst_violation_sq", _p),
+    ) + _REDUCED_SENSOR_RECORD + (
+        ("error_tick", ctypes.c_int64), ("error_trial", ctypes.c_int32),
+        ("wall_controller_s", ctypes.c_double), ("wall_plant_s", ctypes.c_double),
+        ("wall_sensor_s", ctypes.c_double)))
 
 
 _LIBRARY = None
+_NOTED = set()
+
+
+def fallback_note(why: str, log=print) -> None:
+    """Say (once per reason and process) that the Python loop runs instead of the native
+    one, and why."""
+    if why not in _NOTED:
+        _NOTED.add(why)
+        log(f"  native loop unavailable ({why}): the Python loop runs (the same trace)")
 
 
 def library(log=print) -> ctypes.CDLL:
@@ -115,52 +161,79 @@ def library(log=print) -> ctypes.CDLL:
     lib.nl_core_only.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_int64] * 2 + \
         [ctypes.c_void_p] * 2 + [ctypes.c_int64]
     lib.nl_core_only.restype = ctypes.c_int64
+    lib.nl_run_batch.argtypes = [ctypes.POINTER(_Batch), ctypes.c_int64, ctypes.c_int64]
+    lib.nl_run_batch.restype = ctypes.c_int
+    lib.nl_batch_states.argtypes = [ctypes.POINTER(_Batch), ctypes.c_void_p, ctypes.c_int64,
+                                    ctypes.c_int]
+    lib.nl_batch_states.restype = None
     _LIBRARY = lib
     return lib
 
 
-_MJ_STEP = None
+_MUJOCO = None
 
 
-def _mj_step_address() -> int:
-    """``mj_step`` of the libmujoco the ``mujoco`` module loaded (the one that made the
+def _mujoco_address(name: str = "mj_step") -> int:
+    """A function of the libmujoco the ``mujoco`` module loaded (the one that made the
     plant's mjModel and mjData: the same library, so the same code)."""
-    global _MJ_STEP
-    if _MJ_STEP is None:
+    global _MUJOCO
+    if _MUJOCO is None:
         path = next(pathlib.Path(mujoco.__file__).parent.glob("libmujoco.so*"), None)
         if path is None:
             raise NativeUnavailable("the mujoco package ships no libmujoco.so here")
-        _MJ_STEP = ctypes.cast(ctypes.CDLL(str(path)).mj_step, ctypes.c_void_p).value
-    return _MJ_STEP
+        _MUJOCO = ctypes.CDLL(str(path))
+    return ctypes.cast(getattr(_MUJOCO, name), ctypes.c_void_p).value
+
+
+def _why_not(controller, controller_class, plant, plant_classes) -> str | None:
+    if not isinstance(controller, controller_class):
+        return (f"the controller is a {type(controller).__name__}, not a "
+                f"{controller_class.__name__}")
+    if type(plant) not in plant_classes:
+        names = " or ".join(c.__name__ for c in plant_classes)
+        return f"the plant is a {type(plant).__name__} (in process {names} only)"
+    return None
 
 
 def native_loop_supported(controller, plant) -> str | None:
     """``None`` if :func:`run_native_loop` steps this pair, else why not (one phrase)."""
-    if not isinstance(controller, VerilatorCore):
-        return f"the controller is a {type(controller).__name__}, not a VerilatorCore"
-    if type(plant) not in (Plant, ReducedPlant):
-        return f"the plant is a {type(plant).__name__} (in process Plant or ReducedPlant only)"
-    return None
+    return _why_not(controller, VerilatorCore, plant, (Plant, ReducedPlant))
+
+
+def native_batch_supported(cores, plant) -> str | None:
+    """``None`` if :func:`run_native_batch_loop` steps this pair, else why not."""
+    return _why_not(cores, VerilatorCores, plant, (BatchPlant, BatchReducedPlant))
 
 
 def _addr(a: np.ndarray) -> int:
     return a.ctypes.data
 
 
-def _noise_rows(plant, n_ticks: int) -> np.ndarray:
-    """The readings' noise of ticks ``0 .. n_ticks - 1``' steps (``(n_ticks, channels)``), as
-    the plant would draw it from now on; the plant is left as if it had drawn it itself."""
-    rows = [np.array(plant._noise[plant._noise_row:], dtype=float).reshape(-1, plant.n_channels)]
-    have = len(rows[0])
-    last = None
+def _start_table(maneuvers, n_ticks, n_channels):
+    """Per tick the index of the maneuver started there (-1: none), and their targets."""
+    starts = _start_schedule(maneuvers, n_ticks)
+    index = np.full(n_ticks, -1, dtype=np.int32)
+    targets = np.zeros((max(len(starts), 1), n_channels), dtype=np.uint32)
+    for j, (tick, tg) in enumerate(sorted(starts.items())):
+        index[tick] = j
+        targets[j] = tg
+    return index, targets
+
+
+def _noise_rows(plant, n_ticks: int, shape: tuple, draw, store) -> np.ndarray:
+    """The readings' noise of ticks ``0 .. n_ticks - 1``' steps (``(n_ticks, *shape)``), as
+    the plant would draw it from now on (its blocks: ``draw()``, kept as ``store(block)``);
+    the plant is left as if it had drawn it itself."""
+    rows = [np.asarray(plant._noise[plant._noise_row:], dtype=float).reshape((-1, *shape))]
+    have, last = len(rows[0]), None
     while have < n_ticks:
-        last = noise_block(plant._rng, plant.config)
+        last = draw()
         rows.append(last)
         have += NOISE_BLOCK_TICKS
     if last is None:
         plant._noise_row += n_ticks
     else:
-        plant._noise = last.tolist()
+        plant._noise = store(last)
         plant._noise_row = NOISE_BLOCK_TICKS - (have - n_ticks)
     return np.ascontiguousarray(np.concatenate(rows)[:n_ticks])
 
@@ -185,17 +258,12 @@ def run_native_loop(core, plant, maneuvers, n_ticks, scale=None, *, cfg, shadow=
     plant.config.check_controller(cfg)
     lib = library(log)
     reduced = isinstance(plant, ReducedPlant)
-    mj_step = None if reduced else _mj_step_address()
+    mj_step = None if reduced else _mujoco_address()
     n_ticks = int(n_ticks)
     n = plant.n_channels
     maneuvers = list(maneuvers)
-    starts = _start_schedule(maneuvers, n_ticks)
-    start_index = np.full(n_ticks, -1, dtype=np.int32)
-    targets = np.zeros((max(len(starts), 1), n), dtype=np.uint32)
-    for j, (tick, tg) in enumerate(sorted(starts.items())):
-        start_index[tick] = j
-        targets[j] = tg
-    t_begin = time.monotonic()
+    start_index, targets = _start_table(maneuvers, n_ticks, n)
+    t_begin, cpu_begin = time.monotonic(), time.process_time()
     sensors = np.array(plant.reset(), dtype=np.uint32)
     keep = []      # every array the C side points into, alive until the run's end
 
@@ -223,7 +291,9 @@ def run_native_loop(core, plant, maneuvers, n_ticks, scale=None, *, cfg, shadow=
               qpos=ptr(qpos), qpos_stride=qpos.strides[0] // qpos.itemsize,
               lag_a=plant._lag_a, lag_y_per_m=plant._lag_y_per_m,
               lag_r_per_m=plant._lag_r_per_m, counts_per_m=plant._counts_per_m,
-              lag_r=ptr(lag_r), lagged=ptr(lagged), noise=ptr(_noise_rows(plant, n_ticks)),
+              lag_r=ptr(lag_r), lagged=ptr(lagged), noise=ptr(_noise_rows(
+                  plant, n_ticks, (n,), lambda: noise_block(plant._rng, plant.config),
+                  lambda block: block.tolist())),
               sensors=ptr(sensors), outs=ptr(outs), meas=ptr(meas), true_counts=ptr(true),
               worst_violation_sq=ptr(worst))
     if reduced:
@@ -254,9 +324,9 @@ def run_native_loop(core, plant, maneuvers, n_ticks, scale=None, *, cfg, shadow=
         if progress is not None:
             progress(k, n_ticks, None)
     _sync_plant(plant, reduced, lag_r, lagged, held, worst, n_ticks)
-    wall = time.monotonic() - t_begin
+    wall, cpu = time.monotonic() - t_begin, time.process_time() - cpu_begin
     res = _results(outs, meas, true, maneuvers, n, scale)
-    res.update(wall_s=wall, wall_plant_s=L.wall_plant_s, native_loop=True)
+    res.update(wall_s=wall, cpu_s=cpu, wall_plant_s=L.wall_plant_s, native_loop=True)
     if shadow is not None:
         check = replay_check(shadow, res, scale)
         res.update(mismatches=check["mismatches"], first_mismatches=check["first_mismatches"])
@@ -303,3 +373,144 @@ def core_only_native(core, n_ticks, sensors, start_tick, targets) -> None:
                               _addr(out), core._max_cycles)
     if status < 0:
         raise RuntimeError(f"tick {-status - 1}: the verilated core raised no valid")
+
+
+def run_native_batch_loop(cores, plant, maneuvers, n_ticks, scale=None, *, cfg, shadows=None,
+                          progress=None, progress_every=BLOCK_TICKS, raise_mismatch=True,
+                          log=print) -> list[dict]:
+    """:func:`sim.loop.run_batch_loop` of :class:`~sim.rtl.harness.VerilatorCores` and a
+    :class:`~sim.plant.batch.BatchPlant` (or the reduced model's), the ticks in native code:
+    per trial the same results (``trace_sha256``, record, the plant's state after), with
+    ``native_loop`` set. The MuJoCo trials step one ``mjData`` each (loaded from the batch's
+    state rows and saved back to them: the batch is bit-identical to one mjData per trial) on
+    this thread; ``progress(k, n_ticks)`` between native calls. :class:`NativeUnavailable`
+    as :func:`run_native_loop`.
+    """
+    scale = OutputScale() if scale is None else scale
+    why = native_batch_supported(cores, plant)
+    if why is not None:
+        raise NativeUnavailable(why)
+    N, n, n_ticks = plant.n_trials, plant.n_channels, int(n_ticks)
+    maneuvers = [list(m) for m in maneuvers]
+    shadows = [None] * N if shadows is None else list(shadows)
+    for name, size in (("cores.n_cores", cores.n_cores), ("maneuvers", len(maneuvers)),
+                       ("shadows", len(shadows))):
+        if size != N:
+            raise ValueError(f"{name} has {size} entries, must have one per trial ({N})")
+    for c in plant.configs:
+        c.check_controller(cfg)
+    lib = library(log)
+    reduced = isinstance(plant, BatchReducedPlant)
+    start_index = np.full((n_ticks, N), -1, dtype=np.int32)
+    tables = []
+    for j, ms in enumerate(maneuvers):
+        index, targets = _start_table(ms, n_ticks, n)
+        start_index[:, j] = np.where(index >= 0, index + sum(len(t) for t in tables), -1)
+        tables.append(targets)
+    targets = np.ascontiguousarray(np.concatenate(tables))
+    t_begin = time.monotonic()
+    sensors = np.ascontiguousarray(plant.reset(), dtype=np.uint32)
+    keep = []
+
+    def ptr(a):
+        keep.append(a)
+        return _addr(a)
+
+    def pointers(values):
+        arr = (ctypes.c_void_p * N)(*values)
+        keep.append(arr)
+        return ctypes.addressof(arr)
+
+    n_out = len(OUTPUT_KEYS) * n + 1
+    outs = np.zeros((n_ticks, N, n_out), dtype=np.int64)
+    meas = np.zeros((n_ticks, N, n), dtype=np.int64)
+    true = np.zeros((n_ticks, N, n))
+    groups = plant._delay_groups or []
+    lag_r = np.ascontiguousarray(plant._lag_r, dtype=float)
+    lagged = np.ascontiguousarray(plant._lagged, dtype=float)
+    held = np.ascontiguousarray(plant._held, dtype=float)
+    worst = np.ascontiguousarray(plant._worst_violation_sq, dtype=float)
+    B = _Batch(n=n, n_out=n_out, nsim=N,
+               core_step_many=ctypes.cast(cores._lib.adrc_step_many, ctypes.c_void_p).value,
+               cores=ctypes.addressof(cores._handles), max_cycles=cores._max_cycles,
+               scale_u=scale.u, start_index=ptr(start_index), targets=ptr(targets),
+               starts=ptr(np.zeros(N, dtype=np.int32)),
+               start_targets=ptr(np.zeros((N, n), dtype=np.uint32)),
+               kind=1 if reduced else 0, ngroups=len(groups),
+               group_steps=ptr(np.array([g[0] for g in groups] or [0], dtype=np.int32)),
+               group_weights=ptr(np.array([g[1] for g in groups] or [0.0])),
+               substeps=plant.configs[0].substeps, supply_volts=plant._supply_volts,
+               held=ptr(held), worst_violation_sq=ptr(worst),
+               lag_a=plant._lag_a, lag_y_per_m=plant._lag_y_per_m,
+               lag_r_per_m=plant._lag_r_per_m, counts_per_m=plant._counts_per_m,
+               lag_r=ptr(lag_r), lagged=ptr(lagged), noise=ptr(_noise_rows(
+                   plant, n_ticks, (N, n), lambda: np.stack(
+                       [noise_block(rng, c) for rng, c in zip(plant._rngs, plant.configs)],
+                       axis=1), lambda block: block)),
+               sensors=ptr(sensors), outs=ptr(outs), meas=ptr(meas), true_counts=ptr(true))
+    rows = None
+    if reduced:
+        B.rp_tick = ctypes.cast(plant._lib.rp_tick, ctypes.c_void_p).value
+        B.rp_params = ctypes.addressof(plant.params)
+        for name, a in (("rp_state", plant._state), ("rp_nsteps", plant._nsteps),
+                        ("rp_ctrl", plant._ctrl), ("rp_qpos", plant._q),
+                        ("rp_qvel", plant._qdot)):
+            if not a.flags.c_contiguous:
+                raise NativeUnavailable(f"the reduced batch's {name} is not contiguous")
+            setattr(B, name, ptr(a))
+    else:
+        rows = plant.batch.state
+        sig = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+        if (rows.strides[1] != rows.itemsize
+                or rows.shape[1] != mujoco.mj_stateSize(plant.model, sig)):
+            raise NativeUnavailable("the batch's state rows are not mjSTATE_INTEGRATION rows")
+        datas = [mujoco.MjData(plant.model) for _ in range(N)]
+        keep.append(datas)
+        B.mj_step, B.mj_model = _mujoco_address(), plant.model._address
+        B.mj_set_state = _mujoco_address("mj_setState")
+        B.mj_get_state = _mujoco_address("mj_getState")
+        B.state_sig = sig
+        B.mj_data = pointers([d._address for d in datas])
+        B.mj_ctrl = pointers([_addr(d.ctrl) for d in datas])
+        B.mj_qpos = pointers([_addr(d.qpos) for d in datas])
+        B.mj_site_xpos = pointers([_addr(d.site_xpos) for d in datas])
+        B.slider_qpos = ptr(np.array(slider_joints(plant.model, plant.configs[0])[0],
+                                     dtype=np.int32))
+        if plant.geometry is not None:
+            offsets = np.array([(3 * plant.model.site(f"link_{leg}_tip").id,
+                                 3 * plant.model.site(f"platform_{leg}").id) for leg in "abc"],
+                               dtype=np.int32)
+            B.nloops, B.loop_offsets = len(offsets), ptr(offsets)
+        lib.nl_batch_states(ctypes.byref(B), _addr(rows), rows.strides[0] // rows.itemsize, 0)
+    every = max(1, int(progress_every))
+    k = 0
+    try:
+        while k < n_ticks:
+            k1 = min(n_ticks, k + every)
+            status = lib.nl_run_batch(ctypes.byref(B), k, k1)
+            if status == 2:
+                u = outs[B.error_tick, B.error_trial, :n] / scale.u
+                raise ValueError(f"volts of trials [{B.error_trial}] = [{u.tolist()}] must be "
+                                 f"finite (magnitudes below 1e10)")
+            if status != 0:
+                raise RuntimeError(f"tick {B.error_tick}, trial {B.error_trial}: " + _ERRORS.get(
+                    status, f"native loop status {status}").format(max_cycles=cores._max_cycles))
+            k = k1
+            if progress is not None:
+                progress(k, n_ticks)
+    finally:
+        if rows is not None:
+            lib.nl_batch_states(ctypes.byref(B), _addr(rows), rows.strides[0] // rows.itemsize,
+                                1)
+        plant._lag_r, plant._lagged, plant._held = lag_r, lagged, held
+        plant._worst_violation_sq = worst
+        plant.wall_mujoco_s += B.wall_plant_s
+        plant.wall_sensor_s += B.wall_sensor_s
+    wall = time.monotonic() - t_begin
+    results = batch_results(outs, meas, true, maneuvers, scale, shadows=shadows,
+                            raise_mismatch=raise_mismatch, wall_s=wall,
+                            wall_plant_s=B.wall_plant_s + B.wall_sensor_s,
+                            wall_controller_s=B.wall_controller_s)
+    for res in results:
+        res["native_loop"] = True
+    return results

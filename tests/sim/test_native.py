@@ -1,10 +1,10 @@
-"""The native closed loop (sim.native) against the Python loop: the same trace, bit for bit.
+"""The native closed loops (sim.native) against the Python loops: the same traces, bit for bit.
 
 Per plant (the full MuJoCo model and the reduced one), with and without the input delay, the
 native loop must give every output of every tick, the sensor readings and the true positions
 of :func:`sim.loop.run_loop` on the same core build, plant and seed, and leave the plant in
-the state the Python loop leaves it (the next step reads the same). The full ``make cosim``
-hash is the digest fixture's (``make digests``).
+the state the Python loop leaves it (the next step reads the same); the batched loops the
+same per trial. The full ``make cosim`` hash is the digest fixture's (``make digests``).
 """
 
 import dataclasses
@@ -15,12 +15,13 @@ import pytest
 from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import Maneuver, OutputScale, loop_plant_config, run_loop
-from sim.native import NativeUnavailable, run_native_loop
+from sim.loop import Maneuver, OutputScale, loop_plant_config, run_batch_loop, run_loop
+from sim.native import NativeUnavailable, run_native_batch_loop, run_native_loop
 from sim.native import closed_loop as native
 from sim.plant import CENTRE_COUNTS, Plant
+from sim.plant.batch import BatchPlant
 from sim.rtl.cache import prepare_rtl
-from sim.rtl.harness import VerilatorCore, build_harness
+from sim.rtl.harness import VerilatorCore, VerilatorCores, build_harness
 from sim.runs import run_harness
 
 CFG = preset("simulation")
@@ -120,3 +121,32 @@ def test_run_harness_falls_back_to_the_python_loop_and_says_so(build_root, monke
     assert any("native loop unavailable (no C compiler" in line and "Python loop" in line
                for line in lines)
     assert fallback["trace_sha256"] == res["trace_sha256"]
+
+
+@pytest.mark.parametrize("model", ["manipulator", "manipulator_reduced"])
+def test_native_batch_loop_equals_the_batched_python_loop(strobed, model):
+    """Three trials (seeds, starting points and maneuvers differ) in both batched loops: every
+    trial's record, and the batch plant left in the same state."""
+    lib, manifest = strobed
+    configs = [loop_plant_config(CFG, seed=s, model=model, initial_counts=CENTRE_COUNTS + 90 * s)
+               for s in range(3)]
+    maneuvers = [MANEUVERS, MANEUVERS[:1], [Maneuver(45, (CENTRE_COUNTS - 7000,) * 3)]]
+    out = []
+    for native_loop in (False, True):
+        plant = BatchPlant(configs, nthread=1)
+        with VerilatorCores(lib, manifest, 3) as cores:
+            if native_loop:
+                res = run_native_batch_loop(cores, plant, maneuvers, 400, SCALE, cfg=CFG,
+                                            progress_every=150, log=lambda *a: None)
+            else:
+                res = run_batch_loop(cores, plant, maneuvers, 400, SCALE, cfg=CFG)
+        out.append((res, plant))
+    (py, p_py), (nat, p_nat) = out
+    assert len({r["trace_sha256"] for r in py}) == 3
+    for a, b in zip(py, nat):
+        assert b["native_loop"] and b["trace_sha256"] == a["trace_sha256"]
+        for key in KEYS:
+            assert np.array_equal(a[key], b[key]), key
+    assert np.array_equal(p_nat.loop_violation_m, p_py.loop_violation_m)
+    volts = np.tile([1.5, -2.0, 0.5], (3, 1))
+    assert np.array_equal(p_nat.step(volts), p_py.step(volts))
