@@ -24,7 +24,8 @@ runs of ``--ticks`` ticks of the Fig. 9 scenario's first maneuver:
 - the native loop (:mod:`sim.native`: the core and the plant stepped in one native call per
   block of ticks) with each plant, and the core alone natively; its cost per tick over the
   sum of its two parts alone (the strobed RTL, the physics' substeps), and its trace against
-  the Python loop's on the same run.
+  the Python loop's on the same run; and the batched loop natively (``--batch`` cores in one
+  harness + the batched plant of each model, per trial-tick).
 
 The per-tick split (RTL, plant, sensor model, Python overhead) of the single loop comes from
 the components timed alone (RTL = the core alone; plant = MuJoCo alone; sensor model =
@@ -64,7 +65,7 @@ from sim.loop import (
     run_batch_loop,
     run_loop,
 )
-from sim.native import core_only_native, run_native_loop
+from sim.native import core_only_native, run_native_batch_loop, run_native_loop
 from sim.plant import CENTRE_COUNTS, Plant
 from sim.plant.batch import BatchPlant
 from sim.plant.bridge import spawn_plant_server
@@ -327,6 +328,19 @@ def _main(args, prov):
     rows[batch_row] = _median_us(rtl_batch_loop(True), n * nb, args.repeats)
     rows[f"batched loop: {nb} VerilatorCore objects (a call each) + BatchPlant (1 thread), "
          f"per trial-tick"] = _median_us(rtl_batch_loop(False), n * nb, args.repeats)
+
+    def native_batch_loop(configs):
+        def run():
+            with VerilatorCores(lib, manifest, nb) as cores:
+                run_native_batch_loop(cores, BatchPlant(configs, nthread=1), [maneuvers] * nb,
+                                      n, scale, cfg=cfg)
+        return run
+    rows[f"native batched loop: {nb} cores in one harness + MuJoCo (one mjData per trial, one "
+         f"thread), per trial-tick"] = _median_us(native_batch_loop(batch_cfgs), n * nb,
+                                                  args.repeats)
+    reduced_batch = [dataclasses.replace(c, model="manipulator_reduced") for c in batch_cfgs]
+    rows[f"native batched loop: {nb} cores in one harness + reduced manipulator model, per "
+         f"trial-tick"] = _median_us(native_batch_loop(reduced_batch), n * nb, args.repeats)
 
     def float_batch_loop(on_arrays):
         def run():
