@@ -22,7 +22,9 @@ runs of ``--ticks`` ticks of the Fig. 9 scenario's first maneuver:
   (:class:`sim.loop.FloatModels`, what the experiments run) and one
   :class:`~gen.model.FloatModel` per trial;
 - the native loop (:mod:`sim.native`: the core and the plant stepped in one native call per
-  block of ticks) with each plant, and the core alone natively; its cost per tick over the
+  block of ticks) with each plant, and its two parts alone natively on its own run (the
+  core fed its recorded sensors, the physics holding its recorded voltages); its cost per
+  tick over the
   sum of its two parts alone (the strobed RTL, the physics' substeps), and its trace against
   the Python loop's on the same run; and the batched loop natively (``--batch`` cores in one
   harness + the batched plant of each model, per trial-tick).
@@ -65,7 +67,13 @@ from sim.loop import (
     run_batch_loop,
     run_loop,
 )
-from sim.native import core_only_native, run_native_batch_loop, run_native_loop
+from sim.native import (
+    core_replay_native,
+    loop_ctrls,
+    physics_replay_native,
+    run_native_batch_loop,
+    run_native_loop,
+)
 from sim.plant import CENTRE_COUNTS, Plant
 from sim.plant.batch import BatchPlant
 from sim.plant.bridge import spawn_plant_server
@@ -89,7 +97,9 @@ REDUCED_ROW = "reduced manipulator model's substeps alone (native step, the redu
 SINGLE_ROW = "RTL (harness, ticks strobed) + in-process plant"
 CORE_ROW = "verilated core alone (harness, ticks strobed, no plant)"
 PLANT_ROW = "Plant.step alone (in process)"
-NATIVE_CORE_ROW = "verilated core alone, native (ticks strobed, one call for all ticks, no plant)"
+#: The native loop's parts alone, natively, on its own run: "<part> alone, native, ... (<model>)".
+NATIVE_CORE_ROW = "verilated core alone, native, fed the native loop's recorded sensors"
+NATIVE_PHYSICS_ROW = "substeps alone, native, holding the native loop's recorded voltages"
 NATIVE_ROW = "native loop: RTL (ticks strobed) + MuJoCo plant, one call per 2,000 ticks"
 NATIVE_REDUCED_ROW = ("native loop: RTL (ticks strobed) + reduced manipulator model, one call "
                       "per 2,000 ticks")
@@ -123,8 +133,9 @@ def _split(rows, splits, trial_ticks, batch_row):
 def _native_ratios(rows, trace_equal):
     """The native loop's cost per tick over the sum of its two parts timed alone, for each
     plant and both clocks (wall, CPU): the parts as the Python loop meets them (the core
-    through its ctypes call per tick, the physics through one call per tick) and the core's
-    part timed natively too (no Python at all)."""
+    through a ctypes call per tick, the physics through one call per tick, on the parts'
+    own workloads: fixed sensors, constant voltages), and the parts natively on the loop's
+    own run (its recorded sensors and voltages)."""
     out = {}
     for plant, loop_row, physics_row in (("manipulator", NATIVE_ROW, MUJOCO_ROW),
                                          ("manipulator_reduced", NATIVE_REDUCED_ROW,
@@ -132,10 +143,12 @@ def _native_ratios(rows, trace_equal):
         d = {"trace_equals_python_loop": trace_equal[plant]}
         for clock, i in (("wall", 0), ("cpu", 2)):
             loop, physics = rows[loop_row][i], rows[physics_row][i]
-            d[clock] = {"loop_us": loop, "physics_us": physics, "rtl_us": rows[CORE_ROW][i],
-                        "rtl_native_us": rows[NATIVE_CORE_ROW][i],
+            rtl_native = rows[f"{NATIVE_CORE_ROW} ({plant})"][i]
+            physics_native = rows[f"{NATIVE_PHYSICS_ROW} ({plant})"][i]
+            d[clock] = {"loop_us": loop, "rtl_us": rows[CORE_ROW][i], "physics_us": physics,
+                        "rtl_native_us": rtl_native, "physics_native_us": physics_native,
                         "ratio": loop / (rows[CORE_ROW][i] + physics),
-                        "ratio_native_parts": loop / (rows[NATIVE_CORE_ROW][i] + physics)}
+                        "ratio_native_parts": loop / (rtl_native + physics_native)}
         out[plant] = d
     return out
 
@@ -145,17 +158,21 @@ def _native_lines(native):
     lines = ["## The native loop against its two parts", "",
              "Its cost per tick over the sum of the strobed RTL alone and the physics' "
              "substeps alone (MuJoCo's, or the reduced model's C step), timed in the same "
-             "sitting; RTL as the Python loop calls it (a ctypes call per tick) and natively "
-             "(one call for all ticks).", "",
-             "| plant | clock | loop us/tick | RTL alone | RTL alone, native | physics alone | "
-             "loop / (RTL + physics) | loop / (native RTL + physics) | trace = Python loop's |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---|"]
+             "sitting: as the Python loop meets them (RTL: a ctypes call per tick with fixed "
+             "sensors; physics: one call per tick, constant voltages), and natively on the "
+             "native loop's own run (its recorded sensors and voltages: the same work as in "
+             "the loop).", "",
+             "| plant | clock | loop us/tick | RTL alone | physics alone | loop / (RTL + "
+             "physics) | RTL alone, native, its run | physics alone, native, its run | loop / "
+             "(native parts) | trace = Python loop's |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for plant, d in native.items():
         for clock in ("wall", "cpu"):
             c = d[clock]
             lines.append(f"| {plant} | {clock} | {c['loop_us']:.1f} | {c['rtl_us']:.1f} | "
-                         f"{c['rtl_native_us']:.1f} | {c['physics_us']:.1f} | "
-                         f"{c['ratio']:.3f} | {c['ratio_native_parts']:.3f} | "
+                         f"{c['physics_us']:.1f} | {c['ratio']:.3f} | "
+                         f"{c['rtl_native_us']:.1f} | {c['physics_native_us']:.1f} | "
+                         f"{c['ratio_native_parts']:.3f} | "
                          f"{'yes' if d['trace_equals_python_loop'] else 'NO'} |")
     return lines + [""]
 
@@ -207,10 +224,6 @@ def _main(args, prov):
         return run
     rows[CORE_ROW] = _median_us(core_only(lib, manifest), n, args.repeats)
 
-    def core_native():
-        with VerilatorCore(lib, manifest) as core:
-            core_only_native(core, n, [CENTRE_COUNTS] * 3, 50, maneuvers[0].targets_counts)
-    rows[NATIVE_CORE_ROW] = _median_us(core_native, n, args.repeats)
     rows["verilated standalone top alone (harness, 2400 cycles/tick, no plant)"] = _median_us(
         core_only(timed_lib, timed_manifest), n, args.repeats)
 
@@ -283,17 +296,31 @@ def _main(args, prov):
     rows["RTL (harness, ticks strobed) + reduced manipulator model (in-process)"] = _median_us(
         rtl_reduced_loop, n, args.repeats)
 
-    traces = {}
+    runs = {}
 
-    def native_loop(plant_config, row):
+    def native_loop(plant_config):
         def run():
             with VerilatorCore(lib, manifest) as core:
-                res = run_native_loop(core, Plant(plant_config), maneuvers, n, scale, cfg=cfg)
-            traces[row] = res["trace_sha256"]
+                runs[plant_config.model] = run_native_loop(core, Plant(plant_config), maneuvers,
+                                                           n, scale, cfg=cfg)
         return run
-    rows[NATIVE_ROW] = _median_us(native_loop(plant_cfg, NATIVE_ROW), n, args.repeats)
-    rows[NATIVE_REDUCED_ROW] = _median_us(native_loop(reduced_cfg, NATIVE_REDUCED_ROW), n,
-                                          args.repeats)
+    rows[NATIVE_ROW] = _median_us(native_loop(plant_cfg), n, args.repeats)
+    rows[NATIVE_REDUCED_ROW] = _median_us(native_loop(reduced_cfg), n, args.repeats)
+    # Its two parts alone on its own run, natively: the core fed the run's sensors, the
+    # physics holding the run's voltages (each substep group's, as the plant derives them).
+    for config in (plant_cfg, reduced_cfg):
+        res = runs[config.model]
+        ctrls, steps = loop_ctrls(Plant(config), res["u"])
+
+        def core_run(res=res):
+            with VerilatorCore(lib, manifest) as core:
+                core_replay_native(core, res["meas"], maneuvers)
+
+        def physics_run(config=config, ctrls=ctrls, steps=steps):
+            physics_replay_native(Plant(config), ctrls, steps)
+        rows[f"{NATIVE_CORE_ROW} ({config.model})"] = _median_us(core_run, n, args.repeats)
+        rows[f"{NATIVE_PHYSICS_ROW} ({config.model})"] = _median_us(physics_run, n,
+                                                                     args.repeats)
     rows["RTL (harness, ticks strobed) + socket plant"] = _median_us(rtl_loop("socket"), n,
                                                                      args.repeats)
 
@@ -361,10 +388,10 @@ def _main(args, prov):
         checked = run_loop(core, Plant(plant_cfg), maneuvers, min(n, 1500), scale, cfg=cfg,
                            shadow=IntModel(cfg), raise_mismatch=False)
     native_equal = {}
-    for row, config in ((NATIVE_ROW, plant_cfg), (NATIVE_REDUCED_ROW, reduced_cfg)):
+    for config in (plant_cfg, reduced_cfg):
         with VerilatorCore(lib, manifest) as core:
             python = run_loop(core, Plant(config), maneuvers, n, scale, cfg=cfg)
-        native_equal[config.model] = python["trace_sha256"] == traces[row]
+        native_equal[config.model] = python["trace_sha256"] == runs[config.model]["trace_sha256"]
     core_us = rows[CORE_ROW][0]
     load = os.getloadavg()
     result = {

@@ -201,18 +201,6 @@ int nl_run(nl_loop *L, int64_t k0, int64_t k1) {
     return NL_OK;
 }
 
-/* The core alone, natively: n_ticks ticks with fixed sensors, a start at start_tick; the
- * bench's measure of the loop's irreducible controller part. Returns 0 or -(k + 1). */
-int64_t nl_core_only(core_step_fn core_step, void *core, const uint32_t *sensors,
-                     int64_t n_ticks, int64_t start_tick, const uint32_t *targets, int64_t *out,
-                     int64_t max_cycles) {
-    for (int64_t k = 0; k < n_ticks; k++) {
-        if (core_step(core, sensors, k == start_tick, targets, out, max_cycles) < 0)
-            return -(k + 1);
-    }
-    return 0;
-}
-
 /* ---- the batched loop: N trials of one plant, N cores stepped in one call ---------------- */
 
 typedef int64_t (*core_step_many_fn)(void *const *handles, int n, const uint32_t *sensors,
@@ -400,4 +388,84 @@ int nl_run_batch(nl_batch *B, int64_t k0, int64_t k1) {
         B->wall_sensor_s += now_s() - t0;
     }
     return NL_OK;
+}
+
+/* ---- the loop's parts alone, natively (make bench): what the loop cannot go below -------- */
+
+/* The core fed a recorded loop's sensors and starts, tick by tick; 0 or -(k + 1). */
+int64_t nl_core_replay(core_step_fn core_step, void *core, int32_t n, int32_t n_out,
+                       const uint32_t *sensors, const int32_t *start_index,
+                       const uint32_t *targets, int64_t n_ticks, int64_t *out,
+                       int64_t max_cycles) {
+    static const uint32_t no_targets[MAX_CHANNELS] = {0};
+    (void)n_out;
+    for (int64_t k = 0; k < n_ticks; k++) {
+        const int32_t m = start_index[k];
+        if (core_step(core, sensors + k * n, m >= 0, m >= 0 ? targets + m * n : no_targets, out,
+                      max_cycles) < 0)
+            return -(k + 1);
+    }
+    return 0;
+}
+
+/* MuJoCo's substeps alone: per tick, ngroups groups of steps[g] substeps holding the recorded
+ * ctrls[k][g][0..n). */
+void nl_mujoco_replay(mj_step_fn mj_step, const void *model, void *data, double *ctrl,
+                      int32_t n, const double *ctrls, const int32_t *steps, int32_t ngroups,
+                      int64_t n_ticks) {
+    for (int64_t k = 0; k < n_ticks; k++) {
+        for (int g = 0; g < ngroups; g++) {
+            const double *c = ctrls + (k * ngroups + g) * n;
+            for (int i = 0; i < n; i++) ctrl[i] = c[i];
+            for (int s = 0; s < steps[g]; s++) mj_step(model, data);
+        }
+    }
+}
+
+/* The reduced model's substeps alone, the same replay (one simulation). */
+void nl_reduced_replay(rp_tick_fn rp_tick, const void *params, double *state, int32_t n,
+                       const double *ctrls, const int32_t *steps, int32_t ngroups,
+                       int64_t n_ticks, double *q_m, double *qdot_m_s) {
+    for (int64_t k = 0; k < n_ticks; k++)
+        rp_tick(params, 1, state, ngroups, steps, ctrls + k * ngroups * n, q_m, qdot_m_s);
+}
+
+/* ---- the trace digest's text ------------------------------------------------------------ */
+
+static char *put_int(char *p, int64_t v) {
+    char digits[24];
+    int len = 0;
+    uint64_t u = v < 0 ? (uint64_t)0 - (uint64_t)v : (uint64_t)v;
+    do {
+        digits[len++] = (char)('0' + u % 10);
+        u /= 10;
+    } while (u);
+    if (v < 0) *p++ = '-';
+    while (len) *p++ = digits[--len];
+    return p;
+}
+
+/* The text sim.loop's trace_sha256 hashes, of rows ticks of outputs (row_stride int64 apart):
+ * per tick "[[u_0, ..], [ref_0, ..], [z1..], [z2..], [z3..], moving]", the repr of the rows of
+ * Python ints. buf holds at least rows * (22 * n_out + 16) bytes; returns the bytes written. */
+int64_t nl_trace_text(const int64_t *outs, int64_t rows, int32_t n, int32_t nkeys,
+                      int64_t row_stride, char *buf) {
+    char *p = buf;
+    for (int64_t k = 0; k < rows; k++) {
+        const int64_t *o = outs + k * row_stride;
+        *p++ = '[';
+        for (int j = 0; j < nkeys; j++) {
+            *p++ = '[';
+            for (int i = 0; i < n; i++) {
+                if (i) { *p++ = ','; *p++ = ' '; }
+                p = put_int(p, o[j * n + i]);
+            }
+            *p++ = ']';
+            *p++ = ',';
+            *p++ = ' ';
+        }
+        p = put_int(p, o[nkeys * n]);
+        *p++ = ']';
+    }
+    return (int64_t)(p - buf);
 }

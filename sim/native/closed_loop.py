@@ -24,6 +24,7 @@ what is missing, and the callers fall back to the Python loop and say so.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import pathlib
 import shutil
 import subprocess
@@ -36,7 +37,6 @@ from gen.model import OUTPUT_KEYS
 from sim.loop import (
     LoopMismatch,
     OutputScale,
-    _array_trace_digest,
     _start_schedule,
     batch_results,
     replay_check,
@@ -48,8 +48,8 @@ from sim.rtl.cache import REPO, keyed_dir, lock
 from sim.rtl.harness import VerilatorCore, VerilatorCores
 
 __all__ = ["SOURCE", "NativeUnavailable", "library", "native_loop_supported", "run_native_loop",
-           "core_only_native", "native_batch_supported", "run_native_batch_loop",
-           "fallback_note"]
+           "native_batch_supported", "run_native_batch_loop",
+           "fallback_note", "loop_ctrls", "physics_replay_native", "core_replay_native"]
 
 SOURCE = pathlib.Path(__file__).resolve().parent / "closed_loop.c"
 #: The plant's C step's rules (sim.plant.reduced): no contraction into fused multiply-adds,
@@ -158,14 +158,20 @@ def library(log=print) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(so))
     lib.nl_run.argtypes = [ctypes.POINTER(_Loop), ctypes.c_int64, ctypes.c_int64]
     lib.nl_run.restype = ctypes.c_int
-    lib.nl_core_only.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_int64] * 2 + \
-        [ctypes.c_void_p] * 2 + [ctypes.c_int64]
-    lib.nl_core_only.restype = ctypes.c_int64
     lib.nl_run_batch.argtypes = [ctypes.POINTER(_Batch), ctypes.c_int64, ctypes.c_int64]
     lib.nl_run_batch.restype = ctypes.c_int
     lib.nl_batch_states.argtypes = [ctypes.POINTER(_Batch), ctypes.c_void_p, ctypes.c_int64,
                                     ctypes.c_int]
     lib.nl_batch_states.restype = None
+    p, i32, i64 = ctypes.c_void_p, ctypes.c_int32, ctypes.c_int64
+    lib.nl_core_replay.argtypes = [p, p, i32, i32, p, p, p, i64, p, i64]
+    lib.nl_core_replay.restype = i64
+    lib.nl_mujoco_replay.argtypes = [p, p, p, p, i32, p, p, i32, i64]
+    lib.nl_mujoco_replay.restype = None
+    lib.nl_reduced_replay.argtypes = [p, p, p, i32, p, p, i32, i64, p, p]
+    lib.nl_reduced_replay.restype = None
+    lib.nl_trace_text.argtypes = [p, i64, i32, i32, i64, p]
+    lib.nl_trace_text.restype = i64
     _LIBRARY = lib
     return lib
 
@@ -358,21 +364,26 @@ def _results(outs, meas, true, maneuvers, n, scale) -> dict:
     rec["true"] = true
     return {**rec, "ticks": len(outs), "start_ticks": [m.start_tick for m in maneuvers],
             "targets_counts": [list(m.targets_counts) for m in maneuvers], "mismatches": 0,
-            "first_mismatches": [], "trace_sha256": _array_trace_digest(outs, n)}
+            "first_mismatches": [], "trace_sha256": trace_digest(outs, n)}
 
 
-def core_only_native(core, n_ticks, sensors, start_tick, targets) -> None:
-    """``n_ticks`` ticks of ``core`` with fixed ``sensors`` (a start at ``start_tick``) in one
-    native call: the core's cost per tick without Python (``make bench``)."""
+def trace_digest(outs: np.ndarray, n: int) -> str:
+    """:func:`sim.loop._array_trace_digest` of ``outs`` (int64 ``(ticks, 5 n + 1)``), the
+    text written in C: the same bytes (the repr of Python ints), ~10x faster."""
     lib = library()
-    s = np.array(sensors, dtype=np.uint32)
-    t = np.array(targets, dtype=np.uint32)
-    out = np.zeros(len(OUTPUT_KEYS) * core.n + 1, dtype=np.int64)
-    status = lib.nl_core_only(ctypes.cast(core._lib.adrc_step, ctypes.c_void_p).value,
-                              core._handle.value, _addr(s), n_ticks, start_tick, _addr(t),
-                              _addr(out), core._max_cycles)
-    if status < 0:
-        raise RuntimeError(f"tick {-status - 1}: the verilated core raised no valid")
+    outs = np.ascontiguousarray(outs, dtype=np.int64)
+    sha = hashlib.sha256()
+    width = outs.shape[1]
+    buf = ctypes.create_string_buffer((22 * width + 16) * _DIGEST_ROWS)
+    for k in range(0, len(outs), _DIGEST_ROWS):
+        block = outs[k:k + _DIGEST_ROWS]
+        size = lib.nl_trace_text(_addr(block), len(block), n, len(OUTPUT_KEYS), width, buf)
+        sha.update(memoryview(buf)[:size])
+    return sha.hexdigest()
+
+
+#: Ticks of trace text per C call (bounds the buffer: ~1.5 MB).
+_DIGEST_ROWS = 4096
 
 
 def run_native_batch_loop(cores, plant, maneuvers, n_ticks, scale=None, *, cfg, shadows=None,
@@ -514,3 +525,52 @@ def run_native_batch_loop(cores, plant, maneuvers, n_ticks, scale=None, *, cfg, 
     for res in results:
         res["native_loop"] = True
     return results
+
+
+# --- the loop's parts alone (make bench) ------------------------------------------------------
+
+def loop_ctrls(plant, volts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The coils' voltages of every substep group of a run whose ticks held ``volts``
+    ``(ticks, channels)``, as ``plant`` (fresh, a :class:`~sim.plant.Plant`) derives them
+    (its input delay): ``(ticks, groups, channels)``, and each group's substeps."""
+    groups = plant._delay_groups
+    if groups is None:
+        return (np.ascontiguousarray(volts[:, None, :], dtype=float),
+                np.array([plant.config.substeps], dtype=np.int32))
+    out = np.empty((len(volts), len(groups), volts.shape[1]))
+    for k, v in enumerate(volts.tolist()):
+        for g, (_, group_volts) in enumerate(plant._delayed(v)):
+            out[k, g] = group_volts
+    return out, np.array([g[0] for g in groups], dtype=np.int32)
+
+
+def physics_replay_native(plant, ctrls: np.ndarray, steps: np.ndarray) -> None:
+    """The plant's substeps alone, natively, holding ``ctrls`` (:func:`loop_ctrls`): the
+    physics engine's cost of a recorded run, without the sensor model or any glue."""
+    lib = library()
+    ctrls = np.ascontiguousarray(ctrls, dtype=float)
+    steps = np.ascontiguousarray(steps, dtype=np.int32)
+    ticks, ngroups, n = ctrls.shape
+    if isinstance(plant, ReducedPlant):
+        _, _, state, _, _, _, q, qdot = plant._tick_args
+        lib.nl_reduced_replay(ctypes.cast(plant._lib.rp_tick, ctypes.c_void_p).value,
+                              ctypes.addressof(plant.params), state, n, _addr(ctrls),
+                              _addr(steps), ngroups, ticks, q, qdot)
+    else:
+        lib.nl_mujoco_replay(_mujoco_address(), plant.model._address, plant.data._address,
+                             _addr(plant._ctrl), n, _addr(ctrls), _addr(steps), ngroups, ticks)
+
+
+def core_replay_native(core, meas: np.ndarray, maneuvers) -> None:
+    """``core`` fed a recorded run's sensors ``meas`` ``(ticks, channels)`` and its
+    maneuvers' starts, natively: the RTL's cost of that run, alone."""
+    lib = library()
+    sensors = np.ascontiguousarray(meas, dtype=np.uint32)
+    index, targets = _start_table(maneuvers, len(sensors), core.n)
+    out = np.zeros(len(OUTPUT_KEYS) * core.n + 1, dtype=np.int64)
+    status = lib.nl_core_replay(ctypes.cast(core._lib.adrc_step, ctypes.c_void_p).value,
+                                core._handle.value, core.n, len(out), _addr(sensors),
+                                _addr(index), _addr(targets), len(sensors), _addr(out),
+                                core._max_cycles)
+    if status < 0:
+        raise RuntimeError(f"tick {-status - 1}: the verilated core raised no valid")

@@ -15,7 +15,14 @@ import pytest
 from gen.config import preset
 from gen.design import derive
 from gen.model import FloatModel, IntModel
-from sim.loop import Maneuver, OutputScale, loop_plant_config, run_batch_loop, run_loop
+from sim.loop import (
+    Maneuver,
+    OutputScale,
+    _array_trace_digest,
+    loop_plant_config,
+    run_batch_loop,
+    run_loop,
+)
 from sim.native import NativeUnavailable, run_native_batch_loop, run_native_loop
 from sim.native import closed_loop as native
 from sim.plant import CENTRE_COUNTS, Plant
@@ -150,3 +157,13 @@ def test_native_batch_loop_equals_the_batched_python_loop(strobed, model):
     assert np.array_equal(p_nat.loop_violation_m, p_py.loop_violation_m)
     volts = np.tile([1.5, -2.0, 0.5], (3, 1))
     assert np.array_equal(p_nat.step(volts), p_py.step(volts))
+
+
+def test_trace_text_written_in_c_is_the_python_digest():
+    """Over more than one block of text, with the extremes of int64 and zeros."""
+    rng = np.random.default_rng(1)
+    outs = rng.integers(-(2 ** 40), 2 ** 40, size=(4200, 16), dtype=np.int64)
+    outs[:5, 0] = [np.iinfo(np.int64).min, np.iinfo(np.int64).max, 0, -1, 9]
+    outs[:, -1] = rng.integers(0, 2, size=4200)
+    assert native.trace_digest(outs, 3) == _array_trace_digest(outs, 3)
+    assert native.trace_digest(outs[:7], 3) != native.trace_digest(outs[:6], 3)
