@@ -17,6 +17,7 @@
 #   make report  accuracy report (build/reports/accuracy.md)
 #   make area    open-tool area estimate (build/reports/area.md)
 #   make bench   speed benchmarks (build/reports/bench.md)
+#   make bench-native  the native loop against its two parts alone (build/reports/bench_native.md)
 #   make bitstream  DE0-Nano build: .sof with Quartus on PATH, else the Quartus project (PROGRAM=1);
 #                   BOARD=icebreaker: the open iCE40 UP5K flow (YoWASP tools) to a .bin
 #   make gls     gate-level simulation of the synthesised/routed netlists against the model
@@ -55,7 +56,8 @@ EXPERIMENT_OPTIONS = $(if $(or $(EXECUTOR),$(SCHEDULER)),--executor $(or $(EXECU
 	$(if $(SCHEDULER),--scheduler $(SCHEDULER)) $(if $(BATCH),--batch $(BATCH))
 
 .PHONY: setup rtl cosim lint test check soak report area bench bitstream table4 table5 robustness \
-	formal fuzz faults board-sim digests docs-figures reduced-plant margins tune gls clean
+	formal fuzz faults board-sim digests docs-figures reduced-plant margins tune gls clean \
+	bench-native
 
 $(STAMP): pyproject.toml scripts/setup.sh requirements/build.txt requirements/main.txt
 	VENV=$(VENV) scripts/setup.sh main
@@ -132,6 +134,10 @@ faults: $(STAMP)
 
 bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports
+
+# The native loop against its two parts alone, interleaved rounds: build/reports/bench_native.md.
+bench-native: $(STAMP)
+	$(RUN) python -m sim.bench --native-only --repeats 15 --out build/reports
 
 digests: $(STAMP)
 	$(RUN) python -m sim.digests --out build/digests --compare tests/fixtures/digests.json

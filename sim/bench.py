@@ -177,6 +177,74 @@ def _native_lines(native):
     return lines + [""]
 
 
+def _native_sitting(args, out, prov, lib, manifest, plant_cfg, maneuvers, scale):
+    """``--native-only``: per plant, the native loop, its two parts alone natively on its
+    own run, and the Python loop, timed round by round (each round runs every row once, so
+    that the machine's load drifts over all rows alike); minimum and median per row."""
+    cfg, n = preset("simulation"), args.ticks
+    jobs, runs = {}, {}
+    for config in (plant_cfg, dataclasses.replace(plant_cfg, model="manipulator_reduced")):
+        model = config.model
+        with VerilatorCore(lib, manifest) as core:
+            runs[model] = res = run_native_loop(core, Plant(config), maneuvers, n, scale,
+                                                cfg=cfg)
+        ctrls, steps = loop_ctrls(Plant(config), res["u"])
+
+        def loop(config=config):
+            with VerilatorCore(lib, manifest) as core:
+                run_native_loop(core, Plant(config), maneuvers, n, scale, cfg=cfg)
+
+        def rtl(res=res):
+            with VerilatorCore(lib, manifest) as core:
+                core_replay_native(core, res["meas"], maneuvers)
+
+        def physics(config=config, ctrls=ctrls, steps=steps):
+            physics_replay_native(Plant(config), ctrls, steps)
+
+        def python(config=config, model=model):
+            with VerilatorCore(lib, manifest) as core:
+                runs[model + "/python"] = run_loop(core, Plant(config), maneuvers, n, scale,
+                                                   cfg=cfg)
+        jobs.update({(model, "loop"): loop, (model, "rtl"): rtl, (model, "physics"): physics,
+                     (model, "python loop"): python})
+    times = {key: {"wall": [], "cpu": []} for key in jobs}
+    for _ in range(args.repeats):
+        for key, fn in jobs.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            times[key]["wall"].append((time.perf_counter() - t0) / n * 1e6)
+            times[key]["cpu"].append((time.process_time() - c0) / n * 1e6)
+    load = os.getloadavg()
+    result = {"ticks_per_run": n, "repeats": args.repeats, "load_average_1_5_15": list(load),
+              "rows_us_per_tick": {f"{m} {part}": t for (m, part), t in times.items()},
+              "provenance": prov}
+    lines = ["# The native loop against its two parts", "",
+             f"{args.repeats} rounds of {n} ticks (Fig. 9's first maneuver); each round runs "
+             f"every row once. Parts natively on the native loop's own run: the core fed its "
+             f"recorded sensors, the physics' substeps holding its recorded voltages. Load "
+             f"average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} at the end, {os.cpu_count()} "
+             f"cores (shared).", "",
+             "| plant | statistic | clock | native loop | RTL alone | physics alone | loop / "
+             "(RTL + physics) | Python loop | trace equal |", "|---|---|---|---:|---:|---:|---:|"
+             "---:|---|"]
+    for model in ("manipulator", "manipulator_reduced"):
+        equal = runs[model]["trace_sha256"] == runs[model + "/python"]["trace_sha256"]
+        result[f"{model} trace_equals_python_loop"] = equal
+        for stat, fn in (("min", min), ("median", statistics.median)):
+            for clock in ("cpu", "wall"):
+                v = {part: fn(times[(model, part)][clock])
+                     for part in ("loop", "rtl", "physics", "python loop")}
+                ratio = v["loop"] / (v["rtl"] + v["physics"])
+                result[f"{model} {stat} {clock} ratio"] = ratio
+                lines.append(f"| {model} | {stat} | {clock} | {v['loop']:.1f} | {v['rtl']:.1f} "
+                             f"| {v['physics']:.1f} | {ratio:.3f} | {v['python loop']:.1f} | "
+                             f"{'yes' if equal else 'NO'} |")
+    (out / "bench_native.json").write_text(json.dumps(result, indent=2))
+    (out / "bench_native.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
 def build_parser():
     ap = cli.Parser(prog="python -m sim.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="build/reports", type=cli.output_dir())
@@ -187,6 +255,9 @@ def build_parser():
         "the median of a hundred runs is as good as it gets; a bound against a typo")),
                     default=5,
                     help="timed runs of each row (the median counts)")
+    ap.add_argument("--native-only", action="store_true",
+                    help="only the native loop against its two parts, the runs interleaved "
+                         "round by round (bench_native.md: minimum and median of --repeats)")
     ap.add_argument("--batch", type=cli.int_range(2, 256, note="a batch of one is no batch"),
                     default=8, help="trials of the batched rows")
     return ap
@@ -211,6 +282,8 @@ def _main(args, prov):
     timed_verilog, timed_manifest = prepare_rtl(cfg, None, out / "bench_build")
     timed_lib = build_harness(timed_verilog, timed_manifest, out / "bench_build", pgo=True)
     scale = OutputScale.of_int(derive(cfg))
+    if args.native_only:
+        return _native_sitting(args, out, prov, lib, manifest, plant_cfg, maneuvers, scale)
     rows = {}
 
     def core_only(lib, manifest):
