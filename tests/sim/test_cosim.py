@@ -17,3 +17,13 @@ def test_command_line_rejects_bad_plant_parameters(tmp_path, capsys, argv, messa
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_reduced_plant_refuses_a_design_whose_plant_is_not_the_manipulator(tmp_path, capsys):
+    design = tmp_path / "single.toml"
+    design.write_text('[plant]\nmodel = "single"\n')
+    with pytest.raises(SystemExit) as exc:
+        main(["--design", str(design), "--reduced-plant", "--out", str(tmp_path / "out")])
+    assert exc.value.code == 2
+    assert "--reduced-plant: it replaces the manipulator model" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
