@@ -121,6 +121,7 @@ def test_run_harness_falls_back_to_the_python_loop_and_says_so(build_root, monke
     def missing(log=print):
         raise NativeUnavailable("no C compiler (cc or gcc) on PATH")
     monkeypatch.setattr(native, "library", missing)
+    monkeypatch.setattr(native, "_NOTED", set())     # the note is said once per process
     lines = []
     fallback = run_harness(CFG, Plant(plant_cfg), MANEUVERS[:1], 150, build, log=lines.append,
                            **kw)
