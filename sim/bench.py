@@ -20,7 +20,14 @@ runs of ``--ticks`` ticks of the Fig. 9 scenario's first maneuver:
   plant on one thread, and the same with one :class:`~sim.rtl.harness.VerilatorCore` per
   trial (a ctypes call each); the float twins the same two ways, as one model on arrays
   (:class:`sim.loop.FloatModels`, what the experiments run) and one
-  :class:`~gen.model.FloatModel` per trial.
+  :class:`~gen.model.FloatModel` per trial;
+- the native loop (:mod:`sim.native`: the core and the plant stepped in one native call per
+  block of ticks) with each plant, and its two parts alone natively on its own run (the
+  core fed its recorded sensors, the physics holding its recorded voltages); its cost per
+  tick over the
+  sum of its two parts alone (the strobed RTL, the physics' substeps), and its trace against
+  the Python loop's on the same run; and the batched loop natively (``--batch`` cores in one
+  harness + the batched plant of each model, per trial-tick).
 
 The per-tick split (RTL, plant, sensor model, Python overhead) of the single loop comes from
 the components timed alone (RTL = the core alone; plant = MuJoCo alone; sensor model =
@@ -60,6 +67,13 @@ from sim.loop import (
     run_batch_loop,
     run_loop,
 )
+from sim.native import (
+    core_replay_native,
+    loop_ctrls,
+    physics_replay_native,
+    run_native_batch_loop,
+    run_native_loop,
+)
 from sim.plant import CENTRE_COUNTS, Plant
 from sim.plant.batch import BatchPlant
 from sim.plant.bridge import spawn_plant_server
@@ -83,6 +97,12 @@ REDUCED_ROW = "reduced manipulator model's substeps alone (native step, the redu
 SINGLE_ROW = "RTL (harness, ticks strobed) + in-process plant"
 CORE_ROW = "verilated core alone (harness, ticks strobed, no plant)"
 PLANT_ROW = "Plant.step alone (in process)"
+#: The native loop's parts alone, natively, on its own run: "<part> alone, native, ... (<model>)".
+NATIVE_CORE_ROW = "verilated core alone, native, fed the native loop's recorded sensors"
+NATIVE_PHYSICS_ROW = "substeps alone, native, holding the native loop's recorded voltages"
+NATIVE_ROW = "native loop: RTL (ticks strobed) + MuJoCo plant, one call per 2,000 ticks"
+NATIVE_REDUCED_ROW = ("native loop: RTL (ticks strobed) + reduced manipulator model, one call "
+                      "per 2,000 ticks")
 
 
 def _split(rows, splits, trial_ticks, batch_row):
@@ -110,6 +130,121 @@ def _split(rows, splits, trial_ticks, batch_row):
             "plant_own_us": rows[MUJOCO_ROW][0], "plant_own_cpu_us": rows[MUJOCO_ROW][2]}
 
 
+def _native_ratios(rows, trace_equal):
+    """The native loop's cost per tick over the sum of its two parts timed alone, for each
+    plant and both clocks (wall, CPU): the parts as the Python loop meets them (the core
+    through a ctypes call per tick, the physics through one call per tick, on the parts'
+    own workloads: fixed sensors, constant voltages), and the parts natively on the loop's
+    own run (its recorded sensors and voltages)."""
+    out = {}
+    for plant, loop_row, physics_row in (("manipulator", NATIVE_ROW, MUJOCO_ROW),
+                                         ("manipulator_reduced", NATIVE_REDUCED_ROW,
+                                          REDUCED_ROW)):
+        d = {"trace_equals_python_loop": trace_equal[plant]}
+        for clock, i in (("wall", 0), ("cpu", 2)):
+            loop, physics = rows[loop_row][i], rows[physics_row][i]
+            rtl_native = rows[f"{NATIVE_CORE_ROW} ({plant})"][i]
+            physics_native = rows[f"{NATIVE_PHYSICS_ROW} ({plant})"][i]
+            d[clock] = {"loop_us": loop, "rtl_us": rows[CORE_ROW][i], "physics_us": physics,
+                        "rtl_native_us": rtl_native, "physics_native_us": physics_native,
+                        "ratio": loop / (rows[CORE_ROW][i] + physics),
+                        "ratio_native_parts": loop / (rtl_native + physics_native)}
+        out[plant] = d
+    return out
+
+
+def _native_lines(native):
+    """bench.md's section on the native loop."""
+    lines = ["## The native loop against its two parts", "",
+             "Its cost per tick over the sum of the strobed RTL alone and the physics' "
+             "substeps alone (MuJoCo's, or the reduced model's C step), timed in the same "
+             "sitting: as the Python loop meets them (RTL: a ctypes call per tick with fixed "
+             "sensors; physics: one call per tick, constant voltages), and natively on the "
+             "native loop's own run (its recorded sensors and voltages: the same work as in "
+             "the loop).", "",
+             "| plant | clock | loop us/tick | RTL alone | physics alone | loop / (RTL + "
+             "physics) | RTL alone, native, its run | physics alone, native, its run | loop / "
+             "(native parts) | trace = Python loop's |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for plant, d in native.items():
+        for clock in ("wall", "cpu"):
+            c = d[clock]
+            lines.append(f"| {plant} | {clock} | {c['loop_us']:.1f} | {c['rtl_us']:.1f} | "
+                         f"{c['physics_us']:.1f} | {c['ratio']:.3f} | "
+                         f"{c['rtl_native_us']:.1f} | {c['physics_native_us']:.1f} | "
+                         f"{c['ratio_native_parts']:.3f} | "
+                         f"{'yes' if d['trace_equals_python_loop'] else 'NO'} |")
+    return lines + [""]
+
+
+def _native_sitting(args, out, prov, lib, manifest, plant_cfg, maneuvers, scale):
+    """``--native-only``: per plant, the native loop, its two parts alone natively on its
+    own run, and the Python loop, timed round by round (each round runs every row once, so
+    that the machine's load drifts over all rows alike); minimum and median per row."""
+    cfg, n = preset("simulation"), args.ticks
+    jobs, runs = {}, {}
+    for config in (plant_cfg, dataclasses.replace(plant_cfg, model="manipulator_reduced")):
+        model = config.model
+        with VerilatorCore(lib, manifest) as core:
+            runs[model] = res = run_native_loop(core, Plant(config), maneuvers, n, scale,
+                                                cfg=cfg)
+        ctrls, steps = loop_ctrls(Plant(config), res["u"])
+
+        def loop(config=config):
+            with VerilatorCore(lib, manifest) as core:
+                run_native_loop(core, Plant(config), maneuvers, n, scale, cfg=cfg)
+
+        def rtl(res=res):
+            with VerilatorCore(lib, manifest) as core:
+                core_replay_native(core, res["meas"], maneuvers)
+
+        def physics(config=config, ctrls=ctrls, steps=steps):
+            physics_replay_native(Plant(config), ctrls, steps)
+
+        def python(config=config, model=model):
+            with VerilatorCore(lib, manifest) as core:
+                runs[model + "/python"] = run_loop(core, Plant(config), maneuvers, n, scale,
+                                                   cfg=cfg)
+        jobs.update({(model, "loop"): loop, (model, "rtl"): rtl, (model, "physics"): physics,
+                     (model, "python loop"): python})
+    times = {key: {"wall": [], "cpu": []} for key in jobs}
+    for _ in range(args.repeats):
+        for key, fn in jobs.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            times[key]["wall"].append((time.perf_counter() - t0) / n * 1e6)
+            times[key]["cpu"].append((time.process_time() - c0) / n * 1e6)
+    load = os.getloadavg()
+    result = {"ticks_per_run": n, "repeats": args.repeats, "load_average_1_5_15": list(load),
+              "rows_us_per_tick": {f"{m} {part}": t for (m, part), t in times.items()},
+              "provenance": prov}
+    lines = ["# The native loop against its two parts", "",
+             f"{args.repeats} rounds of {n} ticks (Fig. 9's first maneuver); each round runs "
+             f"every row once. Parts natively on the native loop's own run: the core fed its "
+             f"recorded sensors, the physics' substeps holding its recorded voltages. Load "
+             f"average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} at the end, {os.cpu_count()} "
+             f"cores (shared).", "",
+             "| plant | statistic | clock | native loop | RTL alone | physics alone | loop / "
+             "(RTL + physics) | Python loop | trace equal |", "|---|---|---|---:|---:|---:|---:|"
+             "---:|---|"]
+    for model in ("manipulator", "manipulator_reduced"):
+        equal = runs[model]["trace_sha256"] == runs[model + "/python"]["trace_sha256"]
+        result[f"{model} trace_equals_python_loop"] = equal
+        for stat, fn in (("min", min), ("median", statistics.median)):
+            for clock in ("cpu", "wall"):
+                v = {part: fn(times[(model, part)][clock])
+                     for part in ("loop", "rtl", "physics", "python loop")}
+                ratio = v["loop"] / (v["rtl"] + v["physics"])
+                result[f"{model} {stat} {clock} ratio"] = ratio
+                lines.append(f"| {model} | {stat} | {clock} | {v['loop']:.1f} | {v['rtl']:.1f} "
+                             f"| {v['physics']:.1f} | {ratio:.3f} | {v['python loop']:.1f} | "
+                             f"{'yes' if equal else 'NO'} |")
+    (out / "bench_native.json").write_text(json.dumps(result, indent=2))
+    (out / "bench_native.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
 def build_parser():
     ap = cli.Parser(prog="python -m sim.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="build/reports", type=cli.output_dir())
@@ -120,6 +255,9 @@ def build_parser():
         "the median of a hundred runs is as good as it gets; a bound against a typo")),
                     default=5,
                     help="timed runs of each row (the median counts)")
+    ap.add_argument("--native-only", action="store_true",
+                    help="only the native loop against its two parts, the runs interleaved "
+                         "round by round (bench_native.md: minimum and median of --repeats)")
     ap.add_argument("--batch", type=cli.int_range(2, 256, note="a batch of one is no batch"),
                     default=8, help="trials of the batched rows")
     return ap
@@ -144,6 +282,8 @@ def _main(args, prov):
     timed_verilog, timed_manifest = prepare_rtl(cfg, None, out / "bench_build")
     timed_lib = build_harness(timed_verilog, timed_manifest, out / "bench_build", pgo=True)
     scale = OutputScale.of_int(derive(cfg))
+    if args.native_only:
+        return _native_sitting(args, out, prov, lib, manifest, plant_cfg, maneuvers, scale)
     rows = {}
 
     def core_only(lib, manifest):
@@ -156,6 +296,7 @@ def _main(args, prov):
                     core.tick(ys)
         return run
     rows[CORE_ROW] = _median_us(core_only(lib, manifest), n, args.repeats)
+
     rows["verilated standalone top alone (harness, 2400 cycles/tick, no plant)"] = _median_us(
         core_only(timed_lib, timed_manifest), n, args.repeats)
 
@@ -227,6 +368,32 @@ def _main(args, prov):
             run_loop(core, Plant(reduced_cfg), maneuvers, n, scale, cfg=cfg)
     rows["RTL (harness, ticks strobed) + reduced manipulator model (in-process)"] = _median_us(
         rtl_reduced_loop, n, args.repeats)
+
+    runs = {}
+
+    def native_loop(plant_config):
+        def run():
+            with VerilatorCore(lib, manifest) as core:
+                runs[plant_config.model] = run_native_loop(core, Plant(plant_config), maneuvers,
+                                                           n, scale, cfg=cfg)
+        return run
+    rows[NATIVE_ROW] = _median_us(native_loop(plant_cfg), n, args.repeats)
+    rows[NATIVE_REDUCED_ROW] = _median_us(native_loop(reduced_cfg), n, args.repeats)
+    # Its two parts alone on its own run, natively: the core fed the run's sensors, the
+    # physics holding the run's voltages (each substep group's, as the plant derives them).
+    for config in (plant_cfg, reduced_cfg):
+        res = runs[config.model]
+        ctrls, steps = loop_ctrls(Plant(config), res["u"])
+
+        def core_run(res=res):
+            with VerilatorCore(lib, manifest) as core:
+                core_replay_native(core, res["meas"], maneuvers)
+
+        def physics_run(config=config, ctrls=ctrls, steps=steps):
+            physics_replay_native(Plant(config), ctrls, steps)
+        rows[f"{NATIVE_CORE_ROW} ({config.model})"] = _median_us(core_run, n, args.repeats)
+        rows[f"{NATIVE_PHYSICS_ROW} ({config.model})"] = _median_us(physics_run, n,
+                                                                     args.repeats)
     rows["RTL (harness, ticks strobed) + socket plant"] = _median_us(rtl_loop("socket"), n,
                                                                      args.repeats)
 
@@ -262,6 +429,19 @@ def _main(args, prov):
     rows[f"batched loop: {nb} VerilatorCore objects (a call each) + BatchPlant (1 thread), "
          f"per trial-tick"] = _median_us(rtl_batch_loop(False), n * nb, args.repeats)
 
+    def native_batch_loop(configs):
+        def run():
+            with VerilatorCores(lib, manifest, nb) as cores:
+                run_native_batch_loop(cores, BatchPlant(configs, nthread=1), [maneuvers] * nb,
+                                      n, scale, cfg=cfg)
+        return run
+    rows[f"native batched loop: {nb} cores in one harness + MuJoCo (one mjData per trial, one "
+         f"thread), per trial-tick"] = _median_us(native_batch_loop(batch_cfgs), n * nb,
+                                                  args.repeats)
+    reduced_batch = [dataclasses.replace(c, model="manipulator_reduced") for c in batch_cfgs]
+    rows[f"native batched loop: {nb} cores in one harness + reduced manipulator model, per "
+         f"trial-tick"] = _median_us(native_batch_loop(reduced_batch), n * nb, args.repeats)
+
     def float_batch_loop(on_arrays):
         def run():
             controllers = (FloatModels(cfg, n_cores=nb) if on_arrays
@@ -275,10 +455,16 @@ def _main(args, prov):
     rows[f"batched loop: {nb} FloatModel objects + BatchPlant (1 thread), per trial-tick"] = \
         _median_us(float_batch_loop(False), n * nb, args.repeats)
 
-    # The profile-optimised build is the one timed: check it against the IntModel once.
+    # The profile-optimised build is the one timed: check it against the IntModel once; and
+    # the native loop's traces against the Python loop's on the same runs.
     with VerilatorCore(lib, manifest) as core:
         checked = run_loop(core, Plant(plant_cfg), maneuvers, min(n, 1500), scale, cfg=cfg,
                            shadow=IntModel(cfg), raise_mismatch=False)
+    native_equal = {}
+    for config in (plant_cfg, reduced_cfg):
+        with VerilatorCore(lib, manifest) as core:
+            python = run_loop(core, Plant(config), maneuvers, n, scale, cfg=cfg)
+        native_equal[config.model] = python["trace_sha256"] == runs[config.model]["trace_sha256"]
     core_us = rows[CORE_ROW][0]
     load = os.getloadavg()
     result = {
@@ -296,6 +482,7 @@ def _main(args, prov):
                  for k, v in rows.items()},
     }
     result["split_us_per_tick"] = split = _split(rows, splits, n * nb, batch_row)
+    result["native_loop"] = native = _native_ratios(rows, native_equal)
     result["provenance"] = prov
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     lines = ["# Closed-loop speed", "",
@@ -335,6 +522,7 @@ def _main(args, prov):
               f"{bw['ratio_to_plant']:.2f} |",
               f"| ratio to the plant's own cost (CPU) | | {sc['ratio_to_plant']:.2f} | "
               f"{bw['ratio_to_plant_cpu']:.2f} |", ""]
+    lines += _native_lines(native)
     (out / "bench.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
