@@ -30,7 +30,8 @@
 #                 (N=... RTL trials of the confirmation, default 200): build/experiments/tune/
 #   make board-sim  the board design + plant on a serial port (pty; ARGS="--port-kind socket" etc.)
 #   make digests  hashes of the core's Verilog (34 configurations), the cosim trace and the Table
-#                 IV/V N=20 chunks, compared with tests/fixtures/digests.json (a refactor's proof)
+#                 IV/V N=20 chunks, compared with tests/fixtures/digests.json (a refactor's proof;
+#                 DESIGN=file: that design's Verilog, cosim and table, compared where stored)
 #   make docs-figures  make cosim, then its fig9.png copied to docs/ (the README's Fig. 9)
 SHELL := /bin/bash
 VENV ?= .venv
@@ -72,7 +73,7 @@ report: $(STAMP)
 	$(RUN) python -m gen.report $(DESIGN_ARGS) --out build/reports
 
 area: $(STAMP_AREA)
-	$(RUN) python -m boards.area_core --preset $(PRESET) --out build/reports
+	$(RUN) python -m boards.area_core $(DESIGN_ARGS) --out build/reports
 	$(RUN) python -m boards.area $(BOARD_DESIGN_ARGS)
 
 table4: $(STAMP)
@@ -86,13 +87,15 @@ table5: $(STAMP)
 		$(EXPERIMENT_OPTIONS)
 
 robustness: $(STAMP)
-	$(RUN) python -m sim.experiments robustness $(if $(N),--n $(N)) $(EXPERIMENT_OPTIONS)
+	$(RUN) python -m sim.experiments robustness $(BOARD_DESIGN_ARGS) $(if $(N),--n $(N)) \
+		$(EXPERIMENT_OPTIONS)
 
 margins: $(STAMP)
-	$(RUN) python -m sim.experiments margins
+	$(RUN) python -m sim.experiments margins $(BOARD_DESIGN_ARGS)
 
 tune: $(STAMP)
-	$(RUN) python -m sim.experiments tune $(if $(N),--confirm-n $(N)) $(EXPERIMENT_OPTIONS)
+	$(RUN) python -m sim.experiments tune $(BOARD_DESIGN_ARGS) $(if $(N),--confirm-n $(N)) \
+		$(EXPERIMENT_OPTIONS)
 
 bitstream: $(STAMP) $(if $(BOARD),$(STAMP_AREA))
 	$(RUN) python -m boards.build $(if $(BOARD),--board $(BOARD)) $(BOARD_DESIGN_ARGS) $(if $(PROGRAM),--program)
@@ -134,7 +137,8 @@ bench: $(STAMP)
 	$(RUN) python -m sim.bench --out build/reports
 
 digests: $(STAMP)
-	$(RUN) python -m sim.digests --out build/digests --compare tests/fixtures/digests.json
+	$(RUN) python -m sim.digests $(BOARD_DESIGN_ARGS) --out build/digests \
+		--compare tests/fixtures/digests.json
 
 # The reduced manipulator against the full one: build/reports/reduced_plant.md (N = Table IV).
 N_REDUCED ?= 200

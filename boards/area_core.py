@@ -1,6 +1,8 @@
 """``make area``: open-tool area estimate of the core, and Fmax on iCE40 and ECP5.
 
-Emits the core for a preset, runs :func:`boards.area_flow.estimate_intel` (EP4CE22 counts from
+Emits the core of a design (``--design FILE``, or ``--preset NAME``; default the simulation
+preset: its controller at each ``--channels`` count, its ``[core]`` options under every row and
+variant; ``[plant]`` is not read), runs :func:`boards.area_flow.estimate_intel` (EP4CE22 counts from
 Yosys's max10/cycloneive runs) with the LEs per block (:func:`boards.area_flow.le_breakdown`),
 and places and routes it (:data:`FABRICS`: iCE40 HX8K and UP5K with nextpnr-ice40, ECP5 with
 nextpnr-ecp5); writes ``build/reports/area.md`` and ``area.json``.
@@ -32,8 +34,7 @@ from boards.area_flow import (
     ice40_fmax,
     le_breakdown,
 )
-from gen import cli
-from gen.config import preset
+from gen import cli, design_file
 from gen.model import SLOW_FABRIC_PIPELINE
 from gen.progress import Progress
 from hdl.core import AdrcEngine
@@ -300,7 +301,7 @@ def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None,
 
 def build_parser():
     ap = cli.Parser(prog="python -m boards.area_core", description=__doc__.splitlines()[0])
-    cli.add_preset(ap, "simulation")
+    design_file.add_design_arguments(ap, default_preset="simulation")
     ap.add_argument("--out", default="build/reports", type=cli.output_dir())
     ap.add_argument("--channels", default="1,3,5", type=cli.list_of(
         cli.int_range(1, 8, note="gen.config"), max_items=8),
@@ -317,40 +318,56 @@ def main(argv=None):
 
 
 def _main(args, prov):
+    design = design_file.resolve_design(args)
+    prov = {**prov, "design": design.describe()}
+    base_args = design.core.core_args()
+
+    def controller(channels):
+        # the design's controller at a channel count of the sweep
+        return design.controller.replace(channels=channels)
+
+    def core_args(**variant):
+        return {**base_args, **variant}
+
     work = pathlib.Path("build/area")
     rows = {}
     steps = len(args.channels) + 1 + len(VARIANTS) + (0 if args.no_ice40 else len(FABRICS) + 1)
     with Progress("area", steps, unit="step", heartbeat=True, interval_s=15.0) as bar:
         for n in args.channels:
             t0 = time.time()
-            rows[n] = core_area(preset(args.preset, channels=n), work / f"core_{n}ch",
-                                include_cycloneive=args.cycloneive)
+            rows[n] = core_area(controller(channels=n), work / f"core_{n}ch",
+                                include_cycloneive=args.cycloneive, **core_args())
             bar.write(f"{n} channels: {rows[n]['les']['used']} LE ({time.time() - t0:.0f} s)")
             bar.update()
         variants = {"with parallel output registers (`AdrcCore`)": core_area(
-            preset(args.preset, channels=3), work / "core_3ch_parallel", parallel_outputs=True)}
+            controller(channels=3), work / "core_3ch_parallel", parallel_outputs=True,
+            **core_args())}
         bar.update()
-        for name, (slug, core_args) in VARIANTS.items():
-            variants[name] = core_area(preset(args.preset, channels=3),
-                                       work / f"core_3ch_{slug}", **core_args)
+        for name, (slug, variant_args) in VARIANTS.items():
+            variants[name] = core_area(controller(channels=3),
+                                       work / f"core_3ch_{slug}", **core_args(**variant_args))
             bar.write(f"3 channels, {name}: {variants[name]['les']['used']} LE")
             bar.update()
         pnr = {}
         if not args.no_ice40:
             for fabric, _, _ in FABRICS:
                 t0 = time.time()
-                pnr[fabric] = core_pnr(preset(args.preset, channels=3), work / "pnr", fabric)
+                pnr[fabric] = core_pnr(controller(channels=3), work / "pnr", fabric,
+                                       **core_args())
                 bar.write(f"{fabric}: {pnr[fabric]['fmax_mhz']} MHz ({time.time() - t0:.0f} s)")
                 bar.update()
-            r = core_pnr(preset(args.preset, channels=3), work / "pnr", "up5k",
-                         tag=UP5K_VARIANT_RUN, **VARIANTS[UP5K_VARIANT][1])
+            r = core_pnr(controller(channels=3), work / "pnr", "up5k",
+                         tag=UP5K_VARIANT_RUN, **core_args(**VARIANTS[UP5K_VARIANT][1]))
             r["device"] += (f", {UP5K_VARIANT}, latency "
                             f"{variants[UP5K_VARIANT]['latency_cycles']}")
             pnr[UP5K_VARIANT_RUN] = r
             bar.write(f"up5k, {UP5K_VARIANT}: {r['fmax_mhz']} MHz")
             bar.update()
     command = prov["command"]
-    md, js = write_core_report(rows, pnr, args.out, args.preset, command.strip(), variants,
+    label = design.source.removeprefix("preset ")
+    if not design.source.startswith("preset "):
+        label = f"{label}, design hash {design.hash},"
+    md, js = write_core_report(rows, pnr, args.out, label, command.strip(), variants,
                                provenance=prov)
     print(f"wrote {md} and {js}")
     print(md.read_text())

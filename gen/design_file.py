@@ -143,6 +143,10 @@ class PlantSection:
         The sensed slide joints, one per channel, in channel order.
     sensor_gain_counts_per_um : float or None
         The sensor's true gain; default the controller's assumption.
+    sensor_offset_counts : float or None
+        The sensor's reading with the slider at the stroke centre; default the plant's 32768
+        (mid-scale of the 16-bit word, which the experiments' targets assume: another offset
+        is an error the controller does not know about).
     moving_mass_kg : float or None
         Mass of every sensed joint's body; default the model's.
     payload_mass_kg : float or None
@@ -167,6 +171,7 @@ class PlantSection:
     actuators: tuple = ()
     joints: tuple = ()
     sensor_gain_counts_per_um: float | None = None
+    sensor_offset_counts: float | None = None
     moving_mass_kg: float | None = None
     payload_mass_kg: float | None = None
     perturbed_moving_mass_kg: float | None = None
@@ -204,6 +209,8 @@ class PlantSection:
                      "sensor_lag_s", "gravity_m_s2"):
             if getattr(self, name) is not None:
                 checks.check_real(name, getattr(self, name), 0.0, 1e6)
+        if self.sensor_offset_counts is not None:
+            checks.check_real("sensor_offset_counts", self.sensor_offset_counts, 0.0, 65535.0)
         if self.seed is not None:
             checks.check_int("seed", self.seed, 0, 2**63 - 1)
 

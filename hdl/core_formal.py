@@ -154,9 +154,15 @@ TIMING_SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul", f"cutpoint {CORE_PATH}/t:$m
                      "opt_clean")
 
 
-def core_latency(channels=CHANNELS, pipeline=None):
-    """``latency_cycles`` of the specs' core (from its schedule), without building one."""
-    return latency_cycles_for(preset(PRESET, channels=channels), pipeline=pipeline)
+def _config(base, channels):
+    """The specs' controller: ``base`` (default the :data:`PRESET` preset's) on ``channels``."""
+    return (preset(PRESET) if base is None else base).replace(channels=channels)
+
+
+def core_latency(channels=CHANNELS, pipeline=None, base=None):
+    """``latency_cycles`` of the specs' core (from its schedule), without building one
+    (``base``: the controller, default the :data:`PRESET` preset's)."""
+    return latency_cycles_for(_config(base, channels), pipeline=pipeline)
 
 
 def slow_fabric_core(cfg, **core_args):
@@ -242,15 +248,19 @@ class CoreSpec(Elaboratable):
         The core's run-time gain port.
     core_cls : type
         The core class; tests pass a deliberately broken subclass.
+    base : AdrcConfig or None
+        The controller (its ``channels`` replaced by ``channels``); default the :data:`PRESET`
+        preset's (``python -m hdl.formal --design FILE`` passes the design's).
     """
 
-    def __init__(self, *, check, channels=CHANNELS, runtime_gains=True, core_cls=AdrcCore):
+    def __init__(self, *, check, channels=CHANNELS, runtime_gains=True, core_cls=AdrcCore,
+                 base=None):
         with validating(self):
             check_one_of("check", check, CHECKS)
             if check == "inputs" and not runtime_gains:
                 raise ValueError("check = 'inputs' needs runtime_gains = True, not False")
             self.check = check
-            self.core = core_cls(preset(PRESET, channels=channels), runtime_gains=runtime_gains)
+            self.core = core_cls(_config(base, channels), runtime_gains=runtime_gains)
         lat = self.core.latency_cycles
         self.depth = {"timing": timing_depth(lat), "inputs": cover_depth(lat)}.get(check,
                                                                                PROVE_DEPTH)
@@ -480,11 +490,12 @@ class CoreCover(Elaboratable):
     ``latency_cycles``: ``tests/hdl/test_core_formal.py``).
     """
 
-    def __init__(self, *, channels=CHANNELS, runtime_gains=True, part="all", core_cls=AdrcCore):
+    def __init__(self, *, channels=CHANNELS, runtime_gains=True, part="all", core_cls=AdrcCore,
+                 base=None):
         with validating(self):
             check_one_of("part", part, COVER_PARTS)
             self.part = part
-            self.core = core_cls(preset(PRESET, channels=channels), runtime_gains=runtime_gains)
+            self.core = core_cls(_config(base, channels), runtime_gains=runtime_gains)
         self.depth = (DATAPATH_COVER_DEPTH if part == "datapath"
                       else cover_depth(self.core.latency_cycles))
         self.sby_script = TIMING_SBY_SCRIPT if part == "sequencer" else SBY_SCRIPT

@@ -38,7 +38,7 @@ from typing import Callable
 from amaranth import ClockDomain, Elaboratable, Module
 from amaranth.back import rtlil
 
-from gen import cli
+from gen import cli, design_file
 from gen.checks import check_int, check_one_of
 from gen.progress import Progress
 from hdl import core_formal as cf
@@ -367,7 +367,10 @@ def run_check(check, *, work_dir=WORK_DIR, timeout_s=DEFAULT_TIMEOUT_S, solver=S
                work_dir=work_dir, timeout_s=timeout_s, solver=solver)
 
 
-def _registry():
+def _registry(base=None):
+    """Every check; ``base`` (an :class:`gen.config.AdrcConfig`) is the core proofs'
+    controller (each proof on its own channel count and build options), default the
+    simulation preset's (:data:`hdl.core_formal.PRESET`)."""
     link_shows = ("every request the parser presents is the last frame received before its "
                   "CRC check (bytes in consecutive cycles included): SYNC, "
                   "command, length, payload and 2 CRC bytes whose CRC-16 matches, no gap above "
@@ -383,8 +386,8 @@ def _registry():
                   "output inside its bounds; for any sensors, targets, starts, ticks, and "
                   "operands inside their formats (the invariant those writes prove), the "
                   "multiplier cut free within its operands' range")
-    core_timing_depth = cf.timing_depth(cf.core_latency())
-    core_cover_depth = cf.cover_depth(cf.core_latency())
+    core_timing_depth = cf.timing_depth(cf.core_latency(base=base))
+    core_cover_depth = cf.cover_depth(cf.core_latency(base=base))
     return (
         Check("link_crc", lambda: lf.LinkSpec(check="crc"), "prove", lf.PROVE_DEPTH,
               link_shows + f" (max_payload {lf.MAX_PAYLOAD}, the board's)"),
@@ -433,31 +436,33 @@ def _registry():
               "reachable: a range fault, a stale fault and all channels at once latch safe; "
               "clear releases it; a fault latches again after a clear; a bad sample in the "
               "cycle of a clear is latched"),
-        Check("core_writeback", lambda: cf.CoreSpec(check="writeback"), "prove",
+        Check("core_writeback", lambda: cf.CoreSpec(base=base, check="writeback"), "prove",
               cf.PROVE_DEPTH,
               core_shows + f" (run-time gains, any port value; {cf.CHANNELS} channels)"),
         Check("core_writeback_fixed_gains",
-              lambda: cf.CoreSpec(check="writeback", runtime_gains=False), "prove",
+              lambda: cf.CoreSpec(base=base, check="writeback", runtime_gains=False), "prove",
               cf.PROVE_DEPTH,
               "the same for the fixed-gain build (the designed constants, narrower "
               "accumulators)", quick=False),
         Check("core_writeback_board_channels",
-              lambda: cf.CoreSpec(check="writeback", channels=3), "prove",
+              lambda: cf.CoreSpec(base=base, check="writeback", channels=3), "prove",
               cf.PROVE_DEPTH, "the same with the board's 3 channels", quick=False),
-        Check("core_timing", lambda: cf.CoreSpec(check="timing"), "bmc", core_timing_depth,
+        Check("core_timing", lambda: cf.CoreSpec(base=base, check="timing"), "bmc",
+              core_timing_depth,
               "done exactly latency_cycles (the schedule's) after each accepted tick, busy in "
               "between; a tick while busy is refused and sets the sticky overrun; depth: two "
               "ticks back to back and a margin (the spec's cycle count is tied to the core's "
               "program counter only by a trace from reset)", quick=False),
         # make test's passing timing check of the real core (core_timing itself, 2 channels
         # over two ticks, is make formal's): one channel, a whole tick and the cycle after it
-        Check("core_timing_one_channel", lambda: cf.CoreSpec(check="timing", channels=1),
-              "bmc", cf.core_latency(channels=1) + 2,
+        Check("core_timing_one_channel", lambda: cf.CoreSpec(base=base, check="timing", channels=1),
+              "bmc", cf.core_latency(base=base, channels=1) + 2,
               "core_timing's properties with one channel over a whole tick and its done: done "
               "exactly latency_cycles after the accepted tick, busy in between, every tick "
               "while busy refused and setting overrun; depth: the tick and the cycle after "
               "its done (the early-done mutant's depth)", slow=True),
-        Check("core_inputs", lambda: cf.CoreSpec(check="inputs"), "bmc", core_cover_depth,
+        Check("core_inputs", lambda: cf.CoreSpec(base=base, check="inputs"), "bmc",
+              core_cover_depth,
               "every gain operation of a tick uses the gain value the port held at the tick's "
               "accepting edge (gain writes in any cycle, busy or not): a write never takes "
               "effect inside a tick; every operation reading a sensor uses the sample of the "
@@ -465,39 +470,39 @@ def _registry():
               "margin (the spec's copies are tied to the core's registers only by a trace "
               "from reset)", quick=False),
         Check("core_writeback_slow_fabric",
-              lambda: cf.CoreSpec(check="writeback", core_cls=cf.slow_fabric_core),
+              lambda: cf.CoreSpec(base=base, check="writeback", core_cls=cf.slow_fabric_core),
               "prove", cf.PROVE_DEPTH,
               "the same for the slow-fabric pipeline (gen.model.SLOW_FABRIC_PIPELINE: A "
               "registered, the clamp's compare and select in two stages, the A and add-B "
               "reads bypassed from the write-back)"),
         Check("core_timing_slow_fabric",
-              lambda: cf.CoreSpec(check="timing", core_cls=cf.slow_fabric_core), "bmc",
-              cf.timing_depth(cf.core_latency(pipeline=cf.SLOW_FABRIC_PIPELINE)),
+              lambda: cf.CoreSpec(base=base, check="timing", core_cls=cf.slow_fabric_core), "bmc",
+              cf.timing_depth(cf.core_latency(base=base, pipeline=cf.SLOW_FABRIC_PIPELINE)),
               "core_timing for the slow-fabric pipeline (its own latency_cycles)",
               quick=False),
         Check("core_idle_slow_fabric",
-              lambda: cf.CoreSpec(check="idle", core_cls=cf.slow_fabric_core), "prove",
+              lambda: cf.CoreSpec(base=base, check="idle", core_cls=cf.slow_fabric_core), "prove",
               cf.PROVE_DEPTH, "core_idle for the slow-fabric pipeline"),
         Check("core_inputs_slow_fabric",
-              lambda: cf.CoreSpec(check="inputs", core_cls=cf.slow_fabric_core), "bmc",
-              cf.cover_depth(cf.core_latency(pipeline=cf.SLOW_FABRIC_PIPELINE)),
+              lambda: cf.CoreSpec(base=base, check="inputs", core_cls=cf.slow_fabric_core), "bmc",
+              cf.cover_depth(cf.core_latency(base=base, pipeline=cf.SLOW_FABRIC_PIPELINE)),
               "core_inputs for the slow-fabric pipeline (its own latency_cycles)",
               quick=False),
-        Check("core_idle", lambda: cf.CoreSpec(check="idle"), "prove", cf.PROVE_DEPTH,
+        Check("core_idle", lambda: cf.CoreSpec(base=base, check="idle"), "prove", cf.PROVE_DEPTH,
               "between done and the next accepted tick nothing is written (register file "
               "write enable and every write-back low) and no output nor moving changes: "
               "tick spacing cannot change the results"),
-        Check("core_cover", lambda: cf.CoreCover(), "cover", core_cover_depth,
+        Check("core_cover", lambda: cf.CoreCover(base=base), "cover", core_cover_depth,
               "reachable: done, a refused tick setting overrun, a write-back inside its "
               "bounds and ones saturating at each bound, an idle cycle after done, a gain "
               "written inside a tick; depth: one tick and a margin", quick=False),
         # core_cover's two parts run by make test, slow as core_cover was (~25 and ~35 s):
         # make check stays as it was
-        Check("core_cover_datapath", lambda: cf.CoreCover(part="datapath"), "cover",
+        Check("core_cover_datapath", lambda: cf.CoreCover(base=base, part="datapath"), "cover",
               cf.DATAPATH_COVER_DEPTH,
               "core_cover's write-back covers alone (inside its bounds, saturating at each "
               "bound); depth: the first write-backs of a tick and a margin", slow=True),
-        Check("core_cover_sequencer", lambda: cf.CoreCover(part="sequencer"), "cover",
+        Check("core_cover_sequencer", lambda: cf.CoreCover(base=base, part="sequencer"), "cover",
               core_cover_depth,
               "core_cover's other covers (done, overrun, idle after done, a gain written "
               "inside a tick) with the timing check's cuts, which no signal they watch "
@@ -559,6 +564,7 @@ def write_reports(results, out_dir, *, checks=CHECKS, solver=SOLVER, provenance=
 
 def build_parser():
     parser = cli.Parser(prog="python -m hdl.formal", description=__doc__.split("\n\n")[0])
+    design_file.add_design_arguments(parser, default_preset=None)
     parser.add_argument("--out", default="build/reports", type=cli.output_dir(),
                         help="where formal.md/.json go")
     parser.add_argument("--work", default=str(WORK_DIR), type=cli.output_dir(),
@@ -580,11 +586,16 @@ def main(argv=None):
 
 
 def _main(args, prov):
+    # a design is the core proofs' controller (its [core] and [board]: each proof's own)
+    design = design_file.resolve_design(args)
+    checks = CHECKS if design is None else _registry(design.controller)
+    if design is not None:
+        prov = {**prov, "design": design.describe()}
     if args.list:
-        for check in CHECKS:
+        for check in checks:
             print(f"{check.name} {check.mode} depth={check.depth}: {check.shows}")
         return 0
-    selected = [c for c in CHECKS if not args.only or c.name in args.only]
+    selected = [c for c in checks if not args.only or c.name in args.only]
     results = []
     with Progress("formal", len(selected), unit="check", heartbeat=True) as bar:
         for check in selected:
@@ -595,7 +606,7 @@ def _main(args, prov):
                                                                        f"log {result.log_path})"),
                   flush=True)
             bar.update()
-    md_path, json_path = write_reports(results, args.out, solver=args.solver,
+    md_path, json_path = write_reports(results, args.out, checks=checks, solver=args.solver,
                                        provenance=prov)
     print(f"wrote {md_path} and {json_path}")
     return 0 if all(r.status == "PASS" for r in results) else 1

@@ -11,6 +11,7 @@ import pytest
 from gen import cli
 from gen import design_file as df
 from hdl.board import board_ident
+from sim.rtl.cache import REPO
 
 
 def _emit(tmp_path, name, *argv):
@@ -88,7 +89,11 @@ def test_the_host_tool_talks_at_the_designs_baud(tmp_path, monkeypatch, capsys):
 
 COMMANDS = [("hdl.emit", []), ("gen.report", []), ("sim.cosim", []), ("sim.board_sim", []),
             ("sim.faults", []), ("boards.build", []), ("boards.area", []),
-            ("boards.host.tool", ["--port", "loop://"]), ("gen.design_file", [])]
+            ("boards.host.tool", ["--port", "loop://"]), ("gen.design_file", []),
+            ("sim.experiments.cli", ["table4"]), ("sim.experiments.cli", ["table5"]),
+            ("sim.experiments.cli", ["robustness"]), ("sim.experiments.cli", ["margins"]),
+            ("sim.experiments.cli", ["tune"]), ("sim.digests", []), ("boards.area_core", []),
+            ("hdl.formal", [])]
 BAD_FILES = {
     "unknown section": ("[controler]\nwc = 450.0\n", r"unknown section \[controler\]"),
     "unknown key": ("[controller]\nwcc = 450.0\n", r"\[controller\] unknown key 'wcc'"),
@@ -97,7 +102,8 @@ BAD_FILES = {
 }
 
 
-@pytest.mark.parametrize("module, argv", COMMANDS, ids=[c[0] for c in COMMANDS])
+@pytest.mark.parametrize("module, argv", COMMANDS, ids=[" ".join([c[0], *c[1][:1]])
+                                                         for c in COMMANDS])
 @pytest.mark.parametrize("kind", list(BAD_FILES))
 def test_a_bad_design_file_is_one_line_exit_2_before_anything_is_built(
         module, argv, kind, tmp_path, capsys, monkeypatch):
@@ -116,6 +122,44 @@ def test_a_bad_design_file_is_one_line_exit_2_before_anything_is_built(
     assert list(work.iterdir()) == []
 
 
+SIM_COMMANDS = [("sim.cosim", []), ("sim.experiments.cli", ["table4"]),
+                ("sim.experiments.cli", ["table5"]), ("sim.experiments.cli", ["robustness"]),
+                ("sim.experiments.cli", ["margins"]), ("sim.experiments.cli", ["tune"]),
+                ("sim.digests", [])]
+BAD_PLANTS = {
+    "missing mjcf": ('mjcf = "nothere.xml"\nactuators = ["coil"]\njoints = ["spring_slider"]\n',
+                     r"mjcf = '\S*nothere.xml': no such file"),
+    "wrong actuator name": ('mjcf = "rig.xml"\nactuators = ["motor_a"]\n'
+                            'joints = ["spring_slider"]\n',
+                            r"has no actuator 'motor_a': allowed 'coil'"),
+}
+
+
+@pytest.mark.parametrize("module, argv", SIM_COMMANDS, ids=[" ".join([c[0], *c[1]])
+                                                             for c in SIM_COMMANDS])
+@pytest.mark.parametrize("kind", list(BAD_PLANTS))
+def test_a_bad_user_plant_is_one_line_exit_2_before_anything_is_built(
+        module, argv, kind, tmp_path, capsys, monkeypatch):
+    """The commands that simulate the plant check a user's MJCF (sim.plant) before they build
+    or run anything: the line names the design file, the MJCF key, its value."""
+    from tests.sim.plant.test_mjcf import write_rig
+    text, says = BAD_PLANTS[kind]
+    write_rig(tmp_path / "rig.xml")
+    path = tmp_path / "bad.toml"
+    path.write_text('preset = "experiment"\n[plant]\n' + text)
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    out = ["--out", str(work / "out")]
+    with pytest.raises(SystemExit) as exc:
+        importlib.import_module(module).main([*argv, "--design", str(path), *out])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: --design {path}: "), err
+    assert re.search(says, err[0]), err
+    assert list(work.iterdir()) == []
+
+
 def test_table4_and_table5_run_the_protocol_on_the_designs_controller_and_plant(tmp_path):
     from sim.experiments.specs import table4_specs, table5_specs
     path = tmp_path / "rig.toml"
@@ -129,3 +173,90 @@ def test_table4_and_table5_run_the_protocol_on_the_designs_controller_and_plant(
         assert spec.plant.noise_counts == 8.0       # the protocol's noise, as the paper's
     t4 = table4_specs(4, design=df.preset("simulation"))
     assert {k: s.cfg for k, s in t4.items()} == {k: s.cfg for k, s in table4_specs(4).items()}
+
+
+# --- make digests DESIGN=: a design file equal to a preset gives the stored digests ---------------
+
+FIXTURE = REPO / "tests" / "fixtures" / "digests.json"
+
+
+def _digests(tmp_path, name, *argv):
+    from sim import digests
+    out = tmp_path / name
+    code = digests.main([*argv, "--out", str(out), "--compare", str(FIXTURE)])
+    return code, json.loads((out / "digests.json").read_text())
+
+
+@pytest.mark.parametrize("name, key", [("simulation", "default/simulation"),
+                                       ("experiment", "default/one_channel")])
+def test_a_dumped_preset_gives_the_stored_verilog_digest(tmp_path, capsys, name, key):
+    path = df.dump(df.preset(name), tmp_path / f"{name}.toml")
+    code, got = _digests(tmp_path, name, "--design", str(path), "--only", "verilog")
+    assert code == 0, capsys.readouterr().out
+    stored = json.loads(FIXTURE.read_text())
+    assert got["verilog"] == {key: stored["verilog"][key]}
+    assert got["design"]["hash"] == df.preset(name).hash
+    assert "every digest compared (verilog) equals" in capsys.readouterr().out
+
+
+def test_a_changed_design_is_digested_and_not_compared(tmp_path, capsys):
+    path = tmp_path / "wc.toml"
+    path.write_text("[controller]\nwc = 300.0\n")
+    code, got = _digests(tmp_path, "wc", "--design", str(path), "--only", "verilog")
+    design = df.load(path)
+    assert code == 0 and list(got["verilog"]) == [f"design/{design.hash}"]
+    assert got["design"]["hash"] == design.hash
+    out = capsys.readouterr().out
+    assert "not compared" in out and f"verilog/design/{design.hash}" in out
+    assert "nothing compared" in out
+
+
+def test_a_dumped_preset_runs_the_tables_trials_of_the_preset(tmp_path):
+    """Table IV and V from a dumped preset run the preset's trials: the first maneuver of each
+    (the float twin in the loop: the plant, targets and noise are what is compared) has the
+    same trace hash; make digests DESIGN= runs them all with the RTL (the soak test below)."""
+    from sim.experiments.runner import run_experiments
+    from sim.experiments.specs import table4_specs, table5_specs
+    for name, make in (("simulation", table4_specs), ("experiment", table5_specs)):
+        design = df.load(df.dump(df.preset(name), tmp_path / f"{name}.toml"))
+        traces = []
+        for tag, d in (("file", design), ("default", None)):
+            specs = make(1, design=d, controllers=("float",))
+            specs = {k: s for k, s in specs.items() if "perturbed" not in k}   # one plant
+            runs = run_experiments(specs, {k: tmp_path / tag / s.name for k, s in specs.items()},
+                                   jobs=1, log=lambda line: None)
+            traces.append({k: [c["info"]["trace_sha256"] for c in r["chunks"]]
+                           for k, r in runs.items()})
+        assert traces[0] == traces[1], name
+
+
+@pytest.mark.slow
+def test_a_dumped_preset_gives_the_cosim_trace_of_the_preset(tmp_path, build_root):
+    """``sim.cosim --design`` of a dumped preset equals ``--preset``: the same trace hash (a
+    short run: two maneuvers of 20 ms; the harness build is shared through build_root)."""
+    from sim import cosim
+    path = df.dump(df.preset("simulation"), tmp_path / "simulation.toml")
+    maneuvers = tmp_path / "two.json"
+    maneuvers.write_text(json.dumps([{"targets_mm": [1.0, -1.0, 0.5]},
+                                     {"targets_mm": [0.0, 0.0, 0.0]}]))
+    hashes = []
+    for argv in (["--preset", "simulation"], ["--design", str(path)]):
+        out = build_root / "design_commands_cosim"
+        assert cosim.main([*argv, "--maneuvers", str(maneuvers), "--maneuver-ms", "20",
+                           "--fst-ticks", "0", "--out", str(out)]) == 0
+        summary = json.loads((out / "summary.json").read_text())
+        hashes.append(summary["trace_sha256"])
+        assert summary["design"]["hash"] == df.preset("simulation").hash
+    assert hashes[0] == hashes[1]
+
+
+@pytest.mark.soak
+@pytest.mark.parametrize("name, pieces", [("simulation", ["verilog", "cosim", "table4"]),
+                                          ("experiment", ["verilog", "table5"])])
+def test_make_digests_of_a_dumped_preset_equals_the_fixture(tmp_path, capsys, name, pieces):
+    """The issue's test in full: ``make digests DESIGN=`` of a file dumped from a preset gives
+    the stored Verilog, cosim and Table IV / V N=20 digests (minutes: soak)."""
+    path = df.dump(df.preset(name), tmp_path / f"{name}.toml")
+    code, got = _digests(tmp_path, name, "--design", str(path), "--only", *pieces)
+    assert code == 0, capsys.readouterr().out
+    assert sorted(k for k in got if k != "design") == sorted(pieces)

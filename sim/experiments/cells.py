@@ -71,9 +71,11 @@ def single_cell(part, template, friction_n, mass_kg, tuning):
     return Cell(part, friction_n, mass_kg, NOMINAL_MASS_KG, dict(tuning), spec)
 
 
-def single_template(n, seed, chunk_size, controller):
-    return table5_specs(n, seed=seed, chunk_size=chunk_size,
-                        controllers=(controller,))[("nominal", controller)]
+def single_template(n, seed, chunk_size, controller, design=None):
+    """The nominal Table V spec every single-rig cell starts from (``design``: a design's
+    controller and plant, :func:`sim.experiments.specs.table5_specs`)."""
+    return table5_specs(n, seed=seed, chunk_size=chunk_size, controllers=(controller,),
+                        design=design)[("nominal", controller)]
 
 
 def summarise_cell(cell: Cell, run) -> dict:

@@ -50,7 +50,6 @@ import sys
 import time
 
 from gen import cli, design_file
-from gen.config import preset
 from sim.experiments.analysis import analyse, mean_settling_ratio
 from sim.experiments.margins import RATIOS, run_margins
 from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
@@ -148,8 +147,39 @@ def _table4_specs(args):
 
 
 def _design(args):
-    """The design of ``--design``/``--preset`` (``None``: the table's own preset)."""
-    return design_file.resolve_design(args)
+    """The design of ``--design``/``--preset`` (``None``: the command's own preset; margins
+    and tune: a preset's controller on one channel, the Table V rig)."""
+    if args.command in ("margins", "tune") and args.design is None:
+        # as before the design file: a preset's controller on the single rig
+        name = args.preset or "experiment"
+        design = design_file.preset(name, channels=1)
+        return design if name == "experiment" else design.replace(
+            source=f"{design.source} on one channel")
+    design = design_file.resolve_design(args)
+    if args.command in ("margins", "tune") and design.controller.channels != 1:
+        raise cli.UsageError(f"--design {design.source}: [controller] channels = "
+                             f"{design.controller.channels}: {args.command} is of the Table V "
+                             f"rig: allowed 1 channel")
+    return design
+
+
+def _design_tag(design, preset_name):
+    """``_design-<hash>`` for a design other than the command's own preset (its results and
+    chunks are kept apart from the paper's), ``""`` for none or that preset."""
+    if design is None:
+        return ""
+    own = design_file.preset(preset_name)
+    if design.hash == own.hash and design.plant == own.plant:
+        return ""
+    return f"_design-{design.hash}"
+
+
+def _check_design_plant(design):
+    """The design's plant built once (nothing runs), so a user's MJCF that is missing or
+    names a wrong part is one usage line naming the file, before anything is built."""
+    if design is not None:
+        with cli.usage_errors(f"--design {design.source}"):
+            PlantConfig.for_design(design)
 
 
 def _table5_specs(args):
@@ -163,9 +193,16 @@ def _check_specs(args):
     """Make every spec the command will run (nothing runs): the configurations check the plant
     options and the maneuvers file, raising ``ValueError`` naming the option."""
     if args.command == "robustness":
+        design = _design(args)
+        _check_design_plant(design)
+        if design is not None:
+            plant = PlantConfig.for_design(design)
+            apply_plant_options(plant, plant_options(args))
+            return
         for model in ("single",) + (() if args.no_manipulator else ("manipulator",)):
             apply_plant_options(PlantConfig(model=model), plant_options(args))
         return
+    _check_design_plant(_design(args))
     make = _table4_specs(args) if args.command == "table4" else _table5_specs(args)
     for variant in args.variant:
         _customise(make(variant, ("rtl",)), args)
@@ -214,6 +251,7 @@ def cmd_table5(args, argv, log=print):
             a["ess_um"] = a["ess_um"][0]
             a["moving_mass_kg"] = spec.plant.moving_mass_kg
             res[which] = a
+        res["perturbed_moving_mass_kg"] = res["perturbed"]["moving_mass_kg"]
         res["settling_mean_ratio_perturbed_over_nominal"] = mean_settling_ratio(
             res["nominal"], res["perturbed"])
         res["paper_ratio"] = (PAPER_TABLE5["perturbed"]["settling_ms"]["mean"]
@@ -250,7 +288,8 @@ def _customise(specs, args):
     """``specs`` with the command line's plant options and maneuvers file, and the tag that
     keeps their results (and chunks) apart from the defaults' (``""`` for none)."""
     opts = plant_options(args)
-    tag = options_tag(opts)
+    tag = options_tag(opts) + _design_tag(_design(args), "simulation" if args.command == "table4"
+                                          else "experiment")
     out = {}
     for key, spec in specs.items():
         changes = {"plant": apply_plant_options(spec.plant, opts)}
@@ -273,19 +312,29 @@ def cmd_robustness(args, argv, log=print):
     search = {} if args.no_search else {
         "wo": tuple(args.search_wo), "delta_p": tuple(args.search_delta_p),
         "feedforward": tuple(v == "on" for v in args.search_ff)}
+    design = _design(args)
+    single = design is None or design.controller.channels == 1
+    if design is not None:
+        log(f"robustness of {design.source} (design hash {design.hash}): "
+            + ("the map and the search on its rig; the manipulator grid is another design's"
+               if single else "the manipulator grid on its plant; the map and the search are "
+               "of the one-channel rig"))
+    manipulator = not args.no_manipulator and (design is None or not single)
     res = run_robustness(
         args.n, out, controller=args.controller or "rtl", frictions_n=tuple(args.frictions),
-        masses_kg=tuple(grams_to_kg(m) for m in args.masses_g), search=search,
-        payloads_kg=() if args.no_manipulator else tuple(grams_to_kg(p) for p in args.payloads_g),
-        plant_options=plant_options(args),
+        masses_kg=tuple(grams_to_kg(m) for m in args.masses_g) if single else (),
+        search=search,
+        payloads_kg=tuple(grams_to_kg(p) for p in args.payloads_g) if manipulator else (),
+        plant_options=plant_options(args), design=design,
         chunk_size=args.chunk_size, log=log, jobs=args.jobs, executor=args.executor,
         scheduler=args.scheduler, batch=args.batch)
-    custom = options_tag(plant_options(args))
+    custom = options_tag(plant_options(args)) + _design_tag(design, "experiment")
     res.update({"table": "robustness", "custom": custom, **_provenance(args, argv)})
     _write(out / "results" / f"robustness{custom}{_n_tag(args.n)}.json", res)
     for fc, c in res["claim"].items():
         log(f"robustness Fc = {fc} N: perturbed/nominal ratio {c['perturbed_ratio']}, claim "
-            f"holds for 52.45 g: {c['holds_perturbed']}, for every mass: "
+            f"holds for {res['perturbed_mass_kg'] * 1e3:g} g: {c['holds_perturbed']}, for "
+            f"every mass: "
             f"{c['holds_every_mass']}")
     if res["search"]:
         best = res["search"][0]
@@ -299,7 +348,7 @@ def cmd_robustness(args, argv, log=print):
 
 def add_margins_arguments(ap):
     """The ``margins`` command's options."""
-    cli.add_preset(ap, "experiment", help_text="the controller (one channel: the Table V rig)")
+    design_file.add_design_arguments(ap, default_preset="experiment")
     ap.add_argument("--masses-g", type=cli.real_range(0.0, 10e3, low_open=True), nargs="+",
                     default=[round(m * 1e3, 6) for m in MASSES_KG],
                     help="moving masses (g; the nominal 24.55 g is added)")
@@ -321,10 +370,10 @@ def cmd_margins(args, argv, log=print):
         found = load_results(out)
         runs = [v for k, v in found.items() if k == "robustness" or k.startswith("robustness_n")]
         rob = max(runs, key=lambda v: v["n"]) if runs else None
-    cfg = preset(args.preset, channels=1)
+    cfg = _design(args).controller
     masses = sorted(set(grams_to_kg(m) for m in args.masses_g))
     res = run_margins(out, cfg, masses, tuple(args.b_ratios), robustness=rob, log=log)
-    res.update(provenance(argv))
+    res.update(_provenance(args, argv))
     _write(out / "margins" / "margins.json", res)
     for name, cc in res.get("cross_check", {}).items():
         log(f"cross-check ({name} threshold) with {res['cross_check_source']['command']}: "
@@ -334,7 +383,11 @@ def cmd_margins(args, argv, log=print):
 def add_tune_arguments(ap):
     """The ``tune`` command's options."""
     real, count = cli.real_range, cli.int_range
-    cli.add_preset(ap, "experiment", help_text="the controller (one channel: the Table V rig)")
+    design_file.add_design_arguments(ap, default_preset="experiment")
+    ap.add_argument("--write-design", metavar="FILE", default=None, type=cli.pattern(
+        r".*\.toml", "a file path ending in .toml", "best.toml"),
+                    help="write the winner as a complete design file (default "
+                         "<out>/tune/design.toml)")
     ap.add_argument("--tune-masses-g", type=real(0.0, 10e3, low_open=True), nargs="+",
                     default=[round(m * 1e3, 6) for m in DEFAULT_MASSES_KG],
                     help="moving masses of the range's cells (g; the nominal is added)")
@@ -403,8 +456,11 @@ def _check_tune_args(args, base):
 
 
 def cmd_tune(args, argv, log=print):
-    """``tune``, its options checked by :func:`_check_tune_args` first (in ``_main``)."""
-    base = preset(args.preset, channels=1)
+    """``tune``, its options checked by :func:`_check_tune_args` first (in ``_main``); the
+    winner goes to ``--write-design`` as a complete design file (:func:`gen.design_file.dump`
+    of the design with the winner's controller)."""
+    design = _design(args)
+    base = design.controller
     out = pathlib.Path(args.out)
     with contextlib.ExitStack() as stack:
         executor = args.executor
@@ -412,7 +468,7 @@ def cmd_tune(args, argv, log=print):
             executor = stack.enter_context(open_executor("dask", jobs=args.jobs,
                                                          scheduler=args.scheduler))
         res = run_tuner(
-            out, base, preset_name=args.preset, space=_tune_space(args),
+            out, base, preset_name=args.preset or "experiment", space=_tune_space(args),
             masses_kg=tuple(grams_to_kg(m) for m in args.tune_masses_g),
             frictions_n=tuple(args.tune_frictions), n_float=args.n_float,
             candidates=args.candidates,
@@ -420,8 +476,14 @@ def cmd_tune(args, argv, log=print):
             confirm_n=args.confirm_n, confirm_seed=args.confirm_seed,
             confirm_paper=args.confirm_paper, chunk_size=args.chunk_size, log=log,
             jobs=args.jobs, executor=executor,
-            batch=args.batch, build_root=RTL_BUILD_ROOT)
-    res.update(provenance(argv))
+            batch=args.batch, build_root=RTL_BUILD_ROOT,
+            design=design if args.design is not None else None)
+    best = design.replace(controller=base.replace(**res["best"]["tuning"]),
+                          source=f"the tuner's winner on {design.source}")
+    path = design_file.dump(best, args.write_design or out / "tune" / "design.toml")
+    res["best_design"] = {"path": str(path), **best.describe()}
+    log(f"[tune] wrote {path} (design hash {best.hash})")
+    res.update(_provenance(args, argv))
     _write(out / "results" / f"tune{_n_tag(args.confirm_n)}.json", finite(res))
 
 
@@ -509,6 +571,7 @@ def build_parser():
                                      "Coulomb friction and moving mass, a tuning search and "
                                      "the manipulator over payloads.")
     real = cli.real_range
+    design_file.add_design_arguments(rob, default_preset=None)
     rob.add_argument("--frictions", type=real(0.0, 100.0), nargs="+",
                      default=list(FRICTIONS_N), help="Coulomb friction values (N)")
     rob.add_argument("--masses-g", type=real(0.0, 10e3, low_open=True), nargs="+",
@@ -566,9 +629,10 @@ def _probe_scheduler(address, timeout_s):
 
 def _main(args, argv):
     args.provenance = provenance(argv)      # the sources as the run starts
-    design = _design(args) if args.command in ("table4", "table5") else None
+    design = None if args.command == "report" else _design(args)
     if design is not None:
         args.provenance["design"] = design.describe()
+    _check_design_plant(design)
     if args.command == "report":
         print(f"wrote {write_report(pathlib.Path(args.out), argv=argv)}")
         return 0
@@ -581,7 +645,7 @@ def _main(args, argv):
         _probe_scheduler(args.scheduler, args.connect_timeout_s)
     if args.command == "tune":
         with cli.usage_errors(None):
-            _check_tune_args(args, preset(args.preset, channels=1))
+            _check_tune_args(args, design.controller)
         cmd_tune(args, argv)
         return _maybe_report(args, argv)
     # A plant option the configuration refuses, or a bad maneuvers file: exit 2 before any run.

@@ -46,7 +46,7 @@ from sim.experiments.cells import (
 )
 from sim.experiments.paper import NOMINAL_MASS_KG, PERTURBED_MASS_KG
 from sim.experiments.runner import run_experiments
-from sim.experiments.specs import table4_specs
+from sim.experiments.specs import perturbed_mass_kg, table4_specs
 from sim.plant.plant import PAYLOAD_TABLE2_KG
 
 __all__ = ["FRICTIONS_N", "MASSES_KG", "PAYLOADS_KG", "SEARCH", "SEARCH_FRICTION_N",
@@ -68,18 +68,20 @@ SEARCH_FRICTION_N = 0.5
 
 
 def map_cells(n, *, frictions_n=FRICTIONS_N, masses_kg=MASSES_KG, seed=5, chunk_size=10,
-              controller="rtl") -> list[Cell]:
-    """The single rig over friction x moving mass (the nominal mass is always included)."""
-    template = single_template(n, seed, chunk_size, controller)
+              controller="rtl", design=None) -> list[Cell]:
+    """The single rig over friction x moving mass (the nominal mass is always included;
+    ``design``: its controller and plant, default the experiment preset's)."""
+    template = single_template(n, seed, chunk_size, controller, design)
     return [single_cell("map", template, fc, m, {})
             for fc in frictions_n for m in sorted(set(masses_kg) | {NOMINAL_MASS_KG})]
 
 
 def manipulator_cells(n, *, frictions_n=FRICTIONS_N, payloads_kg=PAYLOADS_KG, seed=4,
-                      chunk_size=10, controller="rtl") -> list[Cell]:
-    """The manipulator (Table IV's runs) over payload x friction (Table II's 50 g included)."""
+                      chunk_size=10, controller="rtl", design=None) -> list[Cell]:
+    """The manipulator (Table IV's runs) over payload x friction (Table II's 50 g included;
+    ``design``: its controller and plant, default the simulation preset's)."""
     template = table4_specs(n, seed=seed, chunk_size=chunk_size,
-                            controllers=(controller,))[controller]
+                            controllers=(controller,), design=design)[controller]
     cells = []
     for fc in frictions_n:
         for payload in sorted(set(payloads_kg) | {PAYLOAD_TABLE2_KG}):
@@ -92,18 +94,18 @@ def manipulator_cells(n, *, frictions_n=FRICTIONS_N, payloads_kg=PAYLOADS_KG, se
     return cells
 
 
-def _is_perturbed(s):
-    return s["mass_kg"] == PERTURBED_MASS_KG
+def _is_perturbed(s, perturbed_kg=PERTURBED_MASS_KG):
+    return s["mass_kg"] == perturbed_kg
 
 
-def claim_by_friction(summaries) -> dict:
-    """Per friction of the map: whether the claim holds for the perturbed rig, and for every
-    mass of the grid."""
+def claim_by_friction(summaries, perturbed_kg=PERTURBED_MASS_KG) -> dict:
+    """Per friction of the map: whether the claim holds for the perturbed rig (moving mass
+    ``perturbed_kg``), and for every mass of the grid."""
     out = {}
     for fc in sorted({s["friction_n"] for s in summaries}):
         row = [s for s in summaries if s["friction_n"] == fc]
         nominal = next(s for s in row if s["mass_kg"] == s["nominal_mass_kg"])
-        pert = [s for s in row if _is_perturbed(s)]
+        pert = [s for s in row if _is_perturbed(s, perturbed_kg)]
         others = [s for s in row if s is not nominal]
         out[f"{fc:g}"] = {
             "friction_n": fc,
@@ -113,14 +115,14 @@ def claim_by_friction(summaries) -> dict:
     return out
 
 
-def search_table(summaries) -> list[dict]:
+def search_table(summaries, perturbed_kg=PERTURBED_MASS_KG) -> list[dict]:
     """One row per tuning of the search, best first (see :func:`run_robustness`)."""
     rows = []
     tunings = {json.dumps(s["tuning"], sort_keys=True) for s in summaries}
     for t in sorted(tunings):
         cells = [s for s in summaries if json.dumps(s["tuning"], sort_keys=True) == t]
         nominal = next(s for s in cells if s["mass_kg"] == s["nominal_mass_kg"])
-        pert = next(s for s in cells if _is_perturbed(s))
+        pert = next(s for s in cells if _is_perturbed(s, perturbed_kg))
         rows.append({"tuning": json.loads(t), "holds": claim_holds(nominal, pert),
                      "ratio": pert["ratio"],
                      "settled_fraction_nominal": nominal["settled_fraction"],
@@ -142,23 +144,34 @@ def search_table(summaries) -> list[dict]:
 def run_robustness(n, out, *, controller="rtl", frictions_n=FRICTIONS_N,
                    masses_kg=MASSES_KG, search=None, payloads_kg=PAYLOADS_KG,
                    manipulator_frictions_n=None, chunk_size=10, plant_options=None,
-                   log=print, **run_options) -> dict:
+                   design=None, log=print, **run_options) -> dict:
     """Run the map, the search and the manipulator grid; write the cells' JSON; return the
     summary (also what ``results/robustness[_n<N>].json`` holds).
 
     ``search={}`` or ``payloads_kg=()`` leave the search or the manipulator out;
     ``plant_options`` (:func:`sim.plant.options.plant_options`: noise, gravity, viscous
     friction) apply to every cell, and tag the cells' names;
+    ``design`` (:class:`gen.design_file.DesignFile`): a one-channel design is the single rig
+    of the map and the search (its perturbed load, ``[plant] perturbed_moving_mass_kg``,
+    joins the grid and is the claim's), a three-channel one the manipulator of its grid;
+    ``masses_kg=()`` or ``payloads_kg=()`` leave the map or the manipulator grid out;
     ``run_options`` go to :func:`sim.experiments.runner.run_experiments` (executor, jobs,
     batch, ...).
     """
     out = pathlib.Path(out)
     common = {"chunk_size": chunk_size, "controller": controller}
-    cells = map_cells(n, frictions_n=frictions_n, masses_kg=masses_kg, **common)
+    single = design if design is not None and design.controller.channels == 1 else None
+    legs = design if design is not None and design.controller.channels != 1 else None
+    perturbed = perturbed_mass_kg(single)
+    masses_kg = tuple(sorted(set(masses_kg) | {perturbed})) if masses_kg else ()
+    cells = []
+    if masses_kg:
+        cells += map_cells(n, frictions_n=frictions_n, masses_kg=masses_kg, design=single,
+                           **common)
     if payloads_kg:
         cells += manipulator_cells(
             n, frictions_n=frictions_n if manipulator_frictions_n is None
-            else manipulator_frictions_n, payloads_kg=payloads_kg, **common)
+            else manipulator_frictions_n, payloads_kg=payloads_kg, design=legs, **common)
     cells = with_plant_options(cells, plant_options)
     specs = {c.name: c.spec for c in cells}
     if len(specs) != len(cells):
@@ -168,13 +181,14 @@ def run_robustness(n, out, *, controller="rtl", frictions_n=FRICTIONS_N,
                            **run_options)
     summaries = with_ratios([summarise_cell(c, runs[c.name]) for c in cells])
     executed = [runs[c.name] for c in cells]
-    if search is None or search:
+    if masses_kg and (search is None or search):
         # The tuning search is one call of the tuner's evaluation (sim.experiments.tune):
         # every tuning of the grid on the nominal and the perturbed rig at Table I's friction.
         found, search_runs = _tune.evaluate_cells(
             _tune.tunings_of(SEARCH if search is None else search), n, out,
-            frictions_n=(SEARCH_FRICTION_N,), masses_kg=(PERTURBED_MASS_KG,), seed=5,
-            part="search", plant_options=plant_options, log=log, **common, **run_options)
+            frictions_n=(SEARCH_FRICTION_N,), masses_kg=(perturbed,), seed=5,
+            part="search", plant_options=plant_options, design=single, log=log, **common,
+            **run_options)
         summaries += found
         executed += search_runs
     wall = time.monotonic() - t0
@@ -187,12 +201,12 @@ def run_robustness(n, out, *, controller="rtl", frictions_n=FRICTIONS_N,
     return {
         "n": n, "controller": controller, "chunk_size": chunk_size,
         "frictions_n": list(frictions_n),
-        "masses_kg": sorted(set(masses_kg) | {NOMINAL_MASS_KG}),
-        "nominal_mass_kg": NOMINAL_MASS_KG, "perturbed_mass_kg": PERTURBED_MASS_KG,
+        "masses_kg": sorted(set(masses_kg) | {NOMINAL_MASS_KG}) if masses_kg else [],
+        "nominal_mass_kg": NOMINAL_MASS_KG, "perturbed_mass_kg": perturbed,
         "claim_ratio": CLAIM_RATIO,
-        "map": parts["map"], "claim": claim_by_friction(parts["map"]),
+        "map": parts["map"], "claim": claim_by_friction(parts["map"], perturbed),
         "search_friction_n": SEARCH_FRICTION_N,
-        "search": search_table(parts["search"]) if parts["search"] else [],
+        "search": search_table(parts["search"], perturbed) if parts["search"] else [],
         "manipulator": parts["manipulator"],
         "wall_s": wall, "executor": executed[0]["executor"] if executed else None,
         "chunks_ran": sum(len(r["ran"]) for r in executed),

@@ -7,7 +7,7 @@ from sim.experiments.runner import ExperimentSpec
 from sim.loop import controller_latency_s, loop_plant_config
 from sim.plant import CENTRE_COUNTS, PlantConfig
 
-__all__ = ["VARIANTS", "IMPULSE", "table4_specs", "table5_specs"]
+__all__ = ["VARIANTS", "IMPULSE", "table4_specs", "table5_specs", "perturbed_mass_kg"]
 
 #: Controller variants: changes to the paper preset (``baseline`` is the preset itself).
 VARIANTS = {
@@ -38,6 +38,14 @@ def _design_loop(design, variant, default, **plant_fields):
                                        input_delay_s=controller_latency_s(cfg), **plant_fields)
 
 
+def perturbed_mass_kg(design=None):
+    """Table V's perturbed load: the design's ``[plant] perturbed_moving_mass_kg``, default
+    (and without a design) the paper's 52.45 g."""
+    if design is None or design.plant.perturbed_moving_mass_kg is None:
+        return PERTURBED_MASS_KG
+    return design.plant.perturbed_moving_mass_kg
+
+
 def table4_specs(n=200, *, variant="baseline", seed=4, segment_ms=70.0, target_half_mm=5.5,
                  chunk_size=10, controllers=("rtl", "float"), check=False, design=None):
     """The Table IV runs: one :class:`ExperimentSpec` per controller (``design``: the
@@ -56,12 +64,13 @@ def table5_specs(n=200, *, variant="baseline", seed=5, impulse=False, target_hal
                  chunk_size=10, controllers=("rtl", "float"), check=False, design=None):
     """The Table V runs: ``{(plant, controller): spec}`` for the nominal and perturbed rig
     (``design``: the protocol on a design's controller and plant, default the experiment
-    preset's; the perturbed rig's moving mass is Table V's in either case)."""
+    preset's; the nominal rig's moving mass is Table V's 24.55 g, the perturbed rig's
+    :func:`perturbed_mass_kg`: the design's, default the paper's 52.45 g)."""
     cfg, _ = _design_loop(design, variant, "experiment")
     targets = draw_targets(n, cfg.channels, seed, target_half_mm, cfg.sensor_gain_counts_per_um,
                            CENTRE_COUNTS)
     out = {}
-    for which, mass in (("nominal", NOMINAL_MASS_KG), ("perturbed", PERTURBED_MASS_KG)):
+    for which, mass in (("nominal", NOMINAL_MASS_KG), ("perturbed", perturbed_mass_kg(design))):
         _, plant = _design_loop(design, variant, "experiment", noise_counts=8.0,
                                 moving_mass_kg=mass, **(IMPULSE if impulse else {}))
         tag = f"{variant}{'_impulse' if impulse else ''}"

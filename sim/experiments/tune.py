@@ -178,14 +178,16 @@ def evaluate(tunings, n, out, **options) -> list[dict]:
 
 
 def evaluate_cells(tunings, n, out, *, frictions_n, masses_kg, seed=5, chunk_size=10,
-                   controller="int", part="tune", plant_options=None, log=print,
+                   controller="int", part="tune", plant_options=None, design=None, log=print,
                    **run_options):
     """Every tuning on every cell (friction x mass, the nominal mass added), ``n`` trials per
     cell with ``controller``: ``(summaries, runs)``, the cells' summaries with their ratios
     (:mod:`cells`) and the runner's runs, in the cells' order.
     ``plant_options`` (:func:`sim.plant.options.plant_options`) apply to every cell and tag
-    its name; ``run_options`` go to :func:`sim.experiments.runner.run_experiments`."""
-    template = single_template(n, seed, chunk_size, controller)
+    its name; ``design`` (:class:`gen.design_file.DesignFile`) is the controller and plant the
+    tunings change (default the experiment preset's); ``run_options`` go to
+    :func:`sim.experiments.runner.run_experiments`."""
+    template = single_template(n, seed, chunk_size, controller, design)
     masses = sorted(set(masses_kg) | {NOMINAL_MASS_KG})
     cells = [single_cell(part, template, fc, m, t)
              for t in tunings for fc in frictions_n for m in masses]
@@ -313,9 +315,13 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
               frictions_n=None, n_float=4, candidates=4, n_search=8, finalists=2,
               n_final=24,
               confirm_n=200, confirm_seed=1005, confirm_paper=True, seed=5, chunk_size=10,
-              log=print,
+              design=None, log=print,
               **run_options) -> dict:
-    """The whole tuner (module docstring); writes ``<out>/tune/`` and returns the result."""
+    """The whole tuner (module docstring); writes ``<out>/tune/`` and returns the result.
+
+    ``design`` (:class:`gen.design_file.DesignFile`, one channel): the simulated cells run its
+    plant (``base_cfg`` is then its controller); the linear screen keeps the shipped rig's
+    linear model (:func:`sim.experiments.margins.rig_plant_config`)."""
     out = pathlib.Path(out)
     space = DEFAULT_SPACE if space is None else space
     masses = tuple(sorted(set(DEFAULT_MASSES_KG if masses_kg is None else masses_kg)
@@ -330,7 +336,7 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
     log(f"[tune] {len(survivors)} of {len(tunings)} tunings pass the {PRUNE.name} margins "
         f"({PRUNE.gain_margin_db} dB, {PRUNE.phase_margin_deg} deg) at every mass")
     common = {"frictions_n": frictions, "masses_kg": masses, "chunk_size": chunk_size,
-              "log": log, **run_options}
+              "design": design, "log": log, **run_options}
     stages = []
     chosen = [r["tuning"] for r in survivors[:candidates]]
     if n_float and survivors:

@@ -27,7 +27,6 @@ from mujoco.batch import Batch
 
 from gen.checks import check_int
 from sim.plant.plant import (
-    CENTRE_COUNTS,
     COUNTS_MAX,
     NOISE_BLOCK_TICKS,
     OWN_INTEGRATORS,
@@ -52,7 +51,7 @@ _LEGS = ("a", "b", "c")
 
 def _shared(config: PlantConfig) -> PlantConfig:
     """``config`` without the fields a batch lets differ per trial."""
-    return dataclasses.replace(config, seed=0, initial_counts=float(CENTRE_COUNTS))
+    return dataclasses.replace(config, seed=0, initial_counts=config.sensor_offset_counts)
 
 
 def one_plant(configs: Sequence[PlantConfig]) -> tuple:
@@ -135,7 +134,7 @@ class BatchPlant:
     @property
     def true_counts(self) -> np.ndarray:
         """True slider positions in counts, ``(n_trials, n_channels)`` (a new array)."""
-        return CENTRE_COUNTS + self._counts_per_m * self._slider()
+        return self.configs[0].sensor_offset_counts + self._counts_per_m * self._slider()
 
     @property
     def loop_violation_m(self) -> np.ndarray:

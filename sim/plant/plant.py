@@ -200,6 +200,11 @@ class PlantConfig:
         per channel; checked on construction (:func:`check_mjcf`). ``moving_mass_kg``,
         ``coulomb_n`` and ``viscous_n_s_per_m`` apply to the sensed joints and their bodies.
     actuators, joints : tuple of str
+    sensor_offset_counts : float
+        The sensor's reading with the slider at the stroke centre (default
+        :data:`CENTRE_COUNTS`, which the controller's targets assume): the plant's truth, so
+        a sensor of another offset is a plant the controller does not know about.
+        ``initial_counts`` are readings of this sensor.
     """
 
     model: str = "manipulator"
@@ -222,6 +227,7 @@ class PlantConfig:
     mjcf: str | None = None
     actuators: tuple = ()
     joints: tuple = ()
+    sensor_offset_counts: float = float(CENTRE_COUNTS)
 
     def __post_init__(self):
         if self.mjcf is not None:
@@ -242,6 +248,7 @@ class PlantConfig:
         check_real("sensor_gain_counts_per_um", self.sensor_gain_counts_per_um, 0.0, 100.0,
                    low_open=True)
         check_real("noise_counts", self.noise_counts, 0.0, float(CENTRE_COUNTS))
+        check_real("sensor_offset_counts", self.sensor_offset_counts, 0.0, float(COUNTS_MAX))
         check_real("impulse_noise_prob", self.impulse_noise_prob, 0.0, 1.0)
         check_real("impulse_noise_counts", self.impulse_noise_counts, 0.0, float(COUNTS_MAX))
         check_int("seed", self.seed, 0, 2**63 - 1)
@@ -273,7 +280,8 @@ class PlantConfig:
         span = (STROKE_HALF_M * 1e6 * self.sensor_gain_counts_per_um
                 if self.model != CUSTOM_MODEL else float(CENTRE_COUNTS))
         for value in initial:
-            check_real("initial_counts", value, CENTRE_COUNTS - span, CENTRE_COUNTS + span)
+            centre = self.sensor_offset_counts
+            check_real("initial_counts", value, centre - span, centre + span)
         object.__setattr__(self, "initial_counts", tuple(float(v) for v in initial))
 
     @classmethod
@@ -312,7 +320,8 @@ class PlantConfig:
                 f"another gain is a controller with another b)")
         own = {"coulomb_n": cfg.coulomb_n, "viscous_n_s_per_m": cfg.viscous_n_s_per_m}
         for name in ("moving_mass_kg", "payload_mass_kg", "coulomb_n", "viscous_n_s_per_m",
-                     "noise_counts", "sensor_lag_s", "gravity_m_s2", "seed"):
+                     "noise_counts", "sensor_lag_s", "gravity_m_s2", "seed",
+                     "sensor_offset_counts"):
             value = getattr(section, name)
             if value is not None:
                 own[name] = value
@@ -635,7 +644,8 @@ class Plant:
         # On Python floats: the same two IEEE operations per channel as on the array, without
         # the two temporary arrays (~4 us of the loop's tick; read once per tick).
         cpm = self._counts_per_m
-        return np.array([CENTRE_COUNTS + cpm * q for q in self._qpos.tolist()])
+        centre = self.config.sensor_offset_counts
+        return np.array([centre + cpm * q for q in self._qpos.tolist()])
 
     @property
     def slider_position_m(self) -> np.ndarray:
@@ -652,7 +662,7 @@ class Plant:
     @property
     def lagged_counts(self) -> np.ndarray:
         """Sensor output before noise, rounding and clamping (counts, float)."""
-        return CENTRE_COUNTS + np.array(self._lagged)
+        return self.config.sensor_offset_counts + np.array(self._lagged)
 
     @property
     def loop_violation_m(self) -> float:
@@ -865,9 +875,10 @@ def sensor_lag_coefficients(config: PlantConfig) -> tuple[float, float, float]:
 
 
 def noise_block(rng: np.random.Generator, config: PlantConfig) -> np.ndarray:
-    """The next ``NOISE_BLOCK_TICKS`` x channels sensor noise samples, plus the centre offset.
+    """The next ``NOISE_BLOCK_TICKS`` x channels sensor noise samples, plus the sensor's offset
+    (``config.sensor_offset_counts``).
 
-    The centre offset rides with the noise: one addition per tick instead of two.
+    The offset rides with the noise: one addition per tick instead of two.
     """
     shape = (NOISE_BLOCK_TICKS, config.n_channels)
     noise = rng.uniform(-config.noise_counts, config.noise_counts, size=shape)
@@ -875,12 +886,13 @@ def noise_block(rng: np.random.Generator, config: PlantConfig) -> np.ndarray:
         hit = rng.random(shape) < config.impulse_noise_prob
         sign = np.where(rng.random(shape) < 0.5, -1.0, 1.0)
         noise += hit * sign * config.impulse_noise_counts
-    return noise + CENTRE_COUNTS
+    return noise + config.sensor_offset_counts
 
 
 def initial_qpos(config: PlantConfig, model: mujoco.MjModel, geometry, qpos: np.ndarray):
     """Write the resting pose of ``config.initial_counts`` into ``qpos`` (one simulation's)."""
-    initial_m = (np.array(config.initial_counts) - CENTRE_COUNTS) / config.counts_per_m
+    initial_m = ((np.array(config.initial_counts) - config.sensor_offset_counts)
+                 / config.counts_per_m)
     if geometry is not None:
         rotation = geometry.forward_kinematics(initial_m)
         for name, value in geometry.joint_positions(rotation).items():

@@ -34,7 +34,6 @@ import numpy as np
 
 from sim.plant.batch import BATCH_PLANT_CLASSES, BatchPlant, one_plant
 from sim.plant.plant import (
-    CENTRE_COUNTS,
     MODELS_DIR,
     PLANT_CLASSES,
     ManipulatorGeometry,
@@ -212,7 +211,8 @@ def library() -> ctypes.CDLL:
 
 def initial_state(config: PlantConfig, geometry: ManipulatorGeometry, out: np.ndarray) -> None:
     """Write the resting state of ``config.initial_counts`` into ``out`` (one simulation's)."""
-    initial_m = (np.array(config.initial_counts) - CENTRE_COUNTS) / config.counts_per_m
+    initial_m = ((np.array(config.initial_counts) - config.sensor_offset_counts)
+                 / config.counts_per_m)
     mujoco.mju_mat2Quat(out[0:4], geometry.forward_kinematics(initial_m).reshape(-1))
     out[4:] = 0.0
 
