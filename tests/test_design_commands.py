@@ -233,16 +233,15 @@ def test_a_dumped_preset_runs_the_tables_trials_of_the_preset(tmp_path):
 @pytest.mark.slow
 def test_a_dumped_preset_gives_the_cosim_trace_of_the_preset(tmp_path, build_root):
     """``sim.cosim --design`` of a dumped preset equals ``--preset``: the same trace hash (a
-    short run: two maneuvers of 20 ms; the harness build is shared through build_root)."""
+    short run: one maneuver of 40 ms; the harness build is shared through build_root)."""
     from sim import cosim
     path = df.dump(df.preset("simulation"), tmp_path / "simulation.toml")
-    maneuvers = tmp_path / "two.json"
-    maneuvers.write_text(json.dumps([{"targets_mm": [1.0, -1.0, 0.5]},
-                                     {"targets_mm": [0.0, 0.0, 0.0]}]))
+    maneuvers = tmp_path / "one.json"
+    maneuvers.write_text(json.dumps([{"targets_mm": [0.5, -0.5, 0.25]}]))
     hashes = []
     for argv in (["--preset", "simulation"], ["--design", str(path)]):
         out = build_root / "design_commands_cosim"
-        assert cosim.main([*argv, "--maneuvers", str(maneuvers), "--maneuver-ms", "20",
+        assert cosim.main([*argv, "--maneuvers", str(maneuvers), "--maneuver-ms", "40",
                            "--fst-ticks", "0", "--out", str(out)]) == 0
         summary = json.loads((out / "summary.json").read_text())
         hashes.append(summary["trace_sha256"])
@@ -260,3 +259,74 @@ def test_make_digests_of_a_dumped_preset_equals_the_fixture(tmp_path, capsys, na
     code, got = _digests(tmp_path, name, "--design", str(path), "--only", *pieces)
     assert code == 0, capsys.readouterr().out
     assert sorted(k for k in got if k != "design") == sorted(pieces)
+
+
+# --- [plant] sensor offset and perturbed load ----------------------------------------------
+
+def test_the_plants_sensor_reads_its_offset_at_the_centre(tmp_path):
+    from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
+    path = tmp_path / "offset.toml"
+    path.write_text("[plant]\nsensor_offset_counts = 30000.0\nnoise_counts = 0.0\n")
+    design = df.load(path)
+    assert design.hash == df.preset("experiment").hash         # the plant is not the gateware
+    plant_cfg = PlantConfig.for_design(design, initial_counts=30000.0)
+    plant = Plant(plant_cfg)
+    assert plant.reset()[0] == 30000
+    assert abs(plant.slider_position_m[0]) < 1e-9               # the slider at the centre
+    assert plant.true_counts[0] == 30000.0
+    # default: today's CENTRE_COUNTS
+    assert PlantConfig.for_design(df.preset("experiment")).sensor_offset_counts == CENTRE_COUNTS
+    with pytest.raises(df.DesignFileError, match=r"\[plant\] sensor_offset_counts: "
+                                                 r"sensor_offset_counts = 70000.0 is out of"):
+        df.loads("[plant]\nsensor_offset_counts = 70000\n", "x.toml")
+
+
+def test_the_perturbed_load_of_the_design_is_table_vs_and_the_maps(tmp_path, monkeypatch):
+    from sim.experiments import cli as xcli
+    from sim.experiments.robustness import map_cells
+    from sim.experiments.specs import table5_specs
+    path = tmp_path / "heavy.toml"
+    path.write_text("[controller]\nwc = 300.0\n[plant]\nperturbed_moving_mass_kg = 0.06\n")
+    design = df.load(path)
+    specs = table5_specs(2, design=design, controllers=("rtl",))
+    assert specs[("perturbed", "rtl")].plant.moving_mass_kg == 0.06
+    assert specs[("nominal", "rtl")].plant.moving_mass_kg == 24.55e-3
+    assert table5_specs(2)[("perturbed", "rtl")].plant.moving_mass_kg == 52.45e-3
+    assert {c.spec.cfg.wc for c in map_cells(2, frictions_n=(0.5,), design=design)} == {300.0}
+    seen = {}
+
+    def fake(n, out, **kw):
+        seen.update(kw)
+        return {"claim": {}, "search": [], "wall_s": 0.0, "chunks_ran": 0, "trial_ticks": 0,
+                "executor": "none", "perturbed_mass_kg": 0.06}
+
+    monkeypatch.setattr(xcli, "run_robustness", fake)
+    out = tmp_path / "out"
+    assert xcli.main(["robustness", "--design", str(path), "--n", "2", "--no-report",
+                      "--out", str(out)]) == 0
+    assert seen["design"] == design and seen["payloads_kg"] == ()   # the single rig's grid
+    res = json.loads((out / "results" / f"robustness_design-{design.hash}_n2.json").read_text())
+    assert res["design"]["hash"] == design.hash and res["perturbed_mass_kg"] == 0.06
+
+
+def test_tune_writes_its_winner_as_a_design_file(tmp_path, monkeypatch):
+    from sim.experiments import cli as xcli
+    path = tmp_path / "rig.toml"
+    path.write_text("[board]\nbaud = 1000000\n[plant]\nnoise_counts = 4.0\n")
+    seen = {}
+
+    def fake(out, base, **kw):
+        seen.update(kw, base=base)
+        return {"best": {"tuning": {"wo": 1700.0, "feedforward": True}}}
+
+    monkeypatch.setattr(xcli, "run_tuner", fake)
+    out, best = tmp_path / "out", tmp_path / "best.toml"
+    assert xcli.main(["tune", "--design", str(path), "--write-design", str(best),
+                      "--confirm-n", "0", "--no-report", "--out", str(out)]) == 0
+    assert seen["design"] == df.load(path) and seen["base"] == df.load(path).controller
+    winner = df.load(best)
+    assert (winner.controller.wo, winner.controller.feedforward) == (1700.0, True)
+    assert winner.board.baud == 1e6 and winner.plant.noise_counts == 4.0   # the rest kept
+    res = json.loads((out / "results" / "tune_n0.json").read_text())
+    assert res["best_design"]["hash"] == winner.hash != df.load(path).hash
+    assert res["design"]["hash"] == df.load(path).hash
