@@ -197,10 +197,13 @@ def _goal(value, goal, at_most=True):
 def write_core_report(rows, pnr, out_dir, preset_name, command, variants=None,
                       provenance=None):
     """``area.md`` and ``area.json``: the core for each channel count and its place and route
-    runs (``provenance``, :func:`gen.cli.provenance`, into ``area.json`` when given)."""
+    runs (``provenance``, :func:`gen.cli.provenance`, into ``area.json`` when given;
+    ``preset_name``: a preset's name, or what the design is)."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    lines = [f"# Area and timing of the core (`hdl.core.AdrcEngine`, {preset_name} preset)",
+    what = (f"{preset_name} preset" if preset_name in design_file.DESIGN_PRESETS
+            else preset_name)
+    lines = [f"# Area and timing of the core (`hdl.core.AdrcEngine`, {what})",
              "",
              f"Produced by `{command}`. LEs, registers, multipliers and M9K from Yosys "
              "`synth_intel -family max10` (the EP4CE22's LE, multiplier and M9K architecture; "
@@ -366,7 +369,7 @@ def _main(args, prov):
     command = prov["command"]
     label = design.source.removeprefix("preset ")
     if not design.source.startswith("preset "):
-        label = f"{label}, design hash {design.hash},"
+        label = f"design {label}, hash {design.hash}"
     md, js = write_core_report(rows, pnr, args.out, label, command.strip(), variants,
                                provenance=prov)
     print(f"wrote {md} and {js}")

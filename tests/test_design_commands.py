@@ -330,3 +330,20 @@ def test_tune_writes_its_winner_as_a_design_file(tmp_path, monkeypatch):
     res = json.loads((out / "results" / "tune_n0.json").read_text())
     assert res["best_design"]["hash"] == winner.hash != df.load(path).hash
     assert res["design"]["hash"] == df.load(path).hash
+
+
+def test_margins_and_tune_take_a_one_channel_design_only(tmp_path, capsys):
+    from sim.experiments import cli as xcli
+    path = df.dump(df.preset("simulation"), tmp_path / "legs.toml")
+    for command in ("margins", "tune"):
+        with pytest.raises(SystemExit) as exc:
+            xcli.main([command, "--design", str(path), "--out", str(tmp_path / "out")])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"[controller] channels = 3: {command} is of the Table V rig: " \
+            "allowed 1 channel" in err[0], err
+    assert not (tmp_path / "out").exists()
+    # a preset is its controller on the single rig, as before the design file
+    args = xcli.build_parser().parse_args(["margins", "--preset", "simulation"])
+    design = xcli._design(args)
+    assert design.controller == df.preset("simulation").controller.replace(channels=1)

@@ -56,7 +56,13 @@ from sim.experiments.paper import PAPER_TABLE4, PAPER_TABLE5, TABLE5_LOG_TICKS
 from sim.experiments.report import load_results, write_report
 from sim.experiments.robustness import FRICTIONS_N, MASSES_KG, PAYLOADS_KG, SEARCH, run_robustness
 from sim.experiments.runner import EXECUTORS, RTL_BUILD_ROOT, open_executor, run_experiments
-from sim.experiments.specs import IMPULSE, VARIANTS, table4_specs, table5_specs
+from sim.experiments.specs import (
+    IMPULSE,
+    VARIANTS,
+    perturbed_mass_kg,
+    table4_specs,
+    table5_specs,
+)
 from sim.experiments.tune import (
     DEFAULT_FRICTIONS_N,
     DEFAULT_MASSES_KG,
@@ -370,8 +376,11 @@ def cmd_margins(args, argv, log=print):
         found = load_results(out)
         runs = [v for k, v in found.items() if k == "robustness" or k.startswith("robustness_n")]
         rob = max(runs, key=lambda v: v["n"]) if runs else None
-    cfg = _design(args).controller
-    masses = sorted(set(grams_to_kg(m) for m in args.masses_g))
+    design = _design(args)
+    cfg = design.controller
+    # a design's own perturbed load joins the masses (the paper's is among the defaults)
+    masses = sorted(set(grams_to_kg(m) for m in args.masses_g)
+                    | ({perturbed_mass_kg(design)} if args.design else set()))
     res = run_margins(out, cfg, masses, tuple(args.b_ratios), robustness=rob, log=log)
     res.update(_provenance(args, argv))
     _write(out / "margins" / "margins.json", res)
@@ -469,7 +478,8 @@ def cmd_tune(args, argv, log=print):
                                                          scheduler=args.scheduler))
         res = run_tuner(
             out, base, preset_name=args.preset or "experiment", space=_tune_space(args),
-            masses_kg=tuple(grams_to_kg(m) for m in args.tune_masses_g),
+            masses_kg=tuple(sorted({grams_to_kg(m) for m in args.tune_masses_g}
+                                   | ({perturbed_mass_kg(design)} if args.design else set()))),
             frictions_n=tuple(args.tune_frictions), n_float=args.n_float,
             candidates=args.candidates,
             n_search=args.n_search, finalists=args.finalists, n_final=args.n_final,
