@@ -125,7 +125,7 @@ soak: $(STAMP_DEV) $(STAMP_AREA) $(STAMP_FORMAL)
 	$(RUN) python -m pytest -q -m soak
 
 formal: $(STAMP_FORMAL)
-	$(RUN) python -m hdl.formal --out build/reports
+	$(RUN) python -m hdl.formal $(BOARD_DESIGN_ARGS) --out build/reports
 
 fuzz: $(STAMP)
 	$(RUN) python -m sim.rtl.link_fuzz --frames $(FRAMES) --seed $(SEED) --out build/reports

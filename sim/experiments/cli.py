@@ -334,7 +334,9 @@ def cmd_robustness(args, argv, log=print):
         plant_options=plant_options(args), design=design,
         chunk_size=args.chunk_size, log=log, jobs=args.jobs, executor=args.executor,
         scheduler=args.scheduler, batch=args.batch)
-    custom = options_tag(plant_options(args)) + _design_tag(design, "experiment")
+    # any design: its map (or grid) leaves the other rig's part out, so it is kept apart
+    custom = options_tag(plant_options(args)) + ("" if design is None
+                                                 else f"_design-{design.hash}")
     res.update({"table": "robustness", "custom": custom, **_provenance(args, argv)})
     _write(out / "results" / f"robustness{custom}{_n_tag(args.n)}.json", res)
     for fc, c in res["claim"].items():
