@@ -347,3 +347,14 @@ def test_margins_and_tune_take_a_one_channel_design_only(tmp_path, capsys):
     args = xcli.build_parser().parse_args(["margins", "--preset", "simulation"])
     design = xcli._design(args)
     assert design.controller == df.preset("simulation").controller.replace(channels=1)
+
+
+def test_a_designs_cells_are_kept_apart_from_the_presets(tmp_path):
+    from sim.experiments.robustness import manipulator_cells, map_cells
+    design = df.loads("[controller]\nwc = 480.0\n", "rig.toml")
+    tagged = map_cells(1, frictions_n=(0.5,), design=design)
+    plain = map_cells(1, frictions_n=(0.5,))
+    assert [c.name for c in tagged] == [f"{c.name}_design-{design.hash}" for c in plain]
+    legs = df.preset("simulation")
+    assert all(c.name.endswith(f"_design-{legs.hash}")
+               for c in manipulator_cells(1, frictions_n=(0.5,), design=legs))

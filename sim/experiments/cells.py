@@ -15,7 +15,8 @@ from sim.experiments.specs import table5_specs
 from sim.plant.options import apply_plant_options, options_tag
 
 __all__ = ["CLAIM_RATIO", "Cell", "single_template", "single_cell", "tuning_tag",
-           "summarise_cell", "with_ratios", "claim_holds", "grams_tag", "with_plant_options"]
+           "summarise_cell", "with_ratios", "claim_holds", "grams_tag", "with_plant_options",
+           "with_design_tag"]
 
 #: The paper's robustness claim: perturbed / nominal mean settling time at most this.
 CLAIM_RATIO = 1.1
@@ -123,3 +124,14 @@ def with_plant_options(cells, plant_options):
     return [dataclasses.replace(c, spec=dataclasses.replace(
         c.spec, name=c.spec.name + tag,
         plant=apply_plant_options(c.spec.plant, plant_options))) for c in cells]
+
+
+def with_design_tag(cells, design):
+    """``cells`` with ``_design-<hash>`` in their names when a design (a
+    :class:`gen.design_file.DesignFile`) made them, so that its chunks and cell files sit
+    beside the presets' instead of over them."""
+    if design is None:
+        return list(cells)
+    tag = f"_design-{design.hash}"
+    return [dataclasses.replace(c, spec=dataclasses.replace(c.spec, name=c.spec.name + tag))
+            for c in cells]

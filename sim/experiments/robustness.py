@@ -41,6 +41,7 @@ from sim.experiments.cells import (
     single_cell,
     single_template,
     summarise_cell,
+    with_design_tag,
     with_plant_options,
     with_ratios,
 )
@@ -72,8 +73,8 @@ def map_cells(n, *, frictions_n=FRICTIONS_N, masses_kg=MASSES_KG, seed=5, chunk_
     """The single rig over friction x moving mass (the nominal mass is always included;
     ``design``: its controller and plant, default the experiment preset's)."""
     template = single_template(n, seed, chunk_size, controller, design)
-    return [single_cell("map", template, fc, m, {})
-            for fc in frictions_n for m in sorted(set(masses_kg) | {NOMINAL_MASS_KG})]
+    return with_design_tag([single_cell("map", template, fc, m, {}) for fc in frictions_n
+                            for m in sorted(set(masses_kg) | {NOMINAL_MASS_KG})], design)
 
 
 def manipulator_cells(n, *, frictions_n=FRICTIONS_N, payloads_kg=PAYLOADS_KG, seed=4,
@@ -91,7 +92,7 @@ def manipulator_cells(n, *, frictions_n=FRICTIONS_N, payloads_kg=PAYLOADS_KG, se
                 template, plant=plant,
                 name=f"robust_manipulator_fc{fc:g}_p{grams_tag(payload)}_{controller}")
             cells.append(Cell("manipulator", fc, payload, PAYLOAD_TABLE2_KG, {}, spec))
-    return cells
+    return with_design_tag(cells, design)
 
 
 def _is_perturbed(s, perturbed_kg=PERTURBED_MASS_KG):

@@ -49,6 +49,7 @@ from sim.experiments.cells import (
     single_cell,
     single_template,
     summarise_cell,
+    with_design_tag,
     with_plant_options,
     with_ratios,
 )
@@ -194,7 +195,7 @@ def evaluate_cells(tunings, n, out, *, frictions_n, masses_kg, seed=5, chunk_siz
     if seed != 5:
         cells = [dataclasses.replace(c, spec=dataclasses.replace(
             c.spec, name=f"{c.spec.name}_seed{seed}")) for c in cells]
-    cells = with_plant_options(cells, plant_options)
+    cells = with_design_tag(with_plant_options(cells, plant_options), design)
     specs = {c.name: c.spec for c in cells}
     if len(specs) != len(cells):
         raise ValueError("two cells have the same name: repeated tunings or grid values?")
