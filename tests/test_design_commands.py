@@ -327,7 +327,7 @@ def test_tune_writes_its_winner_as_a_design_file(tmp_path, monkeypatch):
     winner = df.load(best)
     assert (winner.controller.wo, winner.controller.feedforward) == (1700.0, True)
     assert winner.board.baud == 1e6 and winner.plant.noise_counts == 4.0   # the rest kept
-    res = json.loads((out / "results" / "tune_n0.json").read_text())
+    res = json.loads((out / "results" / f"tune_design-{df.load(path).hash}_n0.json").read_text())
     assert res["best_design"]["hash"] == winner.hash != df.load(path).hash
     assert res["design"]["hash"] == df.load(path).hash
 

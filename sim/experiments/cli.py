@@ -496,7 +496,8 @@ def cmd_tune(args, argv, log=print):
     res["best_design"] = {"path": str(path), **best.describe()}
     log(f"[tune] wrote {path} (design hash {best.hash})")
     res.update(_provenance(args, argv))
-    _write(out / "results" / f"tune{_n_tag(args.confirm_n)}.json", finite(res))
+    tag = "" if args.design is None else f"_design-{design.hash}"
+    _write(out / "results" / f"tune{tag}{_n_tag(args.confirm_n)}.json", finite(res))
 
 
 def _n_tag(n):
