@@ -15,7 +15,8 @@ from sim.experiments.specs import table5_specs
 from sim.plant.options import apply_plant_options, options_tag
 
 __all__ = ["CLAIM_RATIO", "Cell", "single_template", "single_cell", "tuning_tag",
-           "summarise_cell", "with_ratios", "claim_holds", "grams_tag", "with_plant_options"]
+           "summarise_cell", "with_ratios", "claim_holds", "grams_tag", "with_plant_options",
+           "with_design_tag"]
 
 #: The paper's robustness claim: perturbed / nominal mean settling time at most this.
 CLAIM_RATIO = 1.1
@@ -71,9 +72,11 @@ def single_cell(part, template, friction_n, mass_kg, tuning):
     return Cell(part, friction_n, mass_kg, NOMINAL_MASS_KG, dict(tuning), spec)
 
 
-def single_template(n, seed, chunk_size, controller):
-    return table5_specs(n, seed=seed, chunk_size=chunk_size,
-                        controllers=(controller,))[("nominal", controller)]
+def single_template(n, seed, chunk_size, controller, design=None):
+    """The nominal Table V spec every single-rig cell starts from (``design``: a design's
+    controller and plant, :func:`sim.experiments.specs.table5_specs`)."""
+    return table5_specs(n, seed=seed, chunk_size=chunk_size, controllers=(controller,),
+                        design=design)[("nominal", controller)]
 
 
 def summarise_cell(cell: Cell, run) -> dict:
@@ -121,3 +124,14 @@ def with_plant_options(cells, plant_options):
     return [dataclasses.replace(c, spec=dataclasses.replace(
         c.spec, name=c.spec.name + tag,
         plant=apply_plant_options(c.spec.plant, plant_options))) for c in cells]
+
+
+def with_design_tag(cells, design):
+    """``cells`` with ``_design-<hash>`` in their names when a design (a
+    :class:`gen.design_file.DesignFile`) made them, so that its chunks and cell files sit
+    beside the presets' instead of over them."""
+    if design is None:
+        return list(cells)
+    tag = f"_design-{design.hash}"
+    return [dataclasses.replace(c, spec=dataclasses.replace(c.spec, name=c.spec.name + tag))
+            for c in cells]
