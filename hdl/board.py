@@ -62,14 +62,22 @@ from gen.schedule import latency_cycles_for
 from hdl._validating import validating
 from hdl.core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
 from hdl.fixedpoint import requant, rescale, shape_of
+from hdl.io import (
+    COUNTERS,
+    Adc128s022,
+    Dispatcher,
+    FrameParser,
+    HBridgePwm,
+    Logger,
+    ResponseFramer,
+    SpiAdc16Reader,
+    UARTRx,
+    UARTTx,
+    Watchdog,
+    baud_divider,
+    log_layout,
+)
 from hdl.io import link_format as fmt
-from hdl.io.dispatch import Dispatcher
-from hdl.io.link import COUNTERS, FrameParser, ResponseFramer
-from hdl.io.logger import Logger, log_layout
-from hdl.io.pwm import HBridgePwm
-from hdl.io.spi_adc import Adc128s022, SpiAdc16Reader
-from hdl.io.uart import UARTRx, UARTTx, baud_divider
-from hdl.io.watchdog import Watchdog
 
 __all__ = ["BoardTop", "BoardConfig", "CoreOptions", "SENSORS", "PWM_CODE_WIDTH", "LED_BITS",
            "pwm_code", "pwm_scale", "default_disturbance_limit_volts", "board_ident"]

@@ -51,12 +51,12 @@ import numpy as np
 from boards.host import protocol
 from boards.host.tool import Link
 from gen import cli, design_file
+from gen.board import LOG_VARIABLES
 from gen.design import derive
 from gen.model import IntModel
 from hdl._validating import check_only
 from hdl.board import BoardTop
-from hdl.io.link_format import Command
-from hdl.io.logger import LOG_VARIABLES
+from hdl.io import Command
 from sim.plant import Plant, PlantConfig
 from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
 from sim.rtl.board_harness import VerilatorBoard, build_board_harness, wave_groups

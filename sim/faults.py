@@ -62,7 +62,7 @@ from gen.board import BoardConfig
 from gen.design import derive
 from hdl._validating import check_only
 from hdl.board import LED_BITS, BoardTop
-from hdl.io.link_format import Fault, Result
+from hdl.io import Fault, Result
 from sim.board_sim import BoardLink, BoardSimulation, restart_matches
 from sim.plant import PlantConfig
 from sim.rtl.cache import REPO

@@ -15,7 +15,11 @@ arrow from the importing module to the imported one. The test fails on
    reason;
 5. product code outside a room of :data:`DOORS` importing a module inside it instead of the
    room's door (its ``__init__``, which lists the public names in ``__all__``); tests may reach
-   inside, as white-box tests do.
+   inside, as white-box tests do. A door may name a module of its room as a public name (a
+   namespace read qualified, like ``amaranth.lib.wiring``): ``from hdl.io import link_format``
+   goes through the door, ``from hdl.io.link_format import Command`` does not. A lazy door
+   (:func:`gen.door.attach`) is read from its two literals: its names, and an arrow to each
+   module it names.
 
 Each failure prints the offending edge (importer -> imported, file:line).
 """
@@ -54,9 +58,8 @@ LAYERS = {
 ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments", "sim.gls")
 
 #: Rooms entered only through their door, the package's ``__init__`` (which declares the room's
-#: public names in ``__all__``). The other sub-packages (hdl.io, sim.plant, sim.rtl,
-#: sim.experiments, boards.host) are still entered around theirs and get doors in a later step.
-DOORS = ("gen.schedule", "hdl.core")
+#: public names in ``__all__``, or through :func:`gen.door.attach`).
+DOORS = ("gen.schedule", "hdl.core", "hdl.io")
 
 #: ``(importer, imported): reason`` for imports inside functions that carry no comment.
 ALLOWED_LOCAL_IMPORTS: dict[tuple[str, str], str] = {}
@@ -71,6 +74,7 @@ class Edge:
     line: int = 0
     local: bool = False        # inside a function
     explained: bool = True     # a comment on its line or directly above its group of imports
+    through: str = ""          # the package of ``from package import module``
 
     def __str__(self):
         where = "function-level " if self.local else ""
@@ -112,17 +116,48 @@ def _resolve(name: str, modules) -> str:
     return name
 
 
+def _attach_call(tree):
+    """The keyword literals of a lazy door's ``door.attach(__name__, ...)`` call, or None."""
+    for node in tree.body:
+        call = getattr(node, "value", None)
+        if (isinstance(node, ast.Assign) and isinstance(call, ast.Call)
+                and ast.unparse(call.func) in ("door.attach", "attach")):
+            return {k.arg: ast.literal_eval(k.value) for k in call.keywords}
+    return None
+
+
+def door_names(path: pathlib.Path):
+    """The public names a door declares: its literal ``__all__`` plus a lazy door's names."""
+    tree = ast.parse(path.read_text())
+    names = []
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else []
+        if any(getattr(t, "id", None) == "__all__" for t in targets):
+            names += ast.literal_eval(node.value)
+        if isinstance(node, ast.AugAssign) and getattr(node.target, "id", None) == "__all__":
+            names += ast.literal_eval(node.value)
+    lazy = _attach_call(tree)
+    if lazy:
+        names += list(lazy.get("submodules", ())) + [
+            n for group in lazy.get("attrs", {}).values() for n in group]
+    return names
+
+
 def imports_of(module: str, path: pathlib.Path, modules, root: pathlib.Path = REPO):
     """The first-party (and ``tests``) imports of one module, as :class:`Edge` objects."""
     src = path.read_text()
     lines = src.splitlines()
     tree = ast.parse(src, filename=str(path))
+    rel = path.relative_to(root).as_posix()
+    edges = []
+    lazy = _attach_call(tree) if path.name == "__init__.py" else None
+    if lazy:      # a lazy door imports each module it names (on first use)
+        for sub in sorted(set(lazy.get("submodules", ())) | set(lazy.get("attrs", {}))):
+            edges.append(Edge(module, _resolve(f"{module}.{sub}", modules), rel, 0))
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     local_nodes = {id(n) for fn in ast.walk(tree)
                    if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
                    for n in ast.walk(fn) if isinstance(n, (ast.Import, ast.ImportFrom))}
-    rel = path.relative_to(root).as_posix()
-    edges = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             targets = [a.name for a in node.names]
@@ -143,8 +178,10 @@ def imports_of(module: str, path: pathlib.Path, modules, root: pathlib.Path = RE
             if dst == module:
                 continue
             local = id(node) in local_nodes
+            through = (prefix if isinstance(node, ast.ImportFrom) and dst != prefix
+                       and dst.startswith(f"{prefix}.") else "")
             edges.append(Edge(module, dst, rel, node.lineno, local,
-                              not local or _explained(lines, node.lineno)))
+                              not local or _explained(lines, node.lineno), through))
     return edges
 
 
@@ -218,10 +255,12 @@ def _inside(module: str, room: str) -> bool:
 def problems(modules, edges, layer=layer_of, doors=DOORS) -> list[str]:
     """Every rule the graph breaks, one line each, naming the offending edge."""
     out = []
+    public = {room: set(door_names(modules[room])) for room in doors if room in modules}
     for e in edges:
         for room in doors:
+            named = e.through == room and e.dst.rpartition(".")[2] in public.get(room, ())
             if (e.dst.startswith(room + ".") and not _inside(e.src, room)
-                    and not e.src.startswith("tests")):
+                    and not e.src.startswith("tests") and not named):
                 out.append(f"import around the door of {room}: {e}")
     for m in sorted(modules):
         if not m.startswith("tests") and layer(m) is None:
@@ -262,13 +301,34 @@ def test_import_graph_points_down_without_cycles(graph):
     assert not found, "\n" + "\n".join(found)
 
 
+def _defined_names(path: pathlib.Path) -> set[str]:
+    """The names a module binds at its top level (definitions, assignments, imports)."""
+    names = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            for target in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                names |= {n.id for n in ast.walk(target) if isinstance(n, ast.Name)}
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names |= {(a.asname or a.name).split(".")[0] for a in node.names}
+    return names
+
+
 def test_every_door_declares_its_public_names():
     for room in DOORS:
         init = REPO / room.replace(".", "/") / "__init__.py"
-        tree = ast.parse(init.read_text())
-        names = [n for n in tree.body if isinstance(n, ast.Assign)
-                 and any(getattr(t, "id", None) == "__all__" for t in n.targets)]
-        assert names, f"{room}: its __init__ declares no __all__"
+        assert door_names(init), f"{room}: its __init__ declares no __all__"
+        lazy = _attach_call(ast.parse(init.read_text()))
+        if not lazy:
+            continue
+        # each name of a lazy door lives where the door says (else the first use fails)
+        for sub, names in lazy.get("attrs", {}).items():
+            home = REPO / room.replace(".", "/") / f"{sub}.py"
+            missing = set(names) - _defined_names(home)
+            assert not missing, f"{room}: {sorted(missing)} not defined in {home.name}"
+        for sub in lazy.get("submodules", ()):
+            assert (REPO / room.replace(".", "/") / f"{sub}.py").exists(), f"{room}.{sub}"
 
 
 def test_checker_reports_an_import_around_a_door(tmp_path):
@@ -282,17 +342,32 @@ def test_checker_reports_an_import_around_a_door(tmp_path):
         "gen/sneak.py": "from gen.room.inner import y\n",           # around the door
         "hdl/__init__.py": "",
         "hdl/sneak.py": "import gen.room.inner\n",                  # around the door
+        # a lazy door naming a module of its room (``wire``) and a name of another (``z``)
+        "gen/lazy/__init__.py": ("from gen import door\n\n__getattr__, __dir__, __all__ = "
+                                 "door.attach(__name__, submodules=[\"wire\"], "
+                                 "attrs={\"inner\": [\"z\"]})\n"),
+        "gen/lazy/inner.py": "z = 1\n",
+        "gen/lazy/wire.py": "w = 1\n",
+        "gen/lazy/hidden.py": "h = 1\n",
+        "gen/named.py": "from gen.lazy import wire, z\n",          # through the door: fine
+        "gen/hidden.py": "from gen.lazy import hidden\n",          # a module the door hides
+        "gen/qualified.py": "from gen.lazy.wire import w\n",       # around the door
     }
     for rel, text in files.items():
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_text(text)
     modules = {module_name(p, tmp_path): p for p in sorted(tmp_path.rglob("*.py"))}
     edges = [e for m, p in modules.items() for e in imports_of(m, p, modules, tmp_path)]
-    found = problems(modules, edges, doors=("gen.room",))
+    found = problems(modules, edges, doors=("gen.room", "gen.lazy"))
     report = "\n".join(found)
     assert sorted(f.split(" (")[0] for f in found) == [
+        "import around the door of gen.lazy: gen.hidden -> gen.lazy.hidden",
+        "import around the door of gen.lazy: gen.qualified -> gen.lazy.wire",
         "import around the door of gen.room: gen.sneak -> gen.room.inner",
         "import around the door of gen.room: hdl.sneak -> gen.room.inner"], report
+    # the lazy door's arrows are the modules it names
+    assert {e.dst for e in edges if e.src == "gen.lazy" and e.dst.startswith("gen.lazy.")} == {
+        "gen.lazy.inner", "gen.lazy.wire"}
 
 
 def test_allow_list_entries_are_still_needed(graph):

@@ -8,7 +8,7 @@ simulated.
 import dataclasses
 import struct
 
-from hdl.io.link_format import (
+from hdl.io import (
     CRC_PARAMETERS,
     MAX_REQUEST_PAYLOAD,
     REQUEST_LENGTH,

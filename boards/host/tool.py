@@ -43,17 +43,17 @@ from gen.progress import Progress
 from gen.stimulus import draw_targets
 from hdl.board import board_ident
 from hdl.core import GAIN_NAMES
-from hdl.io.link_format import (
+from hdl.io import (
     MAX_RESPONSE_PAYLOAD,
     RESPONSE_FLAG,
     TARGET_CHANNELS,
     Command,
     Fault,
     Flag,
+    LogLayout,
     Result,
+    baud_divider,
 )
-from hdl.io.logger import LogLayout
-from hdl.io.uart import baud_divider
 
 __all__ = ["Link", "SerialLink", "Board", "LinkError", "DesignMismatch", "BoardRefused",
            "check_design",

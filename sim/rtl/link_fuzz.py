@@ -55,8 +55,8 @@ from boards.host import protocol
 from gen import cli
 from gen.checks import check_int
 from gen.progress import Progress
+from hdl.io import COUNTERS, FrameParser
 from hdl.io import link_format as fmt
-from hdl.io.link import COUNTERS, FrameParser
 from sim.rtl.cache import REPO, keyed_dir, lock
 
 # The core harness's Verilator helpers (make flags; the version for the cache key).
