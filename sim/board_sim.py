@@ -48,8 +48,7 @@ import tty
 
 import numpy as np
 
-from boards.host import protocol
-from boards.host.tool import Link
+from boards.host import Link, protocol
 from gen import cli, design_file
 from gen.board import LOG_VARIABLES
 from gen.design import derive

@@ -56,7 +56,7 @@ import time
 import numpy as np
 import pywellen
 
-from boards.host.tool import Board
+from boards.host import Board
 from gen import cli, design_file
 from gen.board import BoardConfig
 from gen.design import derive
