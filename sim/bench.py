@@ -63,8 +63,7 @@ from sim.loop import (
 from sim.plant import CENTRE_COUNTS, Plant
 from sim.plant.batch import BatchPlant
 from sim.plant.bridge import spawn_plant_server
-from sim.rtl.cache import prepare_rtl
-from sim.rtl.harness import VerilatorCore, VerilatorCores, build_harness
+from sim.rtl import VerilatorCore, VerilatorCores, build_harness, prepare_rtl
 
 
 def _median_us(fn, ticks, repeats):

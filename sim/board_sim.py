@@ -58,9 +58,7 @@ from hdl.board import BoardTop
 from hdl.io import Command
 from sim.plant import Plant, PlantConfig
 from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
-from sim.rtl.board_harness import VerilatorBoard, build_board_harness, wave_groups
-from sim.rtl.cache import REPO
-from sim.rtl.waves import write_gtkw
+from sim.rtl import REPO, VerilatorBoard, build_board_harness, wave_groups, write_gtkw
 
 __all__ = ["BoardSimulation", "BoardLink", "replay_log", "find_start", "restart_matches",
            "PtyEndpoint", "SocketEndpoint", "suggested_slack", "build_parser", "main"]

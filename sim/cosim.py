@@ -62,7 +62,7 @@ from sim.experiments import metrics
 from sim.loop import controller_latency_s, default_maneuvers, read_maneuvers
 from sim.plant import CENTRE_COUNTS, PlantConfig
 from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
-from sim.rtl.waves import CORE_HARNESS_SCOPE, core_groups, write_gtkw
+from sim.rtl import CORE_HARNESS_SCOPE, core_groups, write_gtkw
 from sim.runs import make_plant, replay_intmodel, run_cocotb_loop, run_float, run_harness
 
 #: Icarus's default HDL tick: the core's latency + 4 cycles (AdrcCore needs >= + 2; the

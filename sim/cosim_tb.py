@@ -32,7 +32,7 @@ from gen.model import OUTPUT_KEYS, IntModel
 from sim.loop import LockstepLoop, Maneuver, OutputScale
 from sim.plant import Plant, PlantConfig
 from sim.plant.bridge import spawn_plant_server
-from sim.rtl.hdlsim import tb_args
+from sim.rtl import tb_args
 
 
 def _read(dut, n):

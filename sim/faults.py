@@ -65,7 +65,7 @@ from hdl.board import LED_BITS, BoardTop
 from hdl.io import Fault, Result
 from sim.board_sim import BoardLink, BoardSimulation, restart_matches
 from sim.plant import PlantConfig
-from sim.rtl.cache import REPO
+from sim.rtl import REPO
 
 __all__ = ["FaultCase", "FAULTS", "HEALTHY", "run_case", "run_all", "write_report", "main"]
 

@@ -13,10 +13,7 @@ from gen.model import FloatModel, IntModel
 from sim.loop import OutputScale, check_plant_latency, replay_check, run_loop
 from sim.plant import Plant, PlantConfig
 from sim.plant.bridge import spawn_plant_server
-from sim.rtl.cache import prepare_rtl
-from sim.rtl.harness import VerilatorCore, build_harness
-from sim.rtl.hdlsim import run_cocotb
-from sim.rtl.wrapper import write_clock_wrapper
+from sim.rtl import VerilatorCore, build_harness, prepare_rtl, run_cocotb, write_clock_wrapper
 
 __all__ = ["make_plant", "run_harness", "replay_intmodel", "run_float", "run_cocotb_loop"]
 

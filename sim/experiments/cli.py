@@ -74,7 +74,7 @@ from sim.plant.options import (
     options_tag,
     plant_options,
 )
-from sim.rtl.cache import REPO
+from sim.rtl import REPO
 
 __all__ = ["main", "build_parser", "DEFAULT_OUT", "RTL_BUILD_ROOT", "provenance", "PROG"]
 

@@ -79,8 +79,7 @@ from sim.loop import (
 )
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.plant.batch import BatchPlant
-from sim.rtl.cache import REPO, prepare_rtl
-from sim.rtl.harness import VerilatorCore, VerilatorCores, build_harness
+from sim.rtl import REPO, VerilatorCore, VerilatorCores, build_harness, prepare_rtl
 
 __all__ = ["ChunkSpec", "ExperimentSpec", "RtlBuild", "Pool", "source_hash", "chunk_specs",
            "compute_chunk", "compute_chunks", "batches", "store_chunk", "run_chunk",

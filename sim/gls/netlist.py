@@ -36,7 +36,7 @@ from boards.area_flow import (
     synthesise,
 )
 from gen.model import SLOW_FABRIC_PIPELINE
-from sim.rtl.cache import emit_core, keyed_dir, lock
+from sim.rtl import emit_core, keyed_dir, lock
 
 __all__ = ["Target", "TARGETS", "QUARTUS_TARGET", "cell_library", "library_modules",
            "build_netlist", "foreign_cells", "Netlist"]

@@ -22,9 +22,16 @@ import tempfile
 import time
 
 from sim.gls.netlist import Netlist, staged_library
-from sim.rtl.cache import keyed_dir, lock
-from sim.rtl.hdlsim import WAIVERS, setup_toolchain
-from sim.rtl.icarus_soak import model_rows, read_result, write_bench, write_stimulus
+from sim.rtl import (
+    WAIVERS,
+    keyed_dir,
+    lock,
+    model_rows,
+    read_result,
+    setup_toolchain,
+    write_bench,
+    write_stimulus,
+)
 
 __all__ = ["SIMULATORS", "simulate"]
 
