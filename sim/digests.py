@@ -28,8 +28,7 @@ from gen import cli
 from gen.config import preset
 from gen.schedule import SLOW_FABRIC_PIPELINE
 from hdl.emit import emit
-from sim.experiments.runner import RTL_BUILD_ROOT, run_experiments
-from sim.experiments.specs import table4_specs, table5_specs
+from sim.experiments import RTL_BUILD_ROOT, run_experiments, table4_specs, table5_specs
 
 __all__ = ["VERILOG_CONFIGS", "verilog_digests", "cosim_digest", "experiment_digests",
            "compute", "compare", "build_parser", "main"]

@@ -59,7 +59,8 @@ ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments", "sim
 
 #: Rooms entered only through their door, the package's ``__init__`` (which declares the room's
 #: public names in ``__all__``, or through :func:`gen.door.attach`).
-DOORS = ("gen.schedule", "hdl.core", "hdl.io", "boards.host", "sim.rtl")
+DOORS = ("gen.schedule", "hdl.core", "hdl.io", "boards.host", "sim.rtl",
+         "sim.experiments")
 
 #: ``(importer, imported): reason`` for imports inside functions that carry no comment.
 ALLOWED_LOCAL_IMPORTS: dict[tuple[str, str], str] = {}
