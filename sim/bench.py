@@ -60,9 +60,7 @@ from sim.loop import (
     run_batch_loop,
     run_loop,
 )
-from sim.plant import CENTRE_COUNTS, Plant
-from sim.plant.batch import BatchPlant
-from sim.plant.bridge import spawn_plant_server
+from sim.plant import CENTRE_COUNTS, BatchPlant, Plant, spawn_plant_server
 from sim.rtl import VerilatorCore, VerilatorCores, build_harness, prepare_rtl
 
 

@@ -56,8 +56,7 @@ from gen.model import IntModel
 from hdl._validating import check_only
 from hdl.board import BoardTop
 from hdl.io import Command
-from sim.plant import Plant, PlantConfig
-from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
+from sim.plant import Plant, PlantConfig, add_plant_arguments, apply_plant_options, plant_options
 from sim.rtl import REPO, VerilatorBoard, build_board_harness, wave_groups, write_gtkw
 
 __all__ = ["BoardSimulation", "BoardLink", "replay_log", "find_start", "restart_matches",

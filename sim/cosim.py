@@ -60,8 +60,13 @@ from gen.progress import Progress
 from gen.schedule import latency_cycles_for
 from sim.experiments import metrics
 from sim.loop import controller_latency_s, default_maneuvers, read_maneuvers
-from sim.plant import CENTRE_COUNTS, PlantConfig
-from sim.plant.options import add_plant_arguments, apply_plant_options, plant_options
+from sim.plant import (
+    CENTRE_COUNTS,
+    PlantConfig,
+    add_plant_arguments,
+    apply_plant_options,
+    plant_options,
+)
 from sim.rtl import CORE_HARNESS_SCOPE, core_groups, write_gtkw
 from sim.runs import make_plant, replay_intmodel, run_cocotb_loop, run_float, run_harness
 

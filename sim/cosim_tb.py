@@ -30,8 +30,7 @@ from gen.config import AdrcConfig
 from gen.design import derive
 from gen.model import OUTPUT_KEYS, IntModel
 from sim.loop import LockstepLoop, Maneuver, OutputScale
-from sim.plant import Plant, PlantConfig
-from sim.plant.bridge import spawn_plant_server
+from sim.plant import Plant, PlantConfig, spawn_plant_server
 from sim.rtl import tb_args
 
 

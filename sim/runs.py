@@ -11,8 +11,7 @@ import pathlib
 from gen.design import derive
 from gen.model import FloatModel, IntModel
 from sim.loop import OutputScale, check_plant_latency, replay_check, run_loop
-from sim.plant import Plant, PlantConfig
-from sim.plant.bridge import spawn_plant_server
+from sim.plant import Plant, PlantConfig, spawn_plant_server
 from sim.rtl import VerilatorCore, build_harness, prepare_rtl, run_cocotb, write_clock_wrapper
 
 __all__ = ["make_plant", "run_harness", "replay_intmodel", "run_float", "run_cocotb_loop"]

@@ -60,7 +60,7 @@ ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments", "sim
 #: Rooms entered only through their door, the package's ``__init__`` (which declares the room's
 #: public names in ``__all__``, or through :func:`gen.door.attach`).
 DOORS = ("gen.schedule", "hdl.core", "hdl.io", "boards.host", "sim.rtl",
-         "sim.experiments")
+         "sim.experiments", "sim.plant", "sim.gls")
 
 #: ``(importer, imported): reason`` for imports inside functions that carry no comment.
 ALLOWED_LOCAL_IMPORTS: dict[tuple[str, str], str] = {}
@@ -134,9 +134,9 @@ def door_names(path: pathlib.Path):
     for node in tree.body:
         targets = node.targets if isinstance(node, ast.Assign) else []
         if any(getattr(t, "id", None) == "__all__" for t in targets):
-            names += ast.literal_eval(node.value)
-        if isinstance(node, ast.AugAssign) and getattr(node.target, "id", None) == "__all__":
-            names += ast.literal_eval(node.value)
+            # the literal names (a ``*names`` of a lazy door's list is read below)
+            names += [n.value for n in ast.walk(node.value)
+                      if isinstance(n, ast.Constant) and isinstance(n.value, str)]
     lazy = _attach_call(tree)
     if lazy:
         names += list(lazy.get("submodules", ())) + [

@@ -12,7 +12,7 @@ from sim.experiments.analysis import score_records, table_summary
 from sim.experiments.paper import NOMINAL_MASS_KG
 from sim.experiments.runner import ExperimentSpec
 from sim.experiments.specs import table5_specs
-from sim.plant.options import apply_plant_options, options_tag
+from sim.plant import apply_plant_options, options_tag
 
 __all__ = ["CLAIM_RATIO", "Cell", "single_template", "single_cell", "tuning_tag",
            "summarise_cell", "with_ratios", "claim_holds", "grams_tag", "with_plant_options"]

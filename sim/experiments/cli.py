@@ -66,8 +66,8 @@ from sim.experiments.tune import (
     run_tuner,
 )
 from sim.loop import read_maneuvers
-from sim.plant import PlantConfig
-from sim.plant.options import (
+from sim.plant import (
+    PlantConfig,
     add_plant_arguments,
     apply_plant_options,
     grams_to_kg,

@@ -41,7 +41,7 @@ import numpy as np
 from gen import gains as _gains
 from gen.design import derive
 from sim.loop import loop_plant_config
-from sim.plant.plant import load_model, sensor_lag_coefficients
+from sim.plant import load_model, sensor_lag_coefficients
 
 __all__ = ["LinearPlant", "StateSpace", "Margins", "linear_plant", "plant_b_counts",
            "discrete_plant", "linear_controller", "closed_loop", "loop_response", "margins",

@@ -38,8 +38,7 @@ from sim.experiments.analysis import analyse
 from sim.experiments.runner import RTL_BUILD_ROOT, run_experiments
 from sim.experiments.specs import table4_specs
 from sim.loop import OutputScale, fig9_maneuvers, loop_plant_config, run_loop
-from sim.plant import Plant, PlantConfig
-from sim.plant.plant import convergence_voltages
+from sim.plant import Plant, PlantConfig, convergence_voltages
 from sim.runs import run_harness
 
 __all__ = ["BOUNDS", "PAYLOADS_KG", "step_voltages", "open_loop_distance", "fig9_pair",

@@ -47,7 +47,7 @@ from sim.experiments.cells import (
 from sim.experiments.paper import NOMINAL_MASS_KG, PERTURBED_MASS_KG
 from sim.experiments.runner import run_experiments
 from sim.experiments.specs import table4_specs
-from sim.plant.plant import PAYLOAD_TABLE2_KG
+from sim.plant import PAYLOAD_TABLE2_KG
 
 __all__ = ["FRICTIONS_N", "MASSES_KG", "PAYLOADS_KG", "SEARCH", "SEARCH_FRICTION_N",
            "CLAIM_RATIO", "Cell", "map_cells", "manipulator_cells",

@@ -77,8 +77,7 @@ from sim.loop import (
     run_batch_loop,
     run_loop,
 )
-from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
-from sim.plant.batch import BatchPlant
+from sim.plant import CENTRE_COUNTS, BatchPlant, Plant, PlantConfig
 from sim.rtl import REPO, VerilatorCore, VerilatorCores, build_harness, prepare_rtl
 
 __all__ = ["ChunkSpec", "ExperimentSpec", "RtlBuild", "Pool", "source_hash", "chunk_specs",

@@ -14,24 +14,21 @@ Kinematics of the manipulator (inverse/forward kinematics, the Jacobian and its 
 are in :class:`ManipulatorGeometry`, which reads the geometry from the compiled model so that the
 MJCF file stays the single source of truth.
 
-Run ``python -m sim.plant --workspace`` for the workspace figures quoted in the model README,
-``python -m sim.plant --convergence`` for the substep study and ``--bench`` for the step time.
+The studies of this plant (workspace, substep convergence, step time) are in
+:mod:`sim.plant.studies`, run by ``python -m sim.plant`` (:mod:`sim.plant.cli`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
 import math
 import pathlib
-import time
 from collections.abc import Sequence
 
 import mujoco
 import numpy as np
 
-from gen import cli
 from gen.checks import check_int, check_one_of, check_real
 from gen.config import AdrcConfig
 
@@ -60,6 +57,8 @@ __all__ = [
     "initial_qpos",
     "input_delay_substeps",
     "coil_time_constant_s",
+    "rotation_from_vector",
+    "PAYLOAD_TABLE2_KG",
 ]
 
 MODELS_DIR = pathlib.Path(__file__).resolve().parent / "models"
@@ -401,7 +400,7 @@ class ManipulatorGeometry:
             if np.abs(error).max() < tol_m:
                 return rotation
             omega = np.linalg.solve(self.jacobian(rotation), -error)
-            rotation = _rotation_from_vector(omega) @ rotation
+            rotation = rotation_from_vector(omega) @ rotation
         raise ValueError(f"forward kinematics did not converge for slider_m = {target.tolist()}")
 
     def joint_positions(self, rotation: np.ndarray) -> dict[str, np.ndarray]:
@@ -423,7 +422,7 @@ class ManipulatorGeometry:
         return result
 
 
-def _rotation_from_vector(omega: np.ndarray) -> np.ndarray:
+def rotation_from_vector(omega: np.ndarray) -> np.ndarray:
     quat = np.empty(4)
     mujoco.mju_axisAngle2Quat(quat, omega / max(np.linalg.norm(omega), 1e-300),
                               float(np.linalg.norm(omega)))
@@ -899,118 +898,3 @@ def _view(array: np.ndarray, indices: list[int]) -> np.ndarray:
     if stride <= 0 or any(b - a != stride for a, b in zip(indices, indices[1:])):
         raise ValueError(f"indices {indices} are not evenly spaced: the model layout changed")
     return array[indices[0]:indices[-1] + 1:stride]
-
-
-# --- studies (python -m sim.plant) ----------------------------------------------------------------
-
-def workspace_report(points_per_axis: int = 9) -> dict:
-    """Jacobian condition number and platform tilt over the whole stroke box."""
-    model = load_model(PlantConfig())
-    geometry = ManipulatorGeometry(model)
-    grid = np.linspace(-STROKE_HALF_M, STROKE_HALF_M, points_per_axis)
-    conds, tilts_deg, yaws_deg = [], [], []
-    for q in itertools.product(grid, grid, grid):
-        rotation = geometry.forward_kinematics(q)
-        conds.append(np.linalg.cond(geometry.jacobian(rotation)))
-        tilts_deg.append(math.degrees(math.acos(min(1.0, rotation[2, 2]))))
-        yaws_deg.append(math.degrees(math.atan2(rotation[1, 0] - rotation[0, 1],
-                                                rotation[0, 0] + rotation[1, 1])))
-
-    def largest_angle(axis):
-        # Bisection on the rotation angle about ``axis`` until a slider leaves the stroke.
-        lo, hi = 0.0, 1.0
-        for _ in range(50):
-            mid = 0.5 * (lo + hi)
-            rotation = _rotation_from_vector(mid * np.asarray(axis, dtype=float))
-            with np.errstate(invalid="ignore"):
-                q = geometry.inverse_kinematics(rotation)
-            lo, hi = (mid, hi) if np.all(np.abs(q) <= STROKE_HALF_M) else (lo, mid)
-        return math.degrees(lo)
-
-    tilt_by_azimuth = [largest_angle((-math.sin(psi), math.cos(psi), 0.0))
-                       for psi in np.deg2rad(np.arange(0.0, 360.0, 2.0))]
-    return {
-        "cond_max": max(conds), "cond_min": min(conds),
-        "tilt_max_deg": max(tilts_deg),
-        "tilt_all_directions_deg": min(tilt_by_azimuth),
-        "tilt_best_direction_deg": max(tilt_by_azimuth),
-        "yaw_range_deg": (min(yaws_deg), max(yaws_deg)),
-        "yaw_alone_deg": (-largest_angle((0, 0, -1)), largest_angle((0, 0, 1))),
-        "link_length_m": geometry.link_length_m,
-        "grid": points_per_axis,
-    }
-
-
-def convergence_voltages(n_channels: int, n_ticks: int, amplitude_volts: float = 12.0,
-                         tick_s: float = _CONTROLLER_DEFAULTS.period_s) -> np.ndarray:
-    """Test sequence: sines of 60, 85 and 110 Hz, one per channel, phases 0, 1, 2 rad.
-
-    At 12 V the sliders reach ~4 mm and reverse under Coulomb friction (stick-slip events); at
-    3 V they stay within ~1.5 mm.
-    """
-    t_s = np.arange(n_ticks)[:, None] * tick_s
-    freq_hz = np.array([60.0, 85.0, 110.0])[None, :n_channels]
-    phase = np.arange(n_channels)[None, :]
-    return amplitude_volts * np.sin(2 * np.pi * freq_hz * t_s + phase)
-
-
-def convergence_study(substeps_list=(1, 2, 3, 4, 5, 6, 8, 12, 24), reference_substeps: int = 96,
-                      n_ticks: int = 1000, amplitude_volts: float = 12.0,
-                      model: str = "manipulator") -> dict[int, float]:
-    """Largest slider-position error (m) against ``reference_substeps``, per substep count.
-
-    The same voltage sequence (:func:`convergence_voltages`) drives every run; no sensor noise.
-    """
-    def trace(substeps):
-        plant = Plant(PlantConfig(model=model, substeps=substeps, noise_counts=0.0))
-        volts = convergence_voltages(plant.n_channels, n_ticks, amplitude_volts)
-        result = np.empty((n_ticks, plant.n_channels))
-        for k in range(n_ticks):
-            plant.step(volts[k])
-            result[k] = plant.slider_position_m
-        return result
-
-    reference = trace(reference_substeps)
-    return {substeps: float(np.abs(trace(substeps) - reference).max())
-            for substeps in substeps_list}
-
-
-def bench(n_ticks: int = 5000, **config) -> float:
-    """Wall time of one :meth:`Plant.step`, seconds."""
-    plant = Plant(PlantConfig(**config))
-    volts = convergence_voltages(plant.n_channels, n_ticks)
-    start = time.perf_counter()
-    for k in range(n_ticks):
-        plant.step(volts[k])
-    return (time.perf_counter() - start) / n_ticks
-
-
-def build_parser():
-    parser = cli.Parser(prog="python -m sim.plant.plant", description=__doc__.splitlines()[0])
-    parser.add_argument("--workspace", action="store_true", help="kinematic workspace figures")
-    parser.add_argument("--convergence", action="store_true", help="substep convergence study")
-    parser.add_argument("--bench", action="store_true", help="time per Plant.step")
-    return parser
-
-
-def main(argv=None):
-    return cli.run(build_parser(), _main, argv)
-
-
-def _main(args):
-    if args.workspace:
-        for key, value in workspace_report().items():
-            print(f"{key}: {value}")
-    if args.convergence:
-        for model in ("manipulator", "single"):
-            for amplitude in (3.0, 12.0):
-                study = convergence_study(amplitude_volts=amplitude, model=model)
-                print(f"{model}, {amplitude} V sines, max |q - q(96 substeps)| in um:")
-                print("  " + "  ".join(f"{n}: {1e6 * e:.3f}" for n, e in study.items()))
-    if args.bench:
-        for model in ("manipulator", "single"):
-            print(f"{model}: {1e6 * bench(model=model):.1f} us per Plant.step")
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -15,9 +15,8 @@ from sim.plant.plant import (
     STROKE_HALF_M,
     Plant,
     PlantConfig,
-    convergence_study,
-    workspace_report,
 )
+from sim.plant.studies import convergence_study, workspace_report
 
 TICK_S = 48e-6
 GAIN_COUNTS_PER_M = 5.46e6
