@@ -55,12 +55,13 @@ LAYERS = {
 }
 #: Keys of LAYERS that are packages whose submodules inherit the layer (the rest are modules,
 #: or packages listed for themselves only).
-ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments", "sim.gls")
+ROOMS = ("gen", "hdl", "boards", "sim.plant", "sim.rtl", "sim.experiments", "sim.gls",
+         "sim.board_sim")
 
 #: Rooms entered only through their door, the package's ``__init__`` (which declares the room's
 #: public names in ``__all__``, or through :func:`gen.door.attach`).
 DOORS = ("gen.schedule", "hdl.core", "hdl.io", "boards.host", "sim.rtl",
-         "sim.experiments", "sim.plant", "sim.gls")
+         "sim.experiments", "sim.plant", "sim.gls", "sim.board_sim")
 
 #: ``(importer, imported): reason`` for imports inside functions that carry no comment.
 ALLOWED_LOCAL_IMPORTS: dict[tuple[str, str], str] = {}

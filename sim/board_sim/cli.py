@@ -23,44 +23,35 @@ bytes a client sent before it left still reach the board. The simulation is slow
 time; it measures its real-time factor (RTF: board seconds per wall second) and prints it with
 the ``--slack`` the host tool needs (its wall-clock timeouts multiplied by about 2 / RTF).
 
-Time mapping: control period k of the board (between the chip-select edges that start
-conversions k and k + 1) is plant tick k. Conversion k delivers the plant's reading after k
-ticks (conversion 0 the plant at rest); the plant holds, over tick k, the mean voltage the
-bridge put on the coil in that window. ``--record`` saves what the core read per conversion,
-the coil voltages and the true positions (``.npz``), so a run can be replayed through the
-:class:`gen.model.IntModel`; :class:`BoardLink` drives a :class:`BoardSimulation` from Python
-without a port (board-time timeouts), and its ``sensor_hook``/``coil_hook`` inject faults.
+The simulation itself (:class:`~sim.board_sim.simulation.BoardSimulation`, its time mapping and
+:class:`~sim.board_sim.simulation.BoardLink`, which drives it from Python without a port) is in
+:mod:`sim.board_sim.simulation`, the endpoints in :mod:`sim.board_sim.endpoints`. ``--record``
+saves what the core read per conversion, the coil voltages and the true positions (``.npz``), so a
+run can be replayed through the :class:`gen.model.IntModel` (:mod:`sim.board_sim.replay`).
 """
 
-from __future__ import annotations
-
-import errno
-import ipaddress
 import json
 import math
 import os
 import pathlib
 import signal
-import socket
 import sys
 import time
-import tty
 
 import numpy as np
 
-from boards.host import Link, protocol
+from boards.host import protocol
 from gen import cli, design_file
 from gen.board import LOG_VARIABLES
-from gen.design import derive
-from gen.model import IntModel
 from hdl._validating import check_only
 from hdl.board import BoardTop
 from hdl.io import Command
-from sim.plant import Plant, PlantConfig, add_plant_arguments, apply_plant_options, plant_options
-from sim.rtl import REPO, VerilatorBoard, build_board_harness, wave_groups, write_gtkw
+from sim.board_sim.endpoints import PtyEndpoint, SocketEndpoint, is_loopback
+from sim.board_sim.simulation import BoardSimulation
+from sim.plant import PlantConfig, add_plant_arguments, apply_plant_options, plant_options
+from sim.rtl import REPO, wave_groups, write_gtkw
 
-__all__ = ["BoardSimulation", "BoardLink", "replay_log", "find_start", "restart_matches",
-           "PtyEndpoint", "SocketEndpoint", "suggested_slack", "build_parser", "main"]
+__all__ = ["suggested_slack", "build_parser", "board_overrides", "bench", "main"]
 
 #: Wall seconds between the progress lines (board time, RTF, bytes moved).
 REPORT_EVERY_S = 5.0
@@ -72,366 +63,6 @@ def suggested_slack(rtf):
     """Timeout multiplier for the host tool at real-time factor ``rtf`` (a factor 2 of margin
     for a loaded machine), at least 1."""
     return max(1, math.ceil(2.0 / max(rtf, 1e-6)))
-
-
-class BoardSimulation:
-    """The board harness with the plant on its pins, one control period per :meth:`step`.
-
-    Parameters
-    ----------
-    cfg : AdrcConfig
-    board : BoardConfig
-        The board around the core (:class:`gen.board.BoardConfig`).
-    plant_cfg : PlantConfig
-        It must agree with ``cfg`` (:meth:`PlantConfig.check_controller`; make it with
-        :meth:`PlantConfig.for_controller`).
-    build_root : path
-        Harness build cache.
-    trace : bool
-        Use the FST-capable build (:meth:`trace`).
-    record : bool
-        Keep per-conversion records (:meth:`records`).
-    core : CoreOptions or None
-        How the core is built (:class:`gen.design_file.CoreOptions`; default the defaults).
-
-    Members
-    -------
-    board : BoardTop
-    hw : VerilatorBoard
-    plant : Plant
-    periods : int
-        Control periods completed since reset.
-    sensor_hook : callable or None
-        ``hook(period, counts) -> counts``: what the ADC converts instead of the plant's
-        reading (fault injection: stuck-at, dropout to a rail, bursts); ``None``: the plant.
-    coil_hook : callable or None
-        ``hook(period, volts) -> volts``: what the plant gets instead of the bridge's mean
-        voltages (an open coil, a supply sag); ``None``: the bridge's.
-    """
-
-    def __init__(self, cfg, board, plant_cfg, build_root, *, trace=False, record=False,
-                 log=print, core=None):
-        plant_cfg.check_controller(cfg)
-        if plant_cfg.n_channels != cfg.channels:
-            raise ValueError(f"the plant model {plant_cfg.model!r} has {plant_cfg.n_channels} "
-                             f"channels; cfg.channels is {cfg.channels}")
-        self.cfg = cfg
-        self.board = BoardTop(cfg, board, core)
-        lib = build_board_harness(self.board, build_root, trace=trace, log=log)
-        self.hw = VerilatorBoard(lib, self.board)
-        self.plant = Plant(plant_cfg)
-        self.periods = 0
-        self.sensor_hook = None
-        self.coil_hook = None
-        self._record = record
-        self._words, self._volts, self._true = [], [], []
-        self._bridge, self._leds, self._current = [], [], []
-        # The window from reset to conversion 0; conversion 0 reads the plant at rest.
-        self.hw.run_period()
-        self._convert(self.plant.reset())
-
-    def _convert(self, counts):
-        counts = [int(c) for c in counts]
-        if self.sensor_hook is not None:
-            counts = [int(c) for c in self.sensor_hook(self.periods, counts)]
-        self.hw.set_adc(counts)
-        if self._record:
-            self._words.append(self.hw.adc_words(counts))
-            self._true.append(self.plant.true_counts.tolist())
-
-    def step(self):
-        """One control period: clock the board to the next conversion, step the plant with the
-        window's mean coil voltages, set the ADC to the new reading. Returns the bytes the
-        board sent meanwhile."""
-        cycles, on_a, on_b = self.hw.run_period()
-        supply = self.cfg.supply_volts
-        bridge = [supply * (a - b) / cycles for a, b in zip(on_a, on_b)]
-        volts = bridge if self.coil_hook is None else list(self.coil_hook(self.periods, bridge))
-        if self._record:
-            self._bridge.append(bridge)
-            self._volts.append(volts)
-            self._leds.append(self.hw.leds)
-        self._convert(self.plant.step(volts))
-        if self._record:
-            self._current.append(self.plant.coil_current_a.tolist())
-        self.periods += 1
-        return self.hw.receive()
-
-    def send(self, data):
-        """Bytes onto the board's ``uart_rx`` line (queued, sent at the bit time)."""
-        self.hw.send(data)
-
-    @property
-    def board_time_s(self):
-        return self.periods * self.cfg.period_s
-
-    def first_core_conversion(self):
-        """Index (into :meth:`records`' ``adc_words``) of the conversion the core's first tick
-        reads.
-
-        The board holds the core in reset until a conversion of every channel is inside the
-        watchdog's range, and releases it so that its first tick falls right after the next
-        conversion (:mod:`hdl.board`): that conversion is the core's first sensor sample.
-        """
-        wd = self.board.watchdog
-        for k, row in enumerate(self._words):
-            if all(wd.min_counts <= w <= wd.max_counts for w in row):
-                return k + 1
-        raise ValueError("no conversion has had every channel in range: the core has not "
-                         "started")
-
-    def records(self):
-        """``{"adc_words": (conversions, channels), "volts": (periods, channels),
-        "bridge_volts": (periods, channels), "leds": (periods,), "coil_current_a": (periods,
-        channels), "true_counts": (conversions, channels)}`` as arrays (``record=True``).
-
-        Window ``k`` (``volts[k]``, ``leds[k]`` at its end) follows conversion ``k``;
-        ``bridge_volts`` is the bridge's mean voltage, ``volts`` what the plant got (they differ
-        only under a ``coil_hook``)."""
-        return {"adc_words": np.array(self._words, dtype=np.int64),
-                "volts": np.array(self._volts, dtype=float),
-                "bridge_volts": np.array(self._bridge, dtype=float),
-                "leds": np.array(self._leds, dtype=np.int64),
-                "coil_current_a": np.array(self._current, dtype=float),
-                "true_counts": np.array(self._true, dtype=float)}
-
-    def close(self):
-        self.hw.close()
-
-
-def replay_log(cfg, layout, words, *, start, targets, gain_loads=(), design=None):
-    """The log entries the :class:`gen.model.IntModel` predicts for the samples a core read.
-
-    Parameters
-    ----------
-    cfg : AdrcConfig
-    layout : LogLayout
-        The board's logger layout (channel, fields, stored formats).
-    words : sequence of sequences of int
-        The samples of the core's ticks from its first one (after a reset) on: one row per
-        tick, one value per channel.
-    start : int
-        Tick (index into ``words``) that takes the START: the log's first entry.
-    targets : sequence of int
-    gain_loads : sequence of (tick, name, raw)
-        Run-time gains: ``IntModel.load_gain(name, raw)`` before tick ``tick`` (the core's
-        gain port applies a write at the next accepted tick).
-
-    Returns
-    -------
-    list of dict
-        One entry per tick from ``start`` to the end of ``words``, real values as the host
-        decodes them (:meth:`LogLayout.decode`).
-    """
-    model = IntModel(cfg, derive(cfg) if design is None else design)
-    loads = {}
-    for tick, name, raw in gain_loads:
-        loads.setdefault(tick, []).append((name, raw))
-    expected = []
-    for k, w in enumerate(words):
-        for name, raw in loads.get(k, ()):
-            model.load_gain(name, raw)
-        if k == start:
-            model.request_start(list(targets))
-        out = model.tick(list(w))
-        if k >= start:
-            raw_values = {"y": w[layout.channel]}
-            raw_values.update({name: out[name][layout.channel] for name in layout.names
-                               if name != "y"})
-            stored = layout.quantise(raw_values)
-            expected.append({f.name: f.stored.to_real(stored[f.name]) for f in layout.fields})
-    return expected
-
-
-def find_start(layout, words, entries):
-    """The tick (index into ``words``, one row per core tick) whose sample is the log's first
-    y: the logged y sequence must occur exactly once in the samples (else ``ValueError``)."""
-    ys = [int(e["y"]) for e in entries]
-    ch = [int(w[layout.channel]) for w in words]
-    hits = [k for k in range(len(ch) - len(ys) + 1) if ch[k:k + len(ys)] == ys]
-    if len(hits) != 1:
-        raise ValueError(f"the logged y occurs {len(hits)} times in the core's samples")
-    return hits[0]
-
-
-#: Conversions from the clear's period to the restarted core's first tick (see
-#: :func:`restart_matches`).
-RESTART_OFFSET = 2
-
-
-def restart_matches(cfg, layout, words, clear_at, entries, target, gain_loads=()):
-    """``[RESTART_OFFSET]`` if the post-recovery log equals the IntModel reset and started on
-    conversion ``clear_at + RESTART_OFFSET``, else ``[]``.
-
-    The board (:mod:`hdl.board`) restarts the core on the first good sample after the clear:
-    with the CLEAR_FAULTS frame sent at the start of period ``clear_at`` it arrives after that
-    period's sample, the next sample (``clear_at + 1``) releases the core and its first tick
-    reads ``clear_at + 2``. That tick is pinned, not searched for: a restart a conversion
-    early or late fails even where equal samples in a row would have matched there too.
-    ``gain_loads``: as :func:`replay_log` (ticks from the restart)."""
-    got = [{n: e[n] for n in layout.names} for e in entries]
-    core = words[clear_at + RESTART_OFFSET:]
-    try:
-        start = find_start(layout, core, entries)
-    except ValueError:
-        return []
-    core = core[:start + len(entries)]
-    if replay_log(cfg, layout, core, start=start, targets=[target],
-                  gain_loads=gain_loads) == got:
-        return [RESTART_OFFSET]
-    return []
-
-
-class BoardLink(Link):
-    """The host tool's :class:`~boards.host.tool.Link` straight into a :class:`BoardSimulation`
-    in this process: timeouts and sleeps are board time (the simulation is stepped through
-    them), so no slack is needed. For tests and scripted runs (fault injection) that drive the
-    board from Python without a serial port."""
-
-    def __init__(self, sim):
-        self.sim = sim
-        self._pending = bytearray()
-
-    def write(self, data):
-        self.sim.send(data)
-
-    def read(self, timeout_s):
-        periods = max(1, math.ceil(timeout_s / self.sim.cfg.period_s))
-        for _ in range(periods):
-            if self._pending:
-                break
-            self._pending += self.sim.step()
-        data, self._pending = bytes(self._pending), bytearray()
-        return data
-
-    def sleep(self, seconds):
-        for _ in range(math.ceil(seconds / self.sim.cfg.period_s)):
-            self._pending += self.sim.step()
-
-
-class PtyEndpoint:
-    """A pseudo terminal: the simulation holds the master side, a client opens ``name``.
-
-    The slave side is put in raw mode (no echo, no line editing: bytes pass unchanged) and
-    closed again: reading the master then fails with EIO exactly while no client has it open,
-    which is how a client's coming and going is seen.
-    """
-
-    kind = "pty"
-
-    def __init__(self):
-        self._master, slave = os.openpty()
-        self.name = os.ttyname(slave)
-        tty.setraw(slave)
-        os.close(slave)
-        os.set_blocking(self._master, False)
-        self.connected = False
-        self.dropped_bytes = 0
-
-    @property
-    def url(self):
-        return self.name
-
-    def read(self):
-        """Bytes from the client (non-blocking; empty when none)."""
-        try:
-            data = os.read(self._master, 65536)
-        except BlockingIOError:
-            self.connected = True
-            return b""
-        except OSError as exc:
-            if exc.errno != errno.EIO:
-                raise
-            self.connected = False
-            return b""
-        self.connected = True
-        return data
-
-    def write(self, data):
-        if not self.connected:
-            self.dropped_bytes += len(data)
-            return
-        try:
-            sent = os.write(self._master, data)
-        except (BlockingIOError, OSError):
-            sent = 0
-        self.dropped_bytes += len(data) - sent
-
-    def close(self):
-        os.close(self._master)
-
-
-class SocketEndpoint:
-    """A TCP listener for pyserial's ``socket://`` URL; one client at a time."""
-
-    kind = "socket"
-
-    def __init__(self, bind="127.0.0.1", port=0):
-        self._listener = socket.create_server((bind, port))
-        self._listener.setblocking(False)
-        self.bind = bind
-        self.port = self._listener.getsockname()[1]
-        self._client = None
-        self.dropped_bytes = 0
-
-    @property
-    def url(self):
-        host = "localhost" if self.bind in ("127.0.0.1", "localhost") else self.bind
-        return f"socket://{host}:{self.port}"
-
-    @property
-    def connected(self):
-        return self._client is not None
-
-    def poll_accept(self):
-        """Take a waiting client if there is none; a second one is refused (closed)."""
-        try:
-            conn, _ = self._listener.accept()
-        except BlockingIOError:
-            return
-        if self._client is not None:
-            conn.close()
-            return
-        conn.setblocking(False)
-        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._client = conn
-
-    def read(self):
-        if self._client is None:
-            return b""
-        try:
-            data = self._client.recv(65536)
-        except BlockingIOError:
-            return b""
-        except OSError:
-            data = b""
-        if not data:                      # orderly close or reset: wait for the next client
-            self._client.close()
-            self._client = None
-        return data
-
-    def write(self, data):
-        if self._client is None:
-            self.dropped_bytes += len(data)
-            return
-        try:
-            sent = self._client.send(data)
-        except (BlockingIOError, OSError):
-            sent = 0
-        self.dropped_bytes += len(data) - sent
-
-    def close(self):
-        if self._client is not None:
-            self._client.close()
-        self._listener.close()
-
-
-def _is_loopback(host):
-    try:
-        infos = socket.getaddrinfo(host, None)
-    except socket.gaierror:
-        return False
-    return all(ipaddress.ip_address(info[4][0]).is_loopback for info in infos)
 
 
 class _StartWatch:
@@ -597,7 +228,7 @@ def _main(args):
     if args.port_kind in ("pty", "both"):
         endpoints.append(PtyEndpoint())
     if args.port_kind in ("socket", "both"):
-        if not _is_loopback(args.bind):
+        if not is_loopback(args.bind):
             print(f"board-sim: WARNING: listening on {args.bind}, not loopback: anyone who can "
                   f"reach this port can drive the simulated board (the link has no "
                   f"authentication)", flush=True)
