@@ -55,20 +55,26 @@ def _operand_fetch(b, seq, code):
         r = wf[f"r{k}"]
         m.d.comb += port.addr.eq(Mux(fin_now, Cat(wf["fin_slot"], a_ch), r)
                                  if port is a_port else r)
-    rdata_b, rdata_a = ports[0].data, a_port.data
-    # with pipe.rf_bypass, a read in its producer's write-back cycle (the block RAM returns
-    # the old word then) takes the written word, registered, instead: an add's B and A,
-    # by the microcode's bypass bits of the read's cycle, a cycle later with the data
-    w_last = None
-    if b.pipe.rf_bypass:
-        w_last = Signal(signed(b.word_bits), name="rf_bypass_word", reset_less=True)
-        byp_b, byp_a = (later_reg(m, wf[f"byp_{k_}"], f"rf_bypass_{k_}") for k_ in "ba")
-        rdata_alu_b = Mux(byp_b, w_last, rdata_b)
-        rdata_a = Mux(byp_a, w_last, rdata_a)
-    else:
-        rdata_alu_b = rdata_b
+    rdata_b = ports[0].data
+    rdata_alu_b, rdata_a, w_last = b.operand_bypass(b, wf, rdata_b, a_port.data)
     return _Operands(write_port=wp, b_word=rdata_b, alu_b_word=rdata_alu_b, a_word=rdata_a,
                      bypass_word=w_last)
+
+
+def _no_bypass(b, fields, b_word, a_word):
+    """``(alu_b_word, a_word, bypass_word)`` without ``rf_bypass``: the block RAM's words."""
+    return b_word, a_word, None
+
+
+def _bypass_last_word(b, fields, b_word, a_word):
+    """``(alu_b_word, a_word, bypass_word)`` with ``rf_bypass``: a read in its producer's
+    write-back cycle (the block RAM returns the old word then) takes the written word,
+    registered, instead: an add's B and A, by the microcode's bypass bits of the read's cycle,
+    a cycle later with the data."""
+    m = b.m
+    w_last = Signal(signed(b.word_bits), name="rf_bypass_word", reset_less=True)
+    byp_b, byp_a = (later_reg(m, fields[f"byp_{k_}"], f"rf_bypass_{k_}") for k_ in "ba")
+    return Mux(byp_b, w_last, b_word), Mux(byp_a, w_last, a_word), w_last
 
 
 def _uses_fal_v(op):
@@ -362,24 +368,25 @@ def _enables_in_stage(b, seq):
     return _Enables(on=on, use_init=use_init, r_on=r_on, on4=on4, init4=init4, r_on4=r_on4)
 
 
+def _enables_a_early(b, seq):
+    """With ``a_stages`` 2 but no ``early_controls``: the adder's enables decoded in the
+    stage before it, A's (``on3``, ``init3``) a stage earlier (:func:`_a_enables_in_stage`)."""
+    run_d = later_reg(b.m, seq.run, "run_d")
+    on3, init3 = _a_enables_in_stage(b, seq, run_d)
+    en = _enables_in_stage(b, seq)
+    en.on3, en.init3 = on3, init3
+    return en
+
+
 def _enables_early(b, seq):
-    """The enables decoded two stages before the adder's (with ``early_controls`` registered
-    again, as they fan out to every bit of R; with ``a_stages`` 2, A's select is a stage
-    earlier). ``run`` is taken a cycle late: it changes only at the tf step and at the end
-    step, and an operation on run issues after the tf step, so by this stage run_d == run."""
-    m, K_S = b.m, b.pipe.add
-    o3 = b.opk[K_S - 2]
+    """The enables decoded two stages before the adder's and registered again, as they fan out
+    to every bit of R (``early_controls``); A's (``on3``, ``init3``) by the build's
+    :attr:`~hdl.core.engine._Build.a_enables`. ``run`` is taken a cycle late: it changes only
+    at the tf step and at the end step, and an operation on run issues after the tf step, so by
+    this stage run_d == run."""
+    m = b.m
     run_d = later_reg(m, seq.run, "run_d")
-    if b.early_controls and b.a_registered:  # registered too: A's select comes right after
-        o2 = b.opk[K_S - 3]
-        init3 = later_reg(m, _init_of(b, seq, o2), "init3")
-        on3 = later_reg(m, Array([Const(1), seq.starting, run_d, Const(0)])[_pred_of(b, o2)],
-                        "on3")
-    else:
-        init3 = _init_of(b, seq, o3)
-        on3 = Array([Const(1), seq.starting, run_d, Const(0)])[_pred_of(b, o3)]
-    if not b.early_controls:
-        return _enables_in_stage_after(b, seq, on3, init3)
+    on3, init3 = b.a_enables(b, seq, run_d)
     on4, init4, r_on4 = (later_reg(m, v_, n_) for v_, n_ in
                          ((on3, "on4"), (init3, "init4"), (on3 & ~init3, "r_on4")))
     on, use_init, r_on = (later_reg(m, v_, n_) for v_, n_ in
@@ -388,12 +395,22 @@ def _enables_early(b, seq):
                     on3=on3, init3=init3)
 
 
-def _enables_in_stage_after(b, seq, on3, init3):
-    """With ``a_stages`` 2 but no ``early_controls``: the adder's enables decoded in the
-    stage before it, A's (``on3``, ``init3``) a stage earlier."""
-    en = _enables_in_stage(b, seq)
-    en.on3, en.init3 = on3, init3
-    return en
+def _a_enables_in_stage(b, seq, run_d):
+    """``(on3, init3)``: the enables of the operation two stages before the adder's, decoded in
+    that stage (``run_d`` is ``run`` a cycle late, see :func:`_enables_early`)."""
+    o3 = b.opk[b.pipe.add - 2]
+    init3 = _init_of(b, seq, o3)
+    on3 = Array([Const(1), seq.starting, run_d, Const(0)])[_pred_of(b, o3)]
+    return on3, init3
+
+
+def _a_enables_registered(b, seq, run_d):
+    """``(on3, init3)`` decoded a stage earlier and registered (``early_controls`` with
+    ``a_stages`` 2: A's select comes right after them)."""
+    m, o2 = b.m, b.opk[b.pipe.add - 3]
+    init3 = later_reg(m, _init_of(b, seq, o2), "init3")
+    on3 = later_reg(m, Array([Const(1), seq.starting, run_d, Const(0)])[_pred_of(b, o2)], "on3")
+    return on3, init3
 
 
 def _a_kind(op):
@@ -422,8 +439,7 @@ def _addend(b, seq, rf, tables, enables):
     # by channel, and registered)
     k_a = K_S - 1 - q
     ext_a = _ext(b, "s", o_a, ch_a, seq.ys, seq.tgt, init=init_a, en=a_ext,
-                 decode=(lambda fn, shape, name: b.control(fn, shape, k_a, name))
-                 if b.early_controls else None)
+                 decode=lambda fn, shape, name: b.control(fn, shape, k_a, name))
     ext_s = Signal(ext_a.shape(), name="ext_s", reset_less=True)
     m.d.sync += ext_s.eq(ext_a)
     # the intercept back at its scale (a shift per table, by wiring when they agree)

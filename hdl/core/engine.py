@@ -19,13 +19,18 @@ from ..fixedpoint import shape_of
 from .common import GAIN_NAMES, _const_mux
 from .control import _microcode, _sequencer
 from .datapath import (
+    _a_enables_in_stage,
+    _a_enables_registered,
     _add,
+    _bypass_last_word,
     _data_port,
+    _enables_a_early,
     _enables_early,
     _enables_in_stage,
     _low_zero_by_mask,
     _low_zero_by_widths,
     _multiply,
+    _no_bypass,
     _operand_fetch,
     _operands_direct,
     _operands_registered,
@@ -339,10 +344,11 @@ class _Build:
     The pipeline's options are read here, once, as the variants of the stages that differ:
     :attr:`multiplier_operands` (``mul_stages``), :attr:`barrel_shift` (``shift_stages``),
     :attr:`low_zero` and :meth:`control` (``early_controls``: a stage's controls decoded a
-    stage early and registered), :attr:`enables` (``early_controls``, ``a_stages``),
-    :attr:`clamp` (``clamp_stages``) and :attr:`bypass_word` (``rf_bypass``, ``None``
-    without it). ``opk``, ``chk`` and ``valid`` (the operation,
-    channel and valid bit of every stage) are set by :func:`_microcode`.
+    stage early and registered), :attr:`enables` and :attr:`a_enables` (``early_controls``,
+    ``a_stages``), :attr:`clamp` (``clamp_stages``), :attr:`operand_bypass` and
+    :attr:`bypass_word` (``rf_bypass``; ``bypass_word`` is ``None`` without it). ``opk``,
+    ``chk`` and ``valid`` (the operation, channel and valid bit of every stage) are set by
+    :func:`_microcode`.
     """
 
     def __init__(self, engine, m):
@@ -362,8 +368,11 @@ class _Build:
                       else len(self.ops))
         self.early_controls = pipe.early_controls
         self.a_registered = pipe.a_stages == 2
-        self.enables = (_enables_early if pipe.early_controls or self.a_registered
-                        else _enables_in_stage)
+        self.enables = (_enables_early if pipe.early_controls else
+                        _enables_a_early if self.a_registered else _enables_in_stage)
+        self.a_enables = (_a_enables_registered if pipe.early_controls and self.a_registered
+                          else _a_enables_in_stage)
+        self.operand_bypass = _bypass_last_word if pipe.rf_bypass else _no_bypass
         self.clamp = _clamp_split if pipe.clamp_stages == 2 else _clamp_one_stage
         self.low_zero = _low_zero_by_widths if pipe.early_controls else _low_zero_by_mask
         self.multiplier_operands = (_operands_registered if pipe.mul_stages == 2

@@ -230,7 +230,7 @@ def _drive_probe(b, probe, seq, rf, prod, enables, summed, wb):
                  probe.r_on.eq(_later(m, enables.r_on, K_W - K_S, "r_on")),
                  probe.sum.eq(_later(m, summed.s, K_W - K_S - 1, "sum"))]
     probe.state.update(inv_tf=seq.inv_tf)
-    if b.pipe.rf_bypass:
+    if rf.bypass_word is not None:
         # the bypass word (read in the cycle after a write-back) against the word written
         # back, a cycle later
         probe.state.update(bypass_word=rf.bypass_word,
