@@ -34,8 +34,8 @@ from boards.area_flow import (
 )
 from gen import cli
 from gen.config import preset
-from gen.model import SLOW_FABRIC_PIPELINE
 from gen.progress import Progress
+from gen.schedule import SLOW_FABRIC_PIPELINE
 from hdl.core import AdrcEngine
 from hdl.emit import emit
 
@@ -90,12 +90,12 @@ GOALS = {"les": 1500, "multipliers_18x18": 2, "m9k_blocks": 6, "latency_cycles":
 #: directory's name: fewer block RAMs (one register-file read port, the microcode in LUTs) for
 #: more latency; the pipeline for a slow fabric (placed and routed on the UP5K as well).
 VARIANTS = {"1 read port, microcode in LUTs": ("1port", {"read_ports": 1, "ucode": "logic"}),
-            "slow-fabric pipeline (`gen.model.SLOW_FABRIC_PIPELINE`)":
+            "slow-fabric pipeline (`gen.schedule.SLOW_FABRIC_PIPELINE`)":
                 ("slow_fabric", {"pipeline": SLOW_FABRIC_PIPELINE})}
 
 #: The variant placed and routed on the UP5K beside the default engine, and its run's key in
 #: the report's place-and-route results.
-UP5K_VARIANT = "slow-fabric pipeline (`gen.model.SLOW_FABRIC_PIPELINE`)"
+UP5K_VARIANT = "slow-fabric pipeline (`gen.schedule.SLOW_FABRIC_PIPELINE`)"
 UP5K_VARIANT_RUN = f"up5k_{VARIANTS[UP5K_VARIANT][0]}"
 
 

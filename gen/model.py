@@ -29,15 +29,7 @@ from . import schedule as _schedule
 from . import tables as _tables
 from .design import derive
 from .fixed import requant, rescale, saturate
-
-# The pipelines and the schedule policy live in gen.schedule; re-exported for callers that
-# import them from here.
-from .schedule import (  # noqa: F401
-    DEFAULT_PIPELINE,
-    SCHEDULE_TRIES,
-    SLOW_FABRIC_PIPELINE,
-    default_schedule,
-)
+from .schedule import default_schedule
 
 __all__ = ["IntModel", "EquationModel", "FloatModel", "float_control_law",
            "float_observer_step", "float_observer_gains", "TickOutputs",

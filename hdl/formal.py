@@ -467,7 +467,7 @@ def _registry():
         Check("core_writeback_slow_fabric",
               lambda: cf.CoreSpec(check="writeback", core_cls=cf.slow_fabric_core),
               "prove", cf.PROVE_DEPTH,
-              "the same for the slow-fabric pipeline (gen.model.SLOW_FABRIC_PIPELINE: A "
+              "the same for the slow-fabric pipeline (gen.schedule.SLOW_FABRIC_PIPELINE: A "
               "registered, the clamp's compare and select in two stages, the A and add-B "
               "reads bypassed from the write-back)"),
         Check("core_timing_slow_fabric",

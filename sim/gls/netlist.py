@@ -35,7 +35,7 @@ from boards.area_flow import (
     synth_script,
     synthesise,
 )
-from gen.model import SLOW_FABRIC_PIPELINE
+from gen.schedule import SLOW_FABRIC_PIPELINE
 from sim.rtl import emit_core, keyed_dir, lock
 
 __all__ = ["Target", "TARGETS", "QUARTUS_TARGET", "cell_library", "library_modules",
@@ -66,7 +66,7 @@ class Target:
         Channels of the core (the routed run has 1: the bare core's ports go to pads, and the
         3-channel core's 509 port bits exceed the HX8K CT256's 206 I/O).
     pipeline : object or None
-        Core pipeline (``None``: the default; :data:`gen.model.SLOW_FABRIC_PIPELINE`).
+        Core pipeline (``None``: the default; :data:`gen.schedule.SLOW_FABRIC_PIPELINE`).
     pipeline_name : str
         Its name in the report.
     """
