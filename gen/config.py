@@ -197,7 +197,7 @@ PRESETS = {
     "experiment": AdrcConfig(name="experiment", wc=525.0, wo=1700.0, b=0.75e8, period_s=48e-6,
                              alpha_p=0.75, delta_p=30.0, alpha_v=1.25, delta_v=5.0,
                              # 17 as in the simulation preset: 36-bit register-file words
-                             # (the board's core: 2 M9K fewer, 57 LEs fewer)
+                             # (fewer M9K and LEs on the board's core: docs/measurements.md)
                              state_frac_bits=17),
 }
 

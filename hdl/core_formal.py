@@ -469,7 +469,7 @@ class CoreCover(Elaboratable):
     that tick, and the tick done.
 
     ``part`` (one of :data:`COVER_PARTS`) selects them: ``"all"`` (``make formal``'s
-    ``core_cover``, every cover in one run at :func:`cover_depth`, ~2 min, the datapath
+    ``core_cover``, every cover in one run at :func:`cover_depth`, minutes, the datapath
     carried through all its steps); ``"datapath"``, the three write-back covers, at
     :data:`DATAPATH_COVER_DEPTH` steps with the same script as ``"all"``; ``"sequencer"``, the
     others, at :func:`cover_depth` with the timing check's cuts (:data:`TIMING_SBY_SCRIPT`).

@@ -52,8 +52,8 @@ __all__ = ["MODES", "STATUSES", "FormalResult", "Check", "CHECKS", "run", "run_c
 MODES = ("prove", "bmc", "cover")
 STATUSES = ("PASS", "FAIL", "UNKNOWN", "ERROR")
 #: Solver of the smtbmc engine. Yices rather than z3: the proofs take about the same time
-#: (Yosys dominates them), but the link cover at depth 24 took 13 s with yices and 170 s with
-#: z3 (measured here, 2 cores shared with other jobs).
+#: (Yosys dominates them), but the link cover at depth 24 is an order of magnitude faster with
+#: yices (docs/measurements.md).
 SOLVER = "yices"
 #: Longest a single check may take before SymbiYosys stops it (reported as ERROR).
 DEFAULT_TIMEOUT_S = 1800
@@ -491,8 +491,8 @@ def _registry():
               "reachable: done, a refused tick setting overrun, a write-back inside its "
               "bounds and ones saturating at each bound, an idle cycle after done, a gain "
               "written inside a tick; depth: one tick and a margin", quick=False),
-        # core_cover's two parts run by make test, slow as core_cover was (~25 and ~35 s):
-        # make check stays as it was
+        # core_cover's two parts run by make test (each about as slow as core_cover was, see
+        # docs/measurements.md): make check stays as it was
         Check("core_cover_datapath", lambda: cf.CoreCover(part="datapath"), "cover",
               cf.DATAPATH_COVER_DEPTH,
               "core_cover's write-back covers alone (inside its bounds, saturating at each "

@@ -24,7 +24,7 @@ How the simulators run (time mapping in :mod:`sim.loop`):
   depend on the tick spacing), the plant in process or behind the socket bridge
   (``--transport socket``).
 - ``icarus``: cocotb with the HDL clock (:mod:`sim.cosim_tb`). Icarus runs this core at
-  only ~2-5k cycles/s here (measured: ~42 ms per 100-cycle tick under load), so at the true
+  only thousands of cycles/s here (docs/measurements.md), so at the true
   2,400 cycles per tick the scenario would take hours. Its default tick is therefore the
   shortest the standalone top accepts plus two (latency + 4 cycles, about 5 min): the core's
   outputs do not depend on the divider (the tests check that such a run is bit-identical to the

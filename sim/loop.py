@@ -252,8 +252,8 @@ def _flat_trace_digest(blocks, channels, moving="%r") -> str:
 
     A tick's row ``[[u_0, ...], [ref_0, ...], ..., moving]`` of lists of ``channels`` numbers
     has for ``repr`` a ``%`` format with the ``repr`` of every number (``%r``), so a block of
-    ticks is one format call on a flat tuple: ~3x faster than ``repr`` per row for ints
-    (measured 11 -> 4 us a row), as Python builds no list per row and ``repr`` no nested
+    ticks is one format call on a flat tuple: faster than ``repr`` per row for ints
+    (docs/measurements.md), as Python builds no list per row and ``repr`` no nested
     lists. ``moving="%d"`` writes ``moving`` as the int the controllers return when the
     record holds it as a float (0.0 / 1.0 in a float array).
     """
@@ -276,7 +276,7 @@ def _array_trace_digest(outputs, channels) -> str:
 
 def _ints(readings) -> list:
     """Sensor readings as a list of Python ints (what the controllers are fed)."""
-    # ndarray.tolist() is ~20x faster than int() per NumPy element.
+    # ndarray.tolist() is much faster than int() per NumPy element (docs/measurements.md).
     if isinstance(readings, np.ndarray):
         return readings.astype(np.int64, copy=False).tolist()
     return [int(c) for c in readings]
@@ -328,7 +328,7 @@ class LockstepLoop:
         n = plant.n_channels
         self.n = n
         # Plain lists per tick, converted to arrays once at the end: per-tick numpy stores cost
-        # more than the loop's own arithmetic (~100 us per tick measured with numpy rows).
+        # more than the loop's own arithmetic (docs/measurements.md).
         # ``_flat`` holds every tick's outputs in one list, [u_0, ..., z3_last, moving] per
         # tick, while each output is a list of n numbers (the record and the digest are then
         # made from it in C-level calls: :func:`_flat_trace_digest`); from the first tick with

@@ -334,7 +334,7 @@ def run_tuner(out, base_cfg, *, preset_name="experiment", space=None, masses_kg=
     stages = []
     chosen = [r["tuning"] for r in survivors[:candidates]]
     if n_float and survivors:
-        # The float twin (batched, ~10x the IntModel's speed) on every survivor: it has the
+        # The float twin (batched, much faster than the IntModel) on every survivor: it has the
         # friction, fal() and the supply limit that the linear ranking leaves out, and gives the
         # same settled fraction as the RTL on every cell of the map (docs/tuning.md).
         t1 = time.monotonic()

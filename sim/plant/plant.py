@@ -147,11 +147,10 @@ class PlantConfig:
         ``period_s`` (default: ``AdrcConfig().period_s``, the paper's 48 us).
     substeps : int
         MuJoCo steps per tick (timestep = ``tick_s / substeps``). Default 5 from the
-        convergence study (``python -m sim.plant --convergence``): largest slider error against
-        96 substeps over 48 ms of 12 V sines (stick-slip reversals) was 20.7, 8.5, 6.3, 6.9, 3.8,
-        2.7, 2.5, 2.2, 0.55 um for 1, 2, 3, 4, 5, 6, 8, 12, 24 substeps (3 V sines: 4.0 ... 0.88
-        at 5 ... 0.15 um); 5 is the first count under 5 um, a sixth of the paper's +-30 um
-        settling band and close to the +-1.5 um sensor noise.
+        convergence study (``python -m sim.plant --convergence``, its figures in
+        docs/measurements.md): the manipulator's largest slider error against 96 substeps over
+        48 ms of 12 V sines (stick-slip reversals) is under 5 um from 5 substeps on, a sixth of
+        the paper's +-30 um settling band and close to the +-1.5 um sensor noise.
     supply_volts : float
         H-bridge supply: commanded voltages are clamped to +-``supply_volts``. The
         controller's ``supply_volts`` (default: ``AdrcConfig().supply_volts``).
@@ -539,7 +538,7 @@ def load_model(config: PlantConfig) -> mujoco.MjModel:
     model.actuator_ctrlrange[:] = (-config.supply_volts, config.supply_volts)
     model.actuator_ctrllimited[:] = 1
     # One kinematic tree per model (the manipulator's loops join everything; the coil is one
-    # body), so island discovery only costs: measured ~8 % of Plant.step, and the trajectories,
+    # body), so island discovery only costs (docs/measurements.md), and the trajectories,
     # the cosim trace digest and the Table IV/V chunk hashes stay bit-identical without it.
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_ISLAND
     return model
@@ -611,8 +610,8 @@ class Plant:
         self._lag_c1 = c1
         self._lag_y_per_m = c1 * self._counts_per_m
         self._lag_r_per_m = (a * c1 + c0) * self._counts_per_m
-        # Per-tick work is on Python floats: for 1-3 channels each numpy call (~1-2 us here)
-        # costs more than the arithmetic it does.
+        # Per-tick work is on Python floats: for 1-3 channels each numpy call costs more than
+        # the arithmetic it does (docs/measurements.md).
         self._lag_r = [0.0] * config.n_channels
         self._lagged = [0.0] * config.n_channels  # counts from the centre, before noise
         self._delay_groups = input_delay_substeps(config, coil_time_constant_s(self.model))
@@ -632,7 +631,7 @@ class Plant:
     def true_counts(self) -> np.ndarray:
         """True slider positions in counts (float; no lag, no noise, no rounding or clamping)."""
         # On Python floats: the same two IEEE operations per channel as on the array, without
-        # the two temporary arrays (~4 us of the loop's tick; read once per tick).
+        # the two temporary arrays (read once per tick; docs/measurements.md).
         cpm = self._counts_per_m
         return np.array([CENTRE_COUNTS + cpm * q for q in self._qpos.tolist()])
 
@@ -711,7 +710,7 @@ class Plant:
         ctrl[:] = volts
         values = ctrl.tolist()
         # MuJoCo would only warn (mjWARN_BADCTRL) and zero the controls: refuse instead. A sum of
-        # magnitudes catches NaN and infinity in one pass over Python floats (<1 us).
+        # magnitudes catches NaN and infinity in one pass over Python floats.
         if not sum(map(abs, values)) < 1e10:
             ctrl[:] = 0.0
             raise ValueError(f"volts = {values} must be finite (magnitudes below 1e10)")
@@ -754,7 +753,7 @@ class Plant:
             return 0.0
         x = self._site_xyz.tolist()
         (t0, p0), (t1, p1), (t2, p2) = self._loop_offsets
-        # The three loops written out (a generator costs ~1 us a tick here).
+        # The three loops written out (a generator costs more: docs/measurements.md).
         return max(
             (x[t0] - x[p0]) ** 2 + (x[t0 + 1] - x[p0 + 1]) ** 2 + (x[t0 + 2] - x[p0 + 2]) ** 2,
             (x[t1] - x[p1]) ** 2 + (x[t1 + 1] - x[p1 + 1]) ** 2 + (x[t1 + 2] - x[p1 + 2]) ** 2,

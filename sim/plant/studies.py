@@ -67,8 +67,8 @@ def convergence_voltages(n_channels: int, n_ticks: int, amplitude_volts: float =
                          tick_s: float = AdrcConfig().period_s) -> np.ndarray:
     """Test sequence: sines of 60, 85 and 110 Hz, one per channel, phases 0, 1, 2 rad.
 
-    At 12 V the sliders reach ~4 mm and reverse under Coulomb friction (stick-slip events); at
-    3 V they stay within ~1.5 mm.
+    At 12 V the sliders travel millimetres and reverse under Coulomb friction (stick-slip
+    events); at 3 V they stay within a fraction of that (docs/measurements.md).
     """
     t_s = np.arange(n_ticks)[:, None] * tick_s
     freq_hz = np.array([60.0, 85.0, 110.0])[None, :n_channels]

@@ -448,8 +448,7 @@ def build_harness(verilog_path, manifest: dict, build_root, *, trace: bool = Fal
     if trace:
         flags += ["--trace-fst", "--trace-structs"]
     # -fno-semantic-interposition / -fno-plt: in a shared library, calls between the model's
-    # eval functions otherwise go through the PLT and cannot be inlined (measured: 361 -> 300 us
-    # CPU per tick, before PGO).
+    # eval functions otherwise go through the PLT and cannot be inlined (docs/measurements.md).
     cflags = "-fPIC -std=c++17 -march=native -fno-semantic-interposition -fno-plt"
     if trace and pgo:
         raise ValueError("pgo = True is for the untraced harness (trace = False)")
