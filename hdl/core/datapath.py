@@ -417,18 +417,42 @@ def _a_kind(op):
     return {type(None): 0, Rf: 1, Intercept: 2, Ext: 3}[type(op.a)]
 
 
+@dataclass
+class _ASelect:
+    """Where A is selected (box "+4", read A): the stage ``k`` whose operation and channel
+    choose it, their enables (``on``, ``init``) and A's source kind there (``kind``), and
+    whether A is registered in that stage (``a_stages`` 2) or goes on to the adder's stage
+    combinationally."""
+    k: int
+    on: object
+    init: object
+    kind: object
+    registered: bool
+
+
+def _a_select_in_stage(b, enables):
+    """A selected in the stage before the adder's (``a_stages`` 1)."""
+    k = b.pipe.add - 1
+    return _ASelect(k=k, on=enables.on4, init=enables.init4,
+                    kind=b.control(_a_kind, 2, k, "a_kind4"), registered=False)
+
+
+def _a_select_registered(b, enables):
+    """A selected two stages before the adder's and registered (``a_stages`` 2)."""
+    k = b.pipe.add - 2
+    return _ASelect(k=k, on=enables.on3, init=enables.init3,
+                    kind=b.early(_a_kind, 2, k, "a_kind3"), registered=True)
+
+
 def _addend(b, seq, rf, tables, enables):
-    """Box "+4" (read A) into "+5": A by one-hot selects decoded here, and the input path
-    zeroed unless it is A: an AND-OR of its three sources (register file, intercept ROM, the
-    latched input or the initial value; 0 when the operation is off). With ``a_stages`` 2 all
-    of it happens a stage earlier and A is registered."""
-    m, K_S, q = b.m, b.pipe.add, int(b.a_registered)
-    if q:
-        on_a, init_a, o_a, ch_a = enables.on3, enables.init3, b.opk[K_S - 2], b.chk[K_S - 2]
-        kind_a = b.early(_a_kind, 2, K_S - 2, "a_kind3")
-    else:
-        on_a, init_a, o_a, ch_a = enables.on4, enables.init4, b.opk[K_S - 1], b.chk[K_S - 1]
-        kind_a = b.control(_a_kind, 2, K_S - 1, "a_kind4")
+    """Box "+4" (read A) into "+5": A by one-hot selects decoded in its select stage (the
+    build's :attr:`~hdl.core.engine._Build.a_select`), and the input path zeroed unless it is
+    A: an AND-OR of its three sources (register file, intercept ROM, the latched input or the
+    initial value; 0 when the operation is off)."""
+    m, K_S = b.m, b.pipe.add
+    sel = b.a_select(b, enables)
+    on_a, init_a, kind_a = sel.on, sel.init, sel.kind
+    o_a, ch_a = b.opk[sel.k], b.chk[sel.k]
     r_on_a = on_a & ~init_a
     a_rf, a_icpt = Signal(name="a_rf", reset_less=True), Signal(name="a_icpt",
                                                                 reset_less=True)
@@ -437,22 +461,19 @@ def _addend(b, seq, rf, tables, enables):
     zero_off = b.flag_of(lambda op: op.zero_when_off)(b.opk[K_S])
     # one input path for A's Ext sources and the initial values (selected a stage early too,
     # by channel, and registered)
-    k_a = K_S - 1 - q
     ext_a = _ext(b, "s", o_a, ch_a, seq.ys, seq.tgt, init=init_a, en=a_ext,
-                 decode=lambda fn, shape, name: b.control(fn, shape, k_a, name))
+                 decode=lambda fn, shape, name: b.control(fn, shape, sel.k, name))
     ext_s = Signal(ext_a.shape(), name="ext_s", reset_less=True)
     m.d.sync += ext_s.eq(ext_a)
     # the intercept back at its scale (a shift per table, by wiring when they agree)
     icpt_data, roms = tables.icpt_rd.data, tables.roms
     ip, iv = roms["p"].icpt_step_bits, roms["v"].icpt_step_bits
     icpt_a = (icpt_data << ip if ip == iv else
-              Mux(tables.fal_tbl(b.opk[K_S - q]), icpt_data << iv, icpt_data << ip))
+              Mux(tables.fal_tbl(b.opk[sel.k + 1]), icpt_data << iv, icpt_data << ip))
     a_sel = Mux(a_rf, rf.a_word, 0) | Mux(a_icpt, icpt_a, 0) | ext_s
-    a_val = Signal(signed(b.word_bits + 1), name="a_val", reset_less=bool(q))
-    if q:
-        m.d.sync += a_val.eq(a_sel)
-    else:
-        m.d.comb += a_val.eq(a_sel)
+    a_val = Signal(signed(b.word_bits + 1), name="a_val", reset_less=sel.registered)
+    domain = m.d.sync if sel.registered else m.d.comb
+    domain += a_val.eq(a_sel)
     return a_val, zero_off
 
 

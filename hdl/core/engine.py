@@ -21,6 +21,8 @@ from .control import _microcode, _sequencer
 from .datapath import (
     _a_enables_in_stage,
     _a_enables_registered,
+    _a_select_in_stage,
+    _a_select_registered,
     _add,
     _bypass_last_word,
     _data_port,
@@ -344,8 +346,8 @@ class _Build:
     The pipeline's options are read here, once, as the variants of the stages that differ:
     :attr:`multiplier_operands` (``mul_stages``), :attr:`barrel_shift` (``shift_stages``),
     :attr:`low_zero` and :meth:`control` (``early_controls``: a stage's controls decoded a
-    stage early and registered), :attr:`enables` and :attr:`a_enables` (``early_controls``,
-    ``a_stages``), :attr:`clamp` (``clamp_stages``), :attr:`operand_bypass` and
+    stage early and registered), :attr:`enables`, :attr:`a_enables` and :attr:`a_select`
+    (``early_controls``, ``a_stages``), :attr:`clamp` (``clamp_stages``), :attr:`operand_bypass` and
     :attr:`bypass_word` (``rf_bypass``; ``bypass_word`` is ``None`` without it). ``opk``,
     ``chk`` and ``valid`` (the operation, channel and valid bit of every stage) are set by
     :func:`_microcode`.
@@ -372,6 +374,7 @@ class _Build:
                         _enables_a_early if self.a_registered else _enables_in_stage)
         self.a_enables = (_a_enables_registered if pipe.early_controls and self.a_registered
                           else _a_enables_in_stage)
+        self.a_select = _a_select_registered if self.a_registered else _a_select_in_stage
         self.operand_bypass = _bypass_last_word if pipe.rf_bypass else _no_bypass
         self.clamp = _clamp_split if pipe.clamp_stages == 2 else _clamp_one_stage
         self.low_zero = _low_zero_by_widths if pipe.early_controls else _low_zero_by_mask
