@@ -333,6 +333,28 @@ def test_every_door_declares_its_public_names():
             assert (REPO / room.replace(".", "/") / f"{sub}.py").exists(), f"{room}.{sub}"
 
 
+def test_every_room_has_a_door():
+    """Every sub-package of the product code is a room of :data:`DOORS` (a new one gets its
+    door, and the checker then holds outsiders to it)."""
+    rooms = {module_name(p, REPO) for pkg in PACKAGES for p in (REPO / pkg).rglob("__init__.py")}
+    assert rooms - set(PACKAGES) == set(DOORS), sorted((rooms - set(PACKAGES)) ^ set(DOORS))
+
+
+def _is_program(path: pathlib.Path) -> bool:
+    tree = ast.parse(path.read_text())
+    return any(isinstance(n, ast.If) and "__main__" in ast.unparse(n.test) for n in tree.body)
+
+
+def test_no_door_imports_a_program_of_its_room(graph):
+    """``python -m room.module`` imports the room's door first: a door that imported the
+    program's module already would make runpy run a second copy of it (a RuntimeWarning), so
+    such a module's names go through a lazy door (:func:`gen.door.attach`) or stay out."""
+    modules, edges = graph
+    eager = [e for e in edges if e.src in DOORS and e.line and _inside(e.dst, e.src)]
+    found = [str(e) for e in eager if e.dst in modules and _is_program(modules[e.dst])]
+    assert not found, "\n" + "\n".join(found)
+
+
 def test_checker_reports_an_import_around_a_door(tmp_path):
     """A fake tree with a room whose door is bypassed: the checker names that import only."""
     files = {
