@@ -3,7 +3,7 @@
 ``python -m sim.experiments.reduced_plant`` (``make reduced-plant``) runs both plants on the
 same inputs and writes ``build/reports/reduced_plant.md`` (and ``.json``):
 
-- open loop, no noise: 12 V sines (:func:`sim.plant.plant.convergence_voltages`, 48 ms,
+- open loop, no noise: 12 V sines (:func:`sim.plant.studies.convergence_voltages`, 48 ms,
   stick-slip reversals) and 12 V steps (square waves into the end stops), at 0, 50 and 200 g
   payload: the largest difference of the true slider positions;
 - closed loop, Fig. 9 (three maneuvers, the loop's input delay, sensor noise of the same
