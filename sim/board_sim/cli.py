@@ -224,20 +224,7 @@ def _main(args):
             sim.close()
         return 0
 
-    endpoints = []
-    if args.port_kind in ("pty", "both"):
-        endpoints.append(PtyEndpoint())
-    if args.port_kind in ("socket", "both"):
-        if not is_loopback(args.bind):
-            print(f"board-sim: WARNING: listening on {args.bind}, not loopback: anyone who can "
-                  f"reach this port can drive the simulated board (the link has no "
-                  f"authentication)", flush=True)
-        try:
-            endpoints.append(SocketEndpoint(args.bind, args.port))
-        except OSError as exc:
-            sim.close()
-            raise cli.UserError(f"--bind {args.bind} --port {args.port}: cannot listen there "
-                                f"({exc}); choose another --port (0: any free one)") from exc
+    endpoints = _open_endpoints(args, sim)
     sockets = [e for e in endpoints if e.kind == "socket"]
     info = sim.board.describe()
     for e in endpoints:
@@ -312,31 +299,55 @@ def _main(args):
     except (KeyboardInterrupt, _Stop):
         pass
     finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        wall = time.perf_counter() - wall0
-        if tracing:
-            sim.hw.trace(None)
-            gtkw = write_gtkw(args.fst, wave_groups(sim.board.design))
-            print(f"board-sim: wrote {args.fst} and {gtkw} (window cut short)", flush=True)
-        for e in endpoints:
-            e.close()
-        summary = {"periods": sim.periods, "board_s": sim.board_time_s, "wall_s": wall,
-                   "rtf": sim.board_time_s / wall if wall > 0 else None,
-                   "cycles": sim.hw.cycles, "framing_errors": sim.hw.framing_errors,
-                   "first_core_conversion": (sim.first_core_conversion()
-                                             if args.record is not None else None),
-                   "bytes_to_board": sim.hw.bytes_sent, "board": info,
-                   "design": design.describe(),
-                   "dropped_bytes": {e.kind: e.dropped_bytes for e in endpoints}}
-        if args.record is not None:
-            path = pathlib.Path(args.record)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            np.savez(path, **sim.records())
-            path.with_suffix(".json").write_text(json.dumps(summary, indent=1, default=str))
-        sim.close()
-        print(f"board-sim: stopped after {sim.board_time_s:.3f} s of board time in "
-              f"{wall:.1f} s (RTF {summary['rtf'] or 0:.3f})", flush=True)
+        _finish(args, sim, endpoints, info, design, time.perf_counter() - wall0, tracing)
     return 0
+
+
+def _open_endpoints(args, sim):
+    """The serial endpoints ``--port-kind`` asks for (a socket off loopback with a warning)."""
+    endpoints = []
+    if args.port_kind in ("pty", "both"):
+        endpoints.append(PtyEndpoint())
+    if args.port_kind in ("socket", "both"):
+        if not is_loopback(args.bind):
+            print(f"board-sim: WARNING: listening on {args.bind}, not loopback: anyone who can "
+                  f"reach this port can drive the simulated board (the link has no "
+                  f"authentication)", flush=True)
+        try:
+            endpoints.append(SocketEndpoint(args.bind, args.port))
+        except OSError as exc:
+            sim.close()
+            raise cli.UserError(f"--bind {args.bind} --port {args.port}: cannot listen there "
+                                f"({exc}); choose another --port (0: any free one)") from exc
+    return endpoints
+
+
+def _finish(args, sim, endpoints, info, design, wall, tracing):
+    """At the end of a run (stopped or not): the open FST window closed, the endpoints closed,
+    the ``--record`` saved with its summary, the harness closed, the last line printed."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if tracing:
+        sim.hw.trace(None)
+        gtkw = write_gtkw(args.fst, wave_groups(sim.board.design))
+        print(f"board-sim: wrote {args.fst} and {gtkw} (window cut short)", flush=True)
+    for e in endpoints:
+        e.close()
+    summary = {"periods": sim.periods, "board_s": sim.board_time_s, "wall_s": wall,
+               "rtf": sim.board_time_s / wall if wall > 0 else None,
+               "cycles": sim.hw.cycles, "framing_errors": sim.hw.framing_errors,
+               "first_core_conversion": (sim.first_core_conversion()
+                                         if args.record is not None else None),
+               "bytes_to_board": sim.hw.bytes_sent, "board": info,
+               "design": design.describe(),
+               "dropped_bytes": {e.kind: e.dropped_bytes for e in endpoints}}
+    if args.record is not None:
+        path = pathlib.Path(args.record)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, **sim.records())
+        path.with_suffix(".json").write_text(json.dumps(summary, indent=1, default=str))
+    sim.close()
+    print(f"board-sim: stopped after {sim.board_time_s:.3f} s of board time in "
+          f"{wall:.1f} s (RTF {summary['rtf'] or 0:.3f})", flush=True)
 
 
 if __name__ == "__main__":
