@@ -350,8 +350,8 @@ def test_no_door_imports_a_program_of_its_room(graph):
     program's module already would make runpy run a second copy of it (a RuntimeWarning), so
     such a module's names go through a lazy door (:func:`gen.door.attach`) or stay out."""
     modules, edges = graph
-    eager = [e for e in edges if e.src in DOORS and e.line and _inside(e.dst, e.src)]
-    found = [str(e) for e in eager if e.dst in modules and _is_program(modules[e.dst])]
+    eager = {e.dst: e for e in edges if e.src in DOORS and e.line and _inside(e.dst, e.src)}
+    found = [str(e) for dst, e in eager.items() if dst in modules and _is_program(modules[dst])]
     assert not found, "\n" + "\n".join(found)
 
 
