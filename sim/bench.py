@@ -74,11 +74,8 @@ from sim.native import (
     run_native_batch_loop,
     run_native_loop,
 )
-from sim.plant import CENTRE_COUNTS, Plant
-from sim.plant.batch import BatchPlant
-from sim.plant.bridge import spawn_plant_server
-from sim.rtl.cache import prepare_rtl
-from sim.rtl.harness import VerilatorCore, VerilatorCores, build_harness
+from sim.plant import CENTRE_COUNTS, BatchPlant, Plant, spawn_plant_server
+from sim.rtl import VerilatorCore, VerilatorCores, build_harness, prepare_rtl
 
 
 def _median_us(fn, ticks, repeats):

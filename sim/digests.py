@@ -37,8 +37,7 @@ from gen import cli, design_file
 from gen.config import preset
 from gen.schedule import SLOW_FABRIC_PIPELINE
 from hdl.emit import emit
-from sim.experiments.runner import RTL_BUILD_ROOT, run_experiments
-from sim.experiments.specs import table4_specs, table5_specs
+from sim.experiments import RTL_BUILD_ROOT, run_experiments, table4_specs, table5_specs
 from sim.plant import PlantConfig
 
 __all__ = ["VERILOG_CONFIGS", "PIECES", "PIECE_PRESETS", "verilog_digests", "cosim_digest",

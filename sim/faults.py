@@ -56,16 +56,16 @@ import time
 import numpy as np
 import pywellen
 
-from boards.host.tool import Board
+from boards.host import Board
 from gen import cli, design_file
 from gen.board import BoardConfig
 from gen.design import derive
 from hdl._validating import check_only
 from hdl.board import LED_BITS, BoardTop
-from hdl.io.link_format import Fault, Result
+from hdl.io import Fault, Result
 from sim.board_sim import BoardLink, BoardSimulation, restart_matches
 from sim.plant import PlantConfig
-from sim.rtl.cache import REPO
+from sim.rtl import REPO
 
 __all__ = ["FaultCase", "FAULTS", "HEALTHY", "run_case", "run_all", "write_report", "main"]
 

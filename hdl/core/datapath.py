@@ -55,20 +55,26 @@ def _operand_fetch(b, seq, code):
         r = wf[f"r{k}"]
         m.d.comb += port.addr.eq(Mux(fin_now, Cat(wf["fin_slot"], a_ch), r)
                                  if port is a_port else r)
-    rdata_b, rdata_a = ports[0].data, a_port.data
-    # with pipe.rf_bypass, a read in its producer's write-back cycle (the block RAM returns
-    # the old word then) takes the written word, registered, instead: an add's B and A,
-    # by the microcode's bypass bits of the read's cycle, a cycle later with the data
-    w_last = None
-    if b.pipe.rf_bypass:
-        w_last = Signal(signed(b.word_bits), name="rf_bypass_word", reset_less=True)
-        byp_b, byp_a = (later_reg(m, wf[f"byp_{k_}"], f"rf_bypass_{k_}") for k_ in "ba")
-        rdata_alu_b = Mux(byp_b, w_last, rdata_b)
-        rdata_a = Mux(byp_a, w_last, rdata_a)
-    else:
-        rdata_alu_b = rdata_b
+    rdata_b = ports[0].data
+    rdata_alu_b, rdata_a, w_last = b.operand_bypass(b, wf, rdata_b, a_port.data)
     return _Operands(write_port=wp, b_word=rdata_b, alu_b_word=rdata_alu_b, a_word=rdata_a,
                      bypass_word=w_last)
+
+
+def _no_bypass(b, fields, b_word, a_word):
+    """``(alu_b_word, a_word, bypass_word)`` without ``rf_bypass``: the block RAM's words."""
+    return b_word, a_word, None
+
+
+def _bypass_last_word(b, fields, b_word, a_word):
+    """``(alu_b_word, a_word, bypass_word)`` with ``rf_bypass``: a read in its producer's
+    write-back cycle (the block RAM returns the old word then) takes the written word,
+    registered, instead: an add's B and A, by the microcode's bypass bits of the read's cycle,
+    a cycle later with the data."""
+    m = b.m
+    w_last = Signal(signed(b.word_bits), name="rf_bypass_word", reset_less=True)
+    byp_b, byp_a = (later_reg(m, fields[f"byp_{k_}"], f"rf_bypass_{k_}") for k_ in "ba")
+    return Mux(byp_b, w_last, b_word), Mux(byp_a, w_last, a_word), w_last
 
 
 def _uses_fal_v(op):
@@ -362,24 +368,25 @@ def _enables_in_stage(b, seq):
     return _Enables(on=on, use_init=use_init, r_on=r_on, on4=on4, init4=init4, r_on4=r_on4)
 
 
+def _enables_a_early(b, seq):
+    """With ``a_stages`` 2 but no ``early_controls``: the adder's enables decoded in the
+    stage before it, A's (``on3``, ``init3``) a stage earlier (:func:`_a_enables_in_stage`)."""
+    run_d = later_reg(b.m, seq.run, "run_d")
+    on3, init3 = _a_enables_in_stage(b, seq, run_d)
+    en = _enables_in_stage(b, seq)
+    en.on3, en.init3 = on3, init3
+    return en
+
+
 def _enables_early(b, seq):
-    """The enables decoded two stages before the adder's (with ``early_controls`` registered
-    again, as they fan out to every bit of R; with ``a_stages`` 2, A's select is a stage
-    earlier). ``run`` is taken a cycle late: it changes only at the tf step and at the end
-    step, and an operation on run issues after the tf step, so by this stage run_d == run."""
-    m, K_S = b.m, b.pipe.add
-    o3 = b.opk[K_S - 2]
+    """The enables decoded two stages before the adder's and registered again, as they fan out
+    to every bit of R (``early_controls``); A's (``on3``, ``init3``) by the build's
+    :attr:`~hdl.core.engine._Build.a_enables`. ``run`` is taken a cycle late: it changes only
+    at the tf step and at the end step, and an operation on run issues after the tf step, so by
+    this stage run_d == run."""
+    m = b.m
     run_d = later_reg(m, seq.run, "run_d")
-    if b.early_controls and b.a_registered:  # registered too: A's select comes right after
-        o2 = b.opk[K_S - 3]
-        init3 = later_reg(m, _init_of(b, seq, o2), "init3")
-        on3 = later_reg(m, Array([Const(1), seq.starting, run_d, Const(0)])[_pred_of(b, o2)],
-                        "on3")
-    else:
-        init3 = _init_of(b, seq, o3)
-        on3 = Array([Const(1), seq.starting, run_d, Const(0)])[_pred_of(b, o3)]
-    if not b.early_controls:
-        return _enables_in_stage_after(b, seq, on3, init3)
+    on3, init3 = b.a_enables(b, seq, run_d)
     on4, init4, r_on4 = (later_reg(m, v_, n_) for v_, n_ in
                          ((on3, "on4"), (init3, "init4"), (on3 & ~init3, "r_on4")))
     on, use_init, r_on = (later_reg(m, v_, n_) for v_, n_ in
@@ -388,30 +395,64 @@ def _enables_early(b, seq):
                     on3=on3, init3=init3)
 
 
-def _enables_in_stage_after(b, seq, on3, init3):
-    """With ``a_stages`` 2 but no ``early_controls``: the adder's enables decoded in the
-    stage before it, A's (``on3``, ``init3``) a stage earlier."""
-    en = _enables_in_stage(b, seq)
-    en.on3, en.init3 = on3, init3
-    return en
+def _a_enables_in_stage(b, seq, run_d):
+    """``(on3, init3)``: the enables of the operation two stages before the adder's, decoded in
+    that stage (``run_d`` is ``run`` a cycle late, see :func:`_enables_early`)."""
+    o3 = b.opk[b.pipe.add - 2]
+    init3 = _init_of(b, seq, o3)
+    on3 = Array([Const(1), seq.starting, run_d, Const(0)])[_pred_of(b, o3)]
+    return on3, init3
+
+
+def _a_enables_registered(b, seq, run_d):
+    """``(on3, init3)`` decoded a stage earlier and registered (``early_controls`` with
+    ``a_stages`` 2: A's select comes right after them)."""
+    m, o2 = b.m, b.opk[b.pipe.add - 3]
+    init3 = later_reg(m, _init_of(b, seq, o2), "init3")
+    on3 = later_reg(m, Array([Const(1), seq.starting, run_d, Const(0)])[_pred_of(b, o2)], "on3")
+    return on3, init3
 
 
 def _a_kind(op):
     return {type(None): 0, Rf: 1, Intercept: 2, Ext: 3}[type(op.a)]
 
 
+@dataclass
+class _ASelect:
+    """Where A is selected (box "+4", read A): the stage ``k`` whose operation and channel
+    choose it, their enables (``on``, ``init``) and A's source kind there (``kind``), and
+    whether A is registered in that stage (``a_stages`` 2) or goes on to the adder's stage
+    combinationally."""
+    k: int
+    on: object
+    init: object
+    kind: object
+    registered: bool
+
+
+def _a_select_in_stage(b, enables):
+    """A selected in the stage before the adder's (``a_stages`` 1)."""
+    k = b.pipe.add - 1
+    return _ASelect(k=k, on=enables.on4, init=enables.init4,
+                    kind=b.control(_a_kind, 2, k, "a_kind4"), registered=False)
+
+
+def _a_select_registered(b, enables):
+    """A selected two stages before the adder's and registered (``a_stages`` 2)."""
+    k = b.pipe.add - 2
+    return _ASelect(k=k, on=enables.on3, init=enables.init3,
+                    kind=b.early(_a_kind, 2, k, "a_kind3"), registered=True)
+
+
 def _addend(b, seq, rf, tables, enables):
-    """Box "+4" (read A) into "+5": A by one-hot selects decoded here, and the input path
-    zeroed unless it is A: an AND-OR of its three sources (register file, intercept ROM, the
-    latched input or the initial value; 0 when the operation is off). With ``a_stages`` 2 all
-    of it happens a stage earlier and A is registered."""
-    m, K_S, q = b.m, b.pipe.add, int(b.a_registered)
-    if q:
-        on_a, init_a, o_a, ch_a = enables.on3, enables.init3, b.opk[K_S - 2], b.chk[K_S - 2]
-        kind_a = b.early(_a_kind, 2, K_S - 2, "a_kind3")
-    else:
-        on_a, init_a, o_a, ch_a = enables.on4, enables.init4, b.opk[K_S - 1], b.chk[K_S - 1]
-        kind_a = b.control(_a_kind, 2, K_S - 1, "a_kind4")
+    """Box "+4" (read A) into "+5": A by one-hot selects decoded in its select stage (the
+    build's :attr:`~hdl.core.engine._Build.a_select`), and the input path zeroed unless it is
+    A: an AND-OR of its three sources (register file, intercept ROM, the latched input or the
+    initial value; 0 when the operation is off)."""
+    m, K_S = b.m, b.pipe.add
+    sel = b.a_select(b, enables)
+    on_a, init_a, kind_a = sel.on, sel.init, sel.kind
+    o_a, ch_a = b.opk[sel.k], b.chk[sel.k]
     r_on_a = on_a & ~init_a
     a_rf, a_icpt = Signal(name="a_rf", reset_less=True), Signal(name="a_icpt",
                                                                 reset_less=True)
@@ -420,23 +461,19 @@ def _addend(b, seq, rf, tables, enables):
     zero_off = b.flag_of(lambda op: op.zero_when_off)(b.opk[K_S])
     # one input path for A's Ext sources and the initial values (selected a stage early too,
     # by channel, and registered)
-    k_a = K_S - 1 - q
     ext_a = _ext(b, "s", o_a, ch_a, seq.ys, seq.tgt, init=init_a, en=a_ext,
-                 decode=(lambda fn, shape, name: b.control(fn, shape, k_a, name))
-                 if b.early_controls else None)
+                 decode=lambda fn, shape, name: b.control(fn, shape, sel.k, name))
     ext_s = Signal(ext_a.shape(), name="ext_s", reset_less=True)
     m.d.sync += ext_s.eq(ext_a)
     # the intercept back at its scale (a shift per table, by wiring when they agree)
     icpt_data, roms = tables.icpt_rd.data, tables.roms
     ip, iv = roms["p"].icpt_step_bits, roms["v"].icpt_step_bits
     icpt_a = (icpt_data << ip if ip == iv else
-              Mux(tables.fal_tbl(b.opk[K_S - q]), icpt_data << iv, icpt_data << ip))
+              Mux(tables.fal_tbl(b.opk[sel.k + 1]), icpt_data << iv, icpt_data << ip))
     a_sel = Mux(a_rf, rf.a_word, 0) | Mux(a_icpt, icpt_a, 0) | ext_s
-    a_val = Signal(signed(b.word_bits + 1), name="a_val", reset_less=bool(q))
-    if q:
-        m.d.sync += a_val.eq(a_sel)
-    else:
-        m.d.comb += a_val.eq(a_sel)
+    a_val = Signal(signed(b.word_bits + 1), name="a_val", reset_less=sel.registered)
+    domain = m.d.sync if sel.registered else m.d.comb
+    domain += a_val.eq(a_sel)
     return a_val, zero_off
 
 

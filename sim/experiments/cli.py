@@ -71,15 +71,15 @@ from sim.experiments.tune import (
     run_tuner,
 )
 from sim.loop import read_maneuvers
-from sim.plant import PlantConfig
-from sim.plant.options import (
+from sim.plant import (
+    PlantConfig,
     add_plant_arguments,
     apply_plant_options,
     grams_to_kg,
     options_tag,
     plant_options,
 )
-from sim.rtl.cache import REPO
+from sim.rtl import REPO
 
 __all__ = ["main", "build_parser", "DEFAULT_OUT", "RTL_BUILD_ROOT", "provenance", "PROG"]
 

@@ -3,7 +3,7 @@
 ``python -m sim.experiments.reduced_plant`` (``make reduced-plant``) runs both plants on the
 same inputs and writes ``build/reports/reduced_plant.md`` (and ``.json``):
 
-- open loop, no noise: 12 V sines (:func:`sim.plant.plant.convergence_voltages`, 48 ms,
+- open loop, no noise: 12 V sines (:func:`sim.plant.studies.convergence_voltages`, 48 ms,
   stick-slip reversals) and 12 V steps (square waves into the end stops), at 0, 50 and 200 g
   payload: the largest difference of the true slider positions;
 - closed loop, Fig. 9 (three maneuvers, the loop's input delay, sensor noise of the same
@@ -38,8 +38,7 @@ from sim.experiments.analysis import analyse
 from sim.experiments.runner import RTL_BUILD_ROOT, run_experiments
 from sim.experiments.specs import table4_specs
 from sim.loop import OutputScale, fig9_maneuvers, loop_plant_config, run_loop
-from sim.plant import Plant, PlantConfig
-from sim.plant.plant import convergence_voltages
+from sim.plant import Plant, PlantConfig, convergence_voltages
 from sim.runs import run_harness
 
 __all__ = ["BOUNDS", "PAYLOADS_KG", "step_voltages", "open_loop_distance", "fig9_pair",

@@ -78,10 +78,8 @@ from sim.loop import (
     run_loop,
 )
 from sim.native import NativeUnavailable, fallback_note, run_native_batch_loop, run_native_loop
-from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
-from sim.plant.batch import BatchPlant
-from sim.rtl.cache import REPO, prepare_rtl
-from sim.rtl.harness import VerilatorCore, VerilatorCores, build_harness
+from sim.plant import CENTRE_COUNTS, BatchPlant, Plant, PlantConfig
+from sim.rtl import REPO, VerilatorCore, VerilatorCores, build_harness, prepare_rtl
 
 __all__ = ["ChunkSpec", "ExperimentSpec", "RtlBuild", "Pool", "source_hash", "chunk_specs",
            "compute_chunk", "compute_chunks", "batches", "store_chunk", "run_chunk",

@@ -41,11 +41,16 @@ from sim.loop import (
     batch_results,
     replay_check,
 )
-from sim.plant import BatchReducedPlant, Plant, ReducedPlant
-from sim.plant.batch import BatchPlant
-from sim.plant.plant import NOISE_BLOCK_TICKS, noise_block, slider_joints
-from sim.rtl.cache import REPO, keyed_dir, lock
-from sim.rtl.harness import VerilatorCore, VerilatorCores
+from sim.plant import (
+    NOISE_BLOCK_TICKS,
+    BatchPlant,
+    BatchReducedPlant,
+    Plant,
+    ReducedPlant,
+    noise_block,
+    slider_joints,
+)
+from sim.rtl import REPO, VerilatorCore, VerilatorCores, keyed_dir, lock
 
 __all__ = ["SOURCE", "NativeUnavailable", "library", "native_loop_supported", "run_native_loop",
            "native_batch_supported", "run_native_batch_loop",
