@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from gen import design_file as df
+from sim.experiments import RTL_BUILD_ROOT
 from sim.loop import controller_latency_s, default_maneuvers
 from sim.plant import CENTRE_COUNTS, Plant, PlantConfig
 from sim.runs import run_harness
@@ -120,7 +121,7 @@ def test_a_design_file_with_a_missing_name_fails_before_anything_is_built(tmp_pa
 
 
 @pytest.mark.slow
-def test_user_mjcf_in_closed_loop_with_the_rtl_equals_the_intmodel(tmp_path, build_root):
+def test_user_mjcf_in_closed_loop_with_the_rtl_equals_the_intmodel(tmp_path):
     """The spring rig with the experiment controller and the RTL (native Verilator harness)
     in the loop: the RTL equals the IntModel on every tick, and the slider goes to the
     target and back."""
@@ -134,7 +135,8 @@ def test_user_mjcf_in_closed_loop_with_the_rtl_equals_the_intmodel(tmp_path, bui
     maneuvers = default_maneuvers(cfg, ticks_per_maneuver=520, lead_ticks=20)
     assert [m.targets_counts for m in maneuvers] == [(CENTRE_COUNTS + 5460,), (CENTRE_COUNTS,),
                                                      (CENTRE_COUNTS - 5460,)]
-    res = run_harness(cfg, Plant(plant_cfg), maneuvers, 1580, build_root / "user_mjcf",
+    # the experiments' build root: their one-channel harness is this one (one build, shared)
+    res = run_harness(cfg, Plant(plant_cfg), maneuvers, 1580, RTL_BUILD_ROOT,
                       check=True, log=lambda *a: None)
     assert res["mismatches"] == 0
     true_um = (np.asarray(res["true"])[:, 0] - CENTRE_COUNTS) / cfg.sensor_gain_counts_per_um
