@@ -61,18 +61,21 @@ from pathlib import Path
 __all__ = [
     "EP4CE22",
     "ECP5_DEVICES",
+    "ICE40_BRAM_INIT_FIX",
     "ICE40_DEVICES",
     "M9K_COUNT_CELL",
     "SYNTH_OPTIONS",
     "ToolError",
     "ecp5_fmax",
     "estimate_intel",
+    "ice40_bram_init_split",
     "ice40_fmax",
     "le_breakdown",
     "place_and_route",
     "run_yosys",
     "stage_sources",
     "synth_command",
+    "synth_lines",
     "synth_script",
     "synthesise",
     "write_area_report",
@@ -661,11 +664,69 @@ def synth_command(arch, device, top):
     return f"synth_{arch} -top {top}{SYNTH_OPTIONS[arch][device]}"
 
 
+#: The iCE40 block-RAM init workaround, between ``synth_ice40``'s two halves (see
+#: :func:`ice40_bram_init_split`). Yosys 0.71's ``share/ice40/brams_map.v`` reorders each
+#: 16-bit word of a block RAM's ``INIT`` with two XOR delta swaps (bit i with bit i+7, then
+#: bit i with bit i+2); ``memory_libmap`` leaves the ``INIT`` bits of a RAM's unused data
+#: lanes undefined (x), and an XOR with an x bit makes both swapped bits x. So a ROM whose
+#: last SB_RAM40_4K holds fewer than 16 data bits loses the init of every lane whose swap
+#: partner is unused (an 18-bit ROM: bit 17; the 3-channel core's 36-bit microcode ROM: bit
+#: 35), and nextpnr programs the lost bits as 0. Zeroing the undefined bits of the mapped
+#: cells (``$__ICE40_RAM4K_``, before ``brams_map.v``) keeps every used bit; the mapping, and
+#: so every cell count, is unchanged. Reproducer: ``tests/sim/gls/test_ice40_bram_init.py``.
+#: The ``memory_libmap`` line is ``synth_ice40``'s own for options without ``-spram`` and
+#: ``-nobram`` (its ``map_ram`` step, ``help synth_ice40``).
+ICE40_BRAM_INIT_FIX = (
+    "memory_libmap -lib +/ice40/brams.txt -lib +/ice40/spram.txt -no-auto-huge",
+    "setundef -zero -params t:$__ICE40_RAM4K_",
+)
+
+
+def ice40_bram_init_split(options):
+    """``synth_ice40 <options>`` as its first half (extra options: up to the block-RAM step)
+    and the lines that finish it with :data:`ICE40_BRAM_INIT_FIX` in between.
+
+    Parameters
+    ----------
+    options : str
+        The ``synth_ice40`` options, ``-top`` among them.
+
+    Returns
+    -------
+    tuple
+        (options to append to the first ``synth_ice40``, lines after it; the last one is the
+        second ``synth_ice40``, to which a ``-json`` may be appended).
+
+    Raises
+    ------
+    ValueError
+        If ``options`` has ``-spram`` or ``-nobram`` (``synth_ice40`` runs ``memory_libmap``
+        with other options then, which :data:`ICE40_BRAM_INIT_FIX` does not repeat).
+    """
+    words = options.split()
+    if "-spram" in words or "-nobram" in words:
+        raise ValueError(f"synth_ice40 options {options!r}: -spram and -nobram change "
+                         f"synth_ice40's memory_libmap line, which ICE40_BRAM_INIT_FIX "
+                         f"does not follow")
+    return "-run :map_ram", [*ICE40_BRAM_INIT_FIX, f"synth_ice40 {options} -run map_ram:"]
+
+
+def synth_lines(arch, device, top):
+    """The :func:`synth_command` as script lines: itself, or on the iCE40 its two halves
+    around :data:`ICE40_BRAM_INIT_FIX`. The last line takes a ``-json``."""
+    cmd = synth_command(arch, device, top)
+    if arch != "ice40":
+        return [cmd]
+    first, rest = ice40_bram_init_split(cmd.removeprefix("synth_ice40 "))
+    return [f"{cmd} {first}", *rest]
+
+
 def synth_script(reads, arch, device, top, extra=()):
     """The Yosys script of the open flows: ``reads`` (``read_verilog`` lines), the
-    :func:`synth_command` writing ``<arch>.json``, its ``stat -json`` to ``<arch>_stat.json``,
+    :func:`synth_lines` writing ``<arch>.json``, its ``stat -json`` to ``<arch>_stat.json``,
     then the ``extra`` lines (the gate-level flow's ``write_verilog``)."""
-    lines = [reads, f"{synth_command(arch, device, top)} -json {arch}.json",
+    *head, last = synth_lines(arch, device, top)
+    lines = [reads, *head, f"{last} -json {arch}.json",
              f"tee -q -o {arch}_stat.json stat -json", *extra]
     return "\n".join(lines) + "\n"
 

@@ -42,7 +42,7 @@ from amaranth.lib import wiring
 from amaranth_boards import icebreaker as _upstream
 from amaranth_boards.resources import SPIResource
 
-from boards.area_flow import SYNTH_OPTIONS
+from boards.area_flow import SYNTH_OPTIONS, ice40_bram_init_split
 from boards.top import buffer, wire_adc, wire_uart
 from gen.board import BoardConfig
 from hdl.board import LED_BITS, BoardTop
@@ -132,7 +132,8 @@ def _use_yowasp():
 
 def build(cfg, out_dir=DEFAULT_OUT, *, seed=1, **board_kwargs):
     """Build the board design for the iCEBreaker into ``out_dir``: Yosys with the area flow's
-    UP5K synthesis options (:data:`boards.area_flow.SYNTH_OPTIONS`), nextpnr-ice40 at the
+    UP5K synthesis options (:data:`boards.area_flow.SYNTH_OPTIONS`) and block-RAM init
+    workaround (:data:`boards.area_flow.ICE40_BRAM_INIT_FIX`), nextpnr-ice40 at the
     platform's 12 MHz clock (it fails the build when timing is not met), icepack to
     ``adrc_board.bin``.
 
@@ -159,9 +160,13 @@ def build(cfg, out_dir=DEFAULT_OUT, *, seed=1, **board_kwargs):
     out_dir = pathlib.Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     top = ICEBreakerTop(cfg, **board_kwargs)
+    # the area flow's iCE40 block-RAM init workaround (boards.area_flow.ICE40_BRAM_INIT_FIX):
+    # the platform's synth_ice40 stops before the block-RAM step, the lines after it finish
+    options = SYNTH_OPTIONS["ice40"]["up5k"]
+    first, rest = ice40_bram_init_split(f"-top {NAME}{options}")
     plan = ICEBreakerPlatform().build(
         top, name=NAME, do_build=False,
-        synth_opts=SYNTH_OPTIONS["ice40"]["up5k"].split(),
+        synth_opts=[*options.split(), *first.split()], script_after_synth="\n".join(rest),
         nextpnr_opts=["--seed", str(seed), "--report", f"{NAME}_report.json"])
     plan.execute_local(out_dir)
     report = json.loads((out_dir / f"{NAME}_report.json").read_text())

@@ -26,12 +26,15 @@ import re
 import shutil
 
 from boards.area_flow import (
+    ICE40_BRAM_INIT_FIX,
     ICE40_DEVICES,
     SYNTH_OPTIONS,
+    ice40_bram_init_split,
     place_and_route,
     run_yosys,
     stage_sources,
     synth_command,
+    synth_lines,
     synth_script,
     synthesise,
 )
@@ -221,9 +224,10 @@ def _flow_digest() -> str:
     """What the netlist depends on besides the configuration: the area flow's script and
     tool arguments and this flow's additions, so that a changed script is never served from
     the cache."""
-    parts = [inspect.getsource(f) for f in (synth_command, synth_script, place_and_route,
-                                            _synthesise)]
-    parts += [repr(SYNTH_OPTIONS), repr(_WRITE_VERILOG), repr(ROUTED_CLOCK_MHZ)]
+    parts = [inspect.getsource(f) for f in (synth_command, synth_lines, ice40_bram_init_split,
+                                            synth_script, place_and_route, _synthesise)]
+    parts += [repr(SYNTH_OPTIONS), repr(ICE40_BRAM_INIT_FIX), repr(_WRITE_VERILOG),
+              repr(ROUTED_CLOCK_MHZ)]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 

@@ -4,7 +4,7 @@ vendor primitives only, and the short gate-level run equals the model (the long 
 
 import pytest
 
-from boards.area_flow import synth_command, synth_script
+from boards.area_flow import ice40_bram_init_split, synth_command, synth_script
 from gen.config import preset
 from sim.gls.netlist import (
     TARGETS,
@@ -21,11 +21,19 @@ HX8K_1CH = next(t for t in TARGETS if t.name == "hx8k_synth_1ch")
 
 def test_the_scripts_are_the_area_flows():
     """The area flow's scripts, unchanged by the sharing (make area's netlists stay the same),
-    and the gate-level flow only appends lines to them."""
+    and the gate-level flow only appends lines to them. On the iCE40, synth_ice40 runs in two
+    halves around the block-RAM init workaround (tests/sim/gls/test_ice40_bram_init.py)."""
     reads = "read_verilog -sv src/00_core.v"
     assert synth_script(reads, "ice40", "up5k", "top") == (
-        "read_verilog -sv src/00_core.v\nsynth_ice40 -top top -dsp -device u -json ice40.json\n"
+        "read_verilog -sv src/00_core.v\n"
+        "synth_ice40 -top top -dsp -device u -run :map_ram\n"
+        "memory_libmap -lib +/ice40/brams.txt -lib +/ice40/spram.txt -no-auto-huge\n"
+        "setundef -zero -params t:$__ICE40_RAM4K_\n"
+        "synth_ice40 -top top -dsp -device u -run map_ram: -json ice40.json\n"
         "tee -q -o ice40_stat.json stat -json\n")
+    assert synth_script(reads, "ecp5", "25k", "top") == (
+        "read_verilog -sv src/00_core.v\nsynth_ecp5 -top top -json ecp5.json\n"
+        "tee -q -o ecp5_stat.json stat -json\n")
     assert synth_command("ice40", "hx8k", "top") == "synth_ice40 -top top"
     assert synth_command("ecp5", "25k", "top") == "synth_ecp5 -top top"
     extra = synth_script(reads, "ecp5", "25k", "top", extra=("write_verilog n.v",))
@@ -35,6 +43,11 @@ def test_the_scripts_are_the_area_flows():
 def test_synth_command_rejects_an_unknown_device():
     with pytest.raises(ValueError, match=r"arch/device = ice40/lp1k must be one of"):
         synth_command("ice40", "lp1k", "top")
+
+
+def test_the_bram_init_split_refuses_options_that_change_memory_libmap():
+    with pytest.raises(ValueError, match=r"-spram and -nobram change"):
+        ice40_bram_init_split("-top t -spram")
 
 
 def test_foreign_cells_are_the_generic_and_unknown_ones():
