@@ -2,10 +2,12 @@
 
 Each mutant edits one cell of the netlist Verilog (``write_verilog -noattr``: an instance is
 ``  TYPE #( params ) name  ( connections );``): a LUT's init bit flipped, a block RAM's init
-word changed, two address bits of a RAM swapped, a RAM's write mode changed from
-write-through (read-new) to read-before-write (read-old), two input bits of a multiplier
-swapped. A mutant that the run does not catch (zero mismatches) says the comparison is blind
-to that part of the netlist; :data:`MUTANTS` lists the ones ``make gls`` applies per family.
+word changed, a RAM's data lane cleared in every word, two address bits of a RAM swapped,
+a cell's input tied to a constant (the register-file bypass off: a read in its producer's
+write-back cycle returns the RAM's old word), a parameter changed, two input bits of a
+multiplier swapped. A mutant that the run does not catch (zero mismatches) says the
+comparison is blind to that part of the netlist; :data:`MUTANTS` lists the ones ``make gls``
+applies per family.
 """
 
 from __future__ import annotations
@@ -128,7 +130,18 @@ def _usable(inst, mutant):
     if mutant.kind == "init_word":
         param = mutant.args[0]
         return param in inst.params and _hex_param(inst.params[param])[1] != 0
+    if mutant.kind == "clear_lane":
+        # the lane must hold a 1 somewhere, or clearing it changes nothing
+        return any(_clear_lane(v, mutant.args[0]) != v
+                   for k, v in inst.params.items() if k.startswith("INIT_"))
     return True
+
+
+def _clear_lane(value, bit):
+    """An iCE40 ``INIT_x`` value (256'h...) with ``bit`` of each 16-bit word cleared."""
+    width, v = _hex_param(value)
+    mask = sum(1 << (16 * w + bit) for w in range(width // 16))
+    return f"{width}'h{v & ~mask:0{width // 4}x}"
 
 
 def apply_mutant(text, mutant):
@@ -151,6 +164,11 @@ def apply_mutant(text, mutant):
         new = f"{width}'h{value:0{width // 4}x}"
         return (_replace(text, inst, params={param: new}),
                 f"{inst.type} {inst.name}: {param} word {word} xor {mask:#06x}")
+    if mutant.kind == "clear_lane":
+        (bit,) = mutant.args
+        params = {k: _clear_lane(v, bit) for k, v in inst.params.items() if k.startswith("INIT_")}
+        return (_replace(text, inst, params=params),
+                f"{inst.type} {inst.name}: physical data bit {bit} of every init word cleared")
     if mutant.kind == "swap_bus_bits":
         port, i, j = mutant.args
         bits = _concat(inst.conns[port])
@@ -163,6 +181,10 @@ def apply_mutant(text, mutant):
         a, b = mutant.args
         return (_replace(text, inst, conns={a: inst.conns[b], b: inst.conns[a]}),
                 f"{inst.type} {inst.name}: pins {a} and {b} swapped")
+    if mutant.kind == "tie_pin":
+        pin, value = mutant.args
+        return (_replace(text, inst, conns={pin: value}),
+                f"{inst.type} {inst.name}: {pin} {inst.conns[pin].strip()} -> {value}")
     if mutant.kind == "set_param":
         param, value = mutant.args
         return (_replace(text, inst, params={param: value}),
@@ -184,12 +206,26 @@ _ICE40_MUTANTS = (
     Mutant("rf_raddr_swap", "swap_bus_bits", "SB_RAM40_4K", r"engine\.rf\.", ("RADDR", 0, 1)),
 )
 
+#: What Yosys 0.71's block-RAM init bug (:data:`boards.area_flow.ICE40_BRAM_INIT_FIX`) did to
+#: the 3-channel microcode ROM: the lane of word bit 35 (the write address's upper channel
+#: bit, physical bit 8 of the third RAM) read as 0 in every word.
+_UCODE_LANE = Mutant("ucode_lane_lost", "clear_lane", "SB_RAM40_4K", r"engine\.ucode\.0\.2$",
+                     (8,))
+
+#: The slow-fabric pipeline's register-file bypass (``Pipeline.rf_bypass``) off for the A
+#: operand: a read in its producer's write-back cycle returns what the SB_RAM40_4K returns
+#: then, the old word, where the schedule needs the new one (the RAM has no read-new mode;
+#: the bypass is the design's).
+_RF_READ_OLD = Mutant("rf_read_old", "tie_pin", "SB_DFF", r"engine\.rf_bypass_a_SB_DFF_Q$",
+                      ("D", "1'h0"))
+
 MUTANTS = {
-    "hx8k_synth": _ICE40_MUTANTS,
+    "hx8k_synth": (*_ICE40_MUTANTS, _UCODE_LANE),
     "hx8k_synth_1ch": _ICE40_MUTANTS,
     "up5k_slow_synth": (*_ICE40_MUTANTS,
                         Mutant("mac_operand_swap", "swap_bus_bits", "SB_MAC16", r".",
-                               ("A", 0, 1))),
+                               ("A", 0, 1)),
+                        _RF_READ_OLD),
     "ecp5_synth": (
         Mutant("lut_init_bit", "lut_bit", "LUT4", r"engine\.s_TRELLIS_FF_Q_\d+_DI_.*LUT4_Z$",
                ("INIT", 6)),

@@ -51,6 +51,22 @@ def test_a_ram_edit_changes_the_word_or_the_address_order():
     assert ram.conns["RADDR"].replace(" ", "").endswith("r2,r0,r1}")
 
 
+def test_a_cleared_lane_clears_that_bit_of_every_word():
+    text, what = apply_mutant(NETLIST, Mutant("m", "clear_lane", "SB_RAM40_4K", r"rf", (3,)))
+    (ram,) = instances(text, "SB_RAM40_4K")
+    assert ram.params["INIT_0"].endswith("00020001") and "bit 3" in what
+    # lane 2 holds no 1: clearing it would change nothing, so no instance is chosen
+    with pytest.raises(ValueError, match="no SB_RAM40_4K instance matches"):
+        apply_mutant(NETLIST, Mutant("m", "clear_lane", "SB_RAM40_4K", r"rf", (2,)))
+
+
+def test_a_tied_pin_takes_the_constant():
+    text, what = apply_mutant(NETLIST, Mutant("m", "tie_pin", "SB_LUT4", r"engine\.s_",
+                                              ("I2", "1'h0")))
+    (lut,) = instances(text, "SB_LUT4")
+    assert lut.conns["I2"] == "1'h0" and lut.conns["I1"] == "a" and "I2 b -> 1'h0" in what
+
+
 def test_every_family_has_lut_and_ram_mutants():
     for name, mutants in MUTANTS.items():
         kinds = {m.kind for m in mutants}
