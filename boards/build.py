@@ -169,7 +169,7 @@ def main(argv=None):
 
 def _main(args, prov):
     if args.board == "icebreaker":
-        if args.sensor != "ext_adc" or args.channels not in (None, 1):
+        if args.sensor not in (None, "ext_adc") or args.channels not in (None, 1):
             raise cli.UsageError(f"--board icebreaker --channels {args.channels} --sensor "
                                  f"{args.sensor}: the iCEBreaker build has one channel and the "
                                  f"external ADC (--channels 1 --sensor ext_adc)")

@@ -57,3 +57,19 @@ def test_open_build_writes_the_bitstream_with_timing_met(build_root):
     data = pathlib.Path(res["bin"]).read_bytes()
     # the iCE40 configuration preamble (Lattice TN1248), near the start of every image
     assert b"\x7e\xaa\x99\x7e" in data[:64]
+
+
+def test_the_command_line_takes_the_icebreaker_build_with_its_defaults(monkeypatch, capsys):
+    """``make bitstream BOARD=icebreaker`` (``boards.build --board icebreaker`` and nothing
+    else) reaches the build; another sensor or channel count is one line, exit 2."""
+    from boards import build as build_cli
+    reached = []
+    monkeypatch.setattr(build_cli, "_icebreaker", lambda args: reached.append(args) or 0)
+    assert build_cli.main(["--board", "icebreaker"]) == 0 and len(reached) == 1
+    for extra in (["--sensor", "onboard"], ["--channels", "3"]):
+        with pytest.raises(SystemExit) as exc:
+            build_cli.main(["--board", "icebreaker", *extra])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "the iCEBreaker build has one channel" in err[0], err
+    assert len(reached) == 1
