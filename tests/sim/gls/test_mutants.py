@@ -82,14 +82,20 @@ def _run_mutant(build_root, mutant_name, ticks):
                     tag=f"_{mutant.name}")
 
 
+#: Ticks each mutant runs (Icarus simulates the netlist at about a hundred cycles a second):
+#: about twice the tick of its first mismatch with the seed and stimulus below (4, 2 and 10
+#: with this netlist), so a mutant caught later than that fails the test rather than passing.
+MUTANT_TICKS = {"lut_init_bit": 10, "rf_raddr_swap": 8, "rom_init_word": 20}
+
+
 def test_the_lut_mutant_is_caught(build_root):
     """A sum bit of the adder with one init bit flipped: the run shows mismatches."""
-    res = _run_mutant(build_root, "lut_init_bit", 30)
+    res = _run_mutant(build_root, "lut_init_bit", MUTANT_TICKS["lut_init_bit"])
     assert res["mismatches"] > 0
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mutant", ["rom_init_word", "rf_raddr_swap"])
 def test_the_ram_mutants_are_caught(build_root, mutant):
-    res = _run_mutant(build_root, mutant, 30)
+    res = _run_mutant(build_root, mutant, MUTANT_TICKS[mutant])
     assert res["mismatches"] > 0
