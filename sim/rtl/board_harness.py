@@ -45,6 +45,7 @@ from amaranth.lib.wiring import Flow
 
 from hdl.board import BoardTop
 from sim.rtl import waves
+from sim.rtl.board_gating import GATED_GROUPS, INPUT_CLOCK, gate_blocks
 from sim.rtl.cache import keyed_dir, lock
 from sim.rtl.harness import (
     _MAKE_OPT,
@@ -182,25 +183,32 @@ struct Board {
     int frame = 0;             // frames begun since the last period boundary
     bool boundary_pending = false, seen_boundary = false;
     uint64_t cycles = 0;
+    uint64_t pin_hash = 14695981039346656037ULL;
+    uint64_t gate_edges[@G@ + 1] = {0};   // per gated block: the edges it was clocked
     int64_t on_a[CHANNELS] = {0}, on_b[CHANNELS] = {0};
 
     inline void cycle() {
         top->clk = 1;
 #if VM_TRACE
+        @GATE_SET_SLOW@
         top->eval();
         ctx->timeInc(@HALF_PS@);
         if (fst) fst->dump(ctx->time());
         top->clk = 0;
+        @GATE_LOW@
         top->eval();
         ctx->timeInc(@HALF_PS@);
         if (fst) fst->dump(ctx->time());
 #else
         // As in sim/rtl/harness.py: the scheduler called directly, the falling edge only told
         // to the edge detector (the design is posedge-only; inputs change between cycles).
+        // A gated block's clock rises with clk when its enable is high before the edge.
+        @GATE_SET@
         V@TOP@___024root___eval(top->rootp);
         ctx->timeInc(@HALF_PS@);
         top->clk = 0;
         top->rootp->__Vtrigprevexpr___TOP__clk__0 = 0;
+        @GATE_CLEAR@
         ctx->timeInc(@HALF_PS@);
 #endif
         ++cycles;
@@ -210,6 +218,12 @@ struct Board {
     inline bool models() {
         auto* t = top.get();
         const uint32_t a = t->pwm_a, b = t->pwm_b, en = t->pwm_en;
+        // Every output pin of every cycle, folded into one word (FNV-1a): two builds of the
+        // same board compare with it cycle by cycle.
+        const uint64_t pins = a | uint64_t(b) << 3 | uint64_t(en) << 6 | uint64_t(t->uart_tx) << 9
+            | uint64_t(t->adc_cs) << 10 | uint64_t(t->adc_sclk) << 11
+            | uint64_t(t->adc_copi) << 12 | uint64_t(t->leds) << 13;
+        pin_hash = (pin_hash ^ pins) * 1099511628211ULL;
         for (int i = 0; i < CHANNELS; ++i) {
             on_a[i] += (en >> i) & (a >> i) & 1;
             on_b[i] += (en >> i) & (b >> i) & 1;
@@ -283,6 +297,7 @@ int board_trace(void* p, const char* path) {
 #endif
 }
 int board_trace_supported() { return VM_TRACE != 0; }
+int board_gated_blocks() { return @G@; }
 
 void board_reset(void* p, int cycles) {
     auto* h = static_cast<Board*>(p);
@@ -341,6 +356,8 @@ int64_t board_receive(void* p, uint8_t* out, int64_t cap) {
 }
 
 uint64_t board_cycles(void* p) { return static_cast<Board*>(p)->cycles; }
+uint64_t board_pin_hash(void* p) { return static_cast<Board*>(p)->pin_hash; }
+uint64_t board_gate_edges(void* p, int i) { return static_cast<Board*>(p)->gate_edges[i]; }
 uint64_t board_framing_errors(void* p) { return static_cast<Board*>(p)->tx.framing_errors; }
 uint64_t board_bytes_sent(void* p) { return static_cast<Board*>(p)->rx.sent; }
 uint32_t board_leds(void* p) { return static_cast<Board*>(p)->top->leds; }
@@ -372,16 +389,56 @@ def wave_groups(design) -> list:
     return [("board pins, core tick", pins), *waves.core_groups(design, CORE_SCOPE)]
 
 
-def _generate_cpp(channels: int, period_ns: float) -> str:
+def _generate_cpp(channels: int, period_ns: float, groups=()) -> str:
     text = _CPP
-    for key, value in {"@TOP@": TOP + "_harness", "@N@": str(channels),
+    # Before the edge: each gated group's enable; if any is high, the gated blocks' input
+    # registers take their drivers' values first (an edge of their clock alone), then the
+    # enabled groups' clocks rise with clk.
+    n = len(groups)
+    read = "".join(f"g[{i}] = top->gate_{g}; gate_edges[{i}] += g[{i}]; any |= g[{i}];"
+                   for i, g in enumerate(groups))
+    rise = "".join(f"top->gclk_{g} = g[{i}];" for i, g in enumerate(groups))
+    low = "".join(f"top->gclk_{g} = 0;" for g in groups)
+    clear = "".join(f"top->gclk_{g} = 0; top->rootp->__Vtrigprevexpr___TOP__gclk_{g}__0 = 0;"
+                    for g in groups)
+    ic = INPUT_CLOCK
+    if groups:
+        fast = (f"bool g[{n}]; bool any = false; {read} if (any) {{ top->{ic} = 1; "
+                f"V@TOP@___024root___eval(top->rootp); top->{ic} = 0; "
+                f"top->rootp->__Vtrigprevexpr___TOP__{ic}__0 = 0; }} {rise}")
+        slow = (f"bool g[{n}]; bool any = false; {read} if (any) {{ top->{ic} = 1; "
+                f"top->eval(); top->{ic} = 0; top->eval(); }} {rise}")
+    else:
+        fast = slow = low = clear = ""
+    for key, value in {"@GATE_SET@": fast, "@GATE_SET_SLOW@": slow, "@GATE_LOW@": low,
+                       "@GATE_CLEAR@": clear, "@G@": str(n),
+                       "@TOP@": TOP + "_harness", "@N@": str(channels),
                        "@HALF_PS@": str(round(period_ns * 1000 / 2))}.items():
         text = text.replace(key, value)
     return text
 
 
+def _gated_wrapper(wrapper: str, stems) -> str:
+    """The input-registering wrapper with the gated blocks' clocks and enables passed straight
+    through (a registered clock or enable would be a cycle late)."""
+    ports = f"  input wire {INPUT_CLOCK},\n" + "".join(
+        f"  input wire gclk_{g},\n  output wire gate_{g},\n" for g in stems)
+    conns = f", .{INPUT_CLOCK}({INPUT_CLOCK})" + "".join(
+        f", .gclk_{g}(gclk_{g}), .gate_{g}(gate_{g})" for g in stems)
+    head, tail = "  input wire clk,\n", "));\nendmodule"
+    if head not in wrapper or tail not in wrapper:
+        raise ValueError("the wrapper's shape changed: cannot add the gated clocks")
+    wrapper = wrapper.replace(head, head + ports, 1)
+    return wrapper.replace(tail, f"){conns});\nendmodule", 1)
+
+
+def _gating_source() -> str:
+    """The gating pass's source (part of the cache key: a changed pass rebuilds)."""
+    return (pathlib.Path(__file__).parent / "board_gating.py").read_text()
+
+
 def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
-                        log=print) -> pathlib.Path:
+                        gated: bool | None = None, log=print) -> pathlib.Path:
     """Emit ``board`` and verilate it with the pin models into a shared library (cached).
 
     Parameters
@@ -396,6 +453,10 @@ def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
         that a cached build is found without converting the design (4 s).
     trace : bool
         Compile FST tracing in (a separate, slower build).
+    gated : bool or None
+        Clock-gate the idle blocks (:mod:`sim.rtl.board_gating`: the same pins, log and state
+        on every cycle, fewer blocks evaluated); default: gated unless ``trace`` (an FST
+        then shows every block's clock as ``clk``).
 
     Returns
     -------
@@ -405,27 +466,36 @@ def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
     if board.sensor not in SENSOR_KINDS:
         raise ValueError(f"board.sensor = {board.sensor!r} must be one of {sorted(SENSOR_KINDS)}")
     setup_toolchain()
+    gated = not trace if gated is None else bool(gated)
+    stems = list(GATED_GROUPS) if gated else []
     period_ns = 1e9 / board.cfg.clock_hz
-    cpp = _generate_cpp(board.cfg.channels, period_ns)
+    cpp = _generate_cpp(board.cfg.channels, period_ns, stems)
     manifest = {"top": TOP, "ports": board_ports(board)}
     wrapper = _generate_wrapper(manifest)
+    if gated:
+        wrapper = _gated_wrapper(wrapper, stems)
     flags = ["-O3", "--x-assign", "fast", "--x-initial", "fast", "--noassert"]
     if trace:
         flags += ["--trace-fst", "--trace-structs"]
     cflags = "-fPIC -std=c++17 -march=native -fno-semantic-interposition -fno-plt"
-    out_dir = keyed_dir(pathlib.Path(build_root).resolve(), "board_fst" if trace else "board",
+    kind = ("board_fst" if trace else "board") + ("_gated" if gated else "")
+    out_dir = keyed_dir(pathlib.Path(build_root).resolve(), kind,
                         board.cfg, tick_divider=board.tick_divider,
                         board=board.board.changes(), core=board.core_options.changes(),
                         cpp=cpp,
                         wrapper=wrapper, flags=flags, cflags=cflags, make=_MAKE_OPT,
-                        waivers=WAIVERS.read_text(), verilator=_verilator_version())
+                        waivers=WAIVERS.read_text(), verilator=_verilator_version(),
+                        **({"gating": _gating_source()} if gated else {}))
     lib = out_dir / "libadrc_board.so"
     with lock(out_dir):
         if lib.exists():
             board.silence_unused()       # only its parameters were needed
             return lib
         vpath = out_dir / f"{TOP}.v"
-        vpath.write_text(verilog.convert(board, name=TOP, emit_src=False))
+        text = verilog.convert(board, name=TOP, emit_src=False)
+        if gated:
+            text = gate_blocks(text, TOP, GATED_GROUPS)
+        vpath.write_text(text)
         _build(cmd_dir=out_dir, cpp=cpp, wrapper=wrapper, manifest=manifest, flags=flags,
                cflags=cflags, verilog_path=vpath, lib=lib, log=log)
     return lib
@@ -459,10 +529,13 @@ class VerilatorBoard(NativeHandle):
                 ("board_new", vp, [ctypes.c_int, ctypes.c_int, u64]),
                 ("board_free", None, [vp]), ("board_trace", ctypes.c_int, [vp, ctypes.c_char_p]),
                 ("board_trace_supported", ctypes.c_int, []),
+                ("board_gated_blocks", ctypes.c_int, []),
                 ("board_reset", None, [vp, ctypes.c_int]), ("board_set_adc", None, [vp, vp]),
                 ("board_run_period", i64, [vp, i64, vp, vp]), ("board_send", None, [vp, vp, i64]),
                 ("board_rx_queued", i64, [vp]), ("board_receive", i64, [vp, vp, i64]),
-                ("board_cycles", u64, [vp]), ("board_framing_errors", u64, [vp]),
+                ("board_cycles", u64, [vp]), ("board_pin_hash", u64, [vp]),
+                ("board_gate_edges", u64, [vp, ctypes.c_int]),
+                ("board_framing_errors", u64, [vp]),
                 ("board_bytes_sent", u64, [vp]), ("board_leds", ctypes.c_uint32, [vp])):
             fn = getattr(lib, name)
             fn.restype, fn.argtypes = res, args
@@ -484,11 +557,25 @@ class VerilatorBoard(NativeHandle):
         # A window is one period; the first (from reset to the first conversion) is shorter.
         self._max_cycles = 2 * self.period_cycles
         self.trace_supported = bool(lib.board_trace_supported())
+        #: The clock-gated groups of this build (:data:`sim.rtl.board_gating.GATED_GROUPS`).
+        self.gated_blocks = list(GATED_GROUPS)[:lib.board_gated_blocks()]
         lib.board_reset(self._handle, reset_cycles)
 
     @property
     def cycles(self) -> int:
         return int(self._lib.board_cycles(self._handle))
+
+    @property
+    def pin_hash(self) -> int:
+        """A hash (FNV-1a) of every output pin on every cycle since the model was made: two
+        builds of one board that agree on it drove the same pins on every cycle."""
+        return int(self._lib.board_pin_hash(self._handle))
+
+    def gate_edges(self) -> dict:
+        """Per clock-gated block (:mod:`sim.rtl.board_gating`): the clock edges it got so far
+        (empty for a build without gating)."""
+        return {g: int(self._lib.board_gate_edges(self._handle, i))
+                for i, g in enumerate(self.gated_blocks)}
 
     @property
     def framing_errors(self) -> int:
