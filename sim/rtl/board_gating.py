@@ -49,9 +49,11 @@ __all__ = ["GATED_GROUPS", "INPUT_CLOCK", "gate_blocks"]
 
 #: The top module's block instances that get a gated clock, one clock per group (a block is
 #: clocked whenever its group is; fewer clocks, fewer triggers for Verilator's scheduler to
-#: check on every edge). The PWM stays on ``clk``: its counter moves on every cycle.
+#: check on every edge). The PWM and the UARTs stay on ``clk``: the PWM's counter moves on
+#: every cycle, and a UART's bit counter on every cycle of a byte, which during a log readout
+#: is every cycle (a gated block that changes on every edge costs more than an ungated one).
 GATED_GROUPS = {"core": ("core",), "sensor": ("adc", "watchdog"),
-                "link": ("logger", "dispatch", "parser", "framer", "uart_rx", "uart_tx")}
+                "link": ("logger", "dispatch", "parser", "framer")}
 #: The clock of the registers that hold the gated blocks' inputs.
 INPUT_CLOCK = "gclk_inputs"
 

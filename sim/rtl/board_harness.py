@@ -22,11 +22,11 @@ to the next (2,400 cycles at 50 MHz and 48 us) and returns the gate counts of th
 caller steps its plant with them and sets the ADC's inputs for the conversion that starts there.
 Python is thus called once per control period and nothing of the board's timing is skipped.
 
-Speed (``python -m sim.board_sim --bench 5000``, one channel): ~5 M cycles/s of CPU time
-(RTF 0.092-0.100 per core; 3.3 M cycles/s wall on the loaded 2-core machine): the board
-evaluated every cycle with the C++ pin models is the bulk; the plant and Python once per period
-add ~8 %. The profile-guided build that helps the core harness was tried here and measured
-within noise (CPU RTF 0.097-0.098 against 0.100, 4,000 periods, twice each), so it is not used.
+Speed: by default the board is built clock-gated (:mod:`sim.rtl.board_gating`): the core, the
+sensor blocks and the link blocks get an edge only when their inputs changed or their last edge
+changed their state, which drives the same pins, log and state on every cycle as clocking every
+block on every edge (``gated=False``, and the FST build). Figures and how they were measured:
+``docs/board_sim_speed.md``.
 
 The build reuses :mod:`sim.rtl.harness`'s recipe (the input-registering Verilog wrapper, the
 compile flags, the Verilator waivers, the content-keyed cache under a directory lock). The
