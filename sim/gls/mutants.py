@@ -119,11 +119,13 @@ def _usable(inst, mutant):
         # The flipped bit must be one the LUT can read: an input tied to a constant fixes its
         # bit of the index.
         param, bit = mutant.args
-        names = next((n for n in _LUT_INPUTS if n[0] in inst.conns), None)
+        names = next((n for n in _LUT_INPUTS if any(p in inst.conns for p in n)), None)
         if param not in inst.params or names is None:
             return False
+        # an ICESTORM_LC input left unconnected reads 0 (its model's pull-down)
+        idle = "1'h0" if inst.type == "ICESTORM_LC" else ""
         for k, pin in enumerate(names):
-            tied = re.fullmatch(r"1'h([01])", inst.conns.get(pin, "").strip())
+            tied = re.fullmatch(r"1'h([01])", inst.conns.get(pin, idle).strip())
             if tied and int(tied.group(1)) != (bit >> k) & 1:
                 return False
         return True
@@ -219,7 +221,21 @@ _UCODE_LANE = Mutant("ucode_lane_lost", "clear_lane", "SB_RAM40_4K", r"engine\.u
 _RF_READ_OLD = Mutant("rf_read_old", "tie_pin", "SB_DFF", r"engine\.rf_bypass_a_SB_DFF_Q$",
                       ("D", "1'h0"))
 
+#: The same kinds on the routed HX8K netlist (:data:`sim.gls.netlist.PADS_TOP`), where the
+#: packer has made every LUT (with its flip-flop) an ICESTORM_LC and every block RAM an
+#: ICESTORM_RAM with one pin per address bit. nextpnr may permute a LUT's inputs (and its
+#: LUT_INIT with them), so bit 6 is some bit the LUT reads, not the same one as before routing.
+_ROUTED_MUTANTS = (
+    Mutant("lut_init_bit", "lut_bit", "ICESTORM_LC", r"engine\.s_SB_DFF_Q_\d+_D_SB_LUT4_O_LC$",
+           ("LUT_INIT", 6)),
+    Mutant("rom_init_word", "init_word", "ICESTORM_RAM", r"cycloid_lut", ("INIT_0", 1, 0xFFFF),
+           "corner"),
+    Mutant("rf_raddr_swap", "swap_pins", "ICESTORM_RAM", r"engine\.rf\.",
+           ("RADDR_0", "RADDR_1")),
+)
+
 MUTANTS = {
+    "hx8k_routed": _ROUTED_MUTANTS,
     "hx8k_synth": (*_ICE40_MUTANTS, _UCODE_LANE),
     "hx8k_synth_1ch": _ICE40_MUTANTS,
     "up5k_slow_synth": (*_ICE40_MUTANTS,

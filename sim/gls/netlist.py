@@ -42,7 +42,7 @@ from gen.schedule import SLOW_FABRIC_PIPELINE
 from sim.rtl import emit_core, keyed_dir, lock
 
 __all__ = ["Target", "TARGETS", "QUARTUS_TARGET", "cell_library", "library_modules",
-           "build_netlist", "foreign_cells", "Netlist"]
+           "build_netlist", "foreign_cells", "Netlist", "pad_wrapper", "pad_adapter"]
 
 #: The routed run's target clock (MHz): the area flow's goal, so the routed netlist is the one
 #: ``make area`` places.
@@ -209,7 +209,7 @@ def build_netlist(target: Target, cfg, root) -> Netlist:
         summary = work / "netlist.json"
         v, manifest = emit_core(cfg, None, work / "rtl", bare=True, **target.core_args)
         if not (verilog.exists() and summary.exists()):
-            data = _synthesise(target, v, work)
+            data = _synthesise(target, v, work, manifest)
             summary.write_text(json.dumps(data, indent=1))
         data = json.loads(summary.read_text())
     vendor = library_modules(library)
@@ -227,13 +227,18 @@ def _flow_digest() -> str:
     parts = [inspect.getsource(f) for f in (synth_command, synth_lines, ice40_bram_init_split,
                                             synth_script, place_and_route, _synthesise)]
     parts += [repr(SYNTH_OPTIONS), repr(ICE40_BRAM_INIT_FIX), repr(_WRITE_VERILOG),
-              repr(ROUTED_CLOCK_MHZ)]
+              repr(ROUTED_CLOCK_MHZ),
+              inspect.getsource(pad_wrapper), inspect.getsource(pad_adapter)]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
-def _synthesise(target: Target, rtl, work) -> dict:
+def _synthesise(target: Target, rtl, work, manifest) -> dict:
     """Run the tools in ``work``; returns the JSON-ready summary (cells, times, timing)."""
-    reads = "\n".join(f"read_verilog -sv {p}" for p in stage_sources([rtl], work))
+    sources = [rtl]
+    if target.stage == "routed":
+        sources.append(work / "adrc_core_pads.v")
+        sources[-1].write_text(pad_wrapper(manifest))
+    reads = "\n".join(f"read_verilog -sv {p}" for p in stage_sources(sources, work))
     arch = target.arch
     if target.stage == "synthesis":
         stat, yosys_s = synthesise(arch, "adrc_core", reads, work, target.device,
@@ -244,19 +249,118 @@ def _synthesise(target: Target, rtl, work) -> dict:
     if target.stage != "routed" or arch != "ice40":
         raise ValueError(f"stage = {target.stage!r} on {arch}: routed netlists are built for "
                          f"ice40 only")
-    _, yosys_s = synthesise(arch, "adrc_core", reads, work, target.device)
+    _, yosys_s = synthesise(arch, PADS_TOP, reads, work, target.device)
     report, nextpnr_s = place_and_route(
         arch, work, target.device, ICE40_DEVICES[target.device]["package"],
         ROUTED_CLOCK_MHZ, 1, extra=("--write", "routed.json"))
-    (work / "routed.ys").write_text("read_json routed.json\n" + "\n".join(_WRITE_VERILOG) + "\n")
+    write = (*_WRITE_VERILOG[:-1], "write_verilog -noattr routed_netlist.v")
+    # nextpnr names the routed top module "top"
+    (work / "routed.ys").write_text(f"read_json routed.json\nrename top {PADS_TOP}\n"
+                                    + "\n".join(write) + "\n")
     back_s = run_yosys("routed.ys", work, "routed_yosys.log")
-    fmax = min((v["achieved"] for v in report.get("fmax", {}).values()), default=None)
-    return {"cells_by_type": _cells_by_type(work / "routed.json"),
+    (work / "netlist.v").write_text((work / "routed_netlist.v").read_text()
+                                    + pad_adapter(manifest))
+    # the clock of the core; the serial links' clock is the bench's (see pad_wrapper)
+    clk = {k: v for k, v in report.get("fmax", {}).items() if "sclk" not in k}
+    fmax = min((v["achieved"] for v in clk.values()), default=None)
+    return {"cells_by_type": _cells_by_type(work / "routed.json", "top"),
             "seconds": {"yosys": round(yosys_s, 2), "nextpnr": round(nextpnr_s, 2),
                         "write_back": round(back_s, 2)},
             "timing": {"clock_mhz": ROUTED_CLOCK_MHZ,
                        "fmax_mhz": None if fmax is None else round(fmax, 2),
                        "met": None if fmax is None else fmax >= ROUTED_CLOCK_MHZ}}
+
+
+#: Top module of the routed netlist: the core behind :func:`pad_wrapper`.
+PADS_TOP = "adrc_core_pads"
+
+
+def _port_lists(manifest):
+    ports = [p for p in manifest["ports"] if p["name"] not in ("clk", "rst")]
+    return ([p for p in ports if p["direction"] == "in"],
+            [p for p in ports if p["direction"] == "out"])
+
+
+def _decl(p):
+    rng = f" [{p['width'] - 1}:0]" if p["width"] > 1 else ""
+    return f"{'signed' if p['signed'] else ''}{rng} {p['name']}"
+
+
+def pad_wrapper(manifest, core="adrc_core") -> str:
+    """Verilog of ``adrc_core_pads``: the bare core (``manifest``) behind serial links, for
+    place and route (the core's parallel ports, one pad each, are too many for nextpnr to
+    place and route in useful time on the HX8K CT256).
+
+    All input bits are shifted in on ``sin`` at ``sclk`` and moved to the core's inputs at
+    once on an ``sclk`` edge with ``sload``; all output bits are captured on an ``sclk``
+    edge with ``scap`` and shifted out on ``sout``. ``sclk`` is a clock of its own, so the
+    simulation adapter (:func:`pad_adapter`) moves every bit between two edges of the core's
+    clock and the core sees its ports change at the same cycles as without the wrapper.
+    ``core`` is the name of the core's module.
+    """
+    ins, outs = _port_lists(manifest)
+    wi = sum(p["width"] for p in ins)
+    wo = sum(p["width"] for p in outs)
+    cat_in = ", ".join(p["name"] for p in ins)
+    cat_out = ", ".join(p["name"] for p in outs)
+    lines = [f"module {PADS_TOP} (input clk, input rst, input sclk, input sin, input sload,",
+             "    input scap, output sout);",
+             *(f"  wire {_decl(p)};" for p in ins + outs),
+             f"  reg [{wi - 1}:0] shift_in = 0, in_reg = 0;",
+             f"  reg [{wo - 1}:0] shift_out = 0;",
+             f"  assign {{{cat_in}}} = in_reg;",
+             "  always @(posedge sclk) begin",
+             "    if (sload) in_reg <= shift_in;",
+             f"    else shift_in <= {{shift_in[{wi - 2}:0], sin}};",
+             f"    if (scap) shift_out <= {{{cat_out}}};",
+             "    else shift_out <= shift_out >> 1;",
+             "  end",
+             "  assign sout = shift_out[0];",
+             f"  {core} core (" + ", ".join(
+                 [".clk(clk)", ".rst(rst)"] + [f".{p['name']}({p['name']})" for p in ins + outs])
+             + ");",
+             "endmodule", ""]
+    return "\n".join(lines)
+
+
+def pad_adapter(manifest) -> str:
+    """Verilog of a simulation-only ``adrc_core`` with the bare core's ports around the routed
+    ``adrc_core_pads``: 1 ns after each falling edge of ``clk`` it shifts the inputs in and
+    loads them, 1 ns after each rising edge it captures and shifts the outputs out (each
+    ``sclk`` period 0.02 ns), so the bench of :mod:`sim.rtl.icarus_soak` drives the routed
+    netlist unchanged and sees every output at the cycle the core sets it."""
+    ins, outs = _port_lists(manifest)
+    wi = sum(p["width"] for p in ins)
+    wo = sum(p["width"] for p in outs)
+    cat_in = ", ".join(p["name"] for p in ins)
+    cat_out = ", ".join(p["name"] for p in outs)
+    return "\n".join([
+        "`timescale 1ns/1ps",
+        "module adrc_core (input clk, input rst, " + ", ".join(
+            [f"input {_decl(p)}" for p in ins] + [f"output {_decl(p)}" for p in outs]) + ");",
+        "  reg sclk = 0, sin = 0, sload = 0, scap = 0;",
+        "  wire sout;",
+        f"  wire [{wi - 1}:0] in_vec = {{{cat_in}}};",
+        f"  reg [{wo - 1}:0] out_vec = 0;",
+        f"  assign {{{cat_out}}} = out_vec;",
+        "  integer i;",
+        f"  {PADS_TOP} pads (.clk(clk), .rst(rst), .sclk(sclk), .sin(sin), .sload(sload),",
+        "    .scap(scap), .sout(sout));",
+        "  always @(negedge clk) begin",
+        "    #1;",
+        f"    for (i = {wi - 1}; i >= 0; i = i - 1) begin",
+        "      sin = in_vec[i]; #0.01 sclk = 1; #0.01 sclk = 0;",
+        "    end",
+        "    sload = 1; #0.01 sclk = 1; #0.01 sclk = 0; sload = 0;",
+        "  end",
+        "  always @(posedge clk) begin",
+        "    #1;",
+        "    scap = 1; #0.01 sclk = 1; #0.01 sclk = 0; scap = 0;",
+        f"    for (i = 0; i < {wo}; i = i + 1) begin",
+        "      out_vec[i] = sout; #0.01 sclk = 1; #0.01 sclk = 0;",
+        "    end",
+        "  end",
+        "endmodule", ""])
 
 
 #: The gate-level flow's addition to the area flow's script: undefined bits of cell parameters
