@@ -7,13 +7,10 @@ Closed-loop settings (measured run times are in the final report):
   PWM period is the tick, so its resolution is 480 counts instead of 2,400), SPI SCLK = clk/2,
   UART at clk/5 (10 MBd), a 255-entry log (12.2 ms: the 1 mm maneuver's profile is 248 ticks),
   2-cycle dead band;
-* Verilator, the real timing except the UART and the log's depth: 2,400-cycle tick (48 us at
-  50 MHz), 3.125 MHz SCLK, 10-cycle dead band; UART at clk/16 (3.125 MBd) instead of 115,200
-  baud, and a 511-entry log (24.5 ms, twice the maneuver's profile) instead of the paper's
-  2,047: the run's cycles are the log's ticks and its readout, so a quarter of the depth is a
-  quarter of the run. The paper's 2,047-entry log at 115,200 baud is read out whole through the
-  host tool by the board-simulation tests (``tests/sim/test_board_sim.py``), on the same
-  ``BoardTop``.
+* Verilator, the real timing except the UART: 2,400-cycle tick (48 us at 50 MHz), 3.125 MHz
+  SCLK, 10-cycle dead band, the paper's 2,047-entry log; UART at clk/16 (3.125 MBd) instead of
+  115,200 baud, because the 18 kB log at 115,200 baud is 1.6 s of board time (80 M cycles).
+  Measured: ~150 s to build (cached afterwards) and ~100 s to run 8.2 M cycles.
 
 The plant's tick stays 48 us in both: one plant step per conversion.
 """
@@ -109,7 +106,7 @@ COUNTER = """  reg [31:0] a_cycles_{i} = 32'd0, b_cycles_{i} = 32'd0;
 # cycles by 0.31 and 0.22 V.
 SETTINGS = {
     "icarus": dict(tick_divider=480, sclk_div=1, baud=50e6 / 5, log_depth=255, dead_cycles=2),
-    "verilator": dict(tick_divider=2400, sclk_div=8, baud=50e6 / 16, log_depth=511,
+    "verilator": dict(tick_divider=2400, sclk_div=8, baud=50e6 / 16, log_depth=2047,
                       dead_cycles=10),
 }
 
