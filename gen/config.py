@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 from gen import checks
 
-__all__ = ["AdrcConfig", "PRESETS", "preset", "ConfigError"]
+__all__ = ["AdrcConfig", "PRESETS", "preset", "swept_configs", "ConfigError"]
 
 
 class ConfigError(ValueError):
@@ -206,3 +206,22 @@ def preset(preset_name, **changes):
     """A Table III preset, optionally with some fields changed."""
     base = PRESETS[checks.check_one_of("preset", preset_name, PRESETS, error=ConfigError)]
     return base.replace(**changes) if changes else base
+
+
+def swept_configs():
+    """The configurations the equality runs and the digest fixture sweep beside the
+    simulation preset, by name: each exercises a different part of the generator (observer
+    form, channel count, table sizes, widths, feed-forward)."""
+    return {
+        "experiment": preset("experiment"),
+        "printed": preset("simulation", observer_form="printed", name="printed"),
+        "one_channel": preset("experiment", channels=1, name="one_channel"),
+        "five_channels": preset("simulation", channels=5, name="five_channels"),
+        "small_tables": preset("simulation", cycloid_lut_bits=7, fal_addr_bits=5, tf_segments=8,
+                               name="small_tables"),
+        "narrow": preset("simulation", state_frac_bits=14, data_bits=22, coef_bits=14,
+                         u_frac_bits=8, gamma_frac_bits=12, phase_frac_bits=20, name="narrow"),
+        "wide_feedforward": preset("simulation", state_frac_bits=26, data_bits=34,
+                                   coef_bits=25, feedforward=True, fal_p_xmax_counts=4096,
+                                   name="wide_ff"),
+    }

@@ -34,7 +34,7 @@ import subprocess
 import sys
 
 from gen import cli, design_file
-from gen.config import preset
+from gen.config import preset, swept_configs
 from gen.schedule import SLOW_FABRIC_PIPELINE
 from hdl.emit import emit
 from sim.experiments import RTL_BUILD_ROOT, run_experiments, table4_specs, table5_specs
@@ -50,21 +50,9 @@ PIECES = ("verilog", "cosim", "table4", "table5")
 #: ``sim.cosim`` and ``table4_specs``/``table5_specs`` run by default).
 PIECE_PRESETS = {"cosim": "simulation", "table4": "simulation", "table5": "experiment"}
 
-#: The configurations the equality runs sweep (tests/helpers/configs.py) and the simulation
+#: The configurations the equality runs sweep (gen.config.swept_configs) and the simulation
 #: preset: each exercises another part of the generator.
-_CONFIGS = {
-    "simulation": preset("simulation"),
-    "experiment": preset("experiment"),
-    "printed": preset("simulation", observer_form="printed", name="printed"),
-    "one_channel": preset("experiment", channels=1, name="one_channel"),
-    "five_channels": preset("simulation", channels=5, name="five_channels"),
-    "small_tables": preset("simulation", cycloid_lut_bits=7, fal_addr_bits=5, tf_segments=8,
-                           name="small_tables"),
-    "narrow": preset("simulation", state_frac_bits=14, data_bits=22, coef_bits=14,
-                     u_frac_bits=8, gamma_frac_bits=12, phase_frac_bits=20, name="narrow"),
-    "wide_feedforward": preset("simulation", state_frac_bits=26, data_bits=34, coef_bits=25,
-                               feedforward=True, fal_p_xmax_counts=4096, name="wide_ff"),
-}
+_CONFIGS = {"simulation": preset("simulation"), **swept_configs()}
 
 
 def _enumerate():

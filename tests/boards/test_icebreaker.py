@@ -6,6 +6,7 @@ import re
 
 import pytest
 
+from boards import build as build_cli
 from boards.icebreaker import (
     EXT_ADC_PINS,
     HBRIDGE_PINS,
@@ -62,7 +63,6 @@ def test_open_build_writes_the_bitstream_with_timing_met(build_root):
 def test_the_command_line_takes_the_icebreaker_build_with_its_defaults(monkeypatch, capsys):
     """``make bitstream BOARD=icebreaker`` (``boards.build --board icebreaker`` and nothing
     else) reaches the build; another sensor or channel count is one line, exit 2."""
-    from boards import build as build_cli
     reached = []
     monkeypatch.setattr(build_cli, "_icebreaker", lambda args: reached.append(args) or 0)
     assert build_cli.main(["--board", "icebreaker"]) == 0 and len(reached) == 1

@@ -160,8 +160,8 @@ def test_a_writeback_without_saturation_is_reached_from_reset_in_simulation():
     the supply), so the states of the formal trace below are reached by the real core's
     inputs, not only by the induction's wider set. The same bench passes the real core
     (``tests/hdl/test_core.py``)."""
-    r = run_core_amaranth(preset("simulation"), make_stimulus("random", preset("simulation"), 7),
-                          3, core_cls=NoSaturationCore)
+    cfg = preset("simulation")
+    r = run_core_amaranth(cfg, make_stimulus("random", cfg, 7), 3, core_cls=NoSaturationCore)
     assert r["ticks"] == 3 and r["stalled"] is None
     assert any(m["key"] == "u" and m["tick"] == 1 for m in r["first"]), r["first"]
 
