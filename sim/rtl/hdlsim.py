@@ -13,8 +13,9 @@ import json
 import os
 import pathlib
 import shutil
+import sys
 
-from sim.rtl.cache import lock
+from sim.rtl.cache import REPO, lock
 
 __all__ = ["SIMULATORS", "WAIVERS", "setup_toolchain", "run_cocotb", "tb_args"]
 
@@ -35,9 +36,42 @@ def setup_toolchain():
     # runner calls make itself; a variable override in MAKEFLAGS reaches it.
     flags = os.environ.get("MAKEFLAGS", "")
     if "CFG_CXXFLAGS_PCH_I" not in flags:
-        os.environ["MAKEFLAGS"] = (flags + " CFG_CXXFLAGS_PCH_I=-include").strip()
+        flags = (flags + " CFG_CXXFLAGS_PCH_I=-include").strip()
+    if "OBJCACHE=" not in flags:
+        wrapper = _objcache_wrapper(root)
+        if wrapper is not None:
+            flags += f" OBJCACHE={wrapper}"
+    os.environ["MAKEFLAGS"] = flags
     if shutil.which("iverilog") is None:
         raise RuntimeError("iverilog not found: run `make setup` (installs Debian's iverilog)")
+
+
+#: Where :mod:`sim.rtl.objcache` keeps Verilator's runtime objects; ``off`` compiles them in
+#: every build, as Verilator does by itself.
+OBJCACHE_ENV = "ADRC_OBJCACHE"
+
+
+def _objcache_wrapper(verilator_root: pathlib.Path):
+    """The ``OBJCACHE`` command for make: a shell wrapper around :mod:`sim.rtl.objcache` (make
+    splits the variable on spaces, and this interpreter's path may hold one), or None when the
+    cache is off or its folder's path has a space."""
+    setting = os.environ.get(OBJCACHE_ENV, str(REPO / "build" / "objcache"))
+    if setting == "off" or " " in setting:
+        return None
+    cache_dir = pathlib.Path(setting)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    import cocotb
+    roots = [verilator_root / "include", pathlib.Path(cocotb.__file__).parent / "share"]
+    os.environ["ADRC_OBJCACHE_ROOTS"] = os.pathsep.join(map(str, roots))
+    script = pathlib.Path(__file__).with_name("objcache.py")
+    text = f'#!/bin/sh\nexec "{sys.executable}" "{script}" "{cache_dir}" "$@"\n'
+    wrapper = cache_dir / "objcache.sh"
+    if not wrapper.exists() or wrapper.read_text() != text:
+        tmp = cache_dir / f".objcache.sh.{os.getpid()}"
+        tmp.write_text(text)
+        tmp.chmod(0o755)
+        os.replace(tmp, wrapper)
+    return wrapper
 
 
 def tb_args():
