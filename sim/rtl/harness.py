@@ -51,6 +51,7 @@ import hashlib
 import json
 import os
 import pathlib
+import shlex
 import subprocess
 import time
 
@@ -456,6 +457,7 @@ def build_harness(verilog_path, manifest: dict, build_root, *, trace: bool = Fal
     # The Verilog's bytes stand for the configuration and the generator (generator=False).
     out_dir = keyed_dir(pathlib.Path(build_root).resolve(), kind, generator=False,
                         verilog=hashlib.sha256(verilog_path.read_bytes()).hexdigest(), pgo=pgo,
+                        pgo_scope="model" if pgo else None,
                         cpp=cpp, wrapper=wrapper, flags=flags, cflags=cflags, make=_MAKE_OPT,
                         waivers=WAIVERS.read_text(), verilator=_verilator_version())
     lib = out_dir / "libadrc_harness.so"
@@ -498,17 +500,24 @@ def _train(lib_path, manifest, ticks=3000):
             core.tick(ys)
 
 
-def verilate_library(*, out_dir, top, sources, flags, cflags, lib, log, what, ldflags="-shared"):
+def verilate_library(*, out_dir, top, sources, flags, cflags, lib, log, what, ldflags="-shared",
+                     model_cflags=""):
     """Verilate ``sources`` (Verilog and C++) with top ``top`` into the shared library ``lib``.
 
     The one build recipe of the native harnesses (core, board, link fuzz): the waivers first,
     ``_MAKE_OPT`` for make, the command and its output in ``out_dir/build.log``; a failure
     raises with the end of the compiler's output. ``what`` names the build in the messages.
+    ``model_cflags`` go to the model's and the harness's compiles only (make's ``OPT_FAST`` and
+    ``OPT_SLOW``), not to Verilator's runtime (``OPT_GLOBAL``), whose objects then stay the
+    same as in every other build (:mod:`sim.rtl.objcache`).
     """
+    make_opt = [f"{opt} {model_cflags}".strip() if opt.startswith(("OPT_FAST", "OPT_SLOW"))
+                else opt for opt in _MAKE_OPT]
     cmd = ["verilator", "--cc", "--exe", "--build", "-j", "2", *flags,
            "--top-module", top, "--prefix", f"V{top}", "-Mdir", str(out_dir / "obj"),
            "-CFLAGS", cflags, "-LDFLAGS", ldflags,
-           *[x for opt in _MAKE_OPT for x in ("-MAKEFLAGS", opt)],
+           # verilator hands these to make through a shell: quote a value with spaces
+           *[x for opt in make_opt for x in ("-MAKEFLAGS", shlex.quote(opt))],
            "-o", str(lib), str(WAIVERS), *map(str, sources)]
     t0 = time.monotonic()
     log(f"building the {what} in {out_dir} (cached afterwards) ...")
@@ -521,14 +530,15 @@ def verilate_library(*, out_dir, top, sources, flags, cflags, lib, log, what, ld
 
 
 def _build(*, cmd_dir, cpp, wrapper, manifest, flags, cflags, verilog_path, lib, log, extra=""):
-    """One verilate + compile + link; ``extra`` goes to both the compiler and the linker."""
+    """One verilate + compile + link; ``extra`` goes to the model's compiles and the linker
+    (a profile-guided build's flags: Verilator's runtime is not profiled, and stays cached)."""
     out_dir = cmd_dir
     (out_dir / "harness.cpp").write_text(cpp)
     wrapper_path = out_dir / "adrc_harness_top.v"
     wrapper_path.write_text(wrapper)
     verilate_library(out_dir=out_dir, top=manifest.get("top", "adrc_core") + "_harness",
                      sources=[verilog_path, wrapper_path, out_dir / "harness.cpp"], flags=flags,
-                     cflags=f"{cflags} {extra}".strip(), ldflags=f"-shared {extra}".strip(),
+                     cflags=cflags, model_cflags=extra, ldflags=f"-shared {extra}".strip(),
                      lib=lib, log=log, what="Verilator harness")
 
 
