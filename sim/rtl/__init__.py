@@ -15,7 +15,7 @@ __getattr__, __dir__, __all__ = door.attach(__name__, attrs={
     "cache": ["REPO", "emit_core", "keyed_dir", "lock", "prepare_rtl"],
     "harness": ["VerilatorCore", "VerilatorCores", "build_harness"],
     "hdlsim": ["SIMULATORS", "WAIVERS", "run_cocotb", "setup_toolchain", "tb_args"],
-    "icarus_soak": ["model_rows", "read_result", "run_icarus_soak", "write_bench",
+    "icarus_soak": ["model_rows", "read_result", "run_bench", "run_icarus_soak", "write_bench",
                     "write_stimulus"],
     "link_fuzz": ["fuzz"],
     "waves": ["CORE_HARNESS_SCOPE", "core_groups", "write_gtkw"],

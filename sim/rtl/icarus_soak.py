@@ -19,15 +19,17 @@ import json
 import os
 import pathlib
 import subprocess
+import tempfile
 import time
 
 from gen.model import OUTPUT_KEYS, IntModel
 from gen.progress import Progress
 from gen.stimulus import make_stimulus
 from sim.rtl.cache import emit_core, keyed_dir, lock
+from sim.rtl.hdlsim import WAIVERS, setup_toolchain
 
-__all__ = ["model_rows", "write_bench", "write_stimulus", "read_result", "run_icarus_soak",
-           "FIRST_MISMATCHES"]
+__all__ = ["model_rows", "write_bench", "write_stimulus", "read_result", "run_bench",
+           "run_icarus_soak", "FIRST_MISMATCHES"]
 
 #: Mismatching ticks the bench writes out in full.
 FIRST_MISMATCHES = 10
@@ -75,12 +77,18 @@ def model_rows(cfg, manifest, mode, seed, ticks):
 
 
 def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="stimulus.hex",
-                result_name="result.txt", plusargs=False):
+                result_name="result.txt", plusargs=False, latency_cycles=None):
     """The Verilog bench around the bare core ``manifest["top"]``.
 
     With ``plusargs`` the bench holds up to ``ticks`` rows and runs the number of ticks given
     as ``+ticks=N`` at run time (default ``ticks``), so that one compiled bench (a Verilator
     build of a gate-level netlist takes minutes) serves runs of any length and stimulus.
+
+    With ``latency_cycles`` the bench also times every tick: ``done`` must be high exactly that
+    many cycles after the cycle ``tick`` is high in, as the core's timing property says (a
+    tick that is late or early counts in ``late``), and a ``done`` that has not come within
+    four latencies ends the run as ``stalled`` at that tick (the summary's ``ticks`` are then
+    the ticks compared).
     """
     fields = _fields(manifest, channels, sensor_bits)
     width = sum(w for _, w in fields)
@@ -109,9 +117,11 @@ def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="sti
         return f"row[{lo + w - 1}:{lo}]" if w > 1 else f"row[{lo}]"
 
     lines += [
-        "  integer k, fd, mismatches, n_ticks;",
+        "  integer k, fd, mismatches, n_ticks, waited, late, stalled;",
         "  initial begin",
         "    n_ticks = TICKS;",
+        "    late = 0;",
+        "    stalled = -1;",
         *(['    if (!$value$plusargs("ticks=%d", n_ticks)) n_ticks = TICKS;'] if plusargs else []),
         f'    $readmemh("{stimulus_name}", mem, 0, n_ticks - 1);',
         f'    fd = $fopen("{result_name}", "w");',
@@ -135,17 +145,31 @@ def write_bench(path, manifest, channels, sensor_bits, ticks, stimulus_name="sti
         # gate-level netlist done may be a LUT output, and a zero-delay glitch inside a time
         # step would wake an @(posedge done) early
         "      @(negedge clk);",
-        "      while (done !== 1'b1) @(negedge clk);",
-        f"      if ({got} !== row[{out_lsb + sum(w for _, w in _outputs(manifest, channels)) - 1}"
-        f":{out_lsb}]) begin",
+        *(["      while (done !== 1'b1) @(negedge clk);"] if latency_cycles is None else [
+            # the cycle tick is high in ends at the rising edge between the negedges around
+            # its pulse (cycle 0); done is high in cycle latency_cycles (the core's timing
+            # property, hdl/core_formal.py), seen at that cycle's negedge: latency_cycles - 2
+            # negedges after the one that follows the pulse
+            "      waited = 0;",
+            f"      while (done !== 1'b1 && waited < {4 * latency_cycles + 16}) begin",
+            "        @(negedge clk);",
+            "        waited = waited + 1;",
+            "      end",
+            "      if (done !== 1'b1) begin",
+            "        stalled = k;",
+            "        n_ticks = k;",
+            "      end",
+            f"      else if (waited != {latency_cycles - 2}) late = late + 1;"]),
+        f"      if (stalled < 0 && {got} !== "
+        f"row[{out_lsb + sum(w for _, w in _outputs(manifest, channels)) - 1}:{out_lsb}]) begin",
         "        mismatches = mismatches + 1;",
         f"        if (mismatches <= {FIRST_MISMATCHES})",
         f'          $fdisplay(fd, "mismatch %0d %h", k, {got});',
         "      end",
         "    end",
         # the clock period is 20 (ns): $time / 20 is the cycles simulated
-        '    $fdisplay(fd, "ticks %0d mismatches %0d overrun %0d cycles %0d", n_ticks, mismatches,'
-        '              overrun, $time / 20);',
+        '    $fdisplay(fd, "ticks %0d mismatches %0d overrun %0d cycles %0d late %0d stalled %0d",'
+        '              n_ticks, mismatches, overrun, $time / 20, late, stalled);',
         "    $fclose(fd);",
         "    $finish;",
         "  end",
@@ -164,54 +188,118 @@ def write_stimulus(path, rows, manifest, cfg):
 
 
 def read_result(text):
-    """The bench's result file as ``ticks``, ``mismatches``, ``overrun``, ``cycles`` (clock
-    cycles simulated) and ``first_mismatches`` (``(tick, outputs hex)``); ``None`` if it has
-    no summary line (the simulation stopped before the end)."""
+    """The bench's result file as ``ticks`` (compared), ``mismatches``, ``overrun``, ``cycles``
+    (clock cycles simulated), ``late`` and ``stalled`` (the tick that never finished, or None;
+    both 0 / None when the bench does not time its ticks) and ``first_mismatches`` (``(tick,
+    outputs hex)``); ``None`` if it has no summary line (the simulation stopped before the
+    end)."""
     lines = [line.split() for line in text.splitlines() if line.strip()]
     summary = [p for p in lines if p[0] == "ticks"]
     if not summary:
         return None
     counts = dict(zip(summary[-1][::2], map(int, summary[-1][1::2])))
+    counts["stalled"] = None if counts.get("stalled", -1) < 0 else counts["stalled"]
+    counts.setdefault("late", 0)
     return {**counts, "first_mismatches": [(int(p[1]), p[2]) for p in lines
                                            if p[0] == "mismatch"]}
 
 
-def run_icarus_soak(cfg, mode, seed, ticks, root, *, corrupt_tick=None):
-    """One run: the model's rows, the bench, ``iverilog`` + ``vvp``; returns a summary dict
-    (``ticks``, ``mismatches``, ``first_mismatches`` as ``(tick, rtl outputs hex)``, times).
+#: Verilator's options for the RTL bench: the runs are short (thousands of ticks, well under a
+#: second of simulation), so the C++ is compiled for a short build rather than a fast model.
+VERILATOR_BENCH_FLAGS = ("--x-assign", "fast", "--x-initial", "fast")
+VERILATOR_BENCH_MAKE = ("OPT_FAST=-O1", "OPT_SLOW=-O0", "OPT_GLOBAL=-O2")
 
-    ``corrupt_tick`` flips one expected bit of that tick (a test of the bench itself).
+
+def run_bench(cfg, mode, seed, ticks, root, *, sim="icarus", capacity=None, corrupt_tick=None,
+              latency_cycles=None):
+    """One run of the Verilog bench on the bare core: the model's rows, the bench, then
+    ``iverilog`` + ``vvp`` or a Verilator ``--binary`` build (one per design and capacity,
+    cached, run length from ``+ticks=``); returns a summary dict (``ticks``, ``mismatches``,
+    ``first_mismatches`` as ``(tick, rtl outputs hex)``, ``late``, ``stalled``, times).
+
+    Every tick is timed against the core's latency (the manifest's, unless ``latency_cycles``
+    asks for another: a test of the timing check). ``capacity`` (default ``ticks``) is the
+    rows a Verilator bench holds. ``corrupt_tick`` flips one expected bit of that tick (a
+    test of the bench itself).
     """
+    if sim not in ("icarus", "verilator"):
+        raise ValueError(f"sim = {sim!r} must be one of ('icarus', 'verilator')")
+    capacity = ticks if capacity is None else capacity
+    if not 1 <= ticks <= capacity:
+        raise ValueError(f"ticks = {ticks} must be in 1..{capacity} (the bench's capacity)")
     bd = keyed_dir(pathlib.Path(root), "icarus_soak", cfg, tick_divider=None, bare=True)
     v, manifest = emit_core(cfg, None, bd, bare=True)
+    latency = manifest["latency_cycles"] if latency_cycles is None else latency_cycles
     t0 = time.perf_counter()
     rows = model_rows(cfg, manifest, mode, seed, ticks)
     model_s = time.perf_counter() - t0
     if corrupt_tick is not None:
         rows[corrupt_tick] ^= 1
-    run = bd / f"run_{mode}_{seed}_{ticks}{'' if corrupt_tick is None else '_corrupt'}"
+    run = bd / (f"run_{sim}_{mode}_{seed}_{ticks}_{latency}"
+                f"{'' if corrupt_tick is None else '_corrupt'}")
     with lock(run):
         write_stimulus(run / "stimulus.hex", rows, manifest, cfg)
-        tb = write_bench(run / "soak_tb.v", manifest, cfg.channels, cfg.sensor_bits, ticks)
-        subprocess.run(["iverilog", "-g2012", "-o", str(run / "soak.vvp"), "-s", "soak_tb",
-                        str(tb), str(v)], check=True, capture_output=True, text=True)
         t1 = time.perf_counter()
-        # Icarus says nothing until it is done: a line every 30 s shows it is alive.
-        with Progress(f"icarus soak ({mode}, {ticks} ticks)", heartbeat=True, interval_s=30.0,
+        if sim == "icarus":
+            tb = write_bench(run / "soak_tb.v", manifest, cfg.channels, cfg.sensor_bits, ticks,
+                             latency_cycles=latency)
+            subprocess.run(["iverilog", "-g2012", "-o", str(run / "soak.vvp"), "-s", "soak_tb",
+                            str(tb), str(v)], check=True, capture_output=True, text=True)
+            cmd = ["vvp", "-n", "soak.vvp"]
+        else:
+            cmd = [str(_verilator_bench(bd, v, manifest, cfg, capacity, latency)),
+                   f"+ticks={ticks}"]
+        build_s = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        # The simulator says nothing until it is done: a line every 30 s shows it is alive.
+        with Progress(f"{sim} bench ({mode}, {ticks} ticks)", heartbeat=True, interval_s=30.0,
                       unit="run") as bar:
-            res = subprocess.run(["vvp", "-n", "soak.vvp"], cwd=run, capture_output=True,
-                                 text=True)
+            res = subprocess.run(cmd, cwd=run, capture_output=True, text=True)
             bar.update()
-        sim_s = time.perf_counter() - t1
+        sim_s = time.perf_counter() - t2
         text = (run / "result.txt").read_text() if (run / "result.txt").exists() else ""
     counts = read_result(text)
     if res.returncode != 0 or counts is None:
-        raise RuntimeError(f"vvp failed (code {res.returncode}): {res.stdout[-2000:]}"
+        raise RuntimeError(f"{sim} bench failed (code {res.returncode}): {res.stdout[-2000:]}"
                            f"{res.stderr[-2000:]}")
-    out = {"simulator": "icarus", "form": "bare core, ticks back to back", "mode": mode,
-           "seed": seed, **counts, "model_s": model_s,
-           "icarus_s": sim_s, "ticks_per_s": ticks / sim_s,
-           "latency_cycles": manifest["latency_cycles"],
+    out = {"simulator": sim, "form": "bare core, ticks back to back", "mode": mode,
+           "seed": seed, **counts, "model_s": model_s, "build_s": build_s,
+           f"{sim}_s": sim_s, "ticks_per_s": ticks / sim_s,
+           "latency_cycles": manifest["latency_cycles"], "latency_checked": latency,
            "load_average_1_5_15": list(os.getloadavg())}
     (run / "summary.json").write_text(json.dumps(out, indent=1))
     return out
+
+
+def run_icarus_soak(cfg, mode, seed, ticks, root, *, corrupt_tick=None):
+    """:func:`run_bench` on Icarus (``make soak``'s Icarus half)."""
+    return run_bench(cfg, mode, seed, ticks, root, sim="icarus", corrupt_tick=corrupt_tick)
+
+
+def _verilator_bench(bd, verilog, manifest, cfg, capacity, latency):
+    """The bench with the bare core as a Verilator ``--binary`` (``--timing`` for the bench's
+    clock and waits), built once per bench text under ``bd``; returns the executable."""
+    with tempfile.TemporaryDirectory() as tmp:
+        text = write_bench(pathlib.Path(tmp) / "soak_tb.v", manifest, cfg.channels,
+                           cfg.sensor_bits, capacity, plusargs=True,
+                           latency_cycles=latency).read_text()
+    out = keyed_dir(bd, "verilator_bench", generator=False, bench=text,
+                    flags=VERILATOR_BENCH_FLAGS, make=VERILATOR_BENCH_MAKE)
+    exe = out / "obj" / "soak_tb"
+    with lock(out):
+        if exe.exists():
+            return exe
+        tb = out / "soak_tb.v"
+        tb.write_text(text)
+        setup_toolchain()
+        cmd = ["verilator", "--binary", "--timing", "-j", "2", *VERILATOR_BENCH_FLAGS,
+               "--top-module", "soak_tb", "-Mdir", str(out / "obj"), "-o", "soak_tb",
+               "-CFLAGS", "-std=c++20",
+               *[x for opt in VERILATOR_BENCH_MAKE for x in ("-MAKEFLAGS", opt)],
+               str(WAIVERS), str(tb), str(verilog)]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        (out / "build.log").write_text(" ".join(cmd) + "\n" + proc.stdout + proc.stderr)
+        if proc.returncode != 0 or not exe.exists():
+            raise RuntimeError(f"Verilator bench build failed (see {out / 'build.log'}):\n"
+                               f"{proc.stderr[-2000:]}")
+    return exe

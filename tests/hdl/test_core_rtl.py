@@ -22,6 +22,7 @@ from gen.stimulus import CORNER_PASS_TICKS, make_stimulus
 from hdl import emit as emit_module
 from sim.rtl.cache import REPO, content_key, emit_core, keyed_dir
 from sim.rtl.hdlsim import WAIVERS, run_cocotb, setup_toolchain
+from sim.rtl.icarus_soak import run_bench
 from sim.rtl.wrapper import write_clock_wrapper
 from tests.helpers.configs import SWEEP
 from tests.helpers.tick_mutants import RefusingStandalone
@@ -187,34 +188,53 @@ def test_equality_slow_fabric_pipeline(build_root, sim, mode, ticks, seed):
         derive(preset("simulation")), pipeline=SLOW_FABRIC_PIPELINE).latency_cycles
 
 
-#: Icarus's share of the corner script in the sweep (make test): its opening, mid-scale and
-#: most of the full-scale step up with the sensor held at mid-scale (u saturates). Verilator
-#: runs the whole script on every swept configuration in make soak (a Verilator build per
-#: configuration, 30-150 s each, does not fit make test's budget).
-SWEEP_ICARUS_CORNER_TICKS = 600
+#: Icarus's share of the corner script in the sweep (make test): its opening, the 10 ticks at
+#: mid-scale and most of the full-scale step up (a START with the sensor held at mid-scale).
+#: Verilator runs the whole script on every swept configuration (below).
+SWEEP_ICARUS_CORNER_TICKS = 300
+#: Verilator's random ticks per swept configuration: in make test, a short run beside the whole
+#: corner script; make soak runs 2,000.
+SWEEP_VERILATOR_RANDOM_TICKS = {"test": 500, "soak": 2000}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SWEEP))
 def test_equality_sweep(build_root, name):
-    """Every swept configuration on Icarus: the loop, random stimulus and the corner script's
-    opening (its own seed's levels)."""
+    """Every swept configuration on Icarus, the cross-check simulator: the loop, random stimulus
+    and the corner script's opening (its own seed's levels)."""
     cfg = SWEEP[name]
-    # 1,200 ticks in all, as before the corner script joined (loop 900, random 300)
-    for mode, ticks, seed in (("loop", 500, 21), ("random", 100, 22),
+    for mode, ticks, seed in (("loop", 300, 21), ("random", 100, 22),
                               ("corner", SWEEP_ICARUS_CORNER_TICKS, 23)):
         _check_compared(run_equality(build_root, "icarus", cfg, mode, ticks, seed=seed), ticks)
 
 
-@pytest.mark.soak
+def _sweep_verilator(build_root, name, tier):
+    """The swept configuration on Verilator through the Verilog bench of
+    :func:`sim.rtl.icarus_soak.run_bench` (the bare core, ticks back to back, the model's
+    outputs precomputed: no Python in the loop, so the whole corner script costs a second);
+    every output of every tick, and every tick timed against the core's latency."""
+    cfg = SWEEP[name]
+    for mode, ticks, seed in (("random", SWEEP_VERILATOR_RANDOM_TICKS[tier], 22),
+                              ("corner", CORNER_PASS_TICKS, 24)):
+        res = run_bench(cfg, mode, seed, ticks, build_root, sim="verilator",
+                        capacity=max(CORNER_PASS_TICKS, *SWEEP_VERILATOR_RANDOM_TICKS.values()))
+        assert (res["ticks"], res["stalled"], res["late"], res["overrun"]) == (ticks, None, 0, 0)
+        assert res["mismatches"] == 0, res["first_mismatches"]
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SWEEP))
 def test_equality_sweep_verilator(build_root, name):
-    """Every swept configuration on Verilator (make soak): random stimulus and the whole
-    corner script (another seed's levels than Icarus's)."""
-    cfg = SWEEP[name]
-    for mode, ticks, seed in (("random", 2000, 22), ("corner", CORNER_PASS_TICKS, 24)):
-        _check_compared(run_equality(build_root, "verilator", cfg, mode, ticks, seed=seed),
-                        ticks)
+    """Every swept configuration on Verilator: the whole corner script (another seed's levels
+    than Icarus's) and a short random run."""
+    _sweep_verilator(build_root, name, "test")
+
+
+@pytest.mark.soak
+@pytest.mark.parametrize("name", sorted(SWEEP))
+def test_equality_sweep_verilator_soak(build_root, name):
+    """The same with 2,000 random ticks (make soak)."""
+    _sweep_verilator(build_root, name, "soak")
 
 
 def test_outputs_do_not_depend_on_tick_divider(build_root):
