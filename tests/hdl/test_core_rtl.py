@@ -238,14 +238,20 @@ def test_equality_sweep_verilator_soak(build_root, name):
 
 
 def test_outputs_do_not_depend_on_tick_divider(build_root):
+    """The same trace at the shortest divider and at the real 2,400 cycles. 200 ticks of seed
+    5 hold three STARTs (ticks 39, 46 and 144: a move, one interrupted by the next, and a
+    third); the cost is the slow run's 480,000 cycles under cocotb's clock. The formal
+    core_idle proof is the general argument (nothing is written between done and the next
+    tick)."""
     cfg = preset("simulation")
+    ticks = 200
     # its own tag: the main random run has the same design and mode, and may run in parallel
-    fast = run_equality(build_root, "verilator", cfg, "random", 400, seed=5, tag="_div_fast")
-    slow = run_equality(build_root, "verilator", cfg, "random", 400, seed=5,
+    fast = run_equality(build_root, "verilator", cfg, "random", ticks, seed=5, tag="_div_fast")
+    slow = run_equality(build_root, "verilator", cfg, "random", ticks, seed=5,
                         divider=cfg.tick_cycles, tag="_div2400")
     assert slow["tick_divider"] == 2400 and fast["tick_divider"] == fast_divider(cfg) < 2400
-    _check_compared(fast, 400)
-    _check_compared(slow, 400)
+    _check_compared(fast, ticks)
+    _check_compared(slow, ticks)
     assert fast["trace_sha256"] == slow["trace_sha256"]
 
 
