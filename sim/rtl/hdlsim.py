@@ -63,8 +63,9 @@ def _objcache_wrapper(verilator_root: pathlib.Path):
     import cocotb
     roots = [verilator_root / "include", pathlib.Path(cocotb.__file__).parent / "share"]
     os.environ["ADRC_OBJCACHE_ROOTS"] = os.pathsep.join(map(str, roots))
-    script = pathlib.Path(__file__).with_name("objcache.py")
-    text = f'#!/bin/sh\nexec "{sys.executable}" "{script}" "{cache_dir}" "$@"\n'
+    run = (f"import sys; sys.path.insert(0, {str(REPO)!r}); "
+           "from sim.rtl.objcache import main; sys.exit(main(sys.argv[1:]))")
+    text = f'#!/bin/sh\nexec "{sys.executable}" -S -c "{run}" "{cache_dir}" "$@"\n'
     wrapper = cache_dir / "objcache.sh"
     if not wrapper.exists() or wrapper.read_text() != text:
         tmp = cache_dir / f".objcache.sh.{os.getpid()}"

@@ -20,8 +20,10 @@ Anything else, a failed preprocessing included, runs the compiler unchanged, so 
 compile reports its own error. Objects are written to a temporary name and renamed, so two
 builds running at once may both compile a miss but never read half an object.
 
-Usage (by make): ``objcache.py CACHE_DIR CXX ARGS...``. The script imports only the standard
-library: make runs it from the build folder, outside the project's import path.
+Make runs it as ``CACHE_DIR CXX ARGS...`` through the shell wrapper ``setup_toolchain`` writes
+(:func:`main`; not a user command, so it has no parser of its own). It imports only the
+standard library, and the wrapper starts Python without ``site`` (``-S``), so each compile pays
+a few milliseconds for it.
 """
 
 import hashlib
@@ -29,7 +31,6 @@ import os
 import pathlib
 import shutil
 import subprocess
-import sys
 
 #: Folders whose sources are cached: set by ``setup_toolchain`` (os.pathsep-separated).
 ROOTS_ENV = "ADRC_OBJCACHE_ROOTS"
@@ -95,6 +96,7 @@ def _put(src: pathlib.Path, dst: pathlib.Path):
 
 
 def main(argv):
+    """``argv``: the cache folder, the compiler, its arguments; returns the compiler's code."""
     cache_dir, cxx, args = pathlib.Path(argv[0]), argv[1], argv[2:]
     parsed = _parse(args)
     key = None
@@ -119,6 +121,3 @@ def main(argv):
         _put(obj, hit_obj)      # the object last: its presence means a complete entry
     return rc
 
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
