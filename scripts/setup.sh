@@ -43,8 +43,10 @@ system_tools() {
 }
 
 pip_install() {
-    # pip's own progress stays on: the main job downloads a few hundred MB.
-    "$VENV/bin/python" -m pip install --require-hashes --only-binary :all: "$@"
+    # pip's own progress stays on: the main job downloads a few hundred MB. --no-compile: pip
+    # would byte-compile every module of every wheel (most of the main job's install time,
+    # docs/measurements.md); Python compiles the ones a command imports when it first does.
+    "$VENV/bin/python" -m pip install --require-hashes --only-binary :all: --no-compile "$@"
 }
 
 install_main() {

@@ -83,6 +83,36 @@ module adrc_board_tb;
   always @(negedge adc_sclk or negedge adc_cs)
     if (!adc_cs) falls <= 6'd0; else if (rose) falls <= falls + 6'd1;
   assign adc_cipo = (adc_cs && falls < 6'd16) ? adc_value[4'd15 - falls[3:0]] : 1'b0;
+  // The host's 8N1 receiver: uart_tx sampled in the middle of each bit (1.5 bit periods after
+  // the start bit's falling edge, then one period apart), the byte and its stop bit presented
+  // with a one-cycle rx_valid, so that the cocotb side wakes once per byte instead of per bit.
+  localparam integer BIT_CYCLES = {bit_cycles};
+  reg tx_q = 1'b1, rx_busy = 1'b0, rx_valid = 1'b0, rx_stop = 1'b1;
+  reg [31:0] rx_wait = 32'd0;
+  reg [3:0] rx_bits = 4'd0;
+  reg [7:0] rx_shift = 8'd0, rx_byte = 8'd0;
+  always @(posedge clk) begin
+    tx_q <= uart_tx;
+    rx_valid <= 1'b0;
+    if (!rx_busy) begin
+      if (tx_q && !uart_tx) begin
+        rx_busy <= 1'b1;
+        rx_bits <= 4'd0;
+        rx_wait <= BIT_CYCLES + BIT_CYCLES / 2 - 2;  // this edge is already a cycle late
+      end
+    end else if (rx_wait != 0)
+      rx_wait <= rx_wait - 32'd1;
+    else if (rx_bits != 4'd8) begin
+      rx_shift <= {{uart_tx, rx_shift[7:1]}};
+      rx_bits <= rx_bits + 4'd1;
+      rx_wait <= BIT_CYCLES - 1;
+    end else begin
+      rx_byte <= rx_shift;
+      rx_stop <= uart_tx;
+      rx_valid <= 1'b1;
+      rx_busy <= 1'b0;
+    end
+  end
   // Free-running cycle counters of the gate signals (the host side takes differences).
   reg [31:0] cycles = 32'd0;
   always @(posedge clk) cycles <= cycles + 32'd1;
@@ -115,20 +145,21 @@ def run_board(root, sim):
     s = SETTINGS[sim]
     board = BoardTop(CFG, BoardConfig(**s))
     info = board.describe()
-    bd = keyed_dir(root, f"board_{sim}", CFG, **s)
+    # The clock is in the HDL on both: driven from cocotb's Clock the Verilator run managed
+    # only ~31k cycles/s (measured: 262 s for 8.2 M cycles); Verilator needs --timing for it.
+    bench = WRAPPER.format(n1=CFG.channels - 1, clock="  always #10 clk = ~clk;\n",
+                           bit_cycles=info["uart_divider"],
+                           counters="".join(COUNTER.format(i=i) for i in range(CFG.channels)))
+    # the bench is in the key, as the board and its settings are: each bench its own build
+    bd = keyed_dir(root, f"board_{sim}", CFG, bench=bench, **s)
     bd.mkdir(parents=True, exist_ok=True)
     v = bd / "adrc_board.v"
     # Always emitted (4 s) and compared: rewriting the same text would force a rebuild.
     text = verilog.convert(board, name="adrc_board", emit_src=False)
     if not v.exists() or v.read_text() != text:
         v.write_text(text)
-    n = CFG.channels
     w = bd / "adrc_board_tb.v"
-    # The clock is in the HDL on both: driven from cocotb's Clock the Verilator run managed
-    # only ~31k cycles/s (measured: 262 s for 8.2 M cycles); Verilator needs --timing for it.
-    clock = "  always #10 clk = ~clk;\n"
-    w.write_text(WRAPPER.format(n1=n - 1, clock=clock,
-                                counters="".join(COUNTER.format(i=i) for i in range(n))))
+    w.write_text(bench)
     args = {"cfg": CFG.to_dict(), "tick_divider": s["tick_divider"], "hdl_clock": True,
             "uart_divider": info["uart_divider"], "log_depth": s["log_depth"], "seed": 3,
             "noise_counts": 8.0, "move_counts": 5460,   # 1 mm at 5.46 counts/um

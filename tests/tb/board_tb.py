@@ -40,7 +40,10 @@ CLOCK_NS = 20
 
 
 class UartModel:
-    """8N1 line model: ``send`` drives ``uart_rx``, ``monitor`` decodes ``uart_tx``."""
+    """8N1 line model: ``send`` drives ``uart_rx`` bit by bit; ``monitor`` takes the bytes of
+    ``uart_tx`` from the bench's receiver (``rx_valid``, ``rx_byte``, ``rx_stop`` in
+    ``tests/hdl/test_board.py``'s wrapper), one wake per byte: the log readout is about 10^4
+    bytes, and a wake per bit was most of the Python time of the Verilator run."""
 
     def __init__(self, dut, bit_cycles):
         self.dut = dut
@@ -56,15 +59,13 @@ class UartModel:
 
     async def monitor(self):
         while True:
-            await FallingEdge(self.dut.uart_tx)
-            await Timer(self.bit_ns * 3 // 2, unit="ns")
-            byte = 0
-            for i in range(8):
-                byte |= int(self.dut.uart_tx.value) << i
-                await Timer(self.bit_ns, unit="ns")
-            if not int(self.dut.uart_tx.value):
+            await RisingEdge(self.dut.rx_valid)
+            # read where every register of that edge has settled (not in ReadOnly: the queue
+            # wakes the host side, which may write uart_rx at once)
+            await FallingEdge(self.dut.clk)
+            if not int(self.dut.rx_stop.value):
                 self.framing_errors += 1
-            self.received.put_nowait(byte)
+            self.received.put_nowait(int(self.dut.rx_byte.value))
 
     async def recv(self, timeout_s):
         try:
