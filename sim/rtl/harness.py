@@ -433,8 +433,9 @@ def build_harness(verilog_path, manifest: dict, build_root, *, trace: bool = Fal
         Compile FST tracing in (``--trace-fst``; costs eval speed even with no dump open).
     pgo : bool
         Profile-guided optimisation: build instrumented, run :func:`_train` (3,000 ticks with
-        maneuvers) in a subprocess, rebuild with the profile. Doubles the build time; measured
-        ~8 % less time per tick (330 vs 356 us). Not with ``trace``.
+        maneuvers) in a subprocess, rebuild with the profile (the model and the harness are
+        compiled twice; docs/measurements.md has what it costs and gains). Not with
+        ``trace``.
 
     Returns
     -------
