@@ -90,10 +90,12 @@ def run_equality(root, sim, cfg, mode, ticks, seed=1, divider=None, tag="", pipe
 #: ~500) runs them in make soak (``test_equality_icarus_full``).
 MAIN_RUNS = [("random", 7000, 11), ("loop", 9000, 12), ("corner", 6000, 13)]
 #: Icarus's ticks of each main run in make test: the same stimuli and seeds, so each Icarus run
-#: is a prefix of the Verilator run above (the opening of random and loop, the whole corner
-#: script once), every output of every one of those ticks compared; make soak runs them in
-#: full (``test_equality_icarus_full``).
-ICARUS_TICKS = {"random": 600, "loop": 1000, "corner": CORNER_PASS_TICKS}
+#: is a prefix of the Verilator run above, every output of every one of those ticks compared:
+#: the opening of random and loop, and of the corner script its first 1,500 ticks (mid-scale,
+#: the full-scale steps up and down, the zero-length move); Verilator runs the whole script
+#: here and on every swept configuration; make soak runs them in full on Icarus too
+#: (``test_equality_icarus_full``).
+ICARUS_TICKS = {"random": 600, "loop": 1000, "corner": 1500}
 EQUALITY_RUNS = [(sim, mode, ICARUS_TICKS[mode] if sim == "icarus" else ticks, seed)
                  for mode, ticks, seed in MAIN_RUNS for sim in ("icarus", "verilator")]
 
