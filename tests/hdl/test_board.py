@@ -7,10 +7,14 @@ Closed-loop settings (measured run times are in the final report):
   PWM period is the tick, so its resolution is 480 counts instead of 2,400), SPI SCLK = clk/2,
   UART at clk/5 (10 MBd), a 255-entry log (12.2 ms: the 1 mm maneuver's profile is 248 ticks),
   2-cycle dead band;
-* Verilator, the real timing except the UART: 2,400-cycle tick (48 us at 50 MHz), 3.125 MHz
-  SCLK, 10-cycle dead band, the paper's 2,047-entry log; UART at clk/16 (3.125 MBd) instead of
-  115,200 baud, because the 18 kB log at 115,200 baud is 1.6 s of board time (80 M cycles).
-  Measured: ~150 s to build (cached afterwards) and ~100 s to run 8.2 M cycles.
+* Verilator, the real timing except the UART and, in make test, the log's depth: 2,400-cycle
+  tick (48 us at 50 MHz), 3.125 MHz SCLK, 10-cycle dead band; UART at clk/16 (3.125 MBd)
+  instead of 115,200 baud, because the 18 kB log at 115,200 baud is 1.6 s of board time (80 M
+  cycles). The run's cycles are the log's ticks and its readout, so make test logs 511 entries
+  (24.5 ms, twice the maneuver's profile) and make soak the paper's 2,047
+  (``verilator_full``); the board-simulation tests read the 2,047-entry log out whole at
+  115,200 baud through the host tool (``tests/sim/test_board_sim.py``), on the same
+  ``BoardTop``.
 
 The plant's tick stays 48 us in both: one plant step per conversion.
 """
@@ -136,13 +140,18 @@ COUNTER = """  reg [31:0] a_cycles_{i} = 32'd0, b_cycles_{i} = 32'd0;
 # cycles by 0.31 and 0.22 V.
 SETTINGS = {
     "icarus": dict(tick_divider=480, sclk_div=1, baud=50e6 / 5, log_depth=255, dead_cycles=2),
-    "verilator": dict(tick_divider=2400, sclk_div=8, baud=50e6 / 16, log_depth=2047,
+    "verilator": dict(tick_divider=2400, sclk_div=8, baud=50e6 / 16, log_depth=511,
                       dead_cycles=10),
+    "verilator_full": dict(tick_divider=2400, sclk_div=8, baud=50e6 / 16, log_depth=2047,
+                           dead_cycles=10),
 }
 
 
-def run_board(root, sim):
-    s = SETTINGS[sim]
+def run_board(root, setting):
+    """The whole board on the simulator a :data:`SETTINGS` entry names (``verilator_full``:
+    Verilator)."""
+    s = SETTINGS[setting]
+    sim = setting.split("_")[0]
     board = BoardTop(CFG, BoardConfig(**s))
     info = board.describe()
     # The clock is in the HDL on both: driven from cocotb's Clock the Verilator run managed
@@ -151,7 +160,7 @@ def run_board(root, sim):
                            bit_cycles=info["uart_divider"],
                            counters="".join(COUNTER.format(i=i) for i in range(CFG.channels)))
     # the bench is in the key, as the board and its settings are: each bench its own build
-    bd = keyed_dir(root, f"board_{sim}", CFG, bench=bench, **s)
+    bd = keyed_dir(root, f"board_{setting}", CFG, bench=bench, **s)
     bd.mkdir(parents=True, exist_ok=True)
     v = bd / "adrc_board.v"
     # Always emitted (4 s) and compared: rewriting the same text would force a rebuild.
@@ -179,10 +188,12 @@ def _offset(haystack, needle):
     return [k for k in range(len(haystack) - n + 1) if haystack[k:k + n] == needle]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("sim", ["icarus", "verilator"])
-def test_whole_board_closed_loop(build_root, sim):
-    res, info, s = run_board(build_root, sim)
+@pytest.mark.parametrize("setting", [
+    pytest.param("icarus", marks=pytest.mark.slow),
+    pytest.param("verilator", marks=pytest.mark.slow),
+    pytest.param("verilator_full", marks=pytest.mark.soak)])
+def test_whole_board_closed_loop(build_root, setting):
+    res, info, s = run_board(build_root, setting)
     log = res["log"]
     fed = res["fed"]
     supply = CFG.supply_volts
@@ -244,6 +255,7 @@ def test_whole_board_closed_loop(build_root, sim):
     assert res["status_still_latched"]["faults"] == fault
     assert res["clear_result"] == fmt.Result.OK
     assert res["status_cleared"]["faults"] == 0
-    print(json.dumps({"sim": sim, "wall_s": res["wall_s"], "sim_time_ns": res["sim_time_ns"],
+    print(json.dumps({"setting": setting, "wall_s": res["wall_s"],
+                      "sim_time_ns": res["sim_time_ns"],
                       "settle_error_counts": res["true_counts_before_fault"] - target,
                       "max_u_err_volts": max(err), "ticks": len(fed)}))
