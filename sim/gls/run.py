@@ -37,16 +37,19 @@ __all__ = ["SIMULATORS", "simulate"]
 
 SIMULATORS = ("verilator", "icarus")
 
-#: Verilator's own options for a netlist. With its defaults (optimisation on, ``--x-assign
-#: fast``, ``--x-initial unique``) Verilator 5.48 simulated the 1-channel HX8K netlist wrong
-#: from tick 1 (``moving`` set with no start), where Icarus found every output equal; with
-#: these, Verilator too found 200 corner ticks equal (measured; which of the three matters was
-#: not isolated). X is 0, as an iCE40 or ECP5 powers up.
-VERILATOR_FLAGS = ("-O0", "--x-assign", "0", "--x-initial", "0")
+#: Defines for the cell models, both simulators. Yosys's iCE40 models give their inputs default
+#: values (``input I0 = 1'b0``, for a cell instantiated with a pin unconnected); every input of
+#: a written netlist is connected, so they are not needed. Icarus 11 rejects them, and Verilator
+#: 5.48 builds them into a model that is wrong: with them, its default (optimised) build of the
+#: 1-channel HX8K netlist differs from the model, and without them the same build equals it
+#: (``docs/gls.md``, finding 2).
+_DEFINES = ("-DNO_ICE40_DEFAULT_ASSIGNMENTS",)
 
-#: Defines for the cell models. Icarus 11 rejects the iCE40 models' default input values
-#: (``input I0 = 1'b0``); every input of a written netlist is connected, so they are not needed.
-_ICARUS_DEFINES = ("-DNO_ICE40_DEFAULT_ASSIGNMENTS",)
+#: Verilator's own options for a netlist: its defaults (optimisation on; X handling as in
+#: every other Verilator build of the project). ``-O0`` is not needed once the default port
+#: values are gone (:data:`_DEFINES`), and it keeps every cell a C++ module of its own, a far
+#: slower model.
+VERILATOR_FLAGS = ()
 
 
 def simulate(netlist: Netlist, cfg, mode: str, seed: int, ticks: int, sim: str, *,
@@ -90,7 +93,8 @@ def simulate(netlist: Netlist, cfg, mode: str, seed: int, ticks: int, sim: str, 
     build = keyed_dir(source.parent, f"{sim}{tag}", generator=False,
                       netlist=str(source.stat().st_mtime_ns), size=source.stat().st_size,
                       bench=hashlib.sha256(bench.encode()).hexdigest(),
-                      flags=VERILATOR_FLAGS if sim == "verilator" else _ICARUS_DEFINES)
+                      flags=((*VERILATOR_FLAGS, *_DEFINES) if sim == "verilator"
+                             else _DEFINES))
     with lock(build):
         stim = write_stimulus(build / f"stimulus_{mode}_{seed}_{ticks}.hex", rows, manifest, cfg)
         result = build / f"result_{mode}_{seed}_{ticks}.txt"
@@ -139,7 +143,7 @@ def _build(sim, build, netlist, source, cfg, capacity):
     if sim == "icarus":
         vvp = build / "gls.vvp"
         if not vvp.exists():
-            proc = subprocess.run(["iverilog", "-g2012", *_ICARUS_DEFINES, "-I", str(build),
+            proc = subprocess.run(["iverilog", "-g2012", *_DEFINES, "-I", str(build),
                                    "-o", str(vvp), "-s", "soak_tb", str(tb), str(source),
                                    *libs],
                                   capture_output=True, text=True)
@@ -149,7 +153,7 @@ def _build(sim, build, netlist, source, cfg, capacity):
     exe = build / "obj" / "gls_tb"
     if not exe.exists():
         setup_toolchain()
-        cmd = ["verilator", "--binary", "--timing", "-j", "2", *VERILATOR_FLAGS,
+        cmd = ["verilator", "--binary", "--timing", "-j", "1", *VERILATOR_FLAGS, *_DEFINES,
                "--top-module", "soak_tb",
                "-Mdir", str(build / "obj"), "-o", "gls_tb", "-CFLAGS", "-std=c++20",
                # -O1 for the model: -O3 of a netlist's thousands of cells costs minutes of g++
@@ -165,9 +169,14 @@ def _build(sim, build, netlist, source, cfg, capacity):
 
 
 def _verilator_waivers(build) -> list[str]:
-    """The one warning a written netlist raises beyond the project's waivers: UNOPTFLAT, a
-    vector that feeds itself through cells bit by bit (no real loop), which Verilator
-    evaluates by iterating."""
+    """The warnings of a written netlist and of Yosys's cell models: UNOPTFLAT in the netlist,
+    a vector that feeds itself through cells bit by bit (no real loop), which Verilator
+    evaluates by iterating; WIDTHEXPAND / WIDTHTRUNC in the vendor models (the UP5K's
+    ``SB_MAC16`` sizes its operands implicitly, as Verilog defines it)."""
     vlt = pathlib.Path(build) / "gls.vlt"
-    vlt.write_text('`verilator_config\nlint_off -rule UNOPTFLAT -file "*netlist*.v"\n')
+    vlt.write_text("\n".join([
+        "`verilator_config",
+        'lint_off -rule UNOPTFLAT -file "*netlist*.v"',
+        'lint_off -rule WIDTHEXPAND -file "*/cells_sim.v"',
+        'lint_off -rule WIDTHTRUNC -file "*/cells_sim.v"', ""]))
     return [str(vlt)]
