@@ -35,7 +35,11 @@ from gen.board import BoardConfig
 from gen.progress import Progress
 from hdl.board import BoardTop
 
-__all__ = ["main", "board_resources", "BOARD_BLOCKS", "memories_in_logic"]
+__all__ = ["main", "board_resources", "BOARD_BLOCKS", "memories_in_logic", "HX8K_LOG_DEPTH"]
+
+#: Log depth (entries) of the board placed on the iCE40 HX8K: the core's 15 RAM40_4K blocks and
+#: a 1023-entry log (18) exceed the HX8K's 32.
+HX8K_LOG_DEPTH = 511
 
 #: The board's blocks, by the register groups of :func:`boards.area_flow.le_breakdown` (a
 #: regular expression on the group name each, the first match wins; the rest is the board
@@ -114,12 +118,12 @@ def board_resources(cfg, work_dir, board_config=None, core=None, *, include_cycl
                      "board": board.describe()}
     if ice40:
         v2 = work_dir / "rtl_ice40" / "adrc_board.v"
-        _emit(cfg, v2, board_config.replace(log_depth=511), core)
+        _emit(cfg, v2, board_config.replace(log_depth=HX8K_LOG_DEPTH), core)
         t0 = time.time()
         res["ice40"] = ice40_fmax([v2], "adrc_board", work_dir / "ice40", device="hx8k",
                                   clock_mhz=50.0)
-        res["ice40"]["note"] = ("log_depth 511: the core's 15 RAM40_4K blocks and a 1023-entry "
-                                "log (18) exceed the HX8K's 32")
+        res["ice40"]["note"] = (f"log_depth {HX8K_LOG_DEPTH}: the core's 15 RAM40_4K blocks "
+                                "and a 1023-entry log (18) exceed the HX8K's 32")
         res["ice40_seconds"] = round(time.time() - t0, 1)
     return res
 

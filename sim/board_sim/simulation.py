@@ -46,6 +46,9 @@ class BoardSimulation:
         Keep per-conversion records (:meth:`records`).
     core : CoreOptions or None
         How the core is built (:class:`gen.design_file.CoreOptions`; default the defaults).
+    netlist, netlist_flags
+        A gate-level netlist of the board to run in place of its RTL, and its Verilator
+        options (:func:`sim.rtl.board_harness.build_board_harness`; :mod:`sim.gls`).
 
     Members
     -------
@@ -63,14 +66,15 @@ class BoardSimulation:
     """
 
     def __init__(self, cfg, board, plant_cfg, build_root, *, trace=False, record=False,
-                 log=print, core=None):
+                 log=print, core=None, netlist=(), netlist_flags=()):
         plant_cfg.check_controller(cfg)
         if plant_cfg.n_channels != cfg.channels:
             raise ValueError(f"the plant model {plant_cfg.model!r} has {plant_cfg.n_channels} "
                              f"channels; cfg.channels is {cfg.channels}")
         self.cfg = cfg
         self.board = BoardTop(cfg, board, core)
-        lib = build_board_harness(self.board, build_root, trace=trace, log=log)
+        lib = build_board_harness(self.board, build_root, trace=trace, log=log,
+                                  netlist=netlist, netlist_flags=netlist_flags)
         self.hw = VerilatorBoard(lib, self.board)
         self.plant = Plant(plant_cfg)
         self.periods = 0

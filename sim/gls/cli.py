@@ -2,11 +2,15 @@
 the mutants of :data:`sim.gls.mutants.MUTANTS`, and the report (``build/reports/gls.md`` and
 ``gls.json``).
 
-Per netlist: the vendor-primitives check (no generic ``$`` cell left), then the three
-equality stimuli (random, corner, loop) on Verilator, ``--ticks`` in all (10^5 by default,
-a third each); one netlist (:data:`ICARUS_NETLIST`) once more on Icarus
+Per netlist: the vendor-primitives check (no generic ``$`` cell, and no vendor cell
+without a model, left), then the three equality stimuli (random, corner, loop) on Verilator,
+``--ticks`` in all (10^5 by default, a third each; the routed netlist ``--routed-ticks``);
+one netlist (:data:`ICARUS_NETLIST`) once more on Icarus
 (``--icarus-ticks``; Icarus is far slower on a gate-level netlist); each mutant on Icarus
-(``--mutant-ticks``), which must show mismatches, on every netlist that equals the model.
+(:data:`MUTANT_SIMULATOR` names the exceptions; ``--mutant-ticks``), which must show
+mismatches, on every netlist that equals the model.
+The board's netlist (:mod:`sim.gls.board`, :data:`BOARD_NETLIST`) runs one maneuver and its
+log readout in the closed loop, on the board simulation's pin models, against the RTL board.
 The DE0-Nano's row needs Quartus (its own simulation netlist and Intel's cell library), and is
 skipped with the reason when ``quartus_sh`` is not on PATH.
 """
@@ -21,6 +25,7 @@ import time
 
 from gen import cli
 from gen.config import preset
+from sim.gls.board import run_board
 from sim.gls.mutants import MUTANTS, write_mutant
 from sim.gls.netlist import QUARTUS_TARGET, TARGETS, build_netlist
 from sim.gls.run import simulate
@@ -29,6 +34,13 @@ __all__ = ["MODES", "run_target", "run_mutants", "write_report", "main"]
 
 #: The netlist run on Icarus as well (the cross-check of the Verilator runs).
 ICARUS_NETLIST = "hx8k_synth_1ch"
+
+#: The mutants' simulator where it is not Icarus: the routed netlist's serial pad adapter
+#: makes Icarus too slow for the ticks its ROM-word mutant needs (docs/gls.md).
+MUTANT_SIMULATOR = {"hx8k_routed": "verilator"}
+
+#: The closed-loop row's name (:func:`sim.gls.board.run_board`), beside the core's netlists.
+BOARD_NETLIST = "hx8k_board_1ch"
 
 #: The equality stimuli and their seeds (apart from the RTL equality runs' seeds).
 MODES = (("random", 501), ("corner", 502), ("loop", 503))
@@ -45,7 +57,7 @@ def run_target(target, preset_name, root, ticks, *, sims=("verilator",), icarus_
         f"{sum(nl.cells_by_type.values())} cells, foreign {nl.foreign or 'none'}")
     runs = []
     if nl.foreign:
-        log(f"{target.name}: generic cells left, not simulated")
+        log(f"{target.name}: cells without a model left ({nl.foreign}), not simulated")
     else:
         for sim in sims:
             # ticks (and icarus_ticks) are per netlist, shared out over the stimuli
@@ -115,8 +127,30 @@ def _cells(cells_by_type):
     return ", ".join(f"{k} {v:,}" for k, v in cells_by_type.items() if k != "$scopeinfo")
 
 
-def write_report(rows, mutants, skipped, out_dir, command, skipped_mutants=()):
-    """``gls.md`` and ``gls.json`` under ``out_dir``."""
+def _board_lines(board):
+    """The closed-loop section of the report."""
+    lines = ["", "## The board's netlist in the closed loop", "",
+             f"`{board['netlist']}`: {board['design']}, log depth {board['log_depth']}, "
+             f"UART at {board['baud']:,.0f} Bd; {_cells(board['cells_by_type'])}"
+             + ("" if board["vendor_primitives_only"] else
+                f"; CELLS WITHOUT A MODEL: {board['foreign_cells']}"), ""]
+    if board.get("mismatches") is None:
+        return lines + ["Not simulated (cells without a model left)."]
+    lines += ["| board | log entries | entries differing from the RTL board's | faults | "
+              "cycles | wall s | cycles/s | build s |", "|---|---:|---:|---|---:|---:|---:|---:|"]
+    for name, r in board["runs"].items():
+        n = board["entries"] if name == "netlist" else board["rtl_entries"]
+        lines.append(f"| {name} | {n} | {board['mismatches'] if name == 'netlist' else '-'} | "
+                     f"{r['faults']:#x} | {r['cycles']:,} | {r['sim_s']} | "
+                     f"{r['cycles_per_s']:,} | {r['build_s']} |")
+    if board["first_mismatch"]:
+        lines += ["", f"First differing entry: {board['first_mismatch']}"]
+    return lines
+
+
+def write_report(rows, mutants, skipped, out_dir, command, skipped_mutants=(), board=None):
+    """``gls.md`` and ``gls.json`` under ``out_dir`` (``board``: the closed-loop row of
+    :func:`sim.gls.board.run_board`)."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     lines = ["# Gate-level simulation: the netlists against the integer model", "",
@@ -125,8 +159,8 @@ def write_report(rows, mutants, skipped, out_dir, command, skipped_mutants=()):
              "routed: nextpnr's `--write` JSON written back by Yosys), simulated with Yosys's "
              "cell models (functional, zero delay) against `gen.model.IntModel`, every output "
              "of every tick (a tick with any output different is a mismatch).", "",
-             "| netlist | family | stage | pipeline | ch | vendor cells only | simulator | "
-             "stimulus | ticks | mismatches | cycles/s |",
+             "| netlist | family | stage | pipeline | ch | modelled vendor cells only | "
+             "simulator | stimulus | ticks | mismatches | cycles/s |",
              "|---|---|---|---|---:|---|---|---|---:|---:|---:|"]
     for row in rows:
         for r in row["runs"] or [{"simulator": "-", "mode": "-", "ticks": 0,
@@ -145,7 +179,8 @@ def write_report(rows, mutants, skipped, out_dir, command, skipped_mutants=()):
         extra = (f"; nextpnr Fmax {t['fmax_mhz']} MHz at a {t['clock_mhz']:g} MHz target "
                  f"({'met' if t['met'] else 'not met'})" if t else "")
         foreign = ("" if row["vendor_primitives_only"] else
-                   f"; NOT VENDOR PRIMITIVES: {row['foreign_cells']}")
+                   f"; CELLS WITHOUT A MODEL (generic cells, or vendor cells Yosys ships only "
+                   f"as blackboxes), NOT SIMULATED: {row['foreign_cells']}")
         ours = (f"; simulated with OUR model of {', '.join(row['our_models'])} "
                 "(`sim/gls/models/`), not a vendor one" if row.get("our_models") else "")
         lines.append(f"- `{row['netlist']}`: {_cells(row['cells_by_type'])}{foreign}{ours}"
@@ -159,16 +194,19 @@ def write_report(rows, mutants, skipped, out_dir, command, skipped_mutants=()):
                   f"{m['ticks']} | {m['mismatches']} | {m['first_mismatch_tick']} | "
                   f"{'yes' if m['caught'] else 'NO'} |" for m in mutants]
     lines += [f"- mutants of `{m['netlist']}` not run: {m['reason']}" for m in skipped_mutants]
+    if board is not None:
+        lines += _board_lines(board)
     md, js = out_dir / "gls.md", out_dir / "gls.json"
     md.write_text("\n".join(lines) + "\n")
     js.write_text(json.dumps({"command": command, "netlists": rows, "mutants": mutants,
-                              "skipped": skipped, "mutants_not_run": list(skipped_mutants)},
+                              "skipped": skipped, "mutants_not_run": list(skipped_mutants),
+                              "board": board},
                              indent=1, sort_keys=True) + "\n")
     return md, js
 
 
 def build_parser():
-    names = [t.name for t in TARGETS]
+    names = [t.name for t in TARGETS] + [BOARD_NETLIST]
     bound = "a bound against a typo starting a days-long run"
     ap = cli.Parser(prog="python -m sim.gls", description=__doc__.splitlines()[0])
     cli.add_preset(ap, "simulation")
@@ -176,10 +214,13 @@ def build_parser():
     ap.add_argument("--root", type=cli.output_dir(), default="build/gls")
     ap.add_argument("--ticks", type=cli.int_range(0, 10**7, note=bound), default=100_000,
                     help="Verilator ticks per netlist, shared out over the three stimuli")
+    ap.add_argument("--routed-ticks", type=cli.int_range(0, 10**7, note=bound), default=3000,
+                    help="Verilator ticks of the routed netlist (its serial pad adapter makes "
+                         "it far slower than the others), over the three stimuli")
     ap.add_argument("--icarus-ticks", type=cli.int_range(0, 10**6, note=bound), default=900,
                     help="Icarus ticks of ICARUS_NETLIST, over the three stimuli")
     ap.add_argument("--mutant-ticks", type=cli.int_range(0, 10**5, note=bound), default=60,
-                    help="Icarus ticks per mutant")
+                    help="ticks per mutant (on Icarus, or MUTANT_SIMULATOR's)")
     ap.add_argument("--icarus-only", action="store_true",
                     help="every netlist on Icarus only (--icarus-ticks each), no Verilator "
                          "build (minutes per netlist)")
@@ -194,8 +235,9 @@ def main(argv=None):
 
 
 def _main(args, argv):
-    names = [t.name for t in TARGETS]
+    names = [t.name for t in TARGETS] + [BOARD_NETLIST]
     only = names if args.only is None else list(args.only)
+    board = None
     rows, mutants, skipped_mutants = [], [], []
     targets = [t for t in TARGETS if t.name in only]
     command = ("python -m sim.gls " + " ".join(argv if argv is not None
@@ -206,18 +248,25 @@ def _main(args, argv):
         else:
             sims = (("verilator", "icarus") if target.name == ICARUS_NETLIST
                     and args.icarus_ticks else ("verilator",))
-        rows.append(run_target(target, args.preset, args.root, args.ticks, sims=sims,
+        ticks = args.routed_ticks if target.stage == "routed" else args.ticks
+        rows.append(run_target(target, args.preset, args.root, ticks, sims=sims,
                                icarus_ticks=args.icarus_ticks))
         if args.mutant_ticks and rows[-1]["vendor_primitives_only"]:
-            caught, skipped = run_mutants(target, args.preset, args.root, args.mutant_ticks)
+            caught, skipped = run_mutants(target, args.preset, args.root, args.mutant_ticks,
+                                          sim=MUTANT_SIMULATOR.get(target.name, "icarus"))
             mutants += caught
             skipped_mutants += [skipped] if skipped else []
         # after each netlist, so that an interrupted run leaves what it measured
         md, js = write_report(rows, mutants, [quartus_row()], args.out, command,
                               skipped_mutants)
+    if BOARD_NETLIST in only:
+        board = run_board(preset(args.preset, channels=1), args.root)
+    md, js = write_report(rows, mutants, [quartus_row()], args.out, command, skipped_mutants,
+                          board)
     print(f"wrote {md} and {js}")
     print(md.read_text())
-    bad = [r["netlist"] for r in rows if r["mismatches"] or not r["vendor_primitives_only"]]
+    bad = [r["netlist"] for r in rows + ([board] if board else [])
+           if r["mismatches"] or not r["vendor_primitives_only"]]
     missed = [f"{m['netlist']}/{m['mutant']}" for m in mutants if not m["caught"]]
     if bad or missed:
         print(f"FAILED: netlists {bad}, mutants not caught {missed}", file=sys.stderr)

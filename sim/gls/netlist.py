@@ -23,7 +23,6 @@ import inspect
 import json
 import pathlib
 import re
-import shutil
 
 from boards.area_flow import (
     ICE40_BRAM_INIT_FIX,
@@ -39,10 +38,12 @@ from boards.area_flow import (
     synthesise,
 )
 from gen.schedule import SLOW_FABRIC_PIPELINE
+from sim.gls.mutants import instances
 from sim.rtl import emit_core, keyed_dir, lock
 
 __all__ = ["Target", "TARGETS", "QUARTUS_TARGET", "cell_library", "library_modules",
-           "build_netlist", "foreign_cells", "Netlist", "pad_wrapper", "pad_adapter"]
+           "build_netlist", "foreign_cells", "Netlist", "pad_wrapper", "pad_adapter",
+           "tie_open_pins", "two_state_models"]
 
 #: The routed run's target clock (MHz): the area flow's goal, so the routed netlist is the one
 #: ``make area`` places.
@@ -124,10 +125,17 @@ def cell_library(arch: str) -> tuple[pathlib.Path, ...]:
 
 
 def library_modules(paths) -> set[str]:
-    """Names of the modules a Verilog cell library (a path or paths) defines."""
+    """Names of the modules a Verilog cell library (a path or paths) models.
+
+    A module marked ``(* blackbox *)`` has ports and parameters but no behaviour (its outputs
+    are undriven), so it is not a model: Yosys 0.70's ECP5 ``cells_sim.v`` declares ``DP16KD``
+    so, and a netlist with one is not vendor-modelled.
+    """
     paths = [paths] if isinstance(paths, (str, pathlib.Path)) else paths
     text = "\n".join(pathlib.Path(p).read_text() for p in paths)
-    return set(re.findall(r"^\s*module\s+\\?([A-Za-z_$][\w$]*)", text, flags=re.M))
+    found = re.findall(r"^(\s*\(\*\s*blackbox\s*\*\)\s*)?\s*module\s+\\?([A-Za-z_$][\w$]*)",
+                       text, flags=re.M)
+    return {name for box, name in found if not box}
 
 
 def foreign_cells(cells_by_type: dict, vendor: set[str]) -> dict:
@@ -228,7 +236,8 @@ def _flow_digest() -> str:
                                             synth_script, place_and_route, _synthesise)]
     parts += [repr(SYNTH_OPTIONS), repr(ICE40_BRAM_INIT_FIX), repr(_WRITE_VERILOG),
               repr(ROUTED_CLOCK_MHZ),
-              inspect.getsource(pad_wrapper), inspect.getsource(pad_adapter)]
+              inspect.getsource(pad_wrapper), inspect.getsource(pad_adapter),
+              inspect.getsource(tie_open_pins), repr(OPEN_PIN_LEVELS)]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
@@ -258,7 +267,7 @@ def _synthesise(target: Target, rtl, work, manifest) -> dict:
     (work / "routed.ys").write_text(f"read_json routed.json\nrename top {PADS_TOP}\n"
                                     + "\n".join(write) + "\n")
     back_s = run_yosys("routed.ys", work, "routed_yosys.log")
-    (work / "netlist.v").write_text((work / "routed_netlist.v").read_text()
+    (work / "netlist.v").write_text(tie_open_pins((work / "routed_netlist.v").read_text())
                                     + pad_adapter(manifest))
     # the clock of the core; the serial links' clock is the bench's (see pad_wrapper)
     clk = {k: v for k, v in report.get("fmax", {}).items() if "sclk" not in k}
@@ -269,6 +278,50 @@ def _synthesise(target: Target, rtl, work, manifest) -> dict:
             "timing": {"clock_mhz": ROUTED_CLOCK_MHZ,
                        "fmax_mhz": None if fmax is None else round(fmax, 2),
                        "met": None if fmax is None else fmax >= ROUTED_CLOCK_MHZ}}
+
+
+#: Open pins of the routed iCE40 cells and the level the silicon, and Yosys's models
+#: (``CEN === 1'bz ? 1'b1 : CEN``, ``I0 === 1'bz ? 1'b0 : I0``), give them: nextpnr leaves a
+#: pin open where its value is the pull's (``CEN`` of an always-enabled ``ICESTORM_LC``).
+OPEN_PIN_LEVELS = {
+    "ICESTORM_LC": {"CEN": 1, "I0": 0, "I1": 0, "I2": 0, "I3": 0, "SR": 0},
+    "ICESTORM_RAM": {"RCLKE": 1, "WCLKE": 1, **{f"MASK_{k}": 0 for k in range(16)}},
+    "SB_IO": {"CLOCK_ENABLE": 1},
+}
+
+
+def tie_open_pins(text: str) -> str:
+    """``text`` (a ``write_verilog -noattr`` netlist) with every open pin of
+    :data:`OPEN_PIN_LEVELS` tied to its level, as the models' pulls read it. A 2-state
+    simulator (Verilator) has no ``z`` for the models' pulls to test, and would read an open
+    clock enable as 0 and stop the flip-flop; with the pins tied, Icarus and Verilator see the
+    same netlist (:func:`two_state_models`)."""
+    out, pos = [], 0
+    for inst in instances(text):
+        missing = [(p, v) for p, v in OPEN_PIN_LEVELS.get(inst.type, {}).items()
+                   if p not in inst.conns]
+        if not missing:
+            continue
+        body = text[inst.span[0]:inst.span[1]]
+        head = re.search(re.escape(inst.name) + r"\s+\(\n", body)
+        if head is None:
+            raise ValueError(f"cannot read the connections of {inst.type} {inst.name}")
+        ties = "".join(f"    .{p}(1'h{v}),\n" for p, v in missing)
+        out += [text[pos:inst.span[0]], body[:head.end()], ties, body[head.end():]]
+        pos = inst.span[1]
+    return "".join(out) + text[pos:]
+
+
+_PULL = re.compile(r"\((\w+) === 1'bz\) \? 1'b[01] : \1\b")
+_PULL_OR = re.compile(r"(\w+) \|\| \1 === 1'bz")
+
+
+def two_state_models(text: str) -> str:
+    """Yosys's iCE40 models with their pull tests (``(x === 1'bz) ? 1'b0 : x``, ``x || x ===
+    1'bz``) read as ``x``, for Verilator, which has no ``z`` on an input and takes such a test
+    for tristate logic it does not support at a module's ports. The same values as the
+    originals on a netlist whose open pulled pins are tied (:func:`tie_open_pins`)."""
+    return _PULL_OR.sub(r"\1", _PULL.sub(r"\1", text))
 
 
 #: Top module of the routed netlist: the core behind :func:`pad_wrapper`.
@@ -371,15 +424,23 @@ def pad_adapter(manifest) -> str:
 _WRITE_VERILOG = ("setundef -zero -params", "splitnets", "write_verilog -noattr netlist.v")
 
 
-def staged_library(netlist: Netlist, run_dir) -> list[pathlib.Path]:
+def staged_library(netlist: Netlist, run_dir, *, two_state=False) -> list[pathlib.Path]:
     """Copies of the cell library in ``run_dir`` (under ``build/``, where the project's
-    Verilator waivers apply; headers beside the file that includes them); returns the files
-    to compile (the headers are found through ``run_dir`` as an include directory)."""
+    Verilator waivers apply; headers beside the file that includes them), the iCE40 models
+    through :func:`two_state_models` if ``two_state`` (for Verilator); returns the files to
+    compile (the headers are found through ``run_dir`` as an include directory)."""
+    return stage_models(netlist.library, run_dir, two_state=two_state)
+
+
+def stage_models(library, run_dir, *, two_state=False) -> list[pathlib.Path]:
+    """:func:`staged_library` of the model files ``library``."""
     out = []
-    for src in netlist.library:
+    for src in library:
         dst = pathlib.Path(run_dir) / src.name
-        if not dst.exists():
-            shutil.copyfile(src, dst)
+        text = src.read_text()
+        text = two_state_models(text) if two_state else text
+        if not dst.exists() or dst.read_text() != text:
+            dst.write_text(text)
         if dst.suffix == ".v":
             out.append(dst)
     return out

@@ -15,13 +15,14 @@ tests and the mutants.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import os
 import pathlib
 import subprocess
 import tempfile
 import time
 
-from sim.gls.netlist import Netlist, staged_library
+from sim.gls.netlist import Netlist, staged_library, two_state_models
 from sim.rtl import (
     WAIVERS,
     keyed_dir,
@@ -94,7 +95,8 @@ def simulate(netlist: Netlist, cfg, mode: str, seed: int, ticks: int, sim: str, 
                       netlist=str(source.stat().st_mtime_ns), size=source.stat().st_size,
                       bench=hashlib.sha256(bench.encode()).hexdigest(),
                       flags=((*VERILATOR_FLAGS, *_DEFINES) if sim == "verilator"
-                             else _DEFINES))
+                             else _DEFINES),
+                      models=inspect.getsource(two_state_models) if sim == "verilator" else "")
     with lock(build):
         stim = write_stimulus(build / f"stimulus_{mode}_{seed}_{ticks}.hex", rows, manifest, cfg)
         result = build / f"result_{mode}_{seed}_{ticks}.txt"
@@ -139,7 +141,7 @@ def _build(sim, build, netlist, source, cfg, capacity):
     returns the command that runs it."""
     tb = build / "gls_tb.v"
     tb.write_text(bench_text(netlist.manifest, cfg, capacity))
-    libs = [str(p) for p in staged_library(netlist, build)]
+    libs = [str(p) for p in staged_library(netlist, build, two_state=sim == "verilator")]
     if sim == "icarus":
         vvp = build / "gls.vvp"
         if not vvp.exists():
@@ -171,12 +173,24 @@ def _build(sim, build, netlist, source, cfg, capacity):
 def _verilator_waivers(build) -> list[str]:
     """The warnings of a written netlist and of Yosys's cell models: UNOPTFLAT in the netlist,
     a vector that feeds itself through cells bit by bit (no real loop), which Verilator
-    evaluates by iterating; WIDTHEXPAND / WIDTHTRUNC in the vendor models (the UP5K's
-    ``SB_MAC16`` sizes its operands implicitly, as Verilog defines it)."""
+    evaluates by iterating; PINMISSING in the netlist and the models, pins a cell's
+    configuration does not read (an ECP5 ``TRELLIS_FF``'s ``CE`` with ``CEMUX`` "1" and its
+    ``M`` outside ``PRLD`` mode, the unused outputs of a ``MULT18X18D``); WIDTHEXPAND /
+    WIDTHTRUNC in the vendor models (the UP5K's ``SB_MAC16`` sizes its operands implicitly,
+    as Verilog defines it), SPECIFYIGN (their ``specify`` blocks: the simulation is
+    functional), UNOPTFLAT (the routed netlist's loops through the cells' internal wires,
+    as in the netlist) and COMBDLY (``SB_IO`` delays its output clock with ``<=`` in an
+    ``always @*``)."""
     vlt = pathlib.Path(build) / "gls.vlt"
+    models = ("*/cells_sim.v", "*/*.vh")
     vlt.write_text("\n".join([
         "`verilator_config",
         'lint_off -rule UNOPTFLAT -file "*netlist*.v"',
-        'lint_off -rule WIDTHEXPAND -file "*/cells_sim.v"',
-        'lint_off -rule WIDTHTRUNC -file "*/cells_sim.v"', ""]))
+        'lint_off -rule PINMISSING -file "*netlist*.v"',
+        # an input pad's SB_IO (PIN_TYPE 1, no output driver) has an inout PACKAGE_PIN on a
+        # module input
+        'lint_off -rule ASSIGNIN -file "*netlist*.v"',
+        *(f'lint_off -rule {rule} -file "{f}"' for f in models
+          for rule in ("PINMISSING", "WIDTHEXPAND", "WIDTHTRUNC", "SPECIFYIGN", "UNOPTFLAT",
+                       "COMBDLY")), ""]))
     return [str(vlt)]

@@ -37,6 +37,7 @@ with an SCLK half period of at least 2 cycles (``sclk_div >= 2``; the board uses
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import pathlib
 
 from amaranth.back import verilog
@@ -438,7 +439,8 @@ def _gating_source() -> str:
 
 
 def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
-                        gated: bool | None = None, log=print) -> pathlib.Path:
+                        gated: bool | None = None, log=print, netlist=(),
+                        netlist_flags=()) -> pathlib.Path:
     """Emit ``board`` and verilate it with the pin models into a shared library (cached).
 
     Parameters
@@ -457,6 +459,13 @@ def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
         Clock-gate the idle blocks (:mod:`sim.rtl.board_gating`: the same pins, log and state
         on every cycle, fewer blocks evaluated); default: gated unless ``trace`` (an FST
         then shows every block's clock as ``clk``).
+    netlist : sequence of path
+        A gate-level netlist of ``board`` to build in place of its RTL (:mod:`sim.gls`): the
+        netlist's Verilog (top module :data:`TOP`, the board's pins), its cell models and any
+        Verilator control files; the build is keyed by their contents and is never gated
+        (``gated=True`` is refused).
+    netlist_flags : sequence of str
+        Verilator options for the netlist's sources (defines of the cell models).
 
     Returns
     -------
@@ -466,7 +475,9 @@ def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
     if board.sensor not in SENSOR_KINDS:
         raise ValueError(f"board.sensor = {board.sensor!r} must be one of {sorted(SENSOR_KINDS)}")
     setup_toolchain()
-    gated = not trace if gated is None else bool(gated)
+    if netlist and gated:
+        raise ValueError("gated = True needs the board's RTL: a netlist is built ungated")
+    gated = not (trace or netlist) if gated is None else bool(gated)
     stems = list(GATED_GROUPS) if gated else []
     period_ns = 1e9 / board.cfg.clock_hz
     cpp = _generate_cpp(board.cfg.channels, period_ns, stems)
@@ -474,13 +485,18 @@ def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
     wrapper = _generate_wrapper(manifest)
     if gated:
         wrapper = _gated_wrapper(wrapper, stems)
-    flags = ["-O3", "--x-assign", "fast", "--x-initial", "fast", "--noassert"]
+    flags = ["-O3", "--x-assign", "fast", "--x-initial", "fast", "--noassert",
+             *netlist_flags]
     if trace:
         flags += ["--trace-fst", "--trace-structs"]
     cflags = "-fPIC -std=c++17 -march=native -fno-semantic-interposition -fno-plt"
-    kind = ("board_fst" if trace else "board") + ("_gated" if gated else "")
+    kind = (("board_fst" if trace else "board") + ("_gated" if gated else "")
+            + ("_netlist" if netlist else ""))
+    netlist = [pathlib.Path(p).resolve() for p in netlist]
+    sources = {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in netlist}
     out_dir = keyed_dir(pathlib.Path(build_root).resolve(), kind,
                         board.cfg, tick_divider=board.tick_divider,
+                        **({"netlist": sources} if netlist else {}),
                         board=board.board.changes(), core=board.core_options.changes(),
                         cpp=cpp,
                         wrapper=wrapper, flags=flags, cflags=cflags, make=_MAKE_OPT,
@@ -488,8 +504,13 @@ def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
                         **({"gating": _gating_source()} if gated else {}))
     lib = out_dir / "libadrc_board.so"
     with lock(out_dir):
-        if lib.exists():
+        if lib.exists() or netlist:
             board.silence_unused()       # only its parameters were needed
+        if lib.exists():
+            return lib
+        if netlist:
+            _build(cmd_dir=out_dir, cpp=cpp, wrapper=wrapper, manifest=manifest, flags=flags,
+                   cflags=cflags, verilog_path=netlist, lib=lib, log=log)
             return lib
         vpath = out_dir / f"{TOP}.v"
         text = verilog.convert(board, name=TOP, emit_src=False)

@@ -521,13 +521,17 @@ def verilate_library(*, out_dir, top, sources, flags, cflags, lib, log, what, ld
 
 
 def _build(*, cmd_dir, cpp, wrapper, manifest, flags, cflags, verilog_path, lib, log, extra=""):
-    """One verilate + compile + link; ``extra`` goes to both the compiler and the linker."""
+    """One verilate + compile + link; ``extra`` goes to both the compiler and the linker.
+    ``verilog_path`` is the design's Verilog, or a list of files (a gate-level netlist, its
+    cell models and control files)."""
     out_dir = cmd_dir
     (out_dir / "harness.cpp").write_text(cpp)
     wrapper_path = out_dir / "adrc_harness_top.v"
     wrapper_path.write_text(wrapper)
     verilate_library(out_dir=out_dir, top=manifest.get("top", "adrc_core") + "_harness",
-                     sources=[verilog_path, wrapper_path, out_dir / "harness.cpp"], flags=flags,
+                     sources=[*(verilog_path if isinstance(verilog_path, (list, tuple))
+                                else [verilog_path]), wrapper_path, out_dir / "harness.cpp"],
+                     flags=flags,
                      cflags=f"{cflags} {extra}".strip(), ldflags=f"-shared {extra}".strip(),
                      lib=lib, log=log, what="Verilator harness")
 

@@ -6,12 +6,15 @@ import pytest
 
 from boards.area_flow import ice40_bram_init_split, synth_command, synth_script
 from gen.config import preset
+from sim.gls.mutants import instances
 from sim.gls.netlist import (
     TARGETS,
     build_netlist,
     cell_library,
     foreign_cells,
     library_modules,
+    tie_open_pins,
+    two_state_models,
 )
 from sim.gls.run import simulate
 
@@ -56,6 +59,40 @@ def test_foreign_cells_are_the_generic_and_unknown_ones():
             "ICESTORM_RAM", "SB_IO"} <= vendor
     cells = {"SB_LUT4": 10, "$scopeinfo": 1, "$mul": 1, "$mem_v2": 2, "MULT18X18D": 1}
     assert foreign_cells(cells, vendor) == {"$mul": 1, "$mem_v2": 2, "MULT18X18D": 1}
+
+
+def test_a_blackbox_is_not_a_model(tmp_path):
+    """A ``(* blackbox *)`` module declares ports only: a netlist using it is not modelled
+    (Yosys 0.70's ECP5 models declare DP16KD so; its LUT4 and flip-flop are models)."""
+    lib = tmp_path / "lib.v"
+    lib.write_text("(* blackbox *)\nmodule BOX(input a, output y);\nendmodule\n"
+                   "module CELL(input a, output y);\n  assign y = a;\nendmodule\n")
+    assert library_modules(lib) == {"CELL"}
+    ecp5 = library_modules(cell_library("ecp5"))
+    assert {"LUT4", "TRELLIS_FF", "CCU2C", "MULT18X18D"} <= ecp5 and "DP16KD" not in ecp5
+    assert foreign_cells({"LUT4": 3, "DP16KD": 6}, ecp5) == {"DP16KD": 6}
+
+
+def test_open_pins_are_tied_to_the_levels_the_models_pull_them_to():
+    """nextpnr leaves an always-enabled LC's CEN open (the models pull it up; a 2-state
+    simulator would read 0): every open pin of the table is tied, nothing else changes."""
+    text = ("  ICESTORM_LC #(\n    .DFF_ENABLE(1'h1)\n  ) \\a.b  (\n    .CLK(clk),\n"
+            "    .I1(x),\n    .O(y)\n  );\n  SB_GB _1_ (\n    .O(_0_)\n  );\n")
+    out = tie_open_pins(text)
+    lc, gb = instances(out)
+    assert lc.conns == {"CEN": "1'h1", "I0": "1'h0", "I2": "1'h0", "I3": "1'h0",
+                        "SR": "1'h0", "CLK": "clk", "I1": "x", "O": "y"}
+    assert lc.params == {"DFF_ENABLE": "1'h1"} and gb.conns == {"O": "_0_"}
+    assert tie_open_pins(out) == out
+
+
+def test_two_state_models_drop_only_the_pull_tests():
+    text = cell_library("ice40")[0].read_text()
+    out = two_state_models(text)
+    assert "CEN === 1'bz" in text and "=== 1'bz" not in out
+    assert "wire CEN_pu = CEN;" in out and "wire clken_pulled = CLOCK_ENABLE;" in out
+    changed = [(a, b) for a, b in zip(text.splitlines(), out.splitlines()) if a != b]
+    assert len(out.splitlines()) == len(text.splitlines()) and len(changed) == 9
 
 
 def test_targets_cover_the_families():
