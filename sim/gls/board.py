@@ -87,7 +87,10 @@ def build_board_netlist(cfg, board_cfg, root, log=print) -> dict:
         staged = stage_models(library, work, two_state=True)
         waivers = _verilator_waivers(work)
     return {"verilog": netlist, "sources": [netlist, *staged, *waivers],
-            "flags": [*_DEFINES, f"-I{work}"], "cells_by_type": cells,
+            # the cell models carry a timescale; the netlist and the harness's wrapper
+            # take the same
+            "flags": [*_DEFINES, f"-I{work}", "--timescale", "1ns/1ps"],
+            "cells_by_type": cells,
             "foreign": foreign_cells(cells, library_modules(library)), "seconds": seconds,
             "digest": hashlib.sha256(netlist.read_bytes()).hexdigest()[:16]}
 
@@ -108,12 +111,13 @@ def _maneuver(cfg, board_cfg, build_root, netlist, log):
         target = board.status()["sensor_0"] + STEP_COUNTS
         entries, status = run_experiment(board, layout, [target])
         sim_s = time.perf_counter() - t1
-        cycles = sim.hw.cycles
+        cycles, pins = sim.hw.cycles, sim.hw.pin_hash
     finally:
         sim.close()
     return {"entries": [{n: e[n] for n in layout.names} for e in entries],
             "names": list(layout.names), "faults": status["faults"],
             "log_count": status["log_count"], "target": target, "cycles": cycles,
+            "pin_hash": f"{pins:016x}",
             "build_s": round(build_s, 1), "sim_s": round(sim_s, 1),
             "cycles_per_s": round(cycles / sim_s)}
 
@@ -122,8 +126,10 @@ def run_board(cfg, root, log=print) -> dict:
     """The closed-loop row: the netlist's maneuver and log against the RTL board's.
 
     Returns the row of the report: cells, the two runs' cycles, times and rates, the number
-    of log entries, how many differ (``mismatches``; any differing variable counts) and the
-    first differing entry."""
+    of log entries, how many differ (``mismatches``; any differing variable counts), the
+    first differing entry, the distinct values of each logged variable (the log is not
+    constant) and ``pins_equal``: the hash of every output pin on every cycle
+    (:attr:`sim.rtl.VerilatorBoard.pin_hash`) is the RTL board's."""
     if cfg.channels != 1:
         raise ValueError(f"cfg.channels = {cfg.channels} must be 1 for the board's netlist")
     board_cfg = board_config()
@@ -148,7 +154,11 @@ def run_board(cfg, root, log=print) -> dict:
     got, want = runs["netlist"]["entries"], runs["rtl"]["entries"]
     differ = [k for k, (a, b) in enumerate(zip(got, want)) if a != b]
     mismatches = len(differ) + abs(len(got) - len(want))
+    # the log is not a constant: the maneuver moves every logged variable
+    distinct = {n: len({e[n] for e in want}) for n in runs["rtl"]["names"]}
     return {**row, "entries": len(got), "rtl_entries": len(want), "mismatches": mismatches,
+            "distinct_values_per_variable": distinct,
+            "pins_equal": runs["netlist"]["pin_hash"] == runs["rtl"]["pin_hash"],
             "first_mismatch": (None if not differ else
                                {"entry": differ[0], "netlist": got[differ[0]],
                                 "rtl": want[differ[0]]}),

@@ -143,6 +143,11 @@ def _board_lines(board):
         lines.append(f"| {name} | {n} | {board['mismatches'] if name == 'netlist' else '-'} | "
                      f"{r['faults']:#x} | {r['cycles']:,} | {r['sim_s']} | "
                      f"{r['cycles_per_s']:,} | {r['build_s']} |")
+    lines += ["", "Every output pin on every cycle (the harness's pin hash) "
+              + ("equals" if board["pins_equal"] else "DIFFERS FROM") + " the RTL board's; "
+              "distinct values per logged variable (the log is not constant): "
+              + ", ".join(f"{k} {v}" for k, v in board["distinct_values_per_variable"].items())
+              + "."]
     if board["first_mismatch"]:
         lines += ["", f"First differing entry: {board['first_mismatch']}"]
     return lines
@@ -266,7 +271,8 @@ def _main(args, argv):
     print(f"wrote {md} and {js}")
     print(md.read_text())
     bad = [r["netlist"] for r in rows + ([board] if board else [])
-           if r["mismatches"] or not r["vendor_primitives_only"]]
+           if r["mismatches"] or not r["vendor_primitives_only"]
+           or not r.get("pins_equal", True)]
     missed = [f"{m['netlist']}/{m['mutant']}" for m in mutants if not m["caught"]]
     if bad or missed:
         print(f"FAILED: netlists {bad}, mutants not caught {missed}", file=sys.stderr)
