@@ -22,7 +22,8 @@
 #   make bitstream  DE0-Nano build: .sof with Quartus on PATH, else the Quartus project (PROGRAM=1);
 #                   BOARD=icebreaker: the open iCE40 UP5K flow (YoWASP tools) to a .bin
 #   make gls     gate-level simulation of the synthesised/routed netlists against the model
-#                (TICKS=... per stimulus, default 10^5): build/reports/gls.md
+#                (TICKS=... per netlist, default 10^5) and the board's netlist in the closed
+#                loop against the RTL board: build/reports/gls.md
 #   make table4 / make table5  the paper's experiments (N=... for a quick look)
 #   make robustness  the Table V claim over friction x mass, the tuning search, the manipulator
 #                    (N=... trials per cell, default 200; EXECUTOR=dask, SCHEDULER=tcp://...)

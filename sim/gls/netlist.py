@@ -128,7 +128,7 @@ def library_modules(paths) -> set[str]:
     """Names of the modules a Verilog cell library (a path or paths) models.
 
     A module marked ``(* blackbox *)`` has ports and parameters but no behaviour (its outputs
-    are undriven), so it is not a model: Yosys 0.70's ECP5 ``cells_sim.v`` declares ``DP16KD``
+    are undriven), so it is not a model: Yosys 0.71's ECP5 ``cells_sim.v`` declares ``DP16KD``
     so, and a netlist with one is not vendor-modelled.
     """
     paths = [paths] if isinstance(paths, (str, pathlib.Path)) else paths

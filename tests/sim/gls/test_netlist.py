@@ -63,7 +63,7 @@ def test_foreign_cells_are_the_generic_and_unknown_ones():
 
 def test_a_blackbox_is_not_a_model(tmp_path):
     """A ``(* blackbox *)`` module declares ports only: a netlist using it is not modelled
-    (Yosys 0.70's ECP5 models declare DP16KD so; its LUT4 and flip-flop are models)."""
+    (Yosys 0.71's ECP5 models declare DP16KD so; its LUT4 and flip-flop are models)."""
     lib = tmp_path / "lib.v"
     lib.write_text("(* blackbox *)\nmodule BOX(input a, output y);\nendmodule\n"
                    "module CELL(input a, output y);\n  assign y = a;\nendmodule\n")
