@@ -650,7 +650,9 @@ def ice40_fmax(verilog_paths, top, work_dir, device="up5k", clock_mhz=50.0, *,
 #: HX8K has none) and ``-device u`` gives ABC the UP5K's (slower) cell delays; the HX's are
 #: the default.
 SYNTH_OPTIONS = {"ice40": {"up5k": " -dsp -device u", "hx8k": ""},
-                 "ecp5": {"25k": "", "12k": ""}}
+                 # 25k_lutram: the memories in LUT RAM and logic, no DP16KD (the gate-level
+                 # flow's ECP5 netlist that has a complete model: Yosys models no DP16KD)
+                 "ecp5": {"25k": "", "12k": "", "25k_lutram": " -nobram"}}
 
 
 def synth_command(arch, device, top):

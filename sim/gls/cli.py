@@ -36,8 +36,10 @@ __all__ = ["MODES", "run_target", "run_mutants", "write_report", "main"]
 ICARUS_NETLIST = "hx8k_synth_1ch"
 
 #: The mutants' simulator where it is not Icarus: the routed netlist's serial pad adapter
-#: makes Icarus too slow for the ticks its ROM-word mutant needs (docs/gls.md).
-MUTANT_SIMULATOR = {"hx8k_routed": "verilator"}
+#: makes Icarus too slow for the ticks its ROM-word mutant needs (docs/gls.md), and Icarus 11
+#: cannot compile Yosys's ECP5 models (a ``$error`` in a generate branch).
+MUTANT_SIMULATOR = {"hx8k_routed": "verilator", "ecp5_synth": "verilator",
+                    "ecp5_lutram_synth": "verilator"}
 
 #: The closed-loop row's name (:func:`sim.gls.board.run_board`), beside the core's netlists.
 BOARD_NETLIST = "hx8k_board_1ch"

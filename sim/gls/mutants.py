@@ -242,6 +242,19 @@ MUTANTS = {
                         Mutant("mac_operand_swap", "swap_bus_bits", "SB_MAC16", r".",
                                ("A", 0, 1)),
                         _RF_READ_OLD),
+    # its ROMs are LUTs (the LUT mutant's kind); the register file is TRELLIS_DPR16X4 LUT RAM.
+    # The adder-stage LUT the other ECP5 netlist's mutant matches sits here behind a rarely
+    # selected operand (its bits 6 and 2 both went unread in 60 ticks, docs/gls.md): the LUT
+    # is the one that computes bit 17 of the result written to the register file, init bit 0
+    # (all inputs 0, the common case)
+    "ecp5_lutram_synth": (
+        Mutant("lut_init_bit", "lut_bit", "LUT4", r"engine\.out_data_TRELLIS_FF_Q_18_DI_LUT4_Z$",
+               ("INIT", 0)),
+        Mutant("rf_raddr_swap", "swap_bus_bits", "TRELLIS_DPR16X4", r"engine\.rf\.0\.0$",
+               ("RAD", 0, 1)),
+        Mutant("rf_write_lost", "tie_pin", "TRELLIS_DPR16X4", r"engine\.rf\.0\.0$",
+               ("WRE", "1'h0")),
+    ),
     "ecp5_synth": (
         Mutant("lut_init_bit", "lut_bit", "LUT4", r"engine\.s_TRELLIS_FF_Q_\d+_DI_.*LUT4_Z$",
                ("INIT", 6)),

@@ -96,6 +96,9 @@ TARGETS = (
     Target("up5k_slow_synth", "iCE40 UP5K", "ice40", "up5k", "synthesis", 3,
            SLOW_FABRIC_PIPELINE, "slow-fabric"),
     Target("ecp5_synth", "ECP5 LFE5U-25F", "ecp5", "25k", "synthesis", 3),
+    # the same core with its memories in LUT RAM (synth_ecp5 -nobram): every cell modelled
+    Target("ecp5_lutram_synth", "ECP5 LFE5U-25F", "ecp5", "25k_lutram", "synthesis", 3,
+           None, "default, LUT RAM"),
     Target("hx8k_synth", "iCE40 HX8K", "ice40", "hx8k", "synthesis", 3),
 )
 

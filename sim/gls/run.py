@@ -179,8 +179,8 @@ def _verilator_waivers(build) -> list[str]:
     WIDTHTRUNC in the vendor models (the UP5K's ``SB_MAC16`` sizes its operands implicitly,
     as Verilog defines it), SPECIFYIGN (their ``specify`` blocks: the simulation is
     functional), UNOPTFLAT (the routed netlist's loops through the cells' internal wires,
-    as in the netlist) and COMBDLY (``SB_IO`` delays its output clock with ``<=`` in an
-    ``always @*``)."""
+    as in the netlist), COMBDLY (``SB_IO`` delays its output clock with ``<=`` in an
+    ``always @*``) and INITIALDLY (the ECP5 LUT RAM's ``initial`` block uses ``<=``)."""
     vlt = pathlib.Path(build) / "gls.vlt"
     models = ("*/cells_sim.v", "*/*.vh")
     vlt.write_text("\n".join([
@@ -192,5 +192,5 @@ def _verilator_waivers(build) -> list[str]:
         'lint_off -rule ASSIGNIN -file "*netlist*.v"',
         *(f'lint_off -rule {rule} -file "{f}"' for f in models
           for rule in ("PINMISSING", "WIDTHEXPAND", "WIDTHTRUNC", "SPECIFYIGN", "UNOPTFLAT",
-                       "COMBDLY")), ""]))
+                       "COMBDLY", "INITIALDLY")), ""]))
     return [str(vlt)]
