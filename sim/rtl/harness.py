@@ -532,13 +532,17 @@ def verilate_library(*, out_dir, top, sources, flags, cflags, lib, log, what, ld
 
 def _build(*, cmd_dir, cpp, wrapper, manifest, flags, cflags, verilog_path, lib, log, extra=""):
     """One verilate + compile + link; ``extra`` goes to the model's compiles and the linker
-    (a profile-guided build's flags: Verilator's runtime is not profiled, and stays cached)."""
+    (a profile-guided build's flags: Verilator's runtime is not profiled, and stays cached).
+    ``verilog_path`` is the design's Verilog, or a list of files (a gate-level netlist, its
+    cell models and control files)."""
     out_dir = cmd_dir
     (out_dir / "harness.cpp").write_text(cpp)
     wrapper_path = out_dir / "adrc_harness_top.v"
     wrapper_path.write_text(wrapper)
     verilate_library(out_dir=out_dir, top=manifest.get("top", "adrc_core") + "_harness",
-                     sources=[verilog_path, wrapper_path, out_dir / "harness.cpp"], flags=flags,
+                     sources=[*(verilog_path if isinstance(verilog_path, (list, tuple))
+                                else [verilog_path]), wrapper_path, out_dir / "harness.cpp"],
+                     flags=flags,
                      cflags=cflags, model_cflags=extra, ldflags=f"-shared {extra}".strip(),
                      lib=lib, log=log, what="Verilator harness")
 
