@@ -64,7 +64,7 @@ from sim.plant import CENTRE_COUNTS, STROKE_HALF_M, PlantConfig
 __all__ = ["controller_latency_s", "loop_plant_config", "check_plant_latency", "Maneuver",
            "fig9_maneuvers", "DEFAULT_STEPS_MM", "default_maneuvers", "read_maneuvers",
            "OutputScale", "LockstepLoop", "run_loop", "replay_check", "run_batch_loop",
-           "FloatModels", "LoopMismatch", "batch_results"]
+           "FloatModels", "LoopMismatch", "batch_results", "check_batch_trials"]
 
 
 def controller_latency_s(cfg, latency_cycles=None) -> float:
@@ -616,6 +616,18 @@ def run_batch_loop(controllers, plant, maneuvers, n_ticks, scale=OutputScale(), 
     return out
 
 
+def check_batch_trials(cfg, cores, plant, maneuvers, shadows) -> None:
+    """One core, one maneuver list and one shadow per trial of ``plant``, and every trial's
+    plant made for ``cfg`` (the Python and the native batch loops both start with it)."""
+    n = plant.n_trials
+    for name, size in (("cores.n_cores", cores.n_cores), ("maneuvers", len(maneuvers)),
+                       ("shadows", len(shadows))):
+        if size != n:
+            raise ValueError(f"{name} has {size} entries, must have one per trial ({n})")
+    for c in plant.configs:
+        c.check_controller(cfg)
+
+
 def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, progress,
                      progress_every, raise_mismatch) -> list[dict]:
     """:func:`run_batch_loop` with one controller for all trials (``cores``: the
@@ -631,12 +643,7 @@ def _run_cores_batch(cores, plant, maneuvers, n_ticks, scale, *, cfg, shadows, p
     ``first_mismatches`` are in real units).
     """
     n, ch = plant.n_trials, plant.n_channels
-    for name, size in (("cores.n_cores", cores.n_cores), ("maneuvers", len(maneuvers)),
-                       ("shadows", len(shadows))):
-        if size != n:
-            raise ValueError(f"{name} has {size} entries, must have one per trial ({n})")
-    for c in plant.configs:
-        c.check_controller(cfg)
+    check_batch_trials(cfg, cores, plant, maneuvers, shadows)
     starts = {}
     for i, ms in enumerate(maneuvers):
         for tick, targets in _start_schedule(ms, n_ticks).items():

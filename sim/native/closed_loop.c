@@ -103,17 +103,18 @@ static const double *group_volts(const nl_loop *L, int g, const double *fresh, d
     return mix;
 }
 
+static void clamp_to_supply(double *out, const double *volts, int n, double lim) {
+    for (int i = 0; i < n; i++) {
+        const double v = volts[i];
+        out[i] = v < -lim ? -lim : v > lim ? lim : v;
+    }
+}
+
 static void plant_step(nl_loop *L, const double *volts) {
     const int n = L->n;
     double fresh[MAX_CHANNELS], mix[MAX_GROUPS][MAX_CHANNELS];
-    if (L->ngroups > 0) {
-        /* The previous tick's voltages over the delay, clamped to the supply first. */
-        const double lim = L->supply_volts;
-        for (int i = 0; i < n; i++) {
-            const double v = volts[i];
-            fresh[i] = v < -lim ? -lim : v > lim ? lim : v;
-        }
-    }
+    /* The previous tick's voltages over the delay, clamped to the supply first. */
+    if (L->ngroups > 0) clamp_to_supply(fresh, volts, n, L->supply_volts);
     if (L->kind == PLANT_MUJOCO) {
         if (L->ngroups == 0) {
             for (int i = 0; i < n; i++) L->mj_ctrl[i] = volts[i];
@@ -273,13 +274,7 @@ static void batch_plant_step(nl_batch *B, int j, const double *volts) {
     one.n = n;
     one.group_weights = B->group_weights;
     one.held = held;
-    if (B->ngroups > 0) {
-        const double lim = B->supply_volts;
-        for (int i = 0; i < n; i++) {
-            const double v = volts[i];
-            fresh[i] = v < -lim ? -lim : v > lim ? lim : v;
-        }
-    }
+    if (B->ngroups > 0) clamp_to_supply(fresh, volts, n, B->supply_volts);
     if (B->kind == PLANT_MUJOCO) {
         double *ctrl = B->mj_ctrl[j];
         void *d = B->mj_data[j];

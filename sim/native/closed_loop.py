@@ -39,6 +39,7 @@ from sim.loop import (
     OutputScale,
     _start_schedule,
     batch_results,
+    check_batch_trials,
     replay_check,
 )
 from sim.plant import (
@@ -409,12 +410,7 @@ def run_native_batch_loop(cores, plant, maneuvers, n_ticks, scale=None, *, cfg, 
     N, n, n_ticks = plant.n_trials, plant.n_channels, int(n_ticks)
     maneuvers = [list(m) for m in maneuvers]
     shadows = [None] * N if shadows is None else list(shadows)
-    for name, size in (("cores.n_cores", cores.n_cores), ("maneuvers", len(maneuvers)),
-                       ("shadows", len(shadows))):
-        if size != N:
-            raise ValueError(f"{name} has {size} entries, must have one per trial ({N})")
-    for c in plant.configs:
-        c.check_controller(cfg)
+    check_batch_trials(cfg, cores, plant, maneuvers, shadows)
     lib = library(log)
     reduced = isinstance(plant, BatchReducedPlant)
     start_index = np.full((n_ticks, N), -1, dtype=np.int32)
