@@ -60,8 +60,9 @@ def _objcache_wrapper(verilator_root: pathlib.Path):
         return None
     cache_dir = pathlib.Path(setting)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    import cocotb
-    roots = [verilator_root / "include", pathlib.Path(cocotb.__file__).parent / "share"]
+    # cocotb's folder without importing it (a native harness build needs none of cocotb)
+    cocotb_dir = pathlib.Path(importlib.util.find_spec("cocotb").origin).parent
+    roots = [verilator_root / "include", cocotb_dir / "share"]
     os.environ["ADRC_OBJCACHE_ROOTS"] = os.pathsep.join(map(str, roots))
     run = (f"import sys; sys.path.insert(0, {str(REPO)!r}); "
            "from sim.rtl.objcache import main; sys.exit(main(sys.argv[1:]))")

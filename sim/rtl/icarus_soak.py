@@ -1,4 +1,5 @@
-"""Long equality runs on Icarus with no Python in the loop (the Icarus half of ``make soak``).
+"""Equality runs with no Python in the loop: the Icarus half of ``make soak``, and the swept
+configurations on Verilator (:func:`run_bench` with ``sim="verilator"``).
 
 The cocotb bench (``tests/tb/core_tb.py``) wakes Python at every tick; on the compact core that
 halves Icarus's rate (measured: 50 ticks/s under cocotb against ~96 ticks/s for Icarus alone,
