@@ -85,7 +85,10 @@ All checks cut the multiplier (:data:`SBY_SCRIPT`); its value matters to none bu
 write-back check, which assumes its range. The timing check also cuts every memory (the
 register file and the ROMs, :data:`TIMING_SBY_SCRIPT`): the sequencer's timing never depends
 on data, so free data only adds behaviours (the check stays sound) and the solver carries no
-datapath state; this made the early-``done`` mutant's BMC 8x faster (81 -> 10 s).
+datapath state (docs/measurements-engine.md). The inputs check cuts every memory but the
+microcode (:data:`INPUTS_SBY_SCRIPT`): free data again only adds behaviours, so a PASS holds
+for the real core; the microcode stays, because its words select each operation's sources,
+and the gain registers and sensor latches the check watches are registers, not memories.
 
 Parameters: the simulation preset, ``channels = 2`` (:data:`CHANNELS`): the smallest count that
 exercises the channel interleaving of the pipeline, the register-file addressing by channel and
@@ -119,7 +122,8 @@ from hdl._validating import validating
 from .core import GAIN_NAMES, OUTPUT_KEYS, AdrcCore
 
 __all__ = ["CHANNELS", "PRESET", "CHECKS", "PROVE_DEPTH", "TIMING_MARGIN_CYCLES",
-           "CORE_PATH", "SBY_SCRIPT", "TIMING_SBY_SCRIPT", "core_latency", "timing_depth",
+           "CORE_PATH", "SBY_SCRIPT", "TIMING_SBY_SCRIPT", "INPUTS_SBY_SCRIPT", "core_latency",
+           "timing_depth",
            "cover_depth", "COVER_PARTS", "DATAPATH_COVER_DEPTH", "CoreSpec", "CoreCover",
            "slow_fabric_core", "SLOW_FABRIC_PIPELINE"]
 
@@ -152,6 +156,14 @@ SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul", "memory_map -rom-only", "opt_clean
 #: module docstring).
 TIMING_SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul", f"cutpoint {CORE_PATH}/t:$mem_v2",
                      "opt_clean")
+#: The inputs check's commands: the multiplier and the read data of every memory but the
+#: microcode (the register file, the fal() ROMs, the cycloid table) cut free; the microcode
+#: ROM becomes constant logic as in :data:`SBY_SCRIPT` (see the module docstring).
+INPUTS_SBY_SCRIPT = (f"cutpoint {CORE_PATH}/t:$mul",
+                     f"cutpoint {CORE_PATH}/t:$mem_v2 {CORE_PATH}/ucode %d",
+                     "memory_map -rom-only", "opt_clean")
+#: Each check's commands (:attr:`CoreSpec.sby_script`).
+_CHECK_SBY_SCRIPT = {"timing": TIMING_SBY_SCRIPT, "inputs": INPUTS_SBY_SCRIPT}
 
 
 def _config(base, channels):
@@ -264,7 +276,7 @@ class CoreSpec(Elaboratable):
         lat = self.core.latency_cycles
         self.depth = {"timing": timing_depth(lat), "inputs": cover_depth(lat)}.get(check,
                                                                                PROVE_DEPTH)
-        self.sby_script = TIMING_SBY_SCRIPT if check == "timing" else SBY_SCRIPT
+        self.sby_script = _CHECK_SBY_SCRIPT.get(check, SBY_SCRIPT)
 
     def elaborate(self, platform):
         m = Module()

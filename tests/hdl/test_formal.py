@@ -7,6 +7,8 @@ shows on deliberately broken blocks, built here, that the properties fail where 
 
 import json
 import random
+import threading
+import time
 from unittest import mock
 
 import pytest
@@ -405,9 +407,74 @@ def test_main_prints_a_line_per_check_writes_reports_and_fails_on_any_failure(
     assert capsys.readouterr().out.splitlines()[0] == (
         f"PASS link_crc prove depth={depth['link_crc']} 1.5s")
     assert formal.main(["--only", "link_crc", "watchdog", "--out", str(out)]) == 1
+    # a line per check as it ends (two workers: in either order), the report in the registry's
     lines = capsys.readouterr().out.splitlines()
-    assert lines[1].startswith(f"FAIL watchdog prove depth={depth['watchdog']} 1.5s  (canned; ")
-    assert f"| `watchdog` | prove | {depth['watchdog']} | FAIL |" in (out / "formal.md").read_text()
+    assert sorted(lines[:2]) == [
+        f"FAIL watchdog prove depth={depth['watchdog']} 1.5s  (canned; "
+        f"log {tmp_path / 'watchdog.log'})",
+        f"PASS link_crc prove depth={depth['link_crc']} 1.5s"]
+    report = (out / "formal.md").read_text()
+    assert f"| `watchdog` | prove | {depth['watchdog']} | FAIL |" in report
+    assert report.index("`link_crc`") < report.index("`watchdog`")
+
+
+def _fake_checks(names):
+    return [formal.Check(name, lambda: None, "prove", 2, "") for name in names]
+
+
+def test_run_checks_runs_jobs_at_once_and_returns_the_checks_order(monkeypatch):
+    # each fake waits for the other at a barrier: one at a time would break it
+    barrier = threading.Barrier(2, timeout=10)
+    ended = []
+
+    def fake_run_check(check, **_):
+        barrier.wait()
+        time.sleep(0.05 if check.name == "a" else 0)
+        return formal.FormalResult(check.name, "prove", 2, "PASS", 0.0, None)
+
+    monkeypatch.setattr(formal, "run_check", fake_run_check)
+    results = formal.run_checks(_fake_checks("ab"), jobs=2,
+                                on_result=lambda r: ended.append(r.name))
+    assert [r.name for r in results] == ["a", "b"]
+    assert ended == ["b", "a"]
+
+
+def test_run_checks_starts_the_longest_first_and_unknown_ones_before_all(monkeypatch):
+    started = []
+
+    def fake_run_check(check, **_):
+        started.append(check.name)
+        return formal.FormalResult(check.name, "prove", 2, "PASS", 0.0, None)
+
+    monkeypatch.setattr(formal, "run_check", fake_run_check)
+    results = formal.run_checks(_fake_checks(["short", "new", "long"]), jobs=1,
+                                expected_s={"short": 1.0, "long": 300.0, "gone": 900.0})
+    assert started == ["new", "long", "short"]
+    assert [r.name for r in results] == ["short", "new", "long"]
+
+
+def test_run_checks_stops_at_a_failing_worker_and_starts_nothing_more(monkeypatch):
+    started = []
+
+    def fake_run_check(check, **_):
+        started.append(check.name)
+        if check.name == "b":
+            raise RuntimeError("broken spec")
+        return formal.FormalResult(check.name, "prove", 2, "PASS", 0.0, None)
+
+    monkeypatch.setattr(formal, "run_check", fake_run_check)
+    with pytest.raises(RuntimeError, match="broken spec"):
+        formal.run_checks(_fake_checks("abcd"), jobs=1)
+    assert started == ["a", "b"]
+
+
+def test_recorded_seconds_read_the_last_report(tmp_path):
+    assert formal._recorded_seconds(tmp_path) == {}
+    result = formal.FormalResult("link_crc", "prove", 2, "PASS", 12.5, tmp_path / "log")
+    formal.write_reports([result], tmp_path)
+    assert formal._recorded_seconds(tmp_path) == {"link_crc": 12.5}
+    (tmp_path / "formal.json").write_text("{not json")
+    assert formal._recorded_seconds(tmp_path) == {}
 
 
 # --- a mutant for each proof that had none: caught by a trace, each by its own property -----
