@@ -4,7 +4,8 @@ the mutants of :data:`sim.gls.mutants.MUTANTS`, and the report (``build/reports/
 
 Per netlist: the vendor-primitives check (no generic ``$`` cell, and no vendor cell
 without a model, left), then the three equality stimuli (random, corner, loop) on Verilator,
-``--ticks`` in all (10^5 by default, a third each; the routed netlist ``--routed-ticks``);
+``--ticks`` in all (10^5 by default, a third each; ``--routed-ticks`` sets the routed
+netlist's apart);
 one netlist (:data:`ICARUS_NETLIST`) once more on Icarus
 (``--icarus-ticks``; Icarus is far slower on a gate-level netlist); each mutant on Icarus
 (:data:`MUTANT_SIMULATOR` names the exceptions; ``--mutant-ticks``), which must show
@@ -221,9 +222,9 @@ def build_parser():
     ap.add_argument("--root", type=cli.output_dir(), default="build/gls")
     ap.add_argument("--ticks", type=cli.int_range(0, 10**7, note=bound), default=100_000,
                     help="Verilator ticks per netlist, shared out over the three stimuli")
-    ap.add_argument("--routed-ticks", type=cli.int_range(0, 10**7, note=bound), default=3000,
+    ap.add_argument("--routed-ticks", type=cli.int_range(0, 10**7, note=bound), default=None,
                     help="Verilator ticks of the routed netlist (its serial pad adapter makes "
-                         "it far slower than the others), over the three stimuli")
+                         "it slower than the others), over the three stimuli (default: --ticks)")
     ap.add_argument("--icarus-ticks", type=cli.int_range(0, 10**6, note=bound), default=900,
                     help="Icarus ticks of ICARUS_NETLIST, over the three stimuli")
     ap.add_argument("--mutant-ticks", type=cli.int_range(0, 10**5, note=bound), default=60,
@@ -255,7 +256,8 @@ def _main(args, argv):
         else:
             sims = (("verilator", "icarus") if target.name == ICARUS_NETLIST
                     and args.icarus_ticks else ("verilator",))
-        ticks = args.routed_ticks if target.stage == "routed" else args.ticks
+        routed = target.stage == "routed" and args.routed_ticks is not None
+        ticks = args.routed_ticks if routed else args.ticks
         rows.append(run_target(target, args.preset, args.root, ticks, sims=sims,
                                icarus_ticks=args.icarus_ticks))
         if args.mutant_ticks and rows[-1]["vendor_primitives_only"]:

@@ -251,7 +251,7 @@ def _flow_digest() -> str:
     parts = [inspect.getsource(f) for f in (synth_command, synth_lines, ice40_bram_init_split,
                                             synth_script, place_and_route, _synthesise)]
     parts += [repr(SYNTH_OPTIONS), repr(ICE40_BRAM_INIT_FIX), repr(_WRITE_VERILOG),
-              repr(ROUTED_CLOCK_MHZ),
+              repr(ROUTED_CLOCK_MHZ), repr(PAD_LANES), inspect.getsource(_chunks),
               inspect.getsource(pad_wrapper), inspect.getsource(pad_adapter),
               inspect.getsource(tie_open_pins), repr(OPEN_PIN_LEVELS)]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
@@ -355,36 +355,53 @@ def _decl(p):
     return f"{'signed' if p['signed'] else ''}{rng} {p['name']}"
 
 
-def pad_wrapper(manifest, core="adrc_core") -> str:
+#: Bits the pad wrapper moves on each ``sclk`` edge, each way (:func:`pad_wrapper`): the
+#: simulation pays one evaluation of the whole routed netlist per ``sclk`` edge, so a wider
+#: link makes fewer of them a core cycle; 16 lanes are 37 pads, far fewer than the 175 that
+#: did not place and route (docs/gls.md).
+PAD_LANES = 16
+
+
+def _chunks(width, lanes):
+    """``lanes``-bit words that hold ``width`` bits."""
+    return -(-width // lanes)
+
+
+def pad_wrapper(manifest, core="adrc_core", lanes=PAD_LANES) -> str:
     """Verilog of ``adrc_core_pads``: the bare core (``manifest``) behind serial links, for
     place and route (the core's parallel ports, one pad each, are too many for nextpnr to
     place and route in useful time on the HX8K CT256).
 
-    All input bits are shifted in on ``sin`` at ``sclk`` and moved to the core's inputs at
-    once on an ``sclk`` edge with ``sload``; all output bits are captured on an ``sclk``
-    edge with ``scap`` and shifted out on ``sout``. ``sclk`` is a clock of its own, so the
-    simulation adapter (:func:`pad_adapter`) moves every bit between two edges of the core's
-    clock and the core sees its ports change at the same cycles as without the wrapper.
-    ``core`` is the name of the core's module.
+    The input bits (zero-extended to whole ``lanes``-bit words) are shifted in on ``sin``,
+    ``lanes`` bits an ``sclk`` edge, most significant word first, and moved to the core's
+    inputs at once on an ``sclk`` edge with ``sload``; all output bits are captured on an
+    ``sclk`` edge with ``scap`` and shifted out on ``sout``, least significant word first.
+    ``sclk`` is a clock of its own, so the simulation adapter (:func:`pad_adapter`) moves every
+    bit between two edges of the core's clock and the core sees its ports change at the same
+    cycles as without the wrapper. ``core`` is the name of the core's module.
     """
     ins, outs = _port_lists(manifest)
     wi = sum(p["width"] for p in ins)
     wo = sum(p["width"] for p in outs)
+    wip, wop = lanes * _chunks(wi, lanes), lanes * _chunks(wo, lanes)
     cat_in = ", ".join(p["name"] for p in ins)
     cat_out = ", ".join(p["name"] for p in outs)
-    lines = [f"module {PADS_TOP} (input clk, input rst, input sclk, input sin, input sload,",
-             "    input scap, output sout);",
+    shifted_in = "sin" if wip == lanes else f"{{shift_in[{wip - lanes - 1}:0], sin}}"
+    captured = f"{{{cat_out}}}" if wop == wo else f"{{{wop - wo}'d0, {cat_out}}}"
+    lines = [f"module {PADS_TOP} (input clk, input rst, input sclk, input [{lanes - 1}:0] sin,",
+             f"    input sload, input scap, output [{lanes - 1}:0] sout);",
              *(f"  wire {_decl(p)};" for p in ins + outs),
-             f"  reg [{wi - 1}:0] shift_in = 0, in_reg = 0;",
-             f"  reg [{wo - 1}:0] shift_out = 0;",
+             f"  reg [{wip - 1}:0] shift_in = 0;",
+             f"  reg [{wi - 1}:0] in_reg = 0;",
+             f"  reg [{wop - 1}:0] shift_out = 0;",
              f"  assign {{{cat_in}}} = in_reg;",
              "  always @(posedge sclk) begin",
-             "    if (sload) in_reg <= shift_in;",
-             f"    else shift_in <= {{shift_in[{wi - 2}:0], sin}};",
-             f"    if (scap) shift_out <= {{{cat_out}}};",
-             "    else shift_out <= shift_out >> 1;",
+             f"    if (sload) in_reg <= shift_in[{wi - 1}:0];",
+             f"    else shift_in <= {shifted_in};",
+             f"    if (scap) shift_out <= {captured};",
+             f"    else shift_out <= shift_out >> {lanes};",
              "  end",
-             "  assign sout = shift_out[0];",
+             f"  assign sout = shift_out[{lanes - 1}:0];",
              f"  {core} core (" + ", ".join(
                  [".clk(clk)", ".rst(rst)"] + [f".{p['name']}({p['name']})" for p in ins + outs])
              + ");",
@@ -392,41 +409,51 @@ def pad_wrapper(manifest, core="adrc_core") -> str:
     return "\n".join(lines)
 
 
-def pad_adapter(manifest) -> str:
+def pad_adapter(manifest, lanes=PAD_LANES) -> str:
     """Verilog of a simulation-only ``adrc_core`` with the bare core's ports around the routed
     ``adrc_core_pads``: 1 ns after each falling edge of ``clk`` it shifts the inputs in and
-    loads them, 1 ns after each rising edge it captures and shifts the outputs out (each
-    ``sclk`` period 0.02 ns), so the bench of :mod:`sim.rtl.icarus_soak` drives the routed
-    netlist unchanged and sees every output at the cycle the core sets it."""
+    loads them if they differ from the last ones loaded (the wrapper holds those), 1 ns after
+    each rising edge it captures and shifts the outputs out (each ``sclk`` period 0.02 ns),
+    so the bench of :mod:`sim.rtl.icarus_soak` drives the routed netlist unchanged and sees
+    every output at the cycle the core sets it."""
     ins, outs = _port_lists(manifest)
     wi = sum(p["width"] for p in ins)
     wo = sum(p["width"] for p in outs)
+    ni, no = _chunks(wi, lanes), _chunks(wo, lanes)
+    wip, wop = lanes * ni, lanes * no
     cat_in = ", ".join(p["name"] for p in ins)
     cat_out = ", ".join(p["name"] for p in outs)
+    in_pad = f"{{{cat_in}}}" if wip == wi else f"{{{wip - wi}'d0, {cat_in}}}"
     return "\n".join([
         "`timescale 1ns/1ps",
         "module adrc_core (input clk, input rst, " + ", ".join(
             [f"input {_decl(p)}" for p in ins] + [f"output {_decl(p)}" for p in outs]) + ");",
-        "  reg sclk = 0, sin = 0, sload = 0, scap = 0;",
-        "  wire sout;",
-        f"  wire [{wi - 1}:0] in_vec = {{{cat_in}}};",
-        f"  reg [{wo - 1}:0] out_vec = 0;",
-        f"  assign {{{cat_out}}} = out_vec;",
+        "  reg sclk = 0, sload = 0, scap = 0, loaded = 0;",
+        f"  reg [{lanes - 1}:0] sin = 0;",
+        f"  wire [{lanes - 1}:0] sout;",
+        f"  wire [{wip - 1}:0] in_vec = {in_pad};",
+        f"  reg [{wip - 1}:0] shifting = 0, loaded_vec = 0;",
+        f"  reg [{wop - 1}:0] out_vec = 0;",
+        f"  assign {{{cat_out}}} = out_vec[{wo - 1}:0];",
         "  integer i;",
         f"  {PADS_TOP} pads (.clk(clk), .rst(rst), .sclk(sclk), .sin(sin), .sload(sload),",
         "    .scap(scap), .sout(sout));",
         "  always @(negedge clk) begin",
         "    #1;",
-        f"    for (i = {wi - 1}; i >= 0; i = i - 1) begin",
-        "      sin = in_vec[i]; #0.01 sclk = 1; #0.01 sclk = 0;",
+        "    if (!loaded || in_vec != loaded_vec) begin",
+        "      shifting = in_vec;",
+        f"      for (i = {ni - 1}; i >= 0; i = i - 1) begin",
+        f"        sin = shifting[i * {lanes} +: {lanes}]; #0.01 sclk = 1; #0.01 sclk = 0;",
+        "      end",
+        "      sload = 1; #0.01 sclk = 1; #0.01 sclk = 0; sload = 0;",
+        "      loaded_vec = shifting; loaded = 1;",
         "    end",
-        "    sload = 1; #0.01 sclk = 1; #0.01 sclk = 0; sload = 0;",
         "  end",
         "  always @(posedge clk) begin",
         "    #1;",
         "    scap = 1; #0.01 sclk = 1; #0.01 sclk = 0; scap = 0;",
-        f"    for (i = 0; i < {wo}; i = i + 1) begin",
-        "      out_vec[i] = sout; #0.01 sclk = 1; #0.01 sclk = 0;",
+        f"    for (i = 0; i < {no}; i = i + 1) begin",
+        f"      out_vec[i * {lanes} +: {lanes}] = sout; #0.01 sclk = 1; #0.01 sclk = 0;",
         "    end",
         "  end",
         "endmodule", ""])

@@ -2,6 +2,7 @@
 tick: the RTL core behind them equals the model on the bench of the RTL runs, and with one
 input bit flipped on its way through the wrapper it does not."""
 
+import re
 import shutil
 
 import pytest
@@ -22,8 +23,9 @@ def _wrapped_rtl(tmp_path, flip_mask=0):
     rtl = v.read_text().replace("module adrc_core(", "module adrc_core_rtl(", 1)
     wrapper = pad_wrapper(manifest, core="adrc_core_rtl")
     if flip_mask:
-        wrapper = wrapper.replace("if (sload) in_reg <= shift_in;",
-                                  f"if (sload) in_reg <= shift_in ^ {flip_mask};")
+        wrapper, flipped = re.subn(r"if \(sload\) in_reg <= (shift_in\[\d+:0\]);",
+                                   rf"if (sload) in_reg <= \1 ^ {flip_mask};", wrapper)
+        assert flipped == 1
     path = tmp_path / "wrapped.v"
     path.write_text(rtl + wrapper + pad_adapter(manifest))
     return cfg, Netlist(ROUTED, path, manifest, {}, {}, (), {})
