@@ -49,6 +49,10 @@ class BoardSimulation:
     netlist, netlist_flags
         A gate-level netlist of the board to run in place of its RTL, and its Verilator
         options (:func:`sim.rtl.board_harness.build_board_harness`; :mod:`sim.gls`).
+    gated : bool or None
+        The clock-gated, counter-skipping build (``None``: unless ``trace`` or a netlist;
+        ``False``: every block clocked on every cycle, a reference for the fast build:
+        :func:`sim.rtl.board_harness.build_board_harness`).
 
     Members
     -------
@@ -66,7 +70,7 @@ class BoardSimulation:
     """
 
     def __init__(self, cfg, board, plant_cfg, build_root, *, trace=False, record=False,
-                 log=print, core=None, netlist=(), netlist_flags=()):
+                 log=print, core=None, netlist=(), netlist_flags=(), gated=None):
         plant_cfg.check_controller(cfg)
         if plant_cfg.n_channels != cfg.channels:
             raise ValueError(f"the plant model {plant_cfg.model!r} has {plant_cfg.n_channels} "
@@ -74,7 +78,7 @@ class BoardSimulation:
         self.cfg = cfg
         self.board = BoardTop(cfg, board, core)
         lib = build_board_harness(self.board, build_root, trace=trace, log=log,
-                                  netlist=netlist, netlist_flags=netlist_flags)
+                                  netlist=netlist, netlist_flags=netlist_flags, gated=gated)
         self.hw = VerilatorBoard(lib, self.board)
         self.plant = Plant(plant_cfg)
         self.periods = 0

@@ -45,7 +45,8 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["GATED_GROUPS", "INPUT_CLOCK", "gate_blocks"]
+__all__ = ["GATED_GROUPS", "INPUT_CLOCK", "OBSERVED", "REST_BLOCKS", "SKIP_COUNTERS", "gate_blocks",
+           "skip_counters"]
 
 #: The top module's block instances that get a gated clock, one clock per group (a block is
 #: clocked whenever its group is; fewer clocks, fewer triggers for Verilator's scheduler to
@@ -111,8 +112,9 @@ def _connections(conn_text: str) -> dict:
     return out
 
 
-def _changed_terms(mod: _Module) -> tuple[list[str], list[str]]:
-    """Declarations and the 'changed at the last edge' terms of ``mod``'s own state."""
+def _changed_terms(mod: _Module, exclude=()) -> tuple[list[str], list[str]]:
+    """Declarations and the 'changed at the last edge' terms of ``mod``'s own state (the
+    registers named in ``exclude`` left out)."""
     decls, terms = [], []
     if re.search(r"@\((?!posedge clk\))[^*]", mod.body):
         raise ValueError(f"module {mod.name.strip()} has logic on another event than "
@@ -130,6 +132,8 @@ def _changed_terms(mod: _Module) -> tuple[list[str], list[str]]:
             if not m:
                 raise ValueError(f"module {mod.name.strip()}: cannot parse {s!r}")
             name = m.group(1).strip()
+            if name in exclude:
+                continue
             reg = mod.regs.get(name)
             if reg is None:
                 raise ValueError(f"module {mod.name.strip()}: {name} is assigned at the clock "
@@ -156,19 +160,21 @@ def _changed_terms(mod: _Module) -> tuple[list[str], list[str]]:
     return decls, terms
 
 
-def _gate_subtree(modules: dict, type_name: str, done: dict) -> str:
+def _gate_subtree(modules: dict, type_name: str, done: dict, exclude=None) -> str:
     """Give module ``type_name`` (and the modules inside it) an output ``\\gate$changed``:
-    some register or memory of the subtree changed at the last clock edge. Returns its name."""
+    some register or memory of the subtree changed at the last clock edge (registers of a
+    module type ``t`` named in ``exclude[t]`` left out). Returns its name."""
     out = _escaped("gate$changed")
     if type_name in done:
         return out
+    exclude = {} if exclude is None else exclude
     mod = modules[type_name]
-    decls, terms = _changed_terms(mod)
+    decls, terms = _changed_terms(mod, exclude.get(type_name, ()))
     body = mod.body
     for child_type, child_name, conns in mod.instances:
         if child_type not in modules:
             raise ValueError(f"module {child_type} (instance {child_name}) is not in the file")
-        _gate_subtree(modules, child_type, done)
+        _gate_subtree(modules, child_type, done, exclude)
         wire = _escaped(f"gchild${_bare(child_name)}")
         decls.append(f"  wire {wire};")
         old = f"  {mod_inst_head(child_type, child_name, body)}\n{conns}"
@@ -284,3 +290,147 @@ def gate_blocks(text: str, top: str, groups=GATED_GROUPS) -> str:
     root.body = root.body + "\n".join(decls) + "\n"
     root.ports = root.ports + ", " + ", ".join(new_ports)
     return _MODULE_RE.sub(lambda m: modules[m.group(1).strip()].text(), text)
+
+
+#: The counters that move while the rest of the design stands still, which the driver may
+#: advance over many cycles in one edge (:func:`skip_counters`): name -> (the instance of the
+#: top module that holds the register, ``None`` for the top module itself; the register).
+SKIP_COUNTERS = {"phase": (None, "phase"), "pwm": ("pwm", "counter"),
+                 "uart_tx": ("uart_tx", "timer"), "uart_rx": ("uart_rx", "timer")}
+#: The blocks outside the gated groups whose registers (the counters left out) take part in
+#: the "the rest changed" output ``gate_rest``; with the top module's own registers they are
+#: every register that no gated group holds.
+REST_BLOCKS = ("pwm", "uart_tx", "uart_rx")
+#: Registers a counter's events depend on, exposed as top-level outputs ``obs_<block>_<reg>``:
+#: the PWM's compare value ``on_<i>`` (its gate command flips where ``counter + 1 == on_<i>``).
+OBSERVED = {"pwm": r"on_\d+"}
+
+def _counter_events(mod: _Module, reg: str) -> list[int]:
+    """The values of counter ``reg`` at which an expression of ``mod`` that reads it changes
+    value: the constants it is compared with (``! X`` and ``| X`` compare with 0).
+
+    Allowed reads: ``X == C``, ``! X``, ``| X``, ``X + 1`` and ``X - 1`` (the step, and for the
+    PWM the next count that its compare reads: :data:`OBSERVED`), and a process's
+    ``\\$k = X;`` (the counter holds). Any other read raises: it could change value at a count
+    the driver does not know about.
+    """
+    x = re.escape(reg)
+    uses = re.compile(r"(?<![\w$\\.])" + x + r"(?![\w$\[])")
+    events = set()
+    for line in mod.body.splitlines():
+        s = line.strip()
+        if not uses.search(s) or re.match(r"^(reg|wire|output|input)\b", s):
+            continue
+        if re.match(r"^" + x + r"\s*<= ", s):
+            continue                      # its own update
+        m = re.match(r"^(?:assign )?(?:\\\S+|[\w$]+)\s+= (.*);$", s)
+        rhs = m.group(1).strip() if m else ""
+        if rhs == reg or re.fullmatch(x + r" [+-] 1'h1", rhs):
+            continue
+        c = re.fullmatch(x + r" == \d+'h([0-9a-f]+)", rhs)
+        if c:
+            events.add(int(c.group(1), 16))
+        elif rhs in (f"! {reg}", f"| {reg}"):
+            events.add(0)
+        else:
+            raise ValueError(f"module {mod.name.strip()}: counter {reg} is read by {s!r}, "
+                             f"which is not a comparison with a constant")
+    return sorted(events)
+
+
+def skip_counters(text: str, top: str, counters=SKIP_COUNTERS, rest=REST_BLOCKS,
+                  observed=OBSERVED) -> tuple[str, dict]:
+    """Rewrite the emitted board ``text`` so that the driver can advance ``counters`` over many
+    cycles in one clock edge (run it before :func:`gate_blocks`).
+
+    Each counter register ``X`` gets ``X <= skip ? skipval_<name> : <its update>``, with the
+    top-level inputs ``skip`` and ``skipval_<name>`` and the top-level output ``count_<name>``
+    (its value). The top-level output ``gate_rest`` is high when some register of the top
+    module or of the ``rest`` blocks (their sub-blocks included, the counters left out) changed
+    at the last ``clk`` edge; ``obs_<block>_<reg>`` shows the ``observed`` registers.
+
+    Returns
+    -------
+    (str, dict)
+        The rewritten Verilog and, per counter, the constants its module compares it with
+        (:func:`_counter_events`).
+    """
+    modules = _parse(text)
+    if top not in modules:
+        raise ValueError(f"top module {top} not in the file")
+    root = modules[top]
+    instances = {}
+    for block in set(rest) | {b for b, _ in counters.values() if b} | set(observed):
+        found = [(t, i, c) for t, i, c in root.instances
+                 if _bare(i) == block or _bare(i).startswith(block + "$")]
+        if len(found) != 1:
+            raise ValueError(f"block {block!r}: {len(found)} instances in {top}")
+        instances[block] = found[0]
+    decls, ports, events = ["  input skip;", "  wire skip;"], ["skip"], {}
+    exclude = {}
+    extra_conns = {b: [] for b in instances}
+    for name, (block, reg) in counters.items():
+        mod = root if block is None else modules[instances[block][0]]
+        r = mod.regs.get(reg)
+        if r is None or r.group(4):
+            raise ValueError(f"counter {name}: {reg} is not a register of {mod.name.strip()}")
+        width = r.group(2) or ""
+        update = re.compile(r"^(  always @\(posedge clk\)\n    " + re.escape(reg)
+                            + r" <= )(.*);$", re.M)
+        if len(update.findall(mod.body)) != 1:
+            raise ValueError(f"counter {name}: {reg} is not assigned once, alone, at posedge clk")
+        events[name] = _counter_events(mod, reg)
+        val, cnt = f"skipval_{name}", f"count_{name}"
+        if block is None:
+            sel, sval = "skip ", val + " "
+        else:
+            sel, sval = _escaped("gskip"), _escaped(f"gskipval${reg}")
+            gcount = _escaped(f"gcount${reg}")
+            mod.ports += f", {sel}, {sval}, {gcount}"
+            mod.body += (f"  input {sel};\n  wire {sel};\n  input {width}{sval};\n"
+                         f"  wire {width}{sval};\n  output {width}{gcount};\n"
+                         f"  wire {width}{gcount};\n  assign {gcount} = {reg} ;\n")
+            extra_conns[block] += [f".{sel}(skip)", f".{sval}({val})", f".{gcount}({cnt})"]
+            exclude.setdefault(instances[block][0], set()).add(reg)
+        mod.body = update.sub(lambda m, s=sel, v=sval: f"{m.group(1)}{s} ? {v} : {m.group(2)};",
+                              mod.body)
+        decls += [f"  input {width}{val};", f"  wire {width}{val};",
+                  f"  output {width}{cnt};", f"  wire {width}{cnt};"]
+        if block is None:
+            decls.append(f"  assign {cnt} = {reg} ;")
+        ports += [val, cnt]
+    for block, pattern in observed.items():
+        mod = modules[instances[block][0]]
+        names = sorted(n for n in mod.regs if re.fullmatch(pattern, n))
+        if not names:
+            raise ValueError(f"block {block!r} has no register matching {pattern!r}")
+        for reg in names:
+            width = mod.regs[reg].group(2) or ""
+            inner, outer = _escaped(f"gobs${reg}"), f"obs_{block}_{reg}"
+            mod.ports += f", {inner}"
+            mod.body += (f"  output {width}{inner};\n  wire {width}{inner};\n"
+                         f"  assign {inner} = {reg} ;\n")
+            extra_conns[block].append(f".{inner}({outer})")
+            decls += [f"  output {width}{outer};", f"  wire {width}{outer};"]
+            ports.append(outer)
+    # "the rest changed at the last edge": the top module's own registers and the rest blocks'
+    own_decls, terms = _changed_terms(root, {r for b, r in counters.values() if b is None})
+    done = {}
+    for block in rest:
+        changed = _gate_subtree(modules, instances[block][0], done, exclude)
+        wire = _escaped(f"grest${block}")
+        decls.append(f"  wire {wire};")
+        extra_conns[block].append(f".{changed}({wire})")
+        terms.append(wire)
+    for block, conns in extra_conns.items():
+        child_type, child_name, old = instances[block]
+        head = mod_inst_head(child_type, child_name, root.body)
+        new = "".join(f"    {c},\n" for c in conns) + old
+        root.body = root.body.replace(f"  {head}\n{old}", f"  {head}\n{new}", 1)
+    expr = " | ".join(terms) if terms else "1'b0"
+    decls += own_decls + ["  output gate_rest;", "  wire gate_rest;",
+                          f"  assign gate_rest = {expr};"]
+    ports.append("gate_rest")
+    root.body = root.body + "\n".join(decls) + "\n"
+    root.ports = root.ports + ", " + ", ".join(ports)
+    return _MODULE_RE.sub(lambda m: modules[m.group(1).strip()].text(), text), events
