@@ -112,10 +112,10 @@ def _connections(conn_text: str) -> dict:
     return out
 
 
-def _changed_terms(mod: _Module, exclude=()) -> tuple[list[str], list[str]]:
-    """Declarations and the 'changed at the last edge' terms of ``mod``'s own state (the
-    registers named in ``exclude`` left out)."""
-    decls, terms = [], []
+def _changed_terms(mod: _Module, exclude=()) -> tuple[list[str], list[str], list[str]]:
+    """Declarations and the 'changed at the last edge' terms of ``mod``'s own state: those of
+    the registers not named in ``exclude``, and those of the registers named there."""
+    decls, terms, excluded = [], [], []
     if re.search(r"@\((?!posedge clk\))[^*]", mod.body):
         raise ValueError(f"module {mod.name.strip()} has logic on another event than "
                          f"posedge clk")
@@ -132,8 +132,6 @@ def _changed_terms(mod: _Module, exclude=()) -> tuple[list[str], list[str]]:
             if not m:
                 raise ValueError(f"module {mod.name.strip()}: cannot parse {s!r}")
             name = m.group(1).strip()
-            if name in exclude:
-                continue
             reg = mod.regs.get(name)
             if reg is None:
                 raise ValueError(f"module {mod.name.strip()}: {name} is assigned at the clock "
@@ -155,43 +153,46 @@ def _changed_terms(mod: _Module, exclude=()) -> tuple[list[str], list[str]]:
                 decls.append(f"  reg {reg.group(1) or ''}{reg.group(2) or ''}{prev};")
                 ref = name + " "          # an escaped name ends in a space
                 decls.append(f"  always @(posedge clk) {prev} <= {ref};")
-                terms.append(f"({ref} != {prev})")
+                (excluded if name in exclude else terms).append(f"({ref} != {prev})")
                 names.append(name)
-    return decls, terms
+    return decls, terms, excluded
 
 
-def _gate_subtree(modules: dict, type_name: str, done: dict, exclude=None) -> str:
-    """Give module ``type_name`` (and the modules inside it) an output ``\\gate$changed``:
-    some register or memory of the subtree changed at the last clock edge (registers of a
-    module type ``t`` named in ``exclude[t]`` left out). Returns its name."""
-    out = _escaped("gate$changed")
+def _gate_subtree(modules: dict, type_name: str, done: dict, exclude=None) -> tuple[str, str]:
+    """Give module ``type_name`` (and the modules inside it) the outputs ``\\gate$changed``
+    (some register or memory of the subtree changed at the last clock edge) and
+    ``\\gate$changed_nc`` (the same with the registers of each module type ``t`` named in
+    ``exclude[t]`` left out: the skip counters). Returns their names."""
+    out, out_nc = _escaped("gate$changed"), _escaped("gate$changed_nc")
     if type_name in done:
-        return out
+        return out, out_nc
     exclude = {} if exclude is None else exclude
     mod = modules[type_name]
-    decls, terms = _changed_terms(mod, exclude.get(type_name, ()))
+    decls, terms, counted = _changed_terms(mod, exclude.get(type_name, ()))
+    terms_nc, terms = list(terms), terms + counted
     body = mod.body
     for child_type, child_name, conns in mod.instances:
         if child_type not in modules:
             raise ValueError(f"module {child_type} (instance {child_name}) is not in the file")
         _gate_subtree(modules, child_type, done, exclude)
-        wire = _escaped(f"gchild${_bare(child_name)}")
-        decls.append(f"  wire {wire};")
+        wire, wire_nc = (_escaped(f"gchild{k}${_bare(child_name)}") for k in ("", "nc"))
+        decls += [f"  wire {wire};", f"  wire {wire_nc};"]
         old = f"  {mod_inst_head(child_type, child_name, body)}\n{conns}"
-        new = old.replace(conns, f"    .{out}({wire}),\n{conns}", 1)
+        new = old.replace(conns, f"    .{out}({wire}),\n    .{out_nc}({wire_nc}),\n{conns}", 1)
         body = body.replace(old, new, 1)
         terms.append(wire)
-    decls.append(f"  output {out};")
+        terms_nc.append(wire_nc)
     # public: Verilator keeps the wire a variable, computed when the block's registers change
     # (on its own clock), instead of inlining the comparisons into the enable that every clk
     # edge recomputes.
-    decls.append(f"  wire {out} /*verilator public_flat_rd*/;")
-    expr = " | ".join(terms) if terms else "1'b0"
-    decls.append(f"  assign {out} = {expr};")
+    for name, ts in ((out, terms), (out_nc, terms_nc)):
+        expr = " | ".join(ts) if ts else "1'b0"
+        decls += [f"  output {name};", f"  wire {name} /*verilator public_flat_rd*/;",
+                  f"  assign {name} = {expr};"]
     mod.body = body + "\n".join(decls) + "\n"
-    mod.ports = mod.ports + f", {out}"
+    mod.ports = mod.ports + f", {out}, {out_nc}"
     done[type_name] = True
-    return out
+    return out, out_nc
 
 
 def mod_inst_head(child_type: str, child_name: str, body: str) -> str:
@@ -203,7 +204,7 @@ def mod_inst_head(child_type: str, child_name: str, body: str) -> str:
     return m.group(1)
 
 
-def gate_blocks(text: str, top: str, groups=GATED_GROUPS) -> str:
+def gate_blocks(text: str, top: str, groups=GATED_GROUPS, exclude=None) -> str:
     """Rewrite the emitted board ``text`` so that the top module's blocks in ``groups`` are
     clock-gated, one clock per group.
 
@@ -218,6 +219,11 @@ def gate_blocks(text: str, top: str, groups=GATED_GROUPS) -> str:
         matches ``uart_rx``). Group ``g`` gets the top-level ports ``gclk_g`` (its clock) and
         ``gate_g`` (its enable: some member's); every group shares ``gclk_inputs``, the clock
         of the registers that hold the gated blocks' inputs.
+    exclude : dict or None
+        Module type -> the skip counters among its registers (:func:`skip_counters`' second
+        result). With it every group also gets ``gate_g_nc``: its enable with those counters'
+        changes left out (the driver may then clock the group in a skip). The counters' skip
+        ports (``\\gskip``, ``\\gskipval$...``) pass into the blocks unregistered.
 
     Returns
     -------
@@ -236,6 +242,7 @@ def gate_blocks(text: str, top: str, groups=GATED_GROUPS) -> str:
         gclk, gate = f"gclk_{group}", f"gate_{group}"
         start = _escaped(f"gstart${group}")
         terms = [start]
+        terms_nc = [start]
         decls += [f"  input {gclk};", f"  wire {gclk};", f"  output {gate};", f"  wire {gate};",
                   f"  reg {start} = 1'b1;", f"  always @(posedge {gclk}) {start} <= 1'b0;"]
         members = []
@@ -258,18 +265,21 @@ def gate_blocks(text: str, top: str, groups=GATED_GROUPS) -> str:
             head = mod_inst_head(child_type, child_name, root.body)
             original = f"  {head}\n{conns}"
             child = modules[child_type]
-            changed = _gate_subtree(modules, child_type, done)
+            changed, changed_nc = _gate_subtree(modules, child_type, done, exclude)
             cmap = _connections(conns)
             if cmap.get("clk") != "clk ":
                 raise ValueError(f"block {block!r} is not clocked by clk")
-            wire = _escaped(f"gchanged${block}")
+            wire, wire_nc = (_escaped(f"gchanged{k}${block}") for k in ("", "nc"))
             terms.append(wire)
-            decls.append(f"  wire {wire} /*verilator public_flat_rd*/;")
+            terms_nc.append(wire_nc)
+            decls += [f"  wire {wire} /*verilator public_flat_rd*/;",
+                      f"  wire {wire_nc} /*verilator public_flat_rd*/;"]
             for port, expr in cmap.items():
                 d = child.decls.get(port)
                 if d is None:
                     raise ValueError(f"block {block!r}: port {port} is not declared")
-                if d.group(1) != "input" or port == "clk" or expr in internal:
+                if (d.group(1) != "input" or port == "clk" or expr in internal
+                        or _bare(port).startswith("gskip")):
                     continue
                 # The block sees its inputs through these registers: they take the drivers'
                 # values (an edge of gclk_inputs) before each edge of the block's clock, so
@@ -279,24 +289,32 @@ def gate_blocks(text: str, top: str, groups=GATED_GROUPS) -> str:
                 decls += [f"  reg {d.group(2) or ''}{d.group(3) or ''}{held};",
                           f"  always @(posedge {iclk}) {held} <= {expr} ;"]
                 terms.append(f"({expr} != {held})")
+                terms_nc.append(terms[-1])
                 conns = re.sub(r"^    \." + re.escape(port) + r"\s*\(.*\)(,?)$",
                                lambda m, p=port, v=held: f"    .{p} ({v}){m.group(1)}", conns,
                                count=1, flags=re.M)
             new_conns = conns.replace("    .clk(clk)", f"    .clk({gclk})", 1)
-            new_conns = f"    .{changed}({wire}),\n" + new_conns
+            new_conns = f"    .{changed}({wire}),\n    .{changed_nc}({wire_nc}),\n" + new_conns
             root.body = root.body.replace(original, f"  {head}\n{new_conns}", 1)
         decls.append(f"  assign {gate} = {' | '.join(terms)};")
         new_ports += [gclk, gate]
+        if exclude is not None:
+            decls += [f"  output {gate}_nc;", f"  wire {gate}_nc;",
+                      f"  assign {gate}_nc = {' | '.join(terms_nc)};"]
+            new_ports.append(f"{gate}_nc")
     root.body = root.body + "\n".join(decls) + "\n"
     root.ports = root.ports + ", " + ", ".join(new_ports)
     return _MODULE_RE.sub(lambda m: modules[m.group(1).strip()].text(), text)
 
 
 #: The counters that move while the rest of the design stands still, which the driver may
-#: advance over many cycles in one edge (:func:`skip_counters`): name -> (the instance of the
-#: top module that holds the register, ``None`` for the top module itself; the register).
+#: advance over many cycles in one edge (:func:`skip_counters`): name -> (the instance path
+#: from the top module to the block that holds the register, ``None`` for the top module
+#: itself; the register). The SPI frame's bit timer is inside the gated ``sensor`` group: in a
+#: skip that group is clocked (its enable without the timer's changes is low).
 SKIP_COUNTERS = {"phase": (None, "phase"), "pwm": ("pwm", "counter"),
-                 "uart_tx": ("uart_tx", "timer"), "uart_rx": ("uart_rx", "timer")}
+                 "uart_tx": ("uart_tx", "timer"), "uart_rx": ("uart_rx", "timer"),
+                 "spi": ("adc.frame", "timer")}
 #: The blocks outside the gated groups whose registers (the counters left out) take part in
 #: the "the rest changed" output ``gate_rest``; with the top module's own registers they are
 #: every register that no gated group holds.
@@ -338,39 +356,56 @@ def _counter_events(mod: _Module, reg: str) -> list[int]:
     return sorted(events)
 
 
+def _find_instance(mod: _Module, block: str, where: str):
+    found = [(t, i, c) for t, i, c in mod.instances
+             if _bare(i) == block or _bare(i).startswith(block + "$")]
+    if len(found) != 1:
+        raise ValueError(f"block {block!r}: {len(found)} instances in {where}")
+    return found[0]
+
+
+def _add_connections(mod: _Module, instance, conns) -> None:
+    """Prepend port connections ``conns`` to ``instance`` (from :attr:`_Module.instances`) in
+    ``mod``."""
+    child_type, child_name, _ = instance
+    head = mod_inst_head(child_type, child_name, mod.body)   # raises if it is not there
+    new = "".join(f"    {c},\n" for c in conns)
+    mod.body = mod.body.replace(f"  {head}\n", f"  {head}\n{new}", 1)
+
+
 def skip_counters(text: str, top: str, counters=SKIP_COUNTERS, rest=REST_BLOCKS,
-                  observed=OBSERVED) -> tuple[str, dict]:
+                  observed=OBSERVED) -> tuple[str, dict, dict]:
     """Rewrite the emitted board ``text`` so that the driver can advance ``counters`` over many
     cycles in one clock edge (run it before :func:`gate_blocks`).
 
     Each counter register ``X`` gets ``X <= skip ? skipval_<name> : <its update>``, with the
     top-level inputs ``skip`` and ``skipval_<name>`` and the top-level output ``count_<name>``
-    (its value). The top-level output ``gate_rest`` is high when some register of the top
-    module or of the ``rest`` blocks (their sub-blocks included, the counters left out) changed
-    at the last ``clk`` edge; ``obs_<block>_<reg>`` shows the ``observed`` registers.
+    (its value), passed through the blocks on its instance path (``"adc.frame"``: instance
+    ``frame`` of instance ``adc`` of the top module). The top-level output ``gate_rest`` is
+    high when some register of the top module or of the ``rest`` blocks (their sub-blocks
+    included, the counters left out) changed at the last ``clk`` edge; ``obs_<block>_<reg>``
+    shows the ``observed`` registers.
 
     Returns
     -------
-    (str, dict)
-        The rewritten Verilog and, per counter, the constants its module compares it with
-        (:func:`_counter_events`).
+    (str, dict, dict)
+        The rewritten Verilog; per counter, the constants its module compares it with
+        (:func:`_counter_events`); per module type, its counter registers (the ``exclude`` of
+        :func:`gate_blocks`).
     """
     modules = _parse(text)
     if top not in modules:
         raise ValueError(f"top module {top} not in the file")
     root = modules[top]
-    instances = {}
-    for block in set(rest) | {b for b, _ in counters.values() if b} | set(observed):
-        found = [(t, i, c) for t, i, c in root.instances
-                 if _bare(i) == block or _bare(i).startswith(block + "$")]
-        if len(found) != 1:
-            raise ValueError(f"block {block!r}: {len(found)} instances in {top}")
-        instances[block] = found[0]
     decls, ports, events = ["  input skip;", "  wire skip;"], ["skip"], {}
     exclude = {}
-    extra_conns = {b: [] for b in instances}
-    for name, (block, reg) in counters.items():
-        mod = root if block is None else modules[instances[block][0]]
+    for name, (path, reg) in counters.items():
+        chain = []                           # (module holding the instance, the instance)
+        mod = root
+        for block in (path.split(".") if path else []):
+            inst = _find_instance(mod, block, mod.name.strip())
+            chain.append((mod, inst))
+            mod = modules[inst[0]]
         r = mod.regs.get(reg)
         if r is None or r.group(4):
             raise ValueError(f"counter {name}: {reg} is not a register of {mod.name.strip()}")
@@ -381,56 +416,62 @@ def skip_counters(text: str, top: str, counters=SKIP_COUNTERS, rest=REST_BLOCKS,
             raise ValueError(f"counter {name}: {reg} is not assigned once, alone, at posedge clk")
         events[name] = _counter_events(mod, reg)
         val, cnt = f"skipval_{name}", f"count_{name}"
-        if block is None:
-            sel, sval = "skip ", val + " "
-        else:
+        sel, sval, gcount = "skip ", val + " ", cnt + " "
+        if chain:
             sel, sval = _escaped("gskip"), _escaped(f"gskipval${reg}")
             gcount = _escaped(f"gcount${reg}")
-            mod.ports += f", {sel}, {sval}, {gcount}"
-            mod.body += (f"  input {sel};\n  wire {sel};\n  input {width}{sval};\n"
-                         f"  wire {width}{sval};\n  output {width}{gcount};\n"
-                         f"  wire {width}{gcount};\n  assign {gcount} = {reg} ;\n")
-            extra_conns[block] += [f".{sel}(skip)", f".{sval}({val})", f".{gcount}({cnt})"]
-            exclude.setdefault(instances[block][0], set()).add(reg)
+            exclude.setdefault(mod.name.strip(), set()).add(reg)
+        outer = ("skip", val, cnt)
+        for holder, inst in chain:
+            _add_connections(holder, inst, [f".{sel}({outer[0]})", f".{sval}({outer[1]})",
+                                            f".{gcount}({outer[2]})"])
+            inner = modules[inst[0]]
+            if sel.strip() not in inner.ports:
+                inner.ports += f", {sel}"
+                inner.body += f"  input {sel};\n  wire {sel};\n"
+            inner.ports += f", {sval}, {gcount}"
+            inner.body += (f"  input {width}{sval};\n  wire {width}{sval};\n"
+                           f"  output {width}{gcount};\n  wire {width}{gcount};\n")
+            outer = (sel, sval, gcount)
         mod.body = update.sub(lambda m, s=sel, v=sval: f"{m.group(1)}{s} ? {v} : {m.group(2)};",
                               mod.body)
+        mod.body += f"  assign {gcount} = {reg} ;\n"
         decls += [f"  input {width}{val};", f"  wire {width}{val};",
                   f"  output {width}{cnt};", f"  wire {width}{cnt};"]
-        if block is None:
-            decls.append(f"  assign {cnt} = {reg} ;")
         ports += [val, cnt]
     for block, pattern in observed.items():
-        mod = modules[instances[block][0]]
+        inst = _find_instance(root, block, top)
+        mod = modules[inst[0]]
         names = sorted(n for n in mod.regs if re.fullmatch(pattern, n))
         if not names:
             raise ValueError(f"block {block!r} has no register matching {pattern!r}")
+        conns = []
         for reg in names:
             width = mod.regs[reg].group(2) or ""
             inner, outer = _escaped(f"gobs${reg}"), f"obs_{block}_{reg}"
             mod.ports += f", {inner}"
             mod.body += (f"  output {width}{inner};\n  wire {width}{inner};\n"
                          f"  assign {inner} = {reg} ;\n")
-            extra_conns[block].append(f".{inner}({outer})")
+            conns.append(f".{inner}({outer})")
             decls += [f"  output {width}{outer};", f"  wire {width}{outer};"]
             ports.append(outer)
+        _add_connections(root, _find_instance(root, block, top), conns)
     # "the rest changed at the last edge": the top module's own registers and the rest blocks'
-    own_decls, terms = _changed_terms(root, {r for b, r in counters.values() if b is None})
+    own_decls, terms, _ = _changed_terms(root, {r for p, r in counters.values() if not p})
     done = {}
     for block in rest:
-        changed = _gate_subtree(modules, instances[block][0], done, exclude)
-        wire = _escaped(f"grest${block}")
-        decls.append(f"  wire {wire};")
-        extra_conns[block].append(f".{changed}({wire})")
+        inst = _find_instance(root, block, top)
+        changed, changed_nc = _gate_subtree(modules, inst[0], done, exclude)
+        wire, unused = _escaped(f"grest${block}"), _escaped(f"grestall${block}")
+        decls += [f"  wire {wire};", f"  wire {unused};"]
+        _add_connections(root, _find_instance(root, block, top),
+                         [f".{changed_nc}({wire})", f".{changed}({unused})"])
         terms.append(wire)
-    for block, conns in extra_conns.items():
-        child_type, child_name, old = instances[block]
-        head = mod_inst_head(child_type, child_name, root.body)
-        new = "".join(f"    {c},\n" for c in conns) + old
-        root.body = root.body.replace(f"  {head}\n{old}", f"  {head}\n{new}", 1)
     expr = " | ".join(terms) if terms else "1'b0"
     decls += own_decls + ["  output gate_rest;", "  wire gate_rest;",
                           f"  assign gate_rest = {expr};"]
     ports.append("gate_rest")
     root.body = root.body + "\n".join(decls) + "\n"
     root.ports = root.ports + ", " + ", ".join(ports)
-    return _MODULE_RE.sub(lambda m: modules[m.group(1).strip()].text(), text), events
+    text = _MODULE_RE.sub(lambda m: modules[m.group(1).strip()].text(), text)
+    return text, events, {t: sorted(r) for t, r in exclude.items()}

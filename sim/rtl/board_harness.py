@@ -219,6 +219,7 @@ struct Board {
     // the last edge and before it, the inputs applied at the last edges, and what was skipped.
     static constexpr int COUNTERS = @NC@;
     int64_t count[COUNTERS] = {0}, count_prev[COUNTERS] = {0}, step[COUNTERS] = {0};
+    bool skip_clock[@G@ + 1] = {false};   // per gated group: clocked in the coming skip
     uint32_t inputs_last = ~0u;
     uint64_t inputs_run = 0;   // edges in a row, up to the last, that had inputs_last
     bool after_skip = false;
@@ -313,7 +314,10 @@ struct Board {
 // the pin models do nothing but count while the pins hold.
 int64_t Board::skip_budget(int64_t budget) {
     auto* t = top.get();
-    if (after_skip || t->gate_rest || @ANY_GATE@) return 0;
+    if (after_skip || t->gate_rest) return 0;
+    // A gated group is not clocked in the skip, unless it holds a skip counter and only that
+    // counter changed at the last edge (its enable without the counter's changes is low).
+    @GROUP_GATES@
     if (inputs_now() != inputs_last || inputs_run < 2) return 0;
     int64_t k = budget;
     for (int i = 0; i < COUNTERS; ++i) {
@@ -344,8 +348,10 @@ void Board::skip(int64_t k) {
     @SKIP_SET@
     t->skip = 1;
     t->clk = 1;
+    @SKIP_CLOCKS@
     t->eval();
     t->clk = 0;
+    @SKIP_UNCLOCK@
     t->skip = 0;
     t->eval();
     ctx->timeInc(2 * @HALF_PS@ * k);
@@ -539,7 +545,15 @@ def _generate_cpp(channels: int, period_ns: float, groups=(), skip: bool = False
         subs = {"@SKIP@": "1", "@NC@": str(len(names)),
                 "@COUNT_READ@": " ".join(f"count[{i}] = int64_t(top->count_{n});"
                                          for i, n in enumerate(names)),
-                "@ANY_GATE@": " || ".join(f"t->gate_{g}" for g in groups),
+                "@GROUP_GATES@": " ".join(
+                    f"skip_clock[{i}] = false; if (t->gate_{g}) {{ "
+                    + (f"if (t->gate_{g}_nc) return 0; skip_clock[{i}] = true;"
+                       if g in _counter_groups() else "return 0;") + " }"
+                    for i, g in enumerate(groups)),
+                "@SKIP_CLOCKS@": " ".join(
+                    f"t->gclk_{g} = skip_clock[{i}]; gate_edges[{i}] += skip_clock[{i}];"
+                    for i, g in enumerate(groups)),
+                "@SKIP_UNCLOCK@": " ".join(f"t->gclk_{g} = 0;" for g in groups),
                 "@EVENTS@": " else ".join(events),
                 "@SKIP_SET@": " ".join(f"t->skipval_{n} = uint32_t(count[{i}] + step[{i}] * k);"
                                        for i, n in enumerate(names))}
@@ -581,7 +595,17 @@ def skip_ports(channels: int) -> list[tuple[str, str]]:
     for name in SKIP_COUNTERS:
         ports += [("input", f"skipval_{name}"), ("output", f"count_{name}")]
     ports += [("output", f"obs_pwm_on_{c}") for c in range(channels)]
+    ports += [("output", f"gate_{g}_nc") for g in GATED_GROUPS]
     return ports + [("output", "gate_rest")]
+
+
+def _counter_groups() -> set:
+    """The gated groups that hold a skip counter (:data:`SKIP_COUNTERS`)."""
+    out = set()
+    for path, _ in SKIP_COUNTERS.values():
+        first = path.split(".")[0] if path else None
+        out |= {g for g, blocks in GATED_GROUPS.items() if first in blocks}
+    return out
 
 
 def _gated_wrapper(wrapper: str, stems, extra=()) -> str:
@@ -711,11 +735,12 @@ def build_board_harness(board: BoardTop, build_root, *, trace: bool = False,
             return lib
         vpath = out_dir / f"{TOP}.v"
         text = verilog.convert(board, name=TOP, emit_src=False)
+        exclude = None
         if skip:
-            text, events = skip_counters(text, TOP)
+            text, events, exclude = skip_counters(text, TOP)
             (out_dir / "skip_events.h").write_text(_events_header(events))
         if gated:
-            text = gate_blocks(text, TOP, GATED_GROUPS)
+            text = gate_blocks(text, TOP, GATED_GROUPS, exclude)
         vpath.write_text(text)
         _build(cmd_dir=out_dir, cpp=cpp, wrapper=wrapper, manifest=manifest, flags=flags,
                cflags=cflags, verilog_path=vpath, lib=lib, log=log,

@@ -142,9 +142,9 @@ endmodule
 
 
 def test_skip_pass_finds_the_counters_events_and_refuses_reads_it_cannot_bound():
-    text, events = skip_counters(_COUNTER_TOP.replace("@READ@", ""), "top",
+    text, events, exclude = skip_counters(_COUNTER_TOP.replace("@READ@", ""), "top",
                                  {"c": (None, "phase")}, rest=(), observed={})
-    assert events == {"c": [0, 9]}          # phase == 9 and ! phase
+    assert events == {"c": [0, 9]} and exclude == {}   # phase == 9 and ! phase
     assert "phase <= skip  ? skipval_c  : \\$4 ;" in text
     assert "output gate_rest;" in text and "(y  != \\gprev$y )" in text
     assert "(phase  != " not in text       # the counter is not part of "the rest changed"
