@@ -34,6 +34,20 @@ with a copy taken at the group's last edge, and a memory counts as changed whene
 enable was high at that edge (whatever was written). Before a group's first edge its enable is
 high.
 
+Closed-form skips (:func:`skip_counters`, run before :func:`gate_blocks`). Between the
+events of a control period almost nothing moves but a few counters (the control-period phase,
+the PWM counter, the UART bit timers, the SPI frame's bit timer). The pass lets the driver load
+each of them with the value it would reach K cycles later (inputs ``skip`` and
+``skipval_<name>``), shows their values (``count_<name>``), and reports whether any other
+register outside the gated groups changed at the last edge (``gate_rest``); with
+``exclude``, :func:`gate_blocks` gives each group an enable without the counters' changes
+(``gate_<group>_nc``). The driver skips only after an ordinary edge that changed no register
+but the counters, with the inputs steady, and only as far as no counter reaches a value its
+logic compares it with (the pass collects those constants and refuses any other read of a
+counter); then every skipped edge would have computed the same registers again, and the
+counters would have stepped as they did at that edge. The full argument, with the pin models'
+part, is in ``docs/board_sim_speed.md``.
+
 The pass relies on the shape of Amaranth's (Yosys's) Verilog: one module per elaborated block,
 registers assigned only in ``always @(posedge clk)`` blocks, memory writes as
 ``if (EN) MEM[ADDR] <= DATA;``. Anything else in a gated block's module (another clock, an

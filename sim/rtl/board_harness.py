@@ -24,9 +24,11 @@ Python is thus called once per control period and nothing of the board's timing 
 
 Speed: by default the board is built clock-gated (:mod:`sim.rtl.board_gating`): the core, the
 sensor blocks and the link blocks get an edge only when their inputs changed or their last edge
-changed their state, which drives the same pins, log and state on every cycle as clocking every
-block on every edge (``gated=False``, and the FST build). Figures and how they were measured:
-``docs/board_sim_speed.md``.
+changed their state; and across the idle stretches between a period's events the driver
+advances the free-running counters (phase, PWM, UART and SPI bit timers) in closed form, many
+cycles in one edge, with the pin models counting the held pins. Both drive the same pins, log
+and state on every cycle as clocking every block on every edge (``gated=False``, and the FST
+build). Figures and how they were measured: ``docs/board_sim_speed.md``.
 
 The build reuses :mod:`sim.rtl.harness`'s recipe (the input-registering Verilog wrapper, the
 compile flags, the Verilator waivers, the content-keyed cache under a directory lock). The
