@@ -57,6 +57,14 @@ __all__ = ["suggested_slack", "build_parser", "board_overrides", "bench", "main"
 REPORT_EVERY_S = 5.0
 #: Periods between accept() polls of a socket listener (a system call each).
 ACCEPT_EVERY_PERIODS = 64
+#: The board's bytes go to the clients in batches: a write to a pty or a socket costs a
+#: system call and wakes the client, about as much as simulating a period
+#: (docs/board_sim_speed.md), and a log readout sends a byte every two periods or so. A batch
+#: is written when it holds WRITE_BATCH_BYTES, or when its first byte is WRITE_BATCH_PERIODS
+#: periods old: the most a byte waits, 1.5 ms of board time at the 48 us period, far below
+#: the host tool's timeouts.
+WRITE_BATCH_BYTES = 256
+WRITE_BATCH_PERIODS = 32
 
 
 def suggested_slack(rtf):
@@ -248,6 +256,7 @@ def _main(args):
                    else int(round(args.max_board_s / cfg.period_s)))
     was_connected = [False] * len(endpoints)
     connected_at = [(0, 0.0)] * len(endpoints)      # (periods, wall) when a client came
+    outbox = _Outbox(endpoints)
     try:
         while max_periods is None or sim.periods < max_periods:
             if fst_window is not None:
@@ -260,13 +269,11 @@ def _main(args):
                     fst_window = None
                     gtkw = write_gtkw(args.fst, wave_groups(sim.board.design))
                     print(f"board-sim: wrote {args.fst} and {gtkw}", flush=True)
-            out = sim.step()
+            outbox.add(sim.step(), sim.periods)
             if sockets and sim.periods % ACCEPT_EVERY_PERIODS == 0:
                 for e in sockets:
                     e.poll_accept()
             for i, e in enumerate(endpoints):
-                if out:
-                    e.write(out)
                 data = e.read()
                 if data:
                     sim.send(data)
@@ -299,8 +306,35 @@ def _main(args):
     except (KeyboardInterrupt, _Stop):
         pass
     finally:
+        outbox.flush()
         _finish(args, sim, endpoints, info, design, time.perf_counter() - wall0, tracing)
     return 0
+
+
+class _Outbox:
+    """The board's bytes on their way to every endpoint, written in batches
+    (:data:`WRITE_BATCH_BYTES`, :data:`WRITE_BATCH_PERIODS`)."""
+
+    def __init__(self, endpoints):
+        self.endpoints = endpoints
+        self.pending = bytearray()
+        self.since = 0              # the period of the oldest byte pending
+
+    def add(self, data, period):
+        if data:
+            if not self.pending:
+                self.since = period
+            self.pending += data
+        if self.pending and (len(self.pending) >= WRITE_BATCH_BYTES
+                             or period - self.since >= WRITE_BATCH_PERIODS):
+            self.flush()
+
+    def flush(self):
+        if self.pending:
+            data = bytes(self.pending)
+            for e in self.endpoints:
+                e.write(data)
+            self.pending.clear()
 
 
 def _open_endpoints(args, sim):
