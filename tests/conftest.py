@@ -46,6 +46,10 @@ SLOW_FIRST = (
     "tests/sim/experiments/test_runner.py::test_workers_build_the_rtl_of_a_sweep",
     "tests/hdl/test_core.py::test_core_amaranth_sim_equals_model[loop",
     "tests/sim/test_digests.py::test_verilog_equals_the_fixture",
+    # after the three-channel board test above, whose fast build it shares (not beside it: one
+    # worker would wait for the other's build)
+    "tests/sim/test_board_gating.py::test_fast_board_drives_every_pin_on_every_cycle_as_the_"
+    "cycle_by_cycle_build[3ch",
     "tests/sim/test_runs.py::test_harness_closed_loop_true_tick",
     "tests/sim/test_runs.py::test_harness_strobed_ticks_same_loop",
     "tests/hdl/test_core_rtl.py::test_equality_simulation_preset[icarus-corner",

@@ -59,10 +59,11 @@ REPORT_EVERY_S = 5.0
 ACCEPT_EVERY_PERIODS = 64
 #: The board's bytes go to the clients in batches: a write to a pty or a socket costs a
 #: system call and wakes the client, about as much as simulating a period
-#: (docs/board_sim_speed.md), and a log readout sends a byte every two periods or so. A batch
-#: is written when it holds WRITE_BATCH_BYTES, or when its first byte is WRITE_BATCH_PERIODS
-#: periods old: the most a byte waits, 1.5 ms of board time at the 48 us period, far below
-#: the host tool's timeouts.
+#: (docs/board_sim_speed.md), and a log readout at 115,200 baud sends a byte every two periods
+#: or so. A batch is written when the line has been idle for two byte times (a reply is
+#: over: the client waits for whole replies), when it holds WRITE_BATCH_BYTES, or when its
+#: first byte is WRITE_BATCH_PERIODS periods old (the most a byte waits: 1.5 ms of board time
+#: at the 48 us period, far below the host tool's timeouts).
 WRITE_BATCH_BYTES = 256
 WRITE_BATCH_PERIODS = 32
 
@@ -256,7 +257,8 @@ def _main(args):
                    else int(round(args.max_board_s / cfg.period_s)))
     was_connected = [False] * len(endpoints)
     connected_at = [(0, 0.0)] * len(endpoints)      # (periods, wall) when a client came
-    outbox = _Outbox(endpoints)
+    outbox = _Outbox(endpoints, idle_periods=max(1, math.ceil(
+        2 * 10 * sim.hw.uart_bit_cycles / sim.hw.period_cycles)))
     try:
         while max_periods is None or sim.periods < max_periods:
             if fst_window is not None:
@@ -313,20 +315,25 @@ def _main(args):
 
 class _Outbox:
     """The board's bytes on their way to every endpoint, written in batches
-    (:data:`WRITE_BATCH_BYTES`, :data:`WRITE_BATCH_PERIODS`)."""
+    (:data:`WRITE_BATCH_BYTES`, :data:`WRITE_BATCH_PERIODS`); ``idle_periods``: the periods
+    without a byte after which the line counts as idle (two byte times, rounded up)."""
 
-    def __init__(self, endpoints):
+    def __init__(self, endpoints, idle_periods):
         self.endpoints = endpoints
+        self.idle_periods = idle_periods
         self.pending = bytearray()
         self.since = 0              # the period of the oldest byte pending
+        self.last = 0               # the period of the newest
 
     def add(self, data, period):
         if data:
             if not self.pending:
                 self.since = period
             self.pending += data
+            self.last = period
         if self.pending and (len(self.pending) >= WRITE_BATCH_BYTES
-                             or period - self.since >= WRITE_BATCH_PERIODS):
+                             or period - self.since >= WRITE_BATCH_PERIODS
+                             or period - self.last >= self.idle_periods):
             self.flush()
 
     def flush(self):
