@@ -59,8 +59,8 @@ from __future__ import annotations
 
 import re
 
-__all__ = ["GATED_GROUPS", "INPUT_CLOCK", "OBSERVED", "REST_BLOCKS", "SKIP_COUNTERS", "gate_blocks",
-           "skip_counters"]
+__all__ = ["GATED_GROUPS", "INPUT_CLOCK", "OBSERVED", "REST_BLOCKS", "SKIP_COUNTERS",
+           "SKIP_PORT_BITS", "gate_blocks", "skip_counters"]
 
 #: The top module's block instances that get a gated clock, one clock per group (a block is
 #: clocked whenever its group is; fewer clocks, fewer triggers for Verilator's scheduler to
@@ -336,6 +336,21 @@ REST_BLOCKS = ("pwm", "uart_tx", "uart_rx")
 #: Registers a counter's events depend on, exposed as top-level outputs ``obs_<block>_<reg>``:
 #: the PWM's compare value ``on_<i>`` (its gate command flips where ``counter + 1 == on_<i>``).
 OBSERVED = {"pwm": r"on_\d+"}
+#: Width of the top-level skip ports (``skipval_*``, ``count_*``, ``obs_*``) and of the
+#: driver's values for them: a wider register would be cut, so the pass refuses it.
+SKIP_PORT_BITS = 32
+
+
+def _port_width(width: str, what: str) -> str:
+    """``width`` (a declaration's ``[msb:lsb] ``, or empty for one bit) if the skip ports
+    can carry it (:data:`SKIP_PORT_BITS`), else raise."""
+    m = re.fullmatch(r"\[(\d+):(\d+)\] ", width)
+    bits = int(m.group(1)) - int(m.group(2)) + 1 if m else 1
+    if bits > SKIP_PORT_BITS:
+        raise ValueError(f"{what} is {bits} bits wide: the skip ports carry at most "
+                         f"{SKIP_PORT_BITS}")
+    return width
+
 
 def _counter_events(mod: _Module, reg: str) -> list[int]:
     """The values of counter ``reg`` at which an expression of ``mod`` that reads it changes
@@ -423,7 +438,7 @@ def skip_counters(text: str, top: str, counters=SKIP_COUNTERS, rest=REST_BLOCKS,
         r = mod.regs.get(reg)
         if r is None or r.group(4):
             raise ValueError(f"counter {name}: {reg} is not a register of {mod.name.strip()}")
-        width = r.group(2) or ""
+        width = _port_width(r.group(2) or "", f"counter {name} ({reg})")
         update = re.compile(r"^(  always @\(posedge clk\)\n    " + re.escape(reg)
                             + r" <= )(.*);$", re.M)
         if len(update.findall(mod.body)) != 1:
@@ -461,7 +476,7 @@ def skip_counters(text: str, top: str, counters=SKIP_COUNTERS, rest=REST_BLOCKS,
             raise ValueError(f"block {block!r} has no register matching {pattern!r}")
         conns = []
         for reg in names:
-            width = mod.regs[reg].group(2) or ""
+            width = _port_width(mod.regs[reg].group(2) or "", f"observed register {reg}")
             inner, outer = _escaped(f"gobs${reg}"), f"obs_{block}_{reg}"
             mod.ports += f", {inner}"
             mod.body += (f"  output {width}{inner};\n  wire {width}{inner};\n"
@@ -469,7 +484,7 @@ def skip_counters(text: str, top: str, counters=SKIP_COUNTERS, rest=REST_BLOCKS,
             conns.append(f".{inner}({outer})")
             decls += [f"  output {width}{outer};", f"  wire {width}{outer};"]
             ports.append(outer)
-        _add_connections(root, _find_instance(root, block, top), conns)
+        _add_connections(root, inst, conns)
     # "the rest changed at the last edge": the top module's own registers and the rest blocks'
     own_decls, terms, _ = _changed_terms(root, {r for p, r in counters.values() if not p})
     done = {}
@@ -478,8 +493,7 @@ def skip_counters(text: str, top: str, counters=SKIP_COUNTERS, rest=REST_BLOCKS,
         changed, changed_nc = _gate_subtree(modules, inst[0], done, exclude)
         wire, unused = _escaped(f"grest${block}"), _escaped(f"grestall${block}")
         decls += [f"  wire {wire};", f"  wire {unused};"]
-        _add_connections(root, _find_instance(root, block, top),
-                         [f".{changed_nc}({wire})", f".{changed}({unused})"])
+        _add_connections(root, inst, [f".{changed_nc}({wire})", f".{changed}({unused})"])
         terms.append(wire)
     expr = " | ".join(terms) if terms else "1'b0"
     decls += own_decls + ["  output gate_rest;", "  wire gate_rest;",

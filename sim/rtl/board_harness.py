@@ -52,6 +52,7 @@ from sim.rtl.board_gating import (
     GATED_GROUPS,
     INPUT_CLOCK,
     SKIP_COUNTERS,
+    SKIP_PORT_BITS,
     gate_blocks,
     skip_counters,
 )
@@ -612,11 +613,11 @@ def _counter_groups() -> set:
 
 def _gated_wrapper(wrapper: str, stems, extra=()) -> str:
     """The input-registering wrapper with the gated blocks' clocks and enables, and the
-    ``extra`` ports (``(direction, name)``, up to 32 bits), passed straight through (a
-    registered clock, enable or skip would be a cycle late)."""
+    ``extra`` ports (``(direction, name)``, :data:`SKIP_PORT_BITS` wide), passed straight
+    through (a registered clock, enable or skip would be a cycle late)."""
     ports = f"  input wire {INPUT_CLOCK},\n" + "".join(
         f"  input wire gclk_{g},\n  output wire gate_{g},\n" for g in stems) + "".join(
-        f"  {d} wire [31:0] {n},\n" for d, n in extra)
+        f"  {d} wire [{SKIP_PORT_BITS - 1}:0] {n},\n" for d, n in extra)
     conns = f", .{INPUT_CLOCK}({INPUT_CLOCK})" + "".join(
         f", .gclk_{g}(gclk_{g}), .gate_{g}(gate_{g})" for g in stems) + "".join(
         f", .{n}({n})" for _, n in extra)

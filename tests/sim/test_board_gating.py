@@ -151,3 +151,7 @@ def test_skip_pass_finds_the_counters_events_and_refuses_reads_it_cannot_bound()
     with pytest.raises(ValueError, match="not a comparison with a constant"):
         skip_counters(_COUNTER_TOP.replace("@READ@", "  assign y2 = phase < a;\n"), "top",
                       {"c": (None, "phase")}, rest=(), observed={})
+    # the driver's skip ports are 32 bits: a wider counter would be cut, so it is refused
+    wide = _COUNTER_TOP.replace("@READ@", "").replace("reg [3:0] phase", "reg [32:0] phase")
+    with pytest.raises(ValueError, match="counter c \\(phase\\) is 33 bits wide"):
+        skip_counters(wide, "top", {"c": (None, "phase")}, rest=(), observed={})
