@@ -23,6 +23,7 @@ import inspect
 import json
 import pathlib
 import re
+from typing import NamedTuple
 
 from boards.area_flow import (
     ICE40_BRAM_INIT_FIX,
@@ -251,7 +252,7 @@ def _flow_digest() -> str:
     parts = [inspect.getsource(f) for f in (synth_command, synth_lines, ice40_bram_init_split,
                                             synth_script, place_and_route, _synthesise)]
     parts += [repr(SYNTH_OPTIONS), repr(ICE40_BRAM_INIT_FIX), repr(_WRITE_VERILOG),
-              repr(ROUTED_CLOCK_MHZ), repr(PAD_LANES), inspect.getsource(_chunks),
+              repr(ROUTED_CLOCK_MHZ), repr(PAD_LANES), inspect.getsource(_link),
               inspect.getsource(pad_wrapper), inspect.getsource(pad_adapter),
               inspect.getsource(tie_open_pins), repr(OPEN_PIN_LEVELS)]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
@@ -362,9 +363,26 @@ def _decl(p):
 PAD_LANES = 16
 
 
-def _chunks(width, lanes):
-    """``lanes``-bit words that hold ``width`` bits."""
-    return -(-width // lanes)
+class _Link(NamedTuple):
+    """The bare core's ports as the pad link carries them (:func:`pad_wrapper`,
+    :func:`pad_adapter`): the inputs and outputs but ``clk`` and ``rst``, their total widths,
+    the ``lanes``-bit words that hold each, and each side as a Verilog concatenation."""
+    ins: list
+    outs: list
+    wi: int
+    wo: int
+    ni: int
+    no: int
+    cat_in: str
+    cat_out: str
+
+
+def _link(manifest, lanes) -> _Link:
+    ins, outs = _port_lists(manifest)
+    wi = sum(p["width"] for p in ins)
+    wo = sum(p["width"] for p in outs)
+    return _Link(ins, outs, wi, wo, -(-wi // lanes), -(-wo // lanes),
+                 ", ".join(p["name"] for p in ins), ", ".join(p["name"] for p in outs))
 
 
 def pad_wrapper(manifest, core="adrc_core", lanes=PAD_LANES) -> str:
@@ -380,12 +398,8 @@ def pad_wrapper(manifest, core="adrc_core", lanes=PAD_LANES) -> str:
     bit between two edges of the core's clock and the core sees its ports change at the same
     cycles as without the wrapper. ``core`` is the name of the core's module.
     """
-    ins, outs = _port_lists(manifest)
-    wi = sum(p["width"] for p in ins)
-    wo = sum(p["width"] for p in outs)
-    wip, wop = lanes * _chunks(wi, lanes), lanes * _chunks(wo, lanes)
-    cat_in = ", ".join(p["name"] for p in ins)
-    cat_out = ", ".join(p["name"] for p in outs)
+    ins, outs, wi, wo, ni, no, cat_in, cat_out = _link(manifest, lanes)
+    wip, wop = lanes * ni, lanes * no
     shifted_in = "sin" if wip == lanes else f"{{shift_in[{wip - lanes - 1}:0], sin}}"
     captured = f"{{{cat_out}}}" if wop == wo else f"{{{wop - wo}'d0, {cat_out}}}"
     lines = [f"module {PADS_TOP} (input clk, input rst, input sclk, input [{lanes - 1}:0] sin,",
@@ -416,13 +430,8 @@ def pad_adapter(manifest, lanes=PAD_LANES) -> str:
     each rising edge it captures and shifts the outputs out (each ``sclk`` period 0.02 ns),
     so the bench of :mod:`sim.rtl.icarus_soak` drives the routed netlist unchanged and sees
     every output at the cycle the core sets it."""
-    ins, outs = _port_lists(manifest)
-    wi = sum(p["width"] for p in ins)
-    wo = sum(p["width"] for p in outs)
-    ni, no = _chunks(wi, lanes), _chunks(wo, lanes)
+    ins, outs, wi, wo, ni, no, cat_in, cat_out = _link(manifest, lanes)
     wip, wop = lanes * ni, lanes * no
-    cat_in = ", ".join(p["name"] for p in ins)
-    cat_out = ", ".join(p["name"] for p in outs)
     in_pad = f"{{{cat_in}}}" if wip == wi else f"{{{wip - wi}'d0, {cat_in}}}"
     return "\n".join([
         "`timescale 1ns/1ps",
